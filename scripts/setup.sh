@@ -1,0 +1,72 @@
+#!/usr/bin/env bash
+# Install everything the project needs into .venv/ at the repo root (idempotent).
+#   - creates .venv with python3.11 (or python3 if it is 3.10-3.12),
+#   - installs the pip pinned in requirements.txt, then all of requirements.txt
+#     (the one place versions are pinned),
+#   - installs this package editable, so .venv/bin/rmpc_sim & co. exist.
+# Quiet when all is well; pip's errors are shown. A second run only lets pip
+# confirm the pins (about a second) and skips the editable install if
+# setup.py/setup.cfg/package.xml did not change.
+set -euo pipefail
+
+repo="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
+cd "$repo"
+venv="$repo/.venv"
+pip_opts=(--quiet --disable-pip-version-check --no-input)
+
+version_ok() {  # $1: interpreter; true if it is CPython 3.10-3.12
+  "$1" -c 'import sys; sys.exit(0 if (3, 10) <= sys.version_info[:2] <= (3, 12) else 1)' \
+    >/dev/null 2>&1
+}
+
+if [[ -x "$venv/bin/python" ]] && ! version_ok "$venv/bin/python"; then
+  echo "setup.sh: $venv has an unsupported or broken Python; recreating it" >&2
+  rm -rf "$venv"
+fi
+
+if [[ ! -x "$venv/bin/python" ]]; then
+  py=""
+  for cand in python3.11 python3; do
+    if command -v "$cand" >/dev/null 2>&1 && version_ok "$cand"; then
+      py="$cand"
+      break
+    fi
+  done
+  if [[ -z "$py" ]]; then
+    echo "setup.sh: need Python 3.11 (or python3 at 3.10-3.12); found:" \
+      "$(python3 --version 2>&1 || echo 'no python3')" >&2
+    exit 1
+  fi
+  echo "setup.sh: creating $venv with $("$py" --version 2>&1)" >&2
+  "$py" -m venv "$venv"
+fi
+
+# pip first, at the version pinned in requirements.txt (it decides how -e installs).
+pip_pin="$(grep -E '^pip==' requirements.txt || true)"
+if [[ -z "$pip_pin" ]]; then
+  echo "setup.sh: requirements.txt must pin pip (pip==X.Y)" >&2
+  exit 1
+fi
+if [[ "$("$venv/bin/python" -m pip --version 2>/dev/null | cut -d' ' -f2)" != "${pip_pin#pip==}" ]]
+then
+  "$venv/bin/python" -m pip install "${pip_opts[@]}" "$pip_pin"
+fi
+
+"$venv/bin/python" -m pip install "${pip_opts[@]}" -r requirements.txt
+
+# Editable install of this package (console scripts land in .venv/bin). Redone only
+# when the files that define it change, or when it is missing.
+stamp="$venv/.rmpc_controller-editable.stamp"
+want="$repo $(cat setup.py setup.cfg package.xml | sha256sum | cut -d' ' -f1)"
+if [[ ! -f "$stamp" || "$(cat "$stamp")" != "$want" || ! -x "$venv/bin/rmpc_sim" ]] \
+  || ! "$venv/bin/python" -c 'import rmpc_controller' >/dev/null 2>&1; then
+  # No build isolation: build with the pinned setuptools/wheel already in .venv, offline.
+  # (PYTHONWARNINGS only hides setuptools' generic "Editable installation" notice.)
+  PYTHONWARNINGS=ignore "$venv/bin/python" -m pip install "${pip_opts[@]}" \
+    --no-build-isolation --no-deps -e .
+  if [[ ! -x "$venv/bin/rmpc_sim" ]]; then
+    echo "setup.sh: editable install did not create $venv/bin/rmpc_sim" >&2
+    exit 1
+  fi
+  echo "$want" > "$stamp"
+fi

@@ -1,0 +1,34 @@
+"""ament_python build script for rmpc_controller (dependencies: requirements.txt, package.xml)."""
+
+from glob import glob
+
+from setuptools import find_packages, setup
+
+package_name = 'rmpc_controller'
+
+# Console scripts: installed to lib/<package> so `ros2 run rmpc_controller <name>` finds them.
+# Add new entries here as 'name = module:function'.
+console_scripts = [
+    'rmpc_sim = rmpc_controller.tools.sim_cli:main',
+]
+
+setup(
+    name=package_name,
+    version='0.1.0',
+    packages=find_packages(exclude=['test', 'test.*']),
+    data_files=[
+        ('share/ament_index/resource_index/packages', ['resource/' + package_name]),
+        ('share/' + package_name, ['package.xml']),
+        ('share/' + package_name + '/config', sorted(glob('config/*.yaml'))),
+    ],
+    install_requires=['setuptools'],
+    zip_safe=True,
+    maintainer='rmpc_controller maintainers',
+    maintainer_email='maintainer@example.com',
+    description='Robust MPC with a primal-dual neural network for a differential-drive base.',
+    license='Apache-2.0',
+    tests_require=['pytest'],
+    entry_points={
+        'console_scripts': console_scripts,
+    },
+)

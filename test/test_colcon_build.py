@@ -1,0 +1,132 @@
+"""`colcon build` of the package into a temporary workspace, as on a ROS 2 machine.
+
+Build, install and log bases are all under pytest's tmp_path; the test also checks
+that the build wrote nothing into the source tree.
+"""
+
+import configparser
+import os
+from pathlib import Path
+import subprocess
+import sys
+
+import pytest
+
+REPO = Path(__file__).resolve().parents[1]
+PKG = 'rmpc_controller'
+SKIP_DIRS = {'.git', '.venv', '__pycache__', '.pytest_cache', '.ruff_cache'}
+
+
+def snapshot(root):
+    """Return {relative path: (size, mtime_ns)} of the files under root."""
+    files = {}
+    for dirpath, dirnames, filenames in os.walk(root):
+        dirnames[:] = [d for d in dirnames if d not in SKIP_DIRS]
+        for name in filenames:
+            path = Path(dirpath, name)
+            st = path.lstat()
+            files[str(path.relative_to(root))] = (st.st_size, st.st_mtime_ns)
+    return files
+
+
+@pytest.fixture(scope='module')
+def workspace(tmp_path_factory):
+    """Run colcon build once for the module; return the install prefix of the package."""
+    ws = tmp_path_factory.mktemp('colcon_ws')
+    colcon = Path(sys.executable).parent / 'colcon'
+    assert colcon.is_file(), f'colcon not found next to {sys.executable}'
+    env = dict(os.environ)
+    env['COLCON_HOME'] = str(ws / 'colcon_home')  # ignore any user defaults.yaml
+    env['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
+    before = snapshot(REPO)
+    proc = subprocess.run(
+        [
+            str(colcon),
+            '--log-base',
+            str(ws / 'log'),
+            'build',
+            '--base-paths',
+            str(REPO),
+            '--build-base',
+            str(ws / 'build'),
+            '--install-base',
+            str(ws / 'install'),
+            '--event-handlers',
+            'console_direct-',
+            'console_cohesion+',
+        ],
+        cwd=ws,
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=600,
+    )
+    after = snapshot(REPO)
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    assert f'Finished <<< {PKG}' in proc.stdout, proc.stdout
+    changed = sorted(set(before.items()) ^ set(after.items()))
+    assert not changed, f'colcon build wrote into the source tree: {changed}'
+    return ws / 'install' / PKG
+
+
+def site_packages(prefix):
+    found = sorted(prefix.glob('lib/python3*/site-packages'))
+    assert len(found) == 1, found
+    return found[0]
+
+
+def console_scripts(prefix):
+    """Console script names from the installed egg-info's entry_points.txt."""
+    entry_points = sorted(site_packages(prefix).glob(f'{PKG}-*.egg-info/entry_points.txt'))
+    assert len(entry_points) == 1, entry_points
+    parser = configparser.ConfigParser()
+    parser.read(entry_points[0])
+    return sorted(parser['console_scripts'])
+
+
+def test_share_files_installed(workspace):
+    share = workspace / 'share'
+    assert (share / 'ament_index' / 'resource_index' / 'packages' / PKG).is_file()
+    assert (share / PKG / 'package.xml').read_text() == (REPO / 'package.xml').read_text()
+    for config in sorted((REPO / 'config').glob('*.yaml')):
+        assert (share / PKG / 'config' / config.name).is_file(), config.name
+
+
+def test_console_scripts_installed_for_ros2_run(workspace):
+    names = console_scripts(workspace)
+    assert 'rmpc_sim' in names
+    for name in names:
+        script = workspace / 'lib' / PKG / name
+        assert script.is_file(), script
+        assert os.access(script, os.X_OK), script
+
+
+def test_python_package_importable_from_install(workspace, tmp_path):
+    env = dict(os.environ, PYTHONPATH=str(site_packages(workspace)))
+    proc = subprocess.run(
+        [sys.executable, '-c', 'import rmpc_controller.core.chained as m; print(m.__file__)'],
+        cwd=tmp_path,
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    assert proc.returncode == 0, proc.stderr
+    assert Path(proc.stdout.strip()).is_relative_to(workspace), proc.stdout
+
+
+@pytest.mark.skipif(
+    not (REPO / PKG / 'tools' / 'sim_cli.py').is_file(),
+    reason='rmpc_controller/tools/sim_cli.py not written yet',
+)
+def test_installed_rmpc_sim_runs(workspace, tmp_path):
+    env = dict(os.environ, PYTHONPATH=str(site_packages(workspace)), MPLBACKEND='Agg')
+    proc = subprocess.run(
+        [str(workspace / 'lib' / PKG / 'rmpc_sim'), '--help'],
+        cwd=tmp_path,
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    assert proc.returncode == 0, proc.stdout + proc.stderr
