@@ -1,0 +1,123 @@
+"""Exact condensed prediction of the two chained subsystems (batched over robots).
+
+Subsystem 1 (eq. 13):  x1(j+1) = x1(j) + T u1(j).
+Subsystem 2 (eq. 3, Euler):  xi1(j+1) = xi1(j) + T u1(j) xi2(j),  xi2(j+1) = xi2(j) + T u2(j).
+Given the u1 sequence, subsystem 2 is linear time-varying in (xi, u2), so the condensed
+prediction ``x_bar = f + G @ du`` is exact (no linearisation, unlike eq. 26).
+
+Inputs are written in increment form: u(j) = u_prev + S[j] @ du, with S the (N, Nu) matrix
+of ones below the diagonal that holds u constant after the control horizon.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+
+def hold_matrix(n: int, nu: int) -> np.ndarray:
+    """Return S of shape (n, nu) with u(j) = u_prev + S[j] @ du (held after nu)."""
+    s = np.zeros((n, nu))
+    for j in range(n):
+        s[j, :min(j + 1, nu)] = 1.0
+    return s
+
+
+@dataclass(frozen=True)
+class Prediction:
+    """Condensed prediction ``x_bar = f + G @ du`` of states k+1..k+N.
+
+    Attributes
+    ----------
+    f : ndarray, shape (B, m*N)
+        Free response (du = 0), states stacked per step: [x(k+1), ..., x(k+N)].
+    G : ndarray, shape (B, m*N, Nu)
+        Sensitivity of the stacked states to the input increments.
+    S : ndarray, shape (N, Nu)
+        Input hold matrix.
+    w_bound : ndarray, shape (B, m*N)
+        Worst-case effect on each predicted state of disturbances with |d| <= 1 added to
+        every state at every step (multiply by d_max); used for constraint tightening.
+    """
+
+    f: np.ndarray
+    G: np.ndarray
+    S: np.ndarray
+    w_bound: np.ndarray
+
+
+def predict_subsystem1(x0: np.ndarray, u_prev: np.ndarray, n: int, nu: int,
+                       period: float) -> Prediction:
+    """Predict x1 over n steps.
+
+    Parameters
+    ----------
+    x0 : ndarray, shape (B,)
+        Current state of subsystem 1 [rad].
+    u_prev : ndarray, shape (B,)
+        Input applied at the previous tick (the MPC part u1*) [rad/s].
+    n, nu : int
+        Prediction and control horizons.
+    period : float
+        Sampling period T [s].
+    """
+    x0 = np.asarray(x0, float)
+    s = hold_matrix(n, nu)
+    lower = np.tril(np.ones((n, n))) * period
+    f = x0[:, None] + period * np.arange(1, n + 1)[None, :] * np.asarray(u_prev, float)[:, None]
+    g = np.broadcast_to(lower @ s, (x0.shape[0], n, nu))
+    w = np.broadcast_to(np.arange(1, n + 1, dtype=float), (x0.shape[0], n))
+    return Prediction(f=f, G=np.array(g), S=s, w_bound=np.array(w))
+
+
+def predict_subsystem2(xi0: np.ndarray, u2_prev: np.ndarray, u1_seq: np.ndarray, nu: int,
+                       period: float) -> Prediction:
+    """Predict (xi1, xi2) over N = u1_seq.shape[1] steps, exactly, given the u1 sequence.
+
+    Parameters
+    ----------
+    xi0 : ndarray, shape (B, 2)
+        Current (xi1, xi2) [m].
+    u2_prev : ndarray, shape (B,)
+        u2 applied at the previous tick [m/s].
+    u1_seq : ndarray, shape (B, N)
+        u1(k), ..., u1(k+N-1) that subsystem 1 plans (excitation included) [rad/s].
+    nu : int
+        Control horizon.
+    period : float
+        Sampling period T [s].
+    """
+    xi0 = np.asarray(xi0, float)
+    u1_seq = np.asarray(u1_seq, float)
+    b, n = u1_seq.shape
+    s = hold_matrix(n, nu)
+    phi = np.zeros((b, 2 * n, 2))      # state transition from xi0
+    gam = np.zeros((b, 2 * n, n))      # response to u2(0..N-1)
+    wb = np.zeros((b, 2 * n))
+    m = np.broadcast_to(np.eye(2), (b, 2, 2)).copy()
+    g = np.zeros((b, 2, n))
+    prev_bound = np.zeros((b, 2))
+    for j in range(n):
+        tu = period * u1_seq[:, j]
+        # A_j = [[1, T u1], [0, 1]] applied to m, g and acc
+        m = m.copy()
+        m[:, 0, :] += tu[:, None] * m[:, 1, :]
+        g = g.copy()
+        g[:, 0, :] += tu[:, None] * g[:, 1, :]
+        g[:, 1, j] += period
+        phi[:, 2 * j:2 * j + 2] = m
+        gam[:, 2 * j:2 * j + 2] = g
+        # worst case of sum_i Phi(j, i) d_i over |d_i| <= 1 (elementwise): |A_j| w + 1
+        prev_bound = _bound_step(prev_bound, tu)
+        wb[:, 2 * j:2 * j + 2] = prev_bound
+    f = np.einsum('bij,bj->bi', phi, xi0) + gam.sum(axis=2) * np.asarray(u2_prev, float)[:, None]
+    return Prediction(f=f, G=gam @ s, S=s, w_bound=wb)
+
+
+def _bound_step(prev: np.ndarray, tu: np.ndarray) -> np.ndarray:
+    """Propagate the worst-case disturbance bound one step: |A_j| @ prev + 1."""
+    out = np.empty_like(prev)
+    out[:, 0] = prev[:, 0] + np.abs(tu) * prev[:, 1] + 1.0
+    out[:, 1] = prev[:, 1] + 1.0
+    return out

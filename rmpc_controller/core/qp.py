@@ -1,0 +1,132 @@
+"""QP data of one subsystem's MPC problem, in the three robust modes (batched).
+
+Every QP is written as  minimize 1/2 z'Hz + c'z  s.t.  E z <= b,  z_min <= z <= z_max
+(paper-notes decision 3: H is the true Hessian, box bounds stay out of E).
+
+Modes
+-----
+``none`` (eq. 28)
+    z = du;  cost ||f + G du||_Q^2 + ||du||_R^2.
+``paper`` (eqs. 43-46)
+    z = [du, d];  the predicted states are f + G du + d (eq. 41) with d in [-d_max, d_max],
+    the cost is ||f + G du + d||_Q^2 + ||du||_R^2 and the state rows do not contain d, as in
+    (44).  Minimising over d is optimistic: the solver picks the disturbance that helps.
+``tightened``
+    z = du;  the nominal cost, and the state bounds shrunk by the worst-case accumulated
+    effect of disturbances |d| <= d_max over the horizon, so that they hold for every such
+    disturbance sequence.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from .prediction import Prediction
+
+MODES = ('none', 'paper', 'tightened')
+
+
+@dataclass(frozen=True)
+class QPData:
+    """Batched QP arrays; z = [du (nu), d (n_dist)].
+
+    Shapes: H (B, n, n), c (B, n), E (B, m, n), b (B, m), z_min / z_max (B, n).
+    """
+
+    H: np.ndarray
+    c: np.ndarray
+    E: np.ndarray
+    b: np.ndarray
+    z_min: np.ndarray
+    z_max: np.ndarray
+    nu: int
+
+    @property
+    def n_dist(self) -> int:
+        """Number of disturbance variables (paper mode), else 0."""
+        return self.H.shape[-1] - self.nu
+
+    def take(self, i: int) -> 'QPData':
+        """Problem ``i`` of the batch, keeping a batch dimension of one."""
+        s = slice(i, i + 1)
+        return QPData(self.H[s], self.c[s], self.E[s], self.b[s], self.z_min[s],
+                      self.z_max[s], self.nu)
+
+    def violation(self, z: np.ndarray) -> np.ndarray:
+        """Largest violation of the rows and the box by z (B, n); shape (B,)."""
+        rows = np.einsum('bij,bj->bi', self.E, z) - self.b
+        worst = np.maximum(np.max(self.z_min - z, axis=1), np.max(z - self.z_max, axis=1))
+        if rows.shape[1]:
+            worst = np.maximum(worst, rows.max(axis=1))
+        return np.maximum(worst, 0.0)
+
+
+def build_qp(pred: Prediction, weights: np.ndarray, r: float, u_prev: np.ndarray,
+             u_offset: np.ndarray, u_max: float, du_max: float, x_lo: np.ndarray,
+             x_hi: np.ndarray, mode: str = 'none', d_max: float = 0.0,
+             extra_rows: np.ndarray | None = None,
+             extra_rhs: np.ndarray | None = None) -> QPData:
+    """Build the QP of one subsystem.
+
+    Parameters
+    ----------
+    pred : Prediction
+        Condensed prediction (f (B, mN), G (B, mN, Nu), S (N, Nu)).
+    weights : ndarray, shape (B, mN)
+        Diagonal of Q over the stacked predicted states.
+    r : float
+        Weight R of every input increment.
+    u_prev : ndarray, shape (B,)
+        Previous input (the decision's base value).
+    u_offset : ndarray, shape (B, Nu)
+        Known term added to the input before its bound is checked (the excitation when the
+        bound is on u1 = u1* + lambda exp(-alpha t)); zeros otherwise.
+    u_max, du_max : float
+        Symmetric bounds of the input (over the control horizon) and of its increments.
+    x_lo, x_hi : ndarray, shape (B, mN)
+        Bounds of the predicted states.
+    mode : {'none', 'paper', 'tightened'}
+        Robust formulation (module docstring).
+    d_max : float
+        Disturbance bound per state and step.
+    extra_rows, extra_rhs : ndarray, shape (B, k, Nu) and (B, k), optional
+        Further rows ``extra_rows @ du <= extra_rhs`` (e.g. the velocity constraint).
+    """
+    if mode not in MODES:
+        raise ValueError(f'mode (={mode!r}) must be one of {MODES}')
+    f, g, s = pred.f, pred.G, pred.S
+    bsz, mn, nu = g.shape
+    q = np.asarray(weights, float)
+    gq = g * q[:, :, None]                                   # Q G
+    h_uu = 2.0 * (np.einsum('bki,bkj->bij', g, gq) + r * np.eye(nu))
+    c_u = 2.0 * np.einsum('bki,bk->bi', gq, f)
+    su = s[:nu]
+    base = np.asarray(u_prev, float)[:, None] + np.asarray(u_offset, float)
+    rows = [np.broadcast_to(su, (bsz, nu, nu)), -np.broadcast_to(su, (bsz, nu, nu)), g, -g]
+    lo, hi = np.asarray(x_lo, float), np.asarray(x_hi, float)
+    if mode == 'tightened':
+        shrink = d_max * pred.w_bound
+        lo, hi = lo + shrink, hi - shrink
+    rhs = [u_max - base, u_max + base, hi - f, f - lo]
+    if extra_rows is not None:
+        rows.append(extra_rows)
+        rhs.append(extra_rhs)
+    e_u = np.concatenate(rows, axis=1)
+    b = np.concatenate(rhs, axis=1)
+    zmin = np.full((bsz, nu), -du_max)
+    zmax = np.full((bsz, nu), du_max)
+    if mode != 'paper':
+        return QPData(h_uu, c_u, e_u, b, zmin, zmax, nu)
+    # paper mode: z = [du, d], x = f + G du + d
+    h = np.zeros((bsz, nu + mn, nu + mn))
+    h[:, :nu, :nu] = h_uu
+    h[:, :nu, nu:] = 2.0 * np.transpose(gq, (0, 2, 1))
+    h[:, nu:, :nu] = 2.0 * gq
+    h[:, nu:, nu:] = 2.0 * q[:, :, None] * np.eye(mn)
+    c = np.concatenate([c_u, 2.0 * q * f], axis=1)
+    e = np.concatenate([e_u, np.zeros((bsz, e_u.shape[1], mn))], axis=2)
+    zmin = np.concatenate([zmin, np.full((bsz, mn), -d_max)], axis=1)
+    zmax = np.concatenate([zmax, np.full((bsz, mn), d_max)], axis=1)
+    return QPData(h, c, e, b, zmin, zmax, nu)

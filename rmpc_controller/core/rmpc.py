@@ -1,0 +1,289 @@
+"""The two-subsystem receding-horizon controller (batched over robots in lockstep).
+
+One tick (Sec. IV, steps 2-6, with the fixes of the README's "Differences from the paper"):
+
+1. pose error in the goal frame -> chained state (x1, xi1, xi2);
+2. subsystem 1: the QP of the heading in increment form, solved by the PDNN; u1 = u1* +
+   lambda exp(-alpha t), t counted from the goal's arrival;
+3. subsystem 2: given the planned u1 sequence, the exact LTV prediction of (xi1, xi2), the
+   cost in scaled coordinates z1 = xi1 / rho(t), the QP solved by the PDNN; u2;
+4. v = u2 + u1 xi1, omega = u1.
+
+Warm starts are the previous primal-dual solutions shifted by one step.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+import math
+import time
+from typing import Any
+
+import numpy as np
+
+from .chained import to_chained, wrap_angle
+from .config import ControllerConfig
+from .osqp_backend import solve_qp_osqp
+from .pdnn import solve_qp
+from .prediction import hold_matrix, predict_subsystem1, predict_subsystem2
+from .qp import build_qp, QPData
+
+PLAN_TOL = 1e-6
+
+
+@dataclass
+class SubsystemSolution:
+    """Outcome of one subsystem's QPs for the whole batch."""
+
+    qp: QPData
+    z: np.ndarray            # (B, n) the applied plan [du, d]
+    iterations: np.ndarray   # (B,) PDNN iterations (OSQP's when that backend is chosen)
+    residual: np.ndarray     # (B,)
+    converged: np.ndarray    # (B,) the chosen backend converged
+    fallback: np.ndarray     # (B,) a fallback supplied the plan
+    violation: np.ndarray    # (B,) largest violation of the QP's constraints by the plan
+    solve_time: float        # wall time of the solve for the batch [s]
+    next_warm: np.ndarray    # (B, n + m) shifted primal-dual warm start for the next tick
+
+
+class RMPC:
+    """Robust MPC of the chained robot; ``batch`` robots are controlled in lockstep.
+
+    Parameters
+    ----------
+    config : ControllerConfig
+        Validated parameters.
+    batch : int
+        Number of robots solved together (the PDNN is vectorised over them).
+    """
+
+    def __init__(self, config: ControllerConfig, batch: int = 1) -> None:
+        if int(batch) < 1:
+            raise ValueError(f'batch (={batch}) must be an integer >= 1')
+        self.config = config
+        self.batch = int(batch)
+        self.reset()
+
+    # ------------------------------------------------------------------ state
+    def reset(self, pose_error: np.ndarray | None = None) -> None:
+        """Start a new goal: excitation clock, plans and warm starts back to zero.
+
+        ``pose_error`` (B, 3) is the pose in the new goal's frame; with
+        ``excitation_sign='auto'`` it chooses the sign of lambda per robot.
+        """
+        cfg, b = self.config, self.batch
+        self.tick = 0
+        self.u1_star = np.zeros(b)
+        self.u2 = np.zeros(b)
+        self._warm1: np.ndarray | None = None
+        self._warm2: np.ndarray | None = None
+        self._plan1: np.ndarray | None = None
+        self._plan2: np.ndarray | None = None
+        lam = np.full(b, cfg.excitation_lambda)
+        if cfg.excitation_sign == 'auto' and pose_error is not None:
+            lam = excitation_sign(np.asarray(pose_error, float).reshape(b, 3), lam)
+        self.lam = lam
+
+    def excitation(self, t: float, steps: int) -> np.ndarray:
+        """lambda exp(-alpha (t + jT)), j = 0..steps-1; shape (B, steps)."""
+        cfg = self.config
+        tj = t + cfg.period * np.arange(steps)
+        return self.lam[:, None] * np.exp(-cfg.excitation_alpha * tj)[None, :]
+
+    def heading_reference(self, t: np.ndarray | float) -> np.ndarray:
+        """theta_e(t): the heading offset the remaining excitation will turn; shape (B, ...).
+
+        With piecewise-constant e_k = lambda exp(-alpha k T), the sum of T e_i over i >= k is
+        T lambda exp(-alpha t) / (1 - exp(-alpha T)); theta_e = -that, so theta - theta_e
+        obeys x1+ = x1 + T u1* exactly.
+        """
+        cfg = self.config
+        a, tp = cfg.excitation_alpha, cfg.period
+        scale = tp / (1.0 - math.exp(-a * tp))
+        t = np.asarray(t, float)
+        return -self.lam.reshape((-1,) + (1,) * t.ndim) * scale * np.exp(-a * t)
+
+    # ------------------------------------------------------------------ tick
+    def step(self, pose_error: np.ndarray, t: float | None = None) -> dict[str, Any]:
+        """Run one tick.
+
+        Parameters
+        ----------
+        pose_error : ndarray, shape (B, 3) or (3,) when batch == 1
+            Robot pose (x, y, theta) in the goal frame [m, m, rad].
+        t : float, optional
+            Time since the goal's arrival [s]; default ``tick * period``.
+
+        Returns
+        -------
+        dict
+            The tick record: chained state, u1, u2, du1, du2, v, omega, disturbance
+            variables, iterations, residuals, solve times, predicted states, flags.
+        """
+        cfg, bsz = self.config, self.batch
+        err = np.asarray(pose_error, float).reshape(bsz, 3)
+        if not np.all(np.isfinite(err)):
+            raise ValueError(f'pose_error must be finite, got {err.tolist()}')
+        t = self.tick * cfg.period if t is None else float(t)
+        t_start = time.perf_counter()
+        chi = to_chained(err)
+        theta, xi = chi[:, 0], chi[:, 1:]
+        n1, nu1, n2, nu2, tp = cfg.n1, cfg.nu1, cfg.n2, cfg.nu2, cfg.period
+        exc = self.excitation(t, max(n1, n2))
+
+        # ---- subsystem 1 -------------------------------------------------------------
+        steps1 = t + tp * np.arange(1, n1 + 1)
+        if cfg.heading_mode == 'reference':
+            ref_now = self.heading_reference(t)
+            x1 = wrap_angle(theta - ref_now)
+            ref_pred = self.heading_reference(steps1)
+            u_off1 = exc[:, :nu1]
+        else:
+            x1 = theta
+            ref_pred = np.zeros((bsz, n1))
+            u_off1 = np.zeros((bsz, nu1))
+        p1 = predict_subsystem1(np.atleast_1d(x1), self.u1_star, n1, nu1, tp)
+        qp1 = build_qp(p1, np.full((bsz, n1), cfg.q_x1), cfg.r_u1, self.u1_star, u_off1,
+                       cfg.u1_max, cfg.du1_max, -cfg.x1_max - ref_pred, cfg.x1_max - ref_pred,
+                       cfg.robust, cfg.d1_max)
+        s1 = self._solve(qp1, self._warm1, self._plan1, 1)
+        du1 = s1.z[:, :nu1]
+        u1_star_seq = self.u1_star[:, None] + du1 @ hold_matrix(n2, nu1).T   # (B, n2)
+        u1_seq = u1_star_seq + exc[:, :n2]
+        u1 = u1_seq[:, 0]
+
+        # ---- subsystem 2 -------------------------------------------------------------
+        p2 = predict_subsystem2(xi, self.u2, u1_seq, nu2, tp)
+        w = np.empty((bsz, 2 * n2))
+        w[:, 1::2] = cfg.q_xi2
+        if cfg.scaling == 'exp':
+            rho = np.maximum(np.exp(-cfg.excitation_alpha * (t + tp * np.arange(1, n2 + 1))),
+                             cfg.rho_min)
+            w[:, 0::2] = cfg.q_xi1 / rho[None, :] ** 2
+        else:
+            w[:, 0::2] = cfg.q_xi1
+        rows = rhs = None
+        if cfg.velocity_constraint:
+            rows, rhs = velocity_rows(p2, xi[:, 0], self.u2, u1_seq, nu2, cfg.v_max)
+        xlim = np.full((bsz, 2 * n2), cfg.xi_max)
+        qp2 = build_qp(p2, w, cfg.r_u2, self.u2, np.zeros((bsz, nu2)), cfg.u2_max,
+                       cfg.du2_max, -xlim, xlim, cfg.robust, cfg.d2_max, rows, rhs)
+        s2 = self._solve(qp2, self._warm2, self._plan2, 2)
+        du2 = s2.z[:, :nu2]
+        u2 = self.u2 + du2[:, 0]
+
+        v = u2 + u1 * xi[:, 0]
+        record = {
+            't': t, 'x1': theta.copy(), 'xi1': xi[:, 0].copy(), 'xi2': xi[:, 1].copy(),
+            'x1_mpc': np.atleast_1d(x1).copy(),
+            'u1': u1, 'u1_star': u1_star_seq[:, 0].copy(), 'excitation': exc[:, 0].copy(),
+            'u2': u2, 'du1': du1[:, 0].copy(), 'du2': du2[:, 0].copy(), 'v': v, 'omega': u1,
+            'd1': s1.z[:, nu1].copy() if s1.qp.n_dist else np.zeros(bsz),
+            'd2': s2.z[:, nu2:nu2 + 2].copy() if s2.qp.n_dist else np.zeros((bsz, 2)),
+            'iterations1': s1.iterations, 'iterations2': s2.iterations,
+            'residual1': s1.residual, 'residual2': s2.residual,
+            'converged1': s1.converged, 'converged2': s2.converged,
+            'fallback1': s1.fallback, 'fallback2': s2.fallback,
+            'violation1': s1.violation, 'violation2': s2.violation,
+            'solve_time1': s1.solve_time, 'solve_time2': s2.solve_time,
+            'pred_x1': p1.f + np.einsum('bij,bj->bi', p1.G, du1) + ref_pred,
+            'pred_xi': (p2.f + np.einsum('bij,bj->bi', p2.G, du2)).reshape(bsz, n2, 2),
+            'u1_seq': u1_seq,
+        }
+        # ---- commit: shift plans and warm starts -------------------------------------
+        self.u1_star = u1_star_seq[:, 0].copy()
+        self.u2 = u2
+        self._warm1, self._plan1 = s1.next_warm, s1.next_warm[:, :s1.z.shape[1]]
+        self._warm2, self._plan2 = s2.next_warm, s2.next_warm[:, :s2.z.shape[1]]
+        self.tick += 1
+        record['tick_time'] = time.perf_counter() - t_start
+        return record
+
+    # ------------------------------------------------------------------ solving
+    def _solve(self, qp: QPData, warm: np.ndarray | None, plan: np.ndarray | None,
+               state_dim: int) -> SubsystemSolution:
+        cfg = self.config
+        t0 = time.perf_counter()
+        warm_z = None
+        if warm is not None and warm.shape[1] == qp.H.shape[1] + qp.E.shape[1]:
+            warm_z = warm
+        if cfg.solver == 'pdnn':
+            res = solve_qp(qp.H, qp.c, qp.E, qp.b, qp.z_min, qp.z_max, warm_start=warm_z,
+                           theta=cfg.pdnn_theta, tol=cfg.pdnn_tol, max_iter=cfg.pdnn_max_iter)
+        else:
+            res = solve_qp_osqp(qp.H, qp.c, qp.E, qp.b, qp.z_min, qp.z_max, warm_start=warm_z)
+        elapsed = time.perf_counter() - t0
+        z = np.array(res.z, float).reshape(self.batch, -1)
+        zeta = np.array(res.zeta, float).reshape(self.batch, -1)
+        conv = np.atleast_1d(np.asarray(res.converged, bool)).copy()
+        fallback = np.zeros(self.batch, bool)
+        for i in np.flatnonzero(~conv):
+            fallback[i] = True
+            zi = None
+            if cfg.fallback == 'osqp' and cfg.solver == 'pdnn':
+                one = qp.take(i)
+                alt = solve_qp_osqp(one.H, one.c, one.E, one.b, one.z_min, one.z_max)
+                if bool(np.atleast_1d(alt.converged)[0]):
+                    zi = np.asarray(alt.z).reshape(-1)
+                    zeta[i] = np.asarray(alt.zeta).reshape(-1)
+            if zi is None:   # shifted previous plan, clipped to the box
+                prev = plan[i] if plan is not None and plan.shape[1] == z.shape[1] else 0 * z[i]
+                zi = np.clip(prev, qp.z_min[i], qp.z_max[i])
+            z[i] = zi
+        n = qp.H.shape[1]
+        zeta[:, :n] = z
+        next_warm = zeta.copy()
+        next_warm[:, :n] = _shift(z, qp.nu, state_dim)
+        return SubsystemSolution(qp=qp, z=z, iterations=np.atleast_1d(res.iterations).copy(),
+                                 residual=np.atleast_1d(res.residual).astype(float),
+                                 converged=conv, fallback=fallback,
+                                 violation=qp.violation(z), solve_time=elapsed,
+                                 next_warm=next_warm)
+
+
+def _shift(z: np.ndarray, nu: int, m: int) -> np.ndarray:
+    """Shift a plan [du (nu), d (N blocks of m)] by one step.
+
+    The increments move one step earlier and a zero increment is appended; the
+    disturbance blocks move one block earlier and the last block is repeated.
+    """
+    out = np.zeros_like(z)
+    out[:, :nu - 1] = z[:, 1:nu]
+    nd = z.shape[1] - nu
+    if nd:
+        out[:, nu:nu + nd - m] = z[:, nu + m:]
+        out[:, nu + nd - m:] = z[:, nu + nd - m:]
+    return out
+
+
+def excitation_sign(pose_error: np.ndarray, lam: np.ndarray) -> np.ndarray:
+    """Sign of lambda so that the heading sweep passes the line of sight to the goal.
+
+    In reference mode the heading follows theta_e(t) = -c lambda exp(-alpha t) (c > 0),
+    sweeping from -c lambda to 0.  The line through robot and goal has direction
+    phi = atan2(y, x) modulo pi, folded to (-pi/2, pi/2]; lambda gets the sign of -phi.
+    """
+    phi = np.arctan2(pose_error[:, 1], pose_error[:, 0])
+    phi = (phi + np.pi / 2) % np.pi - np.pi / 2
+    sign = np.where(phi > 0, -1.0, 1.0)
+    return np.abs(lam) * sign
+
+
+def velocity_rows(pred, xi1_now: np.ndarray, u2_prev: np.ndarray, u1_seq: np.ndarray,
+                  nu: int, v_max: float) -> tuple[np.ndarray, np.ndarray]:
+    """Rows of |v(j)| = |u2(j) + u1(j) xi1(j)| <= v_max, j < nu, linear in du2.
+
+    So that the plan never needs the curvature-preserving saturation.
+    """
+    bsz = u1_seq.shape[0]
+    s = pred.S
+    a = np.zeros((bsz, nu, nu))
+    c = np.zeros((bsz, nu))
+    for j in range(nu):
+        if j == 0:
+            g1, f1 = 0.0, xi1_now
+        else:
+            g1, f1 = pred.G[:, 2 * (j - 1)], pred.f[:, 2 * (j - 1)]
+        a[:, j] = s[j] + u1_seq[:, j, None] * g1
+        c[:, j] = u2_prev + u1_seq[:, j] * f1
+    return np.concatenate([a, -a], axis=1), np.concatenate([v_max - c, v_max + c], axis=1)

@@ -1,0 +1,90 @@
+"""Load config/scenarios.yaml: the paper's experiments, the robots, Monte-Carlo starts."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+import os
+from pathlib import Path
+import sys
+from typing import Any
+
+import yaml
+
+from rmpc_controller.core.config import ConfigError, ControllerConfig, RobotConfig
+
+SCENARIO_KEYS = {'robot', 'road', 'start', 'paper', 'tuned'}
+EXCITATION_KEYS = {'lambda', 'alpha'}
+
+
+def config_dir() -> Path:
+    """Directory of the package's YAML files (source tree, install share, or $RMPC_CONFIG_DIR)."""
+    candidates = []
+    if os.environ.get('RMPC_CONFIG_DIR'):
+        candidates.append(Path(os.environ['RMPC_CONFIG_DIR']))
+    candidates.append(Path(__file__).resolve().parents[2] / 'config')
+    candidates.append(Path(sys.prefix) / 'share' / 'rmpc_controller' / 'config')
+    try:
+        from ament_index_python.packages import get_package_share_directory
+        candidates.append(Path(get_package_share_directory('rmpc_controller')) / 'config')
+    except Exception:   # noqa: BLE001 - ament index is optional here
+        pass
+    for c in candidates:
+        if (c / 'scenarios.yaml').is_file():
+            return c
+    raise FileNotFoundError('config/scenarios.yaml not found in ' +
+                            ', '.join(str(c) for c in candidates))
+
+
+@dataclass(frozen=True)
+class Scenario:
+    """One experiment: robot, road, start pose, and the two excitation settings."""
+
+    name: str
+    robot: RobotConfig
+    road: str
+    start: tuple[float, float, float]
+    paper: dict[str, float]
+    tuned: dict[str, float]
+
+
+def _excitation(where: str, value: Any) -> dict[str, float]:
+    if not isinstance(value, dict) or set(value) != EXCITATION_KEYS:
+        raise ConfigError(f'{where} must be a mapping with exactly the keys '
+                          f'{sorted(EXCITATION_KEYS)}, got {value!r}')
+    return {k: float(v) for k, v in value.items()}
+
+
+def load(path: str | Path | None = None) -> dict[str, Any]:
+    """Parse and validate scenarios.yaml; unknown keys are errors."""
+    path = Path(path) if path else config_dir() / 'scenarios.yaml'
+    data = yaml.safe_load(path.read_text())
+    top = {'robots', 'controller', 'scenarios', 'random_starts'}
+    unknown = sorted(set(data) - top)
+    if unknown:
+        raise ConfigError(f'{path}: unknown key(s) {unknown}; allowed: {sorted(top)}')
+    robots = {name: RobotConfig.from_dict({'name': name, **(vals or {})})
+              for name, vals in data['robots'].items()}
+    controller = ControllerConfig.from_dict(data.get('controller') or {})
+    scenarios = {}
+    for name, sc in data['scenarios'].items():
+        unknown = sorted(set(sc) - SCENARIO_KEYS)
+        if unknown:
+            raise ConfigError(f'scenario {name}: unknown key(s) {unknown}; '
+                              f'allowed: {sorted(SCENARIO_KEYS)}')
+        if sc['robot'] not in robots:
+            raise ConfigError(f"scenario {name}: robot (={sc['robot']!r}) must be one of "
+                              f'{sorted(robots)}')
+        start = tuple(float(v) for v in sc['start'])
+        if len(start) != 3:
+            raise ConfigError(f'scenario {name}: start must be [x, y, theta], got {start}')
+        scenarios[name] = Scenario(name, robots[sc['robot']], str(sc.get('road', 'flat_hard')),
+                                   start, _excitation(f'{name}.paper', sc['paper']),
+                                   _excitation(f'{name}.tuned', sc['tuned']))
+    rs = dict(data['random_starts'])
+    unknown = sorted(set(rs) - {'robot', 'xy_max', 'tuned'})
+    if unknown:
+        raise ConfigError(f'random_starts: unknown key(s) {unknown}')
+    rs['robot'] = robots[rs['robot']]
+    rs['tuned'] = _excitation('random_starts.tuned', rs['tuned'])
+    return {'robots': robots, 'controller': controller, 'scenarios': scenarios,
+            'random_starts': rs}

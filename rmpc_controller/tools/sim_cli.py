@@ -1,0 +1,333 @@
+"""rmpc_sim: closed-loop simulation of the RMPC core alone (no ROS), faster than real time.
+
+The plant is the exact unicycle integrated over each period with the command held, after the
+paper's curvature-preserving saturation at the robot's v_max, omega_max.  Optionally a
+uniform disturbance |d| <= d_max is added to the chained coordinates each tick.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+from typing import Any, Sequence
+
+import numpy as np
+
+from rmpc_controller.core.chained import from_chained, pose_error, to_chained, wrap_angle
+from rmpc_controller.core.config import ConfigError, ControllerConfig, paper_config
+from rmpc_controller.core.kinematics import integrate_unicycle, saturate_curvature
+from rmpc_controller.core.rmpc import PLAN_TOL, RMPC
+from rmpc_controller.tools import scenarios as scen
+
+POS_TOL = 0.05
+YAW_TOL = 0.05
+
+
+def simulate(config: ControllerConfig, starts: np.ndarray, *, duration: float = 60.0,
+             v_max: float = 0.5, omega_max: float = 0.5, disturbance: str = 'none',
+             seed: int = 0, keep_history: bool = True) -> dict[str, Any]:
+    """Run ``len(starts)`` closed loops in lockstep (goal at the origin, heading 0).
+
+    Parameters
+    ----------
+    config : ControllerConfig
+        Controller parameters.
+    starts : ndarray, shape (K, 3)
+        Start poses (x, y, theta) [m, m, rad].
+    duration : float
+        Simulated time [s].
+    v_max, omega_max : float
+        Saturation of the command [m/s, rad/s].
+    disturbance : {'none', 'uniform'}
+        Additive disturbance on the chained coordinates, |d_i| <= d1_max / d2_max.
+    seed : int
+        Seed of the disturbance.
+
+    Returns
+    -------
+    dict
+        'poses' (ticks+1, K, 3), 'records' (list of per-tick dicts) and per-run metrics.
+    """
+    starts = np.asarray(starts, float).reshape(-1, 3)
+    if not np.all(np.isfinite(starts)):
+        raise ValueError(f'start poses must be finite, got {starts.tolist()}')
+    if disturbance not in ('none', 'uniform'):
+        raise ValueError(f"disturbance (={disturbance!r}) must be 'none' or 'uniform'")
+    k = starts.shape[0]
+    ctrl = RMPC(config, batch=k)
+    goal = np.zeros(3)
+    ctrl.reset(pose_error(starts, goal))
+    rng = np.random.default_rng(seed)
+    ticks = int(round(duration / config.period))
+    pose = starts.copy()
+    poses = [pose.copy()]
+    records = []
+    stats = {'plan_violations': np.zeros(k, int), 'state_violations': np.zeros(k, int),
+             'not_converged': np.zeros(k, int), 'fallbacks': np.zeros(k, int),
+             'it_max': np.zeros(k, int), 'max_v': np.zeros(k), 'max_w': np.zeros(k)}
+    dmax = np.array([config.d1_max, config.d2_max, config.d2_max])
+    tick_times = []
+    for _ in range(ticks):
+        err = pose_error(pose, goal)
+        rec = ctrl.step(err)
+        tick_times.append(rec['tick_time'])
+        v, w = saturate_curvature(rec['v'], rec['omega'], v_max, omega_max)
+        v, w = np.atleast_1d(v), np.atleast_1d(w)
+        rec['v_applied'], rec['omega_applied'] = v, w
+        pose = np.atleast_2d(integrate_unicycle(pose, v, w, config.period))
+        if disturbance == 'uniform':
+            chi = to_chained(pose_error(pose, goal)) + rng.uniform(-dmax, dmax, (k, 3))
+            pose = np.atleast_2d(from_chained(chi))
+            pose[:, 2] = wrap_angle(pose[:, 2])
+        chi = to_chained(pose_error(pose, goal))
+        out = ((np.abs(chi[:, 0]) > config.x1_max + PLAN_TOL) |
+               (np.abs(chi[:, 1:]) > config.xi_max + PLAN_TOL).any(axis=1))
+        stats['state_violations'] += out
+        bad_plan = (rec['violation1'] > PLAN_TOL) | (rec['violation2'] > PLAN_TOL)
+        stats['plan_violations'] += bad_plan
+        stats['not_converged'] += (~rec['converged1']).astype(int) + (~rec['converged2'])
+        stats['fallbacks'] += rec['fallback1'].astype(int) + rec['fallback2']
+        stats['it_max'] = np.maximum(stats['it_max'],
+                                     np.maximum(rec['iterations1'], rec['iterations2']))
+        stats['max_v'] = np.maximum(stats['max_v'], np.abs(v))
+        stats['max_w'] = np.maximum(stats['max_w'], np.abs(w))
+        poses.append(pose.copy())
+        if keep_history:
+            records.append(rec)
+    poses = np.array(poses)
+    err = pose_error(poses, goal)
+    dist = np.hypot(err[..., 0], err[..., 1])
+    inside = (dist <= POS_TOL) & (np.abs(err[..., 2]) <= YAW_TOL)
+    settle = []
+    times = config.period * np.arange(ticks + 1)
+    for i in range(k):
+        if not inside[-1, i]:
+            settle.append(None)
+            continue
+        outside = np.flatnonzero(~inside[:, i])
+        settle.append(0.0 if outside.size == 0 else float(times[outside[-1] + 1]))
+    tt = np.array(tick_times)
+    return {'poses': poses, 'records': records, 'settle': settle, 'dist': dist[-1],
+            'yaw': np.abs(err[-1, :, 2]), 'stats': stats, 'qp_solves': 2 * ticks * k,
+            'tick_time': tt, 'times': times}
+
+
+def summary_one(res: dict[str, Any]) -> dict[str, Any]:
+    """JSON summary of a single run."""
+    st = res['stats']
+    it = np.concatenate([np.r_[r['iterations1'], r['iterations2']] for r in res['records']]) \
+        if res['records'] else np.zeros(1)
+    return {
+        'settle_time_s': res['settle'][0],
+        'final_position_error_m': float(res['dist'][0]),
+        'final_heading_error_rad': float(res['yaw'][0]),
+        'max_abs_v': float(st['max_v'][0]),
+        'max_abs_omega': float(st['max_w'][0]),
+        'constraint_violations': int(st['plan_violations'][0] + st['state_violations'][0]),
+        'state_constraint_violations': int(st['state_violations'][0]),
+        'plan_constraint_violations': int(st['plan_violations'][0]),
+        'qp_solves': int(res['qp_solves']),
+        'pdnn_iterations_max': int(st['it_max'][0]),
+        'pdnn_iterations_median': float(np.median(it)),
+        'pdnn_not_converged': int(st['not_converged'][0]),
+        'fallbacks': int(st['fallbacks'][0]),
+        'tick_time_ms_p50': float(np.percentile(res['tick_time'], 50) * 1e3),
+        'tick_time_ms_p99': float(np.percentile(res['tick_time'], 99) * 1e3),
+    }
+
+
+def summary_many(res: dict[str, Any]) -> dict[str, Any]:
+    """JSON summary of a Monte-Carlo batch."""
+    st = res['stats']
+    settled = [s for s in res['settle'] if s is not None]
+    n = len(res['settle'])
+    return {
+        'runs': n,
+        'settled_fraction': len(settled) / n,
+        'settle_time_s_median': float(np.median(settled)) if settled else None,
+        'settle_time_s_max': float(np.max(settled)) if settled else None,
+        'final_position_error_m_max': float(np.max(res['dist'])),
+        'constraint_violations': int(st['plan_violations'].sum() + st['state_violations'].sum()),
+        'qp_solves': int(res['qp_solves']),
+        'pdnn_iterations_max': int(st['it_max'].max()),
+        'pdnn_not_converged': int(st['not_converged'].sum()),
+        'fallbacks': int(st['fallbacks'].sum()),
+        'batched_tick_time_ms_median': float(np.median(res['tick_time']) * 1e3),
+    }
+
+
+def plot(res: dict[str, Any], path: str, title: str) -> None:
+    """Panels like the paper's Figs 6-9: trajectory, states, inputs, increments, solver."""
+    import matplotlib
+    matplotlib.use('Agg')
+    import matplotlib.pyplot as plt
+
+    recs = res['records']
+    t = np.array([r['t'] for r in recs])
+
+    def col(key, i=0):
+        return np.array([np.atleast_1d(r[key])[i] for r in recs])
+
+    poses = res['poses'][:, 0]
+    fig, ax = plt.subplots(2, 3, figsize=(15, 8.5))
+    a = ax[0, 0]
+    a.plot(poses[:, 0], poses[:, 1], 'b-')
+    step = max(1, len(poses) // 25)
+    a.quiver(poses[::step, 0], poses[::step, 1], np.cos(poses[::step, 2]),
+             np.sin(poses[::step, 2]), angles='xy', scale=25, width=0.004, color='gray')
+    a.plot(poses[0, 0], poses[0, 1], 'go', label='start')
+    a.plot(0, 0, 'r*', ms=12, label='goal')
+    a.set_xlabel('x [m]')
+    a.set_ylabel('y [m]')
+    a.set_title('trajectory')
+    a.axis('equal')
+    a.legend()
+    a = ax[0, 1]
+    a.plot(t, col('x1'), label='x1 = θ [rad]')
+    a.plot(t, col('xi1'), label='ξ1 [m]')
+    a.plot(t, col('xi2'), label='ξ2 [m]')
+    a.set_title('chained states')
+    a.legend()
+    a = ax[0, 2]
+    a.plot(t, col('omega_applied'), label='ω [rad/s]')
+    a.plot(t, col('v_applied'), label='v [m/s]')
+    a.set_title('inputs (applied)')
+    a.legend()
+    a = ax[1, 0]
+    a.plot(t, col('du1'), label='Δu1')
+    a.plot(t, col('du2'), label='Δu2')
+    a.set_title('optimal input increments')
+    a.legend()
+    a = ax[1, 1]
+    a.plot(t, col('u1'), label='u1 = u1* + λe^{-αt}')
+    a.plot(t, col('excitation'), '--', label='λe^{-αt}')
+    a.plot(t, col('u2'), label='u2')
+    a.set_title('chained inputs')
+    a.legend()
+    a = ax[1, 2]
+    a.semilogy(t, np.maximum(col('iterations1'), 1), label='PDNN iterations, sub. 1')
+    a.semilogy(t, np.maximum(col('iterations2'), 1), label='PDNN iterations, sub. 2')
+    a2 = a.twinx()
+    a2.plot(t, 1e3 * np.array([r['solve_time1'] + r['solve_time2'] for r in recs]), 'k:',
+            lw=0.8, label='solve time [ms]')
+    a2.set_ylabel('solve time, both QPs [ms]')
+    a.set_title('solver')
+    a.legend(loc='upper right')
+    for a in ax.flat[1:]:
+        a.set_xlabel('t [s]')
+        a.grid(alpha=0.3)
+    fig.suptitle(title)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def _parse(argv: Sequence[str] | None) -> argparse.Namespace:
+    p = argparse.ArgumentParser(prog='rmpc_sim', description=__doc__.splitlines()[0])
+    p.add_argument('--scenario', default='fig6', help='fig6|fig7|fig8|fig9 (scenarios.yaml)')
+    p.add_argument('--start', nargs=3, type=float, metavar=('X', 'Y', 'THETA'))
+    p.add_argument('--lambda', dest='lam', type=float, help='excitation gain lambda')
+    p.add_argument('--alpha', type=float, help='excitation decay alpha [1/s]')
+    p.add_argument('--excitation', choices=('tuned', 'paper'), default='tuned',
+                   help="the scenario's (lambda, alpha): ours (default) or the paper's")
+    p.add_argument('--formulation', choices=('scaled', 'paper'), default='scaled',
+                   help="'paper': the scheme exactly as written (does not converge)")
+    p.add_argument('--duration', type=float, default=60.0)
+    p.add_argument('--solver', choices=('pdnn', 'osqp'), default='pdnn')
+    p.add_argument('--robust', choices=('none', 'paper', 'tightened'), default='none')
+    p.add_argument('--disturbance', choices=('none', 'uniform'), default='none')
+    p.add_argument('--seed', type=int, default=0)
+    p.add_argument('--random-starts', type=int, metavar='K')
+    p.add_argument('--set', action='append', default=[], metavar='KEY=VALUE',
+                   help='override a controller parameter (repeatable), e.g. xi_max=3')
+    p.add_argument('--config', help='path of scenarios.yaml')
+    p.add_argument('--plot', metavar='FILE.png')
+    p.add_argument('--json', action='store_true', help='print one JSON object')
+    a = p.parse_args(argv)
+    if not math.isfinite(a.duration) or a.duration <= 0 or a.duration > 3600:
+        p.error(f'--duration (={a.duration}) must be in (0, 3600] s')
+    if a.random_starts is not None and not 1 <= a.random_starts <= 100000:
+        p.error(f'--random-starts (={a.random_starts}) must be in [1, 100000]')
+    return a
+
+
+def _overrides(items: list[str]) -> dict[str, Any]:
+    out: dict[str, Any] = {}
+    for item in items:
+        key, sep, raw = item.partition('=')
+        if not sep:
+            raise ConfigError(f'--set {item!r} must be KEY=VALUE')
+        val: Any = yaml_scalar(raw)
+        out[key.strip()] = val
+    return out
+
+
+def yaml_scalar(raw: str) -> Any:
+    """Parse one YAML scalar (numbers, true/false, strings)."""
+    import yaml
+    return yaml.safe_load(raw)
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Entry point of ``rmpc_sim``."""
+    a = _parse(argv)
+    try:
+        data = scen.load(a.config)
+        if a.random_starts is not None:
+            rs = data['random_starts']
+            exc = dict(rs['tuned'])
+            robot = rs['robot']
+            rng = np.random.default_rng(a.seed)
+            xy = rs['xy_max']
+            starts = np.c_[rng.uniform(-xy, xy, (a.random_starts, 2)),
+                           rng.uniform(-math.pi, math.pi, a.random_starts)]
+            label = f'{a.random_starts} random starts'
+        else:
+            if a.scenario not in data['scenarios']:
+                raise ConfigError(f'--scenario (={a.scenario!r}) must be one of '
+                                  f"{sorted(data['scenarios'])}")
+            sc = data['scenarios'][a.scenario]
+            exc = dict(sc.paper if a.excitation == 'paper' or a.formulation == 'paper'
+                       else sc.tuned)
+            robot = sc.robot
+            starts = np.array([a.start if a.start else sc.start], float)
+            if not np.all(np.isfinite(starts)):
+                raise ConfigError(f'--start (={starts[0].tolist()}) must be finite')
+            label = f'{a.scenario} ({sc.robot.name}, {sc.road})'
+        if a.lam is not None:
+            exc['lambda'] = a.lam
+        if a.alpha is not None:
+            exc['alpha'] = a.alpha
+        opts = dict(data['controller'].to_dict())
+        if a.formulation == 'paper':
+            opts = paper_config().to_dict()
+        opts.update(excitation_lambda=exc['lambda'], excitation_alpha=exc['alpha'],
+                    solver=a.solver, robust=a.robust)
+        opts.update(_overrides(a.set))
+        cfg = ControllerConfig.from_dict(opts)
+    except (ConfigError, ValueError, FileNotFoundError) as e:
+        print(f'rmpc_sim: error: {e}', file=sys.stderr)
+        return 2
+    many = a.random_starts is not None
+    res = simulate(cfg, starts, duration=a.duration, v_max=robot.v_max,
+                   omega_max=robot.omega_max, disturbance=a.disturbance, seed=a.seed,
+                   keep_history=not many)
+    out = summary_many(res) if many else summary_one(res)
+    out.update({'scenario': None if many else a.scenario, 'formulation': a.formulation,
+                'lambda': exc['lambda'], 'alpha': exc['alpha'], 'solver': a.solver,
+                'robust': a.robust, 'disturbance': a.disturbance, 'duration_s': a.duration})
+    if a.plot and not many:
+        plot(res, a.plot, f'{label}: λ={exc["lambda"]}, α={exc["alpha"]}, '
+                          f'{a.formulation} formulation, solver {a.solver}, robust {a.robust}')
+    if a.json:
+        print(json.dumps(out))
+    else:
+        for key, val in out.items():
+            print(f'{key}: {val}')
+    return 0
+
+
+if __name__ == '__main__':
+    sys.exit(main())
