@@ -47,7 +47,7 @@ class Spec:
         if isinstance(value, bool) or not isinstance(value, (int, float)):
             raise ConfigError(f'{name} (={value!r}) must be {self.describe()}')
         if self.integer:
-            if float(value) != int(value):
+            if not math.isfinite(value) or float(value) != int(value):
                 raise ConfigError(f'{name} (={value!r}) must be {self.describe()}')
             value = int(value)
         else:
@@ -94,6 +94,13 @@ class ControllerConfig:
     scaling: str = _f('exp', "state scaling of subsystem 2: 'exp' z1 = xi1/rho, "
                       "rho = max(exp(-alpha t), rho_min); 'none' the paper's cost",
                       choices=('exp', 'none'))
+    rearm_distance: float = _f(0.1, 'restart the excitation when the distance to the goal '
+                               'exceeds this after the excitation has died out [m]; 0 = never',
+                               lo=0.0, hi=100.0)
+    rearm_decay: float = _f(0.02, 'the excitation may restart once exp(-alpha tau) is below '
+                            'this', lo=0.0, hi=1.0, lo_open=True)
+    rearm_scale: float = _f(1.0, 'distance at which a restarted excitation has the full '
+                            '|lambda| [m]', **_POS)
     rho_min: float = _f(0.005, 'floor of the scale rho', lo=1e-6, hi=1.0)
     velocity_constraint: bool = field(default=True, metadata={'spec': None})
     # horizons
@@ -163,7 +170,7 @@ class ControllerConfig:
 def paper_config(**overrides: Any) -> ControllerConfig:
     """The paper's scheme as written (Sec. III and VI): N = 3, Nu = 2, no scaling."""
     base = dict(n1=3, nu1=2, n2=3, nu2=2, heading_mode='paper', scaling='none',
-                excitation_sign='fixed', velocity_constraint=False)
+                excitation_sign='fixed', velocity_constraint=False, rearm_distance=0.0)
     base.update(overrides)
     return ControllerConfig.from_dict(base)
 

@@ -97,7 +97,6 @@ def predict_subsystem2(xi0: np.ndarray, u2_prev: np.ndarray, u1_seq: np.ndarray,
     wb = np.zeros((b, 2 * n))
     m = np.broadcast_to(np.eye(2), (b, 2, 2)).copy()
     g = np.zeros((b, 2, n))
-    prev_bound = np.zeros((b, 2))
     for j in range(n):
         tu = period * u1_seq[:, j]
         # A_j = [[1, T u1], [0, 1]] applied to m, g and acc
@@ -108,16 +107,12 @@ def predict_subsystem2(xi0: np.ndarray, u2_prev: np.ndarray, u1_seq: np.ndarray,
         g[:, 1, j] += period
         phi[:, 2 * j:2 * j + 2] = m
         gam[:, 2 * j:2 * j + 2] = g
-        # worst case of sum_i Phi(j, i) d_i over |d_i| <= 1 (elementwise): |A_j| w + 1
-        prev_bound = _bound_step(prev_bound, tu)
-        wb[:, 2 * j:2 * j + 2] = prev_bound
+    # Worst case of the accumulated disturbance, d_i (|d_i| <= 1 per state) entering
+    # xi(i+1): Phi(j+1, i+1) = [[1, T sum_{l=i+1..j} u1_l], [0, 1]], so
+    # |xi1 deviation| <= sum_i (1 + |cs_j - cs_i|), cs = cumsum(T u1); |xi2 dev.| <= j+1.
+    cs = np.cumsum(period * u1_seq, axis=1)                          # (B, N)
+    tri = np.tril(np.ones((n, n)))                                   # i <= j
+    wb[:, 0::2] = (tri[None] * (1.0 + np.abs(cs[:, :, None] - cs[:, None, :]))).sum(axis=2)
+    wb[:, 1::2] = np.arange(1, n + 1)[None, :]
     f = np.einsum('bij,bj->bi', phi, xi0) + gam.sum(axis=2) * np.asarray(u2_prev, float)[:, None]
     return Prediction(f=f, G=gam @ s, S=s, w_bound=wb)
-
-
-def _bound_step(prev: np.ndarray, tu: np.ndarray) -> np.ndarray:
-    """Propagate the worst-case disturbance bound one step: |A_j| @ prev + 1."""
-    out = np.empty_like(prev)
-    out[:, 0] = prev[:, 0] + np.abs(tu) * prev[:, 1] + 1.0
-    out[:, 1] = prev[:, 1] + 1.0
-    return out

@@ -73,6 +73,8 @@ class RMPC:
         """
         cfg, b = self.config, self.batch
         self.tick = 0
+        self.t_start = np.zeros(b)     # start of the current excitation episode [s]
+        self.rearms = np.zeros(b, int)
         self.u1_star = np.zeros(b)
         self.u2 = np.zeros(b)
         self._warm1: np.ndarray | None = None
@@ -84,14 +86,14 @@ class RMPC:
             lam = excitation_sign(np.asarray(pose_error, float).reshape(b, 3), lam)
         self.lam = lam
 
-    def excitation(self, t: float, steps: int) -> np.ndarray:
-        """lambda exp(-alpha (t + jT)), j = 0..steps-1; shape (B, steps)."""
+    def excitation(self, tau: np.ndarray, steps: int) -> np.ndarray:
+        """lambda exp(-alpha (tau + jT)), j = 0..steps-1; tau (B,); shape (B, steps)."""
         cfg = self.config
-        tj = t + cfg.period * np.arange(steps)
-        return self.lam[:, None] * np.exp(-cfg.excitation_alpha * tj)[None, :]
+        tj = np.asarray(tau, float)[:, None] + cfg.period * np.arange(steps)[None, :]
+        return self.lam[:, None] * np.exp(-cfg.excitation_alpha * tj)
 
-    def heading_reference(self, t: np.ndarray | float) -> np.ndarray:
-        """theta_e(t): the heading offset the remaining excitation will turn; shape (B, ...).
+    def heading_reference(self, tau: np.ndarray) -> np.ndarray:
+        """theta_e(tau): heading offset the remaining excitation will turn; tau (B,) or (B, N).
 
         With piecewise-constant e_k = lambda exp(-alpha k T), the sum of T e_i over i >= k is
         T lambda exp(-alpha t) / (1 - exp(-alpha T)); theta_e = -that, so theta - theta_e
@@ -100,8 +102,8 @@ class RMPC:
         cfg = self.config
         a, tp = cfg.excitation_alpha, cfg.period
         scale = tp / (1.0 - math.exp(-a * tp))
-        t = np.asarray(t, float)
-        return -self.lam.reshape((-1,) + (1,) * t.ndim) * scale * np.exp(-a * t)
+        tau = np.asarray(tau, float)
+        return -self.lam.reshape((-1,) + (1,) * (tau.ndim - 1)) * scale * np.exp(-a * tau)
 
     # ------------------------------------------------------------------ tick
     def step(self, pose_error: np.ndarray, t: float | None = None) -> dict[str, Any]:
@@ -126,17 +128,20 @@ class RMPC:
             raise ValueError(f'pose_error must be finite, got {err.tolist()}')
         t = self.tick * cfg.period if t is None else float(t)
         t_start = time.perf_counter()
+        self._maybe_rearm(err, t)
+        tau = t - self.t_start                      # time since the excitation started
         chi = to_chained(err)
         theta, xi = chi[:, 0], chi[:, 1:]
         n1, nu1, n2, nu2, tp = cfg.n1, cfg.nu1, cfg.n2, cfg.nu2, cfg.period
-        exc = self.excitation(t, max(n1, n2))
+        exc = self.excitation(tau, max(n1, n2))
 
         # ---- subsystem 1 -------------------------------------------------------------
-        steps1 = t + tp * np.arange(1, n1 + 1)
+        steps1 = tau[:, None] + tp * np.arange(1, n1 + 1)[None, :]
         if cfg.heading_mode == 'reference':
-            ref_now = self.heading_reference(t)
+            ref_now = self.heading_reference(tau)
             x1 = wrap_angle(theta - ref_now)
-            ref_pred = self.heading_reference(steps1)
+            # predicted heading, unwrapped from the current one (the bound is on theta)
+            ref_pred = self.heading_reference(steps1) + (theta - x1 - ref_now)[:, None]
             u_off1 = exc[:, :nu1]
         else:
             x1 = theta
@@ -157,9 +162,9 @@ class RMPC:
         w = np.empty((bsz, 2 * n2))
         w[:, 1::2] = cfg.q_xi2
         if cfg.scaling == 'exp':
-            rho = np.maximum(np.exp(-cfg.excitation_alpha * (t + tp * np.arange(1, n2 + 1))),
-                             cfg.rho_min)
-            w[:, 0::2] = cfg.q_xi1 / rho[None, :] ** 2
+            tj = tau[:, None] + tp * np.arange(1, n2 + 1)[None, :]
+            rho = np.maximum(np.exp(-cfg.excitation_alpha * tj), cfg.rho_min)
+            w[:, 0::2] = cfg.q_xi1 / rho ** 2
         else:
             w[:, 0::2] = cfg.q_xi1
         rows = rhs = None
@@ -174,7 +179,7 @@ class RMPC:
 
         v = u2 + u1 * xi[:, 0]
         record = {
-            't': t, 'x1': theta.copy(), 'xi1': xi[:, 0].copy(), 'xi2': xi[:, 1].copy(),
+            't': t, 'tau': tau.copy(), 'lambda': self.lam.copy(), 'x1': theta.copy(), 'xi1': xi[:, 0].copy(), 'xi2': xi[:, 1].copy(),
             'x1_mpc': np.atleast_1d(x1).copy(),
             'u1': u1, 'u1_star': u1_star_seq[:, 0].copy(), 'excitation': exc[:, 0].copy(),
             'u2': u2, 'du1': du1[:, 0].copy(), 'du2': du2[:, 0].copy(), 'v': v, 'omega': u1,
@@ -189,6 +194,7 @@ class RMPC:
             'pred_x1': p1.f + np.einsum('bij,bj->bi', p1.G, du1) + ref_pred,
             'pred_xi': (p2.f + np.einsum('bij,bj->bi', p2.G, du2)).reshape(bsz, n2, 2),
             'u1_seq': u1_seq,
+            'qp1': qp1, 'qp2': qp2, 'z1': s1.z, 'z2': s2.z,
         }
         # ---- commit: shift plans and warm starts -------------------------------------
         self.u1_star = u1_star_seq[:, 0].copy()
@@ -198,6 +204,28 @@ class RMPC:
         self.tick += 1
         record['tick_time'] = time.perf_counter() - t_start
         return record
+
+    def _maybe_rearm(self, err: np.ndarray, t: float) -> None:
+        """Restart the excitation of robots pushed away after it has died out.
+
+        When the distance to the goal exceeds ``rearm_distance`` and the excitation has
+        decayed to ``rearm_decay`` of its start, a new episode starts now with |lambda|
+        scaled by min(1, distance / rearm_scale) (sign chosen as at arrival).
+        """
+        cfg = self.config
+        if cfg.rearm_distance <= 0.0 or self.tick == 0:
+            return
+        dist = np.hypot(err[:, 0], err[:, 1])
+        lam_new = abs(cfg.excitation_lambda) * np.minimum(1.0, dist / cfg.rearm_scale)
+        decayed = np.exp(-cfg.excitation_alpha * (t - self.t_start)) < cfg.rearm_decay
+        hit = (dist > cfg.rearm_distance) & decayed
+        if not np.any(hit):
+            return
+        sign = np.sign(excitation_sign(err, np.ones(self.batch))) \
+            if cfg.excitation_sign == 'auto' else np.sign(self.lam)
+        self.lam = np.where(hit, sign * lam_new, self.lam)
+        self.t_start = np.where(hit, t, self.t_start)
+        self.rearms += hit
 
     # ------------------------------------------------------------------ solving
     def _solve(self, qp: QPData, warm: np.ndarray | None, plan: np.ndarray | None,
@@ -220,12 +248,8 @@ class RMPC:
         for i in np.flatnonzero(~conv):
             fallback[i] = True
             zi = None
-            if cfg.fallback == 'osqp' and cfg.solver == 'pdnn':
-                one = qp.take(i)
-                alt = solve_qp_osqp(one.H, one.c, one.E, one.b, one.z_min, one.z_max)
-                if bool(np.atleast_1d(alt.converged)[0]):
-                    zi = np.asarray(alt.z).reshape(-1)
-                    zeta[i] = np.asarray(alt.zeta).reshape(-1)
+            if cfg.fallback == 'osqp':
+                zi = self._fallback_osqp(qp.take(i), zeta, i, same=cfg.solver == 'osqp')
             if zi is None:   # shifted previous plan, clipped to the box
                 prev = plan[i] if plan is not None and plan.shape[1] == z.shape[1] else 0 * z[i]
                 zi = np.clip(prev, qp.z_min[i], qp.z_max[i])
@@ -239,6 +263,26 @@ class RMPC:
                                  converged=conv, fallback=fallback,
                                  violation=qp.violation(z), solve_time=elapsed,
                                  next_warm=next_warm)
+
+
+    @staticmethod
+    def _fallback_osqp(one: QPData, zeta: np.ndarray, i: int, same: bool) -> np.ndarray | None:
+        """OSQP on the same QP, then (if that is infeasible) with the input rows only.
+
+        Dropping the state rows keeps the physical input and increment bounds and makes the
+        state bounds best effort for this tick; the plan's violation is still counted.
+        """
+        tries = [] if same else [one]
+        keep = 2 * one.nu
+        tries.append(QPData(one.H, one.c, one.E[:, :keep], one.b[:, :keep], one.z_min,
+                            one.z_max, one.nu))
+        for q in tries:
+            alt = solve_qp_osqp(q.H, q.c, q.E, q.b, q.z_min, q.z_max)
+            if bool(np.atleast_1d(alt.converged)[0]):
+                zeta[i, :q.H.shape[1]] = np.asarray(alt.z).reshape(-1)
+                zeta[i, q.H.shape[1]:] = 0.0
+                return np.asarray(alt.z).reshape(-1)
+        return None
 
 
 def _shift(z: np.ndarray, nu: int, m: int) -> np.ndarray:

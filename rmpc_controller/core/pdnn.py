@@ -1,0 +1,553 @@
+"""LVI primal-dual neural network (LVI-PDNN) QP solver, numpy only.
+
+The QP
+
+    minimize    1/2 z^T H z + c^T z
+    subject to  E z <= b,   z_min <= z <= z_max
+
+is written as the linear variational inequality LVI(M, eta, Omega) of the paper
+(eq. 48), with zeta = [z; y],
+
+    M = [[H, -E^T], [E, 0]],   eta = [c; -b],   Omega = {z_min <= z <= z_max} x {y <= 0},
+
+and solved with the digital form of the primal-dual neural network of Zhang & Wang,
+eq. (51),
+
+    d zeta / dt = theta (I + M^T) (P_Omega(zeta - (M zeta + eta)) - zeta).
+
+The box bounds of z are part of Omega (they are never rows of E).  The multiplier
+sign convention (y <= 0, H z + c - E^T y in the normal cone of the box) is described in
+:mod:`rmpc_controller.core.qp_result`.
+
+Discretisation (forward Euler)
+------------------------------
+With e(zeta) = zeta - P_Omega(zeta - beta (M zeta + eta)) and d = (I + beta M^T) e, one
+forward-Euler step of (51) with time step h (applied to the equivalent LVI with
+F = beta (M zeta + eta), beta > 0; the solution set does not depend on beta) is
+
+    zeta+ = P_Omega(zeta - alpha d),     alpha = theta * h.
+
+Only the product alpha = theta * h matters; ``theta`` (the paper's network gain) is kept
+for faithfulness and ``QPResult.network_time`` reports sum_k h_k = sum_k alpha_k / theta.
+The final projection onto Omega keeps every iterate inside the box and y <= 0; it can
+only decrease the distance to the solution set, so the convergence proofs still hold.
+Two step rules are available:
+
+``step='fixed'`` (default)
+    Constant step alpha = gamma / L with gamma = 1.9 and
+    L = ||I + beta M^T||_2^2 estimated per problem by power iteration (beta = 1 on the
+    scaled problem).  Since ||d||^2 <= L ||e||^2, every alpha < 2 / L decreases
+    ||zeta - zeta*|| for every solution zeta* (this is the stability limit of the
+    Euler scheme); to stay safe when the power estimate of L is slightly low, the step
+    is ``min(gamma / L, gamma ||e||^2 / ||d||^2)``.
+``step='adaptive'``
+    He's projection-contraction step alpha_k = gamma ||e||^2 / ||d||^2 (gamma = 1.9),
+    the largest step for which the same contraction estimate holds, together with a
+    self-adaptive beta (He / Liao): with r = beta ||M^T e|| / ||e||, beta is multiplied
+    by 1.5 if r < 0.3 and divided by 1.5 if r > 0.7.
+
+Both are provably convergent for a monotone LVI (M + M^T = diag(2 H, 0) is PSD).
+
+Acceleration
+------------
+``accel='anderson'`` (default) adds safeguarded type-II Anderson extrapolation over the
+last ``memory`` Euler steps: the candidate (projected onto Omega) is accepted only if
+its residual ||e|| is at most twice the best one seen; otherwise, and whenever the
+residual has not improved for 2 * memory iterations, the history is cleared and a plain
+Euler step is taken.  The Euler iteration is affine on each active set, where
+Anderson extrapolation behaves like GMRES; this cuts iteration counts by a factor of
+3 to 10 on the controller-sized QPs.  ``accel='none'`` integrates (51) with the chosen
+step rule only (the literal digital PDNN).
+
+Scaling
+-------
+``scaling='ruiz'`` (default) equilibrates the KKT matrix [[H, E^T], [E, 0]] with 10
+Ruiz iterations (variables z = D z~, rows E~ = R E D, as OSQP does), scales the cost by
+cs = 1 / max(mean column norm of D H D, ||D c||_inf) (limited to [1e-4, 1e4]) and
+multiplies the row scaling by 0.3 (a fixed primal-dual balance that was the best
+value on the controller-sized test QPs).  Duals are unscaled as y = R y~ / cs.
+``scaling='none'`` integrates the unscaled network.
+
+Stopping test
+-------------
+The residual ||P_Omega(zeta - (M zeta + eta)) - zeta||_inf of the unscaled problem
+(eq. 50) is evaluated at every iterate; a problem stops when it is <= ``tol``.  After
+``max_iter`` steps the iterate with the smallest residual is returned with
+``converged=False``.
+
+Batches
+-------
+All inputs may carry a leading batch axis of length B (unbatched arguments are
+broadcast).  The problems are iterated together with numpy matmul over the batch,
+each with its own step, beta and Anderson history; a problem that meets the stopping
+test is recorded and leaves the active batch (the arrays are compacted), so each result
+is the one the problem would give alone.
+
+Everything is deterministic; nothing is printed.
+"""
+
+import numpy as np
+
+from .qp_result import QPData, QPError, QPResult, validate_qp
+
+__all__ = ['solve_qp', 'get_solver', 'STEP_RULES', 'ACCELERATIONS', 'SCALINGS']
+
+STEP_RULES = ('fixed', 'adaptive')
+ACCELERATIONS = ('anderson', 'none')
+SCALINGS = ('ruiz', 'none')
+
+#: Step factor gamma in (0, 2) of both step rules.
+GAMMA = 1.9
+#: Row (dual) scale applied on top of the Ruiz row scaling.
+DUAL_SCALE = 0.3
+#: Ruiz equilibration passes.
+RUIZ_ITERATIONS = 10
+#: Limits of a single scaling factor (as in OSQP).
+_SCALE_MIN, _SCALE_MAX = 1e-4, 1e4
+#: Power iterations for ||I + beta M^T||_2^2 (step='fixed').
+POWER_ITERATIONS = 15
+#: Self-adaptive beta rule (step='adaptive').
+BETA_LOW, BETA_HIGH, BETA_FACTOR = 0.3, 0.7, 1.5
+_BETA_MIN, _BETA_MAX = 1e-6, 1e6
+#: Anderson safeguard: accept a candidate with ||e|| <= AA_SAFEGUARD * best ||e||.
+AA_SAFEGUARD = 2.0
+#: Tikhonov regularisation of the Anderson least-squares problem (relative to its trace).
+AA_REGULARIZATION = 1e-10
+#: Compact the active batch once this fraction of it has converged.
+_COMPACT_FRACTION = 0.1
+
+
+def get_solver(name):
+    """Return the QP solve function called ``name``.
+
+    Parameters
+    ----------
+    name : str
+        ``'pdnn'`` (:func:`solve_qp`) or ``'osqp'``
+        (:func:`rmpc_controller.core.osqp_backend.solve_qp_osqp`).
+
+    Returns
+    -------
+    callable
+        ``f(H, c, E, b, z_min, z_max, *, warm_start=None, ...) -> QPResult``.
+
+    Raises
+    ------
+    ValueError
+        For any other name.
+    """
+    if name == 'pdnn':
+        return solve_qp
+    if name == 'osqp':
+        from .osqp_backend import solve_qp_osqp
+        return solve_qp_osqp
+    raise ValueError(f"unknown QP solver {name!r}: allowed values are 'pdnn', 'osqp'")
+
+
+# ----------------------------------------------------------------------------------------
+# Scaled problem data and structured products with M
+# ----------------------------------------------------------------------------------------
+
+
+class _Problem:
+    """Scaled data of the active problems (leading axis = active batch)."""
+
+    __slots__ = ('n', 'm', 'GT', 'Es', 'eta', 'L', 'U', 'Lu', 'Uu', 'xs', 'fs')
+
+    def __init__(self, n, m, GT, Es, eta, L, U, Lu, Uu, xs, fs):
+        self.n, self.m = n, m
+        self.GT = GT     # (A, n, n + m) = [H~, E~^T]  (so z @ GT = [H~ z, E~ z])
+        self.Es = Es     # (A, m, n)
+        self.eta = eta   # (A, k) = [c~; -b~]
+        self.L, self.U = L, U      # scaled Omega bounds (A, k)
+        self.Lu, self.Uu = Lu, Uu  # unscaled Omega bounds (A, k)
+        self.xs = xs     # zeta_unscaled = xs * zeta_scaled
+        self.fs = fs     # F_scaled = fs * F_unscaled
+
+    def take(self, idx):
+        return _Problem(self.n, self.m, *(getattr(self, s)[idx] for s in self.__slots__[2:]))
+
+    def mz(self, zeta):
+        """M zeta (scaled), shape (A, k)."""
+        n = self.n
+        t = np.matmul(zeta[:, None, :n], self.GT)[:, 0, :]
+        if self.m:
+            t[:, :n] -= np.matmul(zeta[:, None, n:], self.Es)[:, 0, :]
+        return t
+
+    def mtz(self, e):
+        """M^T e (scaled), shape (A, k)."""
+        n = self.n
+        t = np.matmul(e[:, None, :n], self.GT)[:, 0, :]
+        if self.m:
+            t[:, :n] += np.matmul(e[:, None, n:], self.Es)[:, 0, :]
+            t[:, n:] *= -1.0
+        return t
+
+    def residual(self, zeta, u):
+        """Unscaled stopping residual (eq. 50) from scaled zeta and u = M zeta + eta."""
+        # P(x - F) - x = clip(-F, L - x, U - x): no cancellation when |x| >> |F|.
+        zu = self.xs * zeta
+        fu = u / self.fs
+        r = np.minimum(np.maximum(-fu, self.Lu - zu), self.Uu - zu)
+        return np.max(np.abs(r), axis=1)
+
+
+def _limit(x):
+    return np.clip(np.where(x < _SCALE_MIN, 1.0, x), _SCALE_MIN, _SCALE_MAX)
+
+
+def _ruiz(H, E, iterations):
+    """Ruiz equilibration of [[H, E^T], [E, 0]]: returns D (B, n), R (B, m)."""
+    B, n, _ = H.shape
+    m = E.shape[1]
+    D = np.ones((B, n))
+    R = np.ones((B, m))
+    Hs = H.copy()
+    Es = E.copy()
+    for _ in range(iterations):
+        cn = np.max(np.abs(Hs), axis=1)
+        if m:
+            cn = np.maximum(cn, np.max(np.abs(Es), axis=1))
+            dr = 1.0 / np.sqrt(_limit(np.max(np.abs(Es), axis=2)))
+        dz = 1.0 / np.sqrt(_limit(cn))
+        D *= dz
+        Hs *= dz[:, :, None] * dz[:, None, :]
+        if m:
+            R *= dr
+            Es *= dr[:, :, None] * dz[:, None, :]
+    return D, R
+
+
+def _scale(data, scaling):
+    H, c, E, b = data.H, data.c, data.E, data.b
+    B, n, m = data.batch_size, data.n, data.m
+    if scaling == 'ruiz':
+        D, R = _ruiz(H, E, RUIZ_ITERATIONS)
+        Hd = H * D[:, :, None] * D[:, None, :]
+        cd = c * D
+        hn = np.mean(np.max(np.abs(Hd), axis=1), axis=1)
+        cn = np.max(np.abs(cd), axis=1)
+        cs = 1.0 / _limit(np.maximum(hn, cn))
+        R = R * DUAL_SCALE
+    else:
+        D = np.ones((B, n))
+        R = np.ones((B, m))
+        cs = np.ones(B)
+        Hd, cd = H, c
+    Hs = cs[:, None, None] * Hd
+    Es = E * R[:, :, None] * D[:, None, :]
+    GT = np.ascontiguousarray(np.concatenate([Hs, np.swapaxes(Es, 1, 2)], axis=2))
+    eta = np.concatenate([cs[:, None] * cd, -R * b], axis=1)
+    ninf = np.full((B, m), -np.inf)
+    zero = np.zeros((B, m))
+    L = np.concatenate([data.z_min / D, ninf], axis=1)
+    U = np.concatenate([data.z_max / D, zero], axis=1)
+    Lu = np.concatenate([data.z_min, ninf], axis=1)
+    Uu = np.concatenate([data.z_max, zero], axis=1)
+    xs = np.concatenate([D, R / cs[:, None]], axis=1)
+    fs = np.concatenate([cs[:, None] * D, R], axis=1)
+    return _Problem(n, m, GT, np.ascontiguousarray(Es), eta, L, U, Lu, Uu, xs, fs)
+
+
+def _norm_sq(x):
+    return np.einsum('bi,bi->b', x, x)
+
+
+def _power_norm_sq(prob, beta):
+    """Power-iteration estimate of ||I + beta M^T||_2^2 per problem, shape (A,)."""
+    A = prob.eta.shape[0]
+    k = prob.eta.shape[1]
+    x = np.broadcast_to(1.0 + 0.5 * np.sin(1.0 + 7.0 * np.arange(k)), (A, k)).copy()
+    x /= np.sqrt(_norm_sq(x))[:, None]
+    est = np.ones(A)
+    for _ in range(POWER_ITERATIONS):
+        w = x + beta[:, None] * prob.mz(x)            # (I + beta M) x
+        est = np.maximum(est, _norm_sq(w))
+        x = w + beta[:, None] * prob.mtz(w)           # (I + beta M^T) (I + beta M) x
+        nx = np.sqrt(_norm_sq(x))
+        x /= np.where(nx > 0.0, nx, 1.0)[:, None]
+    return est
+
+
+# ----------------------------------------------------------------------------------------
+# Public solver
+# ----------------------------------------------------------------------------------------
+
+
+def _check_options(theta, step, tol, max_iter, scaling, accel, memory):
+    if not (isinstance(theta, (int, float, np.floating, np.integer)) and np.isfinite(theta)
+            and theta > 0):
+        raise QPError(f'theta must be a positive finite number, got {theta!r}')
+    if step not in STEP_RULES:
+        raise QPError(f'step must be one of {STEP_RULES}, got {step!r}')
+    if not (isinstance(tol, (int, float, np.floating, np.integer)) and np.isfinite(tol)
+            and tol > 0):
+        raise QPError(f'tol must be a positive finite number, got {tol!r}')
+    if isinstance(max_iter, bool) or not isinstance(max_iter, (int, np.integer)) or max_iter < 0:
+        raise QPError(f'max_iter must be an integer >= 0, got {max_iter!r}')
+    if scaling not in SCALINGS:
+        raise QPError(f'scaling must be one of {SCALINGS}, got {scaling!r}')
+    if accel not in ACCELERATIONS:
+        raise QPError(f'accel must be one of {ACCELERATIONS}, got {accel!r}')
+    if isinstance(memory, bool) or not isinstance(memory, (int, np.integer)) or memory < 1:
+        raise QPError(f'memory must be an integer >= 1, got {memory!r}')
+
+
+def solve_qp(H, c, E, b, z_min, z_max, *, warm_start=None, theta=0.1, step='fixed',
+             tol=1e-9, max_iter=20000, scaling='ruiz', accel='anderson', memory=10):
+    """Solve a convex QP (or a batch of them) with the LVI primal-dual neural network.
+
+    Minimises ``1/2 z^T H z + c^T z`` subject to ``E z <= b`` and ``z_min <= z <= z_max``
+    by integrating the PDNN of eq. (51) with forward Euler (see the module docstring for
+    the step rules, the scaling and the acceleration).
+
+    Parameters
+    ----------
+    H : array_like, shape (n, n) or (B, n, n)
+        Symmetric positive semidefinite Hessian.
+    c : array_like, shape (n,) or (B, n)
+        Linear cost.
+    E : array_like, shape (m, n) or (B, m, n), or None
+        Inequality rows (m may be 0; None means m = 0).
+    b : array_like, shape (m,) or (B, m), or None
+        Right-hand side of ``E z <= b``.
+    z_min, z_max : array_like, shape (n,) or (B, n), scalar, or None
+        Box bounds, may contain -inf / +inf.
+    warm_start : array_like, shape (n,), (n + m,), (B, n) or (B, n + m), optional
+        Initial z (duals start at 0) or initial zeta = [z, y] (e.g. a previous
+        ``QPResult.zeta``, shifted by the caller); it is projected onto Omega.  Default:
+        zeta = 0 projected onto Omega.
+    theta : float, default 0.1
+        Network gain of eq. (51).  Only ``theta * h`` enters the iteration (h: Euler
+        time step), so theta only changes ``QPResult.network_time``.
+    step : {'fixed', 'adaptive'}, default 'fixed'
+        Euler step rule: constant step below the stability limit, or He's adaptive
+        projection-contraction step with self-adaptive beta.
+    tol : float, default 1e-9
+        Stopping tolerance on the unscaled residual of eq. (50) (infinity norm).
+    max_iter : int, default 20000
+        Iteration cap; problems that hit it return their best iterate with
+        ``converged=False``.
+    scaling : {'ruiz', 'none'}, default 'ruiz'
+        Diagonal equilibration of the QP (Ruiz on the KKT matrix, cost scaling).
+    accel : {'anderson', 'none'}, default 'anderson'
+        Safeguarded Anderson extrapolation of the Euler iterates, or none.
+    memory : int, default 10
+        Anderson memory (number of stored differences).
+
+    Returns
+    -------
+    QPResult
+        ``z`` (n,) / (B, n), ``y`` (m,) / (B, m) with y <= 0 (``H z + c - E^T y`` in the
+        normal cone of the box), ``converged``, ``iterations``, ``residual``,
+        ``network_time``, ``solver='pdnn'``.  Batched inputs give (B,) arrays for the
+        per-problem fields.
+
+    Raises
+    ------
+    QPError
+        Invalid data or option values (a ``ValueError``).
+    TypeError
+        Unknown keyword arguments.
+    """
+    _check_options(theta, step, tol, max_iter, scaling, accel, memory)
+    data = validate_qp(H, c, E, b, z_min, z_max, warm_start)
+    with np.errstate(all='ignore'):
+        out = _run(data, theta=float(theta), step=step, tol=float(tol),
+                   max_iter=int(max_iter), scaling=scaling,
+                   accel=accel == 'anderson', memory=int(memory))
+    return _make_result(data, *out)
+
+
+def _make_result(data, z, y, converged, iterations, residual, network_time):
+    if not data.batched:
+        return QPResult(z=z[0], y=y[0], converged=bool(converged[0]),
+                        iterations=int(iterations[0]), residual=float(residual[0]),
+                        solver='pdnn', network_time=float(network_time[0]))
+    return QPResult(z=z, y=y, converged=converged, iterations=iterations,
+                    residual=residual, solver='pdnn', network_time=network_time)
+
+
+def _run(data, *, theta, step, tol, max_iter, scaling, accel, memory):
+    B, n, m = data.batch_size, data.n, data.m
+    k = n + m
+    prob = _scale(data, scaling)
+    maximum, minimum, where = np.maximum, np.minimum, np.where
+
+    # Initial point, projected onto Omega (in scaled coordinates).
+    if data.warm_start is None:
+        zeta = np.zeros((B, k))
+    else:
+        zeta = data.warm_start / prob.xs
+    zeta = minimum(maximum(zeta, prob.L), prob.U)
+
+    beta = np.ones(B)
+    adaptive = step == 'adaptive'
+    alpha_fix = None if adaptive else GAMMA / _power_norm_sq(prob, beta)
+
+    # Outputs (unscaled), indexed by the original problem number.
+    z_out = np.zeros((B, n))
+    y_out = np.zeros((B, m))
+    conv_out = np.zeros(B, dtype=bool)
+    it_out = np.zeros(B, dtype=np.int64)
+    res_out = np.full(B, np.inf)
+    time_out = np.zeros(B)
+
+    # State of the active problems.
+    ids = np.arange(B)
+    u = prob.mz(zeta) + prob.eta
+    best_zeta = zeta.copy()
+    best_res = np.full(B, np.inf)
+    ntime = np.zeros(B)
+    done = np.zeros(B, dtype=bool)
+    if accel:
+        Sh = np.zeros((B, memory, k))   # columns dzeta_j + df_j
+        Fh = np.zeros((B, memory, k))   # columns df_j
+        gram = np.zeros((B, memory, memory))
+        cnt = np.zeros(B, dtype=np.int64)
+        pos = np.zeros(B, dtype=np.int64)
+        has_prev = np.zeros(B, dtype=bool)
+        z_prev = np.zeros((B, k))
+        f_prev = np.zeros((B, k))
+        e_best = np.full(B, np.inf)
+        since = np.zeros(B, dtype=np.int64)
+        window = 2 * memory
+        cols = np.arange(memory)
+        eye = np.eye(memory)
+
+    it = 0
+    while True:
+        L, U = prob.L, prob.U
+        # ---- stopping test at the current iterate -------------------------------------
+        res = prob.residual(zeta, u)
+        res = where(res == res, res, np.inf)          # NaN -> inf (never the best)
+        better = res < best_res
+        best_res = where(better, res, best_res)
+        best_zeta = where(better[:, None], zeta, best_zeta)
+        fin = (res <= tol) & ~done
+        last = it >= max_iter
+        if last:
+            fin = ~done
+        if fin.any():
+            idx = np.flatnonzero(fin)
+            ok = res[idx] <= tol
+            src = where(ok[:, None], zeta[idx], best_zeta[idx])
+            zu = src * prob.xs[idx]
+            oid = ids[idx]
+            z_out[oid] = zu[:, :n]
+            y_out[oid] = zu[:, n:]
+            conv_out[oid] = ok
+            res_out[oid] = where(ok, res[idx], best_res[idx])
+            it_out[oid] = it
+            time_out[oid] = ntime[idx] / theta
+            done |= fin
+        if last or done.all():
+            break
+        ndone = int(np.count_nonzero(done))
+        if ndone and ndone >= max(1, _COMPACT_FRACTION * done.size):
+            keep = np.flatnonzero(~done)
+            ids, prob, zeta, u, beta = ids[keep], prob.take(keep), zeta[keep], u[keep], beta[keep]
+            best_zeta, best_res, ntime = best_zeta[keep], best_res[keep], ntime[keep]
+            done = done[keep]
+            L, U = prob.L, prob.U
+            if alpha_fix is not None:
+                alpha_fix = alpha_fix[keep]
+            if accel:
+                Sh, Fh, gram, cnt, pos = Sh[keep], Fh[keep], gram[keep], cnt[keep], pos[keep]
+                has_prev, z_prev, f_prev = has_prev[keep], z_prev[keep], f_prev[keep]
+                e_best, since = e_best[keep], since[keep]
+        it += 1
+
+        # ---- one Euler step of (51): zeta+ = P(zeta - alpha (I + beta M^T) e) --------------
+        bcol = beta[:, None]
+        e = minimum(maximum(bcol * u, zeta - U), zeta - L)   # zeta - P(zeta - beta u)
+        ee = _norm_sq(e)
+        v = prob.mtz(e)
+        d = e + bcol * v
+        dd = _norm_sq(d)
+        pos_d = dd > 0.0
+        pc = where(pos_d, GAMMA * ee / where(pos_d, dd, 1.0), 0.0)
+        alpha = pc if adaptive else minimum(alpha_fix, pc)
+        ntime += alpha
+        g = minimum(maximum(zeta - alpha[:, None] * d, L), U)
+
+        if adaptive:
+            r = beta * np.sqrt(_norm_sq(v) / where(ee > 0.0, ee, 1.0))
+            new_beta = where(r < BETA_LOW, beta * BETA_FACTOR,
+                             where(r > BETA_HIGH, beta / BETA_FACTOR, beta))
+            new_beta = minimum(maximum(new_beta, _BETA_MIN), _BETA_MAX)
+        if not accel:
+            zeta = g
+            u = prob.mz(zeta) + prob.eta
+            if adaptive:
+                beta = new_beta
+            continue
+
+        # ---- Anderson extrapolation (type II, safeguarded) ---------------------------------
+        f = g - zeta                                   # the (projected) Euler increment
+        ne = np.sqrt(ee)
+        improved = ne < e_best
+        e_best = where(improved, ne, e_best)
+        since = where(improved, 0, since + 1)
+        stall = since >= window
+        if stall.any():
+            since = where(stall, 0, since)
+            cnt = where(stall, 0, cnt)
+            pos = where(stall, 0, pos)
+            has_prev = has_prev & ~stall
+        if has_prev.any():
+            ii = np.flatnonzero(has_prev)
+            p = pos[ii]
+            df = f[ii] - f_prev[ii]
+            Sh[ii, p] = (zeta[ii] - z_prev[ii]) + df
+            Fh[ii, p] = df
+            gnew = np.matmul(Fh[ii], df[:, :, None])[:, :, 0]
+            gram[ii, p, :] = gnew
+            gram[ii, :, p] = gnew
+            cnt[ii] = minimum(cnt[ii] + 1, memory)
+            pos[ii] = (p + 1) % memory
+        z_prev = zeta
+        f_prev = f
+        has_prev = np.ones(zeta.shape[0], dtype=bool)
+        attempt = cnt > 0
+        if attempt.any():
+            valid = cols[None, :] < cnt[:, None]
+            gv = where(valid[:, :, None] & valid[:, None, :], gram, 0.0)
+            lam = AA_REGULARIZATION * np.trace(gv, axis1=1, axis2=2) + 1e-300
+            gv += where(valid, lam[:, None], 1.0)[:, :, None] * eye
+            rhs = where(valid, np.matmul(Fh, f[:, :, None])[:, :, 0], 0.0)
+            gam = np.linalg.solve(gv, rhs[:, :, None])
+            corr = np.matmul(np.swapaxes(gam, 1, 2), Sh)[:, 0, :]
+            cand = minimum(maximum(g - corr, L), U)
+            cand = where(attempt[:, None], cand, g)
+        else:
+            cand = g
+        u_c = prob.mz(cand) + prob.eta
+        e_c = minimum(maximum(bcol * u_c, cand - U), cand - L)
+        nc = np.sqrt(_norm_sq(e_c))                   # NaN if cand is not finite
+        accept = attempt & (nc <= AA_SAFEGUARD * e_best)
+        reject = attempt & ~accept
+        zeta = cand
+        u = u_c
+        if reject.any():
+            rr = np.flatnonzero(reject)
+            zeta[rr] = g[rr]
+            u[rr] = prob.take(rr).mz(g[rr]) + prob.eta[rr]
+            cnt[rr] = 0
+            pos[rr] = 0
+            has_prev[rr] = False
+        if adaptive:
+            changed = new_beta != beta
+            beta = new_beta
+            if changed.any():
+                cnt = where(changed, 0, cnt)
+                pos = where(changed, 0, pos)
+                has_prev = has_prev & ~changed
+                e_best = where(changed, np.inf, e_best)
+
+    return z_out, y_out, conv_out, it_out, res_out, time_out
+
+
+# QPData is re-exported for type hints of callers that pre-validate.
+_ = QPData

@@ -1,0 +1,138 @@
+"""The two-subsystem controller: excitation, heading reference, batching, fallbacks."""
+
+import math
+
+import numpy as np
+import pytest
+
+from rmpc_controller.core.chained import wrap_angle
+from rmpc_controller.core.config import ControllerConfig, paper_config
+from rmpc_controller.core.kinematics import integrate_unicycle
+from rmpc_controller.core.osqp_backend import solve_qp_osqp
+from rmpc_controller.core.rmpc import excitation_sign, RMPC
+
+
+def closed_loop(cfg, starts, ticks):
+    ctrl = RMPC(cfg, batch=len(starts))
+    pose = np.array(starts, float)
+    ctrl.reset(pose)
+    recs = []
+    for _ in range(ticks):
+        rec = ctrl.step(pose)
+        recs.append(rec)
+        pose = integrate_unicycle(pose, rec['v'], rec['omega'], cfg.period)
+    return ctrl, recs, pose
+
+
+@pytest.mark.parametrize('solver', ['pdnn', 'osqp'])
+def test_excitation_and_inverse_input_map(solver):
+    cfg = ControllerConfig(solver=solver, excitation_lambda=0.6, excitation_alpha=0.4,
+                           excitation_sign='fixed')
+    _, recs, _ = closed_loop(cfg, [[1.0, 0.5, 0.3]], 12)
+    for k, r in enumerate(recs):
+        e = 0.6 * math.exp(-0.4 * k * 0.1)
+        assert r['excitation'][0] == pytest.approx(e, rel=1e-12)
+        assert r['u1'][0] == pytest.approx(r['u1_star'][0] + e, abs=1e-12)
+        assert r['omega'][0] == r['u1'][0]
+        assert r['v'][0] == pytest.approx(r['u2'][0] + r['u1'][0] * r['xi1'][0], abs=1e-12)
+        assert abs(r['omega'][0]) <= cfg.u1_max + 1e-6
+        assert abs(r['v'][0]) <= cfg.v_max + 1e-6
+        assert r['converged1'][0] and r['converged2'][0]
+
+
+def test_reference_mode_state_obeys_the_mpc_model_exactly():
+    """theta - theta_e(t) evolves as x1+ = x1 + T u1* (what subsystem 1 predicts)."""
+    cfg = ControllerConfig(solver='osqp')
+    _, recs, _ = closed_loop(cfg, [[-2.0, 1.0, 2.0]], 40)
+    for a, b in zip(recs[:-1], recs[1:]):
+        expected = a['x1_mpc'][0] + cfg.period * a['u1_star'][0]
+        assert wrap_angle(b['x1_mpc'][0] - expected) == pytest.approx(0.0, abs=1e-9)
+        # the first predicted heading is the realised one
+        assert wrap_angle(a['pred_x1'][0, 0] - b['x1'][0]) == pytest.approx(0.0, abs=1e-9)
+
+
+def test_subsystem2_prediction_matches_the_realised_chained_state():
+    """With the first u1 known, the first predicted xi is the Euler step of eq. (3)."""
+    cfg = ControllerConfig(solver='osqp')
+    _, recs, _ = closed_loop(cfg, [[3.0, 2.0, 0.0]], 5)
+    for r in recs:
+        xi1, xi2, u1, u2 = r['xi1'][0], r['xi2'][0], r['u1'][0], r['u2'][0]
+        np.testing.assert_allclose(r['pred_xi'][0, 0], [xi1 + 0.1 * u1 * xi2, xi2 + 0.1 * u2],
+                                   atol=1e-12)
+
+
+def test_unconstrained_first_tick_equals_the_lq_optimum():
+    """Small state, no active bound: the first increment is -H^-1 c of the condensed LQ."""
+    cfg = paper_config(solver='pdnn', excitation_lambda=0.01, excitation_alpha=1.0)
+    ctrl = RMPC(cfg)
+    ctrl.reset()
+    rec = ctrl.step(np.array([0.02, -0.01, 0.03]))
+    for qp, z in ((rec['qp1'], rec['z1']), (rec['qp2'], rec['z2'])):
+        lq = -np.linalg.solve(qp.H[0], qp.c[0])
+        assert np.all(qp.E[0] @ lq < qp.b[0]) and np.all(np.abs(lq) < qp.z_max[0])
+        np.testing.assert_allclose(z[0], lq, atol=1e-7)
+
+
+@pytest.mark.parametrize('xy, sign', [((3, 2), -1), ((-2, -2), -1), ((1, -1), 1),
+                                      ((-1, 1), 1), ((2, 0), 1)])
+def test_excitation_sign_follows_the_line_of_sight(xy, sign):
+    lam = excitation_sign(np.array([[xy[0], xy[1], 0.3]]), np.array([0.75]))
+    assert lam[0] == pytest.approx(0.75 * sign)
+
+
+def test_batched_lockstep_equals_single_runs():
+    starts = [[3.0, 2.0, 0.0], [-1.0, 1.0, 1.5], [0.5, -2.0, -2.0]]
+    cfg = ControllerConfig(solver='pdnn')
+    _, recs, pose = closed_loop(cfg, starts, 25)
+    for i, s in enumerate(starts):
+        _, r1, p1 = closed_loop(cfg, [s], 25)
+        np.testing.assert_allclose(pose[i], p1[0], atol=1e-9)
+        np.testing.assert_allclose([r['v'][i] for r in recs], [r['v'][0] for r in r1],
+                                   atol=1e-9)
+
+
+def test_pdnn_and_osqp_controllers_agree_tick_by_tick():
+    _, ra, pa = closed_loop(ControllerConfig(solver='pdnn'), [[3.0, 2.0, 0.0]], 60)
+    _, rb, pb = closed_loop(ControllerConfig(solver='osqp'), [[3.0, 2.0, 0.0]], 60)
+    np.testing.assert_allclose([r['v'][0] for r in ra], [r['v'][0] for r in rb], atol=1e-5)
+    np.testing.assert_allclose(pa, pb, atol=1e-5)
+
+
+def test_pdnn_at_its_cap_falls_back_and_stays_in_bounds():
+    cfg = ControllerConfig(solver='pdnn', pdnn_max_iter=1)
+    _, recs, _ = closed_loop(cfg, [[3.0, 2.0, 0.0]], 5)
+    assert all(r['fallback1'][0] or r['fallback2'][0] for r in recs)
+    for r in recs:
+        assert np.isfinite(r['v']).all() and np.isfinite(r['omega']).all()
+        assert r['violation1'][0] <= 1e-6 and r['violation2'][0] <= 1e-6
+        assert abs(r['omega'][0]) <= cfg.u1_max + 1e-6
+    shift = ControllerConfig(solver='pdnn', pdnn_max_iter=1, fallback='shift')
+    _, recs, _ = closed_loop(shift, [[3.0, 2.0, 0.0]], 3)
+    assert all(np.isfinite(r['v']).all() for r in recs)
+
+
+def test_rearm_restarts_the_excitation_after_a_push():
+    cfg = ControllerConfig(solver='osqp')
+    ctrl, _, pose = closed_loop(cfg, [[1.0, -1.0, -1.5]], 200)
+    assert np.hypot(*pose[0, :2]) < 0.05 and ctrl.rearms[0] == 0
+    pushed = pose + np.array([[0.0, 0.4, 0.0]])
+    rec = ctrl.step(pushed)
+    assert ctrl.rearms[0] == 1 and rec['tau'][0] == 0.0
+    assert abs(rec['lambda'][0]) == pytest.approx(0.75 * 0.4, rel=0.01)
+
+
+def test_bad_inputs_are_rejected():
+    ctrl = RMPC(ControllerConfig())
+    with pytest.raises(ValueError, match='pose_error must be finite'):
+        ctrl.step(np.array([np.nan, 0.0, 0.0]))
+    with pytest.raises(ValueError, match=r'batch \(=0\)'):
+        RMPC(ControllerConfig(), batch=0)
+
+
+def test_osqp_backend_is_a_reference_for_the_recorded_qps():
+    cfg = ControllerConfig(solver='pdnn', robust='paper')
+    _, recs, _ = closed_loop(cfg, [[-2.0, -2.0, -1.0]], 10)
+    for r in recs:
+        for qp, z in ((r['qp1'], r['z1']), (r['qp2'], r['z2'])):
+            ref = solve_qp_osqp(qp.H[0], qp.c[0], qp.E[0], qp.b[0], qp.z_min[0], qp.z_max[0])
+            assert np.abs(np.asarray(ref.z) - z[0]).max() <= 1e-5
