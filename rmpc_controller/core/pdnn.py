@@ -25,18 +25,19 @@ With e(zeta) = zeta - P_Omega(zeta - beta (M zeta + eta)) and d = (I + beta M^T)
 forward-Euler step of (51) with time step h (applied to the equivalent LVI with
 F = beta (M zeta + eta), beta > 0; the solution set does not depend on beta) is
 
-    zeta+ = P_Omega(zeta - alpha d),     alpha = theta * h.
+    zeta+ = zeta - alpha d,     alpha = theta * h.
 
 Only the product alpha = theta * h matters; ``theta`` (the paper's network gain) is kept
 for faithfulness and ``QPResult.network_time`` reports sum_k h_k = sum_k alpha_k / theta.
-The final projection onto Omega keeps every iterate inside the box and y <= 0; it can
-only decrease the distance to the solution set, so the convergence proofs still hold.
-Two step rules are available:
+As in the continuous network, an Euler iterate may lie slightly outside Omega; the
+returned point violates the box and y <= 0 by at most its residual (<= ``tol`` when
+converged), because the residual of a coordinate outside its interval is at least its
+distance to the interval.  Two step rules are available:
 
 ``step='fixed'`` (default)
     Constant step alpha = gamma / L with gamma = 1.9 and
-    L = ||I + beta M^T||_2^2 estimated per problem by power iteration (beta = 1 on the
-    scaled problem).  Since ||d||^2 <= L ||e||^2, every alpha < 2 / L decreases
+    L = ||I + beta M^T||_2^2 estimated per problem with 20 Lanczos steps (beta = 1 on
+    the scaled problem).  Since ||d||^2 <= L ||e||^2, every alpha < 2 / L decreases
     ||zeta - zeta*|| for every solution zeta* (this is the stability limit of the
     Euler scheme); to stay safe when the power estimate of L is slightly low, the step
     is ``min(gamma / L, gamma ||e||^2 / ||d||^2)``.
@@ -104,8 +105,9 @@ DUAL_SCALE = 0.3
 RUIZ_ITERATIONS = 10
 #: Limits of a single scaling factor (as in OSQP).
 _SCALE_MIN, _SCALE_MAX = 1e-4, 1e4
-#: Power iterations for ||I + beta M^T||_2^2 (step='fixed').
-POWER_ITERATIONS = 15
+#: Lanczos steps and relative margin for L = ||I + beta M^T||_2^2 (step='fixed').
+LANCZOS_STEPS = 20
+LANCZOS_MARGIN = 1e-3
 #: Self-adaptive beta rule (step='adaptive').
 BETA_LOW, BETA_HIGH, BETA_FACTOR = 0.3, 0.7, 1.5
 _BETA_MIN, _BETA_MAX = 1e-6, 1e6
@@ -254,20 +256,37 @@ def _norm_sq(x):
     return np.einsum('bi,bi->b', x, x)
 
 
-def _power_norm_sq(prob, beta):
-    """Power-iteration estimate of ||I + beta M^T||_2^2 per problem, shape (A,)."""
-    A = prob.eta.shape[0]
-    k = prob.eta.shape[1]
-    x = np.broadcast_to(1.0 + 0.5 * np.sin(1.0 + 7.0 * np.arange(k)), (A, k)).copy()
-    x /= np.sqrt(_norm_sq(x))[:, None]
-    est = np.ones(A)
-    for _ in range(POWER_ITERATIONS):
-        w = x + beta[:, None] * prob.mz(x)            # (I + beta M) x
-        est = np.maximum(est, _norm_sq(w))
-        x = w + beta[:, None] * prob.mtz(w)           # (I + beta M^T) (I + beta M) x
-        nx = np.sqrt(_norm_sq(x))
-        x /= np.where(nx > 0.0, nx, 1.0)[:, None]
-    return est
+def _lanczos_norm_sq(prob, beta):
+    """Estimate of L = ||I + beta M^T||_2^2 per problem, shape (A,).
+
+    ``LANCZOS_STEPS`` Lanczos steps on the symmetric matrix (I + beta M^T)(I + beta M)
+    from a fixed start vector; the largest Ritz value (a lower bound of L, accurate to
+    ~1e-6 relative on the test QPs) is multiplied by ``1 + LANCZOS_MARGIN``.
+    """
+    A, k = prob.eta.shape
+    steps = min(LANCZOS_STEPS, k)
+    q = np.broadcast_to(1.0 + 0.5 * np.sin(1.0 + 7.0 * np.arange(k)), (A, k)).copy()
+    q /= np.sqrt(_norm_sq(q))[:, None]
+    q_prev = np.zeros((A, k))
+    b_prev = np.zeros(A)
+    T = np.zeros((A, steps, steps))
+    bcol = beta[:, None]
+    for j in range(steps):
+        w = q + bcol * prob.mz(q)
+        w = w + bcol * prob.mtz(w)
+        a = np.einsum('bi,bi->b', q, w)
+        w = w - a[:, None] * q - b_prev[:, None] * q_prev
+        bj = np.sqrt(_norm_sq(w))
+        T[:, j, j] = a
+        if j + 1 < steps:
+            T[:, j, j + 1] = bj
+            T[:, j + 1, j] = bj
+        alive = bj > 1e-12 * np.maximum(1.0, np.abs(a))
+        q_prev = q
+        b_prev = np.where(alive, bj, 0.0)
+        q = np.where(alive[:, None], w / np.where(alive, bj, 1.0)[:, None], 0.0)
+    ritz = np.linalg.eigvalsh(T)[:, -1]
+    return np.maximum(ritz, 1.0) * (1.0 + LANCZOS_MARGIN)
 
 
 # ----------------------------------------------------------------------------------------
@@ -384,7 +403,7 @@ def _run(data, *, theta, step, tol, max_iter, scaling, accel, memory):
 
     beta = np.ones(B)
     adaptive = step == 'adaptive'
-    alpha_fix = None if adaptive else GAMMA / _power_norm_sq(prob, beta)
+    alpha_fix = None if adaptive else GAMMA / _lanczos_norm_sq(prob, beta)
 
     # Outputs (unscaled), indexed by the original problem number.
     z_out = np.zeros((B, n))
@@ -459,7 +478,7 @@ def _run(data, *, theta, step, tol, max_iter, scaling, accel, memory):
                 e_best, since = e_best[keep], since[keep]
         it += 1
 
-        # ---- one Euler step of (51): zeta+ = P(zeta - alpha (I + beta M^T) e) --------------
+        # ---- one Euler step of (51): zeta+ = zeta - alpha (I + beta M^T) e ----------------
         bcol = beta[:, None]
         e = minimum(maximum(bcol * u, zeta - U), zeta - L)   # zeta - P(zeta - beta u)
         ee = _norm_sq(e)
@@ -470,7 +489,8 @@ def _run(data, *, theta, step, tol, max_iter, scaling, accel, memory):
         pc = where(pos_d, GAMMA * ee / where(pos_d, dd, 1.0), 0.0)
         alpha = pc if adaptive else minimum(alpha_fix, pc)
         ntime += alpha
-        g = minimum(maximum(zeta - alpha[:, None] * d, L), U)
+        f = -alpha[:, None] * d
+        g = zeta + f
 
         if adaptive:
             r = beta * np.sqrt(_norm_sq(v) / where(ee > 0.0, ee, 1.0))
@@ -485,7 +505,6 @@ def _run(data, *, theta, step, tol, max_iter, scaling, accel, memory):
             continue
 
         # ---- Anderson extrapolation (type II, safeguarded) ---------------------------------
-        f = g - zeta                                   # the (projected) Euler increment
         ne = np.sqrt(ee)
         improved = ne < e_best
         e_best = where(improved, ne, e_best)

@@ -207,8 +207,8 @@ def plot(res: dict[str, Any], path: str, title: str) -> None:
     a.set_title('chained inputs')
     a.legend()
     a = ax[1, 2]
-    a.semilogy(t, np.maximum(col('iterations1'), 1), label='PDNN iterations, sub. 1')
-    a.semilogy(t, np.maximum(col('iterations2'), 1), label='PDNN iterations, sub. 2')
+    a.semilogy(t, np.maximum(col('iterations1'), 1), label='iterations, sub. 1')
+    a.semilogy(t, np.maximum(col('iterations2'), 1), label='iterations, sub. 2')
     a2 = a.twinx()
     a2.plot(t, 1e3 * np.array([r['solve_time1'] + r['solve_time2'] for r in recs]), 'k:',
             lw=0.8, label='solve time [ms]')
