@@ -4,8 +4,13 @@ import math
 
 import pytest
 
-from rmpc_controller.core.config import (ConfigError, controller_schema, ControllerConfig,
-                                         paper_config, RobotConfig)
+from rmpc_controller.core.config import (
+    ConfigError,
+    ControllerConfig,
+    RobotConfig,
+    controller_schema,
+    paper_config,
+)
 from rmpc_controller.tools import scenarios
 
 NUMERIC = [(name, spec) for name, (_, spec) in controller_schema().items()
@@ -80,7 +85,7 @@ def test_scenarios_yaml_loads_with_the_papers_values():
     ('bogus: 1\n', r"unknown key\(s\) \['bogus'\]"),
     ('robots: {r: {mass: 1}}\nscenarios: {s: {robot: r, start: [0, 0, 0], paper: '
      '{lambda: 1, alpha: 1}, tuned: {lambda: 1, alpha: 1}, color: red}}\nrandom_starts: '
-     '{robot: r, xy_max: 1, tuned: {lambda: 1, alpha: 1}}\n', r"scenario s: unknown key"),
+     '{robot: r, xy_max: 1, tuned: {lambda: 1, alpha: 1}}\n', r'scenario s: unknown key'),
     ('robots: {r: {mass: 1}}\nscenarios: {s: {robot: q, start: [0, 0, 0], paper: '
      '{lambda: 1, alpha: 1}, tuned: {lambda: 1, alpha: 1}}}\nrandom_starts: '
      '{robot: r, xy_max: 1, tuned: {lambda: 1, alpha: 1}}\n', r"robot \(='q'\) must be one of"),

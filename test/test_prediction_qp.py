@@ -8,8 +8,7 @@ import pytest
 from rmpc_controller.core.chained import from_chained, to_chained
 from rmpc_controller.core.kinematics import integrate_unicycle
 from rmpc_controller.core.osqp_backend import solve_qp_osqp
-from rmpc_controller.core.prediction import (hold_matrix, predict_subsystem1,
-                                             predict_subsystem2)
+from rmpc_controller.core.prediction import hold_matrix, predict_subsystem1, predict_subsystem2
 from rmpc_controller.core.qp import build_qp
 
 T = 0.1
@@ -134,8 +133,10 @@ def test_unconstrained_qp_solution_is_the_least_squares_optimum():
 
 
 def test_tightened_plan_keeps_bounds_for_every_disturbance():
-    """The plan of the tightened QP keeps every vertex disturbance sequence inside the bounds;
-    the nominal plan of the same problem does not."""
+    """Tightened plan: every vertex disturbance sequence stays inside the bounds.
+
+    The nominal plan of the same problem does not.
+    """
     x_max = 0.9
     n, nu, dmax = 6, 3, 0.05
     u1 = np.full((1, n), 0.4)

@@ -9,7 +9,7 @@ from rmpc_controller.core.chained import wrap_angle
 from rmpc_controller.core.config import ControllerConfig, paper_config
 from rmpc_controller.core.kinematics import integrate_unicycle
 from rmpc_controller.core.osqp_backend import solve_qp_osqp
-from rmpc_controller.core.rmpc import excitation_sign, RMPC
+from rmpc_controller.core.rmpc import RMPC, excitation_sign
 
 
 def closed_loop(cfg, starts, ticks):
@@ -41,7 +41,7 @@ def test_excitation_and_inverse_input_map(solver):
 
 
 def test_reference_mode_state_obeys_the_mpc_model_exactly():
-    """theta - theta_e(t) evolves as x1+ = x1 + T u1* (what subsystem 1 predicts)."""
+    """Theta - theta_e(t) evolves as x1+ = x1 + T u1* (what subsystem 1 predicts)."""
     cfg = ControllerConfig(solver='osqp')
     _, recs, _ = closed_loop(cfg, [[-2.0, 1.0, 2.0]], 40)
     for a, b in zip(recs[:-1], recs[1:]):

@@ -42,8 +42,10 @@ def test_the_papers_scheme_as_written_does_not_converge():
 
 
 def test_pdnn_agrees_with_osqp_on_closed_loop_qps_of_all_modes():
-    """>= 1000 QPs recorded from closed loops in the three modes, solved by the batched PDNN
-    (cold start) and by OSQP at high accuracy: inf-norm distance <= 1e-5."""
+    """PDNN vs OSQP on >= 1000 QPs recorded from closed loops in the three modes.
+
+    Batched PDNN (cold start) against OSQP at high accuracy: inf-norm distance <= 1e-5.
+    """
     total = 0
     worst = 0.0
     for mode, name in (('none', 'fig6'), ('paper', 'fig7'), ('tightened', 'fig9')):

@@ -168,7 +168,7 @@ class ControllerConfig:
 
 
 def paper_config(**overrides: Any) -> ControllerConfig:
-    """The paper's scheme as written (Sec. III and VI): N = 3, Nu = 2, no scaling."""
+    """Return the paper's scheme as written (Sec. III and VI): N = 3, Nu = 2, no scaling."""
     base = dict(n1=3, nu1=2, n2=3, nu2=2, heading_mode='paper', scaling='none',
                 excitation_sign='fixed', velocity_constraint=False, rearm_distance=0.0)
     base.update(overrides)

@@ -31,12 +31,12 @@ def _pattern(n, m):
     return p_indptr, p_rows, p_cols, a_indptr, a_rows
 
 
-def _values(H, E, pattern):
+def _values(h, e, pattern):
     """Px and Ax (data arrays of the CSC patterns) for one problem."""
     _, p_rows, p_cols, _, _ = pattern
-    n = H.shape[0]
-    px = H[p_rows, p_cols]
-    ax = np.concatenate([E, np.ones((1, n))], axis=0).T.ravel()
+    n = h.shape[0]
+    px = h[p_rows, p_cols]
+    ax = np.concatenate([e, np.ones((1, n))], axis=0).T.ravel()
     return px, ax
 
 
@@ -56,9 +56,9 @@ def _check_settings(eps_abs, eps_rel, max_iter):
         raise QPError(f'max_iter must be an integer >= 1, got {max_iter!r}')
 
 
-def _any_active(A_dense_e, z, y_osqp, lo, hi):
-    """Would OSQP's polishing find an active constraint (its test, on unscaled data)?"""
-    az = np.concatenate([A_dense_e @ z, z])
+def _any_active(e, z, y_osqp, lo, hi):
+    """Tell whether OSQP's polishing would find an active row of A = [E; I]."""
+    az = np.concatenate([e @ z, z])
     return bool(np.any(az - lo < -y_osqp) or np.any(hi - az < y_osqp))
 
 
@@ -81,7 +81,7 @@ class OsqpSolver:
         Polish the solution (solution refinement on the detected active set).
     """
 
-    def __init__(self, H, c, E, b, z_min, z_max, *, eps_abs=1e-9, eps_rel=1e-9,
+    def __init__(self, H, c, E, b, z_min, z_max, *, eps_abs=1e-9, eps_rel=1e-9,  # noqa: N803
                  max_iter=200000, polish=True):
         import osqp
         import scipy.sparse as sp
@@ -96,12 +96,12 @@ class OsqpSolver:
         self._pattern = _pattern(n, m)
         p_indptr, p_rows, _, a_indptr, a_rows = self._pattern
         px, ax = _values(data.H[0], data.E[0], self._pattern)
-        P = sp.csc_matrix((px, p_rows, p_indptr), shape=(n, n))
-        A = sp.csc_matrix((ax, a_rows, a_indptr), shape=(m + n, n))
+        p_mat = sp.csc_matrix((px, p_rows, p_indptr), shape=(n, n))
+        a_mat = sp.csc_matrix((ax, a_rows, a_indptr), shape=(m + n, n))
         lo, hi = _bounds(data.b[0], data.z_min[0], data.z_max[0])
         self._solver = osqp.OSQP()
-        self._solver.setup(P, data.c[0].copy(), A, lo, hi, eps_abs=float(eps_abs),
-                           eps_rel=float(eps_rel), max_iter=int(max_iter), polish=False,
+        self._solver.setup(p_mat, data.c[0].copy(), a_mat, lo, hi, eps_abs=float(eps_abs),
+                           eps_rel=float(eps_rel), max_iter=int(max_iter), polishing=False,
                            verbose=False)
 
     @property
@@ -114,7 +114,7 @@ class OsqpSolver:
         """Number of rows of E."""
         return self._data.m
 
-    def update(self, *, H=None, c=None, E=None, b=None, z_min=None, z_max=None):
+    def update(self, *, H=None, c=None, E=None, b=None, z_min=None, z_max=None):  # noqa: N803
         """Load new problem data (same n and m); omitted arguments keep their values.
 
         Raises
@@ -123,6 +123,13 @@ class OsqpSolver:
             If the new data is invalid (same rules as :func:`solve_qp_osqp`).
         """
         old = self._data
+        n, m = old.n, old.m
+        for name, val, shape in (('H', H, (n, n)), ('c', c, (n,)), ('E', E, (m, n)),
+                                 ('b', b, (m,)), ('z_min', z_min, (n,)),
+                                 ('z_max', z_max, (n,))):
+            if val is not None and np.ndim(val) != 0 and np.shape(val) != shape:
+                raise QPError(f'{name} must have shape {shape} (fixed at setup), got '
+                              f'{np.shape(val)}')
         new = validate_qp(old.H[0] if H is None else H, old.c[0] if c is None else c,
                           old.E[0] if E is None else E, old.b[0] if b is None else b,
                           old.z_min[0] if z_min is None else z_min,
@@ -168,7 +175,7 @@ class OsqpSolver:
         import osqp
 
         data = self._data
-        n, m = data.n, data.m
+        m = data.m
         res = self._solver.solve(raise_error=False)
         iters = int(res.info.iter)
         solved = res.info.status_val == osqp.SolverStatus.OSQP_SOLVED
@@ -177,11 +184,11 @@ class OsqpSolver:
             # when its active-set test would find one.
             lo, hi = _bounds(data.b[0], data.z_min[0], data.z_max[0])
             if _any_active(data.E[0], res.x, res.y, lo, hi):
-                self._solver.update_settings(polish=True)
+                self._solver.update_settings(polishing=True)
                 try:
                     res = self._solver.solve(raise_error=False)
                 finally:
-                    self._solver.update_settings(polish=False)
+                    self._solver.update_settings(polishing=False)
                 iters += int(res.info.iter)
                 solved = res.info.status_val == osqp.SolverStatus.OSQP_SOLVED
         z = np.array(res.x, dtype=np.float64)
@@ -195,7 +202,7 @@ class OsqpSolver:
                         solver='osqp')
 
 
-def solve_qp_osqp(H, c, E, b, z_min, z_max, *, warm_start=None, eps_abs=1e-9, eps_rel=1e-9,
+def solve_qp_osqp(H, c, E, b, z_min, z_max, *, warm_start=None, eps_abs=1e-9, eps_rel=1e-9,  # noqa: N803
                   max_iter=200000, polish=True):
     """Solve the QP (or a batch of QPs, one after the other) with OSQP.
 

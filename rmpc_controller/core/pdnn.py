@@ -39,7 +39,7 @@ distance to the interval.  Two step rules are available:
     L = ||I + beta M^T||_2^2 estimated per problem with 20 Lanczos steps (beta = 1 on
     the scaled problem).  Since ||d||^2 <= L ||e||^2, every alpha < 2 / L decreases
     ||zeta - zeta*|| for every solution zeta* (this is the stability limit of the
-    Euler scheme); to stay safe when the power estimate of L is slightly low, the step
+    Euler scheme); to stay safe if the Lanczos estimate of L is slightly low, the step
     is ``min(gamma / L, gamma ||e||^2 / ||d||^2)``.
 ``step='adaptive'``
     He's projection-contraction step alpha_k = gamma ||e||^2 / ||d||^2 (gamma = 1.9),
@@ -89,7 +89,7 @@ Everything is deterministic; nothing is printed.
 
 import numpy as np
 
-from .qp_result import QPData, QPError, QPResult, validate_qp
+from .qp_result import QPError, QPResult, validate_qp
 
 __all__ = ['solve_qp', 'get_solver', 'STEP_RULES', 'ACCELERATIONS', 'SCALINGS']
 
@@ -154,15 +154,15 @@ def get_solver(name):
 class _Problem:
     """Scaled data of the active problems (leading axis = active batch)."""
 
-    __slots__ = ('n', 'm', 'GT', 'Es', 'eta', 'L', 'U', 'Lu', 'Uu', 'xs', 'fs')
+    __slots__ = ('n', 'm', 'gt', 'es', 'eta', 'lo', 'hi', 'lo_u', 'hi_u', 'xs', 'fs')
 
-    def __init__(self, n, m, GT, Es, eta, L, U, Lu, Uu, xs, fs):
+    def __init__(self, n, m, gt, es, eta, lo, hi, lo_u, hi_u, xs, fs):
         self.n, self.m = n, m
-        self.GT = GT     # (A, n, n + m) = [H~, E~^T]  (so z @ GT = [H~ z, E~ z])
-        self.Es = Es     # (A, m, n)
+        self.gt = gt     # (A, n, n + m) = [H~, E~^T]  (so z @ gt = [H~ z, E~ z])
+        self.es = es     # (A, m, n) = E~
         self.eta = eta   # (A, k) = [c~; -b~]
-        self.L, self.U = L, U      # scaled Omega bounds (A, k)
-        self.Lu, self.Uu = Lu, Uu  # unscaled Omega bounds (A, k)
+        self.lo, self.hi = lo, hi          # scaled Omega bounds (A, k)
+        self.lo_u, self.hi_u = lo_u, hi_u  # unscaled Omega bounds (A, k)
         self.xs = xs     # zeta_unscaled = xs * zeta_scaled
         self.fs = fs     # F_scaled = fs * F_unscaled
 
@@ -172,26 +172,26 @@ class _Problem:
     def mz(self, zeta):
         """M zeta (scaled), shape (A, k)."""
         n = self.n
-        t = np.matmul(zeta[:, None, :n], self.GT)[:, 0, :]
+        t = np.matmul(zeta[:, None, :n], self.gt)[:, 0, :]
         if self.m:
-            t[:, :n] -= np.matmul(zeta[:, None, n:], self.Es)[:, 0, :]
+            t[:, :n] -= np.matmul(zeta[:, None, n:], self.es)[:, 0, :]
         return t
 
     def mtz(self, e):
         """M^T e (scaled), shape (A, k)."""
         n = self.n
-        t = np.matmul(e[:, None, :n], self.GT)[:, 0, :]
+        t = np.matmul(e[:, None, :n], self.gt)[:, 0, :]
         if self.m:
-            t[:, :n] += np.matmul(e[:, None, n:], self.Es)[:, 0, :]
+            t[:, :n] += np.matmul(e[:, None, n:], self.es)[:, 0, :]
             t[:, n:] *= -1.0
         return t
 
     def residual(self, zeta, u):
         """Unscaled stopping residual (eq. 50) from scaled zeta and u = M zeta + eta."""
-        # P(x - F) - x = clip(-F, L - x, U - x): no cancellation when |x| >> |F|.
+        # P(x - F) - x = clip(-F, lo - x, hi - x): no cancellation when |x| >> |F|.
         zu = self.xs * zeta
         fu = u / self.fs
-        r = np.minimum(np.maximum(-fu, self.Lu - zu), self.Uu - zu)
+        r = np.minimum(np.maximum(-fu, self.lo_u - zu), self.hi_u - zu)
         return np.max(np.abs(r), axis=1)
 
 
@@ -199,57 +199,61 @@ def _limit(x):
     return np.clip(np.where(x < _SCALE_MIN, 1.0, x), _SCALE_MIN, _SCALE_MAX)
 
 
-def _ruiz(H, E, iterations):
-    """Ruiz equilibration of [[H, E^T], [E, 0]]: returns D (B, n), R (B, m)."""
-    B, n, _ = H.shape
-    m = E.shape[1]
-    D = np.ones((B, n))
-    R = np.ones((B, m))
-    Hs = H.copy()
-    Es = E.copy()
+def _ruiz(h, e, iterations):
+    """Ruiz equilibration of [[H, E^T], [E, 0]].
+
+    Returns the variable scaling d (B, n) and the row scaling r (B, m).
+    """
+    nb, n, _ = h.shape
+    m = e.shape[1]
+    d = np.ones((nb, n))
+    r = np.ones((nb, m))
+    hs = h.copy()
+    es = e.copy()
     for _ in range(iterations):
-        cn = np.max(np.abs(Hs), axis=1)
+        cn = np.max(np.abs(hs), axis=1)
         if m:
-            cn = np.maximum(cn, np.max(np.abs(Es), axis=1))
-            dr = 1.0 / np.sqrt(_limit(np.max(np.abs(Es), axis=2)))
+            cn = np.maximum(cn, np.max(np.abs(es), axis=1))
+            dr = 1.0 / np.sqrt(_limit(np.max(np.abs(es), axis=2)))
         dz = 1.0 / np.sqrt(_limit(cn))
-        D *= dz
-        Hs *= dz[:, :, None] * dz[:, None, :]
+        d *= dz
+        hs *= dz[:, :, None] * dz[:, None, :]
         if m:
-            R *= dr
-            Es *= dr[:, :, None] * dz[:, None, :]
-    return D, R
+            r *= dr
+            es *= dr[:, :, None] * dz[:, None, :]
+    return d, r
 
 
 def _scale(data, scaling):
-    H, c, E, b = data.H, data.c, data.E, data.b
-    B, n, m = data.batch_size, data.n, data.m
+    """Scaled problem: z = d z~, H~ = cs d H d, c~ = cs d c, E~ = r E d, b~ = r b."""
+    h, c, e, b = data.H, data.c, data.E, data.b
+    nb, n, m = data.batch_size, data.n, data.m
     if scaling == 'ruiz':
-        D, R = _ruiz(H, E, RUIZ_ITERATIONS)
-        Hd = H * D[:, :, None] * D[:, None, :]
-        cd = c * D
-        hn = np.mean(np.max(np.abs(Hd), axis=1), axis=1)
+        d, r = _ruiz(h, e, RUIZ_ITERATIONS)
+        hd = h * d[:, :, None] * d[:, None, :]
+        cd = c * d
+        hn = np.mean(np.max(np.abs(hd), axis=1), axis=1)
         cn = np.max(np.abs(cd), axis=1)
         cs = 1.0 / _limit(np.maximum(hn, cn))
-        R = R * DUAL_SCALE
+        r = r * DUAL_SCALE
     else:
-        D = np.ones((B, n))
-        R = np.ones((B, m))
-        cs = np.ones(B)
-        Hd, cd = H, c
-    Hs = cs[:, None, None] * Hd
-    Es = E * R[:, :, None] * D[:, None, :]
-    GT = np.ascontiguousarray(np.concatenate([Hs, np.swapaxes(Es, 1, 2)], axis=2))
-    eta = np.concatenate([cs[:, None] * cd, -R * b], axis=1)
-    ninf = np.full((B, m), -np.inf)
-    zero = np.zeros((B, m))
-    L = np.concatenate([data.z_min / D, ninf], axis=1)
-    U = np.concatenate([data.z_max / D, zero], axis=1)
-    Lu = np.concatenate([data.z_min, ninf], axis=1)
-    Uu = np.concatenate([data.z_max, zero], axis=1)
-    xs = np.concatenate([D, R / cs[:, None]], axis=1)
-    fs = np.concatenate([cs[:, None] * D, R], axis=1)
-    return _Problem(n, m, GT, np.ascontiguousarray(Es), eta, L, U, Lu, Uu, xs, fs)
+        d = np.ones((nb, n))
+        r = np.ones((nb, m))
+        cs = np.ones(nb)
+        hd, cd = h, c
+    hs = cs[:, None, None] * hd
+    es = e * r[:, :, None] * d[:, None, :]
+    gt = np.ascontiguousarray(np.concatenate([hs, np.swapaxes(es, 1, 2)], axis=2))
+    eta = np.concatenate([cs[:, None] * cd, -r * b], axis=1)
+    ninf = np.full((nb, m), -np.inf)
+    zero = np.zeros((nb, m))
+    lo = np.concatenate([data.z_min / d, ninf], axis=1)
+    hi = np.concatenate([data.z_max / d, zero], axis=1)
+    lo_u = np.concatenate([data.z_min, ninf], axis=1)
+    hi_u = np.concatenate([data.z_max, zero], axis=1)
+    xs = np.concatenate([d, r / cs[:, None]], axis=1)
+    fs = np.concatenate([cs[:, None] * d, r], axis=1)
+    return _Problem(n, m, gt, np.ascontiguousarray(es), eta, lo, hi, lo_u, hi_u, xs, fs)
 
 
 def _norm_sq(x):
@@ -263,13 +267,13 @@ def _lanczos_norm_sq(prob, beta):
     from a fixed start vector; the largest Ritz value (a lower bound of L, accurate to
     ~1e-6 relative on the test QPs) is multiplied by ``1 + LANCZOS_MARGIN``.
     """
-    A, k = prob.eta.shape
+    na, k = prob.eta.shape
     steps = min(LANCZOS_STEPS, k)
-    q = np.broadcast_to(1.0 + 0.5 * np.sin(1.0 + 7.0 * np.arange(k)), (A, k)).copy()
+    q = np.broadcast_to(1.0 + 0.5 * np.sin(1.0 + 7.0 * np.arange(k)), (na, k)).copy()
     q /= np.sqrt(_norm_sq(q))[:, None]
-    q_prev = np.zeros((A, k))
-    b_prev = np.zeros(A)
-    T = np.zeros((A, steps, steps))
+    q_prev = np.zeros((na, k))
+    b_prev = np.zeros(na)
+    tri = np.zeros((na, steps, steps))
     bcol = beta[:, None]
     for j in range(steps):
         w = q + bcol * prob.mz(q)
@@ -277,15 +281,15 @@ def _lanczos_norm_sq(prob, beta):
         a = np.einsum('bi,bi->b', q, w)
         w = w - a[:, None] * q - b_prev[:, None] * q_prev
         bj = np.sqrt(_norm_sq(w))
-        T[:, j, j] = a
+        tri[:, j, j] = a
         if j + 1 < steps:
-            T[:, j, j + 1] = bj
-            T[:, j + 1, j] = bj
+            tri[:, j, j + 1] = bj
+            tri[:, j + 1, j] = bj
         alive = bj > 1e-12 * np.maximum(1.0, np.abs(a))
         q_prev = q
         b_prev = np.where(alive, bj, 0.0)
         q = np.where(alive[:, None], w / np.where(alive, bj, 1.0)[:, None], 0.0)
-    ritz = np.linalg.eigvalsh(T)[:, -1]
+    ritz = np.linalg.eigvalsh(tri)[:, -1]
     return np.maximum(ritz, 1.0) * (1.0 + LANCZOS_MARGIN)
 
 
@@ -313,7 +317,7 @@ def _check_options(theta, step, tol, max_iter, scaling, accel, memory):
         raise QPError(f'memory must be an integer >= 1, got {memory!r}')
 
 
-def solve_qp(H, c, E, b, z_min, z_max, *, warm_start=None, theta=0.1, step='fixed',
+def solve_qp(H, c, E, b, z_min, z_max, *, warm_start=None, theta=0.1, step='fixed',  # noqa: N803
              tol=1e-9, max_iter=20000, scaling='ruiz', accel='anderson', memory=10):
     """Solve a convex QP (or a batch of them) with the LVI primal-dual neural network.
 
@@ -389,55 +393,55 @@ def _make_result(data, z, y, converged, iterations, residual, network_time):
 
 
 def _run(data, *, theta, step, tol, max_iter, scaling, accel, memory):
-    B, n, m = data.batch_size, data.n, data.m
+    nb, n, m = data.batch_size, data.n, data.m
     k = n + m
     prob = _scale(data, scaling)
     maximum, minimum, where = np.maximum, np.minimum, np.where
 
     # Initial point, projected onto Omega (in scaled coordinates).
     if data.warm_start is None:
-        zeta = np.zeros((B, k))
+        zeta = np.zeros((nb, k))
     else:
         zeta = data.warm_start / prob.xs
-    zeta = minimum(maximum(zeta, prob.L), prob.U)
+    zeta = minimum(maximum(zeta, prob.lo), prob.hi)
 
-    beta = np.ones(B)
+    beta = np.ones(nb)
     adaptive = step == 'adaptive'
     alpha_fix = None if adaptive else GAMMA / _lanczos_norm_sq(prob, beta)
 
     # Outputs (unscaled), indexed by the original problem number.
-    z_out = np.zeros((B, n))
-    y_out = np.zeros((B, m))
-    conv_out = np.zeros(B, dtype=bool)
-    it_out = np.zeros(B, dtype=np.int64)
-    res_out = np.full(B, np.inf)
-    time_out = np.zeros(B)
+    z_out = np.zeros((nb, n))
+    y_out = np.zeros((nb, m))
+    conv_out = np.zeros(nb, dtype=bool)
+    it_out = np.zeros(nb, dtype=np.int64)
+    res_out = np.full(nb, np.inf)
+    time_out = np.zeros(nb)
 
     # State of the active problems.
-    ids = np.arange(B)
+    ids = np.arange(nb)
     u = prob.mz(zeta) + prob.eta
     best_zeta = zeta.copy()
-    best_res = np.full(B, np.inf)
-    ntime = np.zeros(B)
-    done = np.zeros(B, dtype=bool)
+    best_res = np.full(nb, np.inf)
+    ntime = np.zeros(nb)
+    done = np.zeros(nb, dtype=bool)
     if accel:
-        Sh = np.zeros((B, memory, k))   # columns dzeta_j + df_j
-        Fh = np.zeros((B, memory, k))   # columns df_j
-        gram = np.zeros((B, memory, memory))
-        cnt = np.zeros(B, dtype=np.int64)
-        pos = np.zeros(B, dtype=np.int64)
-        has_prev = np.zeros(B, dtype=bool)
-        z_prev = np.zeros((B, k))
-        f_prev = np.zeros((B, k))
-        e_best = np.full(B, np.inf)
-        since = np.zeros(B, dtype=np.int64)
+        s_hist = np.zeros((nb, memory, k))   # columns dzeta_j + df_j
+        f_hist = np.zeros((nb, memory, k))   # columns df_j
+        gram = np.zeros((nb, memory, memory))
+        cnt = np.zeros(nb, dtype=np.int64)
+        pos = np.zeros(nb, dtype=np.int64)
+        has_prev = np.zeros(nb, dtype=bool)
+        z_prev = np.zeros((nb, k))
+        f_prev = np.zeros((nb, k))
+        e_best = np.full(nb, np.inf)
+        since = np.zeros(nb, dtype=np.int64)
         window = 2 * memory
         cols = np.arange(memory)
         eye = np.eye(memory)
 
     it = 0
     while True:
-        L, U = prob.L, prob.U
+        lo, hi = prob.lo, prob.hi
         # ---- stopping test at the current iterate -------------------------------------
         res = prob.residual(zeta, u)
         res = where(res == res, res, np.inf)          # NaN -> inf (never the best)
@@ -469,18 +473,19 @@ def _run(data, *, theta, step, tol, max_iter, scaling, accel, memory):
             ids, prob, zeta, u, beta = ids[keep], prob.take(keep), zeta[keep], u[keep], beta[keep]
             best_zeta, best_res, ntime = best_zeta[keep], best_res[keep], ntime[keep]
             done = done[keep]
-            L, U = prob.L, prob.U
+            lo, hi = prob.lo, prob.hi
             if alpha_fix is not None:
                 alpha_fix = alpha_fix[keep]
             if accel:
-                Sh, Fh, gram, cnt, pos = Sh[keep], Fh[keep], gram[keep], cnt[keep], pos[keep]
+                s_hist, f_hist, gram = s_hist[keep], f_hist[keep], gram[keep]
+                cnt, pos = cnt[keep], pos[keep]
                 has_prev, z_prev, f_prev = has_prev[keep], z_prev[keep], f_prev[keep]
                 e_best, since = e_best[keep], since[keep]
         it += 1
 
         # ---- one Euler step of (51): zeta+ = zeta - alpha (I + beta M^T) e ----------------
         bcol = beta[:, None]
-        e = minimum(maximum(bcol * u, zeta - U), zeta - L)   # zeta - P(zeta - beta u)
+        e = minimum(maximum(bcol * u, zeta - hi), zeta - lo)   # zeta - P(zeta - beta u)
         ee = _norm_sq(e)
         v = prob.mtz(e)
         d = e + bcol * v
@@ -519,9 +524,9 @@ def _run(data, *, theta, step, tol, max_iter, scaling, accel, memory):
             ii = np.flatnonzero(has_prev)
             p = pos[ii]
             df = f[ii] - f_prev[ii]
-            Sh[ii, p] = (zeta[ii] - z_prev[ii]) + df
-            Fh[ii, p] = df
-            gnew = np.matmul(Fh[ii], df[:, :, None])[:, :, 0]
+            s_hist[ii, p] = (zeta[ii] - z_prev[ii]) + df
+            f_hist[ii, p] = df
+            gnew = np.matmul(f_hist[ii], df[:, :, None])[:, :, 0]
             gram[ii, p, :] = gnew
             gram[ii, :, p] = gnew
             cnt[ii] = minimum(cnt[ii] + 1, memory)
@@ -535,15 +540,15 @@ def _run(data, *, theta, step, tol, max_iter, scaling, accel, memory):
             gv = where(valid[:, :, None] & valid[:, None, :], gram, 0.0)
             lam = AA_REGULARIZATION * np.trace(gv, axis1=1, axis2=2) + 1e-300
             gv += where(valid, lam[:, None], 1.0)[:, :, None] * eye
-            rhs = where(valid, np.matmul(Fh, f[:, :, None])[:, :, 0], 0.0)
+            rhs = where(valid, np.matmul(f_hist, f[:, :, None])[:, :, 0], 0.0)
             gam = np.linalg.solve(gv, rhs[:, :, None])
-            corr = np.matmul(np.swapaxes(gam, 1, 2), Sh)[:, 0, :]
-            cand = minimum(maximum(g - corr, L), U)
+            corr = np.matmul(np.swapaxes(gam, 1, 2), s_hist)[:, 0, :]
+            cand = minimum(maximum(g - corr, lo), hi)
             cand = where(attempt[:, None], cand, g)
         else:
             cand = g
         u_c = prob.mz(cand) + prob.eta
-        e_c = minimum(maximum(bcol * u_c, cand - U), cand - L)
+        e_c = minimum(maximum(bcol * u_c, cand - hi), cand - lo)
         nc = np.sqrt(_norm_sq(e_c))                   # NaN if cand is not finite
         accept = attempt & (nc <= AA_SAFEGUARD * e_best)
         reject = attempt & ~accept
@@ -568,5 +573,3 @@ def _run(data, *, theta, step, tol, max_iter, scaling, accel, memory):
     return z_out, y_out, conv_out, it_out, res_out, time_out
 
 
-# QPData is re-exported for type hints of callers that pre-validate.
-_ = QPData

@@ -32,7 +32,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-__all__ = ['QPError', 'QPResult', 'QPData', 'validate_qp', 'kkt_residual']
+__all__ = ['QPError', 'QPResult', 'ValidatedQP', 'validate_qp', 'kkt_residual']
 
 #: Relative tolerance of the symmetry test of H: max|H - H^T| <= tol * max(1, max|H|).
 SYMMETRY_TOL = 1e-9
@@ -89,7 +89,7 @@ class QPResult:
         return self.z.ndim == 2
 
 
-class QPData(NamedTuple):
+class ValidatedQP(NamedTuple):
     """Validated QP data, always in batched form (leading batch axis of length B).
 
     H (B, n, n) symmetrised, c (B, n), E (B, m, n), b (B, m), z_min / z_max (B, n),
@@ -152,7 +152,7 @@ def _where(batched, p, i):
     return f'problem {p}, index {i}' if batched else f'index {i}'
 
 
-def validate_qp(H, c, E, b, z_min, z_max, warm_start=None):
+def validate_qp(H, c, E, b, z_min, z_max, warm_start=None):  # noqa: N803
     """Check the QP data and bring it to batched float64 form.
 
     Parameters
@@ -175,7 +175,7 @@ def validate_qp(H, c, E, b, z_min, z_max, warm_start=None):
 
     Returns
     -------
-    QPData
+    ValidatedQP
         The validated data; unbatched inputs are broadcast to the batch size B
         (B = 1 when nothing is batched).
 
@@ -196,14 +196,12 @@ def validate_qp(H, c, E, b, z_min, z_max, warm_start=None):
     if b.ndim not in (1, 2):
         raise QPError(f'b must have shape (m,) or (B, m), got {_shape_str(b.shape)}')
     m = b.shape[-1]
-    H = _as_real_array(H, 'H')
-    if E is None:
-        E = np.zeros((m, n)) if m == 0 else None
-        if E is None:
-            raise QPError(f'E must have shape ({m}, {n}) because b has {m} entries, got None')
-    E = _as_real_array(E, 'E')
-    if m == 0 and E.size == 0:
-        E = np.zeros((0, n))
+    h = _as_real_array(H, 'H')
+    if E is None and m:
+        raise QPError(f'E must have shape ({m}, {n}) because b has {m} entries, got None')
+    e = np.zeros((0, n)) if E is None else _as_real_array(E, 'E')
+    if m == 0 and e.size == 0:
+        e = np.zeros((0, n))
     bounds = []
     for name, val, fill in (('z_min', z_min, -np.inf), ('z_max', z_max, np.inf)):
         if val is None:
@@ -215,9 +213,9 @@ def validate_qp(H, c, E, b, z_min, z_max, warm_start=None):
     z_min, z_max = bounds
 
     sizes = {}
-    for name, arr, base, label in (('H', H, (n, n), 'n = len(c)'),
+    for name, arr, base, label in (('H', h, (n, n), 'n = len(c)'),
                                    ('c', c, (n,), 'n = len(c)'),
-                                   ('E', E, (m, n), 'm = len(b), n = len(c)'),
+                                   ('E', e, (m, n), 'm = len(b), n = len(c)'),
                                    ('b', b, (m,), 'm = len(b)'),
                                    ('z_min', z_min, (n,), 'n = len(c)'),
                                    ('z_max', z_max, (n,), 'n = len(c)')):
@@ -228,22 +226,22 @@ def validate_qp(H, c, E, b, z_min, z_max, warm_start=None):
         detail = ', '.join(f'{k}: {v}' for k, v in sizes.items())
         raise QPError(f'batched arguments must share the batch size B, got {detail}')
     batched = bool(sizes)
-    B = next(iter(sizes.values())) if batched else 1
-    if B == 0:
+    nb = next(iter(sizes.values())) if batched else 1
+    if nb == 0:
         raise QPError('the batch size B must be >= 1, got 0')
 
     def full(arr, base):
         arr = arr if arr.ndim == len(base) + 1 else arr[None]
-        return np.ascontiguousarray(np.broadcast_to(arr, (B,) + base), dtype=np.float64)
+        return np.ascontiguousarray(np.broadcast_to(arr, (nb,) + base), dtype=np.float64)
 
-    H = full(H, (n, n))
+    h = full(h, (n, n))
     c = full(c, (n,))
-    E = full(E, (m, n))
+    e = full(e, (m, n))
     b = full(b, (m,))
     z_min = full(z_min, (n,))
     z_max = full(z_max, (n,))
 
-    for name, arr in (('H', H), ('c', c), ('E', E), ('b', b)):
+    for name, arr in (('H', h), ('c', c), ('E', e), ('b', b)):
         if not np.all(np.isfinite(arr)):
             raise QPError(f'{name} contains non-finite values (NaN or inf)')
     for name, arr in (('z_min', z_min), ('z_max', z_max)):
@@ -260,49 +258,49 @@ def validate_qp(H, c, E, b, z_min, z_max, warm_start=None):
     bad = np.argwhere(z_min > z_max)
     if bad.size:
         p, i = bad[0]
-        raise QPError(f'z_min ({_where(batched, p, i)} = {z_min[p, i]!r}) must be <= '
-                      f'z_max (= {z_max[p, i]!r})')
+        raise QPError(f'z_min ({_where(batched, p, i)} = {float(z_min[p, i])!r}) must be <= '
+                      f'z_max (= {float(z_max[p, i])!r})')
 
-    asym = np.max(np.abs(H - np.swapaxes(H, 1, 2)), axis=(1, 2))
-    scale = np.maximum(1.0, np.max(np.abs(H), axis=(1, 2)))
+    asym = np.max(np.abs(h - np.swapaxes(h, 1, 2)), axis=(1, 2))
+    scale = np.maximum(1.0, np.max(np.abs(h), axis=(1, 2)))
     bad = np.flatnonzero(asym > SYMMETRY_TOL * scale)
     if bad.size:
         p = bad[0]
         where = f' (problem {p})' if batched else ''
         raise QPError(f'H must be symmetric{where}: max |H - H^T| = {asym[p]:.3e} > '
                       f'{SYMMETRY_TOL:.0e} * max(1, max |H|)')
-    H = 0.5 * (H + np.swapaxes(H, 1, 2))
-    diag = np.diagonal(H, axis1=1, axis2=2)
+    h = 0.5 * (h + np.swapaxes(h, 1, 2))
+    diag = np.diagonal(h, axis1=1, axis2=2)
     bad = np.argwhere(diag < -SYMMETRY_TOL * scale[:, None])
     if bad.size:
         p, i = bad[0]
         raise QPError(f'H must be positive semidefinite, but its diagonal entry '
-                      f'({_where(batched, p, i)}) is {diag[p, i]!r} < 0')
+                      f'({_where(batched, p, i)}) is {float(diag[p, i])!r} < 0')
 
     if warm_start is not None:
         ws = _as_real_array(warm_start, 'warm_start')
         if ws.ndim not in (1, 2) or ws.shape[-1] not in (n, n + m) or (
-                ws.ndim == 2 and ws.shape[0] != B):
+                ws.ndim == 2 and ws.shape[0] != nb):
             raise QPError(f'warm_start must have shape ({n},) or ({n + m},) '
-                          f'(z or zeta = [z, y], n = {n}, m = {m}), or ({B}, {n}) / '
-                          f'({B}, {n + m}) for the batch, got {_shape_str(ws.shape)}')
+                          f'(z or zeta = [z, y], n = {n}, m = {m}), or ({nb}, {n}) / '
+                          f'({nb}, {n + m}) for the batch, got {_shape_str(ws.shape)}')
         if not np.all(np.isfinite(ws)):
             raise QPError('warm_start contains non-finite values (NaN or inf)')
         ws = ws if ws.ndim == 2 else ws[None]
-        zeta0 = np.zeros((B, n + m))
+        zeta0 = np.zeros((nb, n + m))
         zeta0[:, :ws.shape[-1]] = ws
         zeta0[:, :n] = np.clip(zeta0[:, :n], z_min, z_max)
         zeta0[:, n:] = np.minimum(zeta0[:, n:], 0.0)
         warm_start = zeta0
-    return QPData(H, c, E, b, z_min, z_max, warm_start, batched)
+    return ValidatedQP(h, c, e, b, z_min, z_max, warm_start, batched)
 
 
 def kkt_residual(data, z, y):
-    """Stopping residual of eq. (50) for (z, y) of the unscaled problem.
+    """Compute the stopping residual of eq. (50) for (z, y) of the unscaled problem.
 
     Parameters
     ----------
-    data : QPData
+    data : ValidatedQP
         Validated data (batched form).
     z : numpy.ndarray, shape (B, n)
     y : numpy.ndarray, shape (B, m)
@@ -312,11 +310,11 @@ def kkt_residual(data, z, y):
     numpy.ndarray, shape (B,)
         ``||P_Omega(zeta - (M zeta + eta)) - zeta||_inf`` with zeta = [z; y].
     """
-    Fz = (np.einsum('bij,bj->bi', data.H, z) + data.c
+    fz = (np.einsum('bij,bj->bi', data.H, z) + data.c
           - np.einsum('bji,bj->bi', data.E, y))
-    Fy = np.einsum('bij,bj->bi', data.E, z) - data.b
+    fy = np.einsum('bij,bj->bi', data.E, z) - data.b
     # P(x - F) - x written as clip(-F, lo - x, hi - x) (no cancellation for large |x|).
-    rz = np.minimum(np.maximum(-Fz, data.z_min - z), data.z_max - z)
-    ry = np.minimum(-Fy, -y)
+    rz = np.minimum(np.maximum(-fz, data.z_min - z), data.z_max - z)
+    ry = np.minimum(-fy, -y)
     r = np.concatenate([rz, ry], axis=1)
     return np.max(np.abs(r), axis=1)

@@ -26,7 +26,7 @@ from .config import ControllerConfig
 from .osqp_backend import solve_qp_osqp
 from .pdnn import solve_qp
 from .prediction import hold_matrix, predict_subsystem1, predict_subsystem2
-from .qp import build_qp, QPData
+from .qp import QPData, build_qp
 
 PLAN_TOL = 1e-6
 
@@ -87,7 +87,7 @@ class RMPC:
         self.lam = lam
 
     def excitation(self, tau: np.ndarray, steps: int) -> np.ndarray:
-        """lambda exp(-alpha (tau + jT)), j = 0..steps-1; tau (B,); shape (B, steps)."""
+        """Lambda exp(-alpha (tau + jT)), j = 0..steps-1; tau (B,); shape (B, steps)."""
         cfg = self.config
         tj = np.asarray(tau, float)[:, None] + cfg.period * np.arange(steps)[None, :]
         return self.lam[:, None] * np.exp(-cfg.excitation_alpha * tj)
@@ -179,7 +179,8 @@ class RMPC:
 
         v = u2 + u1 * xi[:, 0]
         record = {
-            't': t, 'tau': tau.copy(), 'lambda': self.lam.copy(), 'x1': theta.copy(), 'xi1': xi[:, 0].copy(), 'xi2': xi[:, 1].copy(),
+            't': t, 'tau': tau.copy(), 'lambda': self.lam.copy(), 'x1': theta.copy(),
+            'xi1': xi[:, 0].copy(), 'xi2': xi[:, 1].copy(),
             'x1_mpc': np.atleast_1d(x1).copy(),
             'u1': u1, 'u1_star': u1_star_seq[:, 0].copy(), 'excitation': exc[:, 0].copy(),
             'u2': u2, 'du1': du1[:, 0].copy(), 'du2': du2[:, 0].copy(), 'v': v, 'omega': u1,

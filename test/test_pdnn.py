@@ -1,0 +1,419 @@
+"""Tests of the PDNN QP solver, with OSQP as the reference for every PDNN solve."""
+
+import dataclasses
+import os
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from rmpc_controller.core.osqp_backend import OsqpSolver, solve_qp_osqp
+from rmpc_controller.core.pdnn import get_solver, solve_qp
+from rmpc_controller.core.qp_result import QPError, QPResult, kkt_residual, validate_qp
+
+REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+Z_TOL = 1e-6          # required agreement of z with OSQP (infinity norm)
+
+
+def random_qp(n, m, seed):
+    """Strictly convex QP of the controller's sizes with active rows and infinite bounds.
+
+    z = 0 is feasible (inside the box, b > 0); the unconstrained optimum z0 violates
+    row 0 by construction and about a fifth of the other rows.
+    """
+    rng = np.random.default_rng(seed)
+    g = rng.standard_normal((n, n))
+    h = g.T @ g / n + 0.1 * np.eye(n)
+    c = rng.standard_normal(n)
+    z0 = -np.linalg.solve(h, c)
+    sc = np.maximum(np.abs(z0), 0.5)
+    z_min = -sc * rng.uniform(0.5, 1.5, n)
+    z_max = sc * rng.uniform(0.5, 1.5, n)
+    z_min[rng.random(n) < 0.3] = -np.inf
+    z_max[rng.random(n) < 0.3] = np.inf
+    e = rng.standard_normal((m, n))
+    b = np.zeros(m)
+    if m:
+        ez = e @ z0
+        if ez[0] < 0:
+            e[0] = -e[0]
+            ez[0] = -ez[0]
+        s = max(np.std(ez), 1e-3)
+        b = np.maximum(ez + s * (0.8 + rng.standard_normal(m)), 0.05 * s)
+        b[0] = max(0.5 * ez[0], 0.05 * s)
+    return h, c, e, b, z_min, z_max
+
+
+def osqp_ref(qp):
+    ref = solve_qp_osqp(*qp, eps_abs=1e-10, eps_rel=1e-10)
+    assert ref.converged
+    return ref
+
+
+SIZES = [(n, m) for n in (2, 5, 10, 30, 60) for m in (0, 4, 20, 120)]
+
+
+@pytest.mark.parametrize('n,m', SIZES)
+def test_random_qps_match_osqp(n, m):
+    for seed in (n * 1000 + m, n * 1000 + m + 1):
+        qp = random_qp(n, m, seed)
+        ref = osqp_ref(qp)
+        res = solve_qp(*qp)
+        assert res.converged
+        assert res.solver == 'pdnn'
+        assert res.residual <= 1e-9
+        assert np.max(np.abs(res.z - ref.z)) <= Z_TOL
+        assert res.z.shape == (n,) and res.y.shape == (m,)
+        assert np.all(np.isfinite(res.z)) and np.all(np.isfinite(res.y))
+        if m:
+            active = (qp[2] @ ref.z - qp[3] > -1e-8).sum()
+            at_box = ((ref.z - qp[4] < 1e-8) | (qp[5] - ref.z < 1e-8)).sum()
+            assert active + at_box >= 1      # the unconstrained optimum was cut off
+
+
+def test_other_step_rules_and_scalings_match_osqp():
+    qp = random_qp(10, 20, 7)
+    ref = osqp_ref(qp)
+    for kw in (dict(step='adaptive'), dict(accel='none'),
+               dict(step='adaptive', accel='none'), dict(scaling='none'),
+               dict(memory=3)):
+        res = solve_qp(*qp, **kw)
+        assert res.converged, kw
+        assert np.max(np.abs(res.z - ref.z)) <= Z_TOL, kw
+
+
+def test_projection_onto_box_is_analytic():
+    p = np.array([3.0, -2.0, 0.5, -7.0, 4.0])
+    lo = np.array([-1.0, -1.0, -1.0, -np.inf, 0.0])
+    hi = np.array([1.0, 1.0, np.inf, 2.0, np.inf])
+    res = solve_qp(np.eye(5), -p, None, None, lo, hi)
+    assert res.converged
+    np.testing.assert_allclose(res.z, np.clip(p, lo, hi), atol=1e-9)
+    assert res.y.shape == (0,)
+
+
+def test_projection_onto_half_space_is_analytic():
+    p = np.array([2.0, 1.0, -1.0])
+    a = np.array([1.0, 2.0, 2.0])
+    beta = 0.5
+    lam = max(0.0, (a @ p - beta) / (a @ a))
+    res = solve_qp(np.eye(3), -p, a[None], [beta], None, None)
+    assert res.converged
+    np.testing.assert_allclose(res.z, p - lam * a, atol=1e-9)
+    # Convention: y <= 0 and z - p - E^T y = 0, so y = -lambda.
+    np.testing.assert_allclose(res.y, [-lam], atol=1e-8)
+    ref = osqp_ref((np.eye(3), -p, a[None], np.array([beta]), None, None))
+    np.testing.assert_allclose(ref.y, res.y, atol=1e-8)
+
+
+def check_kkt(qp, z, y, tol):
+    h, c, e, b, lo, hi = qp
+    assert np.all(y <= tol)                                  # dual feasibility
+    assert np.all(e @ z - b <= tol)                          # primal feasibility
+    assert np.all(z >= lo - tol) and np.all(z <= hi + tol)
+    assert np.all(np.abs(y * (e @ z - b)) <= tol * max(1.0, np.abs(y).max(initial=0)))
+    w = h @ z + c - e.T @ y                                  # stationarity: w in N_box(z)
+    free = (z > lo + 1e-6) & (z < hi - 1e-6)
+    assert np.all(np.abs(w[free]) <= tol)
+    assert np.all(w[z <= lo + 1e-6] >= -tol)
+    assert np.all(w[z >= hi - 1e-6] <= tol)
+
+
+def test_kkt_conditions_with_documented_sign_convention():
+    for n, m, seed in ((10, 20, 3), (30, 120, 4), (5, 4, 5)):
+        qp = random_qp(n, m, seed)
+        res = solve_qp(*qp)
+        assert res.converged
+        assert np.any(res.y < -1e-6)                         # some rows are active
+        check_kkt(qp, res.z, res.y, 1e-7)
+        ref = osqp_ref(qp)
+        check_kkt(qp, ref.z, ref.y, 1e-7)                    # OSQP y converted alike
+        assert kkt_residual(validate_qp(*qp), res.z[None], res.y[None])[0] == pytest.approx(
+            res.residual, rel=1e-6, abs=1e-12)
+
+
+def test_warm_start_from_solution_and_shifted():
+    qp = random_qp(30, 120, 11)
+    cold = solve_qp(*qp)
+    assert cold.converged
+    again = solve_qp(*qp, warm_start=cold.zeta)
+    assert again.converged and again.iterations <= 3
+    from_osqp = solve_qp(*qp, warm_start=osqp_ref(qp).zeta)
+    assert from_osqp.converged and from_osqp.iterations <= 3
+    # Primal-only warm start (duals start at 0) is accepted and converges.
+    assert solve_qp(*qp, warm_start=cold.z).converged
+
+    # Shifted warm start: the next QP of a sequence (perturbed c and b).
+    cold_total = warm_total = 0
+    for seed in range(6):
+        h, c, e, b, lo, hi = random_qp(10, 40, 100 + seed)
+        first = solve_qp(h, c, e, b, lo, hi)
+        rng = np.random.default_rng(seed)
+        c2 = c + 1e-2 * rng.standard_normal(c.shape)
+        b2 = b + 1e-2 * rng.standard_normal(b.shape)
+        ref = osqp_ref((h, c2, e, b2, lo, hi))
+        warm = solve_qp(h, c2, e, b2, lo, hi, warm_start=first.zeta)
+        cold2 = solve_qp(h, c2, e, b2, lo, hi)
+        assert warm.converged and cold2.converged
+        assert np.max(np.abs(warm.z - ref.z)) <= Z_TOL
+        cold_total += cold2.iterations
+        warm_total += warm.iterations
+    assert warm_total < cold_total
+
+
+def stack(qps):
+    return tuple(np.array(a) for a in zip(*qps))
+
+
+def assert_batch_equals_single(batch, singles):
+    for i, single in enumerate(singles):
+        assert batch.iterations[i] == single.iterations
+        assert batch.converged[i] == single.converged
+        np.testing.assert_allclose(batch.z[i], single.z, rtol=0, atol=1e-12)
+        np.testing.assert_allclose(batch.y[i], single.y, rtol=0, atol=1e-12)
+        assert batch.residual[i] == pytest.approx(single.residual, rel=1e-9, abs=1e-15)
+
+
+@pytest.mark.parametrize('kw', [dict(), dict(step='adaptive'),
+                                dict(step='adaptive', accel='none', max_iter=3000)])
+def test_batched_equals_single(kw):
+    qps = [random_qp(10, 40, 200 + s) for s in range(10)]
+    batch = solve_qp(*stack(qps), **kw)
+    singles = [solve_qp(*qp, **kw) for qp in qps]
+    assert batch.z.shape == (10, 10) and batch.y.shape == (10, 40)
+    assert batch.iterations.shape == (10,) and batch.converged.dtype == bool
+    assert len(set(batch.iterations.tolist())) > 3          # converge at different iterations
+    assert_batch_equals_single(batch, singles)
+    assert np.all(batch.converged)
+
+
+def test_batched_with_cap_warm_start_and_broadcasting():
+    qps = [random_qp(5, 20, 300 + s) for s in range(6)]
+    h, c, e, b, lo, hi = stack(qps)
+    e = e[0]                                                # shared rows (broadcast)
+    lo, hi = lo[0], hi[0]                                   # shared box
+    singles = [solve_qp(h[i], c[i], e, b[i], lo, hi, max_iter=40) for i in range(6)]
+    batch = solve_qp(h, c, e, b, lo, hi, max_iter=40)
+    assert_batch_equals_single(batch, singles)
+    assert not np.all(batch.converged) and np.any(batch.converged)
+    assert np.all(batch.iterations[~batch.converged] == 40)
+    # Warm start per problem, and one warm start shared by all problems.
+    full = solve_qp(h, c, e, b, lo, hi)
+    ws = full.zeta + 1e-3
+    batch = solve_qp(h, c, e, b, lo, hi, warm_start=ws)
+    singles = [solve_qp(h[i], c[i], e, b[i], lo, hi, warm_start=ws[i]) for i in range(6)]
+    assert_batch_equals_single(batch, singles)
+    batch = solve_qp(h, c, e, b, lo, hi, warm_start=ws[0])
+    singles = [solve_qp(h[i], c[i], e, b[i], lo, hi, warm_start=ws[0]) for i in range(6)]
+    assert_batch_equals_single(batch, singles)
+    for i in range(6):
+        ref = osqp_ref((h[i], c[i], e, b[i], lo, hi))
+        assert np.max(np.abs(batch.z[i] - ref.z)) <= Z_TOL
+
+
+def test_batch_of_box_only_problems():
+    qps = [random_qp(30, 0, 400 + s) for s in range(4)]
+    batch = solve_qp(*stack(qps))
+    assert batch.y.shape == (4, 0)
+    for i, qp in enumerate(qps):
+        assert np.max(np.abs(batch.z[i] - osqp_ref(qp).z)) <= Z_TOL
+
+
+def test_infeasible_problem_returns_finite_best_iterate():
+    # Rows z1 <= -1 and -z1 <= -1 contradict each other.
+    h = np.eye(2)
+    c = np.array([1.0, -1.0])
+    e = np.array([[1.0, 0.0], [-1.0, 0.0]])
+    b = np.array([-1.0, -1.0])
+    for kw in (dict(), dict(step='adaptive'), dict(accel='none'), dict(scaling='none')):
+        res = solve_qp(h, c, e, b, -5.0, 5.0, max_iter=500, **kw)
+        assert res.converged is False
+        assert res.iterations == 500
+        assert np.all(np.isfinite(res.z)) and np.all(np.isfinite(res.y))
+        assert np.isfinite(res.residual) and res.residual > 1e-3
+    assert not solve_qp_osqp(h, c, e, b, -5.0, 5.0).converged
+    batch = solve_qp(np.stack([h, h]), np.stack([c, c]), np.stack([e, np.eye(2)]),
+                     np.stack([b, [1.0, 1.0]]), -5.0, 5.0, max_iter=300)
+    assert batch.converged.tolist() == [False, True]
+    assert batch.iterations[0] == 300 and batch.iterations[1] < 300
+
+
+def test_iteration_cap_returns_best_iterate():
+    qp = random_qp(30, 120, 21)
+    res = solve_qp(*qp, max_iter=5)
+    assert res.converged is False and res.iterations == 5
+    assert np.all(np.isfinite(res.z))
+    zero = solve_qp(*qp, max_iter=0)
+    assert zero.iterations == 0 and not zero.converged
+    assert res.residual <= zero.residual
+    np.testing.assert_allclose(zero.z, np.clip(0.0, qp[4], qp[5]))
+
+
+def test_result_type_and_determinism():
+    qp = random_qp(10, 20, 31)
+    r1 = solve_qp(*qp)
+    r2 = solve_qp(*qp)
+    assert np.array_equal(r1.z, r2.z) and r1.iterations == r2.iterations
+    assert isinstance(r1, QPResult) and not r1.batched
+    np.testing.assert_array_equal(r1.zeta, np.concatenate([r1.z, r1.y]))
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        r1.z = None
+    # theta only rescales the network time, not the iterates.
+    r3 = solve_qp(*qp, theta=0.2)
+    assert np.array_equal(r1.z, r3.z)
+    assert r3.network_time == pytest.approx(r1.network_time / 2)
+    assert r1.network_time > 0
+    assert solve_qp_osqp(*qp).network_time is None
+
+
+def test_osqp_backend_batch_and_solver_object():
+    qps = [random_qp(10, 20, 500 + s) for s in range(3)]
+    batch = solve_qp_osqp(*stack(qps))
+    assert batch.solver == 'osqp' and batch.z.shape == (3, 10)
+    assert np.all(batch.converged) and batch.iterations.shape == (3,)
+    for i, qp in enumerate(qps):
+        res = solve_qp(*qp)
+        assert np.max(np.abs(batch.z[i] - res.z)) <= Z_TOL
+        assert np.max(np.abs(batch.y[i] - res.y)) <= 1e-5    # same sign convention
+        assert np.all(batch.y[i] <= 1e-9)
+
+    h, c, e, b, lo, hi = qps[0]
+    solver = OsqpSolver(h, c, e, b, lo, hi)
+    first = solver.solve()
+    assert first.converged and solver.n == 10 and solver.m == 20
+    solver.update(c=c + 0.1, b=b + 0.05, H=2.0 * h, E=1.5 * e)
+    second = solver.solve(warm_start=first.zeta)
+    ref = solve_qp_osqp(2.0 * h, c + 0.1, 1.5 * e, b + 0.05, lo, hi)
+    assert second.converged
+    np.testing.assert_allclose(second.z, ref.z, atol=1e-7)
+    with pytest.raises(QPError, match='one unbatched QP'):
+        OsqpSolver(*stack(qps))
+    with pytest.raises(QPError, match=r'c must have shape \(10,\)'):
+        solver.update(c=np.zeros(3))
+    with pytest.raises(QPError, match='eps_abs'):
+        solve_qp_osqp(*qps[0], eps_abs=-1.0)
+    with pytest.raises(QPError, match='max_iter'):
+        solve_qp_osqp(*qps[0], max_iter=0)
+
+
+def test_get_solver():
+    assert get_solver('pdnn') is solve_qp
+    assert get_solver('osqp') is solve_qp_osqp
+    with pytest.raises(ValueError, match="allowed values are 'pdnn', 'osqp'"):
+        get_solver('cvxpy')
+
+
+def test_core_imports_numpy_only():
+    code = ('import sys, rmpc_controller.core.pdnn, rmpc_controller.core.qp_result, '
+            'rmpc_controller.core.osqp_backend\n'
+            'bad = [m for m in ("osqp", "scipy", "rclpy", "can", "canopen", "matplotlib") '
+            'if m in sys.modules]\n'
+            'assert not bad, bad\n')
+    subprocess.run([sys.executable, '-c', code], check=True, cwd=REPO)
+
+
+# ---------------------------------------------------------------------------------------
+# Validation
+# ---------------------------------------------------------------------------------------
+
+
+def base(n=5, m=3):
+    return [np.eye(n), np.ones(n), np.ones((m, n)), np.ones(m), -np.ones(n), np.ones(n)]
+
+
+def with_arg(i, value, n=5, m=3):
+    args = base(n, m)
+    args[i] = value
+    return args
+
+
+@pytest.mark.parametrize('args,pattern', [
+    (with_arg(0, np.eye(4, 5)), r'H must have shape \(5, 5\) or \(B, 5, 5\).*got \(4, 5\)'),
+    (with_arg(0, np.ones((2, 4, 4))), r'H must have shape \(5, 5\)'),
+    (with_arg(1, np.ones((2, 2, 5))), r'c must have shape \(n,\) or \(B, n\), got \(2, 2, 5\)'),
+    (with_arg(1, np.ones(0)), r'c must have at least one entry'),
+    (with_arg(2, np.ones((4, 5))), r'E must have shape \(3, 5\) or \(B, 3, 5\)'),
+    (with_arg(2, None), r'E must have shape \(3, 5\) because b has 3 entries'),
+    (with_arg(3, np.ones((2, 2, 3))), r'b must have shape \(m,\) or \(B, m\)'),
+    (with_arg(4, np.ones(4)), r'z_min must have shape \(5,\)'),
+    (with_arg(5, np.ones((2, 4))), r'z_max must have shape \(5,\)'),
+    (with_arg(0, np.diag([1, 1, np.nan, 1, 1])), 'H contains non-finite values'),
+    (with_arg(1, [1, 1, np.inf, 1, 1]), 'c contains non-finite values'),
+    (with_arg(2, np.full((3, 5), np.inf)), 'E contains non-finite values'),
+    (with_arg(3, [1, np.nan, 1]), 'b contains non-finite values'),
+    (with_arg(4, [-1, np.nan, -1, -1, -1]), 'z_min contains NaN'),
+    (with_arg(5, [np.nan, 1, 1, 1, 1]), 'z_max contains NaN'),
+    (with_arg(4, [-1, -1, -1, 2.0, -1]),
+     r'z_min \(index 3 = 2.0\) must be <= z_max \(= 1.0\)'),
+    (with_arg(4, [np.inf, -1, -1, -1, -1]), r'z_min \(index 0\) must be < \+inf'),
+    (with_arg(5, [1, -np.inf, 1, 1, 1]), r'z_max \(index 1\) must be > -inf'),
+    (with_arg(0, np.triu(np.ones((5, 5)))), r'H must be symmetric: max \|H - H\^T\|'),
+    (with_arg(0, -np.eye(5)), r'H must be positive semidefinite.*index 0'),
+    (with_arg(0, np.eye(5) * 1j), 'H must be real'),
+    (with_arg(1, ['a', 'b', 'c', 'd', 'e']), 'c must be a real numeric array'),
+    (with_arg(0, None), 'H must be an array, got None'),
+])
+def test_validation_errors(args, pattern):
+    with pytest.raises(QPError, match=pattern):
+        solve_qp(*args)
+    with pytest.raises(QPError, match=pattern):
+        solve_qp_osqp(*args)
+
+
+def test_validation_of_batches_and_warm_starts():
+    h, c, e, b, lo, hi = base()
+    with pytest.raises(QPError, match='batched arguments must share the batch size B, '
+                                      'got H: 2, c: 3'):
+        solve_qp(np.stack([h, h]), np.stack([c, c, c]), e, b, lo, hi)
+    with pytest.raises(QPError, match=r'z_min \(problem 1, index 2 = 3.0\) must be <= z_max'):
+        solve_qp(np.stack([h, h]), c, e, b, [lo, [-1, -1, 3.0, -1, -1]], hi)
+    with pytest.raises(QPError, match=r'H must be symmetric \(problem 1\)'):
+        solve_qp(np.stack([h, np.triu(np.ones((5, 5)))]), c, e, b, lo, hi)
+    with pytest.raises(QPError, match=r'warm_start must have shape \(5,\) or \(8,\)'):
+        solve_qp(h, c, e, b, lo, hi, warm_start=np.zeros(6))
+    with pytest.raises(QPError, match=r'warm_start must have shape'):
+        solve_qp(np.stack([h, h]), c, e, b, lo, hi, warm_start=np.zeros((3, 8)))
+    with pytest.raises(QPError, match='warm_start contains non-finite values'):
+        solve_qp(h, c, e, b, lo, hi, warm_start=np.full(5, np.nan))
+    with pytest.raises(QPError, match='batch size B must be >= 1'):
+        solve_qp(np.zeros((0, 5, 5)), np.zeros((0, 5)), e, b, lo, hi)
+
+
+@pytest.mark.parametrize('kw,pattern', [
+    (dict(theta=0.0), 'theta must be a positive finite number'),
+    (dict(theta=np.inf), 'theta must be a positive finite number'),
+    (dict(step='rk4'), r"step must be one of \('fixed', 'adaptive'\)"),
+    (dict(tol=-1e-9), 'tol must be a positive finite number'),
+    (dict(max_iter=-1), 'max_iter must be an integer >= 0'),
+    (dict(max_iter=10.5), 'max_iter must be an integer >= 0'),
+    (dict(scaling='osqp'), r"scaling must be one of \('ruiz', 'none'\)"),
+    (dict(accel='nesterov'), r"accel must be one of \('anderson', 'none'\)"),
+    (dict(memory=0), 'memory must be an integer >= 1'),
+])
+def test_option_validation(kw, pattern):
+    with pytest.raises(QPError, match=pattern):
+        solve_qp(*base(), **kw)
+
+
+def test_unknown_keyword_and_error_type():
+    with pytest.raises(TypeError):
+        solve_qp(*base(), warmstart=None)
+    with pytest.raises(TypeError):
+        solve_qp_osqp(*base(), rho=0.1)
+    assert issubclass(QPError, ValueError)
+
+
+def test_accepts_none_and_scalar_bounds_and_empty_rows():
+    h = np.diag([1.0, 2.0])
+    c = np.array([-4.0, 4.0])
+    for e, b in ((None, None), (np.zeros((0, 2)), np.zeros(0))):
+        res = solve_qp(h, c, e, b, None, 1.0)
+        assert res.converged
+        np.testing.assert_allclose(res.z, [1.0, -2.0], atol=1e-9)
+    res = solve_qp(h, c, None, None, -1.0, 1.0)
+    np.testing.assert_allclose(res.z, [1.0, -1.0], atol=1e-9)
+    # h symmetric up to round-off is accepted.
+    h_sym = h.copy()
+    h_sym[0, 1] = 1e-13
+    assert solve_qp(h_sym, c, None, None, None, None).converged
