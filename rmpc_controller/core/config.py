@@ -94,11 +94,9 @@ class ControllerConfig:
     scaling: str = _f('exp', "state scaling of subsystem 2: 'exp' z1 = xi1/rho, "
                       "rho = max(exp(-alpha t), rho_min); 'none' the paper's cost",
                       choices=('exp', 'none'))
-    rearm_distance: float = _f(0.1, 'restart the excitation when the distance to the goal '
-                               'exceeds this after the excitation has died out [m]; 0 = never',
+    rearm_distance: float = _f(0.1, 'once within this distance of the goal, a distance above '
+                               'twice it restarts the excitation [m]; 0 = never',
                                lo=0.0, hi=100.0)
-    rearm_decay: float = _f(0.02, 'the excitation may restart once exp(-alpha tau) is below '
-                            'this', lo=0.0, hi=1.0, lo_open=True)
     rearm_scale: float = _f(1.0, 'distance at which a restarted excitation has the full '
                             '|lambda| [m]', **_POS)
     rho_min: float = _f(0.005, 'floor of the scale rho', lo=1e-6, hi=1.0)

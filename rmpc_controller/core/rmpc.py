@@ -75,6 +75,7 @@ class RMPC:
         self.tick = 0
         self.t_start = np.zeros(b)     # start of the current excitation episode [s]
         self.rearms = np.zeros(b, int)
+        self.reached = np.zeros(b, bool)
         self.u1_star = np.zeros(b)
         self.u2 = np.zeros(b)
         self._warm1: np.ndarray | None = None
@@ -207,25 +208,28 @@ class RMPC:
         return record
 
     def _maybe_rearm(self, err: np.ndarray, t: float) -> None:
-        """Restart the excitation of robots pushed away after it has died out.
+        """Restart the excitation of robots pushed away after they had reached the goal.
 
-        When the distance to the goal exceeds ``rearm_distance`` and the excitation has
-        decayed to ``rearm_decay`` of its start, a new episode starts now with |lambda|
-        scaled by min(1, distance / rearm_scale) (sign chosen as at arrival).
+        A robot has reached the goal once its distance is below ``rearm_distance``; when it
+        is later farther than twice that (a push, wheel slip, a disturbance),
+        the excitation has died out and the chained system has lost its controllability, so
+        a new episode starts now with |lambda| scaled by min(1, distance / rearm_scale)
+        (sign chosen as at arrival).
         """
         cfg = self.config
-        if cfg.rearm_distance <= 0.0 or self.tick == 0:
+        if cfg.rearm_distance <= 0.0:
             return
         dist = np.hypot(err[:, 0], err[:, 1])
-        lam_new = abs(cfg.excitation_lambda) * np.minimum(1.0, dist / cfg.rearm_scale)
-        decayed = np.exp(-cfg.excitation_alpha * (t - self.t_start)) < cfg.rearm_decay
-        hit = (dist > cfg.rearm_distance) & decayed
+        self.reached |= dist < cfg.rearm_distance
+        hit = self.reached & (dist > 2.0 * cfg.rearm_distance)
         if not np.any(hit):
             return
+        lam_new = abs(cfg.excitation_lambda) * np.minimum(1.0, dist / cfg.rearm_scale)
         sign = np.sign(excitation_sign(err, np.ones(self.batch))) \
             if cfg.excitation_sign == 'auto' else np.sign(self.lam)
         self.lam = np.where(hit, sign * lam_new, self.lam)
         self.t_start = np.where(hit, t, self.t_start)
+        self.reached &= ~hit
         self.rearms += hit
 
     # ------------------------------------------------------------------ solving

@@ -1,0 +1,26 @@
+#!/usr/bin/env bash
+# Figures for the README's "Differences from the paper": each fix removed on its own, on the
+# four experiments (rmpc_sim, OSQP backend for speed; the PDNN gives the same closed loop).
+# Prints one line per (variant, scenario): settle time [s] and final position error [m].
+set -euo pipefail
+repo="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
+sim="$repo/.venv/bin/rmpc_sim"
+run() {  # $1 label, rest: rmpc_sim args
+  local label="$1"; shift
+  for s in fig6 fig7 fig8 fig9; do
+    "$sim" --scenario "$s" --solver osqp --json "$@" | python3 -c "
+import json, sys
+d = json.load(sys.stdin)
+st = d['settle_time_s']
+print(f\"{'$label':34s} $s  settle {('%.1f s' % st) if st is not None else 'never':>7s}  \"
+      f\"final {d['final_position_error_m']:.3f} m  {d['final_heading_error_rad']:.3f} rad\")"
+  done
+}
+run 'paper scheme, paper lambda/alpha' --formulation paper
+run 'ours, paper lambda/alpha' --excitation paper
+run 'ours' 
+run 'ours without state scaling' --set scaling=none
+run 'ours without heading reference' --set heading_mode=paper
+run 'ours without lambda sign choice' --set excitation_sign=fixed
+run 'ours without velocity rows' --set velocity_constraint=false
+run 'ours with N=3, Nu=2' --set n1=3 --set nu1=2 --set n2=3 --set nu2=2
