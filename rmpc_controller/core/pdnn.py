@@ -87,11 +87,14 @@ is the one the problem would give alone.
 Everything is deterministic; nothing is printed.
 """
 
+import os
+
 import numpy as np
 
 from .qp_result import QPError, QPResult, validate_qp
 
-__all__ = ['solve_qp', 'get_solver', 'STEP_RULES', 'ACCELERATIONS', 'SCALINGS']
+__all__ = ['solve_qp', 'get_solver', 'backend_in_use', 'STEP_RULES', 'ACCELERATIONS',
+           'SCALINGS', 'BACKENDS']
 
 STEP_RULES = ('fixed', 'adaptive')
 ACCELERATIONS = ('anderson', 'none')
@@ -117,6 +120,14 @@ AA_SAFEGUARD = 2.0
 AA_REGULARIZATION = 1e-10
 #: Compact the active batch once this fraction of it has converged.
 _COMPACT_FRACTION = 0.1
+#: Polishing (``polish=True``): try every POLISH_EVERY iterations, starting at 0.
+POLISH_EVERY = 5
+#: Polishing: relative pivot below which the reduced KKT system counts as singular.
+POLISH_PIVOT = 1e-13
+#: Backends of :func:`solve_qp` (``'auto'``: compiled when importable, else numpy).
+BACKENDS = ('auto', 'numba', 'numpy')
+#: Environment variable giving the default backend (``auto`` when unset).
+BACKEND_ENV = 'RMPC_PDNN_BACKEND'
 
 
 def get_solver(name):
@@ -318,7 +329,8 @@ def _check_options(theta, step, tol, max_iter, scaling, accel, memory):
 
 
 def solve_qp(H, c, E, b, z_min, z_max, *, warm_start=None, theta=0.1, step='fixed',  # noqa: N803
-             tol=1e-9, max_iter=20000, scaling='ruiz', accel='anderson', memory=10):
+             tol=1e-9, max_iter=20000, scaling='ruiz', accel='anderson', memory=10,
+             polish=False, backend=None):
     """Solve a convex QP (or a batch of them) with the LVI primal-dual neural network.
 
     Minimises ``1/2 z^T H z + c^T z`` subject to ``E z <= b`` and ``z_min <= z <= z_max``
@@ -358,6 +370,17 @@ def solve_qp(H, c, E, b, z_min, z_max, *, warm_start=None, theta=0.1, step='fixe
         Safeguarded Anderson extrapolation of the Euler iterates, or none.
     memory : int, default 10
         Anderson memory (number of stored differences).
+    polish : bool, default False
+        Active-set polishing: every ``POLISH_EVERY`` iterations (from iteration 0, i.e.
+        at the warm start) the active set predicted by P_Omega(zeta - (M zeta + eta)) is
+        taken, the equality-constrained KKT system on it is solved exactly and the point
+        is returned if it meets the stopping test (otherwise the iteration goes on from
+        the network state, unchanged).  Off by default: the plain network.
+    backend : {'auto', 'numba', 'numpy'} or None, default None
+        ``'numpy'``: this module (the reference); ``'numba'``: the compiled kernel of
+        :mod:`rmpc_controller.core.pdnn_kernel` (same algorithm, results equal to
+        rounding; a ``QPError`` if numba is not importable); ``'auto'``: the kernel when
+        numba is importable, else numpy.  None: ``$RMPC_PDNN_BACKEND`` or ``'auto'``.
 
     Returns
     -------
@@ -375,12 +398,46 @@ def solve_qp(H, c, E, b, z_min, z_max, *, warm_start=None, theta=0.1, step='fixe
         Unknown keyword arguments.
     """
     _check_options(theta, step, tol, max_iter, scaling, accel, memory)
+    kernel = _backend(backend)
     data = validate_qp(H, c, E, b, z_min, z_max, warm_start)
-    with np.errstate(all='ignore'):
-        out = _run(data, theta=float(theta), step=step, tol=float(tol),
-                   max_iter=int(max_iter), scaling=scaling,
-                   accel=accel == 'anderson', memory=int(memory))
+    opts = dict(theta=float(theta), step=step, tol=float(tol), max_iter=int(max_iter),
+                scaling=scaling, accel=accel == 'anderson', memory=int(memory),
+                polish=bool(polish))
+    if kernel is not None:
+        out = kernel.run(data, **opts)
+    else:
+        with np.errstate(all='ignore'):
+            out = _run(data, **opts)
     return _make_result(data, *out)
+
+
+def _backend(name):
+    """Compiled kernel for ``name`` (None: use the numpy reference)."""
+    if name is None:
+        name = os.environ.get(BACKEND_ENV) or 'auto'
+    if name not in BACKENDS:
+        raise QPError(f'backend must be one of {BACKENDS}, got {name!r}')
+    if name == 'numpy':
+        return None
+    global _KERNEL, _KERNEL_ERROR
+    if _KERNEL is None and _KERNEL_ERROR is None:
+        try:
+            from . import pdnn_kernel
+            _KERNEL = pdnn_kernel
+        except ImportError as exc:    # numba is optional
+            _KERNEL_ERROR = exc
+    if _KERNEL is None and name == 'numba':
+        raise QPError(f'backend numba is not available ({_KERNEL_ERROR})')
+    return _KERNEL
+
+
+_KERNEL = None
+_KERNEL_ERROR = None
+
+
+def backend_in_use(backend=None):
+    """Name of the backend ``solve_qp(..., backend=backend)`` runs: 'numba' or 'numpy'."""
+    return 'numpy' if _backend(backend) is None else 'numba'
 
 
 def _make_result(data, z, y, converged, iterations, residual, network_time):
@@ -392,7 +449,7 @@ def _make_result(data, z, y, converged, iterations, residual, network_time):
                     residual=residual, solver='pdnn', network_time=network_time)
 
 
-def _run(data, *, theta, step, tol, max_iter, scaling, accel, memory):
+def _run(data, *, theta, step, tol, max_iter, scaling, accel, memory, polish=False):
     nb, n, m = data.batch_size, data.n, data.m
     k = n + m
     prob = _scale(data, scaling)
@@ -439,6 +496,9 @@ def _run(data, *, theta, step, tol, max_iter, scaling, accel, memory):
         cols = np.arange(memory)
         eye = np.eye(memory)
 
+    if polish:
+        last_act = np.full((nb, k), 2, dtype=np.int8)
+
     it = 0
     while True:
         lo, hi = prob.lo, prob.hi
@@ -465,6 +525,21 @@ def _run(data, *, theta, step, tol, max_iter, scaling, accel, memory):
             it_out[oid] = it
             time_out[oid] = ntime[idx] / theta
             done |= fin
+        if polish and not last and it % POLISH_EVERY == 0:
+            for a in np.flatnonzero(~done):
+                zp, act = _polish_one(prob, a, zeta[a], u[a])
+                if zp is None or np.array_equal(act, last_act[a]):
+                    continue
+                last_act[a] = act
+                one = prob.take([a])
+                rp = one.residual(zp[None], one.mz(zp[None]) + one.eta)[0]
+                if rp <= tol:
+                    zu = zp * prob.xs[a]
+                    oid = ids[a]
+                    z_out[oid], y_out[oid] = zu[:n], zu[n:]
+                    conv_out[oid], res_out[oid], it_out[oid] = True, rp, it
+                    time_out[oid] = ntime[a] / theta
+                    done[a] = True
         if last or done.all():
             break
         ndone = int(np.count_nonzero(done))
@@ -476,6 +551,8 @@ def _run(data, *, theta, step, tol, max_iter, scaling, accel, memory):
             lo, hi = prob.lo, prob.hi
             if alpha_fix is not None:
                 alpha_fix = alpha_fix[keep]
+            if polish:
+                last_act = last_act[keep]
             if accel:
                 s_hist, f_hist, gram = s_hist[keep], f_hist[keep], gram[keep]
                 cnt, pos = cnt[keep], pos[keep]
@@ -573,3 +650,40 @@ def _run(data, *, theta, step, tol, max_iter, scaling, accel, memory):
     return z_out, y_out, conv_out, it_out, res_out, time_out
 
 
+def _polish_one(prob, a, zeta, u):
+    """Exact KKT point of problem ``a`` on the active set predicted by P(zeta - u).
+
+    Returns (scaled zeta or None if the reduced system is singular, act) with act (k,)
+    int8: -1 / +1 z at its lower / upper bound, 0 free z or inactive row, 1 active row.
+    """
+    n, m = prob.n, prob.m
+    lo, hi = prob.lo[a], prob.hi[a]
+    w = zeta - u
+    act = np.zeros(n + m, dtype=np.int8)
+    act[:n] = np.where(w[:n] < lo[:n], -1, np.where(w[:n] > hi[:n], 1, 0))
+    act[n:] = w[n:] < 0.0
+    hs = prob.gt[a][:, :n]
+    es = prob.es[a]
+    eta = prob.eta[a]
+    out = np.zeros(n + m)
+    out[:n] = np.where(act[:n] < 0, lo[:n], np.where(act[:n] > 0, hi[:n], 0.0))
+    free = act[:n] == 0
+    rows = act[n:] != 0
+    nf, na = int(free.sum()), int(rows.sum())
+    if nf + na == 0:
+        return out, act
+    zfix = np.where(free, 0.0, out[:n])
+    kkt = np.zeros((nf + na, nf + na))
+    kkt[:nf, :nf] = hs[np.ix_(free, free)]
+    kkt[:nf, nf:] = -es[np.ix_(rows, free)].T
+    kkt[nf:, :nf] = es[np.ix_(rows, free)]
+    rhs = np.concatenate([-eta[:n][free] - hs[free] @ zfix, -eta[n:][rows] - es[rows] @ zfix])
+    piv = np.abs(np.linalg.qr(kkt, mode='r').diagonal()) if nf + na else np.ones(0)
+    if not np.all(piv > POLISH_PIVOT * np.max(np.abs(kkt))):
+        return None, act
+    sol = np.linalg.solve(kkt, rhs)
+    if not np.all(np.isfinite(sol)):
+        return None, act
+    out[:n][free] = sol[:nf]
+    out[n:][rows] = sol[nf:]
+    return out, act

@@ -239,11 +239,22 @@ QUICK_STOP_PATH: Final[dict[State, tuple[Command, int] | None]] = {
     State.FAULT: None,
 }
 
+#: The master's route to "power stage off" (disable voltage) from wherever the drive is.
+OFF_PATH: Final[dict[State, tuple[Command, int] | None]] = {
+    State.NOT_READY_TO_SWITCH_ON: None,
+    State.SWITCH_ON_DISABLED: (Command.DISABLE_VOLTAGE, 0),  # hold
+    State.READY_TO_SWITCH_ON: (Command.DISABLE_VOLTAGE, 7),
+    State.SWITCHED_ON: (Command.DISABLE_VOLTAGE, 10),
+    State.OPERATION_ENABLED: (Command.DISABLE_VOLTAGE, 9),
+    State.QUICK_STOP_ACTIVE: (Command.DISABLE_VOLTAGE, 12),
+    State.FAULT_REACTION_ACTIVE: None,
+    State.FAULT: (Command.DISABLE_VOLTAGE, 0),  # hold (a reset is a separate request)
+}
+
 #: Every target the master can pursue: name -> (route table, state that completes it).
 PATHS: Final[dict[str, tuple[dict[State, tuple[Command, int] | None], frozenset[State]]]] = {
     'enabled': (ENABLE_PATH, frozenset({State.OPERATION_ENABLED})),
     'disabled': (DISABLE_PATH, frozenset({State.READY_TO_SWITCH_ON, State.SWITCH_ON_DISABLED})),
     'quick_stop': (QUICK_STOP_PATH, frozenset({State.SWITCH_ON_DISABLED})),
-    'off': ({state: (Command.DISABLE_VOLTAGE, 0) for state in State},
-            frozenset({State.SWITCH_ON_DISABLED, State.FAULT})),
+    'off': (OFF_PATH, frozenset({State.SWITCH_ON_DISABLED, State.FAULT})),
 }

@@ -35,7 +35,7 @@ class Param:
         return type(self.default)
 
     def describe(self) -> str:
-        """Allowed values as text, for error messages."""
+        """Describe the allowed values, for error messages."""
         if self.choices is not None:
             return 'one of ' + ', '.join(repr(c) for c in self.choices)
         if self.kind is bool:

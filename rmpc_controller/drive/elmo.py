@@ -418,7 +418,8 @@ class ElmoDrive:
                 pdo_map.save()
             for kind, com in (('rpdo', 0x1400), ('tpdo', 0x1800)):
                 for number in range(1, 5):
-                    if (kind, number) in used or com + number - 1 not in self.node.object_dictionary:
+                    od = self.node.object_dictionary
+                    if (kind, number) in used or com + number - 1 not in od:
                         continue
                     base = (0x200 if kind == 'rpdo' else 0x180) + 0x100 * (number - 1)
                     self.node.sdo[com + number - 1][1].raw = PDO_INVALID | (base + self.node_id)
@@ -455,6 +456,7 @@ class ElmoDrive:
             raise ValueError(f'target (={target!r}) must be one of {sorted(cia402.PATHS)}')
         if target != self.control.target:
             self.control.target = target
+            self.control.state = self.state  # a new route starts from the present state
             self.control.state_since = self._clock()
             self.control.error = None
 

@@ -36,7 +36,7 @@ import canopen
 from canopen.sdo import SdoAbortedError
 
 from rmpc_controller.drive import cia402
-from rmpc_controller.drive.cia402 import Command, State
+from rmpc_controller.drive.cia402 import State
 from rmpc_controller.drive.od import build_object_dictionary
 
 LOG = logging.getLogger(__name__)

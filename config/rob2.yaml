@@ -1,0 +1,98 @@
+# ROS 2 parameters of Rob2 (ros2 run rmpc_controller <node> --ros-args --params-file config/rob2.yaml).
+# Each node reads its own section; rmpc_node's section is added by the controller.
+rmpc_can_bridge:
+  ros__parameters:
+    # bus: socketcan on can0 (Kvaser USB via SocketCAN); or can_interface: kvaser, can_channel: '0'
+    can_interface: socketcan
+    can_channel: can0
+    can_bitrate: 500000
+    left_node_id: 1
+    right_node_id: 2
+    master_node_id: 127
+    eds_path: ''                  # empty: the built-in object dictionary
+    expected_vendor_id: 154       # 0x9A, Elmo Motion Control
+    expected_product_code: 0      # 0: not checked
+    # geometry and encoders
+    wheel_radius: 0.195
+    wheel_separation: 0.45
+    gear_ratio: 85.33
+    encoder_lines: 2048           # counts per motor turn = 4 x lines
+    left_sign: 1
+    right_sign: -1
+    # limits
+    v_max: 0.5
+    omega_max: 0.5
+    a_max: 5.0                    # wheel acceleration [m/s^2]
+    quick_stop_deceleration: 10.0
+    # timing [s]
+    sync_period: 0.01
+    tpdo_timeout: 0.004
+    max_missed_tpdo: 10
+    master_heartbeat_period: 0.1
+    drive_heartbeat_period: 0.1
+    drive_heartbeat_timeout: 0.35
+    consumer_heartbeat_time: 0.35
+    cmd_vel_timeout: 0.5
+    sdo_timeout: 0.3
+    boot_timeout: 2.0
+    max_fault_reset_attempts: 3
+    fault_reset_timeout: 0.3
+    stop_timeout: 2.0
+    zero_speed_threshold: 0.005
+    auto_enable: true
+    # ROS side
+    use_stamped_cmd_vel: false
+    odom_frame_id: odom
+    base_frame_id: base_link
+    left_wheel_joint: left_wheel_joint
+    right_wheel_joint: right_wheel_joint
+    pose_covariance_diagonal: [0.001, 0.001, 1000000.0, 1000000.0, 1000000.0, 0.01]
+    twist_covariance_diagonal: [0.001, 0.001, 1000000.0, 1000000.0, 1000000.0, 0.01]
+    diagnostics_period: 1.0
+
+# The controller. Control parameters are the same on both robots (Sec. VI of the paper);
+# defaults and ranges: rmpc_controller/core/config.py and the README's parameter table.
+rmpc_node:
+  ros__parameters:
+    period: 0.1
+    excitation_lambda: 0.75
+    excitation_alpha: 0.3
+    excitation_sign: auto
+    heading_mode: reference
+    scaling: exp
+    rearm_distance: 0.1
+    rearm_scale: 1.0
+    rho_min: 0.005
+    velocity_constraint: true
+    n1: 15
+    nu1: 5
+    n2: 15
+    nu2: 8
+    q_x1: 0.1
+    r_u1: 0.1
+    q_xi1: 0.1
+    q_xi2: 0.1
+    r_u2: 0.1
+    u1_max: 0.5
+    u2_max: 7.57
+    du1_max: 0.833
+    du2_max: 2.0
+    x1_max: 10.0
+    xi_max: 14.142135623731
+    v_max: 0.5
+    d1_max: 0.05
+    d2_max: 0.05
+    robust: none
+    solver: pdnn
+    fallback: osqp
+    pdnn_theta: 0.1
+    pdnn_tol: 1.0e-9
+    pdnn_max_iter: 20000
+    xy_goal_tolerance: 0.05
+    yaw_goal_tolerance: 0.05
+    odom_timeout: 0.5
+    use_stamped_cmd_vel: false
+    base_frame_id: base_link
+    odom_frame_id: odom
+    qos_depth: 10
+    debug_topics: true

@@ -1,0 +1,657 @@
+"""Compiled (numba) backend of the LVI-PDNN solver of :mod:`rmpc_controller.core.pdnn`.
+
+The same algorithm as the numpy reference in :mod:`~rmpc_controller.core.pdnn` (Ruiz
+scaling, Lanczos estimate of the fixed step, forward-Euler steps of eq. (51), safeguarded
+Anderson extrapolation, optional active-set polishing), written as one loop per problem and
+compiled with numba.  Every problem of a batch runs the identical per-problem code, so a
+batched solve equals the single solves bitwise; a problem stops as soon as it meets the
+stopping test (no compaction is needed).  Batches of ``PARALLEL_FROM`` problems or more
+are spread over the cores (numba ``prange``).
+
+Agreement with the numpy backend: the operations are the same but the summation order
+differs (plain loops instead of BLAS) and the small linear systems use an own LU and
+the Lanczos eigenvalue a Sturm bisection instead of LAPACK.  Without Anderson
+acceleration (``accel='none'``) the iterates agree to ~1e-12.  With it, the safeguard's
+accept / restart decisions can flip on rounding-level differences, so the two backends
+take slightly different paths (iteration counts differ by a few percent) and end at
+different points that both meet the stopping test: on the test QPs they agree to
+``<= 100 * tol`` (in z, at tol = 1e-9 about 1e-8 worst case, 1e-9 typical).
+
+This module imports numba (which also imports scipy) at import time; :mod:`.pdnn`
+imports it lazily, on the first solve, so that ``import rmpc_controller.core`` stays
+numpy-only.  Compiled code is cached on disk (``cache=True``, numba's cache directory
+rules); the first solve on a fresh install compiles (about 10 s, 20 s with the threaded
+driver).
+"""
+
+import math
+
+import numba
+from numba import njit, prange
+import numpy as np
+
+from .pdnn import (
+    _BETA_MAX,
+    _BETA_MIN,
+    _SCALE_MAX,
+    _SCALE_MIN,
+    AA_REGULARIZATION,
+    AA_SAFEGUARD,
+    BETA_FACTOR,
+    BETA_HIGH,
+    BETA_LOW,
+    DUAL_SCALE,
+    GAMMA,
+    LANCZOS_MARGIN,
+    LANCZOS_STEPS,
+    POLISH_EVERY,
+    POLISH_PIVOT,
+    RUIZ_ITERATIONS,
+)
+
+__all__ = ['run', 'VERSION', 'PARALLEL_FROM']
+
+#: numba version that compiled the kernel.
+VERSION = numba.__version__
+#: Batch size from which the threaded driver is used.
+PARALLEL_FROM = 64
+
+gamma_ = GAMMA
+dual_scale = DUAL_SCALE
+ruiz_iters = RUIZ_ITERATIONS
+smin, smax = _SCALE_MIN, _SCALE_MAX
+lanczos_steps = LANCZOS_STEPS
+lanczos_margin = LANCZOS_MARGIN
+beta_low, beta_high, beta_factor = BETA_LOW, BETA_HIGH, BETA_FACTOR
+beta_min, beta_max = _BETA_MIN, _BETA_MAX
+aa_safe = AA_SAFEGUARD
+aa_reg = AA_REGULARIZATION
+pol_every = POLISH_EVERY
+pol_pivot = POLISH_PIVOT
+inf = np.inf
+
+opts = dict(cache=True, nogil=True, error_model='numpy', fastmath=False)
+
+
+@njit(**opts)
+def limit(x):
+    if x < smin:
+        x = 1.0
+    return min(max(x, smin), smax)
+
+
+@njit(**opts)
+def mz(gt, es, n, m, zeta, eta, out):
+    """Set out = M zeta + eta (scaled)."""
+    k = n + m
+    for j in range(k):
+        out[j] = 0.0
+    for i in range(n):
+        zi = zeta[i]
+        for j in range(k):
+            out[j] += zi * gt[i, j]
+    for i in range(m):
+        yi = zeta[n + i]
+        for j in range(n):
+            out[j] -= yi * es[i, j]
+    for j in range(k):
+        out[j] += eta[j]
+
+
+@njit(**opts)
+def mtz(gt, es, n, m, e, out):
+    """Set out = M^T e (scaled)."""
+    k = n + m
+    for j in range(k):
+        out[j] = 0.0
+    for i in range(n):
+        ei = e[i]
+        for j in range(k):
+            out[j] += ei * gt[i, j]
+    for i in range(m):
+        yi = e[n + i]
+        for j in range(n):
+            out[j] += yi * es[i, j]
+    for j in range(n, k):
+        out[j] = -out[j]
+
+
+@njit(**opts)
+def residual(zeta, u, xs, fs, lo_u, hi_u, k):
+    r = 0.0
+    for j in range(k):
+        zu = xs[j] * zeta[j]
+        fu = u[j] / fs[j]
+        v = min(max(-fu, lo_u[j] - zu), hi_u[j] - zu)
+        a = abs(v)
+        if a > r or a != a:
+            r = a
+    return r
+
+
+@njit(**opts)
+def ritz_max(diag, off, steps):
+    """Largest eigenvalue of the symmetric tridiagonal matrix (bisection, Sturm)."""
+    lo = inf
+    hi = -inf
+    for i in range(steps):
+        rad = 0.0
+        if i > 0:
+            rad += abs(off[i - 1])
+        if i + 1 < steps:
+            rad += abs(off[i])
+        lo = min(lo, diag[i] - rad)
+        hi = max(hi, diag[i] + rad)
+    for _ in range(200):
+        mid = 0.5 * (lo + hi)
+        if mid <= lo or mid >= hi:
+            break
+        # number of eigenvalues > mid
+        cnt = 0
+        q = 1.0
+        for i in range(steps):
+            b2 = off[i - 1] * off[i - 1] if i > 0 else 0.0
+            q = diag[i] - mid - (b2 / q if i > 0 else 0.0)
+            if q == 0.0:
+                q = -1e-300
+            if q < 0.0:
+                cnt += 1
+        if cnt == steps:      # every eigenvalue < mid
+            hi = mid
+        else:
+            lo = mid
+    return hi
+
+
+@njit(**opts)
+def lu_solve(a, rhs, sz, piv_tol):
+    """Solve a x = rhs in place (Gaussian elimination, partial pivoting); ok flag."""
+    amax = 0.0
+    for i in range(sz):
+        for j in range(sz):
+            amax = max(amax, abs(a[i, j]))
+    for col in range(sz):
+        p = col
+        best = abs(a[col, col])
+        for i in range(col + 1, sz):
+            if abs(a[i, col]) > best:
+                best = abs(a[i, col])
+                p = i
+        if not (best > piv_tol * amax):
+            return False
+        if p != col:
+            for j in range(sz):
+                t = a[col, j]
+                a[col, j] = a[p, j]
+                a[p, j] = t
+            t = rhs[col]
+            rhs[col] = rhs[p]
+            rhs[p] = t
+        inv = 1.0 / a[col, col]
+        for i in range(col + 1, sz):
+            f = a[i, col] * inv
+            if f != 0.0:
+                for j in range(col + 1, sz):
+                    a[i, j] -= f * a[col, j]
+                rhs[i] -= f * rhs[col]
+    for i in range(sz - 1, -1, -1):
+        s = rhs[i]
+        for j in range(i + 1, sz):
+            s -= a[i, j] * rhs[j]
+        rhs[i] = s / a[i, i]
+    return True
+
+
+@njit(**opts)
+def polish(hs, es, eta, lo, hi, zeta, u, n, m, out, kkt, rhs, act):
+    """Exact KKT solution on the active set predicted by P(zeta - u); ok flag.
+
+    act (k,) int8: 0 free / inactive, -1 at the lower bound, +1 at the upper bound
+    (z), 1 active row (y).
+    """
+    k = n + m
+    for i in range(n):
+        w = zeta[i] - u[i]
+        act[i] = -1 if w < lo[i] else (1 if w > hi[i] else 0)
+    for i in range(m):
+        act[n + i] = 1 if zeta[n + i] - u[n + i] < 0.0 else 0
+    sz = 0
+    for i in range(k):
+        if act[i] == 0 and i < n:
+            sz += 1
+        elif act[i] != 0 and i >= n:
+            sz += 1
+    # z fixed at its bound, y = 0 on inactive rows
+    for i in range(n):
+        if act[i] < 0:
+            out[i] = lo[i]
+        elif act[i] > 0:
+            out[i] = hi[i]
+        else:
+            out[i] = 0.0
+    for i in range(m):
+        out[n + i] = 0.0
+    if sz == 0:
+        return True
+    # index map of unknowns: free z, then active y
+    r = 0
+    for i in range(n):
+        if act[i] != 0:
+            continue
+        # row: sum_{j free} H_ij z_j - sum_{l active} E_li y_l = -c_i - sum_fixed H_ij z_j
+        s = -eta[i]
+        col = 0
+        for j in range(n):
+            if act[j] == 0:
+                kkt[r, col] = hs[i, j]
+                col += 1
+            else:
+                s -= hs[i, j] * out[j]
+        for ll in range(m):
+            if act[n + ll] != 0:
+                kkt[r, col] = -es[ll, i]
+                col += 1
+        rhs[r] = s
+        r += 1
+    for ll in range(m):
+        if act[n + ll] == 0:
+            continue
+        # row: sum_{j free} E_lj z_j = b_l - sum_fixed E_lj z_j   (eta_y = -b)
+        s = -eta[n + ll]
+        col = 0
+        for j in range(n):
+            if act[j] == 0:
+                kkt[r, col] = es[ll, j]
+                col += 1
+            else:
+                s -= es[ll, j] * out[j]
+        for c2 in range(col, sz):
+            kkt[r, c2] = 0.0
+        rhs[r] = s
+        r += 1
+    if not lu_solve(kkt, rhs, sz, pol_pivot):
+        return False
+    r = 0
+    for i in range(n):
+        if act[i] == 0:
+            out[i] = rhs[r]
+            r += 1
+    for ll in range(m):
+        if act[n + ll] != 0:
+            out[n + ll] = rhs[r]
+            r += 1
+    for i in range(k):
+        if out[i] != out[i]:
+            return False
+    return True
+
+
+@njit(**opts)
+def lanczos_alpha(gt, es, n, m, w1, w2):
+    """GAMMA / L, L = ||I + M^T||_2^2 estimated as pdnn._lanczos_norm_sq (beta = 1)."""
+    k = n + m
+    beta = 1.0
+    steps = min(lanczos_steps, k)
+    q = np.empty(k)
+    qn = 0.0
+    for j in range(k):
+        q[j] = 1.0 + 0.5 * math.sin(1.0 + 7.0 * j)
+        qn += q[j] * q[j]
+    qn = math.sqrt(qn)
+    for j in range(k):
+        q[j] /= qn
+    q_prev = np.zeros(k)
+    b_prev = 0.0
+    diag = np.zeros(steps)
+    off = np.zeros(steps)
+    for jj in range(steps):
+        mz(gt, es, n, m, q, np.zeros(k), w1)
+        for j in range(k):
+            w1[j] = q[j] + beta * w1[j]
+        mtz(gt, es, n, m, w1, w2)
+        a = 0.0
+        for j in range(k):
+            w1[j] = w1[j] + beta * w2[j]
+            a += q[j] * w1[j]
+        bj = 0.0
+        for j in range(k):
+            w1[j] = w1[j] - a * q[j] - b_prev * q_prev[j]
+            bj += w1[j] * w1[j]
+        bj = math.sqrt(bj)
+        diag[jj] = a
+        if jj + 1 < steps:
+            off[jj] = bj
+        alive = bj > 1e-12 * max(1.0, abs(a))
+        for j in range(k):
+            q_prev[j] = q[j]
+            q[j] = w1[j] / bj if alive else 0.0
+        b_prev = bj if alive else 0.0
+    ritz = ritz_max(diag, off, steps)
+    return gamma_ / (max(ritz, 1.0) * (1.0 + lanczos_margin))
+
+
+@njit(**opts)
+def solve_one(h, c, e, b, zmin, zmax, warm, has_warm, theta, adaptive, tol, max_iter,
+              ruiz, accel, memory, use_polish, z_out, y_out, info):
+    n = c.shape[0]
+    m = b.shape[0]
+    k = n + m
+    # ---- scaling (as pdnn._scale) ---------------------------------------------------
+    d = np.ones(n)
+    r = np.ones(m)
+    cs = 1.0
+    if ruiz:
+        hsc = h.copy()
+        esc = e.copy()
+        cn = np.empty(n)
+        dr = np.empty(m)
+        dz = np.empty(n)
+        for _ in range(ruiz_iters):
+            for j in range(n):
+                v = 0.0
+                for i in range(n):
+                    v = max(v, abs(hsc[i, j]))
+                cn[j] = v
+            if m:
+                for j in range(n):
+                    v = cn[j]
+                    for i in range(m):
+                        v = max(v, abs(esc[i, j]))
+                    cn[j] = v
+                for i in range(m):
+                    v = 0.0
+                    for j in range(n):
+                        v = max(v, abs(esc[i, j]))
+                    dr[i] = 1.0 / math.sqrt(limit(v))
+            for j in range(n):
+                dz[j] = 1.0 / math.sqrt(limit(cn[j]))
+                d[j] *= dz[j]
+            for i in range(n):
+                for j in range(n):
+                    hsc[i, j] *= dz[i] * dz[j]
+            if m:
+                for i in range(m):
+                    r[i] *= dr[i]
+                    for j in range(n):
+                        esc[i, j] *= dr[i] * dz[j]
+        hn = 0.0
+        for j in range(n):
+            v = 0.0
+            for i in range(n):
+                v = max(v, abs(h[i, j] * d[i] * d[j]))
+            hn += v
+        hn /= n
+        cmax = 0.0
+        for j in range(n):
+            cmax = max(cmax, abs(c[j] * d[j]))
+        cs = 1.0 / limit(max(hn, cmax))
+        for i in range(m):
+            r[i] = r[i] * dual_scale
+    hs = np.empty((n, n))
+    gt = np.empty((n, k))
+    es = np.empty((m, n))
+    for i in range(n):
+        for j in range(n):
+            hs[i, j] = cs * (h[i, j] * d[i] * d[j]) if ruiz else h[i, j]
+            gt[i, j] = hs[i, j]
+    for i in range(m):
+        for j in range(n):
+            es[i, j] = e[i, j] * r[i] * d[j]
+            gt[j, n + i] = es[i, j]
+    eta = np.empty(k)
+    lo = np.empty(k)
+    hi = np.empty(k)
+    lo_u = np.empty(k)
+    hi_u = np.empty(k)
+    xs = np.empty(k)
+    fs = np.empty(k)
+    for j in range(n):
+        eta[j] = cs * (c[j] * d[j]) if ruiz else c[j]
+        lo[j] = zmin[j] / d[j]
+        hi[j] = zmax[j] / d[j]
+        lo_u[j] = zmin[j]
+        hi_u[j] = zmax[j]
+        xs[j] = d[j]
+        fs[j] = cs * d[j]
+    for i in range(m):
+        eta[n + i] = -r[i] * b[i]
+        lo[n + i] = -inf
+        hi[n + i] = 0.0
+        lo_u[n + i] = -inf
+        hi_u[n + i] = 0.0
+        xs[n + i] = r[i] / cs
+        fs[n + i] = r[i]
+
+    # ---- initial point ----------------------------------------------------------------
+    zeta = np.empty(k)
+    for j in range(k):
+        v = warm[j] / xs[j] if has_warm else 0.0
+        zeta[j] = min(max(v, lo[j]), hi[j])
+
+    beta = 1.0
+    w1 = np.empty(k)
+    w2 = np.empty(k)
+    alpha_fix = 0.0      # computed at the first Euler step (not needed before)
+    u = np.empty(k)
+    mz(gt, es, n, m, zeta, eta, u)
+    best_zeta = zeta.copy()
+    best_res = inf
+    ntime = 0.0
+    ev = np.empty(k)
+    v = np.empty(k)
+    dv = np.empty(k)
+    f = np.empty(k)
+    g = np.empty(k)
+    cand = np.empty(k)
+    u_c = np.empty(k)
+    mem = memory if accel else 1
+    s_hist = np.zeros((mem, k))
+    f_hist = np.zeros((mem, k))
+    gram = np.zeros((mem, mem))
+    gv = np.zeros((mem, mem))
+    rhs_aa = np.zeros(mem)
+    cnt = 0
+    pos = 0
+    has_prev = False
+    z_prev = np.zeros(k)
+    f_prev = np.zeros(k)
+    e_best = inf
+    since = 0
+    window = 2 * memory
+    if use_polish:
+        zp = np.empty(k)
+        up = np.empty(k)
+        kkt = np.empty((k, k))
+        prhs = np.empty(k)
+        act = np.zeros(k, np.int8)
+        last_act = np.full(k, np.int8(2))
+
+    it = 0
+    while True:
+        res = residual(zeta, u, xs, fs, lo_u, hi_u, k)
+        if res != res:
+            res = inf
+        if res < best_res:
+            best_res = res
+            for j in range(k):
+                best_zeta[j] = zeta[j]
+        if res <= tol or it >= max_iter:
+            ok = res <= tol
+            for j in range(n):
+                z_out[j] = (zeta[j] if ok else best_zeta[j]) * xs[j]
+            for i in range(m):
+                y_out[i] = (zeta[n + i] if ok else best_zeta[n + i]) * xs[n + i]
+            info[0] = 1.0 if ok else 0.0
+            info[1] = it
+            info[2] = res if ok else best_res
+            info[3] = ntime / theta
+            return
+        if use_polish and it % pol_every == 0:
+            if polish(hs, es, eta, lo, hi, zeta, u, n, m, zp, kkt, prhs, act):
+                same = True
+                for j in range(k):
+                    if act[j] != last_act[j]:
+                        same = False
+                    last_act[j] = act[j]
+                if not same:
+                    mz(gt, es, n, m, zp, eta, up)
+                    rp = residual(zp, up, xs, fs, lo_u, hi_u, k)
+                    if rp <= tol:
+                        for j in range(n):
+                            z_out[j] = zp[j] * xs[j]
+                        for i in range(m):
+                            y_out[i] = zp[n + i] * xs[n + i]
+                        info[0] = 1.0
+                        info[1] = it
+                        info[2] = rp
+                        info[3] = ntime / theta
+                        return
+        it += 1
+
+        # ---- one Euler step -----------------------------------------------------------
+        if not adaptive and alpha_fix == 0.0:
+            alpha_fix = lanczos_alpha(gt, es, n, m, w1, w2)
+        ee = 0.0
+        for j in range(k):
+            ev[j] = min(max(beta * u[j], zeta[j] - hi[j]), zeta[j] - lo[j])
+            ee += ev[j] * ev[j]
+        mtz(gt, es, n, m, ev, v)
+        dd = 0.0
+        vv = 0.0
+        for j in range(k):
+            dv[j] = ev[j] + beta * v[j]
+            dd += dv[j] * dv[j]
+            vv += v[j] * v[j]
+        pc = gamma_ * ee / dd if dd > 0.0 else 0.0
+        alpha = pc if adaptive else min(alpha_fix, pc)
+        ntime += alpha
+        for j in range(k):
+            f[j] = -alpha * dv[j]
+            g[j] = zeta[j] + f[j]
+        new_beta = beta
+        if adaptive:
+            rb = beta * math.sqrt(vv / (ee if ee > 0.0 else 1.0))
+            if rb < beta_low:
+                new_beta = beta * beta_factor
+            elif rb > beta_high:
+                new_beta = beta / beta_factor
+            new_beta = min(max(new_beta, beta_min), beta_max)
+        if not accel:
+            for j in range(k):
+                zeta[j] = g[j]
+            mz(gt, es, n, m, zeta, eta, u)
+            if adaptive:
+                beta = new_beta
+            continue
+
+        # ---- Anderson extrapolation ---------------------------------------------------
+        ne = math.sqrt(ee)
+        if ne < e_best:
+            e_best = ne
+            since = 0
+        else:
+            since += 1
+        if since >= window:
+            since = 0
+            cnt = 0
+            pos = 0
+            has_prev = False
+        if has_prev:
+            for j in range(k):
+                df = f[j] - f_prev[j]
+                s_hist[pos, j] = (zeta[j] - z_prev[j]) + df
+                f_hist[pos, j] = df
+            for i in range(mem):
+                s = 0.0
+                for j in range(k):
+                    s += f_hist[i, j] * f_hist[pos, j]
+                gram[pos, i] = s
+                gram[i, pos] = s
+            cnt = min(cnt + 1, mem)
+            pos = (pos + 1) % mem
+        for j in range(k):
+            z_prev[j] = zeta[j]
+            f_prev[j] = f[j]
+        has_prev = True
+        attempt = cnt > 0
+        if attempt:
+            tr = 0.0
+            for i in range(cnt):
+                tr += gram[i, i]
+            lam = aa_reg * tr + 1e-300
+            for i in range(cnt):
+                for j in range(cnt):
+                    gv[i, j] = gram[i, j]
+                gv[i, i] += lam
+                s = 0.0
+                for j in range(k):
+                    s += f_hist[i, j] * f[j]
+                rhs_aa[i] = s
+            lu_solve(gv, rhs_aa, cnt, 0.0)
+            for j in range(k):
+                corr = 0.0
+                for i in range(cnt):
+                    corr += rhs_aa[i] * s_hist[i, j]
+                cand[j] = min(max(g[j] - corr, lo[j]), hi[j])
+        else:
+            for j in range(k):
+                cand[j] = g[j]
+        mz(gt, es, n, m, cand, eta, u_c)
+        nc = 0.0
+        for j in range(k):
+            ec = min(max(beta * u_c[j], cand[j] - hi[j]), cand[j] - lo[j])
+            nc += ec * ec
+        nc = math.sqrt(nc)
+        accept = attempt and nc <= aa_safe * e_best
+        if attempt and not accept:
+            for j in range(k):
+                zeta[j] = g[j]
+            mz(gt, es, n, m, zeta, eta, u)
+            cnt = 0
+            pos = 0
+            has_prev = False
+        else:
+            for j in range(k):
+                zeta[j] = cand[j]
+                u[j] = u_c[j]
+        if adaptive:
+            if new_beta != beta:
+                cnt = 0
+                pos = 0
+                has_prev = False
+                e_best = inf
+            beta = new_beta
+
+
+@njit(parallel=False, **opts)
+def _drive_serial(h, c, e, b, zmin, zmax, warm, has_warm, theta, adaptive, tol, max_iter,
+                  ruiz, accel, memory, use_polish, z_out, y_out, info):
+    for p in range(c.shape[0]):
+        solve_one(h[p], c[p], e[p], b[p], zmin[p], zmax[p], warm[p], has_warm, theta,
+                  adaptive, tol, max_iter, ruiz, accel, memory, use_polish, z_out[p],
+                  y_out[p], info[p])
+
+
+@njit(parallel=True, **opts)
+def _drive_parallel(h, c, e, b, zmin, zmax, warm, has_warm, theta, adaptive, tol, max_iter,
+                    ruiz, accel, memory, use_polish, z_out, y_out, info):
+    for p in prange(c.shape[0]):
+        solve_one(h[p], c[p], e[p], b[p], zmin[p], zmax[p], warm[p], has_warm, theta,
+                  adaptive, tol, max_iter, ruiz, accel, memory, use_polish, z_out[p],
+                  y_out[p], info[p])
+
+
+def run(data, *, theta, step, tol, max_iter, scaling, accel, memory, polish):
+    """Solve the validated (batched) QP data; same outputs as ``pdnn._run``."""
+    nb, n, m = data.batch_size, data.n, data.m
+    has_warm = data.warm_start is not None
+    warm = data.warm_start if has_warm else np.zeros((nb, n + m))
+    z_out = np.zeros((nb, n))
+    y_out = np.zeros((nb, m))
+    info = np.zeros((nb, 4))
+    drive = _drive_parallel if nb >= PARALLEL_FROM else _drive_serial
+    drive(data.H, data.c, data.E, data.b, data.z_min, data.z_max, warm, has_warm,
+          float(theta), step == 'adaptive', float(tol), int(max_iter), scaling == 'ruiz',
+          bool(accel), int(memory), bool(polish), z_out, y_out, info)
+    return (z_out, y_out, info[:, 0] > 0.5, info[:, 1].astype(np.int64), info[:, 2],
+            info[:, 3])

@@ -1,0 +1,1 @@
+"""CAN side of the base: CiA 402 tables, one Elmo drive, the two-wheel base."""

@@ -1,0 +1,523 @@
+"""The two-wheel base: both Elmo drives, unit conversion, command cycle, odometry, safety.
+
+One :meth:`DiffDriveBase.cycle` is one CAN cycle:
+
+1. safety checks (drive FAULT, EMCY, drive heartbeat, stale TPDOs, bus errors, state-machine
+   timeouts) — any of them latches a fault: both wheels are commanded to zero from this very
+   cycle on, and only :meth:`reset_faults` (then :meth:`enable`) brings the base back;
+2. wheel command: the last twist (zero once ``cmd_vel_timeout`` has passed), saturated with
+   the curvature-preserving ϱ, split into wheel speeds ``v ∓ ωL/2``, limited to ``a_max``,
+   converted to counts/s with the per-side sign;
+3. RPDO1 (controlword from the CiA 402 route table + target velocity) to both drives, SYNC;
+4. wait (``tpdo_timeout``) for both drives' TPDOs of this SYNC; odometry from the position
+   deltas (32-bit wraparound safe) by exact-arc diff-drive integration.
+
+The bus is injected (the caller owns and shuts it down); everything else is built here.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+import logging
+import math
+import threading
+import time
+from typing import Callable
+
+import can
+import canopen
+import numpy as np
+
+from rmpc_controller.core.kinematics import (
+    body_twist,
+    integrate_diff_drive,
+    limit_wheel_acceleration,
+    saturate_curvature,
+    wheel_speeds,
+)
+from rmpc_controller.drive import cia402
+from rmpc_controller.drive.cia402 import State
+from rmpc_controller.drive.config import BridgeConfig
+from rmpc_controller.drive.elmo import (
+    DriveStartupError,
+    ElmoDrive,
+    configuration_writes,
+    position_delta,
+)
+from rmpc_controller.drive.od import load_object_dictionary
+
+LOG = logging.getLogger(__name__)
+
+NOTIFIER_CYCLE = 0.1  # [s] receive timeout of the notifier thread
+
+HEARTBEAT_OPERATIONAL = 0x05
+
+
+class _BusMonitor(can.Listener):
+    """Counts received frames and error frames on the master's bus."""
+
+    def __init__(self) -> None:
+        self.rx_frames = 0
+        self.error_frames = 0
+
+    def on_message_received(self, msg: can.Message) -> None:
+        if msg.is_error_frame:
+            self.error_frames += 1
+        else:
+            self.rx_frames += 1
+
+    def stop(self) -> None:
+        """Nothing to release."""
+
+
+@dataclass
+class Odometry:
+    """Pose and twist from the encoders (REP 103: x forward, y left, theta CCW)."""
+
+    pose: np.ndarray = field(default_factory=lambda: np.zeros(3))
+    v: float = 0.0
+    omega: float = 0.0
+    time: float = 0.0  # monotonic time of the last update
+    updates: int = 0
+
+
+@dataclass
+class CycleCounters:
+    """Frame and event counters of the master (for diagnostics)."""
+
+    cycles: int = 0
+    sync_tx: int = 0
+    rpdo_tx: int = 0
+    missed_tpdo: int = 0
+    consecutive_missed: int = 0
+    bus_errors: int = 0
+    rejected_commands: int = 0
+
+
+def mps_to_counts(speed: float, sign: int, config: BridgeConfig) -> int:
+    """Wheel surface speed [m/s] -> target velocity of its drive [counts/s] (rounded)."""
+    return int(round(sign * speed * config.counts_per_metre))
+
+
+def counts_to_metres(counts: float, sign: int, config: BridgeConfig) -> float:
+    """Drive counts (or counts/s) -> wheel travel [m] (or surface speed [m/s])."""
+    return sign * counts / config.counts_per_metre
+
+
+class DiffDriveBase:
+    """Both wheel drives of the differential-drive base.
+
+    Parameters
+    ----------
+    bus : can.BusABC
+        python-can bus (owned by the caller).
+    config : BridgeConfig
+        Validated parameters.
+    object_dictionary : callable, optional
+        ``node_id -> canopen.ObjectDictionary`` for the master's view of a drive; default:
+        ``config.eds_path`` if set, else the project's own dictionary.
+    clock : callable
+        Monotonic clock [s].
+    """
+
+    def __init__(self, bus: can.BusABC, config: BridgeConfig, *,
+                 object_dictionary: Callable[[int], canopen.ObjectDictionary] | None = None,
+                 clock: Callable[[], float] = time.monotonic) -> None:
+        self.config = config
+        self._clock = clock
+        self.network = canopen.Network(bus)
+        self.network.NOTIFIER_CYCLE = NOTIFIER_CYCLE  # bounds the time a shutdown waits
+        self.monitor = _BusMonitor()
+        self.network.listeners.append(self.monitor)
+        if object_dictionary is None and config.eds_path:
+            path = config.eds_path
+            object_dictionary = lambda node_id: load_object_dictionary(path, node_id)  # noqa
+        self.network.connect()
+        kwargs = dict(sdo_timeout=config.sdo_timeout,
+                      max_fault_reset_attempts=config.max_fault_reset_attempts,
+                      fault_reset_timeout=config.fault_reset_timeout, clock=clock)
+        self.left = ElmoDrive(self.network, config.left_node_id, 'left',
+                              object_dictionary=object_dictionary(config.left_node_id)
+                              if object_dictionary else None, **kwargs)
+        self.right = ElmoDrive(self.network, config.right_node_id, 'right',
+                               object_dictionary=object_dictionary(config.right_node_id)
+                               if object_dictionary else None, **kwargs)
+        self.signs = (config.left_sign, config.right_sign)
+        self._tpdo_cond = threading.Condition()
+        self._fresh: set[str] = set()
+        for drive in self.drives:
+            drive.tpdo_listeners.append(self._on_tpdo)
+        self.counters = CycleCounters()
+        self.odometry = Odometry()
+        self.faults: list[str] = []
+        self.fault_time: float | None = None
+        self.want_enabled = False
+        self.started = False
+        self._started_time = clock()
+        self._disable_time = clock()
+        self._shutting_down = False
+        self.shutdown_done = False
+        self._heartbeat = None
+        self._cmd: tuple[float, float] | None = None
+        self._cmd_time: float | None = None
+        self._wheel_cmd = np.zeros(2)  # last commanded wheel speeds [m/s]
+        self.targets = (0, 0)  # last target velocities sent [counts/s]
+        self._last_pos: list[int | None] = [None, None]
+        self.wheel_counts = [0, 0]  # unwrapped positions [counts] since start (drive sign)
+        self.wheel_velocity = [0.0, 0.0]  # [counts/s]
+        self._lock = threading.RLock()
+
+    @property
+    def drives(self) -> tuple[ElmoDrive, ElmoDrive]:
+        """The left and right drive."""
+        return self.left, self.right
+
+    # -- start-up ----------------------------------------------------------------------------
+
+    def _counts_per_s2(self, accel: float) -> int:
+        return max(1, min(0xFFFFFFFF, int(round(accel * self.config.counts_per_metre))))
+
+    def start(self) -> None:
+        """Master heartbeat; boot, identity check and configuration of both drives; NMT start.
+
+        Raises
+        ------
+        DriveStartupError
+            With a message naming the drive and the step that failed.
+        """
+        cfg = self.config
+        self._heartbeat = self.network.send_periodic(
+            0x700 + cfg.master_node_id, [HEARTBEAT_OPERATIONAL], cfg.master_heartbeat_period)
+        writes = configuration_writes(
+            self._counts_per_s2(cfg.a_max), self._counts_per_s2(cfg.a_max),
+            self._counts_per_s2(cfg.quick_stop_deceleration),
+            int(round(cfg.sync_period * 1e6)))
+        for drive in self.drives:
+            drive.boot(cfg.boot_timeout)
+            drive.check_identity(cfg.expected_vendor_id, cfg.expected_product_code)
+            drive.configure(writes, int(round(cfg.drive_heartbeat_period * 1000)),
+                            cfg.master_node_id, int(round(cfg.consumer_heartbeat_time * 1000)))
+        for drive in self.drives:
+            drive.start()
+        self.started = True
+        self._started_time = self._clock()
+        LOG.info('both drives configured and started')
+
+    # -- commands ----------------------------------------------------------------------------
+
+    def set_command(self, v: float, omega: float) -> bool:
+        """Store a twist [m/s, rad/s] for the next cycles; reject (and count) NaN / inf."""
+        if not (math.isfinite(v) and math.isfinite(omega)):
+            self.counters.rejected_commands += 1
+            return False
+        with self._lock:
+            self._cmd = (float(v), float(omega))
+            self._cmd_time = self._clock()
+        return True
+
+    def enable(self) -> tuple[bool, str]:
+        """Pursue OPERATION ENABLED on both drives (refused while a fault is latched)."""
+        with self._lock:
+            if self.faults:
+                return False, 'faults latched, call reset_faults first: ' + '; '.join(self.faults)
+            self.want_enabled = True
+            self._wheel_cmd[:] = 0.0
+            for drive in self.drives:
+                drive.set_target('enabled')
+            return True, 'enable requested'
+
+    def disable(self) -> tuple[bool, str]:
+        """Zero both wheels, then take the drives to READY TO SWITCH ON (power stage off)."""
+        with self._lock:
+            self.want_enabled = False
+            self._disable_time = self._clock()
+            return True, 'disable requested'
+
+    def reset_faults(self) -> tuple[bool, str]:
+        """Clear latched faults and fault-reset drives in FAULT; enable again afterwards."""
+        with self._lock:
+            cleared = list(self.faults)
+            self.faults.clear()
+            self.fault_time = None
+            self.want_enabled = False
+            self.counters.consecutive_missed = 0
+            for drive in self.drives:
+                drive.take_emcy()
+                drive.set_target('disabled')
+                if drive.state in (State.FAULT, State.FAULT_REACTION_ACTIVE):
+                    drive.request_fault_reset()
+            return True, 'reset requested; cleared: ' + ('; '.join(cleared) or 'nothing')
+
+    def latch_fault(self, reason: str) -> None:
+        """Record a fault: both wheels go to zero until :meth:`reset_faults`."""
+        with self._lock:
+            if reason not in self.faults:
+                self.faults.append(reason)
+                LOG.error('fault: %s', reason)
+            if self.fault_time is None:
+                self.fault_time = self._clock()
+
+    # -- cycle -------------------------------------------------------------------------------
+
+    def _on_tpdo(self, drive: ElmoDrive) -> None:
+        with self._tpdo_cond:
+            self._fresh.add(drive.name)
+            self._tpdo_cond.notify_all()
+
+    def _safety_checks(self, now: float) -> None:
+        cfg = self.config
+        for drive in self.drives:
+            for emcy in drive.take_emcy():
+                if not emcy.is_reset:
+                    self.latch_fault(f'{drive.name} drive: EMCY 0x{emcy.code:04X} '
+                                     f'({emcy.description})')
+            state = drive.state
+            if state in (State.FAULT, State.FAULT_REACTION_ACTIVE) and not drive.control.resetting:
+                self.latch_fault(f'{drive.name} drive in {state.value}')
+            if (self.want_enabled and drive.control.target == 'enabled'
+                    and drive.control.state is State.OPERATION_ENABLED
+                    and state not in (State.OPERATION_ENABLED, None)):
+                self.latch_fault(f'{drive.name} drive left OPERATION ENABLED '
+                                 f'(now {state.value})')
+            hb = drive.heartbeat_time
+            if hb is None or now - hb > cfg.drive_heartbeat_timeout:
+                if hb is not None or now - self._started_time > cfg.drive_heartbeat_timeout:
+                    self.latch_fault(f'{drive.name} drive: heartbeat missing for more than '
+                                     f'{cfg.drive_heartbeat_timeout:g} s')
+            if drive.control.error:
+                self.latch_fault(drive.control.error)
+                drive.control.error = None
+        if self.counters.consecutive_missed >= cfg.max_missed_tpdo:
+            self.latch_fault(f'stale TPDOs: none for {self.counters.consecutive_missed} cycles')
+
+    def _wheel_command(self, now: float) -> np.ndarray:
+        cfg = self.config
+        enabled = all(d.state is State.OPERATION_ENABLED for d in self.drives)
+        if self.faults or not self.want_enabled or not enabled:
+            self._wheel_cmd = np.zeros(2)
+            return self._wheel_cmd
+        cmd = self._cmd
+        if cmd is None or self._cmd_time is None or now - self._cmd_time > cfg.cmd_vel_timeout:
+            target = np.zeros(2)
+        else:
+            v, omega = saturate_curvature(cmd[0], cmd[1], cfg.v_max, cfg.omega_max)
+            target = np.array(wheel_speeds(v, omega, cfg.wheel_separation))
+        self._wheel_cmd = limit_wheel_acceleration(target, self._wheel_cmd, cfg.a_max,
+                                                   cfg.sync_period)
+        return self._wheel_cmd
+
+    def _update_targets(self, now: float) -> None:
+        cfg = self.config
+        if self.faults or self._shutting_down:
+            return
+        for drive in self.drives:
+            if self.want_enabled:
+                drive.set_target('enabled')
+            elif drive.control.target == 'enabled':
+                # disable: wait for standstill (bounded), then power down
+                standstill = all(abs(counts_to_metres(d.snapshot().velocity, 1, cfg))
+                                 <= cfg.zero_speed_threshold for d in self.drives)
+                waited = now - self._disable_time
+                if standstill or waited > cfg.stop_timeout:
+                    drive.set_target('disabled')
+
+    def cycle(self) -> None:
+        """One CAN cycle: checks, wheel commands, RPDOs, SYNC, TPDO wait, odometry."""
+        with self._lock:
+            now = self._clock()
+            self.counters.cycles += 1
+            self._safety_checks(now)
+            self._update_targets(now)
+            wheel = self._wheel_command(now)
+            targets = tuple(mps_to_counts(w, s, self.config) for w, s in zip(wheel, self.signs))
+            with self._tpdo_cond:
+                self._fresh.clear()
+            try:
+                for drive, target in zip(self.drives, targets):
+                    drive.send_rpdo(drive.next_controlword(), target)
+                    self.counters.rpdo_tx += 1
+                self.network.sync.transmit()
+                self.counters.sync_tx += 1
+            except can.CanError as exc:
+                self.counters.bus_errors += 1
+                self.latch_fault(f'bus error: {exc}')
+            self.targets = targets
+            with self._tpdo_cond:
+                self._tpdo_cond.wait_for(lambda: len(self._fresh) == 2,
+                                         timeout=self.config.tpdo_timeout)
+                fresh = set(self._fresh)
+            if len(fresh) == 2:
+                self.counters.consecutive_missed = 0
+            else:
+                self.counters.missed_tpdo += 1
+                self.counters.consecutive_missed += 1
+            self._update_odometry(self._clock())
+
+    def _update_odometry(self, now: float) -> None:
+        cfg = self.config
+        snaps = [d.snapshot() for d in self.drives]
+        if any(s.position is None for s in snaps):
+            return
+        deltas = []
+        for i, snap in enumerate(snaps):
+            last = self._last_pos[i]
+            deltas.append(0 if last is None else position_delta(snap.position, last))
+            self._last_pos[i] = snap.position
+            self.wheel_counts[i] += deltas[-1]
+            self.wheel_velocity[i] = float(snap.velocity)
+        d_left = counts_to_metres(deltas[0], self.signs[0], cfg)
+        d_right = counts_to_metres(deltas[1], self.signs[1], cfg)
+        odo = self.odometry
+        if deltas[0] or deltas[1]:
+            odo.pose = integrate_diff_drive(odo.pose, d_left, d_right, cfg.wheel_separation)
+        v_left = counts_to_metres(snaps[0].velocity, self.signs[0], cfg)
+        v_right = counts_to_metres(snaps[1].velocity, self.signs[1], cfg)
+        odo.v, odo.omega = body_twist(v_left, v_right, cfg.wheel_separation)
+        odo.time = now
+        odo.updates += 1
+
+    def wheel_angles(self) -> tuple[float, float]:
+        """Wheel angles [rad] since start, positive forward on both sides."""
+        cfg = self.config
+        per_rad = cfg.counts_per_motor_turn * cfg.gear_ratio / (2.0 * math.pi)
+        return tuple(s * c / per_rad for s, c in zip(self.signs, self.wheel_counts))
+
+    def wheel_rates(self) -> tuple[float, float]:
+        """Wheel angular velocities [rad/s], positive forward on both sides."""
+        cfg = self.config
+        per_rad = cfg.counts_per_motor_turn * cfg.gear_ratio / (2.0 * math.pi)
+        return tuple(s * c / per_rad for s, c in zip(self.signs, self.wheel_velocity))
+
+    @property
+    def enabled(self) -> bool:
+        """True when both drives are in OPERATION ENABLED and no fault is latched."""
+        return not self.faults and all(d.state is State.OPERATION_ENABLED for d in self.drives)
+
+    def run_until(self, predicate: Callable[[], bool], timeout: float,
+                  realtime: bool = True) -> bool:
+        """Run cycles until ``predicate()`` holds or ``timeout`` [s] passes.
+
+        With ``realtime`` the cycles are paced at ``sync_period``; without, they follow one
+        another as fast as the drives answer (the simulated drives then run faster than real
+        time, as their time advances by 0x1006 per SYNC).
+        """
+        deadline = self._clock() + timeout
+        next_time = self._clock()
+        while True:
+            self.cycle()
+            if predicate():
+                return True
+            if self._clock() > deadline:
+                return False
+            if realtime:
+                next_time += self.config.sync_period
+                delay = next_time - self._clock()
+                if delay > 0:
+                    time.sleep(delay)
+
+    # -- shutdown ----------------------------------------------------------------------------
+
+    def shutdown(self, realtime: bool = True) -> list[str]:
+        """Zero -> quick stop -> disable -> NMT stop; then master heartbeat and notifier off.
+
+        Returns
+        -------
+        list of str
+            What each step achieved (for logs and tests).
+        """
+        report: list[str] = []
+        cfg = self.config
+        if self.shutdown_done:
+            return report
+        if self.started:
+            with self._lock:
+                self.want_enabled = False
+                self._shutting_down = True
+                self._cmd = None
+            drives_on = [d for d in self.drives if d.state is State.OPERATION_ENABLED]
+            # 1. zero: target velocity 0, wait for standstill
+            for drive in drives_on:
+                drive.set_target('enabled')
+
+            def standstill() -> bool:
+                return all(abs(counts_to_metres(d.snapshot().velocity, 1, cfg))
+                           <= cfg.zero_speed_threshold for d in self.drives)
+
+            ok = self.run_until(standstill, cfg.stop_timeout, realtime)
+            report.append('zero: ' + ('standstill' if ok else 'timeout'))
+            # 2. quick stop
+            for drive in self.drives:
+                drive.set_target('quick_stop')
+            ok = self.run_until(lambda: all(d.target_reached for d in self.drives),
+                                cia402.STATE_TIMEOUTS[State.QUICK_STOP_ACTIVE], realtime)
+            report.append('quick stop: ' + ('switch on disabled' if ok else 'timeout'))
+            # 3. disable voltage
+            for drive in self.drives:
+                drive.set_target('off')
+            self.run_until(lambda: all(d.target_reached for d in self.drives), 0.2, realtime)
+            report.append('disable voltage: ' + ', '.join(
+                f'{d.name} {d.state.value if d.state else "unknown"}' for d in self.drives))
+            # 4. NMT stop
+            for drive in self.drives:
+                drive.stop()
+            report.append('nmt stop')
+        if self._heartbeat is not None:
+            self._heartbeat.stop()
+            self._heartbeat = None
+        self.close()
+        self.shutdown_done = True
+        LOG.info('shutdown: %s', '; '.join(report))
+        return report
+
+    def close(self) -> None:
+        """Stop the heartbeat and the notifier without any CAN traffic (bus left open)."""
+        if self._heartbeat is not None:
+            self._heartbeat.stop()
+            self._heartbeat = None
+        if self.network.notifier is not None:
+            self.network.notifier.stop(2.0)
+            self.network.notifier = None
+
+    # -- diagnostics -------------------------------------------------------------------------
+
+    def status(self) -> dict:
+        """Plain-data snapshot for diagnostics."""
+        drives = {}
+        for drive in self.drives:
+            fb = drive.snapshot()
+            state = drive.state
+            last = drive.emcy_log[-1] if drive.emcy_log else None
+            drives[drive.name] = {
+                'node_id': drive.node_id,
+                'nmt': drive.node.nmt.state,
+                'state': state.value if state else 'unknown',
+                'statusword': fb.statusword,
+                'target': drive.control.target,
+                'position': fb.position,
+                'velocity': fb.velocity,
+                'torque': fb.torque,
+                'tpdo1_rx': fb.tpdo1_count,
+                'tpdo2_rx': fb.tpdo2_count,
+                'heartbeats_rx': drive.heartbeat_count,
+                'emcy_rx': len(drive.emcy_log),
+                'last_emcy': (f'0x{last.code:04X} {last.description}' if last else ''),
+                'fault_reset_attempts': drive.control.reset_attempts,
+            }
+        c = self.counters
+        return {
+            'drives': drives,
+            'faults': list(self.faults),
+            'enabled': self.enabled,
+            'want_enabled': self.want_enabled,
+            'counters': {
+                'cycles': c.cycles, 'sync_tx': c.sync_tx, 'rpdo_tx': c.rpdo_tx,
+                'missed_tpdo': c.missed_tpdo, 'bus_errors': c.bus_errors,
+                'error_frames': self.monitor.error_frames, 'rx_frames': self.monitor.rx_frames,
+                'rejected_commands': c.rejected_commands,
+            },
+            'targets': list(self.targets),
+        }
+
+
+__all__ = ['DiffDriveBase', 'DriveStartupError', 'Odometry', 'counts_to_metres',
+           'mps_to_counts']

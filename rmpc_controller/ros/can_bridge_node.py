@@ -1,0 +1,245 @@
+"""``rmpc_can_bridge``: Twist -> two Elmo drives over CANopen -> odometry.
+
+Subscribes ``cmd_vel`` (geometry_msgs/Twist, or TwistStamped with ``use_stamped_cmd_vel``);
+publishes ``odom`` (nav_msgs/Odometry, odom -> base_link), ``joint_states`` and
+``/diagnostics``; services ``~/enable``, ``~/disable``, ``~/reset_faults`` (std_srvs/Trigger).
+Parameters: :data:`rmpc_controller.drive.config.BRIDGE_SCHEMA` (declared with ranges; values
+outside them are rejected with the name and the range). The CAN work is in
+:class:`rmpc_controller.drive.base.DiffDriveBase`; this node only converts and publishes.
+
+Fault recovery (the documented reset path): ``~/reset_faults`` clears latched faults and
+fault-resets drives in FAULT (bounded attempts), leaving the drives disabled; then
+``~/enable`` runs the CiA 402 enable sequence again.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import sys
+from typing import Any, Callable
+
+import can
+from diagnostic_msgs.msg import DiagnosticArray
+from geometry_msgs.msg import Twist, TwistStamped
+from nav_msgs.msg import Odometry
+from rcl_interfaces.msg import (
+    FloatingPointRange,
+    IntegerRange,
+    ParameterDescriptor,
+    ParameterType,
+    SetParametersResult,
+)
+import rclpy
+from rclpy.executors import ExternalShutdownException
+from rclpy.node import Node
+from sensor_msgs.msg import JointState
+from std_srvs.srv import Trigger
+
+from rmpc_controller.drive.base import DiffDriveBase
+from rmpc_controller.drive.config import BRIDGE_SCHEMA, BridgeConfig, BridgeConfigError, Param
+from rmpc_controller.ros import conversions
+
+#: Parameters that may change while the node runs; all others are read-only after start.
+DYNAMIC_PARAMETERS = frozenset({
+    'cmd_vel_timeout', 'v_max', 'omega_max', 'pose_covariance_diagonal',
+    'twist_covariance_diagonal',
+})
+
+
+def parameter_descriptor(name: str, spec: Param) -> ParameterDescriptor:
+    """ROS parameter descriptor (type, range, read-only flag, description) of one parameter."""
+    desc = ParameterDescriptor(name=name, description=f'{spec.doc}; {spec.describe()}',
+                               read_only=name not in DYNAMIC_PARAMETERS)
+    kind = spec.kind
+    if kind is bool:
+        desc.type = ParameterType.PARAMETER_BOOL
+    elif kind is int:
+        desc.type = ParameterType.PARAMETER_INTEGER
+        if spec.choices is not None and sorted(spec.choices) == [-1, 1]:
+            desc.integer_range = [IntegerRange(from_value=-1, to_value=1, step=2)]
+        elif spec.lo is not None and spec.hi is not None:
+            desc.integer_range = [IntegerRange(from_value=int(spec.lo), to_value=int(spec.hi),
+                                               step=1)]
+    elif kind is float:
+        desc.type = ParameterType.PARAMETER_DOUBLE
+        if spec.lo is not None and spec.hi is not None:
+            desc.floating_point_range = [FloatingPointRange(from_value=float(spec.lo),
+                                                            to_value=float(spec.hi), step=0.0)]
+    elif kind is str:
+        desc.type = ParameterType.PARAMETER_STRING
+    else:
+        desc.type = ParameterType.PARAMETER_DOUBLE_ARRAY
+    return desc
+
+
+def open_bus(config: BridgeConfig) -> can.BusABC:
+    """Open the python-can bus named by the parameters (entry point only)."""
+    kwargs: dict[str, Any] = dict(interface=config.can_interface, channel=config.can_channel)
+    if config.can_interface != 'virtual':
+        kwargs['bitrate'] = config.can_bitrate
+    return can.Bus(**kwargs)
+
+
+class CanBridgeNode(Node):
+    """The CAN bridge node.
+
+    Parameters
+    ----------
+    bus : can.BusABC, optional
+        Injected python-can bus (tests); it is not shut down by the node.
+    bus_factory : callable, optional
+        ``BridgeConfig -> can.BusABC`` used when no bus is injected (the entry point passes
+        :func:`open_bus`); a bus it opens is shut down by :meth:`destroy_node`.
+    node_name : str
+        Node name (default ``rmpc_can_bridge``).
+    **kwargs
+        Passed to :class:`rclpy.node.Node` (``context``, ``namespace``,
+        ``parameter_overrides``, ...).
+    """
+
+    def __init__(self, bus: can.BusABC | None = None, *,
+                 bus_factory: Callable[[BridgeConfig], can.BusABC] | None = None,
+                 node_name: str = 'rmpc_can_bridge', **kwargs: Any) -> None:
+        super().__init__(node_name, **kwargs)
+        for name, spec in BRIDGE_SCHEMA.items():
+            self.declare_parameter(name, spec.default, parameter_descriptor(name, spec))
+        values = {name: self.get_parameter(name).value for name in BRIDGE_SCHEMA}
+        self.config = BridgeConfig.from_dict(values)  # BridgeConfigError names the parameter
+        self.add_on_set_parameters_callback(self._on_set_parameters)
+        if bus is None:
+            if bus_factory is None:
+                raise ValueError('either bus or bus_factory must be given')
+            bus = bus_factory(self.config)
+            self._own_bus = bus
+        else:
+            self._own_bus = None
+        self.bus = bus
+        self.base = DiffDriveBase(bus, self.config)
+        self._destroyed = False
+        try:
+            self.base.start()
+        except Exception:
+            self.base.close()
+            self._close_bus()
+            raise
+        if self.config.auto_enable:
+            self.base.enable()
+        msg_type = TwistStamped if self.config.use_stamped_cmd_vel else Twist
+        self.rejected_commands = 0
+        self.create_subscription(msg_type, 'cmd_vel', self._on_cmd_vel, 10)
+        self.odom_pub = self.create_publisher(Odometry, 'odom', 10)
+        self.joint_pub = self.create_publisher(JointState, 'joint_states', 10)
+        self.diag_pub = self.create_publisher(DiagnosticArray, '/diagnostics', 10)
+        self.create_service(Trigger, '~/enable', self._srv(self.base.enable))
+        self.create_service(Trigger, '~/disable', self._srv(self.base.disable))
+        self.create_service(Trigger, '~/reset_faults', self._srv(self.base.reset_faults))
+        self.create_timer(self.config.sync_period, self._on_cycle)
+        self.create_timer(self.config.diagnostics_period, self._publish_diagnostics)
+        self.get_logger().info(
+            f'CAN bridge on {self.config.can_interface}:{self.config.can_channel}, drives '
+            f'{self.config.left_node_id}/{self.config.right_node_id}, SYNC '
+            f'{self.config.sync_period * 1000:g} ms')
+
+    # -- parameters --------------------------------------------------------------------------
+
+    def _on_set_parameters(self, params) -> SetParametersResult:
+        changes = {}
+        for param in params:
+            if param.name not in BRIDGE_SCHEMA:
+                continue
+            if param.name not in DYNAMIC_PARAMETERS:
+                return SetParametersResult(
+                    successful=False, reason=f'{param.name} is read-only; restart the node')
+            changes[param.name] = param.value
+        try:
+            new = dataclasses.replace(self.config, **changes)
+        except BridgeConfigError as exc:
+            return SetParametersResult(successful=False, reason=str(exc))
+        self.config = new
+        self.base.config = new
+        return SetParametersResult(successful=True)
+
+    # -- callbacks ---------------------------------------------------------------------------
+
+    def _on_cmd_vel(self, msg) -> None:
+        v, omega = conversions.twist_to_vw(msg)
+        if not self.base.set_command(v, omega):
+            self.rejected_commands += 1
+            self.get_logger().warning(
+                f'cmd_vel rejected (non-finite v={v}, omega={omega}); '
+                f'{self.rejected_commands} rejected so far', throttle_duration_sec=1.0)
+
+    def _srv(self, action: Callable[[], tuple[bool, str]]):
+        def callback(request, response):
+            response.success, response.message = action()
+            return response
+        return callback
+
+    def _on_cycle(self) -> None:
+        if self._destroyed:
+            return
+        self.base.cycle()
+        stamp = self.get_clock().now().to_msg()
+        cfg = self.config
+        odo = self.base.odometry
+        self.odom_pub.publish(conversions.odometry_msg(
+            stamp, cfg.odom_frame_id, cfg.base_frame_id, odo.pose, odo.v, odo.omega,
+            cfg.pose_covariance_diagonal, cfg.twist_covariance_diagonal))
+        self.joint_pub.publish(conversions.joint_state_msg(
+            stamp, (cfg.left_wheel_joint, cfg.right_wheel_joint), self.base.wheel_angles(),
+            self.base.wheel_rates()))
+
+    def diagnostics(self) -> DiagnosticArray:
+        """Build the current /diagnostics message."""
+        msg = DiagnosticArray()
+        msg.header.stamp = self.get_clock().now().to_msg()
+        hw = f'can:{self.config.can_interface}:{self.config.can_channel}'
+        msg.status = conversions.bridge_diagnostics(self.get_fully_qualified_name(), hw,
+                                                    self.base.status())
+        return msg
+
+    def _publish_diagnostics(self) -> None:
+        if not self._destroyed:
+            self.diag_pub.publish(self.diagnostics())
+
+    # -- shutdown ----------------------------------------------------------------------------
+
+    def _close_bus(self) -> None:
+        if self._own_bus is not None:
+            self._own_bus.shutdown()
+            self._own_bus = None
+
+    def destroy_node(self) -> None:
+        """Safe CAN shutdown (zero, quick stop, disable, NMT stop), then the ROS node."""
+        if not getattr(self, '_destroyed', True):
+            self._destroyed = True
+            try:
+                report = self.base.shutdown()
+                self.get_logger().info('CAN shutdown: ' + '; '.join(report))
+            finally:
+                self._close_bus()
+        super().destroy_node()
+
+
+def main(args=None) -> int:
+    """Entry point of ``rmpc_can_bridge``."""
+    rclpy.init(args=args)
+    node = None
+    code = 0
+    try:
+        node = CanBridgeNode(bus_factory=open_bus)
+        rclpy.spin(node)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    except Exception as exc:  # start-up errors: wrong vendor, unsupported mode, SDO timeout
+        print(f'rmpc_can_bridge: {exc}', file=sys.stderr)
+        code = 1
+    finally:
+        if node is not None:
+            node.destroy_node()
+        rclpy.try_shutdown()
+    return code
+
+
+if __name__ == '__main__':
+    sys.exit(main())

@@ -1,0 +1,276 @@
+"""rmpc_node: the RMPC controller as a thin rclpy node over the core.
+
+Subscribes ``odom`` (nav_msgs/Odometry) and ``goal_pose`` (geometry_msgs/PoseStamped); a
+timer with the MPC period runs one RMPC tick on the latest odometry and publishes
+``cmd_vel`` (Twist, or TwistStamped with ``use_stamped_cmd_vel``), ``~/predicted_path``
+(nav_msgs/Path), ``~/debug`` (std_msgs/Float64MultiArray, layout :data:`DEBUG_FIELDS`) and
+``/diagnostics``.  ``~/cancel`` (std_srvs/Trigger) stops and drops the goal.
+"""
+
+from __future__ import annotations
+
+from collections import deque
+import math
+import time
+from typing import Any
+
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
+from geometry_msgs.msg import PoseStamped, Twist, TwistStamped
+from nav_msgs.msg import Odometry, Path
+import numpy as np
+from rcl_interfaces.msg import SetParametersResult
+import rclpy
+from rclpy.executors import ExternalShutdownException
+from rclpy.node import Node
+from rclpy.qos import QoSProfile
+from std_msgs.msg import Float64MultiArray
+from std_srvs.srv import Trigger
+
+from rmpc_controller.core.chained import pose_error, wrap_angle
+from rmpc_controller.core.config import ConfigError
+from rmpc_controller.core.kinematics import saturate_curvature
+from rmpc_controller.core.rmpc import RMPC
+from rmpc_controller.ros import conversions as conv
+from rmpc_controller.ros.params import NODE_PARAMS, READ_ONLY, build, declare_all
+
+DEBUG_FIELDS = ('t', 'x1', 'xi1', 'xi2', 'u1', 'u2', 'du1', 'du2', 'd1', 'd2_1', 'd2_2',
+                'excitation', 'v', 'omega', 'iterations1', 'iterations2', 'residual1',
+                'residual2', 'solve_time1', 'solve_time2', 'tick_time', 'fallback1',
+                'fallback2')
+DIAG_EVERY = 10   # ticks between /diagnostics messages (1 Hz at T = 0.1 s)
+
+
+class RmpcNode(Node):
+    """The controller node (see the module docstring and the README's topic table)."""
+
+    def __init__(self, **kwargs: Any) -> None:
+        super().__init__('rmpc_node', **kwargs)
+        declare_all(self)
+        names = [*self._schema_names()]
+        self.cfg, self.p = build({n: self.get_parameter(n).value for n in names})
+        self.add_on_set_parameters_callback(self._on_set_parameters)
+        qos = QoSProfile(depth=self.p.qos_depth)
+        self.create_subscription(Odometry, 'odom', self._on_odom, qos)
+        self.create_subscription(PoseStamped, 'goal_pose', self._on_goal, qos)
+        self.cmd_pub = self.create_publisher(
+            TwistStamped if self.p.use_stamped_cmd_vel else Twist, 'cmd_vel', qos)
+        self.path_pub = self.create_publisher(Path, '~/predicted_path', qos)
+        self.debug_pub = self.create_publisher(Float64MultiArray, '~/debug', qos)
+        self.diag_pub = self.create_publisher(DiagnosticArray, '/diagnostics', qos)
+        self.create_service(Trigger, '~/cancel', self._on_cancel)
+        self.rmpc = RMPC(self.cfg)
+        self.goal: np.ndarray | None = None
+        self.goal_time = None
+        self.goal_fresh = False
+        self.odom_pose: np.ndarray | None = None
+        self.odom_time = None
+        self.state = 'idle'
+        self.counters = dict.fromkeys(('rejected_odom', 'rejected_goal', 'callback_errors',
+                                       'fallbacks', 'not_converged', 'ticks', 'goals_reached',
+                                       'stale_ticks', 'odom_received'), 0)
+        self.tick_times: deque[float] = deque(maxlen=1000)
+        self.last_record: dict[str, Any] | None = None
+        self._ticks = 0
+        self.timer = self.create_timer(self.cfg.period, self._on_timer)
+        self.get_logger().info(f'rmpc_node ready: period {self.cfg.period} s, solver '
+                               f'{self.cfg.solver}, robust {self.cfg.robust}')
+
+    @staticmethod
+    def _schema_names():
+        from rmpc_controller.core.config import controller_schema
+        yield from controller_schema()
+        yield from NODE_PARAMS
+
+    # ----------------------------------------------------------------- parameters
+    def _on_set_parameters(self, params) -> SetParametersResult:
+        values = {n: self.get_parameter(n).value for n in self._schema_names()}
+        for prm in params:
+            if prm.name in READ_ONLY:
+                return SetParametersResult(successful=False,
+                                           reason=f'{prm.name} is read-only after start')
+            values[prm.name] = prm.value
+        try:
+            cfg, node = build(values)
+        except ConfigError as e:
+            return SetParametersResult(successful=False, reason=str(e))
+        self.cfg, self.p = cfg, node
+        self.rmpc = RMPC(cfg)
+        self.goal_fresh = True   # restart the goal's excitation with the new parameters
+        return SetParametersResult(successful=True)
+
+    # ----------------------------------------------------------------- inputs
+    def _on_odom(self, msg: Odometry) -> None:
+        try:
+            pose = conv.pose_from_msg(msg.pose.pose)
+            if msg.header.frame_id and msg.header.frame_id != self.p.odom_frame_id:
+                raise ValueError(f"odometry frame '{msg.header.frame_id}' is not "
+                                 f"odom_frame_id '{self.p.odom_frame_id}'")
+        except ValueError as e:
+            self.counters['rejected_odom'] += 1
+            self.get_logger().warn(f'odometry rejected: {e}', throttle_duration_sec=1.0)
+            return
+        self.odom_pose = pose
+        self.odom_time = self.get_clock().now()
+        self.counters['odom_received'] += 1
+
+    def _on_goal(self, msg: PoseStamped) -> None:
+        try:
+            if msg.header.frame_id != self.p.odom_frame_id:
+                raise ValueError(f"goal frame '{msg.header.frame_id}' is not the odometry "
+                                 f"frame '{self.p.odom_frame_id}' (no tf2 transform is done)")
+            goal = conv.pose_from_msg(msg.pose)
+        except ValueError as e:
+            self.counters['rejected_goal'] += 1
+            self.get_logger().error(f'goal rejected: {e}')
+            return
+        self.goal = goal
+        self.goal_time = self.get_clock().now()
+        self.goal_fresh = True
+        self.state = 'active'
+        self.get_logger().info(f'new goal x={goal[0]:.3f} y={goal[1]:.3f} '
+                               f'theta={goal[2]:.3f}')
+
+    def _on_cancel(self, request, response):
+        had = self.goal is not None
+        self._drop_goal('cancelled')
+        response.success = True
+        response.message = 'goal cancelled, robot stopped' if had else 'no goal to cancel'
+        return response
+
+    # ----------------------------------------------------------------- the tick
+    def _on_timer(self) -> None:
+        t0 = time.perf_counter()
+        try:
+            self._tick()
+        except Exception as e:   # noqa: BLE001 - never die with the wheels turning
+            self.counters['callback_errors'] += 1
+            self.get_logger().error(f'tick failed, stopping the robot: {e!r}')
+            self.state = 'error'
+            self._publish_cmd(0.0, 0.0)
+        self.tick_times.append(time.perf_counter() - t0)
+        self._ticks += 1
+        if self._ticks % DIAG_EVERY == 0:
+            self._publish_diagnostics()
+
+    def _tick(self) -> None:
+        if self.goal is None:
+            return
+        now = self.get_clock().now()
+        if self.odom_pose is None or \
+                (now - self.odom_time).nanoseconds * 1e-9 > self.p.odom_timeout:
+            self.counters['stale_ticks'] += 1
+            if self.state != 'stale':
+                self.get_logger().error('odometry is stale: stopping')
+            self.state = 'stale'
+            self._publish_cmd(0.0, 0.0)
+            return
+        err = pose_error(self.odom_pose, self.goal)
+        dist, yaw = math.hypot(err[0], err[1]), abs(float(wrap_angle(err[2])))
+        if dist <= self.p.xy_goal_tolerance and yaw <= self.p.yaw_goal_tolerance:
+            self.counters['goals_reached'] += 1
+            self.get_logger().info(f'goal reached: {dist:.3f} m, {yaw:.3f} rad')
+            self._drop_goal('goal reached')
+            return
+        if self.goal_fresh:
+            self.rmpc.reset(err[None, :])
+            self.goal_time = now
+            self.goal_fresh = False
+        self.state = 'active'
+        t = (now - self.goal_time).nanoseconds * 1e-9
+        rec = self.rmpc.step(err[None, :], t)
+        self.last_record = rec
+        self.counters['ticks'] += 1
+        fb = int(rec['fallback1'][0]) + int(rec['fallback2'][0])
+        self.counters['fallbacks'] += fb
+        self.counters['not_converged'] += int(not rec['converged1'][0]) + \
+            int(not rec['converged2'][0])
+        v, w = float(rec['v'][0]), float(rec['omega'][0])
+        if not (math.isfinite(v) and math.isfinite(w)):
+            raise FloatingPointError(f'non-finite command v={v} omega={w}')
+        v, w = saturate_curvature(v, w, self.cfg.v_max, self.cfg.u1_max)
+        self._publish_cmd(float(v), float(w))
+        if self.p.debug_topics:
+            self.debug_pub.publish(conv.debug_array(rec, DEBUG_FIELDS))
+            self.path_pub.publish(conv.predicted_path(rec, self.goal, self.p.odom_frame_id,
+                                                      now.to_msg(), self.cfg.period))
+
+    def _drop_goal(self, why: str) -> None:
+        self.goal = None
+        self.state = why
+        self._publish_cmd(0.0, 0.0)
+
+    def _publish_cmd(self, v: float, w: float) -> None:
+        twist = Twist()
+        twist.linear.x, twist.angular.z = v, w
+        if self.p.use_stamped_cmd_vel:
+            msg = TwistStamped()
+            msg.header.stamp = self.get_clock().now().to_msg()
+            msg.header.frame_id = self.p.base_frame_id
+            msg.twist = twist
+            self.cmd_pub.publish(msg)
+        else:
+            self.cmd_pub.publish(twist)
+
+    # ----------------------------------------------------------------- diagnostics
+    def tick_time_percentiles(self) -> tuple[float, float]:
+        """p50 and p99 of the measured tick time [s] over the last 1000 ticks."""
+        if not self.tick_times:
+            return math.nan, math.nan
+        arr = np.array(self.tick_times)
+        return float(np.percentile(arr, 50)), float(np.percentile(arr, 99))
+
+    def _publish_diagnostics(self) -> None:
+        st = DiagnosticStatus()
+        st.name = f'{self.get_name()}: RMPC controller'
+        st.hardware_id = 'rmpc_controller'
+        if self.state == 'stale' or self.state == 'error':
+            st.level = DiagnosticStatus.ERROR
+            st.message = 'odometry stale, robot stopped' if self.state == 'stale' else \
+                'tick failed, robot stopped'
+        elif self.last_record is not None and self.goal is not None and (
+                self.last_record['fallback1'][0] or self.last_record['fallback2'][0]):
+            st.level = DiagnosticStatus.WARN
+            st.message = 'QP solver fallback in use'
+        else:
+            st.level = DiagnosticStatus.OK
+            st.message = self.state
+        p50, p99 = self.tick_time_percentiles()
+        values = {'state': self.state, 'tick_time_ms_p50': f'{p50 * 1e3:.3f}',
+                  'tick_time_ms_p99': f'{p99 * 1e3:.3f}', 'solver': self.cfg.solver,
+                  'robust': self.cfg.robust}
+        if self.goal is not None:
+            values['goal'] = ' '.join(f'{g:.3f}' for g in self.goal)
+        if self.odom_pose is not None and self.goal is not None:
+            err = pose_error(self.odom_pose, self.goal)
+            values['distance_m'] = f'{math.hypot(err[0], err[1]):.4f}'
+            values['heading_error_rad'] = f'{float(wrap_angle(err[2])):.4f}'
+        rec = self.last_record
+        if rec is not None:
+            for k in ('iterations1', 'iterations2', 'residual1', 'residual2'):
+                values[f'last_{k}'] = f'{float(np.atleast_1d(rec[k])[0]):.3g}'
+            values['last_solve_time_ms'] = f'{(rec["solve_time1"] + rec["solve_time2"]) * 1e3:.3f}'
+        values.update({k: str(v) for k, v in self.counters.items()})
+        st.values = conv.key_values(values)
+        msg = DiagnosticArray()
+        msg.header.stamp = self.get_clock().now().to_msg()
+        msg.status = [st]
+        self.diag_pub.publish(msg)
+
+
+def main(args: list[str] | None = None) -> None:
+    """Entry point of ``ros2 run rmpc_controller rmpc_node``."""
+    rclpy.init(args=args)
+    node = None
+    try:
+        node = RmpcNode()
+        rclpy.spin(node)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    except ConfigError as e:
+        print(f'rmpc_node: invalid parameter: {e}')
+        raise SystemExit(2) from None
+    finally:
+        if node is not None:
+            node._publish_cmd(0.0, 0.0)   # leave the robot commanded to stop
+            node.destroy_node()
+        rclpy.try_shutdown()

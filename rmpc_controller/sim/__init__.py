@@ -1,0 +1,1 @@
+"""Simulation: simulated CiA 402 drives and the robot plant."""

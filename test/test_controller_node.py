@@ -1,0 +1,252 @@
+"""rmpc_node with the real rclpy and DDS in one process, on simulated time (/clock)."""
+
+import math
+import os
+from pathlib import Path
+import time
+
+os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
+
+from diagnostic_msgs.msg import DiagnosticArray  # noqa: E402
+from geometry_msgs.msg import PoseStamped, Twist, TwistStamped  # noqa: E402
+from nav_msgs.msg import Odometry  # noqa: E402
+from nav_msgs.msg import Path as PathMsg
+import numpy as np  # noqa: E402
+import pytest  # noqa: E402
+import rclpy  # noqa: E402
+from rclpy.executors import SingleThreadedExecutor  # noqa: E402
+from rclpy.parameter import Parameter  # noqa: E402
+from rosgraph_msgs.msg import Clock  # noqa: E402
+from std_msgs.msg import Float64MultiArray  # noqa: E402
+from std_srvs.srv import Trigger  # noqa: E402
+
+from rmpc_controller.core.config import ConfigError  # noqa: E402
+from rmpc_controller.ros.controller_node import DEBUG_FIELDS, RmpcNode  # noqa: E402
+from rmpc_controller.ros.conversions import yaw_to_quaternion  # noqa: E402
+from rmpc_controller.ros.unicycle_sim_node import UnicycleSim  # noqa: E402
+
+REPO = Path(__file__).resolve().parents[1]
+SIM_TIME = Parameter('use_sim_time', value=True)
+
+
+class Harness:
+    """Controller + unicycle + a /clock driver + probes, in one executor."""
+
+    def __init__(self, start=(0.0, 0.0, 0.0), controller_overrides=(), stamped=False,
+                 params_file=None):
+        self.ctx = rclpy.Context()
+        args = ['--ros-args', '--params-file', str(params_file)] if params_file else None
+        rclpy.init(context=self.ctx, args=args)
+        self.ex = SingleThreadedExecutor(context=self.ctx)
+        over = [SIM_TIME, *controller_overrides]
+        if stamped:
+            over.append(Parameter('use_stamped_cmd_vel', value=True))
+        self.ctrl = RmpcNode(context=self.ctx, parameter_overrides=over)
+        self.sim = UnicycleSim(context=self.ctx, parameter_overrides=[
+            SIM_TIME, Parameter('start', value=list(start)), Parameter('rate', value=0.0),
+            Parameter('use_stamped_cmd_vel', value=stamped)])
+        self.probe = rclpy.create_node('probe', context=self.ctx)
+        self.clock_pub = self.probe.create_publisher(Clock, '/clock', 10)
+        self.goal_pub = self.probe.create_publisher(PoseStamped, 'goal_pose', 10)
+        self.odom_pub = self.probe.create_publisher(Odometry, 'odom', 10)
+        self.cmds, self.diags, self.paths, self.debug = [], [], [], []
+        self.odom_enabled = True
+        self.probe.create_subscription(TwistStamped if stamped else Twist, 'cmd_vel',
+                                       self.cmds.append, 50)
+        self.probe.create_subscription(DiagnosticArray, '/diagnostics', self.diags.append, 50)
+        self.probe.create_subscription(PathMsg, 'rmpc_node/predicted_path', self.paths.append,
+                                       50)
+        self.probe.create_subscription(Float64MultiArray, 'rmpc_node/debug', self.debug.append,
+                                       50)
+        for n in (self.ctrl, self.sim, self.probe):
+            self.ex.add_node(n)
+        self.t = 0.0
+        self.run(0.5)   # discovery and a first odometry
+
+    def spin(self, rounds=3):
+        for _ in range(rounds):
+            self.ex.spin_once(timeout_sec=0.002)
+
+    def _wait(self, cond, limit=5.0):
+        deadline = time.monotonic() + limit
+        while not cond() and time.monotonic() < deadline:
+            self.ex.spin_once(timeout_sec=0.005)
+
+    def run(self, seconds, until=None):
+        """Advance simulated time tick by tick, in lockstep and without delays.
+
+        Per period: the plant's odometry reaches the controller, /clock moves to the tick, the
+        controller's tick runs, its command reaches the plant, the plant integrates the period.
+        """
+        period = self.ctrl.cfg.period
+        for _ in range(int(round(seconds / period))):
+            if self.odom_enabled:
+                got = self.ctrl.counters['odom_received']
+                self.sim.odom_pub.publish(self.sim.odometry())
+                self._wait(lambda: self.ctrl.counters['odom_received'] > got)
+            ticks, cmds = self.ctrl._ticks, len(self.cmds)
+            self.t += period
+            msg = Clock()
+            msg.clock.sec = int(self.t)
+            msg.clock.nanosec = int(round((self.t - int(self.t)) * 1e9))
+            self.clock_pub.publish(msg)
+            self._wait(lambda: self.ctrl._ticks > ticks)
+            if self.ctrl.goal is not None or self.ctrl.state == 'goal reached':
+                self._wait(lambda: len(self.cmds) > cmds, limit=0.5)
+            self.spin(2)
+            if self.odom_enabled:
+                self.sim.step(period)
+            if until is not None and until():
+                return True
+        return False
+
+    def send_goal(self, x, y, theta, frame='odom'):
+        msg = PoseStamped()
+        msg.header.frame_id = frame
+        msg.pose.position.x, msg.pose.position.y = float(x), float(y)
+        msg.pose.orientation = yaw_to_quaternion(theta)
+        self.goal_pub.publish(msg)
+        self.spin(10)
+
+    def close(self):
+        self.ex.shutdown()
+        for n in (self.ctrl, self.sim, self.probe):
+            n.destroy_node()
+        rclpy.shutdown(context=self.ctx)
+
+
+@pytest.fixture
+def harness_factory():
+    made = []
+
+    def make(**kw):
+        h = Harness(**kw)
+        made.append(h)
+        return h
+    yield make
+    for h in made:
+        h.close()
+
+
+def pose_error(h, goal):
+    dx, dy = h.sim.pose[0] - goal[0], h.sim.pose[1] - goal[1]
+    dth = math.atan2(math.sin(h.sim.pose[2] - goal[2]), math.cos(h.sim.pose[2] - goal[2]))
+    return math.hypot(dx, dy), abs(dth)
+
+
+def test_reaches_the_fig6_goal_with_the_rob1_parameter_file(harness_factory):
+    h = harness_factory(start=(3.0, 2.0, 0.0), params_file=REPO / 'config' / 'rob1.yaml')
+    h.send_goal(0.0, 0.0, 0.0)
+    reached = h.run(30.0, until=lambda: h.ctrl.counters['goals_reached'] == 1)
+    assert reached, f'not reached, state {h.ctrl.state}, pose {h.sim.pose}'
+    dist, yaw = pose_error(h, (0.0, 0.0, 0.0))
+    assert dist <= 0.05 + 0.03 and yaw <= 0.05 + 0.03   # one sim step of motion after the check
+    assert h.ctrl.state == 'goal reached' and h.ctrl.goal is None
+    assert h.cmds[-1].linear.x == 0.0 and h.cmds[-1].angular.z == 0.0
+    assert all(abs(c.linear.x) <= 0.5 + 1e-9 and abs(c.angular.z) <= 0.5 + 1e-9
+               for c in h.cmds)
+    assert h.paths and len(h.paths[-1].poses) == h.ctrl.cfg.n1
+    assert h.debug and h.debug[-1].layout.dim[0].label == ','.join(DEBUG_FIELDS)
+    p50, p99 = h.ctrl.tick_time_percentiles()
+    assert 0 < p50 <= p99
+    keys = {kv.key for d in h.diags for s in d.status for kv in s.values}
+    assert {'tick_time_ms_p50', 'tick_time_ms_p99', 'rejected_odom', 'last_iterations2'} <= keys
+    # the parameter file was applied
+    assert h.ctrl.get_parameter('xy_goal_tolerance').value == pytest.approx(0.05)
+
+
+def test_goal_away_from_the_origin_with_a_heading(harness_factory):
+    h = harness_factory(start=(0.5, 0.2, 0.3))
+    goal = (2.0, -1.0, 1.2)
+    h.send_goal(*goal)
+    assert h.run(30.0, until=lambda: h.ctrl.counters['goals_reached'] == 1)
+    dist, yaw = pose_error(h, goal)
+    assert dist <= 0.08 and yaw <= 0.08
+
+
+def test_stale_odometry_stops_the_robot(harness_factory):
+    h = harness_factory(start=(2.0, 1.0, 0.0))
+    h.send_goal(0.0, 0.0, 0.0)
+    h.run(2.0)
+    assert any(abs(c.linear.x) > 0.05 for c in h.cmds)
+    h.odom_enabled = False   # odometry stops
+    h.run(1.5)
+    assert h.ctrl.state == 'stale'
+    assert all(c.linear.x == 0.0 and c.angular.z == 0.0 for c in h.cmds[-5:])
+    levels = [s.level for d in h.diags[-2:] for s in d.status]
+    assert levels and levels[-1] == b'\x02'   # ERROR
+
+
+def test_nan_inputs_are_rejected_and_counted(harness_factory):
+    h = harness_factory(start=(1.0, 1.0, 0.0))
+    bad = PoseStamped()
+    bad.header.frame_id = 'odom'
+    bad.pose.position.x = math.nan
+    bad.pose.orientation.w = 1.0
+    h.goal_pub.publish(bad)
+    h.spin(10)
+    assert h.ctrl.counters['rejected_goal'] == 1 and h.ctrl.goal is None
+    h.send_goal(0.0, 0.0, 0.0, frame='map')      # not the odometry frame
+    assert h.ctrl.counters['rejected_goal'] == 2 and h.ctrl.goal is None
+    h.send_goal(0.0, 0.0, 0.0)
+    odom = Odometry()
+    odom.header.frame_id = 'odom'
+    odom.pose.pose.position.y = math.inf
+    odom.pose.pose.orientation.w = 1.0
+    h.odom_pub.publish(odom)
+    h.run(1.0)
+    assert h.ctrl.counters['rejected_odom'] >= 1
+    assert all(math.isfinite(c.linear.x) and math.isfinite(c.angular.z) for c in h.cmds)
+    assert np.all(np.isfinite(h.ctrl.odom_pose))
+
+
+def test_invalid_parameters_are_refused_with_their_range(harness_factory):
+    ctx = rclpy.Context()
+    rclpy.init(context=ctx)
+    try:
+        with pytest.raises(ConfigError, match=r'n2 \(=0\) must be an integer in \[1, 100\]'):
+            RmpcNode(context=ctx, parameter_overrides=[Parameter('n2', value=0)])
+        with pytest.raises(ConfigError, match=r'xy_goal_tolerance \(=-1.0\) must be'):
+            RmpcNode(context=ctx, parameter_overrides=[Parameter('xy_goal_tolerance',
+                                                                 value=-1.0)])
+    finally:
+        rclpy.shutdown(context=ctx)
+    h = harness_factory()
+    res = h.ctrl.set_parameters([Parameter('q_x1', value=-1.0)])[0]
+    assert not res.successful and 'q_x1 (=-1.0) must be a finite number in (0' in res.reason
+    res = h.ctrl.set_parameters([Parameter('robust', value='minmax')])[0]
+    assert not res.successful and 'one of' in res.reason
+    res = h.ctrl.set_parameters([Parameter('period', value=0.05)])[0]
+    assert not res.successful and 'read-only' in res.reason
+    res = h.ctrl.set_parameters([Parameter('r_u2', value=0.2)])[0]
+    assert res.successful and h.ctrl.cfg.r_u2 == 0.2
+
+
+def test_stamped_cmd_vel_and_cancel(harness_factory):
+    h = harness_factory(start=(1.5, 0.5, 0.0), stamped=True)
+    h.send_goal(0.0, 0.0, 0.0)
+    h.run(1.0)
+    assert h.cmds and isinstance(h.cmds[-1], TwistStamped)
+    assert h.cmds[-1].header.frame_id == 'base_link'
+    assert h.cmds[-1].header.stamp.sec + h.cmds[-1].header.stamp.nanosec * 1e-9 > 0.5
+    client = h.probe.create_client(Trigger, 'rmpc_node/cancel')
+    fut = client.call_async(Trigger.Request())
+    h.run(0.5, until=fut.done)
+    assert fut.result().success and h.ctrl.goal is None
+    n = len(h.cmds)
+    h.run(1.0)
+    assert h.cmds[n - 1].twist.linear.x == 0.0
+    assert len(h.cmds) == n, 'an idle controller must not publish cmd_vel'
+
+
+def test_an_exception_in_the_tick_stops_the_robot_and_the_node_survives(harness_factory):
+    h = harness_factory(start=(1.0, 1.0, 0.0))
+    h.send_goal(0.0, 0.0, 0.0)
+    h.run(0.5)
+
+    def boom(*a, **k):
+        raise RuntimeError('solver exploded')
+    h.ctrl.rmpc.step = boom
+    h.run(0.5)
+    assert h.ctrl.counters['callback_errors'] >= 1 and h.ctrl.state == 'error'
+    assert h.cmds[-1].linear.x == 0.0 and h.cmds[-1].angular.z == 0.0
