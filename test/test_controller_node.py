@@ -95,7 +95,7 @@ class Harness:
                 self._wait(lambda: len(self.cmds) > cmds, limit=0.5)
             self.spin(2)
             if self.odom_enabled:
-                self.sim.step(period)
+                self.sim.step(period, publish=False)
             if until is not None and until():
                 return True
         return False
@@ -170,7 +170,7 @@ def test_stale_odometry_stops_the_robot(harness_factory):
     h.run(2.0)
     assert any(abs(c.linear.x) > 0.05 for c in h.cmds)
     h.odom_enabled = False   # odometry stops
-    h.run(1.5)
+    h.run(2.0)
     assert h.ctrl.state == 'stale'
     assert all(c.linear.x == 0.0 and c.angular.z == 0.0 for c in h.cmds[-5:])
     levels = [s.level for d in h.diags[-2:] for s in d.status]

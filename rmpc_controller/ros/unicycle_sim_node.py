@@ -56,7 +56,7 @@ class UnicycleSim(Node):
             self.cmd = (v, w)
             self.cmd_time = self.get_clock().now()
 
-    def step(self, dt: float) -> None:
+    def step(self, dt: float, publish: bool = True) -> None:
         """Integrate over ``dt`` [s] with the latest command, then publish odometry."""
         now = self.get_clock().now()
         v, w = self.cmd
@@ -67,7 +67,8 @@ class UnicycleSim(Node):
                                   float(self.get_parameter('omega_max').value))
         self.pose = np.asarray(integrate_unicycle(self.pose, v, w, dt), float)
         self.steps += 1
-        self.odom_pub.publish(self.odometry(v, w))
+        if publish:
+            self.odom_pub.publish(self.odometry(v, w))
 
     def odometry(self, v: float = 0.0, w: float = 0.0) -> Odometry:
         """Odometry message of the current pose, stamped now."""
