@@ -88,6 +88,7 @@ rmpc_node:
     pdnn_theta: 0.1
     pdnn_tol: 1.0e-9
     pdnn_max_iter: 20000
+    pdnn_polish: true
     xy_goal_tolerance: 0.05
     yaw_goal_tolerance: 0.05
     odom_timeout: 0.5

@@ -53,6 +53,9 @@ then
 fi
 
 "$venv/bin/python" -m pip install "${pip_opts[@]}" -r requirements.txt
+# The benchmark extra (requirements-bench.txt: requirements.txt + the bench-only pins) is
+# part of the development set-up, so that the benchmark's correctness tests run, not skip.
+"$venv/bin/python" -m pip install "${pip_opts[@]}" -r requirements-bench.txt
 
 # Editable install of this package (console scripts land in .venv/bin). Redone only
 # when the files that define it change, or when it is missing.

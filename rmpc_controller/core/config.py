@@ -98,9 +98,11 @@ class ControllerConfig:
                                'twice it restarts the excitation [m]; 0 = never',
                                lo=0.0, hi=100.0)
     rearm_scale: float = _f(1.0, 'distance at which a restarted excitation has the full '
-                            '|lambda| [m]', **_POS)
+                            'magnitude of lambda [m]', **_POS)
     rho_min: float = _f(0.005, 'floor of the scale rho', lo=1e-6, hi=1.0)
-    velocity_constraint: bool = field(default=True, metadata={'spec': None})
+    velocity_constraint: bool = field(default=True, metadata={
+        'spec': None, 'doc': 'rows -v_max <= u2 + u1 xi1 <= v_max in QP 2 (the plan needs no '
+                             'saturation)'})
     # horizons
     n1: int = _f(15, 'prediction horizon N of subsystem 1', lo=1, hi=100, integer=True)
     nu1: int = _f(5, 'control horizon Nu of subsystem 1 (<= N)', lo=1, hi=100, integer=True)
@@ -133,6 +135,10 @@ class ControllerConfig:
     pdnn_theta: float = _f(0.1, 'PDNN gain theta (continuous time)', **_POS)
     pdnn_tol: float = _f(1e-9, 'PDNN stopping residual (inf-norm)', lo=1e-14, hi=1e-2)
     pdnn_max_iter: int = _f(20000, 'PDNN iteration cap', lo=1, hi=10_000_000, integer=True)
+    pdnn_polish: bool = field(default=True, metadata={'spec': None, 'doc':
+                              'PDNN active-set polishing: every few steps, the exact '
+                              'solution on the active set the network predicts is taken if '
+                              'it passes the same residual test'})
 
     def __post_init__(self) -> None:
         for f in fields(self):
@@ -171,6 +177,15 @@ def paper_config(**overrides: Any) -> ControllerConfig:
                 excitation_sign='fixed', velocity_constraint=False, rearm_distance=0.0)
     base.update(overrides)
     return ControllerConfig.from_dict(base)
+
+
+def controller_docs() -> dict[str, str]:
+    """Name -> one-line description of every controller parameter."""
+    out = {}
+    for f in fields(ControllerConfig):
+        spec = f.metadata.get('spec')
+        out[f.name] = spec.doc if spec is not None else f.metadata.get('doc', '')
+    return out
 
 
 def controller_schema() -> dict[str, tuple[Any, Spec | None]]:

@@ -84,6 +84,25 @@ each with its own step, beta and Anderson history; a problem that meets the stop
 test is recorded and leaves the active batch (the arrays are compacted), so each result
 is the one the problem would give alone.
 
+Polishing
+---------
+``polish=True`` (off by default) adds an active-set finishing step: every
+``POLISH_EVERY`` iterations, from iteration 0 (i.e. at the warm start), the active set
+predicted by P_Omega(zeta - (M zeta + eta)) is taken (bounds of z, rows with y < 0), the
+equality-constrained KKT system on it is solved exactly, and the point is returned if it
+meets the stopping test; otherwise the network goes on unchanged.  A set already tried
+is not tried again.  With the controller's shifted warm starts the active set is usually
+right at iteration 0, so most solves take no Euler step at all.
+
+Backends
+--------
+``backend='numpy'`` is this module, the reference.  ``backend='numba'`` is the compiled
+kernel :mod:`rmpc_controller.core.pdnn_kernel` (same algorithm and options, one loop per
+problem, threads for batches of 64 or more; agreement: see that module).  The default
+``'auto'`` (or ``$RMPC_PDNN_BACKEND``) takes the kernel when numba is importable.  The
+kernel compiles the constants of this module into its on-disk cache: after changing one,
+touch ``pdnn_kernel.py`` (or delete its ``__pycache__`` entries).
+
 Everything is deterministic; nothing is printed.
 """
 

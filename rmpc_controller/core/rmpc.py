@@ -242,7 +242,8 @@ class RMPC:
             warm_z = warm
         if cfg.solver == 'pdnn':
             res = solve_qp(qp.H, qp.c, qp.E, qp.b, qp.z_min, qp.z_max, warm_start=warm_z,
-                           theta=cfg.pdnn_theta, tol=cfg.pdnn_tol, max_iter=cfg.pdnn_max_iter)
+                           theta=cfg.pdnn_theta, tol=cfg.pdnn_tol, max_iter=cfg.pdnn_max_iter,
+                           polish=cfg.pdnn_polish)
         else:
             res = solve_qp_osqp(qp.H, qp.c, qp.E, qp.b, qp.z_min, qp.z_max, warm_start=warm_z)
         elapsed = time.perf_counter() - t0

@@ -15,7 +15,13 @@ from typing import Any
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
 from rclpy.exceptions import InvalidParameterTypeException, InvalidParameterValueException
 
-from rmpc_controller.core.config import ConfigError, ControllerConfig, Spec, controller_schema
+from rmpc_controller.core.config import (
+    ConfigError,
+    ControllerConfig,
+    Spec,
+    controller_docs,
+    controller_schema,
+)
 
 
 @dataclass(frozen=True)
@@ -73,8 +79,8 @@ def declare_all(node) -> None:
     An override that rclpy refuses (out of the descriptor's range, wrong type) raises
     :class:`ConfigError` with the same message as the core's validation.
     """
-    items = [(name, default, spec, spec.doc if spec is not None else
-              'keep |v| <= v_max in the plan (rows of QP 2)')
+    docs = controller_docs()
+    items = [(name, default, spec, docs[name])
              for name, (default, spec) in controller_schema().items()]
     items += [(name, default, spec, doc) for name, (default, spec, doc) in NODE_PARAMS.items()]
     for name, default, spec, doc in items:

@@ -6,7 +6,7 @@ holds exactly this text between its ``<!-- params -->`` markers.
 
 from __future__ import annotations
 
-from rmpc_controller.core.config import controller_schema
+from rmpc_controller.core.config import controller_docs, controller_schema
 from rmpc_controller.drive.config import BRIDGE_SCHEMA
 from rmpc_controller.ros.params import NODE_PARAMS, READ_ONLY
 
@@ -23,9 +23,10 @@ def tables() -> str:
     """Return the README's parameter tables."""
     out = ['### rmpc_node: control law (`rmpc_controller/core/config.py`)', '',
            '| name | default | allowed | meaning |', '|---|---|---|---|']
+    docs = controller_docs()
     for name, (default, spec) in controller_schema().items():
         allowed = spec.describe() if spec is not None else 'true or false'
-        doc = spec.doc if spec is not None else 'keep |v| <= v_max in the plan (QP 2 rows)'
+        doc = docs[name]
         ro = ' (read-only)' if name in READ_ONLY else ''
         out.append(f'| `{name}` | {_fmt(default)} | {allowed} | {doc}{ro} |')
     out += ['', '### rmpc_node: node (`rmpc_controller/ros/params.py`)', '',

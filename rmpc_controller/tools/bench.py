@@ -1,0 +1,474 @@
+"""rmpc_bench: the PDNN against OSQP, daqp and SLSQP on the controller's own QPs.
+
+1. Records the QP sequences of the four scenarios (both subsystems, robust modes none /
+   paper / tightened) by running the real controller (``solver='osqp'``).
+2. Times, in one run and on identical QPs, for each QP type (mode, subsystem):
+
+   ``pdnn``          :func:`~rmpc_controller.core.pdnn.solve_qp` as the controller calls
+                     it (options of the config, default backend), warm-started with the
+                     shifted previous solution (``RMPC._solve``'s ``next_warm``);
+   ``pdnn_polish``   the same with ``polish=True``;
+   ``pdnn_polish_core``  the same kernel on already validated data (no ``validate_qp``);
+   ``pdnn_numpy``    the numpy reference backend (first ticks of each sequence only);
+   ``osqp_1e-5``     OSQP (its own API) set up once, updated and warm-started each tick
+                     (eps 1e-5, no polishing); ``osqp_high``: eps 1e-9 with polishing;
+   ``daqp``          the compiled dual active-set solver (cold, as it is called);
+   ``slsqp``         scipy's SLSQP (every ``slsqp_every``-th QP).
+
+   Each: median / p99 µs per solve, median / p99 iterations and the worst infinity-norm
+   distance of z to the reference (OSQP at eps 1e-10 with polishing, cross-checked by
+   daqp).
+3. The full controller tick (p50 / p99, from ``RMPC.step``'s ``tick_time``) with the
+   PDNN, the PDNN with polishing (patched in, the controller has no option for it yet) and
+   OSQP; the batched PDNN (µs per QP) on the robust subsystem-2 QP at batch 1, 100 and
+   10,000; peak memory.
+
+``--quick`` runs a small version (a few ticks) for the tests.  Needs the bench extra
+(``pip install -r requirements-bench.txt``: daqp).
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import functools
+import io
+import json
+import os
+import platform
+import resource
+import sys
+import time
+import tracemalloc
+from typing import Any, Sequence
+
+import numpy as np
+
+from rmpc_controller.core import pdnn
+from rmpc_controller.core import rmpc as rmpc_mod
+from rmpc_controller.core.config import ControllerConfig
+from rmpc_controller.core.osqp_backend import _bounds, _pattern, _values
+from rmpc_controller.core.qp_result import validate_qp
+from rmpc_controller.core.rmpc import _shift
+from rmpc_controller.tools import scenarios as scen
+from rmpc_controller.tools.sim_cli import simulate
+
+MODES = ('none', 'paper', 'tightened')
+SOLVERS = ('pdnn', 'pdnn_polish', 'pdnn_polish_core', 'pdnn_numpy', 'osqp_1e-5', 'osqp_high',
+           'daqp', 'slsqp')
+#: Agreement every solver must reach with the reference (test/test_bench.py checks it).
+AGREEMENT = {'pdnn': 1e-5, 'pdnn_polish': 1e-5, 'pdnn_polish_core': 1e-5, 'pdnn_numpy': 1e-5,
+             'osqp_1e-5': 1e-2, 'osqp_high': 1e-5, 'daqp': 1e-5, 'slsqp': 1e-3}
+_INF = 1e30
+
+
+# ----------------------------------------------------------------------------- recording
+def configs(mode: str) -> list[tuple[str, ControllerConfig, Any]]:
+    """(scenario name, controller config, scenario) of the four scenarios in ``mode``."""
+    data = scen.load()
+    out = []
+    for name, sc in data['scenarios'].items():
+        opts = dict(data['controller'].to_dict())
+        opts.update(excitation_lambda=sc.tuned['lambda'], excitation_alpha=sc.tuned['alpha'],
+                    robust=mode)
+        out.append((name, ControllerConfig.from_dict(opts), sc))
+    return out
+
+
+def record(duration: float, modes: Sequence[str] = MODES) -> dict[tuple, list]:
+    """QP sequences ``{(mode, scenario, subsystem): [QP tuple, ...]}`` of the real loop.
+
+    A QP tuple is (H, c, E, b, z_min, z_max, nu), unbatched.
+    """
+    seqs = {}
+    for mode in modes:
+        for name, cfg, sc in configs(mode):
+            cfg = ControllerConfig.from_dict({**cfg.to_dict(), 'solver': 'osqp'})
+            res = simulate(cfg, np.array([sc.start]), duration=duration,
+                           v_max=sc.robot.v_max, omega_max=sc.robot.omega_max)
+            for sub in (1, 2):
+                seqs[(mode, name, sub)] = [
+                    tuple(a[0] for a in (q.H, q.c, q.E, q.b, q.z_min, q.z_max)) + (q.nu,)
+                    for q in (r[f'qp{sub}'] for r in res['records'])]
+    return seqs
+
+
+def next_warm(z: np.ndarray, y: np.ndarray, nu: int, sub: int) -> np.ndarray:
+    """Warm start of the next tick exactly as ``RMPC._solve`` forms it: [shift(z), y]."""
+    return np.concatenate([_shift(z[None], nu, sub)[0], y])
+
+
+# ----------------------------------------------------------------------------- solvers
+def reference(seq: list) -> list[np.ndarray]:
+    """High-accuracy z of every QP: OSQP at eps 1e-10 with polishing."""
+    from rmpc_controller.core.osqp_backend import solve_qp_osqp
+    out = []
+    for qp in seq:
+        r = solve_qp_osqp(*qp[:6], eps_abs=1e-10, eps_rel=1e-10)
+        out.append(np.asarray(r.z))
+    return out
+
+
+def run_pdnn(seq, sub, cfg, *, polish=False, backend=None, core=False, limit=None):
+    """PDNN over a sequence, warm-started as in the controller; (times, iterations, zs)."""
+    times, its, zs = [], [], []
+    warm = None
+    kernel = pdnn._backend(backend) if core else None
+    for qp in seq[:limit]:
+        h, c, e, b, lo, hi, nu = qp
+        if core:
+            data = validate_qp(h, c, e, b, lo, hi, warm)
+            t0 = time.perf_counter()
+            z, y, conv, it, _, _ = kernel.run(
+                data, theta=cfg.pdnn_theta, step='fixed', tol=cfg.pdnn_tol,
+                max_iter=cfg.pdnn_max_iter, scaling='ruiz', accel=True, memory=10,
+                polish=polish)
+            times.append(time.perf_counter() - t0)
+            z, y, it = z[0], y[0], int(it[0])
+        else:
+            t0 = time.perf_counter()
+            r = pdnn.solve_qp(h, c, e, b, lo, hi, warm_start=warm, theta=cfg.pdnn_theta,
+                              tol=cfg.pdnn_tol, max_iter=cfg.pdnn_max_iter, polish=polish,
+                              backend=backend)
+            times.append(time.perf_counter() - t0)
+            z, y, it = r.z, r.y, int(r.iterations)
+        its.append(it)
+        zs.append(z)
+        warm = next_warm(z, y, nu, sub)
+    return times, its, zs
+
+
+def _osqp_arrays(qp, pattern):
+    h, c, e, b, lo, hi, _ = qp
+    px, ax = _values(h, e, pattern)
+    lo_all, hi_all = _bounds(b, lo, hi)
+    return px, ax, c, lo_all, hi_all
+
+
+def run_osqp(seq, eps, polish):
+    """OSQP set up once on the first QP, then update + warm start (previous x, y) + solve.
+
+    OSQP's own API (dense CSC patterns of :mod:`~rmpc_controller.core.osqp_backend`), so
+    the times are OSQP's, without the project wrapper's validation.
+    """
+    import osqp
+    import scipy.sparse as sp
+
+    h, _, e, _, _, _, _ = seq[0]
+    n, m = h.shape[0], e.shape[0]
+    pattern = _pattern(n, m)
+    p_indptr, p_rows, _, a_indptr, a_rows = pattern
+    pre = [_osqp_arrays(q, pattern) for q in seq]
+    px, ax, q0, l0, u0 = pre[0]
+    solver = osqp.OSQP()
+    solver.setup(sp.csc_matrix((px, p_rows, p_indptr), shape=(n, n)), q0,
+                 sp.csc_matrix((ax, a_rows, a_indptr), shape=(m + n, n)), l0, u0,
+                 eps_abs=eps, eps_rel=eps, polishing=polish, verbose=False,
+                 max_iter=200000)
+    times, its, zs = [], [], []
+    for px, ax, q, lo_all, hi_all in pre:
+        t0 = time.perf_counter()
+        solver.update(q=q, l=lo_all, u=hi_all, Px=px, Ax=ax)
+        res = solver.solve(raise_error=False)
+        times.append(time.perf_counter() - t0)
+        its.append(int(res.info.iter))
+        zs.append(np.array(res.x))
+    return times, its, zs
+
+
+def _quiet(fn, *args):
+    """Call fn with the C-level stdout sent to /dev/null (OSQP prints polishing notes)."""
+    sys.stdout.flush()
+    saved = os.dup(1)
+    null = os.open(os.devnull, os.O_WRONLY)
+    try:
+        os.dup2(null, 1)
+        with contextlib.redirect_stdout(io.StringIO()):
+            return fn(*args)
+    finally:
+        _c_flush()
+        os.dup2(saved, 1)
+        os.close(saved)
+        os.close(null)
+
+
+def _c_flush():
+    """Flush the C library's stdout buffer (so OSQP's notes go where fd 1 points now)."""
+    try:
+        import ctypes
+        ctypes.CDLL(None).fflush(None)
+    except (OSError, AttributeError):
+        pass
+
+
+def run_daqp(seq):
+    """Solve with daqp (cold start): simple bounds first, then the rows of E."""
+    import daqp
+    times, its, zs = [], [], []
+    for h, c, e, b, lo, hi, _ in seq:
+        hh = np.ascontiguousarray(h)
+        up = np.concatenate([np.minimum(hi, _INF), b])
+        low = np.concatenate([np.maximum(lo, -_INF), np.full(b.shape, -_INF)])
+        a = np.ascontiguousarray(e)
+        sense = np.zeros(up.shape[0], dtype=np.int32)
+        t0 = time.perf_counter()
+        x, _, flag, info = daqp.solve(hh, c, a, up, low, sense)
+        times.append(time.perf_counter() - t0)
+        its.append(int(info.get('iterations', 0)) if isinstance(info, dict) else 0)
+        zs.append(np.array(x) if flag >= 1 else np.full(h.shape[0], np.nan))
+    return times, its, zs
+
+
+def run_slsqp(seq, every):
+    """Solve with scipy SLSQP (cold start at the box-clipped zero, analytic gradients)."""
+    from scipy.optimize import minimize
+    times, its, zs, idx = [], [], [], []
+    for i in range(0, len(seq), every):
+        h, c, e, b, lo, hi, _ = seq[i]
+        bounds = [(None if not np.isfinite(a) else a, None if not np.isfinite(z) else z)
+                  for a, z in zip(lo, hi)]
+        cons = {'type': 'ineq', 'fun': lambda z, e=e, b=b: b - e @ z,
+                'jac': lambda z, e=e: -e}
+        x0 = np.clip(np.zeros(h.shape[0]), lo, hi)
+        t0 = time.perf_counter()
+        r = minimize(lambda z: 0.5 * z @ h @ z + c @ z, x0, jac=lambda z: h @ z + c,
+                     bounds=bounds, constraints=[cons], method='SLSQP',
+                     options={'ftol': 1e-12, 'maxiter': 500})
+        times.append(time.perf_counter() - t0)
+        its.append(int(r.nit))
+        zs.append(np.array(r.x))
+        idx.append(i)
+    return times, its, zs, idx
+
+
+# ----------------------------------------------------------------------------- statistics
+def _stats(times, its, dists):
+    t = np.asarray(times) * 1e6
+    it = np.asarray(its, float)
+    d = np.asarray(dists, float)
+    return {'solves': int(t.size), 'median_us': float(np.median(t)),
+            'p99_us': float(np.percentile(t, 99)), 'iterations_median': float(np.median(it)),
+            'iterations_p99': float(np.percentile(it, 99)),
+            'max_dist': float(np.nanmax(d)) if np.all(np.isfinite(d)) else float('inf')}
+
+
+def bench_qps(seqs, cfg, *, numpy_ticks, slsqp_every):
+    """Per QP type: stats of every solver and the ratios."""
+    types: dict[str, dict[str, list]] = {}
+    shapes = {}
+    for (mode, _, sub), seq in seqs.items():
+        key = f'{mode}/{sub}'
+        shapes[key] = (int(seq[0][0].shape[0]), int(seq[0][2].shape[0]))
+        acc = types.setdefault(key, {s: [[], [], []] for s in SOLVERS})
+        ref = reference(seq)
+        runs = {
+            'pdnn': run_pdnn(seq, sub, cfg),
+            'pdnn_polish': run_pdnn(seq, sub, cfg, polish=True),
+            'pdnn_polish_core': run_pdnn(seq, sub, cfg, polish=True, core=True),
+            'pdnn_numpy': run_pdnn(seq, sub, cfg, backend='numpy', limit=numpy_ticks),
+            'osqp_1e-5': _quiet(run_osqp, seq, 1e-5, False),
+            'osqp_high': _quiet(run_osqp, seq, 1e-9, True),
+            'daqp': run_daqp(seq),
+        }
+        for name, (t, it, zs) in runs.items():
+            acc[name][0] += t
+            acc[name][1] += it
+            acc[name][2] += [float(np.max(np.abs(z - r))) for z, r in zip(zs, ref)]
+        t, it, zs, idx = run_slsqp(seq, slsqp_every)
+        acc['slsqp'][0] += t
+        acc['slsqp'][1] += it
+        acc['slsqp'][2] += [float(np.max(np.abs(z - ref[i]))) for z, i in zip(zs, idx)]
+    out = {}
+    for key, acc in types.items():
+        st = {s: _stats(*acc[s]) for s in SOLVERS}
+        med = {s: st[s]['median_us'] for s in SOLVERS}
+        out[key] = {
+            'n': shapes[key][0], 'm': shapes[key][1], 'solvers': st,
+            'ratios': {
+                'pdnn/osqp_1e-5': med['pdnn'] / med['osqp_1e-5'],
+                'pdnn_polish/osqp_1e-5': med['pdnn_polish'] / med['osqp_1e-5'],
+                'pdnn_polish_core/osqp_1e-5': med['pdnn_polish_core'] / med['osqp_1e-5'],
+                'pdnn/osqp_high': med['pdnn'] / med['osqp_high'],
+                'slsqp/pdnn': med['slsqp'] / med['pdnn'],
+                'slsqp/pdnn_polish': med['slsqp'] / med['pdnn_polish'],
+                'pdnn_numpy/pdnn': med['pdnn_numpy'] / med['pdnn'],
+            }}
+    return out
+
+
+def bench_ticks(duration, modes):
+    """Full controller tick p50 / p99 [ms] per solver (all scenarios and modes pooled)."""
+    out = {}
+    variants = (('pdnn', 'pdnn', False), ('pdnn_polish', 'pdnn', True), ('osqp', 'osqp', False))
+    for label, solver, polish in variants:
+        ticks = []
+        orig = rmpc_mod.solve_qp
+        if polish:
+            rmpc_mod.solve_qp = functools.partial(pdnn.solve_qp, polish=True)
+        try:
+            for mode in modes:
+                for _, cfg, sc in configs(mode):
+                    cfg = ControllerConfig.from_dict({**cfg.to_dict(), 'solver': solver})
+                    res = simulate(cfg, np.array([sc.start]), duration=duration,
+                                   v_max=sc.robot.v_max, omega_max=sc.robot.omega_max,
+                                   keep_history=False)
+                    ticks += list(res['tick_time'][1:])   # tick 0 is a cold start
+        finally:
+            rmpc_mod.solve_qp = orig
+        t = np.array(ticks) * 1e3
+        out[label] = {'ticks': int(t.size), 'p50_ms': float(np.median(t)),
+                      'p99_ms': float(np.percentile(t, 99)), 'max_ms': float(t.max())}
+    return out
+
+
+def bench_batched(seqs, cfg, sizes):
+    """Batched PDNN on the robust (paper) subsystem-2 QPs: µs per QP per batch size."""
+    pool, warms = [], []
+    for (mode, _, sub), seq in seqs.items():
+        if mode != 'paper' or sub != 2:
+            continue
+        warm = None
+        for qp in seq:
+            r = pdnn.solve_qp(*qp[:6], warm_start=warm, theta=cfg.pdnn_theta,
+                              tol=cfg.pdnn_tol, max_iter=cfg.pdnn_max_iter, polish=True)
+            if warm is not None:        # tick 0 (cold) is left out, as in lockstep
+                pool.append(qp)
+                warms.append(warm)
+            warm = next_warm(r.z, r.y, qp[6], sub)
+    ws = np.array(warms)
+    arrays = [np.array([q[i] for q in pool]) for i in range(6)]
+    out = {}
+    for label, kw in (('pdnn', {}), ('pdnn_polish', {'polish': True}),
+                      ('pdnn_numpy', {'backend': 'numpy'})):
+        res = {}
+        for size in sizes:
+            if label == 'pdnn_numpy' and size > 100:
+                continue
+            idx = np.arange(size) % len(pool)
+            args = [a[idx] for a in arrays]
+            tracemalloc.start()
+            t0 = time.perf_counter()
+            r = pdnn.solve_qp(*args, warm_start=ws[idx], theta=cfg.pdnn_theta,
+                              tol=cfg.pdnn_tol, max_iter=cfg.pdnn_max_iter, **kw)
+            dt = time.perf_counter() - t0
+            peak = tracemalloc.get_traced_memory()[1]
+            tracemalloc.stop()
+            res[str(size)] = {'us_per_qp': dt / size * 1e6, 'converged': float(
+                np.mean(r.converged)), 'tracemalloc_peak_mb': peak / 2 ** 20}
+        out[label] = res
+    return out
+
+
+def machine() -> dict[str, Any]:
+    """CPU, Python and library versions."""
+    import osqp
+    import scipy
+    info = {'python': platform.python_version(), 'numpy': np.__version__,
+            'scipy': scipy.__version__, 'osqp': osqp.__version__,
+            'platform': platform.platform(), 'cpus': os.cpu_count(),
+            'pdnn_backend': pdnn.backend_in_use()}
+    try:
+        import numba
+        info['numba'] = numba.__version__
+    except ImportError:
+        info['numba'] = None
+    from importlib.metadata import PackageNotFoundError, version
+    try:
+        info['daqp'] = version('daqp')
+    except PackageNotFoundError:
+        info['daqp'] = None
+    try:
+        with open('/proc/cpuinfo') as f:
+            names = [ln.split(':', 1)[1].strip() for ln in f if ln.startswith('model name')]
+        info['cpu'] = names[0] if names else platform.processor()
+    except OSError:
+        info['cpu'] = platform.processor()
+    return info
+
+
+def run(quick: bool = False) -> dict[str, Any]:
+    """Run the whole benchmark and return the JSON-able results."""
+    duration = 1.0 if quick else 30.0
+    sizes = (1, 10, 100) if quick else (1, 100, 10000)
+    cfg = ControllerConfig()
+    t0 = time.perf_counter()
+    pdnn.solve_qp(np.eye(2), np.ones(2), None, None, -1.0, 1.0)     # load / compile
+    pdnn.solve_qp(np.eye(2)[None].repeat(100, 0), np.ones(2), None, None, -1.0, 1.0)
+    warmup = time.perf_counter() - t0
+    seqs = record(duration)
+    qps = bench_qps(seqs, cfg, numpy_ticks=3 if quick else 20,
+                    slsqp_every=5 if quick else 10)
+    ticks = bench_ticks(duration, MODES)
+    batched = bench_batched(seqs, cfg, sizes)
+    rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+    worst_ratio = max(v['ratios']['pdnn/osqp_1e-5'] for v in qps.values())
+    worst_ratio_pol = max(v['ratios']['pdnn_polish/osqp_1e-5'] for v in qps.values())
+    worst_dist = max(v['solvers']['pdnn']['max_dist'] for v in qps.values())
+    big = str(sizes[-1])
+    targets = {
+        'pdnn/osqp_1e-5 <= 1 (worst QP type)': worst_ratio,
+        'pdnn_polish/osqp_1e-5 <= 1 (worst QP type)': worst_ratio_pol,
+        'pdnn agreement <= 1e-5': worst_dist,
+        'slsqp/pdnn >= 10 (worst QP type)': min(v['ratios']['slsqp/pdnn']
+                                                for v in qps.values()),
+        'tick p99 <= 1 ms (pdnn)': ticks['pdnn']['p99_ms'],
+        'tick p99 <= 1 ms (pdnn_polish)': ticks['pdnn_polish']['p99_ms'],
+        f'batched us/QP at {big} <= 50 (pdnn)': batched['pdnn'][big]['us_per_qp'],
+        f'batched us/QP at {big} <= 50 (pdnn_polish)':
+            batched['pdnn_polish'][big]['us_per_qp'],
+    }
+    return {'quick': quick, 'duration_s': duration, 'machine': machine(),
+            'qp_sequences': {f'{k[0]}/{k[2]}/{k[1]}': len(v) for k, v in seqs.items()},
+            'qp_types': qps, 'tick': ticks, 'batched': batched,
+            'memory': {'peak_rss_mb': rss}, 'warmup_s': warmup, 'targets': targets,
+            'total_s': time.perf_counter() - t0}
+
+
+def table(res: dict[str, Any]) -> str:
+    """Markdown tables of the results."""
+    lines = ['| QP type (n, m) | solver | median µs | p99 µs | iters med / p99 | '
+             'max dist |', '|---|---|---:|---:|---:|---:|']
+    for key, v in res['qp_types'].items():
+        for s, st in v['solvers'].items():
+            lines.append(f"| {key} ({v['n']}, {v['m']}) | {s} | {st['median_us']:.0f} | "
+                         f"{st['p99_us']:.0f} | {st['iterations_median']:.0f} / "
+                         f"{st['iterations_p99']:.0f} | {st['max_dist']:.1e} |")
+    lines += ['', '| QP type | ' + ' | '.join(next(iter(res['qp_types'].values()))['ratios'])
+              + ' |', '|---|' + '---:|' * len(next(iter(res['qp_types'].values()))['ratios'])]
+    for key, v in res['qp_types'].items():
+        lines.append(f'| {key} | ' + ' | '.join(f'{r:.2f}' for r in v['ratios'].values())
+                     + ' |')
+    lines += ['', '| tick | p50 ms | p99 ms | max ms |', '|---|---:|---:|---:|']
+    for k, v in res['tick'].items():
+        lines.append(f"| {k} | {v['p50_ms']:.3f} | {v['p99_ms']:.3f} | {v['max_ms']:.3f} |")
+    lines += ['', '| batched (paper/2) | batch | µs per QP | converged | tracemalloc MB |',
+              '|---|---:|---:|---:|---:|']
+    for k, v in res['batched'].items():
+        for size, b in v.items():
+            lines.append(f"| {k} | {size} | {b['us_per_qp']:.1f} | {b['converged']:.3f} | "
+                         f"{b['tracemalloc_peak_mb']:.1f} |")
+    lines += ['', f"peak RSS: {res['memory']['peak_rss_mb']:.0f} MB", '',
+              '| target | value |', '|---|---:|']
+    lines += [f'| {k} | {v:.3g} |' for k, v in res['targets'].items()]
+    return '\n'.join(lines)
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Entry point of ``rmpc_bench``."""
+    p = argparse.ArgumentParser(prog='rmpc_bench', description=__doc__.splitlines()[0])
+    p.add_argument('--json', action='store_true', help='print one JSON object')
+    p.add_argument('--quick', action='store_true', help='small version (for the tests)')
+    a = p.parse_args(argv)
+    try:
+        import daqp  # noqa: F401
+    except ImportError:
+        print('rmpc_bench: error: daqp is missing; pip install -r requirements-bench.txt',
+              file=sys.stderr)
+        return 2
+    res = run(quick=a.quick)
+    print(json.dumps(res) if a.json else table(res))
+    return 0
+
+
+if __name__ == '__main__':
+    sys.exit(main())

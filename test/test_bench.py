@@ -1,0 +1,151 @@
+"""Correctness parts of rmpc_bench (no timing assertions) and the PDNN backends."""
+
+import importlib.util
+import json
+import sys
+
+import numpy as np
+import pytest
+
+from rmpc_controller.core import pdnn
+from rmpc_controller.core.config import ControllerConfig
+from rmpc_controller.tools import bench
+
+sys.path.insert(0, str(__import__('pathlib').Path(__file__).resolve().parent))
+from test_pdnn import random_qp, stack  # noqa: E402
+
+HAS_NUMBA = importlib.util.find_spec('numba') is not None
+HAS_DAQP = importlib.util.find_spec('daqp') is not None
+needs_numba = pytest.mark.skipif(not HAS_NUMBA, reason='numba (compiled PDNN) not installed')
+
+
+@pytest.fixture(scope='module')
+def seqs():
+    """Record 0.5 s of QPs of every scenario in the modes none and paper."""
+    return bench.record(0.5, modes=('none', 'paper'))
+
+
+def test_recorded_sequences_have_the_controller_sizes(seqs):
+    assert len(seqs) == 2 * 4 * 2
+    for (mode, _, sub), seq in seqs.items():
+        h, c, e, b, lo, hi, nu = seq[0]
+        n, m = h.shape[0], e.shape[0]
+        extra = 15 if sub == 1 else 30
+        assert n == (5 if sub == 1 else 8) + (extra if mode == 'paper' else 0)
+        assert m == (40 if sub == 1 else 92)
+        assert len(seq) == 5
+
+
+def test_every_solver_agrees_with_the_reference(seqs):
+    cfg = ControllerConfig()
+    for (mode, name, sub), seq in seqs.items():
+        if name not in ('fig6', 'fig9'):
+            continue
+        ref = bench.reference(seq)
+        runs = {
+            'pdnn': bench.run_pdnn(seq, sub, cfg)[2],
+            'pdnn_polish': bench.run_pdnn(seq, sub, cfg, polish=True)[2],
+            'pdnn_polish_core': bench.run_pdnn(seq, sub, cfg, polish=True, core=True)[2],
+            'pdnn_numpy': bench.run_pdnn(seq, sub, cfg, backend='numpy', limit=2)[2],
+            'osqp_1e-5': bench.run_osqp(seq, 1e-5, False)[2],
+            'slsqp': bench.run_slsqp(seq, 2)[2],
+        }
+        if HAS_DAQP:
+            runs['daqp'] = bench.run_daqp(seq)[2]
+        for solver, zs in runs.items():
+            idx = range(0, len(seq), 2) if solver == 'slsqp' else range(len(zs))
+            dist = max(float(np.max(np.abs(z - ref[i]))) for z, i in zip(zs, idx))
+            assert dist <= bench.AGREEMENT[solver], (mode, name, sub, solver, dist)
+
+
+def test_warm_start_is_formed_as_in_the_controller():
+    z = np.arange(8.0)
+    y = -np.ones(3)
+    w = bench.next_warm(z, y, 8, 2)
+    np.testing.assert_array_equal(w, np.r_[np.arange(1.0, 8.0), 0.0, y])
+
+
+@pytest.mark.skipif(not HAS_DAQP, reason='daqp (bench extra) not installed')
+def test_quick_json_structure(capsys):
+    assert bench.main(['--json', '--quick']) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert out['quick'] is True
+    assert set(out['qp_types']) == {f'{m}/{s}' for m in bench.MODES for s in (1, 2)}
+    for v in out['qp_types'].values():
+        assert set(v['solvers']) == set(bench.SOLVERS)
+        for solver, st in v['solvers'].items():
+            assert set(st) == {'solves', 'median_us', 'p99_us', 'iterations_median',
+                               'iterations_p99', 'max_dist'}
+            assert st['solves'] >= 1
+            assert st['max_dist'] <= bench.AGREEMENT[solver], solver
+        assert 'pdnn/osqp_1e-5' in v['ratios'] and 'slsqp/pdnn' in v['ratios']
+    assert set(out['tick']) == {'pdnn', 'pdnn_polish', 'osqp'}
+    assert all(t['p99_ms'] >= t['p50_ms'] > 0 for t in out['tick'].values())
+    assert set(out['batched']['pdnn']) == {'1', '10', '100'}
+    assert all(b['converged'] == 1.0 for v in out['batched'].values() for b in v.values())
+    assert out['memory']['peak_rss_mb'] > 0
+    assert out['machine']['numpy'] == np.__version__
+
+
+# ------------------------------------------------------------------------- PDNN backends
+@needs_numba
+@pytest.mark.parametrize('kw', [dict(accel='none', max_iter=3000),
+                                dict(accel='none', step='adaptive', max_iter=3000)])
+def test_backends_agree_to_rounding_without_anderson(kw):
+    for n, m, seed in ((5, 40, 1), (10, 20, 2), (30, 120, 3)):
+        qp = random_qp(n, m, seed)
+        a = pdnn.solve_qp(*qp, backend='numpy', **kw)
+        b = pdnn.solve_qp(*qp, backend='numba', **kw)
+        assert a.iterations == b.iterations and a.converged == b.converged
+        np.testing.assert_allclose(b.z, a.z, rtol=0, atol=1e-11)
+        np.testing.assert_allclose(b.y, a.y, rtol=0, atol=1e-11)
+
+
+@needs_numba
+@pytest.mark.parametrize('kw', [dict(), dict(step='adaptive'), dict(scaling='none'),
+                                dict(memory=3), dict(polish=True), dict(tol=1e-6)])
+def test_backends_agree_within_the_documented_tolerance(kw):
+    tol = kw.get('tol', 1e-9)
+    for n, m, seed in ((5, 40, 11), (10, 20, 12), (30, 120, 13), (8, 0, 14)):
+        qp = random_qp(n, m, seed)
+        a = pdnn.solve_qp(*qp, backend='numpy', **kw)
+        b = pdnn.solve_qp(*qp, backend='numba', **kw)
+        assert a.converged and b.converged
+        assert a.residual <= tol and b.residual <= tol
+        assert np.max(np.abs(a.z - b.z)) <= 100 * tol
+        assert abs(a.iterations - b.iterations) <= max(3, 0.25 * a.iterations)
+
+
+@needs_numba
+def test_compiled_batch_equals_single_bitwise_and_threaded_batch():
+    qps = [random_qp(10, 40, 600 + s) for s in range(70)]   # >= PARALLEL_FROM: threaded
+    batch = pdnn.solve_qp(*stack(qps), backend='numba')
+    for i in (0, 13, 69):
+        one = pdnn.solve_qp(*qps[i], backend='numba')
+        assert np.array_equal(batch.z[i], one.z) and np.array_equal(batch.y[i], one.y)
+        assert batch.iterations[i] == one.iterations
+    assert np.all(batch.converged)
+
+
+def test_polish_matches_plain_network_and_cuts_iterations():
+    for backend in ('numpy',) + (('numba',) if HAS_NUMBA else ()):
+        for n, m, seed in ((10, 40, 21), (30, 120, 22)):
+            qp = random_qp(n, m, seed)
+            plain = pdnn.solve_qp(*qp, backend=backend)
+            pol = pdnn.solve_qp(*qp, polish=True, backend=backend)
+            assert pol.converged and pol.residual <= 1e-9
+            assert np.max(np.abs(pol.z - plain.z)) <= 1e-7
+            assert pol.iterations < plain.iterations
+            warm = pdnn.solve_qp(*qp, polish=True, warm_start=pol.zeta, backend=backend)
+            assert warm.iterations == 0
+
+
+def test_backend_option_and_environment(monkeypatch):
+    qp = random_qp(5, 4, 31)
+    monkeypatch.setenv(pdnn.BACKEND_ENV, 'numpy')
+    assert pdnn.backend_in_use() == 'numpy'
+    monkeypatch.delenv(pdnn.BACKEND_ENV)
+    assert pdnn.backend_in_use() == ('numba' if HAS_NUMBA else 'numpy')
+    with pytest.raises(pdnn.QPError, match='backend must be one of'):
+        pdnn.solve_qp(*qp, backend='fortran')
+    assert pdnn.solve_qp(*qp, backend='numpy').converged
