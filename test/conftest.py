@@ -4,8 +4,11 @@ import os
 
 import pytest
 
-# Before rclpy is imported anywhere: keep DDS discovery on this machine.
+# Before rclpy is imported anywhere: keep DDS discovery on this machine, and give this test
+# run a DDS domain of its own, so that nodes of another process on the machine (a demo, a
+# second test run) never exchange messages with the nodes under test.
 os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
+os.environ.setdefault('ROS_DOMAIN_ID', str(1 + os.getpid() % 100))
 
 
 @pytest.fixture(autouse=True)

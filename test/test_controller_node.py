@@ -6,6 +6,7 @@ from pathlib import Path
 import time
 
 os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
+os.environ.setdefault('ROS_DOMAIN_ID', str(1 + os.getpid() % 100))
 
 from diagnostic_msgs.msg import DiagnosticArray  # noqa: E402
 from geometry_msgs.msg import PoseStamped, Twist, TwistStamped  # noqa: E402
@@ -84,15 +85,15 @@ class Harness:
                 got = self.ctrl.counters['odom_received']
                 self.sim.odom_pub.publish(self.sim.odometry())
                 self._wait(lambda: self.ctrl.counters['odom_received'] > got)
-            ticks, cmds = self.ctrl._ticks, len(self.cmds)
+            ticks, cmds = self.ctrl._ticks, self.sim.commands
             self.t += period
             msg = Clock()
             msg.clock.sec = int(self.t)
             msg.clock.nanosec = int(round((self.t - int(self.t)) * 1e9))
             self.clock_pub.publish(msg)
-            self._wait(lambda: self.ctrl._ticks > ticks)
+            self._wait(lambda: self.ctrl._ticks > ticks, limit=60.0)
             if self.ctrl.goal is not None or self.ctrl.state == 'goal reached':
-                self._wait(lambda: len(self.cmds) > cmds, limit=0.5)
+                self._wait(lambda: self.sim.commands > cmds, limit=5.0)
             self.spin(2)
             if self.odom_enabled:
                 self.sim.step(period, publish=False)

@@ -59,6 +59,7 @@ class RmpcNode(Node):
         self.diag_pub = self.create_publisher(DiagnosticArray, '/diagnostics', qos)
         self.create_service(Trigger, '~/cancel', self._on_cancel)
         self.rmpc = RMPC(self.cfg)
+        self._warm_up()
         self.goal: np.ndarray | None = None
         self.goal_time = None
         self.goal_fresh = False
@@ -74,6 +75,19 @@ class RmpcNode(Node):
         self.timer = self.create_timer(self.cfg.period, self._on_timer)
         self.get_logger().info(f'rmpc_node ready: period {self.cfg.period} s, solver '
                                f'{self.cfg.solver}, robust {self.cfg.robust}')
+
+    def _warm_up(self) -> None:
+        """Run one throw-away tick so that the first real one is not slow.
+
+        The compiled PDNN kernel is loaded (or, on a fresh install, compiled: seconds) on
+        its first solve; doing that here keeps the first tick of a goal within the period.
+        """
+        t0 = time.perf_counter()
+        try:
+            RMPC(self.cfg).step(np.array([[1.0, 0.5, 0.2]]))
+        except Exception as e:   # noqa: BLE001 - a failing warm-up must not stop the node
+            self.get_logger().warn(f'solver warm-up failed: {e!r}')
+        self.get_logger().info(f'solver warm-up took {time.perf_counter() - t0:.2f} s')
 
     @staticmethod
     def _schema_names():

@@ -41,6 +41,7 @@ class UnicycleSim(Node):
                              f'and start (={start}) three finite numbers')
         self.pose = np.array(start, float)
         self.steps = 0
+        self.commands = 0     # commands received
         self.cmd = (0.0, 0.0)
         self.cmd_time = None
         stamped = bool(self.get_parameter('use_stamped_cmd_vel').value)
@@ -52,6 +53,7 @@ class UnicycleSim(Node):
 
     def _on_cmd(self, msg) -> None:
         v, w = conv.twist_to_vw(msg)
+        self.commands += 1
         if math.isfinite(v) and math.isfinite(w):
             self.cmd = (v, w)
             self.cmd_time = self.get_clock().now()
