@@ -417,3 +417,21 @@ def test_accepts_none_and_scalar_bounds_and_empty_rows():
     h_sym = h.copy()
     h_sym[0, 1] = 1e-13
     assert solve_qp(h_sym, c, None, None, None, None).converged
+
+
+def test_unchecked_path_gives_the_same_results_as_the_checked_one():
+    """check=False (the controller's trusted path) returns exactly the checked results."""
+    rng = np.random.default_rng(42)
+    b_, n, m = 6, 7, 20
+    a = rng.normal(size=(b_, n, n))
+    h = np.einsum('bij,bkj->bik', a, a) + 0.1 * np.eye(n)
+    c = rng.normal(size=(b_, n))
+    e = rng.normal(size=(b_, m, n))
+    bb = rng.uniform(0.1, 1.0, (b_, m))
+    lo, hi = np.full((b_, n), -0.5), np.full((b_, n), 0.5)
+    warm = rng.normal(size=(b_, n + m))
+    for polish in (False, True):
+        ref = solve_qp(h, c, e, bb, lo, hi, warm_start=warm, polish=polish)
+        fast = solve_qp(h, c, e, bb, lo, hi, warm_start=warm, polish=polish, check=False)
+        np.testing.assert_array_equal(ref.z, fast.z)
+        np.testing.assert_array_equal(ref.iterations, fast.iterations)

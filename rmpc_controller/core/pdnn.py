@@ -110,7 +110,7 @@ import os
 
 import numpy as np
 
-from .qp_result import QPError, QPResult, validate_qp
+from .qp_result import QPError, QPResult, trusted_qp, validate_qp
 
 __all__ = ['solve_qp', 'get_solver', 'backend_in_use', 'STEP_RULES', 'ACCELERATIONS',
            'SCALINGS', 'BACKENDS']
@@ -349,7 +349,7 @@ def _check_options(theta, step, tol, max_iter, scaling, accel, memory):
 
 def solve_qp(H, c, E, b, z_min, z_max, *, warm_start=None, theta=0.1, step='fixed',  # noqa: N803
              tol=1e-9, max_iter=20000, scaling='ruiz', accel='anderson', memory=10,
-             polish=False, backend=None):
+             polish=False, backend=None, check=True):
     """Solve a convex QP (or a batch of them) with the LVI primal-dual neural network.
 
     Minimises ``1/2 z^T H z + c^T z`` subject to ``E z <= b`` and ``z_min <= z <= z_max``
@@ -400,6 +400,11 @@ def solve_qp(H, c, E, b, z_min, z_max, *, warm_start=None, theta=0.1, step='fixe
         :mod:`rmpc_controller.core.pdnn_kernel` (same algorithm, results equal to
         rounding; a ``QPError`` if numba is not importable); ``'auto'``: the kernel when
         numba is importable, else numpy.  None: ``$RMPC_PDNN_BACKEND`` or ``'auto'``.
+    check : bool, default True
+        Validate the data (:func:`~rmpc_controller.core.qp_result.validate_qp`).  False
+        is for callers whose QPs are valid by construction and already batched float64
+        (the controller): the checks are skipped, the results are the same
+        (:func:`~rmpc_controller.core.qp_result.trusted_qp`).
 
     Returns
     -------
@@ -418,7 +423,8 @@ def solve_qp(H, c, E, b, z_min, z_max, *, warm_start=None, theta=0.1, step='fixe
     """
     _check_options(theta, step, tol, max_iter, scaling, accel, memory)
     kernel = _backend(backend)
-    data = validate_qp(H, c, E, b, z_min, z_max, warm_start)
+    data = validate_qp(H, c, E, b, z_min, z_max, warm_start) if check else \
+        trusted_qp(H, c, E, b, z_min, z_max, warm_start)
     opts = dict(theta=float(theta), step=step, tol=float(tol), max_iter=int(max_iter),
                 scaling=scaling, accel=accel == 'anderson', memory=int(memory),
                 polish=bool(polish))

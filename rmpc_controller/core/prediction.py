@@ -12,15 +12,18 @@ of ones below the diagonal that holds u constant after the control horizon.
 from __future__ import annotations
 
 from dataclasses import dataclass
+import functools
 
 import numpy as np
 
 
+@functools.lru_cache(maxsize=64)
 def hold_matrix(n: int, nu: int) -> np.ndarray:
-    """Return S of shape (n, nu) with u(j) = u_prev + S[j] @ du (held after nu)."""
+    """Return S of shape (n, nu) with u(j) = u_prev + S[j] @ du (held after nu); read-only."""
     s = np.zeros((n, nu))
     for j in range(n):
         s[j, :min(j + 1, nu)] = 1.0
+    s.setflags(write=False)
     return s
 
 
@@ -92,27 +95,22 @@ def predict_subsystem2(xi0: np.ndarray, u2_prev: np.ndarray, u1_seq: np.ndarray,
     u1_seq = np.asarray(u1_seq, float)
     b, n = u1_seq.shape
     s = hold_matrix(n, nu)
-    phi = np.zeros((b, 2 * n, 2))      # state transition from xi0
-    gam = np.zeros((b, 2 * n, n))      # response to u2(0..N-1)
-    wb = np.zeros((b, 2 * n))
-    m = np.broadcast_to(np.eye(2), (b, 2, 2)).copy()
-    g = np.zeros((b, 2, n))
-    for j in range(n):
-        tu = period * u1_seq[:, j]
-        # A_j = [[1, T u1], [0, 1]] applied to m, g and acc
-        m = m.copy()
-        m[:, 0, :] += tu[:, None] * m[:, 1, :]
-        g = g.copy()
-        g[:, 0, :] += tu[:, None] * g[:, 1, :]
-        g[:, 1, j] += period
-        phi[:, 2 * j:2 * j + 2] = m
-        gam[:, 2 * j:2 * j + 2] = g
-    # Worst case of the accumulated disturbance, d_i (|d_i| <= 1 per state) entering
-    # xi(i+1): Phi(j+1, i+1) = [[1, T sum_{l=i+1..j} u1_l], [0, 1]], so
-    # |xi1 deviation| <= sum_i (1 + |cs_j - cs_i|), cs = cumsum(T u1); |xi2 dev.| <= j+1.
+    # A_j = [[1, T u1_j], [0, 1]]: the product A_j ... A_{i+1} is [[1, cs_j - cs_i], [0, 1]]
+    # with cs = cumsum(T u1), so everything is closed form (no loop over the horizon):
+    #   xi(j+1) = [[1, cs_j], [0, 1]] xi0 + sum_{i<=j} [T (cs_j - cs_i), T] u2(i).
     cs = np.cumsum(period * u1_seq, axis=1)                          # (B, N)
-    tri = np.tril(np.ones((n, n)))                                   # i <= j
-    wb[:, 0::2] = (tri[None] * (1.0 + np.abs(cs[:, :, None] - cs[:, None, :]))).sum(axis=2)
+    tri = np.tril(np.ones((n, n)))                                   # [j, i]: i <= j
+    diff = cs[:, :, None] - cs[:, None, :]                           # cs_j - cs_i
+    gam = np.empty((b, 2 * n, n))
+    gam[:, 0::2] = period * tri[None] * diff
+    gam[:, 1::2] = period * tri[None]
+    f = np.empty((b, 2 * n))
+    f[:, 0::2] = xi0[:, 0:1] + cs * xi0[:, 1:2]
+    f[:, 1::2] = xi0[:, 1:2]
+    f += gam.sum(axis=2) * np.asarray(u2_prev, float)[:, None]
+    # Worst case of the accumulated disturbance, d_i (|d_i| <= 1 per state) entering
+    # xi(i+1): |xi1 deviation| <= sum_{i<=j} (1 + |cs_j - cs_i|); |xi2 deviation| <= j+1.
+    wb = np.empty((b, 2 * n))
+    wb[:, 0::2] = (tri[None] * (1.0 + np.abs(diff))).sum(axis=2)
     wb[:, 1::2] = np.arange(1, n + 1)[None, :]
-    f = np.einsum('bij,bj->bi', phi, xi0) + gam.sum(axis=2) * np.asarray(u2_prev, float)[:, None]
     return Prediction(f=f, G=gam @ s, S=s, w_bound=wb)

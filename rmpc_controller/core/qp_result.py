@@ -32,7 +32,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-__all__ = ['QPError', 'QPResult', 'ValidatedQP', 'validate_qp', 'kkt_residual']
+__all__ = ['QPError', 'QPResult', 'ValidatedQP', 'validate_qp', 'trusted_qp', 'kkt_residual']
 
 #: Relative tolerance of the symmetry test of H: max|H - H^T| <= tol * max(1, max|H|).
 SYMMETRY_TOL = 1e-9
@@ -293,6 +293,30 @@ def validate_qp(H, c, E, b, z_min, z_max, warm_start=None):  # noqa: N803
         zeta0[:, n:] = np.minimum(zeta0[:, n:], 0.0)
         warm_start = zeta0
     return ValidatedQP(h, c, e, b, z_min, z_max, warm_start, batched)
+
+
+def trusted_qp(H, c, E, b, z_min, z_max, warm_start=None):  # noqa: N803
+    """Wrap QP data that is valid by construction, without the checks of :func:`validate_qp`.
+
+    For callers that build their QPs themselves (the controller): the arrays must already be
+    batched float64 of consistent shapes, finite (bounds may be infinite), with
+    ``z_min <= z_max`` and a symmetric PSD ``H``; ``warm_start`` is None or (B, n + m).
+    The conversions are those of :func:`validate_qp` (H symmetrised, warm start projected
+    onto Omega), so the solvers return the same results; only the checks are skipped
+    (about 0.1 ms per call).
+    """
+    h = np.asarray(H, np.float64)
+    h = 0.5 * (h + np.swapaxes(h, 1, 2))
+    z_min = np.asarray(z_min, np.float64)
+    z_max = np.asarray(z_max, np.float64)
+    if warm_start is not None:
+        n = h.shape[1]
+        zeta0 = np.array(warm_start, np.float64)
+        zeta0[:, :n] = np.clip(zeta0[:, :n], z_min, z_max)
+        zeta0[:, n:] = np.minimum(zeta0[:, n:], 0.0)
+        warm_start = zeta0
+    return ValidatedQP(h, np.asarray(c, np.float64), np.asarray(E, np.float64),
+                       np.asarray(b, np.float64), z_min, z_max, warm_start, True)
 
 
 def kkt_residual(data, z, y):

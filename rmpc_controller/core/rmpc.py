@@ -243,7 +243,7 @@ class RMPC:
         if cfg.solver == 'pdnn':
             res = solve_qp(qp.H, qp.c, qp.E, qp.b, qp.z_min, qp.z_max, warm_start=warm_z,
                            theta=cfg.pdnn_theta, tol=cfg.pdnn_tol, max_iter=cfg.pdnn_max_iter,
-                           polish=cfg.pdnn_polish)
+                           polish=cfg.pdnn_polish, check=False)
         else:
             res = solve_qp_osqp(qp.H, qp.c, qp.E, qp.b, qp.z_min, qp.z_max, warm_start=warm_z)
         elapsed = time.perf_counter() - t0
