@@ -10,10 +10,14 @@ package_name = 'rmpc_controller'
 # Add new entries here as 'name = module:function'.
 console_scripts = [
     'rmpc_sim = rmpc_controller.tools.sim_cli:main',
+    'rmpc_bench = rmpc_controller.tools.bench:main',
     'rmpc_node = rmpc_controller.ros.controller_node:main',
     'rmpc_unicycle_sim = rmpc_controller.ros.unicycle_sim_node:main',
     'rmpc_can_bridge = rmpc_controller.ros.can_bridge_node:main',
     'rmpc_drive_sim = rmpc_controller.ros.drive_sim_node:main',
+    'rmpc_record = rmpc_controller.ros.recorder_node:main',
+    'rmpc_plot = rmpc_controller.tools.plot:main',
+    'rmpc_demo = rmpc_controller.tools.demo:main',
 ]
 
 setup(

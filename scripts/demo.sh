@@ -1,13 +1,17 @@
 #!/usr/bin/env bash
-# The main job: install everything into .venv, then run the paper's Fig. 6 scenario
-# on the simulated robot. Writes runs/fig6.png (plot) and runs/fig6.json (metrics),
-# and prints the JSON. Extra arguments go to rmpc_sim.
+# The main job: install everything into .venv, then run the paper's Fig. 6 scenario on the
+# simulated robot in the full stack (rmpc_demo: controller node + CAN bridge + two simulated
+# Elmo drives on a virtual CAN bus + recorder, real DDS, real time). Writes runs/fig6/:
+# bag/ (rosbag2, mcap), fig6.png and summary.json (also printed). Progress goes to stderr.
+# Extra arguments go to rmpc_demo (e.g. --scenario fig9, --robot rob2, --out runs/x).
 set -euo pipefail
 
 repo="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
 cd "$repo"
 scripts/setup.sh
-mkdir -p runs
-.venv/bin/rmpc_sim --scenario fig6 --plot runs/fig6.png --json "$@" > runs/fig6.json
-cat runs/fig6.json
-echo "demo.sh: wrote runs/fig6.json and runs/fig6.png" >&2
+export ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST   # DDS on this machine only
+out=runs/fig6
+if [[ -e "$out/bag" ]]; then
+  out="runs/fig6_$(date +%Y%m%d_%H%M%S)"   # never overwrite an earlier run's bag
+fi
+exec .venv/bin/rmpc_demo --scenario fig6 --out "$out" "$@"

@@ -127,7 +127,7 @@ def expected_startup(n, cfg):
     out += sdo_download(n, 0x6085, 0, qs, 4)
     out += sdo_download(n, 0x6007, 0, 3, 2)  # abort connection: quick stop
     out += sdo_download(n, 0x60FF, 0, 0, 4)
-    out += sdo_download(n, 0x1006, 0, 10000, 4)  # 10 ms cycle
+    out += sdo_download(n, 0x1006, 0, round(cfg.sync_period * 1e6), 4)  # SYNC period [µs]
     out += sdo_upload(n, 0x6061, 0, 3, 1)  # mode display mirrors 3
     out += pdo_mapping(n, 0x1400, 0x1600, 0x200 + n, [0x60400010, 0x60FF0020])
     out += pdo_mapping(n, 0x1800, 0x1A00, 0x180 + n, [0x60410010, 0x60640020])
@@ -150,7 +150,8 @@ def cycle_frames(cw, sw, position=0, velocity=0, torque=0, target=0, nodes=(1, 2
 
 
 def test_boot_configure_enable_frame_by_frame(rig):
-    base = rig.make()
+    # a long TPDO wait, so that a loaded machine cannot reorder the cycles' frames
+    base = rig.make(sync_period=0.5, tpdo_timeout=0.45)
     cfg = base.config
     base.enable()
     for _ in range(5):

@@ -18,7 +18,7 @@ from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 
 from rmpc_controller.ros import conversions
-from rmpc_controller.sim.plant import SimulatedBase, WheelGeometry
+from rmpc_controller.sim.plant import RoadConditions, SimulatedBase, WheelGeometry
 
 #: name -> (default, (lo, hi) or None, description)
 SIM_PARAMETERS: dict[str, tuple[Any, tuple[float, float] | None, str]] = {
@@ -38,9 +38,14 @@ SIM_PARAMETERS: dict[str, tuple[Any, tuple[float, float] | None, str]] = {
 
 
 class DriveSimNode(Node):
-    """Simulated base on an injected bus, publishing the true pose."""
+    """Simulated base on an injected bus, publishing the true pose.
+
+    ``conditions`` (road and load of the plant) and ``drive_kwargs`` (e.g. the drives'
+    ``rated_acceleration``) are passed to :class:`SimulatedBase` (used by ``rmpc_demo``).
+    """
 
     def __init__(self, bus: can.BusABC | None = None, *, bus_factory=None,
+                 conditions: RoadConditions | None = None, drive_kwargs: dict | None = None,
                  **kwargs: Any) -> None:
         super().__init__('rmpc_drive_sim', **kwargs)
         for name, (default, rng, doc) in SIM_PARAMETERS.items():
@@ -59,7 +64,8 @@ class DriveSimNode(Node):
             bus = self._own_bus = bus_factory(p)
         geometry = WheelGeometry(p['wheel_radius'], p['wheel_separation'], p['gear_ratio'],
                                  p['encoder_lines'], p['left_sign'], p['right_sign'])
-        self.sim = SimulatedBase(bus, p['left_node_id'], p['right_node_id'], geometry=geometry)
+        self.sim = SimulatedBase(bus, p['left_node_id'], p['right_node_id'], geometry=geometry,
+                                 conditions=conditions, drive_kwargs=drive_kwargs)
         self.truth_pub = self.create_publisher(Odometry, '~/ground_truth', 10)
         self.create_timer(p['publish_period'], self._publish)
 

@@ -408,9 +408,16 @@ class DriveSim:
                 ramp = self.coast_deceleration
                 torque_acc = math.inf  # the power stage is off: no torque limit applies
             load = self.load_acceleration(self) if self.load_acceleration else 0.0
-            acc = min(float(ramp), torque_acc)
-            self.torque_limited = torque_acc < ramp and abs(target - v) > acc * dt
-            dv = max(-acc * dt, min(acc * dt, target - v))
+            # The loop asks for the ramp-limited change; the motor delivers it plus the load,
+            # within its torque limit; the load (slope, bumps) takes the rest. load = 0: the
+            # velocity follows the ramp, limited by the torque (min of both).
+            ramp_dv = max(-ramp * dt, min(ramp * dt, target - v))
+            self.torque_limited = abs(ramp_dv / dt + load) > torque_acc
+            if self.torque_limited:
+                motor_acc = math.copysign(torque_acc, ramp_dv / dt + load)
+                dv = (motor_acc - load) * dt
+            else:
+                dv = ramp_dv
             v_new = v + dv
             self.torque = 1000.0 * (dv / dt + load) / self.rated_acceleration if (
                 self.state in _POWERED) else 0.0

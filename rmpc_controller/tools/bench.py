@@ -19,7 +19,7 @@
    distance of z to the reference (OSQP at eps 1e-10 with polishing, cross-checked by
    daqp).
 3. The full controller tick (p50 / p99, from ``RMPC.step``'s ``tick_time``) with the
-   PDNN, the PDNN with polishing (patched in, the controller has no option for it yet) and
+   PDNN (``pdnn_polish: false``), the PDNN with polishing (the default) and
    OSQP; the batched PDNN (µs per QP) on the robust subsystem-2 QP at batch 1, 100 and
    10,000; peak memory.
 
@@ -31,7 +31,6 @@ from __future__ import annotations
 
 import argparse
 import contextlib
-import functools
 import io
 import json
 import os
@@ -45,7 +44,6 @@ from typing import Any, Sequence
 import numpy as np
 
 from rmpc_controller.core import pdnn
-from rmpc_controller.core import rmpc as rmpc_mod
 from rmpc_controller.core.config import ControllerConfig
 from rmpc_controller.core.osqp_backend import _bounds, _pattern, _values
 from rmpc_controller.core.qp_result import validate_qp
@@ -302,19 +300,14 @@ def bench_ticks(duration, modes):
     variants = (('pdnn', 'pdnn', False), ('pdnn_polish', 'pdnn', True), ('osqp', 'osqp', False))
     for label, solver, polish in variants:
         ticks = []
-        orig = rmpc_mod.solve_qp
-        if polish:
-            rmpc_mod.solve_qp = functools.partial(pdnn.solve_qp, polish=True)
-        try:
-            for mode in modes:
-                for _, cfg, sc in configs(mode):
-                    cfg = ControllerConfig.from_dict({**cfg.to_dict(), 'solver': solver})
-                    res = simulate(cfg, np.array([sc.start]), duration=duration,
-                                   v_max=sc.robot.v_max, omega_max=sc.robot.omega_max,
-                                   keep_history=False)
-                    ticks += list(res['tick_time'][1:])   # tick 0 is a cold start
-        finally:
-            rmpc_mod.solve_qp = orig
+        for mode in modes:
+            for _, cfg, sc in configs(mode):
+                cfg = ControllerConfig.from_dict({**cfg.to_dict(), 'solver': solver,
+                                                  'pdnn_polish': polish})
+                res = simulate(cfg, np.array([sc.start]), duration=duration,
+                               v_max=sc.robot.v_max, omega_max=sc.robot.omega_max,
+                               keep_history=False)
+                ticks += list(res['tick_time'][1:])   # tick 0 is a cold start
         t = np.array(ticks) * 1e3
         out[label] = {'ticks': int(t.size), 'p50_ms': float(np.median(t)),
                       'p99_ms': float(np.percentile(t, 99)), 'max_ms': float(t.max())}

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from dataclasses import dataclass
+import math
 import os
 from pathlib import Path
 import sys
@@ -11,9 +12,13 @@ from typing import Any
 import yaml
 
 from rmpc_controller.core.config import ConfigError, ControllerConfig, RobotConfig
+from rmpc_controller.sim.plant import MotorSpec, RoadSpec
 
-SCENARIO_KEYS = {'robot', 'road', 'start', 'paper', 'tuned'}
+SCENARIO_KEYS = {'robot', 'road', 'start', 'paper', 'tuned', 'payload'}
 EXCITATION_KEYS = {'lambda', 'alpha'}
+MOTOR_KEYS = {'torque_constant', 'peak_current', 'gear_efficiency'}
+#: the road a file without ``roads:`` knows (ideal)
+DEFAULT_ROADS = {'flat_hard': RoadSpec('flat_hard')}
 
 
 def config_dir() -> Path:
@@ -45,6 +50,12 @@ class Scenario:
     start: tuple[float, float, float]
     paper: dict[str, float]
     tuned: dict[str, float]
+    payload: float = 0.0  # [kg] on top of robot.mass
+
+    @property
+    def mass(self) -> float:
+        """Robot mass plus payload [kg]."""
+        return self.robot.mass + self.payload
 
 
 def _excitation(where: str, value: Any) -> dict[str, float]:
@@ -58,13 +69,15 @@ def load(path: str | Path | None = None) -> dict[str, Any]:
     """Parse and validate scenarios.yaml; unknown keys are errors."""
     path = Path(path) if path else config_dir() / 'scenarios.yaml'
     data = yaml.safe_load(path.read_text())
-    top = {'robots', 'controller', 'scenarios', 'random_starts'}
+    top = {'robots', 'controller', 'scenarios', 'random_starts', 'roads', 'motor'}
     unknown = sorted(set(data) - top)
     if unknown:
         raise ConfigError(f'{path}: unknown key(s) {unknown}; allowed: {sorted(top)}')
     robots = {name: RobotConfig.from_dict({'name': name, **(vals or {})})
               for name, vals in data['robots'].items()}
     controller = ControllerConfig.from_dict(data.get('controller') or {})
+    roads = _roads(data['roads']) if 'roads' in data else dict(DEFAULT_ROADS)
+    motor = _motor(data.get('motor') or {})
     scenarios = {}
     for name, sc in data['scenarios'].items():
         unknown = sorted(set(sc) - SCENARIO_KEYS)
@@ -77,9 +90,18 @@ def load(path: str | Path | None = None) -> dict[str, Any]:
         start = tuple(float(v) for v in sc['start'])
         if len(start) != 3:
             raise ConfigError(f'scenario {name}: start must be [x, y, theta], got {start}')
-        scenarios[name] = Scenario(name, robots[sc['robot']], str(sc.get('road', 'flat_hard')),
+        road = str(sc.get('road', 'flat_hard'))
+        if road not in roads:
+            raise ConfigError(f'scenario {name}: road (={road!r}) must be one of '
+                              f'{sorted(roads)}')
+        payload = sc.get('payload', 0.0)
+        if isinstance(payload, bool) or not isinstance(payload, (int, float)) or \
+                not 0.0 <= payload <= 1000.0:
+            raise ConfigError(f'scenario {name}: payload (={payload!r}) must be a number in '
+                              '[0, 1000] kg')
+        scenarios[name] = Scenario(name, robots[sc['robot']], road,
                                    start, _excitation(f'{name}.paper', sc['paper']),
-                                   _excitation(f'{name}.tuned', sc['tuned']))
+                                   _excitation(f'{name}.tuned', sc['tuned']), float(payload))
     rs = dict(data['random_starts'])
     unknown = sorted(set(rs) - {'robot', 'xy_max', 'tuned'})
     if unknown:
@@ -87,4 +109,39 @@ def load(path: str | Path | None = None) -> dict[str, Any]:
     rs['robot'] = robots[rs['robot']]
     rs['tuned'] = _excitation('random_starts.tuned', rs['tuned'])
     return {'robots': robots, 'controller': controller, 'scenarios': scenarios,
-            'random_starts': rs}
+            'random_starts': rs, 'roads': roads, 'motor': motor}
+
+
+def _roads(value: Any) -> dict[str, RoadSpec]:
+    if not isinstance(value, dict):
+        raise ConfigError(f'roads must be a mapping of road name -> parameters, got {value!r}')
+    out = {}
+    for name, vals in value.items():
+        vals = vals or {}
+        if not isinstance(vals, dict):
+            raise ConfigError(f'road {name}: must be a mapping, got {vals!r}')
+        unknown = sorted(set(vals) - RoadSpec.keys())
+        if unknown:
+            raise ConfigError(f'road {name}: unknown key(s) {unknown}; allowed: '
+                              f'{sorted(RoadSpec.keys())}')
+        try:
+            out[str(name)] = RoadSpec(name=str(name), **vals)
+        except (TypeError, ValueError) as e:
+            raise ConfigError(str(e)) from None
+    return out
+
+
+def _motor(value: Any) -> MotorSpec:
+    if not isinstance(value, dict):
+        raise ConfigError(f'motor must be a mapping, got {value!r}')
+    unknown = sorted(set(value) - MOTOR_KEYS)
+    if unknown:
+        raise ConfigError(f'motor: unknown key(s) {unknown}; allowed: {sorted(MOTOR_KEYS)}')
+    limits = {'torque_constant': (1e-4, 10.0), 'peak_current': (0.01, 1000.0),
+              'gear_efficiency': (0.01, 1.0)}
+    for key, val in value.items():
+        lo, hi = limits[key]
+        if isinstance(val, bool) or not isinstance(val, (int, float)) or \
+                not math.isfinite(val) or not lo <= val <= hi:
+            raise ConfigError(f'motor: {key} (={val!r}) must be a number in [{lo:g}, {hi:g}]')
+    return MotorSpec(**{k: float(v) for k, v in value.items()})

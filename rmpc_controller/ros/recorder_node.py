@@ -1,0 +1,161 @@
+"""``rmpc_record``: record chosen topics to a rosbag2 (mcap) with rclpy and rosbags only.
+
+Each topic is subscribed with ``raw=True`` as soon as it appears in the graph (its type is
+taken from the graph), and the serialized CDR bytes are written as received, stamped with
+the node clock's receive time (as ``ros2 bag record`` does). The bag is written by
+:class:`rmpc_controller.tools.bagio.CrashSafeBagWriter`: it is readable at any time, and a
+recorder killed (even with SIGKILL) loses at most the last ``flush_period``.
+
+Parameters: ``topics`` (names; relative names are resolved in the node's namespace),
+``output`` (bag directory, must not exist; default ``rmpc_<date>_<time>``),
+``flush_period`` [s], ``discovery_period`` [s], ``qos_depth``.
+
+Run: ``rmpc_record --ros-args -p output:=runs/bag1 -p topics:="['/odom', '/cmd_vel']"``.
+"""
+
+from __future__ import annotations
+
+import importlib
+import signal
+import sys
+import threading
+import time
+from typing import Any
+
+from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
+import rclpy
+from rclpy.executors import ExternalShutdownException
+from rclpy.node import Node
+from rclpy.qos import QoSProfile
+
+from rmpc_controller.tools.bagio import CrashSafeBagWriter
+
+#: the topics of a run (controller, bridge, simulated drives)
+DEFAULT_TOPICS = ('/goal_pose', '/odom', '/cmd_vel', '/rmpc_node/debug',
+                  '/rmpc_node/predicted_path', '/joint_states', '/diagnostics',
+                  '/rmpc_drive_sim/ground_truth')
+
+
+def message_class(type_name: str):
+    """Python class of a ROS type name like ``nav_msgs/msg/Odometry``."""
+    pkg, kind, name = type_name.split('/')
+    return getattr(importlib.import_module(f'{pkg}.{kind}'), name)
+
+
+class RecorderNode(Node):
+    """Records topics to a crash-safe mcap rosbag2 (see the module docstring).
+
+    Parameters
+    ----------
+    **kwargs
+        Passed to :class:`rclpy.node.Node` (``context``, ``parameter_overrides``, ...).
+    """
+
+    def __init__(self, **kwargs: Any) -> None:
+        super().__init__('rmpc_record', **kwargs)
+        self.declare_parameter('topics', list(DEFAULT_TOPICS), ParameterDescriptor(
+            description='topics to record', read_only=True))
+        self.declare_parameter('output', '', ParameterDescriptor(
+            description='bag directory to create (empty: rmpc_<date>_<time>)', read_only=True))
+        self.declare_parameter('flush_period', 0.5, ParameterDescriptor(
+            description='period of writing to disk [s] (at most this is lost on a kill)',
+            read_only=True,
+            floating_point_range=[FloatingPointRange(from_value=0.01, to_value=60.0)]))
+        self.declare_parameter('discovery_period', 0.2, ParameterDescriptor(
+            description='period of looking for the topics in the graph [s]', read_only=True,
+            floating_point_range=[FloatingPointRange(from_value=0.01, to_value=60.0)]))
+        self.declare_parameter('qos_depth', 100, ParameterDescriptor(
+            description='history depth of the subscriptions', read_only=True,
+            integer_range=[IntegerRange(from_value=1, to_value=100000, step=1)]))
+        topics = [str(t) for t in self.get_parameter('topics').value]
+        self.topics = [self.resolve_topic_name(t) for t in topics if t]
+        if not self.topics:
+            raise ValueError('topics (=[]) must name at least one topic')
+        out = self.get_parameter('output').value or time.strftime('rmpc_%Y%m%d_%H%M%S')
+        self.writer = CrashSafeBagWriter(out)
+        self._lock = threading.Lock()
+        self.qos = QoSProfile(depth=self.get_parameter('qos_depth').value)
+        self.subscribed: dict[str, int] = {}
+        self.received: dict[str, int] = {}
+        self._subs = []
+        self.create_timer(self.get_parameter('discovery_period').value, self._discover)
+        self.create_timer(self.get_parameter('flush_period').value, self.flush)
+        self._discover()
+        self.get_logger().info(f'recording {len(self.topics)} topic(s) to {out}')
+
+    def _discover(self) -> None:
+        wanted = [t for t in self.topics if t not in self.subscribed]
+        if not wanted:
+            return
+        types = dict(self.get_topic_names_and_types())
+        for topic in wanted:
+            names = types.get(topic)
+            if not names:
+                continue
+            type_name = names[0]
+            try:
+                cls = message_class(type_name)
+                with self._lock:
+                    tid = self.writer.add_topic(topic, type_name)
+            except Exception as e:  # noqa: BLE001 - an unknown type must not stop the rest
+                self.get_logger().error(f'cannot record {topic} ({type_name}): {e}')
+                self.subscribed[topic] = 0
+                continue
+            self.subscribed[topic] = tid
+            self.received[topic] = 0
+            self._subs.append(self.create_subscription(
+                cls, topic, self._callback(topic, tid), self.qos, raw=True))
+            self.get_logger().info(f'recording {topic} [{type_name}]')
+
+    def _callback(self, topic: str, tid: int):
+        def on_message(data: bytes) -> None:
+            stamp = self.get_clock().now().nanoseconds
+            with self._lock:
+                if not self.writer.closed:
+                    self.writer.write(tid, stamp, data)
+                    self.received[topic] += 1
+        return on_message
+
+    def flush(self) -> None:
+        """Write the buffered messages and a valid footer to disk."""
+        with self._lock:
+            self.writer.flush()
+
+    def close(self) -> None:
+        """Flush and close the bag (idempotent)."""
+        with self._lock:
+            self.writer.close()
+
+    def destroy_node(self) -> None:
+        """Close the bag, then the node."""
+        self.close()
+        super().destroy_node()
+
+
+def _interrupt(signum, frame) -> None:
+    raise KeyboardInterrupt
+
+
+def main(args: list[str] | None = None) -> int:
+    """Entry point of ``rmpc_record`` (stops on SIGINT / SIGTERM, closing the bag)."""
+    rclpy.init(args=args)
+    signal.signal(signal.SIGTERM, _interrupt)
+    node = None
+    code = 0
+    try:
+        node = RecorderNode()
+        rclpy.spin(node)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    except (ValueError, FileExistsError) as e:
+        print(f'rmpc_record: {e}', file=sys.stderr)
+        code = 2
+    finally:
+        if node is not None:
+            node.destroy_node()
+        rclpy.try_shutdown()
+    return code
+
+
+if __name__ == '__main__':
+    sys.exit(main())

@@ -1,0 +1,384 @@
+"""rmpc_demo: the main job on the simulated robot, the full stack in one process.
+
+The controller node (``rmpc_node``), the CAN bridge (``rmpc_can_bridge``), two simulated Elmo
+drives coupled to the plant with the scenario's road and payload (``rmpc_drive_sim``) and the
+recorder (``rmpc_record``) run in one process, each node spun by its own executor thread (as
+separate processes would be), over python-can's ``virtual`` bus and real DDS topics, in real
+time. The nodes get their parameters from ``config/<robot>.yaml`` (the bus replaced by the
+virtual one) and the scenario's excitation (``tuned``).
+
+Frames: the plant and the odometry both start at the origin of ``odom`` (REP 105); the
+scenario's start and goal (world frame) become a goal in ``odom``. The true pose (plant,
+``/rmpc_drive_sim/ground_truth``) and the odometry are compared with the goal in the goal
+frame. Writes into ``--out``: ``bag/`` (rosbag2, mcap), ``<scenario>.png`` and
+``summary.json``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+from pathlib import Path
+import sys
+import threading
+import time
+from typing import Any, Sequence
+import uuid
+
+import numpy as np
+
+from rmpc_controller.core.chained import pose_error
+from rmpc_controller.core.config import ConfigError
+from rmpc_controller.tools import scenarios as scen
+
+os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
+
+POS_TOL = 0.05  # [m], as the controller's xy_goal_tolerance and rmpc_sim's settle box
+YAW_TOL = 0.05  # [rad]
+HOLD_TIME = 2.0  # [s] the goal must stay reached before the run ends
+#: settle box of the true pose [m, rad]: the required final accuracy (the true pose cannot get
+#: closer than the odometry's drift; the odometry is held to POS_TOL / YAW_TOL)
+TRUE_BOX = (0.1, 0.1)
+
+
+def settle_time(t: np.ndarray, err: np.ndarray, pos_tol: float = POS_TOL,
+                yaw_tol: float = YAW_TOL) -> float | None:
+    """First time [s] after which ``err`` (N, 3; goal frame) stays inside the box, or None."""
+    if not len(t):
+        return None
+    inside = (np.hypot(err[:, 0], err[:, 1]) <= pos_tol) & (np.abs(err[:, 2]) <= yaw_tol)
+    if not inside[-1]:
+        return None
+    outside = np.flatnonzero(~inside)
+    return float(t[0] if outside.size == 0 else t[outside[-1] + 1])
+
+
+def _params_file(robot: str) -> dict[str, dict[str, Any]]:
+    import yaml
+    path = scen.config_dir() / f'{robot}.yaml'
+    data = yaml.safe_load(path.read_text())
+    return {node: (sec or {}).get('ros__parameters', {}) for node, sec in data.items()}
+
+
+def _parameters(values: dict[str, Any]):
+    from rclpy.parameter import Parameter
+    return [Parameter(k, value=v) for k, v in values.items()]
+
+
+class _Spinner:
+    """One executor per node, each in a thread (like separate processes)."""
+
+    def __init__(self, context) -> None:
+        self.context = context
+        self.stop = threading.Event()
+        self.threads: list[threading.Thread] = []
+        self.executors = []
+
+    def add(self, node) -> None:
+        from rclpy.executors import SingleThreadedExecutor
+        ex = SingleThreadedExecutor(context=self.context)
+        ex.add_node(node)
+        self.executors.append(ex)
+
+        def spin() -> None:
+            while not self.stop.is_set():
+                try:
+                    ex.spin_once(timeout_sec=0.05)
+                except Exception as e:  # noqa: BLE001 - log and keep the others running
+                    print(f'rmpc_demo: executor of {node.get_name()}: {e!r}', file=sys.stderr)
+        th = threading.Thread(target=spin, name=f'spin-{node.get_name()}', daemon=True)
+        self.threads.append(th)
+        th.start()
+
+    def shutdown(self) -> None:
+        self.stop.set()
+        for th in self.threads:
+            th.join(timeout=5.0)
+        for ex in self.executors:
+            ex.shutdown(timeout_sec=1.0)
+
+
+def run(scenario: str = 'fig6', robot: str | None = None,
+        start: Sequence[float] | None = None, goal: Sequence[float] = (0.0, 0.0, 0.0),
+        duration: float = 90.0, out: str | Path | None = None, seed: int = 0,
+        progress: bool = True, config: str | Path | None = None,
+        hold_time: float = HOLD_TIME, domain_id: int | None = None) -> dict[str, Any]:
+    """Run one scenario in the full stack; return the summary (also in ``out/summary.json``).
+
+    Parameters
+    ----------
+    scenario : str
+        Name in scenarios.yaml (fig6..fig9).
+    robot : str, optional
+        rob1 or rob2 (default: the scenario's).
+    start, goal : sequence of 3 floats, optional
+        World poses [m, m, rad] (default: the scenario's start; the origin).
+    duration : float
+        Longest run after the goal is sent [s].
+    out : path, optional
+        Output directory (default ``runs/<scenario>_<time>``); must not hold a bag.
+    seed : int
+        Seed of the road's random bumps / radius variation.
+    progress : bool
+        Print time, distance to the goal and tick time once a second (stderr).
+    domain_id : int, optional
+        DDS domain of the run (default: a random one in 1..100, so that other ROS
+        processes on the machine cannot cross-talk on ``odom``, ``cmd_vel``, ``goal_pose``).
+    """
+    import can
+    from geometry_msgs.msg import PoseStamped
+    import rclpy
+
+    from rmpc_controller.ros.can_bridge_node import CanBridgeNode
+    from rmpc_controller.ros.controller_node import RmpcNode
+    from rmpc_controller.ros.conversions import yaw_to_quaternion
+    from rmpc_controller.ros.drive_sim_node import DriveSimNode
+    from rmpc_controller.ros.recorder_node import RecorderNode
+    from rmpc_controller.sim.plant import Road, motor_acceleration
+    from rmpc_controller.tools.plot import load_run, plot_run
+
+    data = scen.load(config)
+    if scenario not in data['scenarios']:
+        raise ConfigError(f'--scenario (={scenario!r}) must be one of '
+                          f"{sorted(data['scenarios'])}")
+    sc = data['scenarios'][scenario]
+    rob = data['robots'][robot] if robot else sc.robot
+    if robot and robot not in data['robots']:
+        raise ConfigError(f'--robot (={robot!r}) must be one of {sorted(data["robots"])}')
+    mass = rob.mass + sc.payload
+    start_w = np.array(start if start is not None else sc.start, float)
+    goal_w = np.array(goal, float)
+    if start_w.shape != (3,) or goal_w.shape != (3,) or not (
+            np.all(np.isfinite(start_w)) and np.all(np.isfinite(goal_w))):
+        raise ConfigError(f'start (={start_w.tolist()}) and goal (={goal_w.tolist()}) must be '
+                          'three finite numbers each')
+    goal_odom = pose_error(goal_w, start_w)  # the goal in the frame of the start pose
+    road_spec = data['roads'][sc.road]
+    road = Road(road_spec, uphill=math.radians(road_spec.uphill_deg) - start_w[2], seed=seed)
+    out = Path(out) if out else Path('runs') / f'{scenario}_{time.strftime("%Y%m%d_%H%M%S")}'
+    out.mkdir(parents=True, exist_ok=True)
+    bag = out / 'bag'
+    if bag.exists():
+        raise FileExistsError(f'{bag} exists already; choose another --out')
+    geometry = dict(wheel_radius=rob.wheel_radius, wheel_separation=rob.wheel_separation,
+                    gear_ratio=rob.gear_ratio, encoder_lines=rob.encoder_lines)
+    cpm = 4 * rob.encoder_lines * rob.gear_ratio / (2.0 * math.pi * rob.wheel_radius)
+    peak_acc = motor_acceleration(data['motor'], mass, rob.gear_ratio, rob.wheel_radius)
+    params = _params_file(rob.name if (scen.config_dir() / f'{rob.name}.yaml').is_file()
+                          else 'rob1')
+    channel = f'rmpc-demo-{uuid.uuid4().hex[:8]}'
+    bridge_params = dict(params['rmpc_can_bridge'])
+    bridge_params.update(can_interface='virtual', can_channel=channel, v_max=rob.v_max,
+                         omega_max=rob.omega_max, a_max=rob.a_max, **geometry)
+    ctrl_params = dict(params['rmpc_node'])
+    ctrl_params.update(excitation_lambda=sc.tuned['lambda'], excitation_alpha=sc.tuned['alpha'])
+
+    if domain_id is None:
+        domain_id = int(np.random.default_rng().integers(1, 101))
+    context = rclpy.Context()
+    rclpy.init(context=context, domain_id=domain_id)
+    buses = [can.Bus(interface='virtual', channel=channel) for _ in range(2)]
+    nodes: dict[str, Any] = {}
+    spinner = _Spinner(context)
+    t_wall0 = time.monotonic()
+    status = 'duration ended'
+    reached_at = None
+    try:
+        nodes['sim'] = DriveSimNode(
+            buses[1], conditions=road, drive_kwargs={'rated_acceleration': peak_acc * cpm},
+            context=context, parameter_overrides=_parameters(
+                dict(geometry, left_sign=bridge_params['left_sign'],
+                     right_sign=bridge_params['right_sign'],
+                     left_node_id=bridge_params['left_node_id'],
+                     right_node_id=bridge_params['right_node_id'])))
+        nodes['record'] = RecorderNode(context=context, parameter_overrides=_parameters(
+            {'output': str(bag), 'flush_period': 0.5}))
+        nodes['bridge'] = CanBridgeNode(buses[0], context=context,
+                                        parameter_overrides=_parameters(bridge_params))
+        nodes['ctrl'] = RmpcNode(context=context, parameter_overrides=_parameters(ctrl_params))
+        _warm_up(nodes['ctrl'].cfg)
+        demo = nodes['demo'] = rclpy.create_node('rmpc_demo', context=context)
+        goal_pub = demo.create_publisher(PoseStamped, 'goal_pose', 10)
+        for node in nodes.values():
+            spinner.add(node)
+        bridge, ctrl, rec, sim = nodes['bridge'], nodes['ctrl'], nodes['record'], nodes['sim']
+        _wait(lambda: bridge.base.enabled, 10.0, 'drives enabled')
+        _wait(lambda: len([t for t, i in rec.subscribed.items() if i]) >= 6, 10.0,
+              'recorder subscribed')
+        _wait(lambda: goal_pub.get_subscription_count() >= 2, 10.0, 'goal_pose matched')
+        _wait(lambda: ctrl.odom_pose is not None, 5.0, 'odometry at the controller')
+        time.sleep(0.3)  # let the recorder's subscriptions match their publishers
+        msg = PoseStamped()
+        msg.header.frame_id = ctrl.p.odom_frame_id
+        msg.header.stamp = demo.get_clock().now().to_msg()
+        msg.pose.position.x, msg.pose.position.y = float(goal_odom[0]), float(goal_odom[1])
+        msg.pose.orientation = yaw_to_quaternion(float(goal_odom[2]))
+        goal_pub.publish(msg)
+        t_goal = time.monotonic()
+        if progress:
+            print(f'rmpc_demo: {scenario}: {rob.name} ({mass:g} kg) on {sc.road}, start '
+                  f'{start_w.round(3).tolist()}, goal {goal_w.round(3).tolist()}; '
+                  f'bag {bag}; ROS_DOMAIN_ID={domain_id}', file=sys.stderr)
+        next_print = t_goal
+        while True:
+            now = time.monotonic()
+            t = now - t_goal
+            truth = pose_error(sim.sim.plant.pose.copy(), goal_odom)
+            if bridge.base.faults:
+                status = 'fault: ' + '; '.join(bridge.base.faults)
+                break
+            if reached_at is None and ctrl.counters['goals_reached'] >= 1:
+                reached_at = t
+            if reached_at is not None and t - reached_at >= hold_time:
+                status = 'goal reached and held'
+                break
+            if t > duration:
+                break
+            if progress and now >= next_print:
+                next_print += 1.0
+                p50, p99 = ctrl.tick_time_percentiles()
+                odo = ctrl.odom_pose
+                od = pose_error(odo, goal_odom) if odo is not None else truth
+                print(f'  t {t:5.1f} s  distance {math.hypot(*truth[:2]):6.3f} m (odometry '
+                      f'{math.hypot(*od[:2]):6.3f})  heading {abs(truth[2]):5.3f} rad  '
+                      f'tick p50 {p50 * 1e3:5.2f} ms p99 {p99 * 1e3:5.2f} ms  '
+                      f'{ctrl.state}', file=sys.stderr)
+            time.sleep(0.05)
+        p50, p99 = ctrl.tick_time_percentiles()
+        base_status = bridge.base.status()
+        counters = dict(ctrl.counters)
+        drives = {name: {'tpdo1_rx': d['tpdo1_rx'], 'heartbeats_rx': d['heartbeats_rx'],
+                         'emcy_rx': d['emcy_rx'], 'last_emcy': d['last_emcy'],
+                         'state': d['state']}
+                  for name, d in base_status['drives'].items()}
+        sim_emcy = {d.name: [f'0x{c:04X}' for c in d.emcy_sent] for d in sim.sim.drives}
+        true_final = pose_error(sim.sim.plant.pose.copy(), goal_odom)
+        odom_final = pose_error(np.array(bridge.base.odometry.pose), goal_odom)
+    finally:
+        spinner.shutdown()
+        for key in ('record', 'ctrl', 'bridge', 'demo', 'sim'):
+            if key in nodes:
+                try:
+                    nodes[key].destroy_node()
+                except Exception as e:  # noqa: BLE001 - keep shutting the rest down
+                    print(f'rmpc_demo: destroying {key}: {e!r}', file=sys.stderr)
+        for b in buses:
+            b.shutdown()
+        rclpy.try_shutdown(context=context)
+    wall = time.monotonic() - t_wall0
+
+    runlog = load_run(bag)
+    tr, od = runlog['truth'], runlog['odom']
+    g = runlog['goal']
+    e_true = pose_error(np.column_stack([tr['x'], tr['y'], tr['theta']]), g)
+    e_odom = pose_error(np.column_stack([od['x'], od['y'], od['theta']]), g)
+    keep_t, keep_o = tr['t'] >= 0, od['t'] >= 0
+    dbg = runlog['debug']
+    it = np.concatenate([dbg.get('iterations1', []), dbg.get('iterations2', [])])
+    solve = (dbg['solve_time1'] + dbg['solve_time2']) if 'solve_time1' in dbg else np.zeros(0)
+    cmd = runlog['cmd']
+    summary = {
+        'scenario': scenario, 'robot': rob.name, 'mass_kg': mass, 'road': sc.road,
+        'start': start_w.tolist(), 'goal': goal_w.tolist(),
+        'lambda': sc.tuned['lambda'], 'alpha': sc.tuned['alpha'],
+        'status': status, 'seed': seed, 'ros_domain_id': domain_id,
+        'goal_reached_time_s': reached_at,
+        'settle_time_s': settle_time(tr['t'][keep_t], e_true[keep_t], *TRUE_BOX),
+        'settle_box_true': list(TRUE_BOX), 'settle_box_odom': [POS_TOL, YAW_TOL],
+        'final_position_error_m': float(math.hypot(*true_final[:2])),
+        'final_heading_error_rad': float(abs(true_final[2])),
+        'settle_time_odom_s': settle_time(od['t'][keep_o], e_odom[keep_o]),
+        'final_position_error_odom_m': float(math.hypot(*odom_final[:2])),
+        'final_heading_error_odom_rad': float(abs(odom_final[2])),
+        'odometry_drift_m': float(math.hypot(*(true_final[:2] - odom_final[:2]))),
+        'max_abs_v': float(np.max(np.abs(cmd['v']))) if len(cmd['v']) else 0.0,
+        'max_abs_omega': float(np.max(np.abs(cmd['omega']))) if len(cmd['omega']) else 0.0,
+        'max_wheel_acceleration': road.max_wheel_acceleration,
+        'motor_peak_acceleration': peak_acc,
+        'wheel_sliding_time_s': road.sliding_time,
+        'max_slip_speed': road.max_slip_speed,
+        'tick_time_ms_p50': p50 * 1e3, 'tick_time_ms_p99': p99 * 1e3,
+        'solve_time_ms_p50': float(np.percentile(solve, 50) * 1e3) if len(solve) else None,
+        'solve_time_ms_p99': float(np.percentile(solve, 99) * 1e3) if len(solve) else None,
+        'pdnn_iterations_max': int(it.max()) if len(it) else 0,
+        'pdnn_iterations_median': float(np.median(it)) if len(it) else 0.0,
+        'controller': {k: counters[k] for k in ('ticks', 'fallbacks', 'not_converged',
+                                                 'callback_errors', 'stale_ticks',
+                                                 'rejected_odom', 'goals_reached')},
+        'can_frames': dict(base_status['counters'], drives=drives),
+        'faults': {'bridge': base_status['faults'], 'drive_emcy_sent': sim_emcy},
+        'bag': str(bag), 'bag_message_counts': runlog['counts'],
+        'wall_time_s': wall,
+    }
+    png = out / f'{scenario}.png'
+    plot_run(runlog, png, f'{scenario}: {rob.name} ({mass:g} kg) on {sc.road}, full stack '
+             f'(controller + CAN bridge + simulated drives), λ={sc.tuned["lambda"]}, '
+             f'α={sc.tuned["alpha"]}; true pose settled (0.1 m, 0.1 rad) at '
+             + (f'{summary["settle_time_s"]:.1f} s' if summary['settle_time_s'] is not None
+                else 'never'))
+    summary['png'] = str(png)
+    (out / 'summary.json').write_text(json.dumps(summary, indent=2) + '\n')
+    return summary
+
+
+def _warm_up(cfg) -> None:
+    """Run a few ticks of a throw-away controller so that the compiled PDNN kernel is loaded.
+
+    Without it the node's first tick takes over a second (numba loads / compiles the kernel),
+    the first command comes that late and the excitation λe^{-αt} has decayed meanwhile.
+    """
+    from rmpc_controller.core.rmpc import RMPC
+    ctrl = RMPC(cfg)
+    err = np.array([[1.0, 0.5, 0.3]])
+    ctrl.reset(err)
+    for k in range(3):
+        ctrl.step(err, 0.1 * k)
+
+
+def _wait(pred, timeout: float, what: str) -> None:
+    deadline = time.monotonic() + timeout
+    while not pred():
+        if time.monotonic() > deadline:
+            raise TimeoutError(f'rmpc_demo: timed out waiting for {what}')
+        time.sleep(0.02)
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Entry point of ``rmpc_demo``."""
+    p = argparse.ArgumentParser(prog='rmpc_demo', description=__doc__.splitlines()[0])
+    p.add_argument('--scenario', default='fig6', help='fig6|fig7|fig8|fig9 (scenarios.yaml)')
+    p.add_argument('--robot', choices=('rob1', 'rob2'), help="default: the scenario's")
+    p.add_argument('--start', nargs=3, type=float, metavar=('X', 'Y', 'THETA'))
+    p.add_argument('--goal', nargs=3, type=float, metavar=('X', 'Y', 'THETA'),
+                   default=(0.0, 0.0, 0.0))
+    p.add_argument('--duration', type=float, default=90.0,
+                   help='longest run after the goal is sent [s]')
+    p.add_argument('--out', metavar='DIR', help='default: runs/<scenario>_<date>_<time>')
+    p.add_argument('--seed', type=int, default=0, help='seed of the road roughness')
+    p.add_argument('--config', help='path of scenarios.yaml')
+    p.add_argument('--quiet', action='store_true', help='no progress lines')
+    p.add_argument('--domain-id', type=int, help='DDS domain (default: random in 1..100)')
+    a = p.parse_args(argv)
+    if a.domain_id is not None and not 0 <= a.domain_id <= 232:
+        p.error(f'--domain-id (={a.domain_id}) must be in [0, 232]')
+    if not math.isfinite(a.duration) or not 0 < a.duration <= 3600:
+        p.error(f'--duration (={a.duration}) must be in (0, 3600] s')
+    try:
+        summary = run(a.scenario, a.robot, a.start, a.goal, a.duration, a.out, a.seed,
+                      not a.quiet, a.config, domain_id=a.domain_id)
+    except (ConfigError, FileExistsError, TimeoutError) as e:
+        print(f'rmpc_demo: error: {e}', file=sys.stderr)
+        return 2
+    print(json.dumps(summary, indent=2))
+    ok = (summary['final_position_error_m'] <= 0.1 and summary['final_heading_error_rad'] <= 0.1)
+    print(f"rmpc_demo: {summary['status']}; true final error "
+          f"{summary['final_position_error_m']:.3f} m, "
+          f"{summary['final_heading_error_rad']:.3f} rad; wrote {summary['png']}, "
+          f"{Path(summary['png']).parent / 'summary.json'}, {summary['bag']}", file=sys.stderr)
+    return 0 if ok else 1
+
+
+if __name__ == '__main__':
+    sys.exit(main())

@@ -1,0 +1,173 @@
+"""rmpc_demo: the full stack in one process, and the road / payload model of the plant.
+
+The full stack is the controller, the CAN bridge, the simulated drives and the recorder.
+"""
+
+import json
+import math
+
+import pytest
+
+from rmpc_controller.sim.plant import GRAVITY, MotorSpec, Road, RoadSpec, motor_acceleration
+from rmpc_controller.tools import demo
+from rmpc_controller.tools import scenarios as scen
+from rmpc_controller.tools.bagio import open_any
+
+EXPECTED_TOPICS = {'/goal_pose', '/odom', '/cmd_vel', '/rmpc_node/debug',
+                   '/rmpc_node/predicted_path', '/joint_states', '/diagnostics',
+                   '/rmpc_drive_sim/ground_truth'}
+
+
+def test_short_full_stack_run_reaches_the_goal_and_leaves_bag_png_summary(tmp_path):
+    out = tmp_path / 'run'
+    s = demo.run('fig7', start=(1.0, 0.5, 0.3), goal=(0.2, -0.1, 0.1), duration=25.0,
+                 out=out, progress=False, hold_time=0.5)
+    assert s['status'] == 'goal reached and held', s
+    assert s['final_position_error_m'] <= 0.1 and s['final_heading_error_rad'] <= 0.1
+    assert s['final_position_error_odom_m'] <= 0.05 + 0.01
+    assert s['faults']['bridge'] == []
+    assert s['can_frames']['sync_tx'] > 100 and s['can_frames']['rx_frames'] > 100
+    assert s['max_abs_v'] <= 0.5 + 1e-9 and s['max_abs_omega'] <= 0.5 + 1e-9
+    assert 0 < s['tick_time_ms_p50'] <= s['tick_time_ms_p99']
+    assert s['pdnn_iterations_max'] > 0
+    summary = json.loads((out / 'summary.json').read_text())
+    for key in ('settle_time_s', 'final_position_error_m', 'final_heading_error_rad',
+                'settle_time_odom_s', 'final_position_error_odom_m',
+                'final_heading_error_odom_rad', 'max_abs_v', 'max_abs_omega',
+                'max_wheel_acceleration', 'tick_time_ms_p50', 'tick_time_ms_p99',
+                'pdnn_iterations_max', 'can_frames', 'faults'):
+        assert key in summary
+    assert (out / 'fig7.png').stat().st_size > 10000
+    # the bag opens with rosbags and holds the run's topics with consistent counts
+    reader = open_any(out / 'bag')
+    try:
+        assert not reader.repaired
+        counts = {c.topic: c.msgcount for c in reader.connections}
+        assert EXPECTED_TOPICS <= set(counts)
+        read = {}
+        for conn, _, _ in reader.messages():
+            read[conn.topic] = read.get(conn.topic, 0) + 1
+    finally:
+        reader.close()
+    assert read == {t: n for t, n in counts.items() if n}
+    assert counts['/goal_pose'] == 1
+    ticks = s['controller']['ticks']
+    assert counts['/rmpc_node/debug'] == ticks
+    assert ticks <= counts['/cmd_vel'] <= ticks + 2  # + the stop at the goal
+    # the bridge publishes odometry once per CAN cycle; the recorder starts a bit later
+    assert 0.8 * s['can_frames']['cycles'] < counts['/odom'] <= s['can_frames']['cycles']
+
+
+def test_unknown_scenario_and_bad_poses_are_rejected(tmp_path):
+    assert demo.main(['--scenario', 'fig5', '--out', str(tmp_path / 'x')]) == 2
+    with pytest.raises(SystemExit):
+        demo.main(['--duration', '-1'])
+
+
+def test_settle_time_is_the_last_entry_into_the_box():
+    import numpy as np
+    t = np.arange(5.0)
+    err = np.array([[1, 0, 0], [0.01, 0, 0], [0.2, 0, 0], [0.01, 0, 0.01], [0, 0, 0]], float)
+    assert demo.settle_time(t, err) == 3.0
+    assert demo.settle_time(t, err[::-1]) is None
+
+
+# ---------------------------------------------------------------- road and payload
+
+
+def _drive_straight(road: Road, accel: float, seconds: float, dt: float = 0.01):
+    """Wheel speeds ramping at ``accel`` to 0.5 m/s; return (wheel travel, ground travel)."""
+    import numpy as np
+    w = g = 0.0
+    pose = np.zeros(3)
+    v = 0.0
+    for _ in range(int(seconds / dt)):
+        v = min(0.5, v + accel * dt)
+        gl, gr = road.ground_speeds(v, v, pose, dt)
+        w += v * dt
+        g += 0.5 * (gl + gr) * dt
+    return w, g
+
+
+def test_tile_slips_flat_hard_does_not():
+    data = scen.load()
+    roads = data['roads']
+    assert {'ceramic_tile', 'flat_hard', 'rough_concrete', 'slope_10deg'} <= set(roads)
+    w, g = _drive_straight(Road(roads['flat_hard']), 5.0, 2.0)
+    assert g == pytest.approx(w)
+    tile = Road(roads['ceramic_tile'])
+    w, g = _drive_straight(tile, 5.0, 2.0)   # 5 m/s^2 > friction 0.2 g: slides
+    assert g < w and tile.sliding_time > 0
+    gentle = Road(roads['ceramic_tile'])
+    w2, g2 = _drive_straight(gentle, 1.0, 2.0)   # below the friction limit: creep only
+    assert gentle.sliding_time == 0 and w2 - g2 < w - g
+
+
+def test_slope_loads_the_motors_along_the_heading_and_payload_matters():
+    import numpy as np
+    data = scen.load()
+    slope = Road(data['roads']['slope_10deg'], uphill=0.0)
+    g10 = GRAVITY * math.sin(math.radians(10.0))
+    up = slope.load_acceleration('left', np.array([0, 0, 0.0]), 0.0)
+    across = slope.load_acceleration('left', np.array([0, 0, math.pi / 2]), 0.0)
+    down = slope.load_acceleration('left', np.array([0, 0, math.pi]), 0.0)
+    assert up == pytest.approx(g10) and across == pytest.approx(0.0, abs=1e-9)
+    assert down == pytest.approx(-g10)
+    motor, rob1, rob2 = data['motor'], data['robots']['rob1'], data['robots']['rob2']
+    a1 = motor_acceleration(motor, rob1.mass, rob1.gear_ratio, rob1.wheel_radius)
+    a2 = motor_acceleration(motor, rob2.mass, rob2.gear_ratio, rob2.wheel_radius)
+    assert a1 / a2 == pytest.approx(121.0 / 85.0)
+    assert a2 < a1 < data['robots']['rob1'].a_max   # the torque limit bites before a_max
+    assert a1 > g10   # Rob1 climbs the 10 deg slope
+    assert isinstance(motor, MotorSpec)
+
+
+def test_rough_concrete_bumps_are_bounded_and_average_out():
+    import numpy as np
+    spec = scen.load()['roads']['rough_concrete']
+    road = Road(spec, seed=3)
+    pose = np.zeros(3)
+    loads = [road.load_acceleration('left', pose, 0.3, x) for x in np.arange(0, 20, 0.002)]
+    rr = spec.rolling_resistance * GRAVITY
+    bumps = np.array(loads) - rr
+    assert np.max(np.abs(bumps)) == pytest.approx(spec.bump_load)
+    assert abs(np.mean(bumps)) < 0.05 * spec.bump_load
+
+
+@pytest.mark.parametrize('bad, match', [
+    ({'friction': 0.0}, r'friction \(=0.0\) must be a number in'),
+    ({'creep': 0.1}, r'creep \(=0.1\) needs a friction'),
+    ({'slope_deg': 45}, r'slope_deg \(=45\)'),
+])
+def test_road_spec_validation(bad, match):
+    with pytest.raises(ValueError, match=match):
+        RoadSpec('r', **bad)
+
+
+@pytest.mark.parametrize('text, match', [
+    ('roads: {tile: {grip: 1}}\n', r"road tile: unknown key\(s\) \['grip'\]"),
+    ('motor: {volts: 24}\n', r"motor: unknown key\(s\) \['volts'\]"),
+    ('roads: {tile: {friction: -1}}\n', r'friction \(=-1\)'),
+])
+def test_bad_roads_and_motor_in_scenarios_yaml(tmp_path, text, match):
+    base = ('robots: {r: {mass: 1}}\nscenarios: {}\nrandom_starts: '
+            '{robot: r, xy_max: 1, tuned: {lambda: 1, alpha: 1}}\n')
+    path = tmp_path / 'scenarios.yaml'
+    path.write_text(base + text)
+    with pytest.raises(scen.ConfigError, match=match):
+        scen.load(path)
+
+
+def test_scenario_road_must_exist_and_payload_adds_mass(tmp_path):
+    base = ('robots: {r: {mass: 80}}\nroads: {flat: {}}\nrandom_starts: '
+            '{robot: r, xy_max: 1, tuned: {lambda: 1, alpha: 1}}\nscenarios: {s: {robot: r, '
+            'start: [0, 0, 0], paper: {lambda: 1, alpha: 1}, tuned: {lambda: 1, alpha: 1}, ')
+    path = tmp_path / 'scenarios.yaml'
+    path.write_text(base + 'road: ice}}\n')
+    with pytest.raises(scen.ConfigError, match=r"road \(='ice'\) must be one of \['flat'\]"):
+        scen.load(path)
+    path.write_text(base + 'road: flat, payload: 20}}\n')
+    assert scen.load(path)['scenarios']['s'].mass == 100.0
+    path.write_text(base + 'road: flat, payload: -5}}\n')
+    with pytest.raises(scen.ConfigError, match=r'payload \(=-5\)'):
+        scen.load(path)
