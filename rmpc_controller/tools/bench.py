@@ -8,7 +8,8 @@
                      it (options of the config, default backend), warm-started with the
                      shifted previous solution (``RMPC._solve``'s ``next_warm``);
    ``pdnn_polish``   the same with ``polish=True``;
-   ``pdnn_polish_core``  the same kernel on already validated data (no ``validate_qp``);
+   ``pdnn_polish_core``  ``solve_qp`` as the controller calls it: polishing on and
+                     ``check=False`` (its own QPs, batched float64, no ``validate_qp``);
    ``pdnn_numpy``    the numpy reference backend (first ticks of each sequence only);
    ``osqp_1e-5``     OSQP (its own API) set up once, updated and warm-started each tick
                      (eps 1e-5, no polishing); ``osqp_high``: eps 1e-9 with polishing;
@@ -46,7 +47,6 @@ import numpy as np
 from rmpc_controller.core import pdnn
 from rmpc_controller.core.config import ControllerConfig
 from rmpc_controller.core.osqp_backend import _bounds, _pattern, _values
-from rmpc_controller.core.qp_result import validate_qp
 from rmpc_controller.core.rmpc import _shift
 from rmpc_controller.tools import scenarios as scen
 from rmpc_controller.tools.sim_cli import simulate
@@ -111,18 +111,17 @@ def run_pdnn(seq, sub, cfg, *, polish=False, backend=None, core=False, limit=Non
     """PDNN over a sequence, warm-started as in the controller; (times, iterations, zs)."""
     times, its, zs = [], [], []
     warm = None
-    kernel = pdnn._backend(backend) if core else None
     for qp in seq[:limit]:
         h, c, e, b, lo, hi, nu = qp
-        if core:
-            data = validate_qp(h, c, e, b, lo, hi, warm)
+        if core:   # as the controller calls it: batched float64 data, checks skipped
+            args = [np.asarray(a, np.float64)[None] for a in (h, c, e, b, lo, hi)]
+            w = None if warm is None else np.asarray(warm, np.float64)[None]
             t0 = time.perf_counter()
-            z, y, conv, it, _, _ = kernel.run(
-                data, theta=cfg.pdnn_theta, step='fixed', tol=cfg.pdnn_tol,
-                max_iter=cfg.pdnn_max_iter, scaling='ruiz', accel=True, memory=10,
-                polish=polish)
+            r = pdnn.solve_qp(*args, warm_start=w, theta=cfg.pdnn_theta, tol=cfg.pdnn_tol,
+                              max_iter=cfg.pdnn_max_iter, polish=polish, backend=backend,
+                              check=False)
             times.append(time.perf_counter() - t0)
-            z, y, it = z[0], y[0], int(it[0])
+            z, y, it = r.z[0], r.y[0], int(r.iterations[0])
         else:
             t0 = time.perf_counter()
             r = pdnn.solve_qp(h, c, e, b, lo, hi, warm_start=warm, theta=cfg.pdnn_theta,
