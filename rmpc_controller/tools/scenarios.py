@@ -12,7 +12,7 @@ from typing import Any
 import yaml
 
 from rmpc_controller.core.config import ConfigError, ControllerConfig, RobotConfig
-from rmpc_controller.sim.plant import MotorSpec, RoadSpec
+from rmpc_controller.sim.road import MotorSpec, RoadSpec
 
 SCENARIO_KEYS = {'robot', 'road', 'start', 'paper', 'tuned', 'payload'}
 EXCITATION_KEYS = {'lambda', 'alpha'}
