@@ -6,6 +6,8 @@ separation ``wheel_separation`` the distance between the wheel contact points [m
 All functions are numpy only and vectorised; scalar inputs give Python floats.
 """
 
+import math
+
 import numpy as np
 
 from rmpc_controller.core.chained import as_finite_array, wrap_angle
@@ -285,3 +287,22 @@ def integrate_diff_drive(pose, d_left, d_right, wheel_separation):
     d_right = as_finite_array('d_right', d_right)
     sep = _positive('wheel_separation', wheel_separation)
     return _arc(pose, 0.5 * (d_left + d_right), (d_right - d_left) / sep)
+
+
+def counts_per_radian(encoder_lines, gear_ratio):
+    """Return the encoder counts per radian of wheel rotation (4 counts per line).
+
+    Parameters
+    ----------
+    encoder_lines : int
+        Encoder lines per motor turn.
+    gear_ratio : float
+        Motor turns per wheel turn.
+    """
+    return 4 * encoder_lines * gear_ratio / (2.0 * math.pi)
+
+
+def counts_per_metre(encoder_lines, gear_ratio, wheel_radius):
+    """Return the encoder counts per metre of wheel travel (counts per radian / radius)."""
+    return counts_per_radian(encoder_lines, gear_ratio) / wheel_radius
+

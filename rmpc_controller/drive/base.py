@@ -378,14 +378,12 @@ class DiffDriveBase:
 
     def wheel_angles(self) -> tuple[float, float]:
         """Wheel angles [rad] since start, positive forward on both sides."""
-        cfg = self.config
-        per_rad = cfg.counts_per_motor_turn * cfg.gear_ratio / (2.0 * math.pi)
+        per_rad = self.config.counts_per_radian
         return tuple(s * c / per_rad for s, c in zip(self.signs, self.wheel_counts))
 
     def wheel_rates(self) -> tuple[float, float]:
         """Wheel angular velocities [rad/s], positive forward on both sides."""
-        cfg = self.config
-        per_rad = cfg.counts_per_motor_turn * cfg.gear_ratio / (2.0 * math.pi)
+        per_rad = self.config.counts_per_radian
         return tuple(s * c / per_rad for s, c in zip(self.signs, self.wheel_velocity))
 
     @property

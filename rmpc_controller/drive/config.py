@@ -13,6 +13,8 @@ from dataclasses import dataclass, fields
 import math
 from typing import Any, Mapping
 
+from rmpc_controller.core.kinematics import counts_per_metre, counts_per_radian
+
 
 class BridgeConfigError(ValueError):
     """A bridge parameter is unknown, of the wrong type or outside its range."""
@@ -252,6 +254,11 @@ class BridgeConfig:
         return 4 * self.encoder_lines
 
     @property
+    def counts_per_radian(self) -> float:
+        """Encoder counts per radian of wheel rotation (without the side sign)."""
+        return counts_per_radian(self.encoder_lines, self.gear_ratio)
+
+    @property
     def counts_per_metre(self) -> float:
         """Encoder counts per metre of wheel travel (without the side sign)."""
-        return self.counts_per_motor_turn * self.gear_ratio / (2.0 * math.pi * self.wheel_radius)
+        return counts_per_metre(self.encoder_lines, self.gear_ratio, self.wheel_radius)

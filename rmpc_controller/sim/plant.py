@@ -18,7 +18,6 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 import logging
-import math
 import threading
 import time
 from typing import Callable
@@ -27,7 +26,7 @@ import can
 import canopen
 import numpy as np
 
-from rmpc_controller.core.kinematics import body_twist, integrate_unicycle
+from rmpc_controller.core.kinematics import body_twist, counts_per_metre, integrate_unicycle
 from rmpc_controller.sim.drive_sim import SYNC_COB_ID, DriveSim
 from rmpc_controller.sim.road import (  # noqa: F401
     GRAVITY,
@@ -58,7 +57,7 @@ class WheelGeometry:
     @property
     def counts_per_metre(self) -> float:
         """Encoder counts per metre of wheel travel."""
-        return 4 * self.encoder_lines * self.gear_ratio / (2.0 * math.pi * self.wheel_radius)
+        return counts_per_metre(self.encoder_lines, self.gear_ratio, self.wheel_radius)
 
 
 class UnicyclePlant:

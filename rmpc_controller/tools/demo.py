@@ -31,6 +31,7 @@ import numpy as np
 
 from rmpc_controller.core.chained import pose_error
 from rmpc_controller.core.config import ConfigError
+from rmpc_controller.core.kinematics import counts_per_metre
 from rmpc_controller.tools import scenarios as scen
 
 os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
@@ -164,7 +165,7 @@ def run(scenario: str = 'fig6', robot: str | None = None,
         raise FileExistsError(f'{bag} exists already; choose another --out')
     geometry = dict(wheel_radius=rob.wheel_radius, wheel_separation=rob.wheel_separation,
                     gear_ratio=rob.gear_ratio, encoder_lines=rob.encoder_lines)
-    cpm = 4 * rob.encoder_lines * rob.gear_ratio / (2.0 * math.pi * rob.wheel_radius)
+    cpm = counts_per_metre(rob.encoder_lines, rob.gear_ratio, rob.wheel_radius)
     peak_acc = motor_acceleration(data['motor'], mass, rob.gear_ratio, rob.wheel_radius)
     params = _params_file(rob.name if (scen.config_dir() / f'{rob.name}.yaml').is_file()
                           else 'rob1')
@@ -198,7 +199,6 @@ def run(scenario: str = 'fig6', robot: str | None = None,
         nodes['bridge'] = CanBridgeNode(buses[0], context=context,
                                         parameter_overrides=_parameters(bridge_params))
         nodes['ctrl'] = RmpcNode(context=context, parameter_overrides=_parameters(ctrl_params))
-        _warm_up(nodes['ctrl'].cfg)
         demo = nodes['demo'] = rclpy.create_node('rmpc_demo', context=context)
         goal_pub = demo.create_publisher(PoseStamped, 'goal_pose', 10)
         for node in nodes.values():
@@ -321,20 +321,6 @@ def run(scenario: str = 'fig6', robot: str | None = None,
     summary['png'] = str(png)
     (out / 'summary.json').write_text(json.dumps(summary, indent=2) + '\n')
     return summary
-
-
-def _warm_up(cfg) -> None:
-    """Run a few ticks of a throw-away controller so that the compiled PDNN kernel is loaded.
-
-    Without it the node's first tick takes over a second (numba loads / compiles the kernel),
-    the first command comes that late and the excitation λe^{-αt} has decayed meanwhile.
-    """
-    from rmpc_controller.core.rmpc import RMPC
-    ctrl = RMPC(cfg)
-    err = np.array([[1.0, 0.5, 0.3]])
-    ctrl.reset(err)
-    for k in range(3):
-        ctrl.step(err, 0.1 * k)
 
 
 def _wait(pred, timeout: float, what: str) -> None:
