@@ -61,6 +61,8 @@ rmpc_node:
     heading_mode: reference
     scaling: exp
     rearm_distance: 0.1
+    rearm_excitation: 0.4
+    rearm_prediction_error: 0.0
     rearm_scale: 1.0
     rho_min: 0.005
     velocity_constraint: true

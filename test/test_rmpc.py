@@ -121,6 +121,33 @@ def test_rearm_restarts_the_excitation_after_a_push():
     assert abs(rec['lambda'][0]) == pytest.approx(0.75 * 0.4, rel=0.01)
 
 
+def test_disturbance_trigger_holds_a_robot_pushed_around_near_the_goal():
+    # The sim's uniform disturbance (|d| <= 0.05 on x1, xi1, xi2 each tick), 24 robots in
+    # lockstep from fig6's start, 40 s: with the prediction-error trigger on, the excitation
+    # restarts when the robot is pushed away, so it stays near the goal; without it the
+    # robot drifts once the excitation has died out.
+    from rmpc_controller.tools.sim_cli import simulate
+    starts = np.tile([[3.0, 2.0, 0.0]], (24, 1))
+    final = {}
+    for thr in (0.0, 0.01):
+        cfg = ControllerConfig(robust='tightened', rearm_prediction_error=thr)
+        run = simulate(cfg, starts, duration=40.0, disturbance='uniform', seed=3,
+                       keep_history=False)
+        poses = run['poses']
+        final[thr] = np.hypot(poses[-100:, :, 0], poses[-100:, :, 1])   # last 10 s
+    assert np.median(final[0.01]) < 0.25 < np.median(final[0.0])
+    assert np.median(final[0.01]) < 0.5 * np.median(final[0.0])
+
+
+def test_disturbance_trigger_leaves_an_undisturbed_approach_alone():
+    on = ControllerConfig(solver='osqp', rearm_prediction_error=0.01)
+    ctrl, recs, pose = closed_loop(on, [[3.0, 2.0, 0.0]], 200)
+    assert ctrl.rearms[0] == 0
+    assert max(r['prediction_error'][0] for r in recs) < 0.5 * on.rearm_prediction_error
+    _, _, pose_off = closed_loop(ControllerConfig(solver='osqp'), [[3.0, 2.0, 0.0]], 200)
+    np.testing.assert_allclose(pose, pose_off, atol=1e-12)
+
+
 def test_bad_inputs_are_rejected():
     ctrl = RMPC(ControllerConfig())
     with pytest.raises(ValueError, match='pose_error must be finite'):

@@ -97,6 +97,14 @@ class ControllerConfig:
     rearm_distance: float = _f(0.1, 'once within this distance of the goal, a distance above '
                                'twice it restarts the excitation [m]; 0 = never',
                                lo=0.0, hi=100.0)
+    rearm_excitation: float = _f(0.4, 'a disturbed robot restarts the excitation only once '
+                                 'it has decayed below this fraction of its start value',
+                                 lo=0.0, hi=1.0)
+    rearm_prediction_error: float = _f(0.0, 'running mean of the one-tick prediction error '
+                                       'of xi above which a robot away from the goal counts '
+                                       'as disturbed and restarts the excitation [m]; 0 = '
+                                       'off (e.g. 0.01 for a robot pushed persistently)',
+                                       lo=0.0, hi=10.0)
     rearm_scale: float = _f(1.0, 'distance at which a restarted excitation has the full '
                             'magnitude of lambda [m]', **_POS)
     rho_min: float = _f(0.005, 'floor of the scale rho', lo=1e-6, hi=1.0)

@@ -76,6 +76,8 @@ class RMPC:
         self.t_start = np.zeros(b)     # start of the current excitation episode [s]
         self.rearms = np.zeros(b, int)
         self.reached = np.zeros(b, bool)
+        self.prediction_error = np.zeros(b)   # running mean of |xi - predicted xi| [m]
+        self._xi_pred: np.ndarray | None = None
         self.u1_star = np.zeros(b)
         self.u2 = np.zeros(b)
         self._warm1: np.ndarray | None = None
@@ -129,9 +131,9 @@ class RMPC:
             raise ValueError(f'pose_error must be finite, got {err.tolist()}')
         t = self.tick * cfg.period if t is None else float(t)
         t_start = time.perf_counter()
-        self._maybe_rearm(err, t)
-        tau = t - self.t_start                      # time since the excitation started
         chi = to_chained(err)
+        self._maybe_rearm(err, chi[:, 1:], t)
+        tau = t - self.t_start                      # time since the excitation started
         theta, xi = chi[:, 0], chi[:, 1:]
         n1, nu1, n2, nu2, tp = cfg.n1, cfg.nu1, cfg.n2, cfg.nu2, cfg.period
         exc = self.excitation(tau, max(n1, n2))
@@ -195,33 +197,50 @@ class RMPC:
             'solve_time1': s1.solve_time, 'solve_time2': s2.solve_time,
             'pred_x1': p1.f + np.einsum('bij,bj->bi', p1.G, du1) + ref_pred,
             'pred_xi': (p2.f + np.einsum('bij,bj->bi', p2.G, du2)).reshape(bsz, n2, 2),
+            'prediction_error': self.prediction_error.copy(), 'rearms': self.rearms.copy(),
             'u1_seq': u1_seq,
             'qp1': qp1, 'qp2': qp2, 'z1': s1.z, 'z2': s2.z,
         }
         # ---- commit: shift plans and warm starts -------------------------------------
         self.u1_star = u1_star_seq[:, 0].copy()
         self.u2 = u2
+        self._xi_pred = record['pred_xi'][:, 0].copy()
         self._warm1, self._plan1 = s1.next_warm, s1.next_warm[:, :s1.z.shape[1]]
         self._warm2, self._plan2 = s2.next_warm, s2.next_warm[:, :s2.z.shape[1]]
         self.tick += 1
         record['tick_time'] = time.perf_counter() - t_start
         return record
 
-    def _maybe_rearm(self, err: np.ndarray, t: float) -> None:
-        """Restart the excitation of robots pushed away after they had reached the goal.
+    def _maybe_rearm(self, err: np.ndarray, xi: np.ndarray, t: float) -> None:
+        """Restart the excitation of robots that have lost it while away from the goal.
 
-        A robot has reached the goal once its distance is below ``rearm_distance``; when it
-        is later farther than twice that (a push, wheel slip, a disturbance),
-        the excitation has died out and the chained system has lost its controllability, so
-        a new episode starts now with |lambda| scaled by min(1, distance / rearm_scale)
-        (sign chosen as at arrival).
+        Once ``lambda exp(-alpha tau)`` has died out the chained system can no longer move
+        xi1, so a robot left away from the goal stays there.  A new episode starts now, with
+        |lambda| scaled by min(1, distance / rearm_scale) and its sign chosen as at arrival,
+        for a robot farther than ``rearm_distance`` whose excitation has decayed below
+        ``rearm_excitation`` of its start value and that either
+
+        * had reached the goal (distance below ``rearm_distance``) and is now farther than
+          twice that (a push, wheel slip), or
+        * is disturbed: the running mean (weight 0.1 per tick) of the one-tick prediction
+          error |xi - xi predicted at the previous tick| is above ``rearm_prediction_error``.
+          On the model the controller predicts with this error is ~0, so an undisturbed
+          approach is never restarted; 0 switches this trigger off (the default).
         """
         cfg = self.config
+        if self._xi_pred is not None:
+            miss = np.hypot(*(xi - self._xi_pred).T)
+            self.prediction_error += 0.1 * (miss - self.prediction_error)
         if cfg.rearm_distance <= 0.0:
             return
         dist = np.hypot(err[:, 0], err[:, 1])
         self.reached |= dist < cfg.rearm_distance
-        hit = self.reached & (dist > 2.0 * cfg.rearm_distance)
+        decayed = np.exp(-cfg.excitation_alpha * (t - self.t_start)) < cfg.rearm_excitation
+        pushed = self.reached & (dist > 2.0 * cfg.rearm_distance)
+        disturbed = (cfg.rearm_prediction_error > 0.0) & \
+            (self.prediction_error > cfg.rearm_prediction_error) & \
+            (dist > cfg.rearm_distance) & decayed
+        hit = pushed | disturbed
         if not np.any(hit):
             return
         lam_new = abs(cfg.excitation_lambda) * np.minimum(1.0, dist / cfg.rearm_scale)

@@ -36,7 +36,7 @@ from rmpc_controller.ros.params import NODE_PARAMS, READ_ONLY, build, declare_al
 DEBUG_FIELDS = ('t', 'x1', 'xi1', 'xi2', 'u1', 'u2', 'du1', 'du2', 'd1', 'd2_1', 'd2_2',
                 'excitation', 'v', 'omega', 'iterations1', 'iterations2', 'residual1',
                 'residual2', 'solve_time1', 'solve_time2', 'tick_time', 'fallback1',
-                'fallback2')
+                'fallback2', 'prediction_error', 'rearms')
 DIAG_EVERY = 10   # ticks between /diagnostics messages (1 Hz at T = 0.1 s)
 
 
