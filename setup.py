@@ -10,6 +10,7 @@ package_name = 'rmpc_controller'
 # Add new entries here as 'name = module:function'.
 console_scripts = [
     'rmpc_sim = rmpc_controller.tools.sim_cli:main',
+    'rmpc_disturbance_bound = rmpc_controller.tools.disturbance_bound:main',
     'rmpc_bench = rmpc_controller.tools.bench:main',
     'rmpc_node = rmpc_controller.ros.controller_node:main',
     'rmpc_unicycle_sim = rmpc_controller.ros.unicycle_sim_node:main',

@@ -106,6 +106,18 @@ def test_cli_random_starts(capsys):
     assert out['constraint_violations'] == 0
 
 
+def test_cli_runs_repeats_the_scenario_with_independent_disturbances(capsys):
+    assert sim_cli.main(['--scenario', 'fig9', '--runs', '6', '--duration', '20',
+                         '--disturbance', 'uniform', '--robust', 'tightened', '--solver',
+                         'osqp', '--json']) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert out['runs'] == 6 and out['state_constraint_violations'] == 0
+    assert out['final_position_error_m_median'] <= out['final_position_error_m_max']
+    assert 0.0 <= out['ended_within_0.1m_fraction'] <= 1.0
+    # independent draws: the six runs do not end at the same place
+    assert out['final_position_error_m_max'] > out['final_position_error_m_median'] + 1e-6
+
+
 @pytest.mark.parametrize('args, match', [
     (['--scenario', 'fig5'], r"--scenario \(='fig5'\) must be one of"),
     (['--set', 'n1=0'], r'n1 \(=0\) must be an integer in \[1, 100\]'),

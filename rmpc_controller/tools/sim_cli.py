@@ -148,8 +148,12 @@ def summary_many(res: dict[str, Any]) -> dict[str, Any]:
         'settled_fraction': len(settled) / n,
         'settle_time_s_median': float(np.median(settled)) if settled else None,
         'settle_time_s_max': float(np.max(settled)) if settled else None,
+        'final_position_error_m_median': float(np.median(res['dist'])),
+        'final_position_error_m_p90': float(np.percentile(res['dist'], 90)),
         'final_position_error_m_max': float(np.max(res['dist'])),
+        'ended_within_0.1m_fraction': float(np.mean(res['dist'] <= 0.1)),
         'constraint_violations': int(st['plan_violations'].sum() + st['state_violations'].sum()),
+        'state_constraint_violations': int(st['state_violations'].sum()),
         'qp_solves': int(res['qp_solves']),
         'pdnn_iterations_max': int(st['it_max'].max()),
         'pdnn_not_converged': int(st['not_converged'].sum()),
@@ -240,6 +244,9 @@ def _parse(argv: Sequence[str] | None) -> argparse.Namespace:
     p.add_argument('--disturbance', choices=('none', 'uniform'), default='none')
     p.add_argument('--seed', type=int, default=0)
     p.add_argument('--random-starts', type=int, metavar='K')
+    p.add_argument('--runs', type=int, metavar='K',
+                   help='K runs of the scenario in lockstep, each with its own disturbance '
+                        'draws; prints the Monte-Carlo summary')
     p.add_argument('--set', action='append', default=[], metavar='KEY=VALUE',
                    help='override a controller parameter (repeatable), e.g. xi_max=3')
     p.add_argument('--config', help='path of scenarios.yaml')
@@ -250,6 +257,10 @@ def _parse(argv: Sequence[str] | None) -> argparse.Namespace:
         p.error(f'--duration (={a.duration}) must be in (0, 3600] s')
     if a.random_starts is not None and not 1 <= a.random_starts <= 100000:
         p.error(f'--random-starts (={a.random_starts}) must be in [1, 100000]')
+    if a.runs is not None and not 1 <= a.runs <= 100000:
+        p.error(f'--runs (={a.runs}) must be in [1, 100000]')
+    if a.runs is not None and a.random_starts is not None:
+        p.error('--runs and --random-starts exclude each other')
     return a
 
 
@@ -293,6 +304,8 @@ def main(argv: Sequence[str] | None = None) -> int:
                        else sc.tuned)
             robot = sc.robot
             starts = np.array([a.start if a.start else sc.start], float)
+            if a.runs is not None:
+                starts = np.repeat(starts, a.runs, axis=0)
             if not np.all(np.isfinite(starts)):
                 raise ConfigError(f'--start (={starts[0].tolist()}) must be finite')
             label = f'{a.scenario} ({sc.robot.name}, {sc.road})'
@@ -310,7 +323,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     except (ConfigError, ValueError, FileNotFoundError) as e:
         print(f'rmpc_sim: error: {e}', file=sys.stderr)
         return 2
-    many = a.random_starts is not None
+    many = a.random_starts is not None or a.runs is not None
     res = simulate(cfg, starts, duration=a.duration, v_max=robot.v_max,
                    omega_max=robot.omega_max, disturbance=a.disturbance, seed=a.seed,
                    keep_history=not many)
