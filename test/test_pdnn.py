@@ -430,8 +430,18 @@ def test_unchecked_path_gives_the_same_results_as_the_checked_one():
     bb = rng.uniform(0.1, 1.0, (b_, m))
     lo, hi = np.full((b_, n), -0.5), np.full((b_, n), 0.5)
     warm = rng.normal(size=(b_, n + m))
+    h[:, 0, 1] += 1e-13          # symmetric only up to round-off, as the controller's H
     for polish in (False, True):
         ref = solve_qp(h, c, e, bb, lo, hi, warm_start=warm, polish=polish)
         fast = solve_qp(h, c, e, bb, lo, hi, warm_start=warm, polish=polish, check=False)
         np.testing.assert_array_equal(ref.z, fast.z)
         np.testing.assert_array_equal(ref.iterations, fast.iterations)
+    # cold start, and a batch large enough for the threaded driver
+    reps = 70 // b_ + 1
+    big = [np.concatenate([x] * reps) for x in (h, c, e, bb, lo, hi)]
+    for ws in (None, np.concatenate([warm] * reps)):
+        ref = solve_qp(*big, warm_start=ws, polish=True)
+        fast = solve_qp(*big, warm_start=ws, polish=True, check=False)
+        np.testing.assert_array_equal(ref.z, fast.z)
+        np.testing.assert_array_equal(ref.y, fast.y)
+        np.testing.assert_array_equal(ref.residual, fast.residual)

@@ -421,8 +421,27 @@ def solve_qp(H, c, E, b, z_min, z_max, *, warm_start=None, theta=0.1, step='fixe
     TypeError
         Unknown keyword arguments.
     """
-    _check_options(theta, step, tol, max_iter, scaling, accel, memory)
+    key = (type(theta), theta, step, tol, type(max_iter), max_iter, scaling, accel,
+           type(memory), memory)
+    try:
+        known = key in _CHECKED_OPTIONS
+    except TypeError:   # an unhashable option value: _check_options rejects it
+        known = False
+    if not known:
+        _check_options(theta, step, tol, max_iter, scaling, accel, memory)
+        if len(_CHECKED_OPTIONS) < 64:
+            _CHECKED_OPTIONS.add(key)
     kernel = _backend(backend)
+    if not check and kernel is not None and (
+            warm_start is None or warm_start.shape == (c.shape[0], c.shape[1] + b.shape[1])):
+        # the controller's path: data valid by construction, straight into the kernel
+        z, y, info = kernel.run_trusted(
+            H, c, E, b, z_min, z_max, warm_start, theta=theta, step=step, tol=tol,
+            max_iter=max_iter, scaling=scaling, accel=accel == 'anderson', memory=memory,
+            polish=polish)
+        return QPResult(z=z, y=y, converged=info[:, 0] > 0.5,
+                        iterations=info[:, 1].astype(np.int64), residual=info[:, 2],
+                        solver='pdnn', network_time=info[:, 3])
     data = validate_qp(H, c, E, b, z_min, z_max, warm_start) if check else \
         trusted_qp(H, c, E, b, z_min, z_max, warm_start)
     opts = dict(theta=float(theta), step=step, tol=float(tol), max_iter=int(max_iter),
@@ -458,6 +477,7 @@ def _backend(name):
 
 _KERNEL = None
 _KERNEL_ERROR = None
+_CHECKED_OPTIONS: set = set()   # option tuples that passed _check_options
 
 
 def backend_in_use(backend=None):

@@ -49,7 +49,7 @@ from .pdnn import (
     RUIZ_ITERATIONS,
 )
 
-__all__ = ['run', 'VERSION', 'PARALLEL_FROM']
+__all__ = ['run', 'run_trusted', 'VERSION', 'PARALLEL_FROM']
 
 #: numba version that compiled the kernel.
 VERSION = numba.__version__
@@ -331,11 +331,16 @@ def lanczos_alpha(gt, es, n, m, w1, w2):
 
 
 @njit(**opts)
-def solve_one(h, c, e, b, zmin, zmax, warm, has_warm, theta, adaptive, tol, max_iter,
+def solve_one(h_in, c, e, b, zmin, zmax, warm, has_warm, theta, adaptive, tol, max_iter,
               ruiz, accel, memory, use_polish, z_out, y_out, info):
     n = c.shape[0]
     m = b.shape[0]
     k = n + m
+    # H symmetrised as validate_qp / trusted_qp do (a no-op, bitwise, for a symmetric H)
+    h = np.empty((n, n))
+    for i in range(n):
+        for j in range(n):
+            h[i, j] = 0.5 * (h_in[i, j] + h_in[j, i])
     # ---- scaling (as pdnn._scale) ---------------------------------------------------
     d = np.ones(n)
     r = np.ones(m)
@@ -347,22 +352,24 @@ def solve_one(h, c, e, b, zmin, zmax, warm, has_warm, theta, adaptive, tol, max_
         dr = np.empty(m)
         dz = np.empty(n)
         for _ in range(ruiz_iters):
+            # column maxima of [H; E] and row maxima of E in one row-major pass (a max is
+            # exact, so the order of the loops does not change the result)
             for j in range(n):
-                v = 0.0
-                for i in range(n):
-                    v = max(v, abs(hsc[i, j]))
-                cn[j] = v
-            if m:
+                cn[j] = 0.0
+            for i in range(n):
                 for j in range(n):
-                    v = cn[j]
-                    for i in range(m):
-                        v = max(v, abs(esc[i, j]))
-                    cn[j] = v
-                for i in range(m):
-                    v = 0.0
-                    for j in range(n):
-                        v = max(v, abs(esc[i, j]))
-                    dr[i] = 1.0 / math.sqrt(limit(v))
+                    a = abs(hsc[i, j])
+                    if a > cn[j]:
+                        cn[j] = a
+            for i in range(m):
+                v = 0.0
+                for j in range(n):
+                    a = abs(esc[i, j])
+                    if a > cn[j]:
+                        cn[j] = a
+                    if a > v:
+                        v = a
+                dr[i] = 1.0 / math.sqrt(limit(v))
             for j in range(n):
                 dz[j] = 1.0 / math.sqrt(limit(cn[j]))
                 d[j] *= dz[j]
@@ -639,6 +646,44 @@ def _drive_parallel(h, c, e, b, zmin, zmax, warm, has_warm, theta, adaptive, tol
         solve_one(h[p], c[p], e[p], b[p], zmin[p], zmax[p], warm[p], has_warm, theta,
                   adaptive, tol, max_iter, ruiz, accel, memory, use_polish, z_out[p],
                   y_out[p], info[p])
+
+
+@njit(**opts)
+def _trusted_serial(h, c, e, b, zmin, zmax, warm, has_warm, theta, adaptive, tol, max_iter,
+                    ruiz, accel, memory, use_polish):
+    nb, n, m = c.shape[0], c.shape[1], b.shape[1]
+    z_out = np.zeros((nb, n))
+    y_out = np.zeros((nb, m))
+    info = np.zeros((nb, 4))
+    for p in range(nb):
+        solve_one(h[p], c[p], e[p], b[p], zmin[p], zmax[p], warm[p], has_warm, theta,
+                  adaptive, tol, max_iter, ruiz, accel, memory, use_polish, z_out[p],
+                  y_out[p], info[p])
+    return z_out, y_out, info
+
+
+def run_trusted(h, c, e, b, zmin, zmax, warm, *, theta, step, tol, max_iter, scaling, accel,
+                memory, polish):
+    """``run`` for data valid by construction (see ``qp_result.trusted_qp``), fewer copies.
+
+    The arrays must be batched float64 of consistent shapes, ``warm`` None or (B, n + m).
+    H is symmetrised and the warm start projected onto Omega inside the kernel, exactly as
+    ``trusted_qp`` does, so the results are bitwise those of ``run(trusted_qp(...))``.
+    Returns ``(z, y, info)``, info columns: converged, iterations, residual, network time.
+    """
+    has_warm = warm is not None
+    if not has_warm:
+        warm = np.zeros((c.shape[0], c.shape[1] + b.shape[1]))
+    args = (h, c, e, b, zmin, zmax, warm, has_warm, float(theta), step == 'adaptive',
+            float(tol), int(max_iter), scaling == 'ruiz', bool(accel), int(memory),
+            bool(polish))
+    if c.shape[0] < PARALLEL_FROM:
+        return _trusted_serial(*args)
+    z_out = np.zeros(c.shape)
+    y_out = np.zeros(b.shape)
+    info = np.zeros((c.shape[0], 4))
+    _drive_parallel(*args, z_out, y_out, info)
+    return z_out, y_out, info
 
 
 def run(data, *, theta, step, tol, max_iter, scaling, accel, memory, polish):
