@@ -1,4 +1,4 @@
-"""rmpc_disturbance_bound: how often can any controller end near the goal under rmpc_sim's noise?
+"""rmpc_disturbance_bound: the best any controller can do under rmpc_sim's noise.
 
 ``rmpc_sim --disturbance uniform`` adds, after every period T, independent uniform noise
 |d| <= d_max to each chained coordinate (x1, xi1, xi2).  (xi2, xi1) is the goal's position
