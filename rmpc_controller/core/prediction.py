@@ -27,6 +27,25 @@ def hold_matrix(n: int, nu: int) -> np.ndarray:
     return s
 
 
+@functools.lru_cache(maxsize=64)
+def _lower(n: int) -> np.ndarray:
+    """Lower-triangular ones (n, n), [j, i] = 1 for i <= j; read-only."""
+    t = np.tril(np.ones((n, n)))
+    t.setflags(write=False)
+    return t
+
+
+@functools.lru_cache(maxsize=64)
+def _subsystem1_constants(n: int, nu: int, period: float) -> tuple[np.ndarray, ...]:
+    """G (n, nu), T (1..n) and w_bound (n,) of subsystem 1; read-only."""
+    g = (_lower(n) * period) @ hold_matrix(n, nu)
+    steps = period * np.arange(1, n + 1)
+    w = np.arange(1, n + 1, dtype=float)
+    for a in (g, steps, w):
+        a.setflags(write=False)
+    return g, steps, w
+
+
 @dataclass(frozen=True)
 class Prediction:
     """Condensed prediction ``x_bar = f + G @ du`` of states k+1..k+N.
@@ -36,7 +55,8 @@ class Prediction:
     f : ndarray, shape (B, m*N)
         Free response (du = 0), states stacked per step: [x(k+1), ..., x(k+N)].
     G : ndarray, shape (B, m*N, Nu)
-        Sensitivity of the stacked states to the input increments.
+        Sensitivity of the stacked states to the input increments (for subsystem 1 a
+        read-only broadcast view of one cached matrix, as is its ``w_bound``).
     S : ndarray, shape (N, Nu)
         Input hold matrix.
     w_bound : ndarray, shape (B, m*N)
@@ -66,12 +86,11 @@ def predict_subsystem1(x0: np.ndarray, u_prev: np.ndarray, n: int, nu: int,
         Sampling period T [s].
     """
     x0 = np.asarray(x0, float)
-    s = hold_matrix(n, nu)
-    lower = np.tril(np.ones((n, n))) * period
-    f = x0[:, None] + period * np.arange(1, n + 1)[None, :] * np.asarray(u_prev, float)[:, None]
-    g = np.broadcast_to(lower @ s, (x0.shape[0], n, nu))
-    w = np.broadcast_to(np.arange(1, n + 1, dtype=float), (x0.shape[0], n))
-    return Prediction(f=f, G=np.array(g), S=s, w_bound=np.array(w))
+    g, steps, w = _subsystem1_constants(n, nu, float(period))
+    f = x0[:, None] + steps[None, :] * np.asarray(u_prev, float)[:, None]
+    b = x0.shape[0]
+    return Prediction(f=f, G=np.broadcast_to(g, (b, n, nu)), S=hold_matrix(n, nu),
+                      w_bound=np.broadcast_to(w, (b, n)))
 
 
 def predict_subsystem2(xi0: np.ndarray, u2_prev: np.ndarray, u1_seq: np.ndarray, nu: int,
@@ -99,7 +118,7 @@ def predict_subsystem2(xi0: np.ndarray, u2_prev: np.ndarray, u1_seq: np.ndarray,
     # with cs = cumsum(T u1), so everything is closed form (no loop over the horizon):
     #   xi(j+1) = [[1, cs_j], [0, 1]] xi0 + sum_{i<=j} [T (cs_j - cs_i), T] u2(i).
     cs = np.cumsum(period * u1_seq, axis=1)                          # (B, N)
-    tri = np.tril(np.ones((n, n)))                                   # [j, i]: i <= j
+    tri = _lower(n)                                                  # [j, i]: i <= j
     diff = cs[:, :, None] - cs[:, None, :]                           # cs_j - cs_i
     gam = np.empty((b, 2 * n, n))
     gam[:, 0::2] = period * tri[None] * diff
