@@ -43,9 +43,8 @@ def test_every_solver_agrees_with_the_reference(seqs):
             continue
         ref = bench.reference(seq)
         runs = {
-            'pdnn': bench.run_pdnn(seq, sub, cfg)[2],
-            'pdnn_polish': bench.run_pdnn(seq, sub, cfg, polish=True)[2],
-            'pdnn_polish_core': bench.run_pdnn(seq, sub, cfg, polish=True, core=True)[2],
+            'pdnn': bench.run_pdnn(seq, sub, cfg, polish=True, core=True)[2],
+            'pdnn_network': bench.run_pdnn(seq, sub, cfg)[2],
             'pdnn_numpy': bench.run_pdnn(seq, sub, cfg, backend='numpy', limit=2)[2],
             'osqp_1e-5': bench.run_osqp(seq, 1e-5, False)[2],
             'slsqp': bench.run_slsqp(seq, 2)[2],
@@ -79,9 +78,12 @@ def test_quick_json_structure(capsys):
             assert st['solves'] >= 1
             assert st['max_dist'] <= bench.AGREEMENT[solver], solver
         assert 'pdnn/osqp_1e-5' in v['ratios'] and 'slsqp/pdnn' in v['ratios']
-    assert set(out['tick']) == {'pdnn', 'pdnn_polish', 'osqp'}
+    assert set(out['tick']) == {f'pdnn ({m})' for m in bench.MODES} | {
+        'pdnn_network (all modes)', 'osqp (all modes)'}
     assert all(t['p99_ms'] >= t['p50_ms'] > 0 for t in out['tick'].values())
-    assert set(out['batched']['pdnn']) == {'1', '10', '100'}
+    assert set(out['batched']) == {f'{s} ({m}/2)' for s in ('pdnn', 'pdnn_network', 'pdnn_numpy')
+                                   for m in ('tightened', 'paper')}
+    assert set(out['batched']['pdnn (paper/2)']) == {'1', '10', '100'}
     assert all(b['converged'] == 1.0 for v in out['batched'].values() for b in v.values())
     assert out['memory']['peak_rss_mb'] > 0
     assert out['machine']['numpy'] == np.__version__

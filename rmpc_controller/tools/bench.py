@@ -4,12 +4,12 @@
    paper / tightened) by running the real controller (``solver='osqp'``).
 2. Times, in one run and on identical QPs, for each QP type (mode, subsystem):
 
-   ``pdnn``          :func:`~rmpc_controller.core.pdnn.solve_qp` as the controller calls
-                     it (options of the config, default backend), warm-started with the
-                     shifted previous solution (``RMPC._solve``'s ``next_warm``);
-   ``pdnn_polish``   the same with ``polish=True``;
-   ``pdnn_polish_core``  ``solve_qp`` as the controller calls it: polishing on and
-                     ``check=False`` (its own QPs, batched float64, no ``validate_qp``);
+   ``pdnn``          :func:`~rmpc_controller.core.pdnn.solve_qp` exactly as the controller
+                     calls it (``RMPC._solve``: the config's options, polishing on,
+                     ``check=False``, the compiled backend), warm-started with the shifted
+                     previous primal-dual solution (``next_warm``);
+   ``pdnn_network``  the plain network: ``solve_qp`` with its checks and no polishing
+                     (``pdnn_polish: false``);
    ``pdnn_numpy``    the numpy reference backend (first ticks of each sequence only);
    ``osqp_1e-5``     OSQP (its own API) set up once, updated and warm-started each tick
                      (eps 1e-5, no polishing); ``osqp_high``: eps 1e-9 with polishing;
@@ -19,10 +19,10 @@
    Each: median / p99 µs per solve, median / p99 iterations and the worst infinity-norm
    distance of z to the reference (OSQP at eps 1e-10 with polishing, cross-checked by
    daqp).
-3. The full controller tick (p50 / p99, from ``RMPC.step``'s ``tick_time``) with the
-   PDNN (``pdnn_polish: false``), the PDNN with polishing (the default) and
-   OSQP; the batched PDNN (µs per QP) on the robust subsystem-2 QP at batch 1, 100 and
-   10,000; peak memory.
+3. The full controller tick (p50 / p99, from ``RMPC.step``'s ``tick_time``) of the default
+   controller per robust mode, and pooled over the modes for the plain network and OSQP;
+   the batched PDNN (µs per QP) on the robust subsystem-2 QPs (modes tightened and paper)
+   at batch 1, 100 and 10,000; peak memory.
 
 ``--quick`` runs a small version (a few ticks) for the tests.  Needs the bench extra
 (``pip install -r requirements-bench.txt``: daqp).
@@ -52,10 +52,9 @@ from rmpc_controller.tools import scenarios as scen
 from rmpc_controller.tools.sim_cli import simulate
 
 MODES = ('none', 'paper', 'tightened')
-SOLVERS = ('pdnn', 'pdnn_polish', 'pdnn_polish_core', 'pdnn_numpy', 'osqp_1e-5', 'osqp_high',
-           'daqp', 'slsqp')
+SOLVERS = ('pdnn', 'pdnn_network', 'pdnn_numpy', 'osqp_1e-5', 'osqp_high', 'daqp', 'slsqp')
 #: Agreement every solver must reach with the reference (test/test_bench.py checks it).
-AGREEMENT = {'pdnn': 1e-5, 'pdnn_polish': 1e-5, 'pdnn_polish_core': 1e-5, 'pdnn_numpy': 1e-5,
+AGREEMENT = {'pdnn': 1e-5, 'pdnn_network': 1e-5, 'pdnn_numpy': 1e-5,
              'osqp_1e-5': 1e-2, 'osqp_high': 1e-5, 'daqp': 1e-5, 'slsqp': 1e-3}
 _INF = 1e30
 
@@ -259,9 +258,8 @@ def bench_qps(seqs, cfg, *, numpy_ticks, slsqp_every):
         acc = types.setdefault(key, {s: [[], [], []] for s in SOLVERS})
         ref = reference(seq)
         runs = {
-            'pdnn': run_pdnn(seq, sub, cfg),
-            'pdnn_polish': run_pdnn(seq, sub, cfg, polish=True),
-            'pdnn_polish_core': run_pdnn(seq, sub, cfg, polish=True, core=True),
+            'pdnn': run_pdnn(seq, sub, cfg, polish=True, core=True),
+            'pdnn_network': run_pdnn(seq, sub, cfg),
             'pdnn_numpy': run_pdnn(seq, sub, cfg, backend='numpy', limit=numpy_ticks),
             'osqp_1e-5': _quiet(run_osqp, seq, 1e-5, False),
             'osqp_high': _quiet(run_osqp, seq, 1e-9, True),
@@ -283,23 +281,28 @@ def bench_qps(seqs, cfg, *, numpy_ticks, slsqp_every):
             'n': shapes[key][0], 'm': shapes[key][1], 'solvers': st,
             'ratios': {
                 'pdnn/osqp_1e-5': med['pdnn'] / med['osqp_1e-5'],
-                'pdnn_polish/osqp_1e-5': med['pdnn_polish'] / med['osqp_1e-5'],
-                'pdnn_polish_core/osqp_1e-5': med['pdnn_polish_core'] / med['osqp_1e-5'],
                 'pdnn/osqp_high': med['pdnn'] / med['osqp_high'],
+                'pdnn/daqp': med['pdnn'] / med['daqp'],
                 'slsqp/pdnn': med['slsqp'] / med['pdnn'],
-                'slsqp/pdnn_polish': med['slsqp'] / med['pdnn_polish'],
-                'pdnn_numpy/pdnn': med['pdnn_numpy'] / med['pdnn'],
+                'pdnn_network/osqp_1e-5': med['pdnn_network'] / med['osqp_1e-5'],
+                'slsqp/pdnn_network': med['slsqp'] / med['pdnn_network'],
+                'pdnn_numpy/pdnn_network': med['pdnn_numpy'] / med['pdnn_network'],
             }}
     return out
 
 
 def bench_ticks(duration, modes):
-    """Full controller tick p50 / p99 [ms] per solver (all scenarios and modes pooled)."""
+    """Full controller tick p50 / p99 [ms] (all four scenarios each).
+
+    The default controller per robust mode; the plain network and OSQP pooled over the modes.
+    """
+    variants = [(f'pdnn ({mode})', 'pdnn', True, (mode,)) for mode in modes]
+    variants += [('pdnn_network (all modes)', 'pdnn', False, modes),
+                 ('osqp (all modes)', 'osqp', False, modes)]
     out = {}
-    variants = (('pdnn', 'pdnn', False), ('pdnn_polish', 'pdnn', True), ('osqp', 'osqp', False))
-    for label, solver, polish in variants:
+    for label, solver, polish, mlist in variants:
         ticks = []
-        for mode in modes:
+        for mode in mlist:
             for _, cfg, sc in configs(mode):
                 cfg = ControllerConfig.from_dict({**cfg.to_dict(), 'solver': solver,
                                                   'pdnn_polish': polish})
@@ -314,40 +317,42 @@ def bench_ticks(duration, modes):
 
 
 def bench_batched(seqs, cfg, sizes):
-    """Batched PDNN on the robust (paper) subsystem-2 QPs: µs per QP per batch size."""
-    pool, warms = [], []
-    for (mode, _, sub), seq in seqs.items():
-        if mode != 'paper' or sub != 2:
-            continue
-        warm = None
-        for qp in seq:
-            r = pdnn.solve_qp(*qp[:6], warm_start=warm, theta=cfg.pdnn_theta,
-                              tol=cfg.pdnn_tol, max_iter=cfg.pdnn_max_iter, polish=True)
-            if warm is not None:        # tick 0 (cold) is left out, as in lockstep
-                pool.append(qp)
-                warms.append(warm)
-            warm = next_warm(r.z, r.y, qp[6], sub)
-    ws = np.array(warms)
-    arrays = [np.array([q[i] for q in pool]) for i in range(6)]
+    """Batched PDNN on the robust subsystem-2 QPs: µs per QP per batch size and QP type."""
     out = {}
-    for label, kw in (('pdnn', {}), ('pdnn_polish', {'polish': True}),
-                      ('pdnn_numpy', {'backend': 'numpy'})):
-        res = {}
-        for size in sizes:
-            if label == 'pdnn_numpy' and size > 100:
+    for mode in ('tightened', 'paper'):
+        pool, warms = [], []
+        for (m, _, sub), seq in seqs.items():
+            if m != mode or sub != 2:
                 continue
-            idx = np.arange(size) % len(pool)
-            args = [a[idx] for a in arrays]
-            tracemalloc.start()
-            t0 = time.perf_counter()
-            r = pdnn.solve_qp(*args, warm_start=ws[idx], theta=cfg.pdnn_theta,
-                              tol=cfg.pdnn_tol, max_iter=cfg.pdnn_max_iter, **kw)
-            dt = time.perf_counter() - t0
-            peak = tracemalloc.get_traced_memory()[1]
-            tracemalloc.stop()
-            res[str(size)] = {'us_per_qp': dt / size * 1e6, 'converged': float(
-                np.mean(r.converged)), 'tracemalloc_peak_mb': peak / 2 ** 20}
-        out[label] = res
+            warm = None
+            for qp in seq:
+                r = pdnn.solve_qp(*qp[:6], warm_start=warm, theta=cfg.pdnn_theta,
+                                  tol=cfg.pdnn_tol, max_iter=cfg.pdnn_max_iter, polish=True)
+                if warm is not None:        # tick 0 (cold) is left out, as in lockstep
+                    pool.append(qp)
+                    warms.append(warm)
+                warm = next_warm(r.z, r.y, qp[6], sub)
+        ws = np.array(warms)
+        arrays = [np.array([q[i] for q in pool]) for i in range(6)]
+        for label, kw in (('pdnn', {'polish': True, 'check': False}),
+                          ('pdnn_network', {}), ('pdnn_numpy', {'backend': 'numpy'})):
+            res = {}
+            for size in sizes:
+                if label == 'pdnn_numpy' and size > 100:
+                    continue
+                idx = np.arange(size) % len(pool)
+                args = [np.ascontiguousarray(a[idx]) for a in arrays]
+                wsi = np.ascontiguousarray(ws[idx])
+                tracemalloc.start()
+                t0 = time.perf_counter()
+                r = pdnn.solve_qp(*args, warm_start=wsi, theta=cfg.pdnn_theta,
+                                  tol=cfg.pdnn_tol, max_iter=cfg.pdnn_max_iter, **kw)
+                dt = time.perf_counter() - t0
+                peak = tracemalloc.get_traced_memory()[1]
+                tracemalloc.stop()
+                res[str(size)] = {'us_per_qp': dt / size * 1e6, 'converged': float(
+                    np.mean(r.converged)), 'tracemalloc_peak_mb': peak / 2 ** 20}
+            out[f'{label} ({mode}/2)'] = res
     return out
 
 
@@ -394,21 +399,19 @@ def run(quick: bool = False) -> dict[str, Any]:
     batched = bench_batched(seqs, cfg, sizes)
     rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
     worst_ratio = max(v['ratios']['pdnn/osqp_1e-5'] for v in qps.values())
-    worst_ratio_pol = max(v['ratios']['pdnn_polish/osqp_1e-5'] for v in qps.values())
     worst_dist = max(v['solvers']['pdnn']['max_dist'] for v in qps.values())
     big = str(sizes[-1])
     targets = {
         'pdnn/osqp_1e-5 <= 1 (worst QP type)': worst_ratio,
-        'pdnn_polish/osqp_1e-5 <= 1 (worst QP type)': worst_ratio_pol,
-        'pdnn agreement <= 1e-5': worst_dist,
+        'pdnn agreement <= 1e-5 (worst QP)': worst_dist,
         'slsqp/pdnn >= 10 (worst QP type)': min(v['ratios']['slsqp/pdnn']
                                                 for v in qps.values()),
-        'tick p99 <= 1 ms (pdnn)': ticks['pdnn']['p99_ms'],
-        'tick p99 <= 1 ms (pdnn_polish)': ticks['pdnn_polish']['p99_ms'],
-        f'batched us/QP at {big} <= 50 (pdnn)': batched['pdnn'][big]['us_per_qp'],
-        f'batched us/QP at {big} <= 50 (pdnn_polish)':
-            batched['pdnn_polish'][big]['us_per_qp'],
     }
+    for mode in MODES:
+        targets[f'tick p99 <= 1 ms (pdnn, {mode})'] = ticks[f'pdnn ({mode})']['p99_ms']
+    for mode in ('tightened', 'paper'):
+        targets[f'batched us/QP at {big} <= 50 (pdnn, {mode}/2)'] = \
+            batched[f'pdnn ({mode}/2)'][big]['us_per_qp']
     return {'quick': quick, 'duration_s': duration, 'machine': machine(),
             'qp_sequences': {f'{k[0]}/{k[2]}/{k[1]}': len(v) for k, v in seqs.items()},
             'qp_types': qps, 'tick': ticks, 'batched': batched,
@@ -433,7 +436,7 @@ def table(res: dict[str, Any]) -> str:
     lines += ['', '| tick | p50 ms | p99 ms | max ms |', '|---|---:|---:|---:|']
     for k, v in res['tick'].items():
         lines.append(f"| {k} | {v['p50_ms']:.3f} | {v['p99_ms']:.3f} | {v['max_ms']:.3f} |")
-    lines += ['', '| batched (paper/2) | batch | µs per QP | converged | tracemalloc MB |',
+    lines += ['', '| batched (QP type) | batch | µs per QP | converged | tracemalloc MB |',
               '|---|---:|---:|---:|---:|']
     for k, v in res['batched'].items():
         for size, b in v.items():
