@@ -343,11 +343,15 @@ def bench_batched(seqs, cfg, sizes):
                 idx = np.arange(size) % len(pool)
                 args = [np.ascontiguousarray(a[idx]) for a in arrays]
                 wsi = np.ascontiguousarray(ws[idx])
-                tracemalloc.start()
                 t0 = time.perf_counter()
                 r = pdnn.solve_qp(*args, warm_start=wsi, theta=cfg.pdnn_theta,
                                   tol=cfg.pdnn_tol, max_iter=cfg.pdnn_max_iter, **kw)
                 dt = time.perf_counter() - t0
+                # memory in a second, untimed solve: tracing every allocation slows the
+                # compiled kernel's own allocations several times over
+                tracemalloc.start()
+                pdnn.solve_qp(*args, warm_start=wsi, theta=cfg.pdnn_theta, tol=cfg.pdnn_tol,
+                              max_iter=cfg.pdnn_max_iter, **kw)
                 peak = tracemalloc.get_traced_memory()[1]
                 tracemalloc.stop()
                 res[str(size)] = {'us_per_qp': dt / size * 1e6, 'converged': float(
@@ -391,6 +395,10 @@ def run(quick: bool = False) -> dict[str, Any]:
     t0 = time.perf_counter()
     pdnn.solve_qp(np.eye(2), np.ones(2), None, None, -1.0, 1.0)     # load / compile
     pdnn.solve_qp(np.eye(2)[None].repeat(100, 0), np.ones(2), None, None, -1.0, 1.0)
+    ones = np.ones((100, 2))
+    pdnn.solve_qp(np.eye(2)[None].repeat(100, 0), ones, np.zeros((100, 0, 2)),
+                  np.zeros((100, 0)), -ones, ones, warm_start=np.zeros((100, 2)),
+                  polish=True, check=False)                      # the controller's path
     warmup = time.perf_counter() - t0
     seqs = record(duration)
     qps = bench_qps(seqs, cfg, numpy_ticks=3 if quick else 20,
