@@ -32,7 +32,8 @@ MODES = ('none', 'paper', 'tightened')
 class QPData:
     """Batched QP arrays; z = [du (nu), d (n_dist)].
 
-    Shapes: H (B, n, n), c (B, n), E (B, m, n), b (B, m), z_min / z_max (B, n).
+    Shapes: H (B, n, n), c (B, n), E (B, m, n), b (B, m), z_min / z_max (B, n).  The rows
+    are [input rows (2 nu), state rows (n_state), extra rows (e.g. the velocity rows)].
     """
 
     H: np.ndarray
@@ -42,6 +43,7 @@ class QPData:
     z_min: np.ndarray
     z_max: np.ndarray
     nu: int
+    n_state: int = 0
 
     @property
     def n_dist(self) -> int:
@@ -52,7 +54,13 @@ class QPData:
         """Problem ``i`` of the batch, keeping a batch dimension of one."""
         s = slice(i, i + 1)
         return QPData(self.H[s], self.c[s], self.E[s], self.b[s], self.z_min[s],
-                      self.z_max[s], self.nu)
+                      self.z_max[s], self.nu, self.n_state)
+
+    def without_state_rows(self) -> 'QPData':
+        """The same QP with the state rows dropped (input and extra rows kept)."""
+        keep = np.r_[0:2 * self.nu, 2 * self.nu + self.n_state:self.E.shape[1]]
+        return QPData(self.H, self.c, self.E[:, keep], self.b[:, keep], self.z_min,
+                      self.z_max, self.nu, 0)
 
     def violation(self, z: np.ndarray) -> np.ndarray:
         """Largest violation of the rows and the box by z (B, n); shape (B,)."""
@@ -118,7 +126,7 @@ def build_qp(pred: Prediction, weights: np.ndarray, r: float, u_prev: np.ndarray
     zmin = np.full((bsz, nu), -du_max)
     zmax = np.full((bsz, nu), du_max)
     if mode != 'paper':
-        return QPData(h_uu, c_u, e_u, b, zmin, zmax, nu)
+        return QPData(h_uu, c_u, e_u, b, zmin, zmax, nu, 2 * mn)
     # paper mode: z = [du, d], x = f + G du + d
     h = np.zeros((bsz, nu + mn, nu + mn))
     h[:, :nu, :nu] = h_uu
@@ -129,4 +137,4 @@ def build_qp(pred: Prediction, weights: np.ndarray, r: float, u_prev: np.ndarray
     e = np.concatenate([e_u, np.zeros((bsz, e_u.shape[1], mn))], axis=2)
     zmin = np.concatenate([zmin, np.full((bsz, mn), -d_max)], axis=1)
     zmax = np.concatenate([zmax, np.full((bsz, mn), d_max)], axis=1)
-    return QPData(h, c, e, b, zmin, zmax, nu)
+    return QPData(h, c, e, b, zmin, zmax, nu, 2 * mn)

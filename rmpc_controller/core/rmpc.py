@@ -292,12 +292,16 @@ class RMPC:
 
     @staticmethod
     def _fallback_osqp(one: QPData, zeta: np.ndarray, i: int, same: bool) -> np.ndarray | None:
-        """OSQP on the same QP, then (if that is infeasible) with the input rows only.
+        """OSQP on the same QP, then (if that is infeasible) without the state rows, then
+        with the input rows only.
 
-        Dropping the state rows keeps the physical input and increment bounds and makes the
-        state bounds best effort for this tick; the plan's violation is still counted.
+        Dropping the state rows keeps the physical input, increment and velocity bounds and
+        makes the state bounds best effort for this tick; the last try also drops the extra
+        (velocity) rows, which the drives' saturation then enforces.  The plan's violation is
+        still counted.
         """
         tries = [] if same else [one]
+        tries.append(one.without_state_rows())
         keep = 2 * one.nu
         tries.append(QPData(one.H, one.c, one.E[:, :keep], one.b[:, :keep], one.z_min,
                             one.z_max, one.nu))
