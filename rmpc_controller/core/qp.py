@@ -57,7 +57,7 @@ class QPData:
                       self.z_max[s], self.nu, self.n_state)
 
     def without_state_rows(self) -> 'QPData':
-        """The same QP with the state rows dropped (input and extra rows kept)."""
+        """Return the same QP with the state rows dropped (input and extra rows kept)."""
         keep = np.r_[0:2 * self.nu, 2 * self.nu + self.n_state:self.E.shape[1]]
         return QPData(self.H, self.c, self.E[:, keep], self.b[:, keep], self.z_min,
                       self.z_max, self.nu, 0)

@@ -292,8 +292,7 @@ class RMPC:
 
     @staticmethod
     def _fallback_osqp(one: QPData, zeta: np.ndarray, i: int, same: bool) -> np.ndarray | None:
-        """OSQP on the same QP, then (if that is infeasible) without the state rows, then
-        with the input rows only.
+        """Solve with OSQP: the same QP, else without the state rows, else input rows only.
 
         Dropping the state rows keeps the physical input, increment and velocity bounds and
         makes the state bounds best effort for this tick; the last try also drops the extra
