@@ -432,8 +432,8 @@ def solve_qp(H, c, E, b, z_min, z_max, *, warm_start=None, theta=0.1, step='fixe
         if len(_CHECKED_OPTIONS) < 64:
             _CHECKED_OPTIONS.add(key)
     kernel = _backend(backend)
-    if not check and kernel is not None and (
-            warm_start is None or warm_start.shape == (c.shape[0], c.shape[1] + b.shape[1])):
+    if not check and kernel is not None and (warm_start is None or np.shape(warm_start) == (
+            np.shape(c)[0], np.shape(c)[1] + np.shape(b)[1])):
         # the controller's path: data valid by construction, straight into the kernel
         z, y, info = kernel.run_trusted(
             H, c, E, b, z_min, z_max, warm_start, theta=theta, step=step, tol=tol,
