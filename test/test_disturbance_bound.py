@@ -30,8 +30,10 @@ def test_small_noise_is_rejected_and_turning_helps():
 
 
 def test_cli(capsys):
-    assert main(['--ticks', '5', '--grid', '0.02', '--json']) == 0
+    assert main(['--ticks', '5', '--grid', '0.025', '--json']) == 0
     out = json.loads(capsys.readouterr().out)
-    assert 0.0 < out['p_best'] <= 1.0 and out['ticks'] == 5
+    assert 0.0 < out['p_best'] <= 1.0 and out['ticks'] == 5 and out['grid_m'] == 0.025
     assert main(['--grid', '-1']) == 2
     assert 'grid (=-1.0) must be a finite number > 0' in capsys.readouterr().err
+    assert main(['--grid', '0.02']) == 2      # 0.05 / 0.02 cells: the noise would be rounded
+    assert 'd_max (=0.05) must be a whole number of grid cells' in capsys.readouterr().err

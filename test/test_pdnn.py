@@ -445,3 +445,14 @@ def test_unchecked_path_gives_the_same_results_as_the_checked_one():
         np.testing.assert_array_equal(ref.z, fast.z)
         np.testing.assert_array_equal(ref.y, fast.y)
         np.testing.assert_array_equal(ref.residual, fast.residual)
+    # outside the fast path's contract (float32, lists, a z-only warm start) the unchecked
+    # path converts like trusted_qp and still matches
+    ref = solve_qp(h, c, e, bb, lo, hi, warm_start=warm[:, :n], polish=True)
+    fast = solve_qp(h, c, e, bb, lo, hi, warm_start=warm[:, :n], polish=True, check=False)
+    np.testing.assert_array_equal(ref.z, fast.z)
+    np.testing.assert_array_equal(ref.iterations, fast.iterations)
+    f32 = [x.astype(np.float32).astype(np.float64) for x in (h, c, e, bb)]
+    ref = solve_qp(*f32, lo, hi, warm_start=warm, polish=True)
+    fast = solve_qp(*[x.astype(np.float32) for x in f32], lo.tolist(), hi.tolist(),
+                    warm_start=warm.tolist(), polish=True, check=False)
+    np.testing.assert_array_equal(ref.z, fast.z)

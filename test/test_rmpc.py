@@ -163,3 +163,20 @@ def test_osqp_backend_is_a_reference_for_the_recorded_qps():
         for qp, z in ((r['qp1'], r['z1']), (r['qp2'], r['z2'])):
             ref = solve_qp_osqp(qp.H[0], qp.c[0], qp.E[0], qp.b[0], qp.z_min[0], qp.z_max[0])
             assert np.abs(np.asarray(ref.z) - z[0]).max() <= 1e-5
+
+
+def test_fallback_keeps_the_velocity_rows_when_it_drops_the_state_rows():
+    from rmpc_controller.core.qp import QPData
+    # z wants 10; input rows |z| <= 5; state rows z <= -1 and -z <= -1 (infeasible);
+    # one extra (velocity) row z <= 3
+    e = np.array([[[1.0], [-1.0], [1.0], [-1.0], [1.0]]])
+    b = np.array([[5.0, 5.0, -1.0, -1.0, 3.0]])
+    one = QPData(np.array([[[1.0]]]), np.array([[-10.0]]), e, b, np.array([[-9.0]]),
+                 np.array([[9.0]]), 1, 2)
+    assert one.without_state_rows().E.shape[1] == 3
+    zeta = np.zeros((1, 6))
+    z = RMPC._fallback_osqp(one, zeta, 0, same=False)
+    assert z[0] == pytest.approx(3.0, abs=1e-3)       # not 5: the velocity row was kept
+    plain = QPData(one.H, one.c, e[:, :4], b[:, :4], one.z_min, one.z_max, 1, 2)
+    assert RMPC._fallback_osqp(plain, np.zeros((1, 5)), 0, same=False)[0] == \
+        pytest.approx(5.0, abs=1e-3)                  # no extra rows: input rows only

@@ -95,7 +95,8 @@ class ControllerConfig:
                       "rho = max(exp(-alpha t), rho_min); 'none' the paper's cost",
                       choices=('exp', 'none'))
     rearm_distance: float = _f(0.1, 'once within this distance of the goal, a distance above '
-                               'twice it restarts the excitation [m]; 0 = never',
+                               'twice it restarts the excitation [m]; 0 = never (also '
+                               'switches the disturbance trigger off)',
                                lo=0.0, hi=100.0)
     rearm_excitation: float = _f(0.4, 'a disturbed robot restarts the excitation only once '
                                  'it has decayed below this fraction of its start value',

@@ -421,8 +421,7 @@ def solve_qp(H, c, E, b, z_min, z_max, *, warm_start=None, theta=0.1, step='fixe
     TypeError
         Unknown keyword arguments.
     """
-    key = (type(theta), theta, step, tol, type(max_iter), max_iter, scaling, accel,
-           type(memory), memory)
+    key = tuple((type(v), v) for v in (theta, step, tol, max_iter, scaling, accel, memory))
     try:
         known = key in _CHECKED_OPTIONS
     except TypeError:   # an unhashable option value: _check_options rejects it
@@ -432,8 +431,8 @@ def solve_qp(H, c, E, b, z_min, z_max, *, warm_start=None, theta=0.1, step='fixe
         if len(_CHECKED_OPTIONS) < 64:
             _CHECKED_OPTIONS.add(key)
     kernel = _backend(backend)
-    if not check and kernel is not None and (warm_start is None or np.shape(warm_start) == (
-            np.shape(c)[0], np.shape(c)[1] + np.shape(b)[1])):
+    if not check and kernel is not None and _kernel_ready(H, c, E, b, z_min, z_max,
+                                                          warm_start):
         # the controller's path: data valid by construction, straight into the kernel
         z, y, info = kernel.run_trusted(
             H, c, E, b, z_min, z_max, warm_start, theta=theta, step=step, tol=tol,
@@ -453,6 +452,22 @@ def solve_qp(H, c, E, b, z_min, z_max, *, warm_start=None, theta=0.1, step='fixe
         with np.errstate(all='ignore'):
             out = _run(data, **opts)
     return _make_result(data, *out)
+
+
+def _kernel_ready(*arrays):
+    """Tell whether trusted data can go to the kernel as they are.
+
+    True for batched float64 arrays with a warm start of shape (B, n + m) or None; otherwise
+    ``trusted_qp`` converts them first.
+    """
+    *data, warm = arrays
+    if not all(isinstance(a, np.ndarray) and a.dtype == np.float64 for a in data):
+        return False
+    if warm is None:
+        return True
+    c, b = data[1], data[3]
+    return (isinstance(warm, np.ndarray) and warm.dtype == np.float64 and c.ndim == 2 and
+            b.ndim == 2 and warm.shape == (c.shape[0], c.shape[1] + b.shape[1]))
 
 
 def _backend(name):

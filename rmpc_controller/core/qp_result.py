@@ -300,7 +300,8 @@ def trusted_qp(H, c, E, b, z_min, z_max, warm_start=None):  # noqa: N803
 
     For callers that build their QPs themselves (the controller): the arrays must already be
     batched float64 of consistent shapes, finite (bounds may be infinite), with
-    ``z_min <= z_max`` and a symmetric PSD ``H``; ``warm_start`` is None or (B, n + m).
+    ``z_min <= z_max`` and a symmetric PSD ``H``; ``warm_start`` is None, (B, n) or
+    (B, n + m).
     The conversions are those of :func:`validate_qp` (H symmetrised, warm start projected
     onto Omega), so the solvers return the same results; only the checks are skipped
     (about 0.1 ms per call).
@@ -310,8 +311,10 @@ def trusted_qp(H, c, E, b, z_min, z_max, warm_start=None):  # noqa: N803
     z_min = np.asarray(z_min, np.float64)
     z_max = np.asarray(z_max, np.float64)
     if warm_start is not None:
-        n = h.shape[1]
-        zeta0 = np.array(warm_start, np.float64)
+        n, m = h.shape[1], np.shape(b)[1]
+        ws = np.asarray(warm_start, np.float64)
+        zeta0 = np.zeros((ws.shape[0], n + m))
+        zeta0[:, :ws.shape[1]] = ws          # a z-only warm start: duals from 0
         zeta0[:, :n] = np.clip(zeta0[:, :n], z_min, z_max)
         zeta0[:, n:] = np.minimum(zeta0[:, n:], 0.0)
         warm_start = zeta0

@@ -217,15 +217,18 @@ class RMPC:
         Once ``lambda exp(-alpha tau)`` has died out the chained system can no longer move
         xi1, so a robot left away from the goal stays there.  A new episode starts now, with
         |lambda| scaled by min(1, distance / rearm_scale) and its sign chosen as at arrival,
-        for a robot farther than ``rearm_distance`` whose excitation has decayed below
-        ``rearm_excitation`` of its start value and that either
+        for a robot that either
 
         * had reached the goal (distance below ``rearm_distance``) and is now farther than
           twice that (a push, wheel slip), or
-        * is disturbed: the running mean (weight 0.1 per tick) of the one-tick prediction
-          error |xi - xi predicted at the previous tick| is above ``rearm_prediction_error``.
-          On the model the controller predicts with this error is ~0, so an undisturbed
-          approach is never restarted; 0 switches this trigger off (the default).
+        * is farther than ``rearm_distance``, its excitation has decayed below
+          ``rearm_excitation`` of its start value, and it is disturbed: the running mean
+          (weight 0.1 per tick) of the one-tick prediction error |xi - xi predicted at the
+          previous tick| is above ``rearm_prediction_error``.  On the model the controller
+          predicts with this error is ~0, so an undisturbed approach is never restarted;
+          0 switches this trigger off (the default).
+
+        ``rearm_distance = 0`` switches both off.
         """
         cfg = self.config
         if self._xi_pred is not None:
@@ -300,8 +303,9 @@ class RMPC:
         still counted.
         """
         tries = [] if same else [one]
-        tries.append(one.without_state_rows())
         keep = 2 * one.nu
+        if one.E.shape[1] > keep + one.n_state:     # extra (velocity) rows to keep
+            tries.append(one.without_state_rows())
         tries.append(QPData(one.H, one.c, one.E[:, :keep], one.b[:, :keep], one.z_min,
                             one.z_max, one.nu))
         for q in tries:

@@ -399,6 +399,9 @@ def run(quick: bool = False) -> dict[str, Any]:
     pdnn.solve_qp(np.eye(2)[None].repeat(100, 0), ones, np.zeros((100, 0, 2)),
                   np.zeros((100, 0)), -ones, ones, warm_start=np.zeros((100, 2)),
                   polish=True, check=False)                      # the controller's path
+    pdnn.solve_qp(np.eye(2)[None], ones[:1], np.zeros((1, 0, 2)), np.zeros((1, 0)),
+                  -ones[:1], ones[:1], warm_start=np.zeros((1, 2)), polish=True,
+                  check=False)                                    # its serial driver
     warmup = time.perf_counter() - t0
     seqs = record(duration)
     qps = bench_qps(seqs, cfg, numpy_ticks=3 if quick else 20,

@@ -17,8 +17,8 @@ the run ends) that the robot is within ``radius`` of the goal after the last per
 with the expectation over the uniform noise done as a separable (trapezoid-rule) box filter
 and bilinear interpolation between grid points.  The answer is
 max_e V_K(e), which stops changing after a few dozen periods.  The grid (``--grid``) and
-the control grid limit the accuracy; finer grids give slightly larger values (see the
-README).
+the control grid limit the accuracy: the value is an estimate from below of the grid
+model's optimum, and finer grids give slightly larger values (see the README).
 """
 
 from __future__ import annotations
@@ -76,6 +76,10 @@ def best_end_probability(*, radius: float = 0.1, d_max: float = 0.05, v_max: flo
             raise ValueError(f'{name} (={val!r}) must be a finite number >= 0')
     if extent < 2 * radius:
         raise ValueError(f'extent (={extent}) must be at least 2 radius (={2 * radius})')
+    cells = d_max / grid
+    if abs(cells - round(cells)) > 1e-9 * max(1.0, cells):
+        raise ValueError(f'd_max (={d_max}) must be a whole number of grid cells '
+                         f'(grid = {grid}), or the noise would be rounded')
     if int(ticks) < 1 or int(n_step) < 1 or int(n_turn) < 1:
         raise ValueError('ticks, n_step and n_turn must be integers >= 1')
     g = np.arange(-extent, extent + grid / 2, grid)
