@@ -630,15 +630,6 @@ def solve_one(h_in, c, e, b, zmin, zmax, warm, has_warm, theta, adaptive, tol, m
             beta = new_beta
 
 
-@njit(parallel=False, **opts)
-def _drive_serial(h, c, e, b, zmin, zmax, warm, has_warm, theta, adaptive, tol, max_iter,
-                  ruiz, accel, memory, use_polish, z_out, y_out, info):
-    for p in range(c.shape[0]):
-        solve_one(h[p], c[p], e[p], b[p], zmin[p], zmax[p], warm[p], has_warm, theta,
-                  adaptive, tol, max_iter, ruiz, accel, memory, use_polish, z_out[p],
-                  y_out[p], info[p])
-
-
 @njit(parallel=True, **opts)
 def _drive_parallel(h, c, e, b, zmin, zmax, warm, has_warm, theta, adaptive, tol, max_iter,
                     ruiz, accel, memory, use_polish, z_out, y_out, info):
@@ -688,15 +679,9 @@ def run_trusted(h, c, e, b, zmin, zmax, warm, *, theta, step, tol, max_iter, sca
 
 def run(data, *, theta, step, tol, max_iter, scaling, accel, memory, polish):
     """Solve the validated (batched) QP data; same outputs as ``pdnn._run``."""
-    nb, n, m = data.batch_size, data.n, data.m
-    has_warm = data.warm_start is not None
-    warm = data.warm_start if has_warm else np.zeros((nb, n + m))
-    z_out = np.zeros((nb, n))
-    y_out = np.zeros((nb, m))
-    info = np.zeros((nb, 4))
-    drive = _drive_parallel if nb >= PARALLEL_FROM else _drive_serial
-    drive(data.H, data.c, data.E, data.b, data.z_min, data.z_max, warm, has_warm,
-          float(theta), step == 'adaptive', float(tol), int(max_iter), scaling == 'ruiz',
-          bool(accel), int(memory), bool(polish), z_out, y_out, info)
+    z_out, y_out, info = run_trusted(
+        data.H, data.c, data.E, data.b, data.z_min, data.z_max, data.warm_start, theta=theta,
+        step=step, tol=tol, max_iter=max_iter, scaling=scaling, accel=accel, memory=memory,
+        polish=polish)
     return (z_out, y_out, info[:, 0] > 0.5, info[:, 1].astype(np.int64), info[:, 2],
             info[:, 3])

@@ -56,6 +56,12 @@ class QPData:
         return QPData(self.H[s], self.c[s], self.E[s], self.b[s], self.z_min[s],
                       self.z_max[s], self.nu, self.n_state)
 
+    def input_rows_only(self) -> 'QPData':
+        """Return the same QP with only the input rows (state and extra rows dropped)."""
+        keep = 2 * self.nu
+        return QPData(self.H, self.c, self.E[:, :keep], self.b[:, :keep], self.z_min,
+                      self.z_max, self.nu, 0)
+
     def without_state_rows(self) -> 'QPData':
         """Return the same QP with the state rows dropped (input and extra rows kept)."""
         keep = np.r_[0:2 * self.nu, 2 * self.nu + self.n_state:self.E.shape[1]]

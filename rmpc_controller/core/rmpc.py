@@ -303,11 +303,9 @@ class RMPC:
         still counted.
         """
         tries = [] if same else [one]
-        keep = 2 * one.nu
-        if one.E.shape[1] > keep + one.n_state:     # extra (velocity) rows to keep
+        if one.E.shape[1] > 2 * one.nu + one.n_state:     # extra (velocity) rows to keep
             tries.append(one.without_state_rows())
-        tries.append(QPData(one.H, one.c, one.E[:, :keep], one.b[:, :keep], one.z_min,
-                            one.z_max, one.nu))
+        tries.append(one.input_rows_only())
         for q in tries:
             alt = solve_qp_osqp(q.H, q.c, q.E, q.b, q.z_min, q.z_max)
             if bool(np.atleast_1d(alt.converged)[0]):

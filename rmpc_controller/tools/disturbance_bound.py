@@ -24,12 +24,13 @@ model's optimum, and finer grids give slightly larger values (see the README).
 from __future__ import annotations
 
 import argparse
-import json
 import math
 import sys
 from typing import Sequence
 
 import numpy as np
+
+from rmpc_controller.tools.sim_cli import print_result
 
 __all__ = ['best_end_probability', 'main']
 
@@ -139,11 +140,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     except ValueError as e:
         print(f'rmpc_disturbance_bound: error: {e}', file=sys.stderr)
         return 2
-    if a.json:
-        print(json.dumps(out))
-    else:
-        for key, val in out.items():
-            print(f'{key}: {val}')
+    print_result(out, a.json)
     return 0
 
 

@@ -334,12 +334,17 @@ def main(argv: Sequence[str] | None = None) -> int:
     if a.plot and not many:
         plot(res, a.plot, f'{label}: λ={exc["lambda"]}, α={exc["alpha"]}, '
                           f'{a.formulation} formulation, solver {a.solver}, robust {a.robust}')
-    if a.json:
+    print_result(out, a.json)
+    return 0
+
+
+def print_result(out: dict[str, Any], as_json: bool) -> None:
+    """Print a result: one JSON object, or one ``key: value`` line per entry."""
+    if as_json:
         print(json.dumps(out))
     else:
         for key, val in out.items():
             print(f'{key}: {val}')
-    return 0
 
 
 if __name__ == '__main__':
