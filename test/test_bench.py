@@ -142,6 +142,30 @@ def test_polish_matches_plain_network_and_cuts_iterations():
             assert warm.iterations == 0
 
 
+def test_polish_newton_chain_solves_from_a_wrong_active_set(monkeypatch):
+    """The chain of active-set updates (POLISH_NEWTON) ends at the solution at once.
+
+    From a cold start the first predicted set is wrong: one set alone needs network steps,
+    the chain reaches OSQP's solution at iteration 0; both backends take the same path.
+    """
+    from rmpc_controller.core.osqp_backend import solve_qp_osqp
+    for n, m, seed in ((10, 40, 21), (8, 30, 5), (20, 60, 7)):
+        qp = random_qp(n, m, seed)
+        ref = solve_qp_osqp(*qp, eps_abs=1e-10, eps_rel=1e-10)
+        chain = pdnn.solve_qp(*qp, polish=True, backend='numpy')
+        assert chain.converged and chain.iterations == 0
+        assert np.max(np.abs(chain.z - ref.z)) <= 1e-7
+        if HAS_NUMBA:
+            fast = pdnn.solve_qp(*qp, polish=True, backend='numba')
+            assert fast.iterations == 0
+            np.testing.assert_allclose(fast.z, chain.z, rtol=0, atol=1e-12)
+        monkeypatch.setattr(pdnn, 'POLISH_NEWTON', 0)
+        single = pdnn.solve_qp(*qp, polish=True, backend='numpy')
+        monkeypatch.undo()
+        assert single.converged and single.iterations > 0
+        assert np.max(np.abs(single.z - ref.z)) <= 1e-7
+
+
 def test_backend_option_and_environment(monkeypatch):
     qp = random_qp(5, 4, 31)
     monkeypatch.setenv(pdnn.BACKEND_ENV, 'numpy')

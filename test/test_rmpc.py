@@ -99,14 +99,14 @@ def test_pdnn_and_osqp_controllers_agree_tick_by_tick():
 
 
 def test_pdnn_at_its_cap_falls_back_and_stays_in_bounds():
-    cfg = ControllerConfig(solver='pdnn', pdnn_max_iter=1)
+    cfg = ControllerConfig(solver='pdnn', pdnn_max_iter=1, pdnn_polish=False)
     _, recs, _ = closed_loop(cfg, [[3.0, 2.0, 0.0]], 5)
     assert all(r['fallback1'][0] or r['fallback2'][0] for r in recs)
     for r in recs:
         assert np.isfinite(r['v']).all() and np.isfinite(r['omega']).all()
         assert r['violation1'][0] <= 1e-6 and r['violation2'][0] <= 1e-6
         assert abs(r['omega'][0]) <= cfg.u1_max + 1e-6
-    shift = ControllerConfig(solver='pdnn', pdnn_max_iter=1, fallback='shift')
+    shift = ControllerConfig(solver='pdnn', pdnn_max_iter=1, pdnn_polish=False, fallback='shift')
     _, recs, _ = closed_loop(shift, [[3.0, 2.0, 0.0]], 3)
     assert all(np.isfinite(r['v']).all() for r in recs)
 

@@ -90,9 +90,15 @@ Polishing
 ``POLISH_EVERY`` iterations, from iteration 0 (i.e. at the warm start), the active set
 predicted by P_Omega(zeta - (M zeta + eta)) is taken (bounds of z, rows with y < 0), the
 equality-constrained KKT system on it is solved exactly, and the point is returned if it
-meets the stopping test; otherwise the network goes on unchanged.  A set already tried
-is not tried again.  With the controller's shifted warm starts the active set is usually
-right at iteration 0, so most solves take no Euler step at all.
+meets the stopping test.  If it does not, the active set predicted at the polished point
+is taken in turn, up to ``POLISH_NEWTON`` times (a primal-dual active-set method, i.e.
+semismooth Newton steps on the network's projection equation
+P_Omega(zeta - (M zeta + eta)) = zeta); the chain stops early when the set repeats or its
+KKT system is singular, and the network then goes on from its own state, unchanged.  A
+first set already tried is not tried again.  With the controller's shifted warm starts the
+chain usually ends at the solution at iteration 0, so most solves take no Euler step at
+all; the network steps are the globalisation when it does not (the Newton chain alone
+can cycle).
 
 Backends
 --------
@@ -141,6 +147,9 @@ AA_REGULARIZATION = 1e-10
 _COMPACT_FRACTION = 0.1
 #: Polishing (``polish=True``): try every POLISH_EVERY iterations, starting at 0.
 POLISH_EVERY = 5
+#: Polishing: further active-set updates per attempt, each from the previous polished point
+#: (a primal-dual active-set / semismooth Newton step on the network's projection equation).
+POLISH_NEWTON = 10
 #: Polishing: relative pivot below which the reduced KKT system counts as singular.
 POLISH_PIVOT = 1e-13
 #: Backends of :func:`solve_qp` (``'auto'``: compiled when importable, else numpy).
@@ -393,8 +402,10 @@ def solve_qp(H, c, E, b, z_min, z_max, *, warm_start=None, theta=0.1, step='fixe
         Active-set polishing: every ``POLISH_EVERY`` iterations (from iteration 0, i.e.
         at the warm start) the active set predicted by P_Omega(zeta - (M zeta + eta)) is
         taken, the equality-constrained KKT system on it is solved exactly and the point
-        is returned if it meets the stopping test (otherwise the iteration goes on from
-        the network state, unchanged).  Off by default: the plain network.
+        is returned if it meets the stopping test; else up to ``POLISH_NEWTON`` further
+        sets, each predicted at the previous polished point, are tried (see "Polishing"
+        above), and then the iteration goes on from the network state, unchanged.  Off
+        by default: the plain network.
     backend : {'auto', 'numba', 'numpy'} or None, default None
         ``'numpy'``: this module (the reference); ``'numba'``: the compiled kernel of
         :mod:`rmpc_controller.core.pdnn_kernel` (same algorithm, results equal to
@@ -592,7 +603,17 @@ def _run(data, *, theta, step, tol, max_iter, scaling, accel, memory, polish=Fal
                     continue
                 last_act[a] = act
                 one = prob.take([a])
-                rp = one.residual(zp[None], one.mz(zp[None]) + one.eta)[0]
+                up = one.mz(zp[None])[0] + one.eta[0]
+                rp = one.residual(zp[None], up[None])[0]
+                for _ in range(POLISH_NEWTON):   # active-set updates from the polished point
+                    if rp <= tol:
+                        break
+                    zn, act_n = _polish_one(prob, a, zp, up)
+                    if zn is None or np.array_equal(act_n, act):
+                        break
+                    zp, act = zn, act_n
+                    up = one.mz(zp[None])[0] + one.eta[0]
+                    rp = one.residual(zp[None], up[None])[0]
                 if rp <= tol:
                     zu = zp * prob.xs[a]
                     oid = ids[a]

@@ -45,6 +45,7 @@ from .pdnn import (
     LANCZOS_MARGIN,
     LANCZOS_STEPS,
     POLISH_EVERY,
+    POLISH_NEWTON,
     POLISH_PIVOT,
     RUIZ_ITERATIONS,
 )
@@ -67,6 +68,7 @@ beta_min, beta_max = _BETA_MIN, _BETA_MAX
 aa_safe = AA_SAFEGUARD
 aa_reg = AA_REGULARIZATION
 pol_every = POLISH_EVERY
+pol_newton = POLISH_NEWTON
 pol_pivot = POLISH_PIVOT
 inf = np.inf
 
@@ -472,6 +474,8 @@ def solve_one(h_in, c, e, b, zmin, zmax, warm, has_warm, theta, adaptive, tol, m
         prhs = np.empty(k)
         act = np.zeros(k, np.int8)
         last_act = np.full(k, np.int8(2))
+        act_n = np.zeros(k, np.int8)
+        zc = np.empty(k)
 
     it = 0
     while True:
@@ -503,6 +507,24 @@ def solve_one(h_in, c, e, b, zmin, zmax, warm, has_warm, theta, adaptive, tol, m
                 if not same:
                     mz(gt, es, n, m, zp, eta, up)
                     rp = residual(zp, up, xs, fs, lo_u, hi_u, k)
+                    # active-set updates from the polished point (pdnn.POLISH_NEWTON)
+                    for _ in range(pol_newton):
+                        if rp <= tol:
+                            break
+                        for j in range(k):
+                            zc[j] = zp[j]
+                        if not polish(hs, es, eta, lo, hi, zc, up, n, m, zp, kkt, prhs,
+                                      act_n):
+                            break
+                        same = True
+                        for j in range(k):
+                            if act_n[j] != act[j]:
+                                same = False
+                            act[j] = act_n[j]
+                        if same:
+                            break
+                        mz(gt, es, n, m, zp, eta, up)
+                        rp = residual(zp, up, xs, fs, lo_u, hi_u, k)
                     if rp <= tol:
                         for j in range(n):
                             z_out[j] = zp[j] * xs[j]
