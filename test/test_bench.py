@@ -155,15 +155,20 @@ def test_polish_newton_chain_solves_from_a_wrong_active_set(monkeypatch):
         chain = pdnn.solve_qp(*qp, polish=True, backend='numpy')
         assert chain.converged and chain.iterations == 0
         assert np.max(np.abs(chain.z - ref.z)) <= 1e-7
+        monkeypatch.setattr(pdnn, 'POLISH_NEWTON', 0)
+        single = pdnn.solve_qp(*qp, polish=True, backend='numpy')
+        assert single.converged and single.iterations > 0
+        assert np.max(np.abs(single.z - ref.z)) <= 1e-7
         if HAS_NUMBA:
+            from rmpc_controller.core import pdnn_kernel
+            monkeypatch.setattr(pdnn_kernel, 'CONSTANTS', pdnn_kernel.constants())
+            fast_single = pdnn.solve_qp(*qp, polish=True, backend='numba')
+            assert fast_single.iterations == single.iterations
+            monkeypatch.undo()
             fast = pdnn.solve_qp(*qp, polish=True, backend='numba')
             assert fast.iterations == 0
             np.testing.assert_allclose(fast.z, chain.z, rtol=0, atol=1e-12)
-        monkeypatch.setattr(pdnn, 'POLISH_NEWTON', 0)
-        single = pdnn.solve_qp(*qp, polish=True, backend='numpy')
         monkeypatch.undo()
-        assert single.converged and single.iterations > 0
-        assert np.max(np.abs(single.z - ref.z)) <= 1e-7
 
 
 def test_backend_option_and_environment(monkeypatch):
@@ -175,3 +180,19 @@ def test_backend_option_and_environment(monkeypatch):
     with pytest.raises(pdnn.QPError, match='backend must be one of'):
         pdnn.solve_qp(*qp, backend='fortran')
     assert pdnn.solve_qp(*qp, backend='numpy').converged
+
+
+@needs_numba
+def test_kernel_takes_the_constants_at_run_time(monkeypatch):
+    # numba keys its on-disk cache on the kernel file only: a constant of pdnn.py frozen
+    # into the compiled code would survive a change of pdnn.py.  The kernel gets them as
+    # an argument instead, so a changed constant takes effect without recompiling.
+    from rmpc_controller.core import pdnn_kernel
+    qp = random_qp(5, 40, 1)
+    base = pdnn.solve_qp(*qp, backend='numba', accel='none')
+    monkeypatch.setattr(pdnn, 'RUIZ_ITERATIONS', 1)
+    monkeypatch.setattr(pdnn_kernel, 'CONSTANTS', pdnn_kernel.constants())
+    ref = pdnn.solve_qp(*qp, backend='numpy', accel='none')
+    fast = pdnn.solve_qp(*qp, backend='numba', accel='none')
+    assert fast.iterations == ref.iterations != base.iterations
+    np.testing.assert_allclose(fast.z, ref.z, rtol=0, atol=1e-11)

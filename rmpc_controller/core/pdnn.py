@@ -106,8 +106,9 @@ Backends
 kernel :mod:`rmpc_controller.core.pdnn_kernel` (same algorithm and options, one loop per
 problem, threads for batches of 64 or more; agreement: see that module).  The default
 ``'auto'`` (or ``$RMPC_PDNN_BACKEND``) takes the kernel when numba is importable.  The
-kernel compiles the constants of this module into its on-disk cache: after changing one,
-touch ``pdnn_kernel.py`` (or delete its ``__pycache__`` entries).
+kernel reads the constants of this module at import and passes them to the compiled code
+as an argument (``pdnn_kernel.CONSTANTS``), so its on-disk cache, which numba keys on the
+kernel file's content, never holds a stale value of one.
 
 Everything is deterministic; nothing is printed.
 """
@@ -129,8 +130,9 @@ SCALINGS = ('ruiz', 'none')
 GAMMA = 1.9
 #: Row (dual) scale applied on top of the Ruiz row scaling.
 DUAL_SCALE = 0.3
-#: Ruiz equilibration passes.
-RUIZ_ITERATIONS = 10
+#: Ruiz equilibration passes (OSQP uses 10; on the controller's QPs 4 give the plain network
+#: as few or fewer iterations and cost 60% less: see docs/benchmarks.md).
+RUIZ_ITERATIONS = 4
 #: Limits of a single scaling factor (as in OSQP).
 _SCALE_MIN, _SCALE_MAX = 1e-4, 1e4
 #: Lanczos steps and relative margin for L = ||I + beta M^T||_2^2 (step='fixed').
@@ -753,6 +755,8 @@ def _polish_one(prob, a, zeta, u):
     nf, na = int(free.sum()), int(rows.sum())
     if nf + na == 0:
         return out, act
+    if na > nf:     # more active rows than free variables: the KKT matrix is singular
+        return None, act
     zfix = np.where(free, 0.0, out[:n])
     kkt = np.zeros((nf + na, nf + na))
     kkt[:nf, :nf] = hs[np.ix_(free, free)]

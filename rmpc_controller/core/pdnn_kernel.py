@@ -30,25 +30,7 @@ import numba
 from numba import njit, prange
 import numpy as np
 
-from .pdnn import (
-    _BETA_MAX,
-    _BETA_MIN,
-    _SCALE_MAX,
-    _SCALE_MIN,
-    AA_REGULARIZATION,
-    AA_SAFEGUARD,
-    BETA_FACTOR,
-    BETA_HIGH,
-    BETA_LOW,
-    DUAL_SCALE,
-    GAMMA,
-    LANCZOS_MARGIN,
-    LANCZOS_STEPS,
-    POLISH_EVERY,
-    POLISH_NEWTON,
-    POLISH_PIVOT,
-    RUIZ_ITERATIONS,
-)
+from . import pdnn as _pdnn
 
 __all__ = ['run', 'run_trusted', 'VERSION', 'PARALLEL_FROM']
 
@@ -57,26 +39,35 @@ VERSION = numba.__version__
 #: Batch size from which the threaded driver is used.
 PARALLEL_FROM = 64
 
-gamma_ = GAMMA
-dual_scale = DUAL_SCALE
-ruiz_iters = RUIZ_ITERATIONS
-smin, smax = _SCALE_MIN, _SCALE_MAX
-lanczos_steps = LANCZOS_STEPS
-lanczos_margin = LANCZOS_MARGIN
-beta_low, beta_high, beta_factor = BETA_LOW, BETA_HIGH, BETA_FACTOR
-beta_min, beta_max = _BETA_MIN, _BETA_MAX
-aa_safe = AA_SAFEGUARD
-aa_reg = AA_REGULARIZATION
-pol_every = POLISH_EVERY
-pol_newton = POLISH_NEWTON
-pol_pivot = POLISH_PIVOT
+# The tuning constants of :mod:`.pdnn` reach the compiled code as an argument (this
+# vector), never as globals: numba freezes globals into its on-disk cache, which is keyed
+# on this file's content only, so a changed constant in pdnn.py would otherwise keep
+# running with its old value.  The positions are part of this file.
+(K_GAMMA, K_DUAL_SCALE, K_RUIZ, K_SMIN, K_SMAX, K_LANCZOS_STEPS, K_LANCZOS_MARGIN,
+ K_BETA_LOW, K_BETA_HIGH, K_BETA_FACTOR, K_BETA_MIN, K_BETA_MAX, K_AA_SAFE, K_AA_REG,
+ K_POL_EVERY, K_POL_NEWTON, K_POL_PIVOT) = range(17)
+
+
+def constants() -> np.ndarray:
+    """Return the vector of :mod:`.pdnn` tuning constants in the kernel order (read now)."""
+    p = _pdnn
+    return np.array([p.GAMMA, p.DUAL_SCALE, p.RUIZ_ITERATIONS, p._SCALE_MIN, p._SCALE_MAX,
+                     p.LANCZOS_STEPS, p.LANCZOS_MARGIN, p.BETA_LOW, p.BETA_HIGH,
+                     p.BETA_FACTOR, p._BETA_MIN, p._BETA_MAX, p.AA_SAFEGUARD,
+                     p.AA_REGULARIZATION, p.POLISH_EVERY, p.POLISH_NEWTON, p.POLISH_PIVOT],
+                    dtype=np.float64)
+
+
+#: The constants as read at import (``run_trusted`` passes them; tests may replace it).
+CONSTANTS = constants()
 inf = np.inf
 
 opts = dict(cache=True, nogil=True, error_model='numpy', fastmath=False)
 
 
 @njit(**opts)
-def limit(x):
+def limit(x, kc):
+    smin, smax = kc[K_SMIN], kc[K_SMAX]
     if x < smin:
         x = 1.0
     return min(max(x, smin), smax)
@@ -205,7 +196,7 @@ def lu_solve(a, rhs, sz, piv_tol):
 
 
 @njit(**opts)
-def polish(hs, es, eta, lo, hi, zeta, u, n, m, out, kkt, rhs, act):
+def polish(hs, es, eta, lo, hi, zeta, u, n, m, out, kkt, rhs, act, piv_tol):
     """Exact KKT solution on the active set predicted by P(zeta - u); ok flag.
 
     act (k,) int8: 0 free / inactive, -1 at the lower bound, +1 at the upper bound
@@ -217,12 +208,16 @@ def polish(hs, es, eta, lo, hi, zeta, u, n, m, out, kkt, rhs, act):
         act[i] = -1 if w < lo[i] else (1 if w > hi[i] else 0)
     for i in range(m):
         act[n + i] = 1 if zeta[n + i] - u[n + i] < 0.0 else 0
-    sz = 0
+    nf = 0
+    na = 0
     for i in range(k):
         if act[i] == 0 and i < n:
-            sz += 1
+            nf += 1
         elif act[i] != 0 and i >= n:
-            sz += 1
+            na += 1
+    if na > nf:      # more active rows than free variables: the KKT matrix is singular
+        return False
+    sz = nf + na
     # z fixed at its bound, y = 0 on inactive rows
     for i in range(n):
         if act[i] < 0:
@@ -271,7 +266,7 @@ def polish(hs, es, eta, lo, hi, zeta, u, n, m, out, kkt, rhs, act):
             kkt[r, c2] = 0.0
         rhs[r] = s
         r += 1
-    if not lu_solve(kkt, rhs, sz, pol_pivot):
+    if not lu_solve(kkt, rhs, sz, piv_tol):
         return False
     r = 0
     for i in range(n):
@@ -289,11 +284,11 @@ def polish(hs, es, eta, lo, hi, zeta, u, n, m, out, kkt, rhs, act):
 
 
 @njit(**opts)
-def lanczos_alpha(gt, es, n, m, w1, w2):
+def lanczos_alpha(gt, es, n, m, w1, w2, kc):
     """GAMMA / L, L = ||I + M^T||_2^2 estimated as pdnn._lanczos_norm_sq (beta = 1)."""
     k = n + m
     beta = 1.0
-    steps = min(lanczos_steps, k)
+    steps = min(int(kc[K_LANCZOS_STEPS]), k)
     q = np.empty(k)
     qn = 0.0
     for j in range(k):
@@ -329,12 +324,18 @@ def lanczos_alpha(gt, es, n, m, w1, w2):
             q[j] = w1[j] / bj if alive else 0.0
         b_prev = bj if alive else 0.0
     ritz = ritz_max(diag, off, steps)
-    return gamma_ / (max(ritz, 1.0) * (1.0 + lanczos_margin))
+    return kc[K_GAMMA] / (max(ritz, 1.0) * (1.0 + kc[K_LANCZOS_MARGIN]))
 
 
 @njit(**opts)
 def solve_one(h_in, c, e, b, zmin, zmax, warm, has_warm, theta, adaptive, tol, max_iter,
-              ruiz, accel, memory, use_polish, z_out, y_out, info):
+              ruiz, accel, memory, use_polish, kc, z_out, y_out, info):
+    gamma_ = kc[K_GAMMA]
+    beta_low, beta_high, beta_factor = kc[K_BETA_LOW], kc[K_BETA_HIGH], kc[K_BETA_FACTOR]
+    beta_min, beta_max = kc[K_BETA_MIN], kc[K_BETA_MAX]
+    aa_safe, aa_reg = kc[K_AA_SAFE], kc[K_AA_REG]
+    pol_every, pol_newton = int(kc[K_POL_EVERY]), int(kc[K_POL_NEWTON])
+    pol_pivot = kc[K_POL_PIVOT]
     n = c.shape[0]
     m = b.shape[0]
     k = n + m
@@ -353,7 +354,7 @@ def solve_one(h_in, c, e, b, zmin, zmax, warm, has_warm, theta, adaptive, tol, m
         cn = np.empty(n)
         dr = np.empty(m)
         dz = np.empty(n)
-        for _ in range(ruiz_iters):
+        for _ in range(int(kc[K_RUIZ])):
             # column maxima of [H; E] and row maxima of E in one row-major pass (a max is
             # exact, so the order of the loops does not change the result)
             for j in range(n):
@@ -371,9 +372,9 @@ def solve_one(h_in, c, e, b, zmin, zmax, warm, has_warm, theta, adaptive, tol, m
                         cn[j] = a
                     if a > v:
                         v = a
-                dr[i] = 1.0 / math.sqrt(limit(v))
+                dr[i] = 1.0 / math.sqrt(limit(v, kc))
             for j in range(n):
-                dz[j] = 1.0 / math.sqrt(limit(cn[j]))
+                dz[j] = 1.0 / math.sqrt(limit(cn[j], kc))
                 d[j] *= dz[j]
             for i in range(n):
                 for j in range(n):
@@ -393,9 +394,9 @@ def solve_one(h_in, c, e, b, zmin, zmax, warm, has_warm, theta, adaptive, tol, m
         cmax = 0.0
         for j in range(n):
             cmax = max(cmax, abs(c[j] * d[j]))
-        cs = 1.0 / limit(max(hn, cmax))
+        cs = 1.0 / limit(max(hn, cmax), kc)
         for i in range(m):
-            r[i] = r[i] * dual_scale
+            r[i] = r[i] * kc[K_DUAL_SCALE]
     hs = np.empty((n, n))
     gt = np.empty((n, k))
     es = np.empty((m, n))
@@ -470,7 +471,7 @@ def solve_one(h_in, c, e, b, zmin, zmax, warm, has_warm, theta, adaptive, tol, m
     if use_polish:
         zp = np.empty(k)
         up = np.empty(k)
-        kkt = np.empty((k, k))
+        kkt = np.empty((min(2 * n, k), min(2 * n, k)))   # nf + na <= 2 nf (polish)
         prhs = np.empty(k)
         act = np.zeros(k, np.int8)
         last_act = np.full(k, np.int8(2))
@@ -498,7 +499,7 @@ def solve_one(h_in, c, e, b, zmin, zmax, warm, has_warm, theta, adaptive, tol, m
             info[3] = ntime / theta
             return
         if use_polish and it % pol_every == 0:
-            if polish(hs, es, eta, lo, hi, zeta, u, n, m, zp, kkt, prhs, act):
+            if polish(hs, es, eta, lo, hi, zeta, u, n, m, zp, kkt, prhs, act, pol_pivot):
                 same = True
                 for j in range(k):
                     if act[j] != last_act[j]:
@@ -514,7 +515,7 @@ def solve_one(h_in, c, e, b, zmin, zmax, warm, has_warm, theta, adaptive, tol, m
                         for j in range(k):
                             zc[j] = zp[j]
                         if not polish(hs, es, eta, lo, hi, zc, up, n, m, zp, kkt, prhs,
-                                      act_n):
+                                      act_n, pol_pivot):
                             break
                         same = True
                         for j in range(k):
@@ -539,7 +540,7 @@ def solve_one(h_in, c, e, b, zmin, zmax, warm, has_warm, theta, adaptive, tol, m
 
         # ---- one Euler step -----------------------------------------------------------
         if not adaptive and alpha_fix == 0.0:
-            alpha_fix = lanczos_alpha(gt, es, n, m, w1, w2)
+            alpha_fix = lanczos_alpha(gt, es, n, m, w1, w2, kc)
         ee = 0.0
         for j in range(k):
             ev[j] = min(max(beta * u[j], zeta[j] - hi[j]), zeta[j] - lo[j])
@@ -654,23 +655,23 @@ def solve_one(h_in, c, e, b, zmin, zmax, warm, has_warm, theta, adaptive, tol, m
 
 @njit(parallel=True, **opts)
 def _drive_parallel(h, c, e, b, zmin, zmax, warm, has_warm, theta, adaptive, tol, max_iter,
-                    ruiz, accel, memory, use_polish, z_out, y_out, info):
+                    ruiz, accel, memory, use_polish, kc, z_out, y_out, info):
     for p in prange(c.shape[0]):
         solve_one(h[p], c[p], e[p], b[p], zmin[p], zmax[p], warm[p], has_warm, theta,
-                  adaptive, tol, max_iter, ruiz, accel, memory, use_polish, z_out[p],
+                  adaptive, tol, max_iter, ruiz, accel, memory, use_polish, kc, z_out[p],
                   y_out[p], info[p])
 
 
 @njit(**opts)
 def _trusted_serial(h, c, e, b, zmin, zmax, warm, has_warm, theta, adaptive, tol, max_iter,
-                    ruiz, accel, memory, use_polish):
+                    ruiz, accel, memory, use_polish, kc):
     nb, n, m = c.shape[0], c.shape[1], b.shape[1]
     z_out = np.zeros((nb, n))
     y_out = np.zeros((nb, m))
     info = np.zeros((nb, 4))
     for p in range(nb):
         solve_one(h[p], c[p], e[p], b[p], zmin[p], zmax[p], warm[p], has_warm, theta,
-                  adaptive, tol, max_iter, ruiz, accel, memory, use_polish, z_out[p],
+                  adaptive, tol, max_iter, ruiz, accel, memory, use_polish, kc, z_out[p],
                   y_out[p], info[p])
     return z_out, y_out, info
 
@@ -689,7 +690,7 @@ def run_trusted(h, c, e, b, zmin, zmax, warm, *, theta, step, tol, max_iter, sca
         warm = np.zeros((c.shape[0], c.shape[1] + b.shape[1]))
     args = (h, c, e, b, zmin, zmax, warm, has_warm, float(theta), step == 'adaptive',
             float(tol), int(max_iter), scaling == 'ruiz', bool(accel), int(memory),
-            bool(polish))
+            bool(polish), CONSTANTS)
     if c.shape[0] < PARALLEL_FROM:
         return _trusted_serial(*args)
     z_out = np.zeros(c.shape)

@@ -36,14 +36,15 @@ def _lower(n: int) -> np.ndarray:
 
 
 @functools.lru_cache(maxsize=64)
-def _subsystem1_constants(n: int, nu: int, period: float) -> tuple[np.ndarray, ...]:
-    """G (n, nu), T (1..n) and w_bound (n,) of subsystem 1; read-only."""
+def _subsystem1_constants(n: int, nu: int, period: float,
+                          batch: int) -> tuple[np.ndarray, ...]:
+    """G (B, n, nu), T (1..n) and w_bound (B, n) of subsystem 1; read-only (broadcast)."""
     g = (_lower(n) * period) @ hold_matrix(n, nu)
     steps = period * np.arange(1, n + 1)
     w = np.arange(1, n + 1, dtype=float)
     for a in (g, steps, w):
         a.setflags(write=False)
-    return g, steps, w
+    return np.broadcast_to(g, (batch, n, nu)), steps, np.broadcast_to(w, (batch, n))
 
 
 @dataclass(frozen=True)
@@ -86,11 +87,9 @@ def predict_subsystem1(x0: np.ndarray, u_prev: np.ndarray, n: int, nu: int,
         Sampling period T [s].
     """
     x0 = np.asarray(x0, float)
-    g, steps, w = _subsystem1_constants(n, nu, float(period))
+    g, steps, w = _subsystem1_constants(n, nu, float(period), x0.shape[0])
     f = x0[:, None] + steps[None, :] * np.asarray(u_prev, float)[:, None]
-    b = x0.shape[0]
-    return Prediction(f=f, G=np.broadcast_to(g, (b, n, nu)), S=hold_matrix(n, nu),
-                      w_bound=np.broadcast_to(w, (b, n)))
+    return Prediction(f=f, G=g, S=hold_matrix(n, nu), w_bound=w)
 
 
 def predict_subsystem2(xi0: np.ndarray, u2_prev: np.ndarray, u1_seq: np.ndarray, nu: int,

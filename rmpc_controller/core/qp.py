@@ -70,11 +70,11 @@ class QPData:
 
     def violation(self, z: np.ndarray) -> np.ndarray:
         """Largest violation of the rows and the box by z (B, n); shape (B,)."""
-        rows = np.einsum('bij,bj->bi', self.E, z) - self.b
-        worst = np.maximum(np.max(self.z_min - z, axis=1), np.max(z - self.z_max, axis=1))
-        if rows.shape[1]:
-            worst = np.maximum(worst, rows.max(axis=1))
-        return np.maximum(worst, 0.0)
+        parts = [self.z_min - z, z - self.z_max]
+        if self.E.shape[1]:
+            parts.append(np.matmul(self.E, z[:, :, None])[:, :, 0] - self.b)
+        worst = np.concatenate(parts, axis=1).max(axis=1)
+        return np.maximum(worst, 0.0, out=worst)
 
 
 def build_qp(pred: Prediction, weights: np.ndarray, r: float, u_prev: np.ndarray,
@@ -112,35 +112,52 @@ def build_qp(pred: Prediction, weights: np.ndarray, r: float, u_prev: np.ndarray
         raise ValueError(f'mode (={mode!r}) must be one of {MODES}')
     f, g, s = pred.f, pred.G, pred.S
     bsz, mn, nu = g.shape
+    paper = mode == 'paper'
+    n = nu + mn if paper else nu                             # z = [du, d] or du
     q = np.asarray(weights, float)
     gq = g * q[:, :, None]                                   # Q G
-    h_uu = 2.0 * (np.einsum('bki,bkj->bij', g, gq) + r * np.eye(nu))
-    c_u = 2.0 * np.einsum('bki,bk->bi', gq, f)
-    su = s[:nu]
+    h = np.zeros((bsz, n, n)) if paper else np.empty((bsz, n, n))
+    np.matmul(np.swapaxes(g, 1, 2), gq, out=h[:, :nu, :nu])
+    _diagonal(h)[:, :nu] += r
+    h[:, :nu, :nu] *= 2.0
+    c = np.empty((bsz, n))
+    np.multiply(2.0, np.matmul(f[:, None, :], gq)[:, 0], out=c[:, :nu])
     base = np.asarray(u_prev, float)[:, None] + np.asarray(u_offset, float)
-    rows = [np.broadcast_to(su, (bsz, nu, nu)), -np.broadcast_to(su, (bsz, nu, nu)), g, -g]
     lo, hi = np.asarray(x_lo, float), np.asarray(x_hi, float)
     if mode == 'tightened':
         shrink = d_max * pred.w_bound
         lo, hi = lo + shrink, hi - shrink
-    rhs = [u_max - base, u_max + base, hi - f, f - lo]
-    if extra_rows is not None:
-        rows.append(extra_rows)
-        rhs.append(extra_rhs)
-    e_u = np.concatenate(rows, axis=1)
-    b = np.concatenate(rhs, axis=1)
-    zmin = np.full((bsz, nu), -du_max)
-    zmax = np.full((bsz, nu), du_max)
-    if mode != 'paper':
-        return QPData(h_uu, c_u, e_u, b, zmin, zmax, nu, 2 * mn)
-    # paper mode: z = [du, d], x = f + G du + d
-    h = np.zeros((bsz, nu + mn, nu + mn))
-    h[:, :nu, :nu] = h_uu
-    h[:, :nu, nu:] = 2.0 * np.transpose(gq, (0, 2, 1))
-    h[:, nu:, :nu] = 2.0 * gq
-    h[:, nu:, nu:] = 2.0 * q[:, :, None] * np.eye(mn)
-    c = np.concatenate([c_u, 2.0 * q * f], axis=1)
-    e = np.concatenate([e_u, np.zeros((bsz, e_u.shape[1], mn))], axis=2)
-    zmin = np.concatenate([zmin, np.full((bsz, mn), -d_max)], axis=1)
-    zmax = np.concatenate([zmax, np.full((bsz, mn), d_max)], axis=1)
+    # rows [S; -S; G; -G; extra] du <= [u_max - base; u_max + base; hi - f; f - lo; extra]
+    # (in paper mode the d columns of E are zero: the state rows do not contain d, eq. 44)
+    n_extra = 0 if extra_rows is None else extra_rows.shape[1]
+    m = 2 * nu + 2 * mn + n_extra
+    e = np.zeros((bsz, m, n)) if paper else np.empty((bsz, m, n))
+    b = np.empty((bsz, m))
+    su = s[:nu]
+    e[:, :nu, :nu] = su
+    np.negative(su, out=e[:, nu:2 * nu, :nu])
+    e[:, 2 * nu:2 * nu + mn, :nu] = g
+    np.negative(g, out=e[:, 2 * nu + mn:2 * nu + 2 * mn, :nu])
+    np.subtract(u_max, base, out=b[:, :nu])
+    np.add(u_max, base, out=b[:, nu:2 * nu])
+    np.subtract(hi, f, out=b[:, 2 * nu:2 * nu + mn])
+    np.subtract(f, lo, out=b[:, 2 * nu + mn:2 * nu + 2 * mn])
+    if n_extra:
+        e[:, 2 * nu + 2 * mn:, :nu] = extra_rows
+        b[:, 2 * nu + 2 * mn:] = extra_rhs
+    zmin = np.full((bsz, n), -du_max)
+    zmax = np.full((bsz, n), du_max)
+    if paper:   # x = f + G du + d:  cost ||f + G du + d||_Q^2 + ||du||_R^2
+        np.multiply(2.0, gq, out=h[:, nu:, :nu])
+        h[:, :nu, nu:] = np.swapaxes(h[:, nu:, :nu], 1, 2)
+        _diagonal(h)[:, nu:] = 2.0 * q
+        np.multiply(2.0 * q, f, out=c[:, nu:])
+        zmin[:, nu:] = -d_max
+        zmax[:, nu:] = d_max
     return QPData(h, c, e, b, zmin, zmax, nu, 2 * mn)
+
+
+def _diagonal(a: np.ndarray) -> np.ndarray:
+    """Writable view (B, n) of the diagonals of a contiguous batch of n x n matrices."""
+    n = a.shape[-1]
+    return a.reshape(a.shape[0], n * n)[:, ::n + 1]

@@ -269,11 +269,13 @@ class RMPC:
         else:
             res = solve_qp_osqp(qp.H, qp.c, qp.E, qp.b, qp.z_min, qp.z_max, warm_start=warm_z)
         elapsed = time.perf_counter() - t0
-        z = np.array(res.z, float).reshape(self.batch, -1)
-        zeta = np.array(res.zeta, float).reshape(self.batch, -1)
+        n = qp.H.shape[1]
+        zeta = np.concatenate([np.reshape(res.z, (self.batch, -1)),
+                               np.reshape(res.y, (self.batch, -1))], axis=1).astype(float)
+        z = zeta[:, :n]                 # a view: a fallback plan is written into zeta too
         conv = np.atleast_1d(np.asarray(res.converged, bool)).copy()
         fallback = np.zeros(self.batch, bool)
-        for i in np.flatnonzero(~conv):
+        for i in np.flatnonzero(~conv) if not conv.all() else ():
             fallback[i] = True
             zi = None
             if cfg.fallback == 'osqp':
@@ -282,10 +284,8 @@ class RMPC:
                 prev = plan[i] if plan is not None and plan.shape[1] == z.shape[1] else 0 * z[i]
                 zi = np.clip(prev, qp.z_min[i], qp.z_max[i])
             z[i] = zi
-        n = qp.H.shape[1]
-        zeta[:, :n] = z
         next_warm = zeta.copy()
-        next_warm[:, :n] = _shift(z, qp.nu, state_dim)
+        _shift(z, qp.nu, state_dim, out=next_warm[:, :n])
         return SubsystemSolution(qp=qp, z=z, iterations=np.atleast_1d(res.iterations).copy(),
                                  residual=np.atleast_1d(res.residual).astype(float),
                                  converged=conv, fallback=fallback,
@@ -315,14 +315,16 @@ class RMPC:
         return None
 
 
-def _shift(z: np.ndarray, nu: int, m: int) -> np.ndarray:
-    """Shift a plan [du (nu), d (N blocks of m)] by one step.
+def _shift(z: np.ndarray, nu: int, m: int, out: np.ndarray | None = None) -> np.ndarray:
+    """Shift a plan [du (nu), d (N blocks of m)] by one step (into ``out`` if given).
 
     The increments move one step earlier and a zero increment is appended; the
     disturbance blocks move one block earlier and the last block is repeated.
     """
-    out = np.zeros_like(z)
+    if out is None:
+        out = np.empty_like(z)
     out[:, :nu - 1] = z[:, 1:nu]
+    out[:, nu - 1] = 0.0
     nd = z.shape[1] - nu
     if nd:
         out[:, nu:nu + nd - m] = z[:, nu + m:]
@@ -350,14 +352,14 @@ def velocity_rows(pred, xi1_now: np.ndarray, u2_prev: np.ndarray, u1_seq: np.nda
     So that the plan never needs the curvature-preserving saturation.
     """
     bsz = u1_seq.shape[0]
-    s = pred.S
-    a = np.zeros((bsz, nu, nu))
-    c = np.zeros((bsz, nu))
-    for j in range(nu):
-        if j == 0:
-            g1, f1 = 0.0, xi1_now
-        else:
-            g1, f1 = pred.G[:, 2 * (j - 1)], pred.f[:, 2 * (j - 1)]
-        a[:, j] = s[j] + u1_seq[:, j, None] * g1
-        c[:, j] = u2_prev + u1_seq[:, j] * f1
+    # xi1(j) and its sensitivity: the current value for j = 0, else predicted state 2(j-1)
+    g1 = np.empty((bsz, nu, nu))
+    g1[:, 0] = 0.0
+    g1[:, 1:] = pred.G[:, 0:2 * (nu - 1):2]
+    f1 = np.empty((bsz, nu))
+    f1[:, 0] = xi1_now
+    f1[:, 1:] = pred.f[:, 0:2 * (nu - 1):2]
+    u1 = u1_seq[:, :nu]
+    a = pred.S[:nu][None] + u1[:, :, None] * g1
+    c = u2_prev[:, None] + u1 * f1
     return np.concatenate([a, -a], axis=1), np.concatenate([v_max - c, v_max + c], axis=1)
