@@ -28,6 +28,7 @@ __all__ = [
     'to_chained',
     'unicycle_to_chained',
     'wrap_angle',
+    'wrap_finite',
 ]
 
 
@@ -92,11 +93,14 @@ def wrap_angle(a):
     ValueError
         If ``a`` holds NaN or inf.
     """
-    a = as_finite_array('a', a)
+    return _out(wrap_finite(as_finite_array('a', a)))
+
+
+def wrap_finite(a):
+    """:func:`wrap_angle` of a float array known to be finite (no check); an array."""
     w = np.pi - np.mod(np.pi - a, 2.0 * np.pi)
     # np.mod may round up to exactly 2 pi, which would give -pi: move it to +pi.
-    w = np.where(w <= -np.pi, w + 2.0 * np.pi, w)
-    return _out(w)
+    return np.where(w <= -np.pi, w + 2.0 * np.pi, w)
 
 
 def pose_error(pose, goal):
@@ -160,7 +164,11 @@ def to_chained(err):
     x, y, th = err[..., 0], err[..., 1], err[..., 2]
     c = np.cos(th)
     s = np.sin(th)
-    return np.stack([th, x * s - y * c, x * c + y * s], axis=-1)
+    out = np.empty(err.shape)
+    out[..., 0] = th
+    out[..., 1] = x * s - y * c
+    out[..., 2] = x * c + y * s
+    return out
 
 
 def from_chained(chi):

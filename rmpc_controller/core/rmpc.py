@@ -21,7 +21,7 @@ from typing import Any
 
 import numpy as np
 
-from .chained import to_chained, wrap_angle
+from .chained import to_chained, wrap_finite
 from .config import ControllerConfig
 from .osqp_backend import solve_qp_osqp
 from .pdnn import solve_qp
@@ -127,7 +127,7 @@ class RMPC:
         """
         cfg, bsz = self.config, self.batch
         err = np.asarray(pose_error, float).reshape(bsz, 3)
-        if not np.all(np.isfinite(err)):
+        if not np.isfinite(err).all():
             raise ValueError(f'pose_error must be finite, got {err.tolist()}')
         t = self.tick * cfg.period if t is None else float(t)
         t_start = time.perf_counter()
@@ -142,7 +142,7 @@ class RMPC:
         steps1 = tau[:, None] + tp * np.arange(1, n1 + 1)[None, :]
         if cfg.heading_mode == 'reference':
             ref_now = self.heading_reference(tau)
-            x1 = wrap_angle(theta - ref_now)
+            x1 = wrap_finite(theta - ref_now)
             # predicted heading, unwrapped from the current one (the bound is on theta)
             ref_pred = self.heading_reference(steps1) + (theta - x1 - ref_now)[:, None]
             u_off1 = exc[:, :nu1]
@@ -244,7 +244,7 @@ class RMPC:
             (self.prediction_error > cfg.rearm_prediction_error) & \
             (dist > cfg.rearm_distance) & decayed
         hit = pushed | disturbed
-        if not np.any(hit):
+        if not hit.any():
             return
         lam_new = abs(cfg.excitation_lambda) * np.minimum(1.0, dist / cfg.rearm_scale)
         sign = np.sign(excitation_sign(err, np.ones(self.batch))) \
