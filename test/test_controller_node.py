@@ -22,6 +22,7 @@ from std_msgs.msg import Float64MultiArray  # noqa: E402
 from std_srvs.srv import Trigger  # noqa: E402
 
 from rmpc_controller.core.config import ConfigError  # noqa: E402
+from rmpc_controller.ros import conversions as conv_mod  # noqa: E402
 from rmpc_controller.ros.controller_node import DEBUG_FIELDS, RmpcNode  # noqa: E402
 from rmpc_controller.ros.conversions import yaw_to_quaternion  # noqa: E402
 from rmpc_controller.ros.unicycle_sim_node import UnicycleSim  # noqa: E402
@@ -251,3 +252,40 @@ def test_an_exception_in_the_tick_stops_the_robot_and_the_node_survives(harness_
     h.run(0.5)
     assert h.ctrl.counters['callback_errors'] >= 1 and h.ctrl.state == 'error'
     assert h.cmds[-1].linear.x == 0.0 and h.cmds[-1].angular.z == 0.0
+
+
+def test_predicted_path_is_the_plan_in_the_odom_frame_and_built_only_when_subscribed(
+        harness_factory):
+    from rmpc_controller.core.chained import from_chained
+    from rmpc_controller.ros.conversions import quaternion_to_yaw
+    goal = (1.0, -0.5, 0.7)
+    h = harness_factory(start=(3.0, 2.0, 0.0))
+    h.send_goal(*goal)
+    h.run(1.0)
+    rec, path = h.ctrl.last_record, h.paths[-1]
+    local = from_chained(np.column_stack([rec['pred_x1'][0], rec['pred_xi'][0][:, 0],
+                                          rec['pred_xi'][0][:, 1]]))
+    c, s = math.cos(goal[2]), math.sin(goal[2])
+    for (x, y, th), ps in zip(local, path.poses):      # analytic frame change goal -> odom
+        assert ps.pose.position.x == pytest.approx(goal[0] + c * x - s * y, abs=1e-12)
+        assert ps.pose.position.y == pytest.approx(goal[1] + s * x + c * y, abs=1e-12)
+        err = quaternion_to_yaw(ps.pose.orientation) - (goal[2] + th)
+        assert math.atan2(math.sin(err), math.cos(err)) == pytest.approx(0.0, abs=1e-12)
+        assert ps.header.frame_id == 'odom'
+    # with nobody subscribed the debug topics are not built (they cost ~0.3 ms a tick)
+    for sub in list(h.probe.subscriptions):
+        if sub.topic_name.startswith('/rmpc_node/'):
+            h.probe.destroy_subscription(sub)
+    deadline = time.monotonic() + 5.0
+    while (h.ctrl.path_pub.get_subscription_count() or
+           h.ctrl.debug_pub.get_subscription_count()) and time.monotonic() < deadline:
+        h.spin(5)
+    built = []
+    orig = conv_mod.predicted_path
+    conv_mod.predicted_path = lambda *a, **k: built.append(1) or orig(*a, **k)
+    try:
+        ticks = h.ctrl.counters['ticks']
+        h.run(0.5)
+        assert h.ctrl.counters['ticks'] > ticks and not built
+    finally:
+        conv_mod.predicted_path = orig

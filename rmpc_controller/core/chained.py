@@ -132,11 +132,11 @@ def pose_error(pose, goal):
     dy = pose[..., 1] - goal[..., 1]
     c = np.cos(goal[..., 2])
     s = np.sin(goal[..., 2])
-    ex = c * dx + s * dy
-    ey = -s * dx + c * dy
-    eth = np.asarray(wrap_angle(pose[..., 2] - goal[..., 2]))
-    ex, ey, eth = np.broadcast_arrays(ex, ey, eth)
-    return np.stack([ex, ey, eth], axis=-1)
+    out = np.empty(np.broadcast_shapes(pose.shape, goal.shape))
+    out[..., 0] = c * dx + s * dy
+    out[..., 1] = -s * dx + c * dy
+    out[..., 2] = wrap_finite(pose[..., 2] - goal[..., 2])
+    return out
 
 
 def to_chained(err):

@@ -69,6 +69,12 @@ def saturate_curvature(v, omega, v_max, omega_max):
     ValueError
         If a limit is not > 0, or an input holds NaN or inf.
     """
+    if all(type(a) is float for a in (v, omega, v_max, omega_max)) and \
+            math.isfinite(v) and math.isfinite(omega) and \
+            0.0 < v_max < math.inf and 0.0 < omega_max < math.inf:
+        # scalars (the nodes' case): the same arithmetic without the array checks
+        rho = max(1.0, max(abs(omega) / omega_max, abs(v) / v_max))
+        return v / rho, omega / rho
     v = as_finite_array('v', v)
     omega = as_finite_array('omega', omega)
     v_max = _positive('v_max', v_max)

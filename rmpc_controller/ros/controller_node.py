@@ -203,8 +203,10 @@ class RmpcNode(Node):
             raise FloatingPointError(f'non-finite command v={v} omega={w}')
         v, w = saturate_curvature(v, w, self.cfg.v_max, self.cfg.u1_max)
         self._publish_cmd(float(v), float(w))
-        if self.p.debug_topics:
+        # built only for a subscriber (RViz, a recorder): the path alone costs ~0.3 ms
+        if self.p.debug_topics and self.debug_pub.get_subscription_count():
             self.debug_pub.publish(conv.debug_array(rec, DEBUG_FIELDS))
+        if self.p.debug_topics and self.path_pub.get_subscription_count():
             self.path_pub.publish(conv.predicted_path(rec, self.goal, self.p.odom_frame_id,
                                                       now.to_msg(), self.cfg.period))
 

@@ -175,14 +175,17 @@ def predicted_path(rec: dict, goal, frame_id: str, stamp: Time, period: float):
     n = min(theta.shape[0], xi.shape[0])
     local = from_chained(np.column_stack([theta[:n], xi[:n, 0], xi[:n, 1]]))
     c, s = math.cos(goal[2]), math.sin(goal[2])
+    x = goal[0] + c * local[:, 0] - s * local[:, 1]
+    y = goal[1] + s * local[:, 0] + c * local[:, 1]
+    half = 0.5 * (goal[2] + local[:, 2])           # yaw_to_quaternion, vectorised
     msg = Path()
     msg.header.stamp = stamp
     msg.header.frame_id = frame_id
-    for x, y, th in local:
+    for xj, yj, qz, qw in zip(x.tolist(), y.tolist(), np.sin(half).tolist(),
+                              np.cos(half).tolist()):
         ps = PoseStamped()
         ps.header = msg.header
-        ps.pose.position.x = float(goal[0] + c * x - s * y)
-        ps.pose.position.y = float(goal[1] + s * x + c * y)
-        ps.pose.orientation = yaw_to_quaternion(float(goal[2] + th))
+        ps.pose.position.x, ps.pose.position.y = xj, yj
+        ps.pose.orientation.z, ps.pose.orientation.w = qz, qw
         msg.poses.append(ps)
     return msg
