@@ -434,7 +434,8 @@ def solve_qp(H, c, E, b, z_min, z_max, *, warm_start=None, theta=0.1, step='fixe
     TypeError
         Unknown keyword arguments.
     """
-    key = tuple((type(v), v) for v in (theta, step, tol, max_iter, scaling, accel, memory))
+    key = (type(theta), theta, type(step), step, type(tol), tol, type(max_iter), max_iter,
+           type(scaling), scaling, type(accel), accel, type(memory), memory)
     try:
         known = key in _CHECKED_OPTIONS
     except TypeError:   # an unhashable option value: _check_options rejects it
@@ -447,13 +448,12 @@ def solve_qp(H, c, E, b, z_min, z_max, *, warm_start=None, theta=0.1, step='fixe
     if not check and kernel is not None and _kernel_ready(H, c, E, b, z_min, z_max,
                                                           warm_start):
         # the controller's path: data valid by construction, straight into the kernel
-        z, y, info = kernel.run_trusted(
+        z, y, conv, iters, res, ntime = kernel.run_trusted(
             H, c, E, b, z_min, z_max, warm_start, theta=theta, step=step, tol=tol,
             max_iter=max_iter, scaling=scaling, accel=accel == 'anderson', memory=memory,
             polish=polish)
-        return QPResult(z=z, y=y, converged=info[:, 0] > 0.5,
-                        iterations=info[:, 1].astype(np.int64), residual=info[:, 2],
-                        solver='pdnn', network_time=info[:, 3])
+        return QPResult(z=z, y=y, converged=conv, iterations=iters, residual=res,
+                        solver='pdnn', network_time=ntime)
     data = validate_qp(H, c, E, b, z_min, z_max, warm_start) if check else \
         trusted_qp(H, c, E, b, z_min, z_max, warm_start)
     opts = dict(theta=float(theta), step=step, tol=float(tol), max_iter=int(max_iter),
@@ -474,13 +474,17 @@ def _kernel_ready(*arrays):
     ``trusted_qp`` converts them first.
     """
     *data, warm = arrays
-    if not all(isinstance(a, np.ndarray) and a.dtype == np.float64 for a in data):
-        return False
+    for a in data:          # exact float64 ndarrays (dtype objects of builtins are unique)
+        if type(a) is not np.ndarray or a.dtype is not _F64:
+            return False
     if warm is None:
         return True
     c, b = data[1], data[3]
-    return (isinstance(warm, np.ndarray) and warm.dtype == np.float64 and c.ndim == 2 and
+    return (type(warm) is np.ndarray and warm.dtype is _F64 and c.ndim == 2 and
             b.ndim == 2 and warm.shape == (c.shape[0], c.shape[1] + b.shape[1]))
+
+
+_F64 = np.dtype(np.float64)
 
 
 def _backend(name):

@@ -673,7 +673,22 @@ def _trusted_serial(h, c, e, b, zmin, zmax, warm, has_warm, theta, adaptive, tol
         solve_one(h[p], c[p], e[p], b[p], zmin[p], zmax[p], warm[p], has_warm, theta,
                   adaptive, tol, max_iter, ruiz, accel, memory, use_polish, kc, z_out[p],
                   y_out[p], info[p])
-    return z_out, y_out, info
+    return _split(z_out, y_out, info)
+
+
+@njit(**opts)
+def _split(z_out, y_out, info):
+    nb = info.shape[0]
+    conv = np.empty(nb, np.bool_)
+    iters = np.empty(nb, np.int64)
+    res = np.empty(nb)
+    ntime = np.empty(nb)
+    for p in range(nb):
+        conv[p] = info[p, 0] > 0.5
+        iters[p] = np.int64(info[p, 1])
+        res[p] = info[p, 2]
+        ntime[p] = info[p, 3]
+    return z_out, y_out, conv, iters, res, ntime
 
 
 def run_trusted(h, c, e, b, zmin, zmax, warm, *, theta, step, tol, max_iter, scaling, accel,
@@ -683,7 +698,7 @@ def run_trusted(h, c, e, b, zmin, zmax, warm, *, theta, step, tol, max_iter, sca
     The arrays must be batched float64 of consistent shapes, ``warm`` None or (B, n + m).
     H is symmetrised and the warm start projected onto Omega inside the kernel, exactly as
     ``trusted_qp`` does, so the results are bitwise those of ``run(trusted_qp(...))``.
-    Returns ``(z, y, info)``, info columns: converged, iterations, residual, network time.
+    Returns ``(z, y, converged, iterations, residual, network_time)``, as ``pdnn._run``.
     """
     has_warm = warm is not None
     if not has_warm:
@@ -697,14 +712,12 @@ def run_trusted(h, c, e, b, zmin, zmax, warm, *, theta, step, tol, max_iter, sca
     y_out = np.zeros(b.shape)
     info = np.zeros((c.shape[0], 4))
     _drive_parallel(*args, z_out, y_out, info)
-    return z_out, y_out, info
+    return _split(z_out, y_out, info)
 
 
 def run(data, *, theta, step, tol, max_iter, scaling, accel, memory, polish):
     """Solve the validated (batched) QP data; same outputs as ``pdnn._run``."""
-    z_out, y_out, info = run_trusted(
+    return run_trusted(
         data.H, data.c, data.E, data.b, data.z_min, data.z_max, data.warm_start, theta=theta,
         step=step, tol=tol, max_iter=max_iter, scaling=scaling, accel=accel, memory=memory,
         polish=polish)
-    return (z_out, y_out, info[:, 0] > 0.5, info[:, 1].astype(np.int64), info[:, 2],
-            info[:, 3])

@@ -24,7 +24,7 @@ import numpy as np
 from .chained import to_chained, wrap_finite
 from .config import ControllerConfig
 from .osqp_backend import solve_qp_osqp
-from .pdnn import solve_qp
+from .pdnn import backend_in_use, solve_qp
 from .prediction import hold_matrix, predict_subsystem1, predict_subsystem2
 from .qp import QPData, build_qp
 
@@ -62,6 +62,7 @@ class RMPC:
             raise ValueError(f'batch (={batch}) must be an integer >= 1')
         self.config = config
         self.batch = int(batch)
+        self._backend = backend_in_use()    # $RMPC_PDNN_BACKEND is read once, here
         self.reset()
 
     # ------------------------------------------------------------------ state
@@ -265,7 +266,7 @@ class RMPC:
         if cfg.solver == 'pdnn':
             res = solve_qp(qp.H, qp.c, qp.E, qp.b, qp.z_min, qp.z_max, warm_start=warm_z,
                            theta=cfg.pdnn_theta, tol=cfg.pdnn_tol, max_iter=cfg.pdnn_max_iter,
-                           polish=cfg.pdnn_polish, check=False)
+                           polish=cfg.pdnn_polish, backend=self._backend, check=False)
         else:
             res = solve_qp_osqp(qp.H, qp.c, qp.E, qp.b, qp.z_min, qp.z_max, warm_start=warm_z)
         elapsed = time.perf_counter() - t0

@@ -110,6 +110,8 @@ def run_pdnn(seq, sub, cfg, *, polish=False, backend=None, core=False, limit=Non
     """PDNN over a sequence, warm-started as in the controller; (times, iterations, zs)."""
     times, its, zs = [], [], []
     warm = None
+    if core and backend is None:     # RMPC resolves the backend once
+        backend = pdnn.backend_in_use()
     for qp in seq[:limit]:
         h, c, e, b, lo, hi, nu = qp
         if core:   # as the controller calls it: batched float64 data, checks skipped
