@@ -147,7 +147,9 @@ class ControllerConfig:
     pdnn_polish: bool = field(default=True, metadata={'spec': None, 'doc':
                               'PDNN active-set polishing: every few steps, the exact '
                               'solution on the active set the network predicts is taken if '
-                              'it passes the same residual test'})
+                              'it passes the same residual test, else the set predicted at '
+                              'that solution, up to 10 times (a primal-dual active-set '
+                              'method); false = the pure network'})
 
     def __post_init__(self) -> None:
         for f in fields(self):

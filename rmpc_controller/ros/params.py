@@ -49,7 +49,8 @@ NODE_PARAMS: dict[str, tuple[Any, Spec | None, str]] = {
     'base_frame_id': ('base_link', None, 'frame_id of a stamped cmd_vel'),
     'odom_frame_id': ('odom', None, 'frame of the odometry; goals must be in this frame'),
     'qos_depth': (10, Spec(lo=1, hi=1000, integer=True), 'history depth of all topics'),
-    'debug_topics': (True, None, 'publish ~/predicted_path and ~/debug'),
+    'debug_topics': (True, None, 'publish ~/predicted_path and ~/debug (each built only '
+                     'while it has a subscriber)'),
 }
 READ_ONLY = {'qos_depth', 'use_stamped_cmd_vel', 'debug_topics', 'period'}
 
