@@ -456,3 +456,15 @@ def test_unchecked_path_gives_the_same_results_as_the_checked_one():
     fast = solve_qp(*[x.astype(np.float32) for x in f32], lo.tolist(), hi.tolist(),
                     warm_start=warm.tolist(), polish=True, check=False)
     np.testing.assert_array_equal(ref.z, fast.z)
+    # unbatched data (no warm start) and an unpickled array (an equal, other dtype object)
+    # are outside the fast path too, and still match
+    import pickle
+    one = [x[0] for x in (h, c, e, bb, lo, hi)]
+    ref = solve_qp(*one, polish=True)
+    fast = solve_qp(*one, polish=True, check=False)
+    np.testing.assert_array_equal(ref.z, fast.z)
+    assert fast.z.shape == (n,)
+    ref = solve_qp(h, c, e, bb, lo, hi, warm_start=warm, polish=True, check=False)
+    fast = solve_qp(pickle.loads(pickle.dumps(h)), c, e, bb, lo, hi, warm_start=warm,
+                    polish=True, check=False)
+    np.testing.assert_array_equal(ref.z, fast.z)

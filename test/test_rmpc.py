@@ -180,3 +180,14 @@ def test_fallback_keeps_the_velocity_rows_when_it_drops_the_state_rows():
     plain = QPData(one.H, one.c, e[:, :4], b[:, :4], one.z_min, one.z_max, 1, 2)
     assert RMPC._fallback_osqp(plain, np.zeros((1, 5)), 0, same=False)[0] == \
         pytest.approx(5.0, abs=1e-3)                  # no extra rows: input rows only
+
+
+def test_an_osqp_controller_ignores_the_pdnn_backend_variable(monkeypatch):
+    # the PDNN backend is resolved at the first PDNN solve, so an OSQP controller neither
+    # needs numba nor fails on a bad $RMPC_PDNN_BACKEND; a PDNN controller names it
+    from rmpc_controller.core.qp_result import QPError
+    monkeypatch.setenv('RMPC_PDNN_BACKEND', 'fortran')
+    rec = RMPC(ControllerConfig(solver='osqp')).step(np.array([[1.0, 1.0, 0.0]]))
+    assert np.isfinite(rec['v']).all()
+    with pytest.raises(QPError, match='backend must be one of'):
+        RMPC(ControllerConfig(solver='pdnn')).step(np.array([[1.0, 1.0, 0.0]]))

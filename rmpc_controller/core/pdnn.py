@@ -417,7 +417,8 @@ def solve_qp(H, c, E, b, z_min, z_max, *, warm_start=None, theta=0.1, step='fixe
         Validate the data (:func:`~rmpc_controller.core.qp_result.validate_qp`).  False
         is for callers whose QPs are valid by construction and already batched float64
         (the controller): the checks are skipped, the results are the same
-        (:func:`~rmpc_controller.core.qp_result.trusted_qp`).
+        (:func:`~rmpc_controller.core.qp_result.trusted_qp`); unbatched data (``c`` not 2-D)
+        is checked all the same.
 
     Returns
     -------
@@ -454,8 +455,10 @@ def solve_qp(H, c, E, b, z_min, z_max, *, warm_start=None, theta=0.1, step='fixe
             polish=polish)
         return QPResult(z=z, y=y, converged=conv, iterations=iters, residual=res,
                         solver='pdnn', network_time=ntime)
-    data = validate_qp(H, c, E, b, z_min, z_max, warm_start) if check else \
-        trusted_qp(H, c, E, b, z_min, z_max, warm_start)
+    if check or np.ndim(c) != 2:     # unbatched data is outside trusted_qp's contract
+        data = validate_qp(H, c, E, b, z_min, z_max, warm_start)
+    else:
+        data = trusted_qp(H, c, E, b, z_min, z_max, warm_start)
     opts = dict(theta=float(theta), step=step, tol=float(tol), max_iter=int(max_iter),
                 scaling=scaling, accel=accel == 'anderson', memory=int(memory),
                 polish=bool(polish))
@@ -474,14 +477,22 @@ def _kernel_ready(*arrays):
     ``trusted_qp`` converts them first.
     """
     *data, warm = arrays
-    for a in data:          # exact float64 ndarrays (dtype objects of builtins are unique)
-        if type(a) is not np.ndarray or a.dtype is not _F64:
+    for a, ndim in zip(data, _BATCHED_NDIM):    # batched float64 ndarrays
+        if type(a) is not np.ndarray or a.ndim != ndim or not _is_f64(a):
             return False
     if warm is None:
         return True
     c, b = data[1], data[3]
-    return (type(warm) is np.ndarray and warm.dtype is _F64 and c.ndim == 2 and
-            b.ndim == 2 and warm.shape == (c.shape[0], c.shape[1] + b.shape[1]))
+    return (type(warm) is np.ndarray and _is_f64(warm) and
+            warm.shape == (c.shape[0], c.shape[1] + b.shape[1]))
+
+
+def _is_f64(a):
+    # the identity test is the fast case; an unpickled array has an equal, other dtype object
+    return a.dtype is _F64 or a.dtype == _F64
+
+
+_BATCHED_NDIM = (3, 2, 3, 2, 2, 2)   # H, c, E, b, z_min, z_max
 
 
 _F64 = np.dtype(np.float64)

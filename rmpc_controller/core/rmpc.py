@@ -62,7 +62,7 @@ class RMPC:
             raise ValueError(f'batch (={batch}) must be an integer >= 1')
         self.config = config
         self.batch = int(batch)
-        self._backend = backend_in_use()    # $RMPC_PDNN_BACKEND is read once, here
+        self._backend: str | None = None    # $RMPC_PDNN_BACKEND, read at the first PDNN solve
         self.reset()
 
     # ------------------------------------------------------------------ state
@@ -264,6 +264,8 @@ class RMPC:
         if warm is not None and warm.shape[1] == qp.H.shape[1] + qp.E.shape[1]:
             warm_z = warm
         if cfg.solver == 'pdnn':
+            if self._backend is None:
+                self._backend = backend_in_use()
             res = solve_qp(qp.H, qp.c, qp.E, qp.b, qp.z_min, qp.z_max, warm_start=warm_z,
                            theta=cfg.pdnn_theta, tol=cfg.pdnn_tol, max_iter=cfg.pdnn_max_iter,
                            polish=cfg.pdnn_polish, backend=self._backend, check=False)
