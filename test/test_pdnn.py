@@ -468,3 +468,29 @@ def test_unchecked_path_gives_the_same_results_as_the_checked_one():
     fast = solve_qp(pickle.loads(pickle.dumps(h)), c, e, bb, lo, hi, warm_start=warm,
                     polish=True, check=False)
     np.testing.assert_array_equal(ref.z, fast.z)
+
+
+def test_trusted_solver_equals_solve_qp_and_checks_its_options_once():
+    from rmpc_controller.core.pdnn import trusted_solver
+    rng = np.random.default_rng(7)
+    b_, n, m = 3, 6, 15
+    a = rng.normal(size=(b_, n, n))
+    h = np.einsum('bij,bkj->bik', a, a) + 0.1 * np.eye(n)
+    c, e = rng.normal(size=(b_, n)), rng.normal(size=(b_, m, n))
+    bb = rng.uniform(0.1, 1.0, (b_, m))
+    lo, hi = np.full((b_, n), -0.5), np.full((b_, n), 0.5)
+    warm = rng.normal(size=(b_, n + m))
+    for backend in ('numpy', None):
+        solve = trusted_solver(tol=1e-8, polish=True, backend=backend)
+        for w in (None, warm):
+            ref = solve_qp(h, c, e, bb, lo, hi, warm_start=w, tol=1e-8, polish=True,
+                           backend=backend)
+            got = solve(h, c, e, bb, lo, hi, w)
+            np.testing.assert_array_equal(ref.z, got.z)
+            np.testing.assert_array_equal(ref.y, got.y)
+            np.testing.assert_array_equal(ref.iterations, got.iterations)
+            assert got.converged.dtype == bool and got.iterations.dtype == np.int64
+        got = solve(h[0], c[0], e[0], bb[0], lo[0], hi[0])      # unbatched: checked path
+        assert got.z.shape == (n,)
+    with pytest.raises(QPError, match='tol'):
+        trusted_solver(tol=-1.0)

@@ -119,8 +119,8 @@ import numpy as np
 
 from .qp_result import QPError, QPResult, trusted_qp, validate_qp
 
-__all__ = ['solve_qp', 'get_solver', 'backend_in_use', 'STEP_RULES', 'ACCELERATIONS',
-           'SCALINGS', 'BACKENDS']
+__all__ = ['solve_qp', 'trusted_solver', 'get_solver', 'backend_in_use', 'STEP_RULES',
+           'ACCELERATIONS', 'SCALINGS', 'BACKENDS']
 
 STEP_RULES = ('fixed', 'adaptive')
 ACCELERATIONS = ('anderson', 'none')
@@ -470,6 +470,36 @@ def solve_qp(H, c, E, b, z_min, z_max, *, warm_start=None, theta=0.1, step='fixe
     return _make_result(data, *out)
 
 
+def trusted_solver(*, theta=0.1, step='fixed', tol=1e-9, max_iter=20000, scaling='ruiz',
+                   accel='anderson', memory=10, polish=False, backend=None):
+    """Return ``solve(H, c, E, b, z_min, z_max, warm_start=None) -> QPResult`` (options bound).
+
+    The same as ``solve_qp(..., check=False)`` with these options, which are checked once,
+    here (the error is a :class:`QPError`), and the backend chosen once: for a caller that
+    solves QPs valid by construction one after the other (the controller).  Batched float64
+    arrays with a warm start None or (B, n + m) go straight into the compiled kernel; any
+    other data take ``solve_qp(..., check=False)``.  Results are bitwise those of
+    ``solve_qp``.
+    """
+    _check_options(theta, step, tol, max_iter, scaling, accel, memory)
+    options = dict(theta=theta, step=step, tol=tol, max_iter=max_iter, scaling=scaling,
+                   accel=accel, memory=memory, polish=polish,
+                   backend=backend_in_use(backend))
+    kernel = _backend(options['backend'])
+    run = None if kernel is None else kernel.trusted_runner(
+        theta=theta, step=step, tol=tol, max_iter=max_iter, scaling=scaling,
+        accel=accel == 'anderson', memory=memory, polish=polish)
+
+    def solve(H, c, E, b, z_min, z_max, warm_start=None):  # noqa: N803
+        if run is None or not _kernel_ready(H, c, E, b, z_min, z_max, warm_start):
+            return solve_qp(H, c, E, b, z_min, z_max, warm_start=warm_start, check=False,
+                            **options)
+        z, y, conv, iters, res, ntime = run(H, c, E, b, z_min, z_max, warm_start)
+        return QPResult(z=z, y=y, converged=conv, iterations=iters, residual=res,
+                        solver='pdnn', network_time=ntime)
+    return solve
+
+
 def _kernel_ready(*arrays):
     """Tell whether trusted data can go to the kernel as they are.
 
@@ -478,18 +508,14 @@ def _kernel_ready(*arrays):
     """
     *data, warm = arrays
     for a, ndim in zip(data, _BATCHED_NDIM):    # batched float64 ndarrays
-        if type(a) is not np.ndarray or a.ndim != ndim or not _is_f64(a):
+        if type(a) is not np.ndarray or a.ndim != ndim or \
+                (a.dtype is not _F64 and a.dtype != _F64):   # (an unpickled dtype: equal)
             return False
     if warm is None:
         return True
     c, b = data[1], data[3]
-    return (type(warm) is np.ndarray and _is_f64(warm) and
+    return (type(warm) is np.ndarray and (warm.dtype is _F64 or warm.dtype == _F64) and
             warm.shape == (c.shape[0], c.shape[1] + b.shape[1]))
-
-
-def _is_f64(a):
-    # the identity test is the fast case; an unpickled array has an equal, other dtype object
-    return a.dtype is _F64 or a.dtype == _F64
 
 
 _BATCHED_NDIM = (3, 2, 3, 2, 2, 2)   # H, c, E, b, z_min, z_max

@@ -32,7 +32,7 @@ import numpy as np
 
 from . import pdnn as _pdnn
 
-__all__ = ['run', 'run_trusted', 'VERSION', 'PARALLEL_FROM']
+__all__ = ['run', 'run_trusted', 'trusted_runner', 'VERSION', 'PARALLEL_FROM']
 
 #: numba version that compiled the kernel.
 VERSION = numba.__version__
@@ -653,42 +653,58 @@ def solve_one(h_in, c, e, b, zmin, zmax, warm, has_warm, theta, adaptive, tol, m
             beta = new_beta
 
 
+@njit(**opts)
+def _solve_into(p, h, c, e, b, zmin, zmax, warm, has_warm, theta, adaptive, tol, max_iter,
+                ruiz, accel, memory, use_polish, kc, z_out, y_out, conv, iters, res, ntime):
+    """Solve problem p of the batch into row p of the outputs."""
+    info = np.empty(4)
+    solve_one(h[p], c[p], e[p], b[p], zmin[p], zmax[p], warm[p], has_warm, theta, adaptive,
+              tol, max_iter, ruiz, accel, memory, use_polish, kc, z_out[p], y_out[p], info)
+    conv[p] = info[0] > 0.5
+    iters[p] = np.int64(info[1])
+    res[p] = info[2]
+    ntime[p] = info[3]
+
+
 @njit(parallel=True, **opts)
 def _drive_parallel(h, c, e, b, zmin, zmax, warm, has_warm, theta, adaptive, tol, max_iter,
-                    ruiz, accel, memory, use_polish, kc, z_out, y_out, info):
+                    ruiz, accel, memory, use_polish, kc, z_out, y_out, conv, iters, res,
+                    ntime):
     for p in prange(c.shape[0]):
-        solve_one(h[p], c[p], e[p], b[p], zmin[p], zmax[p], warm[p], has_warm, theta,
-                  adaptive, tol, max_iter, ruiz, accel, memory, use_polish, kc, z_out[p],
-                  y_out[p], info[p])
+        _solve_into(p, h, c, e, b, zmin, zmax, warm, has_warm, theta, adaptive, tol,
+                    max_iter, ruiz, accel, memory, use_polish, kc, z_out, y_out, conv, iters,
+                    res, ntime)
 
 
 @njit(**opts)
-def _trusted_serial(h, c, e, b, zmin, zmax, warm, has_warm, theta, adaptive, tol, max_iter,
-                    ruiz, accel, memory, use_polish, kc):
-    nb, n, m = c.shape[0], c.shape[1], b.shape[1]
-    z_out = np.zeros((nb, n))
-    y_out = np.zeros((nb, m))
-    info = np.zeros((nb, 4))
-    for p in range(nb):
-        solve_one(h[p], c[p], e[p], b[p], zmin[p], zmax[p], warm[p], has_warm, theta,
-                  adaptive, tol, max_iter, ruiz, accel, memory, use_polish, kc, z_out[p],
-                  y_out[p], info[p])
-    return _split(z_out, y_out, info)
+def _drive_serial(h, c, e, b, zmin, zmax, warm, has_warm, theta, adaptive, tol, max_iter,
+                  ruiz, accel, memory, use_polish, kc, z_out, y_out, conv, iters, res, ntime):
+    for p in range(c.shape[0]):
+        _solve_into(p, h, c, e, b, zmin, zmax, warm, has_warm, theta, adaptive, tol,
+                    max_iter, ruiz, accel, memory, use_polish, kc, z_out, y_out, conv, iters,
+                    res, ntime)
 
 
-@njit(**opts)
-def _split(z_out, y_out, info):
-    nb = info.shape[0]
-    conv = np.empty(nb, np.bool_)
-    iters = np.empty(nb, np.int64)
-    res = np.empty(nb)
-    ntime = np.empty(nb)
-    for p in range(nb):
-        conv[p] = info[p, 0] > 0.5
-        iters[p] = np.int64(info[p, 1])
-        res[p] = info[p, 2]
-        ntime[p] = info[p, 3]
-    return z_out, y_out, conv, iters, res, ntime
+def trusted_runner(*, theta, step, tol, max_iter, scaling, accel, memory, polish):
+    """Return ``run(h, c, e, b, zmin, zmax, warm)`` with these (checked) options bound.
+
+    The function is :func:`run_trusted` without the per-call conversion of the options, for
+    a caller that solves one QP after the other with the same options (the controller).
+    """
+    opts = (float(theta), step == 'adaptive', float(tol), int(max_iter), scaling == 'ruiz',
+            bool(accel), int(memory), bool(polish))
+
+    def run(h, c, e, b, zmin, zmax, warm):
+        nb, n, m = c.shape[0], c.shape[1], b.shape[1]
+        has_warm = warm is not None
+        if not has_warm:
+            warm = np.zeros((nb, n + m))
+        out = (np.empty((nb, n)), np.empty((nb, m)), np.empty(nb, np.bool_),
+               np.empty(nb, np.int64), np.empty(nb), np.empty(nb))
+        drive = _drive_serial if nb < PARALLEL_FROM else _drive_parallel
+        drive(h, c, e, b, zmin, zmax, warm, has_warm, *opts, CONSTANTS, *out)
+        return out
+    return run
 
 
 def run_trusted(h, c, e, b, zmin, zmax, warm, *, theta, step, tol, max_iter, scaling, accel,
@@ -699,20 +715,12 @@ def run_trusted(h, c, e, b, zmin, zmax, warm, *, theta, step, tol, max_iter, sca
     H is symmetrised and the warm start projected onto Omega inside the kernel, exactly as
     ``trusted_qp`` does, so the results are bitwise those of ``run(trusted_qp(...))``.
     Returns ``(z, y, converged, iterations, residual, network_time)``, as ``pdnn._run``.
+    The outputs are allocated in Python and filled in place (returning arrays from compiled
+    code costs ~0.4 µs each).
     """
-    has_warm = warm is not None
-    if not has_warm:
-        warm = np.zeros((c.shape[0], c.shape[1] + b.shape[1]))
-    args = (h, c, e, b, zmin, zmax, warm, has_warm, float(theta), step == 'adaptive',
-            float(tol), int(max_iter), scaling == 'ruiz', bool(accel), int(memory),
-            bool(polish), CONSTANTS)
-    if c.shape[0] < PARALLEL_FROM:
-        return _trusted_serial(*args)
-    z_out = np.zeros(c.shape)
-    y_out = np.zeros(b.shape)
-    info = np.zeros((c.shape[0], 4))
-    _drive_parallel(*args, z_out, y_out, info)
-    return _split(z_out, y_out, info)
+    return trusted_runner(theta=theta, step=step, tol=tol, max_iter=max_iter,
+                          scaling=scaling, accel=accel, memory=memory,
+                          polish=polish)(h, c, e, b, zmin, zmax, warm)
 
 
 def run(data, *, theta, step, tol, max_iter, scaling, accel, memory, polish):

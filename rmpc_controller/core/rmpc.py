@@ -24,7 +24,7 @@ import numpy as np
 from .chained import to_chained, wrap_finite
 from .config import ControllerConfig
 from .osqp_backend import solve_qp_osqp
-from .pdnn import backend_in_use, solve_qp
+from .pdnn import trusted_solver
 from .prediction import hold_matrix, predict_subsystem1, predict_subsystem2
 from .qp import QPData, build_qp
 
@@ -62,7 +62,7 @@ class RMPC:
             raise ValueError(f'batch (={batch}) must be an integer >= 1')
         self.config = config
         self.batch = int(batch)
-        self._backend: str | None = None    # $RMPC_PDNN_BACKEND, read at the first PDNN solve
+        self._pdnn: tuple | None = None     # (options, solver), made at the first PDNN solve
         self.reset()
 
     # ------------------------------------------------------------------ state
@@ -264,11 +264,7 @@ class RMPC:
         if warm is not None and warm.shape[1] == qp.H.shape[1] + qp.E.shape[1]:
             warm_z = warm
         if cfg.solver == 'pdnn':
-            if self._backend is None:
-                self._backend = backend_in_use()
-            res = solve_qp(qp.H, qp.c, qp.E, qp.b, qp.z_min, qp.z_max, warm_start=warm_z,
-                           theta=cfg.pdnn_theta, tol=cfg.pdnn_tol, max_iter=cfg.pdnn_max_iter,
-                           polish=cfg.pdnn_polish, backend=self._backend, check=False)
+            res = self._pdnn_solver()(qp.H, qp.c, qp.E, qp.b, qp.z_min, qp.z_max, warm_z)
         else:
             res = solve_qp_osqp(qp.H, qp.c, qp.E, qp.b, qp.z_min, qp.z_max, warm_start=warm_z)
         elapsed = time.perf_counter() - t0
@@ -295,6 +291,15 @@ class RMPC:
                                  violation=qp.violation(z), solve_time=elapsed,
                                  next_warm=next_warm)
 
+
+    def _pdnn_solver(self):
+        """Return the PDNN solver of the config's options ($RMPC_PDNN_BACKEND read then)."""
+        cfg = self.config
+        opts = (cfg.pdnn_theta, cfg.pdnn_tol, cfg.pdnn_max_iter, cfg.pdnn_polish)
+        if self._pdnn is None or self._pdnn[0] != opts:
+            self._pdnn = (opts, trusted_solver(theta=opts[0], tol=opts[1], max_iter=opts[2],
+                                               polish=opts[3]))
+        return self._pdnn[1]
 
     @staticmethod
     def _fallback_osqp(one: QPData, zeta: np.ndarray, i: int, same: bool) -> np.ndarray | None:

@@ -4,10 +4,10 @@
    paper / tightened) by running the real controller (``solver='osqp'``).
 2. Times, in one run and on identical QPs, for each QP type (mode, subsystem):
 
-   ``pdnn``          :func:`~rmpc_controller.core.pdnn.solve_qp` exactly as the controller
-                     calls it (``RMPC._solve``: the config's options, polishing on,
-                     ``check=False``, the compiled backend), warm-started with the shifted
-                     previous primal-dual solution (``next_warm``);
+   ``pdnn``          the PDNN exactly as the controller calls it (``RMPC._solve``:
+                     :func:`~rmpc_controller.core.pdnn.trusted_solver` with the config's
+                     options, polishing on, the compiled backend), warm-started with the
+                     shifted previous primal-dual solution (``next_warm``);
    ``pdnn_network``  the plain network: ``solve_qp`` with its checks and no polishing
                      (``pdnn_polish: false``);
    ``pdnn_numpy``    the numpy reference backend (first ticks of each sequence only);
@@ -57,6 +57,8 @@ SOLVERS = ('pdnn', 'pdnn_network', 'pdnn_numpy', 'osqp_1e-5', 'osqp_high', 'daqp
 AGREEMENT = {'pdnn': 1e-5, 'pdnn_network': 1e-5, 'pdnn_numpy': 1e-5,
              'osqp_1e-5': 1e-2, 'osqp_high': 1e-5, 'daqp': 1e-5, 'slsqp': 1e-3}
 _INF = 1e30
+#: Interleaved timing rounds of the per-QP benchmark (a QP's time: its fastest round).
+ROUNDS = 3
 
 
 # ----------------------------------------------------------------------------- recording
@@ -110,17 +112,16 @@ def run_pdnn(seq, sub, cfg, *, polish=False, backend=None, core=False, limit=Non
     """PDNN over a sequence, warm-started as in the controller; (times, iterations, zs)."""
     times, its, zs = [], [], []
     warm = None
-    if core and backend is None:     # RMPC resolves the backend once
-        backend = pdnn.backend_in_use()
+    if core:     # as RMPC makes it: options checked and backend chosen once
+        solve = pdnn.trusted_solver(theta=cfg.pdnn_theta, tol=cfg.pdnn_tol,
+                                    max_iter=cfg.pdnn_max_iter, polish=polish, backend=backend)
     for qp in seq[:limit]:
         h, c, e, b, lo, hi, nu = qp
         if core:   # as the controller calls it: batched float64 data, checks skipped
             args = [np.asarray(a, np.float64)[None] for a in (h, c, e, b, lo, hi)]
             w = None if warm is None else np.asarray(warm, np.float64)[None]
             t0 = time.perf_counter()
-            r = pdnn.solve_qp(*args, warm_start=w, theta=cfg.pdnn_theta, tol=cfg.pdnn_tol,
-                              max_iter=cfg.pdnn_max_iter, polish=polish, backend=backend,
-                              check=False)
+            r = solve(*args, w)
             times.append(time.perf_counter() - t0)
             z, y, it = r.z[0], r.y[0], int(r.iterations[0])
         else:
@@ -250,8 +251,14 @@ def _stats(times, its, dists):
             'max_dist': float(np.nanmax(d)) if np.all(np.isfinite(d)) else float('inf')}
 
 
-def bench_qps(seqs, cfg, *, numpy_ticks, slsqp_every):
-    """Per QP type: stats of every solver and the ratios."""
+def bench_qps(seqs, cfg, *, numpy_ticks, slsqp_every, rounds=ROUNDS):
+    """Per QP type: stats of every solver and the ratios.
+
+    Every solver but the numpy reference runs each sequence ``rounds`` times in interleaved
+    rounds (all solvers once, then again); a QP's time is its fastest round.  The runs are
+    deterministic (same iterates each round), so this only takes out the drift and hiccups
+    of a shared machine, which otherwise fall on whichever solver ran at the time.
+    """
     types: dict[str, dict[str, list]] = {}
     shapes = {}
     for (mode, _, sub), seq in seqs.items():
@@ -259,19 +266,25 @@ def bench_qps(seqs, cfg, *, numpy_ticks, slsqp_every):
         shapes[key] = (int(seq[0][0].shape[0]), int(seq[0][2].shape[0]))
         acc = types.setdefault(key, {s: [[], [], []] for s in SOLVERS})
         ref = reference(seq)
-        runs = {
-            'pdnn': run_pdnn(seq, sub, cfg, polish=True, core=True),
-            'pdnn_network': run_pdnn(seq, sub, cfg),
-            'pdnn_numpy': run_pdnn(seq, sub, cfg, backend='numpy', limit=numpy_ticks),
-            'osqp_1e-5': _quiet(run_osqp, seq, 1e-5, False),
-            'osqp_high': _quiet(run_osqp, seq, 1e-9, True),
-            'daqp': run_daqp(seq),
-        }
-        for name, (t, it, zs) in runs.items():
+        runs = {'pdnn_numpy': run_pdnn(seq, sub, cfg, backend='numpy', limit=numpy_ticks)}
+        timed = []
+        for _ in range(rounds):
+            timed.append({
+                'pdnn': run_pdnn(seq, sub, cfg, polish=True, core=True),
+                'pdnn_network': run_pdnn(seq, sub, cfg),
+                'osqp_1e-5': _quiet(run_osqp, seq, 1e-5, False),
+                'osqp_high': _quiet(run_osqp, seq, 1e-9, True),
+                'daqp': run_daqp(seq),
+                'slsqp': run_slsqp(seq, slsqp_every),
+            })
+        for name, first in timed[0].items():
+            fastest = np.min([rd[name][0] for rd in timed], axis=0).tolist()
+            runs[name] = (fastest,) + tuple(first[1:])
+        for name, (t, it, zs) in ((k, v[:3]) for k, v in runs.items() if k != 'slsqp'):
             acc[name][0] += t
             acc[name][1] += it
             acc[name][2] += [float(np.max(np.abs(z - r))) for z, r in zip(zs, ref)]
-        t, it, zs, idx = run_slsqp(seq, slsqp_every)
+        t, it, zs, idx = runs['slsqp']
         acc['slsqp'][0] += t
         acc['slsqp'][1] += it
         acc['slsqp'][2] += [float(np.max(np.abs(z - ref[i]))) for z, i in zip(zs, idx)]
@@ -407,7 +420,7 @@ def run(quick: bool = False) -> dict[str, Any]:
     warmup = time.perf_counter() - t0
     seqs = record(duration)
     qps = bench_qps(seqs, cfg, numpy_ticks=3 if quick else 20,
-                    slsqp_every=5 if quick else 10)
+                    slsqp_every=5 if quick else 10, rounds=1 if quick else ROUNDS)
     ticks = bench_ticks(duration, MODES)
     batched = bench_batched(seqs, cfg, sizes)
     rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
