@@ -3,118 +3,24 @@
 import math
 import os
 from pathlib import Path
-import time
 
 os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
 os.environ.setdefault('ROS_DOMAIN_ID', str(1 + os.getpid() % 100))
 
-from diagnostic_msgs.msg import DiagnosticArray  # noqa: E402
-from geometry_msgs.msg import PoseStamped, Twist, TwistStamped  # noqa: E402
+from geometry_msgs.msg import PoseStamped, TwistStamped  # noqa: E402
 from nav_msgs.msg import Odometry  # noqa: E402
-from nav_msgs.msg import Path as PathMsg
 import numpy as np  # noqa: E402
 import pytest  # noqa: E402
 import rclpy  # noqa: E402
-from rclpy.executors import SingleThreadedExecutor  # noqa: E402
 from rclpy.parameter import Parameter  # noqa: E402
-from rosgraph_msgs.msg import Clock  # noqa: E402
-from std_msgs.msg import Float64MultiArray  # noqa: E402
 from std_srvs.srv import Trigger  # noqa: E402
 
 from rmpc_controller.core.config import ConfigError  # noqa: E402
 from rmpc_controller.ros import conversions as conv_mod  # noqa: E402
 from rmpc_controller.ros.controller_node import DEBUG_FIELDS, RmpcNode  # noqa: E402
-from rmpc_controller.ros.conversions import yaw_to_quaternion  # noqa: E402
-from rmpc_controller.ros.unicycle_sim_node import UnicycleSim  # noqa: E402
+from rmpc_controller.ros.lockstep import Lockstep as Harness  # noqa: E402
 
 REPO = Path(__file__).resolve().parents[1]
-SIM_TIME = Parameter('use_sim_time', value=True)
-
-
-class Harness:
-    """Controller + unicycle + a /clock driver + probes, in one executor."""
-
-    def __init__(self, start=(0.0, 0.0, 0.0), controller_overrides=(), stamped=False,
-                 params_file=None):
-        self.ctx = rclpy.Context()
-        args = ['--ros-args', '--params-file', str(params_file)] if params_file else None
-        rclpy.init(context=self.ctx, args=args)
-        self.ex = SingleThreadedExecutor(context=self.ctx)
-        over = [SIM_TIME, *controller_overrides]
-        if stamped:
-            over.append(Parameter('use_stamped_cmd_vel', value=True))
-        self.ctrl = RmpcNode(context=self.ctx, parameter_overrides=over)
-        self.sim = UnicycleSim(context=self.ctx, parameter_overrides=[
-            SIM_TIME, Parameter('start', value=list(start)), Parameter('rate', value=0.0),
-            Parameter('use_stamped_cmd_vel', value=stamped)])
-        self.probe = rclpy.create_node('probe', context=self.ctx)
-        self.clock_pub = self.probe.create_publisher(Clock, '/clock', 10)
-        self.goal_pub = self.probe.create_publisher(PoseStamped, 'goal_pose', 10)
-        self.odom_pub = self.probe.create_publisher(Odometry, 'odom', 10)
-        self.cmds, self.diags, self.paths, self.debug = [], [], [], []
-        self.odom_enabled = True
-        self.probe.create_subscription(TwistStamped if stamped else Twist, 'cmd_vel',
-                                       self.cmds.append, 50)
-        self.probe.create_subscription(DiagnosticArray, '/diagnostics', self.diags.append, 50)
-        self.probe.create_subscription(PathMsg, 'rmpc_node/predicted_path', self.paths.append,
-                                       50)
-        self.probe.create_subscription(Float64MultiArray, 'rmpc_node/debug', self.debug.append,
-                                       50)
-        for n in (self.ctrl, self.sim, self.probe):
-            self.ex.add_node(n)
-        self.t = 0.0
-        self.run(0.5)   # discovery and a first odometry
-
-    def spin(self, rounds=3):
-        for _ in range(rounds):
-            self.ex.spin_once(timeout_sec=0.002)
-
-    def _wait(self, cond, limit=5.0):
-        deadline = time.monotonic() + limit
-        while not cond() and time.monotonic() < deadline:
-            self.ex.spin_once(timeout_sec=0.005)
-
-    def run(self, seconds, until=None):
-        """Advance simulated time tick by tick, in lockstep and without delays.
-
-        Per period: the plant's odometry reaches the controller, /clock moves to the tick, the
-        controller's tick runs, its command reaches the plant, the plant integrates the period.
-        """
-        period = self.ctrl.cfg.period
-        for _ in range(int(round(seconds / period))):
-            if self.odom_enabled:
-                got = self.ctrl.counters['odom_received']
-                self.sim.odom_pub.publish(self.sim.odometry())
-                self._wait(lambda: self.ctrl.counters['odom_received'] > got)
-            ticks, cmds = self.ctrl._ticks, self.sim.commands
-            self.t += period
-            msg = Clock()
-            msg.clock.sec = int(self.t)
-            msg.clock.nanosec = int(round((self.t - int(self.t)) * 1e9))
-            self.clock_pub.publish(msg)
-            self._wait(lambda: self.ctrl._ticks > ticks, limit=60.0)
-            if self.ctrl.goal is not None or self.ctrl.state == 'goal reached':
-                self._wait(lambda: self.sim.commands > cmds, limit=5.0)
-            self.spin(2)
-            if self.odom_enabled:
-                self.sim.step(period, publish=False)
-            if until is not None and until():
-                return True
-        return False
-
-    def send_goal(self, x, y, theta, frame='odom'):
-        msg = PoseStamped()
-        msg.header.frame_id = frame
-        msg.pose.position.x, msg.pose.position.y = float(x), float(y)
-        msg.pose.orientation = yaw_to_quaternion(theta)
-        self.goal_pub.publish(msg)
-        self.spin(10)
-
-    def close(self):
-        self.ex.shutdown()
-        for n in (self.ctrl, self.sim, self.probe):
-            n.destroy_node()
-        rclpy.shutdown(context=self.ctx)
 
 
 @pytest.fixture
@@ -273,13 +179,8 @@ def test_predicted_path_is_the_plan_in_the_odom_frame_and_built_only_when_subscr
         assert math.atan2(math.sin(err), math.cos(err)) == pytest.approx(0.0, abs=1e-12)
         assert ps.header.frame_id == 'odom'
     # with nobody subscribed the debug topics are not built (they cost ~0.3 ms a tick)
-    for sub in list(h.probe.subscriptions):
-        if sub.topic_name.startswith('/rmpc_node/'):
-            h.probe.destroy_subscription(sub)
-    deadline = time.monotonic() + 5.0
-    while (h.ctrl.path_pub.get_subscription_count() or
-           h.ctrl.debug_pub.get_subscription_count()) and time.monotonic() < deadline:
-        h.spin(5)
+    h.drop_debug_subscribers()
+    assert not h.ctrl.path_pub.get_subscription_count()
     built = []
     orig = conv_mod.predicted_path
     conv_mod.predicted_path = lambda *a, **k: built.append(1) or orig(*a, **k)
@@ -289,3 +190,13 @@ def test_predicted_path_is_the_plan_in_the_odom_frame_and_built_only_when_subscr
         assert h.ctrl.counters['ticks'] > ticks and not built
     finally:
         conv_mod.predicted_path = orig
+
+
+def test_rmpc_bench_node_measures_the_callback_with_and_without_subscribers():
+    from rmpc_controller.tools import bench
+    res = bench.bench_node(runs=1, seconds=1.0)
+    assert set(res) == {'with_subscribers', 'no_subscribers'}
+    for rows in res.values():
+        (r,) = rows
+        assert r['ticks'] == 10
+        assert 0 < r['step_p50_ms'] <= r['p50_ms'] and r['p50_ms'] <= r['p99_ms']

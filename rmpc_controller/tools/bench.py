@@ -474,12 +474,70 @@ def table(res: dict[str, Any]) -> str:
     return '\n'.join(lines)
 
 
+def bench_node(runs: int = 3, seconds: float = 12.0) -> dict[str, Any]:
+    """rmpc_node's timer callback [ms], p50 / p99 per run, with and without debug subscribers.
+
+    fig6's geometry (goal 3 m, 2 m away, ``config/rob1.yaml``), the node in /clock lockstep
+    with the unicycle simulator in one process (:class:`~rmpc_controller.ros.lockstep.
+    Lockstep`); also ``RMPC.step``'s own ``tick_time`` inside the node.
+    """
+    import os
+
+    os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
+    from rmpc_controller.ros.lockstep import Lockstep
+    out: dict[str, list] = {'with_subscribers': [], 'no_subscribers': []}
+    params = scen.config_dir() / 'rob1.yaml'
+    for _ in range(runs):
+        for label in out:
+            h = Lockstep(params_file=params,
+                         domain_id=int(np.random.default_rng().integers(1, 101)))
+            try:
+                if label == 'no_subscribers':
+                    h.drop_debug_subscribers()
+                h.send_goal(-3.0, -2.0, 0.0)
+                steps = []
+                step = h.ctrl.rmpc.step
+
+                def timed(*args, _step=step, _out=steps, **kw):
+                    rec = _step(*args, **kw)
+                    _out.append(rec['tick_time'])
+                    return rec
+                h.ctrl.rmpc.step = timed
+                h.ctrl.tick_times.clear()
+                h.run(seconds)
+                node = np.array(h.ctrl.tick_times) * 1e3
+                core = np.array(steps) * 1e3
+                out[label].append({
+                    'ticks': int(node.size), 'p50_ms': float(np.median(node)),
+                    'p99_ms': float(np.percentile(node, 99)),
+                    'step_p50_ms': float(np.median(core)),
+                    'step_p99_ms': float(np.percentile(core, 99))})
+            finally:
+                h.close()
+    return out
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of ``rmpc_bench``."""
     p = argparse.ArgumentParser(prog='rmpc_bench', description=__doc__.splitlines()[0])
     p.add_argument('--json', action='store_true', help='print one JSON object')
     p.add_argument('--quick', action='store_true', help='small version (for the tests)')
+    p.add_argument('--node', action='store_true',
+                   help="only rmpc_node's timer callback (ROS, lockstep with the simulator)")
     a = p.parse_args(argv)
+    if a.node:
+        res = bench_node(runs=1 if a.quick else 3, seconds=2.0 if a.quick else 12.0)
+        if a.json:
+            print(json.dumps(res))
+        else:
+            print('| rmpc_node | run | ticks | p50 ms | p99 ms | RMPC.step p50 / p99 ms |')
+            print('|---|---:|---:|---:|---:|---:|')
+            for label, rows in res.items():
+                for i, r in enumerate(rows, 1):
+                    print(f"| {label} | {i} | {r['ticks']} | {r['p50_ms']:.2f} | "
+                          f"{r['p99_ms']:.2f} | {r['step_p50_ms']:.2f} / "
+                          f"{r['step_p99_ms']:.2f} |")
+        return 0
     try:
         import daqp  # noqa: F401
     except ImportError:

@@ -1,0 +1,124 @@
+"""rmpc_node in closed loop with the unicycle simulator on simulated time, in one process.
+
+Used by the tests of the node (``test/test_controller_node.py``) and by ``rmpc_bench --node``
+(the node's timer-callback time).
+"""
+
+import time
+
+from diagnostic_msgs.msg import DiagnosticArray
+from geometry_msgs.msg import PoseStamped, Twist, TwistStamped
+from nav_msgs.msg import Odometry
+from nav_msgs.msg import Path as PathMsg
+import rclpy
+from rclpy.executors import SingleThreadedExecutor
+from rclpy.parameter import Parameter
+from rosgraph_msgs.msg import Clock
+from std_msgs.msg import Float64MultiArray
+
+from rmpc_controller.ros.controller_node import RmpcNode
+from rmpc_controller.ros.conversions import yaw_to_quaternion
+from rmpc_controller.ros.unicycle_sim_node import UnicycleSim
+
+SIM_TIME = Parameter('use_sim_time', value=True)
+
+
+class Lockstep:
+    """rmpc_node + the unicycle simulator + a /clock driver + probes, in one executor.
+
+    Simulated time advances tick by tick (:meth:`run`), so a closed loop of the real node
+    over real DDS is deterministic and as fast as the machine allows.  The probe node
+    records ``cmd_vel``, ``/diagnostics``, ``~/predicted_path`` and ``~/debug``.
+    """
+
+    def __init__(self, start=(0.0, 0.0, 0.0), controller_overrides=(), stamped=False,
+                 params_file=None, domain_id=None):
+        self.ctx = rclpy.Context()
+        args = ['--ros-args', '--params-file', str(params_file)] if params_file else None
+        rclpy.init(context=self.ctx, args=args, domain_id=domain_id)
+        self.ex = SingleThreadedExecutor(context=self.ctx)
+        over = [SIM_TIME, *controller_overrides]
+        if stamped:
+            over.append(Parameter('use_stamped_cmd_vel', value=True))
+        self.ctrl = RmpcNode(context=self.ctx, parameter_overrides=over)
+        self.sim = UnicycleSim(context=self.ctx, parameter_overrides=[
+            SIM_TIME, Parameter('start', value=list(start)), Parameter('rate', value=0.0),
+            Parameter('use_stamped_cmd_vel', value=stamped)])
+        self.probe = rclpy.create_node('probe', context=self.ctx)
+        self.clock_pub = self.probe.create_publisher(Clock, '/clock', 10)
+        self.goal_pub = self.probe.create_publisher(PoseStamped, 'goal_pose', 10)
+        self.odom_pub = self.probe.create_publisher(Odometry, 'odom', 10)
+        self.cmds, self.diags, self.paths, self.debug = [], [], [], []
+        self.odom_enabled = True
+        self.probe.create_subscription(TwistStamped if stamped else Twist, 'cmd_vel',
+                                       self.cmds.append, 50)
+        self.probe.create_subscription(DiagnosticArray, '/diagnostics', self.diags.append, 50)
+        self.probe.create_subscription(PathMsg, 'rmpc_node/predicted_path', self.paths.append,
+                                       50)
+        self.probe.create_subscription(Float64MultiArray, 'rmpc_node/debug', self.debug.append,
+                                       50)
+        for n in (self.ctrl, self.sim, self.probe):
+            self.ex.add_node(n)
+        self.t = 0.0
+        self.run(0.5)   # discovery and a first odometry
+
+    def spin(self, rounds=3):
+        for _ in range(rounds):
+            self.ex.spin_once(timeout_sec=0.002)
+
+    def _wait(self, cond, limit=5.0):
+        deadline = time.monotonic() + limit
+        while not cond() and time.monotonic() < deadline:
+            self.ex.spin_once(timeout_sec=0.005)
+
+    def run(self, seconds, until=None):
+        """Advance simulated time tick by tick, in lockstep and without delays.
+
+        Per period: the plant's odometry reaches the controller, /clock moves to the tick, the
+        controller's tick runs, its command reaches the plant, the plant integrates the period.
+        """
+        period = self.ctrl.cfg.period
+        for _ in range(int(round(seconds / period))):
+            if self.odom_enabled:
+                got = self.ctrl.counters['odom_received']
+                self.sim.odom_pub.publish(self.sim.odometry())
+                self._wait(lambda: self.ctrl.counters['odom_received'] > got)
+            ticks, cmds = self.ctrl._ticks, self.sim.commands
+            self.t += period
+            msg = Clock()
+            msg.clock.sec = int(self.t)
+            msg.clock.nanosec = int(round((self.t - int(self.t)) * 1e9))
+            self.clock_pub.publish(msg)
+            self._wait(lambda: self.ctrl._ticks > ticks, limit=60.0)
+            if self.ctrl.goal is not None or self.ctrl.state == 'goal reached':
+                self._wait(lambda: self.sim.commands > cmds, limit=5.0)
+            self.spin(2)
+            if self.odom_enabled:
+                self.sim.step(period, publish=False)
+            if until is not None and until():
+                return True
+        return False
+
+    def send_goal(self, x, y, theta, frame='odom'):
+        msg = PoseStamped()
+        msg.header.frame_id = frame
+        msg.pose.position.x, msg.pose.position.y = float(x), float(y)
+        msg.pose.orientation = yaw_to_quaternion(theta)
+        self.goal_pub.publish(msg)
+        self.spin(10)
+
+    def drop_debug_subscribers(self, limit=5.0):
+        """Unsubscribe the probe from ``~/predicted_path`` and ``~/debug`` (and wait for it)."""
+        for sub in list(self.probe.subscriptions):
+            if sub.topic_name.startswith('/rmpc_node/'):
+                self.probe.destroy_subscription(sub)
+        deadline = time.monotonic() + limit
+        while (self.ctrl.path_pub.get_subscription_count() or
+               self.ctrl.debug_pub.get_subscription_count()) and time.monotonic() < deadline:
+            self.spin(5)
+
+    def close(self):
+        self.ex.shutdown()
+        for n in (self.ctrl, self.sim, self.probe):
+            n.destroy_node()
+        rclpy.shutdown(context=self.ctx)
