@@ -24,7 +24,7 @@ import numpy as np
 from .chained import to_chained, wrap_finite
 from .config import ControllerConfig
 from .osqp_backend import solve_qp_osqp
-from .pdnn import trusted_solver
+from .pdnn import backend_in_use, trusted_solver
 from .prediction import hold_matrix, predict_subsystem1, predict_subsystem2
 from .qp import QPData, build_qp
 
@@ -63,6 +63,7 @@ class RMPC:
         self.config = config
         self.batch = int(batch)
         self._pdnn: tuple | None = None     # (options, solver), made at the first PDNN solve
+        self._backend: str | None = None    # PDNN backend, chosen at the first PDNN solve
         self.reset()
 
     # ------------------------------------------------------------------ state
@@ -293,12 +294,18 @@ class RMPC:
 
 
     def _pdnn_solver(self):
-        """Return the PDNN solver of the config's options ($RMPC_PDNN_BACKEND read then)."""
+        """Return the PDNN solver of the config's options.
+
+        ``$RMPC_PDNN_BACKEND`` is read at the first PDNN solve and kept for the controller's
+        life; the solver is made again if the options change.
+        """
         cfg = self.config
+        if self._backend is None:
+            self._backend = backend_in_use()
         opts = (cfg.pdnn_theta, cfg.pdnn_tol, cfg.pdnn_max_iter, cfg.pdnn_polish)
         if self._pdnn is None or self._pdnn[0] != opts:
             self._pdnn = (opts, trusted_solver(theta=opts[0], tol=opts[1], max_iter=opts[2],
-                                               polish=opts[3]))
+                                               polish=opts[3], backend=self._backend))
         return self._pdnn[1]
 
     @staticmethod

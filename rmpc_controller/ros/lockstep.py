@@ -37,14 +37,25 @@ class Lockstep:
         args = ['--ros-args', '--params-file', str(params_file)] if params_file else None
         rclpy.init(context=self.ctx, args=args, domain_id=domain_id)
         self.ex = SingleThreadedExecutor(context=self.ctx)
+        self._nodes = []
+        try:
+            self._build(start, controller_overrides, stamped)
+        except BaseException:
+            self.close()     # nothing left running if a node cannot be made
+            raise
+
+    def _build(self, start, controller_overrides, stamped):
         over = [SIM_TIME, *controller_overrides]
         if stamped:
             over.append(Parameter('use_stamped_cmd_vel', value=True))
         self.ctrl = RmpcNode(context=self.ctx, parameter_overrides=over)
+        self._nodes.append(self.ctrl)
         self.sim = UnicycleSim(context=self.ctx, parameter_overrides=[
             SIM_TIME, Parameter('start', value=list(start)), Parameter('rate', value=0.0),
             Parameter('use_stamped_cmd_vel', value=stamped)])
+        self._nodes.append(self.sim)
         self.probe = rclpy.create_node('probe', context=self.ctx)
+        self._nodes.append(self.probe)
         self.clock_pub = self.probe.create_publisher(Clock, '/clock', 10)
         self.goal_pub = self.probe.create_publisher(PoseStamped, 'goal_pose', 10)
         self.odom_pub = self.probe.create_publisher(Odometry, 'odom', 10)
@@ -57,7 +68,7 @@ class Lockstep:
                                        50)
         self.probe.create_subscription(Float64MultiArray, 'rmpc_node/debug', self.debug.append,
                                        50)
-        for n in (self.ctrl, self.sim, self.probe):
+        for n in self._nodes:
             self.ex.add_node(n)
         self.t = 0.0
         self.run(0.5)   # discovery and a first odometry
@@ -108,17 +119,27 @@ class Lockstep:
         self.spin(10)
 
     def drop_debug_subscribers(self, limit=5.0):
-        """Unsubscribe the probe from ``~/predicted_path`` and ``~/debug`` (and wait for it)."""
+        """Unsubscribe the probe from ``~/predicted_path`` and ``~/debug``.
+
+        Waits until the node sees no subscriber (RuntimeError after ``limit`` seconds).
+        """
         for sub in list(self.probe.subscriptions):
             if sub.topic_name.startswith('/rmpc_node/'):
                 self.probe.destroy_subscription(sub)
         deadline = time.monotonic() + limit
-        while (self.ctrl.path_pub.get_subscription_count() or
-               self.ctrl.debug_pub.get_subscription_count()) and time.monotonic() < deadline:
+        while self._debug_subscribers() and time.monotonic() < deadline:
             self.spin(5)
+        if self._debug_subscribers():
+            raise RuntimeError('rmpc_node still sees a subscriber of its debug topics')
+
+    def _debug_subscribers(self):
+        return (self.ctrl.path_pub.get_subscription_count() +
+                self.ctrl.debug_pub.get_subscription_count())
 
     def close(self):
         self.ex.shutdown()
-        for n in (self.ctrl, self.sim, self.probe):
+        for n in self._nodes:
             n.destroy_node()
-        rclpy.shutdown(context=self.ctx)
+        self._nodes = []
+        if self.ctx.ok():
+            rclpy.shutdown(context=self.ctx)

@@ -479,42 +479,48 @@ def bench_node(runs: int = 3, seconds: float = 12.0) -> dict[str, Any]:
 
     fig6's geometry (goal 3 m, 2 m away, ``config/rob1.yaml``), the node in /clock lockstep
     with the unicycle simulator in one process (:class:`~rmpc_controller.ros.lockstep.
-    Lockstep`); also ``RMPC.step``'s own ``tick_time`` inside the node.
+    Lockstep`), DDS on loopback in a random domain in 1..100 (as ``rmpc_demo``); also
+    ``RMPC.step``'s own ``tick_time`` inside the node.  The two variants alternate in order
+    from run to run.
     """
-    import os
-
-    os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
+    os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
     from rmpc_controller.ros.lockstep import Lockstep
     out: dict[str, list] = {'with_subscribers': [], 'no_subscribers': []}
     params = scen.config_dir() / 'rob1.yaml'
-    for _ in range(runs):
-        for label in out:
+    for i in range(runs):
+        for label in (list(out) if i % 2 == 0 else list(out)[::-1]):
             h = Lockstep(params_file=params,
                          domain_id=int(np.random.default_rng().integers(1, 101)))
             try:
-                if label == 'no_subscribers':
-                    h.drop_debug_subscribers()
-                h.send_goal(-3.0, -2.0, 0.0)
-                steps = []
-                step = h.ctrl.rmpc.step
-
-                def timed(*args, _step=step, _out=steps, **kw):
-                    rec = _step(*args, **kw)
-                    _out.append(rec['tick_time'])
-                    return rec
-                h.ctrl.rmpc.step = timed
-                h.ctrl.tick_times.clear()
-                h.run(seconds)
-                node = np.array(h.ctrl.tick_times) * 1e3
-                core = np.array(steps) * 1e3
-                out[label].append({
-                    'ticks': int(node.size), 'p50_ms': float(np.median(node)),
-                    'p99_ms': float(np.percentile(node, 99)),
-                    'step_p50_ms': float(np.median(core)),
-                    'step_p99_ms': float(np.percentile(core, 99))})
+                out[label].append(_node_run(h, label == 'no_subscribers', seconds))
             finally:
                 h.close()
     return out
+
+
+def _node_run(h, drop: bool, seconds: float) -> dict[str, Any]:
+    if drop:
+        h.drop_debug_subscribers()
+    h.send_goal(-3.0, -2.0, 0.0)
+    steps = []
+    step = h.ctrl.rmpc.step
+
+    def timed(*args, **kw):
+        rec = step(*args, **kw)
+        steps.append(rec['tick_time'])
+        return rec
+    h.ctrl.rmpc.step = timed
+    h.ctrl.tick_times.clear()
+    h.run(seconds)
+    node = np.array(h.ctrl.tick_times) * 1e3
+    core = np.array(steps) * 1e3
+    errors = h.ctrl.counters['callback_errors'] + h.ctrl.counters['stale_ticks']
+    if node.size == 0 or node.size != core.size or errors:
+        raise RuntimeError(f'rmpc_node did not tick cleanly: {node.size} callbacks, '
+                           f'{core.size} controller steps, {errors} errors or stale ticks')
+    return {'ticks': int(node.size), 'p50_ms': float(np.median(node)),
+            'p99_ms': float(np.percentile(node, 99)),
+            'step_p50_ms': float(np.median(core)), 'step_p99_ms': float(np.percentile(core, 99))}
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -526,6 +532,12 @@ def main(argv: Sequence[str] | None = None) -> int:
                    help="only rmpc_node's timer callback (ROS, lockstep with the simulator)")
     a = p.parse_args(argv)
     if a.node:
+        try:
+            import rclpy  # noqa: F401
+        except ImportError:
+            print('rmpc_bench: error: --node needs ROS 2 (rclpy); run scripts/setup.sh',
+                  file=sys.stderr)
+            return 2
         res = bench_node(runs=1 if a.quick else 3, seconds=2.0 if a.quick else 12.0)
         if a.json:
             print(json.dumps(res))
