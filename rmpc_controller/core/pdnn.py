@@ -449,12 +449,10 @@ def solve_qp(H, c, E, b, z_min, z_max, *, warm_start=None, theta=0.1, step='fixe
     if not check and kernel is not None and _kernel_ready(H, c, E, b, z_min, z_max,
                                                           warm_start):
         # the controller's path: data valid by construction, straight into the kernel
-        z, y, conv, iters, res, ntime = kernel.run_trusted(
+        return _batched_result(*kernel.run_trusted(
             H, c, E, b, z_min, z_max, warm_start, theta=theta, step=step, tol=tol,
             max_iter=max_iter, scaling=scaling, accel=accel == 'anderson', memory=memory,
-            polish=polish)
-        return QPResult(z=z, y=y, converged=conv, iterations=iters, residual=res,
-                        solver='pdnn', network_time=ntime)
+            polish=polish))
     if check or np.ndim(c) != 2:     # unbatched data is outside trusted_qp's contract
         data = validate_qp(H, c, E, b, z_min, z_max, warm_start)
     else:
@@ -494,9 +492,7 @@ def trusted_solver(*, theta=0.1, step='fixed', tol=1e-9, max_iter=20000, scaling
         if run is None or not _kernel_ready(H, c, E, b, z_min, z_max, warm_start):
             return solve_qp(H, c, E, b, z_min, z_max, warm_start=warm_start, check=False,
                             **options)
-        z, y, conv, iters, res, ntime = run(H, c, E, b, z_min, z_max, warm_start)
-        return QPResult(z=z, y=y, converged=conv, iterations=iters, residual=res,
-                        solver='pdnn', network_time=ntime)
+        return _batched_result(*run(H, c, E, b, z_min, z_max, warm_start))
     return solve
 
 
@@ -559,6 +555,10 @@ def _make_result(data, z, y, converged, iterations, residual, network_time):
         return QPResult(z=z[0], y=y[0], converged=bool(converged[0]),
                         iterations=int(iterations[0]), residual=float(residual[0]),
                         solver='pdnn', network_time=float(network_time[0]))
+    return _batched_result(z, y, converged, iterations, residual, network_time)
+
+
+def _batched_result(z, y, converged, iterations, residual, network_time):
     return QPResult(z=z, y=y, converged=converged, iterations=iterations,
                     residual=residual, solver='pdnn', network_time=network_time)
 
