@@ -225,8 +225,11 @@ def test_10s_drive_odometry_matches_plant(rig):
     err_th = abs(math.remainder(odo[2] - truth[2], 2 * math.pi))
     print(f'\n10 s drive: {wall:.2f} s wall, sim time {rig.sim.plant.time:.2f} s, '
           f'pose {truth}, odometry error {err_xy * 1e3:.4f} mm, {err_th:.2e} rad, '
-          f'missed TPDO cycles {base.counters.missed_tpdo}')
-    assert np.hypot(*truth[:2]) > 2.0  # it really drove
+          f'missed TPDO cycles {base.counters.missed_tpdo}, faults {base.faults}')
+    assert not base.faults
+    # it really drove: 2.2 m from the start on a quiet machine; the bridge's ramps run on the
+    # wall clock, so a stall of a loaded machine bends the path (1.6 m once in CI)
+    assert np.hypot(*truth[:2]) > 1.0
     assert err_xy < 0.01 and err_th < 0.01
 
 
