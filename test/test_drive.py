@@ -207,7 +207,11 @@ def test_nan_and_inf_twists_are_rejected_and_counted(rig):
 
 
 def test_10s_drive_odometry_matches_plant(rig):
-    base = rig.make()
+    # The loop runs faster than real time, the heartbeat supervision on the wall clock: a
+    # stall of the loaded CI machine beyond the FAST timeouts (0.2-0.3 s) made both drives
+    # quick-stop with EMCY 0x8130.  Supervision has its own tests; here it is relaxed.
+    base = rig.make(consumer_heartbeat_time=2.0, drive_heartbeat_timeout=2.0,
+                    cmd_vel_timeout=2.0)
     rig.enable()
     t0 = time.perf_counter()
     for k in range(1000):  # 10 s of SYNC cycles: straight, left arc, spin, right arc
