@@ -8,10 +8,10 @@ import math
 
 import pytest
 
+from rmpc_controller.io.bagio import open_any
 from rmpc_controller.sim.plant import GRAVITY, MotorSpec, Road, RoadSpec, motor_acceleration
 from rmpc_controller.tools import demo
 from rmpc_controller.tools import scenarios as scen
-from rmpc_controller.tools.bagio import open_any
 
 EXPECTED_TOPICS = {'/goal_pose', '/odom', '/cmd_vel', '/rmpc_node/debug',
                    '/rmpc_node/predicted_path', '/joint_states', '/diagnostics',

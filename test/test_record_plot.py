@@ -21,10 +21,11 @@ from rosbags.highlevel import AnyReader
 from rosbags.rosbag2 import StoragePlugin, Writer
 from std_msgs.msg import Float64MultiArray, MultiArrayDimension
 
+from rmpc_controller.io import bagio
 from rmpc_controller.ros.controller_node import DEBUG_FIELDS
 from rmpc_controller.ros.conversions import yaw_to_quaternion
 from rmpc_controller.ros.recorder_node import RecorderNode
-from rmpc_controller.tools import bagio, plot
+from rmpc_controller.tools import plot
 
 
 def _odom(t: float) -> Odometry:

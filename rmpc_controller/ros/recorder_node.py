@@ -3,7 +3,7 @@
 Each topic is subscribed with ``raw=True`` as soon as it appears in the graph (its type is
 taken from the graph), and the serialized CDR bytes are written as received, stamped with
 the node clock's receive time (as ``ros2 bag record`` does). The bag is written by
-:class:`rmpc_controller.tools.bagio.CrashSafeBagWriter`: it is readable at any time, and a
+:class:`rmpc_controller.io.bagio.CrashSafeBagWriter`: it is readable at any time, and a
 recorder killed (even with SIGKILL) loses at most the last ``flush_period``.
 
 Parameters: ``topics`` (names; relative names are resolved in the node's namespace),
@@ -28,7 +28,7 @@ from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.qos import QoSProfile
 
-from rmpc_controller.tools.bagio import CrashSafeBagWriter
+from rmpc_controller.io.bagio import CrashSafeBagWriter
 
 #: the topics of a run (controller, bridge, simulated drives)
 DEFAULT_TOPICS = ('/goal_pose', '/odom', '/cmd_vel', '/rmpc_node/debug',

@@ -51,7 +51,7 @@ def load_run(bag: str | Path) -> dict[str, Any]:
         ``cmd`` (t, v, omega), ``debug`` (t and one array per field); ``counts`` per topic;
         ``repaired`` (the bag was cut off and read from a repaired copy).
     """
-    from rmpc_controller.tools.bagio import open_any
+    from rmpc_controller.io.bagio import open_any
     reader = open_any(bag)
     try:
         names = [c.topic for c in reader.connections]
