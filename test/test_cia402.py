@@ -5,9 +5,10 @@ import math
 
 import pytest
 
+from rmpc_controller.core.schema import ConfigError
 from rmpc_controller.drive import cia402
 from rmpc_controller.drive.cia402 import Command, State
-from rmpc_controller.drive.config import BRIDGE_SCHEMA, BridgeConfig, BridgeConfigError
+from rmpc_controller.drive.config import BRIDGE_SCHEMA, BridgeConfig
 from rmpc_controller.drive.elmo import describe_emcy, position_delta
 from rmpc_controller.drive.od import build_object_dictionary
 
@@ -104,26 +105,26 @@ def test_config_schema_and_fields_agree():
 
 
 @pytest.mark.parametrize('key, value, match', [
-    ('wheel_radius', -0.1, r'wheel_radius \(=-0.1\) must be a finite number in \[0.01...2\]'),
+    ('wheel_radius', -0.1, r'wheel_radius \(=-0.1\) must be a finite number in \[0.01, 2\]'),
     ('wheel_radius', math.nan, r'wheel_radius \(=nan\)'),
-    ('left_node_id', 0, r'left_node_id \(=0\) must be an integer in \[1...127\]'),
+    ('left_node_id', 0, r'left_node_id \(=0\) must be an integer in \[1, 127\]'),
     ('left_node_id', 1.5, r'left_node_id \(=1.5\)'),
     ('left_sign', 0, r'left_sign \(=0\) must be one of -1, 1'),
     ('auto_enable', 1, r'auto_enable \(=1\) must be true or false'),
     ('pose_covariance_diagonal', [1.0], r'pose_covariance_diagonal .* list of 6'),
     ('right_node_id', 1, r'right_node_id \(=1\) must differ'),
     ('master_node_id', 2, r'master_node_id \(=2\) must differ'),
-    ('tpdo_timeout', 0.05, r'tpdo_timeout \(=0.05\) must be in \[0.0005...sync_period'),
+    ('tpdo_timeout', 0.05, r'tpdo_timeout \(=0.05\) must be in \[0.0005, sync_period'),
     ('consumer_heartbeat_time', 0.05, r'consumer_heartbeat_time \(=0.05\) must be >'),
     ('drive_heartbeat_timeout', 0.05, r'drive_heartbeat_timeout \(=0.05\) must be >'),
 ])
 def test_config_rejects_bad_values_with_name_and_range(key, value, match):
-    with pytest.raises(BridgeConfigError, match=match):
+    with pytest.raises(ConfigError, match=match):
         BridgeConfig(**{key: value})
 
 
 def test_config_rejects_unknown_keys():
-    with pytest.raises(BridgeConfigError, match=r"unknown .*\(s\) \['wheel_radus'\]"):
+    with pytest.raises(ConfigError, match=r"unknown .*\(s\) \['wheel_radus'\]"):
         BridgeConfig.from_dict({'wheel_radus': 0.2})
 
 

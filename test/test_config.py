@@ -13,10 +13,10 @@ from rmpc_controller.core.config import (
 )
 from rmpc_controller.tools import scenarios
 
-NUMERIC = [(name, spec) for name, (_, spec) in controller_schema().items()
-           if spec is not None and spec.choices is None]
-CHOICES = [(name, spec) for name, (_, spec) in controller_schema().items()
-           if spec is not None and spec.choices is not None]
+NUMERIC = [(name, spec) for name, spec in controller_schema().items()
+           if spec.kind in (int, float) and spec.choices is None]
+CHOICES = [(name, spec) for name, spec in controller_schema().items()
+           if spec.choices is not None]
 
 
 def test_defaults_are_the_papers_bounds_and_weights():

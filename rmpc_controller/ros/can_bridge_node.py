@@ -22,54 +22,24 @@ import can
 from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import Twist, TwistStamped
 from nav_msgs.msg import Odometry
-from rcl_interfaces.msg import (
-    FloatingPointRange,
-    IntegerRange,
-    ParameterDescriptor,
-    ParameterType,
-    SetParametersResult,
-)
+from rcl_interfaces.msg import SetParametersResult
 import rclpy
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from sensor_msgs.msg import JointState
 from std_srvs.srv import Trigger
 
+from rmpc_controller.core.schema import ConfigError
 from rmpc_controller.drive.base import DiffDriveBase
-from rmpc_controller.drive.config import BRIDGE_SCHEMA, BridgeConfig, BridgeConfigError, Param
+from rmpc_controller.drive.config import BRIDGE_SCHEMA, BridgeConfig
 from rmpc_controller.ros import conversions
+from rmpc_controller.ros.params import declare_parameters
 
 #: Parameters that may change while the node runs; all others are read-only after start.
 DYNAMIC_PARAMETERS = frozenset({
     'cmd_vel_timeout', 'v_max', 'omega_max', 'pose_covariance_diagonal',
     'twist_covariance_diagonal',
 })
-
-
-def parameter_descriptor(name: str, spec: Param) -> ParameterDescriptor:
-    """ROS parameter descriptor (type, range, read-only flag, description) of one parameter."""
-    desc = ParameterDescriptor(name=name, description=f'{spec.doc}; {spec.describe()}',
-                               read_only=name not in DYNAMIC_PARAMETERS)
-    kind = spec.kind
-    if kind is bool:
-        desc.type = ParameterType.PARAMETER_BOOL
-    elif kind is int:
-        desc.type = ParameterType.PARAMETER_INTEGER
-        if spec.choices is not None and sorted(spec.choices) == [-1, 1]:
-            desc.integer_range = [IntegerRange(from_value=-1, to_value=1, step=2)]
-        elif spec.lo is not None and spec.hi is not None:
-            desc.integer_range = [IntegerRange(from_value=int(spec.lo), to_value=int(spec.hi),
-                                               step=1)]
-    elif kind is float:
-        desc.type = ParameterType.PARAMETER_DOUBLE
-        if spec.lo is not None and spec.hi is not None:
-            desc.floating_point_range = [FloatingPointRange(from_value=float(spec.lo),
-                                                            to_value=float(spec.hi), step=0.0)]
-    elif kind is str:
-        desc.type = ParameterType.PARAMETER_STRING
-    else:
-        desc.type = ParameterType.PARAMETER_DOUBLE_ARRAY
-    return desc
 
 
 def open_bus(config: BridgeConfig) -> can.BusABC:
@@ -101,10 +71,9 @@ class CanBridgeNode(Node):
                  bus_factory: Callable[[BridgeConfig], can.BusABC] | None = None,
                  node_name: str = 'rmpc_can_bridge', **kwargs: Any) -> None:
         super().__init__(node_name, **kwargs)
-        for name, spec in BRIDGE_SCHEMA.items():
-            self.declare_parameter(name, spec.default, parameter_descriptor(name, spec))
-        values = {name: self.get_parameter(name).value for name in BRIDGE_SCHEMA}
-        self.config = BridgeConfig.from_dict(values)  # BridgeConfigError names the parameter
+        values = declare_parameters(self, BRIDGE_SCHEMA,
+                                    read_only=set(BRIDGE_SCHEMA) - DYNAMIC_PARAMETERS)
+        self.config = BridgeConfig.from_dict(values)  # ConfigError names the parameter
         self.add_on_set_parameters_callback(self._on_set_parameters)
         if bus is None:
             if bus_factory is None:
@@ -153,7 +122,7 @@ class CanBridgeNode(Node):
             changes[param.name] = param.value
         try:
             new = dataclasses.replace(self.config, **changes)
-        except BridgeConfigError as exc:
+        except ConfigError as exc:
             return SetParametersResult(successful=False, reason=str(exc))
         self.config = new
         self.base.config = new

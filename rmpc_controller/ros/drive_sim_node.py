@@ -7,34 +7,40 @@ machine with vcan, or in-process with ``virtual``). It publishes the plant's tru
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 import sys
-from typing import Any
+from typing import Any, ClassVar
 
 import can
 from nav_msgs.msg import Odometry
-from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
 import rclpy
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 
+from rmpc_controller.core.schema import Config, param
 from rmpc_controller.ros import conversions
+from rmpc_controller.ros.params import declare_parameters
 from rmpc_controller.sim.plant import RoadConditions, SimulatedBase, WheelGeometry
 
-#: name -> (default, (lo, hi) or None, description)
-SIM_PARAMETERS: dict[str, tuple[Any, tuple[float, float] | None, str]] = {
-    'can_interface': ('virtual', None, 'python-can interface'),
-    'can_channel': ('rmpc', None, 'python-can channel'),
-    'can_bitrate': (500000, (10000, 1000000), 'bit rate [bit/s] (not for virtual)'),
-    'left_node_id': (1, (1, 127), 'node id of the simulated left drive'),
-    'right_node_id': (2, (1, 127), 'node id of the simulated right drive'),
-    'wheel_radius': (0.195, (0.01, 2.0), 'wheel radius [m]'),
-    'wheel_separation': (0.45, (0.05, 5.0), 'wheel separation [m]'),
-    'gear_ratio': (85.33, (0.01, 10000.0), 'motor turns per wheel turn'),
-    'encoder_lines': (2048, (1, 1000000), 'encoder lines per motor turn'),
-    'left_sign': (1, (-1, 1), 'sign of the left drive'),
-    'right_sign': (-1, (-1, 1), 'sign of the right drive'),
-    'publish_period': (0.02, (0.001, 10.0), 'period of ~/ground_truth [s]'),
-}
+
+@dataclass(frozen=True)
+class DriveSimConfig(Config):
+    """Parameters of ``rmpc_drive_sim`` (all read-only)."""
+
+    can_interface: str = param('virtual', 'python-can interface')
+    can_channel: str = param('rmpc', 'python-can channel')
+    can_bitrate: int = param(500000, 'bit rate [bit/s] (not for virtual)', lo=10000, hi=1000000)
+    left_node_id: int = param(1, 'node id of the simulated left drive', lo=1, hi=127)
+    right_node_id: int = param(2, 'node id of the simulated right drive', lo=1, hi=127)
+    wheel_radius: float = param(0.195, 'wheel radius [m]', lo=0.01, hi=2.0)
+    wheel_separation: float = param(0.45, 'wheel separation [m]', lo=0.05, hi=5.0)
+    gear_ratio: float = param(85.33, 'motor turns per wheel turn', lo=0.01, hi=10000.0)
+    encoder_lines: int = param(2048, 'encoder lines per motor turn', lo=1, hi=1000000)
+    left_sign: int = param(1, 'sign of the left drive', choices=(-1, 1))
+    right_sign: int = param(-1, 'sign of the right drive', choices=(-1, 1))
+    publish_period: float = param(0.02, 'period of ~/ground_truth [s]', lo=0.001, hi=10.0)
+
+    KIND: ClassVar[str] = 'drive simulator'
 
 
 class DriveSimNode(Node):
@@ -48,17 +54,8 @@ class DriveSimNode(Node):
                  conditions: RoadConditions | None = None, drive_kwargs: dict | None = None,
                  **kwargs: Any) -> None:
         super().__init__('rmpc_drive_sim', **kwargs)
-        for name, (default, rng, doc) in SIM_PARAMETERS.items():
-            desc = ParameterDescriptor(description=doc, read_only=True)
-            if rng is not None and isinstance(default, int):
-                step = 2 if name.endswith('_sign') else 1
-                desc.integer_range = [IntegerRange(from_value=int(rng[0]), to_value=int(rng[1]),
-                                                   step=step)]
-            elif rng is not None:
-                desc.floating_point_range = [FloatingPointRange(from_value=rng[0],
-                                                                to_value=rng[1])]
-            self.declare_parameter(name, default, desc)
-        p = {name: self.get_parameter(name).value for name in SIM_PARAMETERS}
+        values = declare_parameters(self, DriveSimConfig.schema(), read_only=True)
+        p = DriveSimConfig.from_dict(values).to_dict()
         self._own_bus = None
         if bus is None:
             bus = self._own_bus = bus_factory(p)

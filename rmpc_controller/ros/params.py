@@ -1,120 +1,127 @@
-"""ROS parameters of the controller node, declared from the core's config schema.
+"""ROS parameters from the schemas: one descriptor rule for every node, and rmpc_node's own.
 
-Every field of :class:`~rmpc_controller.core.config.ControllerConfig` becomes a parameter of
-the same name with a descriptor (description, range, read-only flag); the node's own
-parameters are in :data:`NODE_PARAMS`.  Values are validated by the core's schema, so a
-bad value is refused with the same message (name, value, allowed range) at start-up and at
-run time.
+:func:`declare_parameters` declares the parameters of a schema (name ->
+:class:`~rmpc_controller.core.schema.Param`) on a node, each with the descriptor of
+:func:`descriptor`; every node (``rmpc_node``, ``rmpc_can_bridge``, ``rmpc_drive_sim``,
+``rmpc_record``, ``rmpc_unicycle_sim``) declares its parameters this way.  A value that the
+schema refuses raises :class:`~rmpc_controller.core.schema.ConfigError` with the schema's
+message (name, value, allowed range), at start-up whether rclpy or the schema catches it.
+
+Descriptor rule (ROS ranges are closed and need both bounds):
+
+- ``description`` is the meaning; ``additional_constraints`` the schema's allowed values;
+- a number with both bounds gets a range: ``FloatingPointRange(lo, hi, step=0.0)`` (step 0:
+  any value in between) or ``IntegerRange(lo, hi, step=1)`` (every integer in between; an
+  open lower bound ``(lo`` becomes ``lo + 1``).  rclpy and rcl_interfaces treat an integer
+  step of 0 as "no step constraint", which for integers is the same set; ``step=1`` says
+  it explicitly, as rclcpp code and ``ros2 param describe`` ("Step: 1") do;
+- integer choices evenly spaced (e.g. ``(-1, 1)``) become an ``IntegerRange`` whose step is
+  their spacing (``-1..1`` step 2: only -1 and 1); other choices, half-bounded numbers,
+  open bounds, list lengths and non-empty strings are checked by the schema only (at
+  start-up, and by the node's ``on_set_parameters`` callback where it has one).
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, ClassVar, Collection, Mapping
 
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
 from rclpy.exceptions import InvalidParameterTypeException, InvalidParameterValueException
 
-from rmpc_controller.core.config import (
-    ConfigError,
-    ControllerConfig,
-    Spec,
-    controller_docs,
-    controller_schema,
-)
+from rmpc_controller.core.config import ControllerConfig, controller_schema
+from rmpc_controller.core.schema import Config, ConfigError, Param, param, schema_of
 
 
-@dataclass(frozen=True)
-class NodeParams:
-    """The node's own parameters (not part of the control law), validated."""
-
-    xy_goal_tolerance: float = 0.05
-    yaw_goal_tolerance: float = 0.05
-    odom_timeout: float = 0.5
-    use_stamped_cmd_vel: bool = False
-    base_frame_id: str = 'base_link'
-    odom_frame_id: str = 'odom'
-    qos_depth: int = 10
-    debug_topics: bool = True
-
-
-NODE_PARAMS: dict[str, tuple[Any, Spec | None, str]] = {
-    'xy_goal_tolerance': (0.05, Spec(lo=0.0, hi=10.0, lo_open=True),
-                          'goal reached when the position error is below this [m]'),
-    'yaw_goal_tolerance': (0.05, Spec(lo=0.0, hi=3.2, lo_open=True),
-                           'goal reached when the heading error is below this [rad]'),
-    'odom_timeout': (0.5, Spec(lo=0.0, hi=60.0, lo_open=True),
-                     'odometry older than this stops the robot [s]'),
-    'use_stamped_cmd_vel': (False, None, 'publish geometry_msgs/TwistStamped on cmd_vel'),
-    'base_frame_id': ('base_link', None, 'frame_id of a stamped cmd_vel'),
-    'odom_frame_id': ('odom', None, 'frame of the odometry; goals must be in this frame'),
-    'qos_depth': (10, Spec(lo=1, hi=1000, integer=True), 'history depth of all topics'),
-    'debug_topics': (True, None, 'publish ~/predicted_path and ~/debug (each built only '
-                     'while it has a subscriber)'),
-}
-READ_ONLY = {'qos_depth', 'use_stamped_cmd_vel', 'debug_topics', 'period'}
-
-
-def descriptor(name: str, spec: Spec | None, doc: str) -> ParameterDescriptor:
-    """ParameterDescriptor with the range of ``spec`` (ranges in ROS are closed)."""
-    d = ParameterDescriptor(name=name, read_only=name in READ_ONLY)
-    if spec is None:
-        d.description = doc
-        return d
-    d.description = f'{doc}; allowed: {spec.describe()}'
-    if spec.choices is not None:
-        d.additional_constraints = 'one of ' + ', '.join(spec.choices)
-    elif spec.integer:
-        d.integer_range = [IntegerRange(from_value=int(spec.lo if spec.lo is not None else -2**31),
-                                        to_value=int(spec.hi if spec.hi is not None else 2**31),
-                                        step=0)]
-    elif spec.lo is not None and spec.hi is not None:
-        d.floating_point_range = [FloatingPointRange(from_value=float(spec.lo),
-                                                     to_value=float(spec.hi), step=0.0)]
+def descriptor(name: str, p: Param, *, read_only: bool = False) -> ParameterDescriptor:
+    """Return the ParameterDescriptor of parameter ``name`` (rule: module docstring)."""
+    d = ParameterDescriptor(name=name, description=p.doc, read_only=read_only)
+    if p.kind is not bool:
+        d.additional_constraints = p.describe()
+    if p.kind is int and p.choices is not None:
+        values = sorted(p.choices)
+        steps = {b - a for a, b in zip(values, values[1:])}
+        if len(steps) <= 1:
+            d.integer_range = [IntegerRange(from_value=values[0], to_value=values[-1],
+                                            step=steps.pop() if steps else 1)]
+    elif p.kind is int and p.lo is not None and p.hi is not None:
+        lo = int(p.lo) + 1 if p.lo_open else int(p.lo)
+        d.integer_range = [IntegerRange(from_value=lo, to_value=int(p.hi), step=1)]
+    elif p.kind is float and p.lo is not None and p.hi is not None:
+        d.floating_point_range = [FloatingPointRange(from_value=float(p.lo),
+                                                     to_value=float(p.hi), step=0.0)]
     return d
 
 
-def declare_all(node) -> None:
-    """Declare every controller and node parameter on ``node`` with its descriptor.
+def declare_parameters(node, schema: Mapping[str, Param], *,
+                       read_only: bool | Collection[str] = ()) -> dict[str, Any]:
+    """Declare every parameter of ``schema`` on ``node``; return name -> checked value.
 
-    An override that rclpy refuses (out of the descriptor's range, wrong type) raises
-    :class:`ConfigError` with the same message as the core's validation.
+    Parameters
+    ----------
+    node : rclpy.node.Node
+        The node (its parameter overrides give the values).
+    schema : mapping of str to Param
+        The parameters, e.g. ``BridgeConfig.schema()``.
+    read_only : bool or collection of str
+        ``True``: all read-only; else the names of the read-only ones.
+
+    Raises
+    ------
+    ConfigError
+        A value outside the schema (the schema's message) or of the wrong ROS type.
     """
-    docs = controller_docs()
-    items = [(name, default, spec, docs[name])
-             for name, (default, spec) in controller_schema().items()]
-    items += [(name, default, spec, doc) for name, (default, spec, doc) in NODE_PARAMS.items()]
-    for name, default, spec, doc in items:
+    values = {}
+    for name, p in schema.items():
+        ro = read_only if isinstance(read_only, bool) else name in read_only
+        default = list(p.default) if isinstance(p.default, tuple) else p.default
         try:
-            node.declare_parameter(name, default, descriptor(name, spec, doc))
+            node.declare_parameter(name, default, descriptor(name, p, read_only=ro))
         except (InvalidParameterTypeException, InvalidParameterValueException) as e:
             override = getattr(node, '_parameter_overrides', {}).get(name)
             value = override.value if override is not None else None
-            if spec is not None:
-                spec.check(name, value)   # raises ConfigError naming the range
+            p.check(name, value)   # raises ConfigError naming the range
             raise ConfigError(f'{name} (={value!r}) must be of the type of {default!r}: '
                               f'{e}') from None
+        values[name] = p.check(name, node.get_parameter(name).value)
+    return values
 
 
-def validate_node_value(name: str, value: Any) -> Any:
-    """Check one node parameter; raise ConfigError naming it and its range."""
-    default, spec, _ = NODE_PARAMS[name]
-    if isinstance(default, bool):
-        if not isinstance(value, bool):
-            raise ConfigError(f'{name} (={value!r}) must be true or false')
-        return value
-    if isinstance(default, str):
-        if not isinstance(value, str) or not value:
-            raise ConfigError(f'{name} (={value!r}) must be a non-empty string')
-        return value
-    return spec.check(name, value)
+# -- rmpc_node ------------------------------------------------------------------------------
+
+@dataclass(frozen=True)
+class NodeParams(Config):
+    """The controller node's own parameters (not part of the control law), validated."""
+
+    xy_goal_tolerance: float = param(0.05, 'goal reached when the position error is below '
+                                     'this [m]', lo=0.0, hi=10.0, lo_open=True)
+    yaw_goal_tolerance: float = param(0.05, 'goal reached when the heading error is below '
+                                      'this [rad]', lo=0.0, hi=3.2, lo_open=True)
+    odom_timeout: float = param(0.5, 'odometry older than this stops the robot [s]',
+                                lo=0.0, hi=60.0, lo_open=True)
+    use_stamped_cmd_vel: bool = param(False, 'publish geometry_msgs/TwistStamped on cmd_vel')
+    base_frame_id: str = param('base_link', 'frame_id of a stamped cmd_vel', nonempty=True)
+    odom_frame_id: str = param('odom', 'frame of the odometry; goals must be in this frame',
+                               nonempty=True)
+    qos_depth: int = param(10, 'history depth of all topics', lo=1, hi=1000)
+    debug_topics: bool = param(True, 'publish ~/predicted_path and ~/debug (each built only '
+                               'while it has a subscriber)')
+
+    KIND: ClassVar[str] = 'node'
 
 
-def build(values: dict[str, Any]) -> tuple[ControllerConfig, NodeParams]:
+NODE_PARAMS: dict[str, Param] = schema_of(NodeParams)
+READ_ONLY = frozenset({'qos_depth', 'use_stamped_cmd_vel', 'debug_topics', 'period'})
+
+
+def declare_all(node) -> None:
+    """Declare every controller and node parameter on ``node`` (:func:`declare_parameters`)."""
+    declare_parameters(node, {**controller_schema(), **NODE_PARAMS}, read_only=READ_ONLY)
+
+
+def build(values: Mapping[str, Any]) -> tuple[ControllerConfig, NodeParams]:
     """Return the validated configs from a name -> value mapping of all parameters."""
     schema = controller_schema()
     ctrl = ControllerConfig.from_dict({k: v for k, v in values.items() if k in schema})
-    node = NodeParams(**{k: validate_node_value(k, v) for k, v in values.items()
-                         if k in NODE_PARAMS})
+    node = NodeParams.from_dict({k: v for k, v in values.items() if k in NODE_PARAMS})
     return ctrl, node
-

@@ -6,34 +6,50 @@ the node clock's receive time (as ``ros2 bag record`` does). The bag is written 
 :class:`rmpc_controller.io.bagio.CrashSafeBagWriter`: it is readable at any time, and a
 recorder killed (even with SIGKILL) loses at most the last ``flush_period``.
 
-Parameters: ``topics`` (names; relative names are resolved in the node's namespace),
-``output`` (bag directory, must not exist; default ``rmpc_<date>_<time>``),
-``flush_period`` [s], ``discovery_period`` [s], ``qos_depth``.
+Parameters: :class:`RecorderConfig`; ``topics`` are names (relative names are resolved in the
+node's namespace), ``output`` must not exist.
 
 Run: ``rmpc_record --ros-args -p output:=runs/bag1 -p topics:="['/odom', '/cmd_vel']"``.
 """
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 import importlib
 import signal
 import sys
 import threading
 import time
-from typing import Any
+from typing import Any, ClassVar
 
-from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
 import rclpy
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.qos import QoSProfile
 
+from rmpc_controller.core.schema import Config, param
 from rmpc_controller.io.bagio import CrashSafeBagWriter
+from rmpc_controller.ros.params import declare_parameters
 
 #: the topics of a run (controller, bridge, simulated drives)
 DEFAULT_TOPICS = ('/goal_pose', '/odom', '/cmd_vel', '/rmpc_node/debug',
                   '/rmpc_node/predicted_path', '/joint_states', '/diagnostics',
                   '/rmpc_drive_sim/ground_truth')
+
+
+@dataclass(frozen=True)
+class RecorderConfig(Config):
+    """Parameters of ``rmpc_record`` (all read-only)."""
+
+    topics: tuple[str, ...] = param(DEFAULT_TOPICS, 'topics to record')
+    output: str = param('', 'bag directory to create (empty: rmpc_<date>_<time>)')
+    flush_period: float = param(0.5, 'period of writing to disk [s] (at most this is lost on a '
+                                'kill)', lo=0.01, hi=60.0)
+    discovery_period: float = param(0.2, 'period of looking for the topics in the graph [s]',
+                                    lo=0.01, hi=60.0)
+    qos_depth: int = param(100, 'history depth of the subscriptions', lo=1, hi=100000)
+
+    KIND: ClassVar[str] = 'recorder'
 
 
 def message_class(type_name: str):
@@ -53,33 +69,20 @@ class RecorderNode(Node):
 
     def __init__(self, **kwargs: Any) -> None:
         super().__init__('rmpc_record', **kwargs)
-        self.declare_parameter('topics', list(DEFAULT_TOPICS), ParameterDescriptor(
-            description='topics to record', read_only=True))
-        self.declare_parameter('output', '', ParameterDescriptor(
-            description='bag directory to create (empty: rmpc_<date>_<time>)', read_only=True))
-        self.declare_parameter('flush_period', 0.5, ParameterDescriptor(
-            description='period of writing to disk [s] (at most this is lost on a kill)',
-            read_only=True,
-            floating_point_range=[FloatingPointRange(from_value=0.01, to_value=60.0)]))
-        self.declare_parameter('discovery_period', 0.2, ParameterDescriptor(
-            description='period of looking for the topics in the graph [s]', read_only=True,
-            floating_point_range=[FloatingPointRange(from_value=0.01, to_value=60.0)]))
-        self.declare_parameter('qos_depth', 100, ParameterDescriptor(
-            description='history depth of the subscriptions', read_only=True,
-            integer_range=[IntegerRange(from_value=1, to_value=100000, step=1)]))
-        topics = [str(t) for t in self.get_parameter('topics').value]
-        self.topics = [self.resolve_topic_name(t) for t in topics if t]
+        cfg = RecorderConfig.from_dict(
+            declare_parameters(self, RecorderConfig.schema(), read_only=True))
+        self.topics = [self.resolve_topic_name(t) for t in cfg.topics if t]
         if not self.topics:
             raise ValueError('topics (=[]) must name at least one topic')
-        out = self.get_parameter('output').value or time.strftime('rmpc_%Y%m%d_%H%M%S')
+        out = cfg.output or time.strftime('rmpc_%Y%m%d_%H%M%S')
         self.writer = CrashSafeBagWriter(out)
         self._lock = threading.Lock()
-        self.qos = QoSProfile(depth=self.get_parameter('qos_depth').value)
+        self.qos = QoSProfile(depth=cfg.qos_depth)
         self.subscribed: dict[str, int] = {}
         self.received: dict[str, int] = {}
         self._subs = []
-        self.create_timer(self.get_parameter('discovery_period').value, self._discover)
-        self.create_timer(self.get_parameter('flush_period').value, self.flush)
+        self.create_timer(cfg.discovery_period, self._discover)
+        self.create_timer(cfg.flush_period, self.flush)
         self._discover()
         self.get_logger().info(f'recording {len(self.topics)} topic(s) to {out}')
 

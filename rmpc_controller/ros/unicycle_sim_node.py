@@ -9,8 +9,9 @@ the CAN bridge with the simulated Elmo drives.
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 import math
-from typing import Any
+from typing import Any, ClassVar
 
 from geometry_msgs.msg import Twist, TwistStamped
 from nav_msgs.msg import Odometry
@@ -20,7 +21,31 @@ from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 
 from rmpc_controller.core.kinematics import integrate_unicycle, saturate_curvature
+from rmpc_controller.core.schema import Config, param
 from rmpc_controller.ros import conversions as conv
+from rmpc_controller.ros.params import declare_parameters
+
+
+@dataclass(frozen=True)
+class UnicycleSimConfig(Config):
+    """Parameters of ``rmpc_unicycle_sim`` (v_max, omega_max, cmd_vel_timeout may change)."""
+
+    rate: float = param(50.0, 'integration and odometry rate [Hz]; 0 = stepped by its owner',
+                        lo=0.0, hi=1000.0)
+    start: tuple[float, ...] = param((0.0, 0.0, 0.0), 'start pose x [m], y [m], theta [rad]',
+                                     length=3)
+    v_max: float = param(0.5, 'linear velocity bound of the saturation [m/s]', lo=0.01, hi=10.0)
+    omega_max: float = param(0.5, 'angular velocity bound of the saturation [rad/s]',
+                             lo=0.01, hi=20.0)
+    cmd_vel_timeout: float = param(0.5, 'a command older than this counts as zero [s]',
+                                   lo=0.01, hi=60.0)
+    use_stamped_cmd_vel: bool = param(False, 'subscribe geometry_msgs/TwistStamped on cmd_vel')
+
+    KIND: ClassVar[str] = 'unicycle simulator'
+
+
+#: read only at start-up
+READ_ONLY = frozenset({'rate', 'start', 'use_stamped_cmd_vel'})
 
 
 class UnicycleSim(Node):
@@ -28,25 +53,16 @@ class UnicycleSim(Node):
 
     def __init__(self, **kwargs: Any) -> None:
         super().__init__('rmpc_unicycle_sim', **kwargs)
-        self.declare_parameter('rate', 50.0)
-        self.declare_parameter('start', [0.0, 0.0, 0.0])
-        self.declare_parameter('v_max', 0.5)
-        self.declare_parameter('omega_max', 0.5)
-        self.declare_parameter('cmd_vel_timeout', 0.5)
-        self.declare_parameter('use_stamped_cmd_vel', False)
-        rate = float(self.get_parameter('rate').value)
-        start = [float(v) for v in self.get_parameter('start').value]
-        if not (0.0 <= rate <= 1000.0) or len(start) != 3 or not np.all(np.isfinite(start)):
-            raise ValueError(f'rate (={rate}) must be in [0, 1000] Hz (0: stepped by its owner) '
-                             f'and start (={start}) three finite numbers')
-        self.pose = np.array(start, float)
+        cfg = UnicycleSimConfig.from_dict(
+            declare_parameters(self, UnicycleSimConfig.schema(), read_only=READ_ONLY))
+        rate = cfg.rate
+        self.pose = np.array(cfg.start, float)
         self.steps = 0
         self.commands = 0     # commands received
         self.cmd = (0.0, 0.0)
         self.cmd_time = None
-        stamped = bool(self.get_parameter('use_stamped_cmd_vel').value)
-        self.create_subscription(TwistStamped if stamped else Twist, 'cmd_vel', self._on_cmd,
-                                 10)
+        self.create_subscription(TwistStamped if cfg.use_stamped_cmd_vel else Twist, 'cmd_vel',
+                                 self._on_cmd, 10)
         self.odom_pub = self.create_publisher(Odometry, 'odom', 10)
         if rate > 0.0:
             self.create_timer(1.0 / rate, lambda: self.step(1.0 / rate))

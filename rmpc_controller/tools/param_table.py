@@ -6,9 +6,17 @@ holds exactly this text between its ``<!-- params -->`` markers.
 
 from __future__ import annotations
 
-from rmpc_controller.core.config import controller_docs, controller_schema
+from typing import Collection, Mapping
+
+from rmpc_controller.core.config import controller_schema
+from rmpc_controller.core.schema import Param
 from rmpc_controller.drive.config import BRIDGE_SCHEMA
+from rmpc_controller.ros.can_bridge_node import DYNAMIC_PARAMETERS
+from rmpc_controller.ros.drive_sim_node import DriveSimConfig
 from rmpc_controller.ros.params import NODE_PARAMS, READ_ONLY
+from rmpc_controller.ros.recorder_node import RecorderConfig
+from rmpc_controller.ros.unicycle_sim_node import READ_ONLY as UNICYCLE_READ_ONLY
+from rmpc_controller.ros.unicycle_sim_node import UnicycleSimConfig
 
 
 def _fmt(value) -> str:
@@ -16,35 +24,35 @@ def _fmt(value) -> str:
         return 'true' if value else 'false'
     if isinstance(value, float):
         return f'{value:.6g}'
+    if isinstance(value, tuple):
+        return '[' + ', '.join(_fmt(v) for v in value) + ']'
     return f'`{value}`' if isinstance(value, str) else str(value)
+
+
+def _table(title: str, schema: Mapping[str, Param],
+           read_only: Collection[str] = ()) -> list[str]:
+    out = [f'### {title}', '', '| name | default | allowed | meaning |', '|---|---|---|---|']
+    for name, p in schema.items():
+        ro = ' (read-only)' if name in read_only else ''
+        out.append(f'| `{name}` | {_fmt(p.default)} | {p.describe()} | {p.doc}{ro} |')
+    return out + ['']
 
 
 def tables() -> str:
     """Return the README's parameter tables."""
-    out = ['### rmpc_node: control law (`rmpc_controller/core/config.py`)', '',
-           '| name | default | allowed | meaning |', '|---|---|---|---|']
-    docs = controller_docs()
-    for name, (default, spec) in controller_schema().items():
-        allowed = spec.describe() if spec is not None else 'true or false'
-        doc = docs[name]
-        ro = ' (read-only)' if name in READ_ONLY else ''
-        out.append(f'| `{name}` | {_fmt(default)} | {allowed} | {doc}{ro} |')
-    out += ['', '### rmpc_node: node (`rmpc_controller/ros/params.py`)', '',
-            '| name | default | allowed | meaning |', '|---|---|---|---|']
-    for name, (default, spec, doc) in NODE_PARAMS.items():
-        allowed = spec.describe() if spec is not None else (
-            'true or false' if isinstance(default, bool) else 'a non-empty string')
-        ro = ' (read-only)' if name in READ_ONLY else ''
-        out.append(f'| `{name}` | {_fmt(default)} | {allowed} | {doc}{ro} |')
-    out += ['', '### rmpc_can_bridge (`rmpc_controller/drive/config.py`)', '',
-            '| name | default | allowed | meaning |', '|---|---|---|---|']
-    for name, p in BRIDGE_SCHEMA.items():
-        if isinstance(p.default, list):
-            default = '[' + ', '.join(_fmt(v) for v in p.default) + ']'
-        else:
-            default = _fmt(p.default)
-        out.append(f'| `{name}` | {default} | {p.describe()} | {p.doc} |')
-    return '\n'.join(out) + '\n'
+    dynamic = ', '.join(f'`{n}`' for n in BRIDGE_SCHEMA if n in DYNAMIC_PARAMETERS)
+    out = _table('rmpc_node: control law (`rmpc_controller/core/config.py`)',
+                 controller_schema(), READ_ONLY)
+    out += _table('rmpc_node: node (`rmpc_controller/ros/params.py`)', NODE_PARAMS, READ_ONLY)
+    out += _table('rmpc_can_bridge (`rmpc_controller/drive/config.py`)', BRIDGE_SCHEMA)
+    out += [f'Read-only except {dynamic}.', '']
+    out += _table('rmpc_drive_sim (`rmpc_controller/ros/drive_sim_node.py`, all read-only)',
+                  DriveSimConfig.schema())
+    out += _table('rmpc_record (`rmpc_controller/ros/recorder_node.py`, all read-only)',
+                  RecorderConfig.schema())
+    out += _table('rmpc_unicycle_sim (`rmpc_controller/ros/unicycle_sim_node.py`)',
+                  UnicycleSimConfig.schema(), UNICYCLE_READ_ONLY)
+    return '\n'.join(out[:-1]) + '\n'
 
 
 def main() -> int:
