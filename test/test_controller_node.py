@@ -168,9 +168,8 @@ def test_predicted_path_is_the_plan_in_the_odom_frame_and_built_only_when_subscr
     h = harness_factory(start=(3.0, 2.0, 0.0))
     h.send_goal(*goal)
     h.run(1.0)
-    rec, path = h.ctrl.last_record, h.paths[-1]
-    local = from_chained(np.column_stack([rec['pred_x1'][0], rec['pred_xi'][0][:, 0],
-                                          rec['pred_xi'][0][:, 1]]))
+    rec, path = h.ctrl.last_record.robot(0), h.paths[-1]
+    local = from_chained(np.column_stack([rec.pred_x1, rec.pred_xi[:, 0], rec.pred_xi[:, 1]]))
     c, s = math.cos(goal[2]), math.sin(goal[2])
     for (x, y, th), ps in zip(local, path.poses):      # analytic frame change goal -> odom
         assert ps.pose.position.x == pytest.approx(goal[0] + c * x - s * y, abs=1e-12)

@@ -1,6 +1,6 @@
 """The fig6 closed loop of the core is bitwise the stored one (refactors change no float).
 
-``rmpc_sim --scenario fig6`` (config built as its ``main`` builds it) is run and its poses,
+``rmpc_sim --scenario fig6`` (its setup: config, start, robot) is run and its poses,
 commands and chained states per tick are compared with ``np.array_equal`` against
 ``test/data/fig6_trajectory_<backend>.npz``, for each PDNN backend (numba's kernel and the
 numpy reference agree only to rounding, so each has its own file).
@@ -20,9 +20,7 @@ import sys
 import numpy as np
 import pytest
 
-from rmpc_controller.core.config import ControllerConfig
 from rmpc_controller.core.pdnn import BACKEND_ENV
-from rmpc_controller.tools import scenarios as scen
 from rmpc_controller.tools import sim_cli
 
 DATA = Path(__file__).resolve().parent / 'data'
@@ -30,32 +28,27 @@ SCENARIO = 'fig6'
 #: simulated time per backend [s]: the full default of rmpc_sim with the kernel; the slower
 #: numpy reference up to well after settling (13.2 s)
 DURATION = {'numba': 60.0, 'numpy': 30.0}
-#: per-tick fields of the tick record stored besides the poses (robot 0)
-FIELDS = ('v', 'omega', 'x1', 'xi1', 'xi2', 'u1', 'u2', 'du1', 'du2', 'excitation',
-          'iterations1', 'iterations2', 'residual1', 'residual2')
-
-
-def fig6_config():
-    """Config, start and robot of ``rmpc_sim --scenario fig6`` (as its ``main`` builds them)."""
-    data = scen.load()
-    sc = data['scenarios'][SCENARIO]
-    opts = dict(data['controller'].to_dict())
-    opts.update(excitation_lambda=sc.tuned['lambda'], excitation_alpha=sc.tuned['alpha'],
-                solver='pdnn', robust='none')
-    return ControllerConfig.from_dict(opts), np.array([sc.start], float), sc.robot
+#: per-tick values of robot 0's tick record stored besides the poses and applied commands
+FIELDS = {
+    'v': lambda r: r.v, 'omega': lambda r: r.omega, 'x1': lambda r: r.x1,
+    'xi1': lambda r: r.xi1, 'xi2': lambda r: r.xi2, 'u1': lambda r: r.u1,
+    'u2': lambda r: r.u2, 'du1': lambda r: r.du1, 'du2': lambda r: r.du2,
+    'excitation': lambda r: r.excitation,
+    'iterations1': lambda r: r.sub1.iterations, 'iterations2': lambda r: r.sub2.iterations,
+    'residual1': lambda r: r.sub1.residual, 'residual2': lambda r: r.sub2.residual,
+}
 
 
 def trajectory(duration):
     """Arrays of one fig6 closed loop: poses (ticks+1, 3), then one value per tick each."""
-    cfg, starts, robot = fig6_config()
-    res = sim_cli.simulate(cfg, starts, duration=duration, v_max=robot.v_max,
-                           omega_max=robot.omega_max)
-    recs = res['records']
-    out = {'poses': res['poses'][:, 0]}
-    out['v_applied'] = np.array([r['v_applied'][0] for r in recs])
-    out['omega_applied'] = np.array([r['omega_applied'][0] for r in recs])
+    run = sim_cli.setup(sim_cli.parse_args(['--scenario', SCENARIO]))
+    res = sim_cli.simulate(run.config, run.starts, duration=duration,
+                           v_max=run.robot.v_max, omega_max=run.robot.omega_max)
+    out = {'poses': res['poses'][:, 0], 'v_applied': res['v_applied'][:, 0],
+           'omega_applied': res['omega_applied'][:, 0]}
+    robot0 = [r.robot(0) for r in res['records']]
     for f in FIELDS:
-        out[f] = np.array([np.atleast_1d(r[f])[0] for r in recs])
+        out[f] = np.array([FIELDS[f](r) for r in robot0])
     return out
 
 

@@ -20,7 +20,7 @@ def closed_loop(cfg, starts, ticks):
     for _ in range(ticks):
         rec = ctrl.step(pose)
         recs.append(rec)
-        pose = integrate_unicycle(pose, rec['v'], rec['omega'], cfg.period)
+        pose = integrate_unicycle(pose, rec.v, rec.omega, cfg.period)
     return ctrl, recs, pose
 
 
@@ -31,13 +31,13 @@ def test_excitation_and_inverse_input_map(solver):
     _, recs, _ = closed_loop(cfg, [[1.0, 0.5, 0.3]], 12)
     for k, r in enumerate(recs):
         e = 0.6 * math.exp(-0.4 * k * 0.1)
-        assert r['excitation'][0] == pytest.approx(e, rel=1e-12)
-        assert r['u1'][0] == pytest.approx(r['u1_star'][0] + e, abs=1e-12)
-        assert r['omega'][0] == r['u1'][0]
-        assert r['v'][0] == pytest.approx(r['u2'][0] + r['u1'][0] * r['xi1'][0], abs=1e-12)
-        assert abs(r['omega'][0]) <= cfg.u1_max + 1e-6
-        assert abs(r['v'][0]) <= cfg.v_max + 1e-6
-        assert r['converged1'][0] and r['converged2'][0]
+        assert r.excitation[0] == pytest.approx(e, rel=1e-12)
+        assert r.u1[0] == pytest.approx(r.u1_star[0] + e, abs=1e-12)
+        assert r.omega[0] == r.u1[0]
+        assert r.v[0] == pytest.approx(r.u2[0] + r.u1[0] * r.xi1[0], abs=1e-12)
+        assert abs(r.omega[0]) <= cfg.u1_max + 1e-6
+        assert abs(r.v[0]) <= cfg.v_max + 1e-6
+        assert r.sub1.converged[0] and r.sub2.converged[0]
 
 
 def test_reference_mode_state_obeys_the_mpc_model_exactly():
@@ -45,10 +45,10 @@ def test_reference_mode_state_obeys_the_mpc_model_exactly():
     cfg = ControllerConfig(solver='osqp')
     _, recs, _ = closed_loop(cfg, [[-2.0, 1.0, 2.0]], 40)
     for a, b in zip(recs[:-1], recs[1:]):
-        expected = a['x1_mpc'][0] + cfg.period * a['u1_star'][0]
-        assert wrap_angle(b['x1_mpc'][0] - expected) == pytest.approx(0.0, abs=1e-9)
+        expected = a.x1_mpc[0] + cfg.period * a.u1_star[0]
+        assert wrap_angle(b.x1_mpc[0] - expected) == pytest.approx(0.0, abs=1e-9)
         # the first predicted heading is the realised one
-        assert wrap_angle(a['pred_x1'][0, 0] - b['x1'][0]) == pytest.approx(0.0, abs=1e-9)
+        assert wrap_angle(a.pred_x1[0, 0] - b.x1[0]) == pytest.approx(0.0, abs=1e-9)
 
 
 def test_subsystem2_prediction_matches_the_realised_chained_state():
@@ -56,8 +56,8 @@ def test_subsystem2_prediction_matches_the_realised_chained_state():
     cfg = ControllerConfig(solver='osqp')
     _, recs, _ = closed_loop(cfg, [[3.0, 2.0, 0.0]], 5)
     for r in recs:
-        xi1, xi2, u1, u2 = r['xi1'][0], r['xi2'][0], r['u1'][0], r['u2'][0]
-        np.testing.assert_allclose(r['pred_xi'][0, 0], [xi1 + 0.1 * u1 * xi2, xi2 + 0.1 * u2],
+        xi1, xi2, u1, u2 = r.xi1[0], r.xi2[0], r.u1[0], r.u2[0]
+        np.testing.assert_allclose(r.pred_xi[0, 0], [xi1 + 0.1 * u1 * xi2, xi2 + 0.1 * u2],
                                    atol=1e-12)
 
 
@@ -67,7 +67,7 @@ def test_unconstrained_first_tick_equals_the_lq_optimum():
     ctrl = RMPC(cfg)
     ctrl.reset()
     rec = ctrl.step(np.array([0.02, -0.01, 0.03]))
-    for qp, z in ((rec['qp1'], rec['z1']), (rec['qp2'], rec['z2'])):
+    for qp, z in ((rec.sub1.qp, rec.sub1.z), (rec.sub2.qp, rec.sub2.z)):
         lq = -np.linalg.solve(qp.H[0], qp.c[0])
         assert np.all(qp.E[0] @ lq < qp.b[0]) and np.all(np.abs(lq) < qp.z_max[0])
         np.testing.assert_allclose(z[0], lq, atol=1e-7)
@@ -87,28 +87,28 @@ def test_batched_lockstep_equals_single_runs():
     for i, s in enumerate(starts):
         _, r1, p1 = closed_loop(cfg, [s], 25)
         np.testing.assert_allclose(pose[i], p1[0], atol=1e-9)
-        np.testing.assert_allclose([r['v'][i] for r in recs], [r['v'][0] for r in r1],
+        np.testing.assert_allclose([r.v[i] for r in recs], [r.v[0] for r in r1],
                                    atol=1e-9)
 
 
 def test_pdnn_and_osqp_controllers_agree_tick_by_tick():
     _, ra, pa = closed_loop(ControllerConfig(solver='pdnn'), [[3.0, 2.0, 0.0]], 60)
     _, rb, pb = closed_loop(ControllerConfig(solver='osqp'), [[3.0, 2.0, 0.0]], 60)
-    np.testing.assert_allclose([r['v'][0] for r in ra], [r['v'][0] for r in rb], atol=1e-5)
+    np.testing.assert_allclose([r.v[0] for r in ra], [r.v[0] for r in rb], atol=1e-5)
     np.testing.assert_allclose(pa, pb, atol=1e-5)
 
 
 def test_pdnn_at_its_cap_falls_back_and_stays_in_bounds():
     cfg = ControllerConfig(solver='pdnn', pdnn_max_iter=1, pdnn_polish=False)
     _, recs, _ = closed_loop(cfg, [[3.0, 2.0, 0.0]], 5)
-    assert all(r['fallback1'][0] or r['fallback2'][0] for r in recs)
+    assert all(r.sub1.fallback[0] or r.sub2.fallback[0] for r in recs)
     for r in recs:
-        assert np.isfinite(r['v']).all() and np.isfinite(r['omega']).all()
-        assert r['violation1'][0] <= 1e-6 and r['violation2'][0] <= 1e-6
-        assert abs(r['omega'][0]) <= cfg.u1_max + 1e-6
+        assert np.isfinite(r.v).all() and np.isfinite(r.omega).all()
+        assert r.sub1.violation[0] <= 1e-6 and r.sub2.violation[0] <= 1e-6
+        assert abs(r.omega[0]) <= cfg.u1_max + 1e-6
     shift = ControllerConfig(solver='pdnn', pdnn_max_iter=1, pdnn_polish=False, fallback='shift')
     _, recs, _ = closed_loop(shift, [[3.0, 2.0, 0.0]], 3)
-    assert all(np.isfinite(r['v']).all() for r in recs)
+    assert all(np.isfinite(r.v).all() for r in recs)
 
 
 def test_rearm_restarts_the_excitation_after_a_push():
@@ -117,8 +117,8 @@ def test_rearm_restarts_the_excitation_after_a_push():
     assert np.hypot(*pose[0, :2]) < 0.05 and ctrl.rearms[0] == 0
     pushed = pose + np.array([[0.0, 0.4, 0.0]])
     rec = ctrl.step(pushed)
-    assert ctrl.rearms[0] == 1 and rec['tau'][0] == 0.0
-    assert abs(rec['lambda'][0]) == pytest.approx(0.75 * 0.4, rel=0.01)
+    assert ctrl.rearms[0] == 1 and rec.tau[0] == 0.0
+    assert abs(rec.lam[0]) == pytest.approx(0.75 * 0.4, rel=0.01)
 
 
 def test_disturbance_trigger_holds_a_robot_pushed_around_near_the_goal():
@@ -143,7 +143,7 @@ def test_disturbance_trigger_leaves_an_undisturbed_approach_alone():
     on = ControllerConfig(solver='osqp', rearm_prediction_error=0.01)
     ctrl, recs, pose = closed_loop(on, [[3.0, 2.0, 0.0]], 200)
     assert ctrl.rearms[0] == 0
-    assert max(r['prediction_error'][0] for r in recs) < 0.5 * on.rearm_prediction_error
+    assert max(r.prediction_error[0] for r in recs) < 0.5 * on.rearm_prediction_error
     _, _, pose_off = closed_loop(ControllerConfig(solver='osqp'), [[3.0, 2.0, 0.0]], 200)
     np.testing.assert_allclose(pose, pose_off, atol=1e-12)
 
@@ -160,7 +160,7 @@ def test_osqp_backend_is_a_reference_for_the_recorded_qps():
     cfg = ControllerConfig(solver='pdnn', robust='paper')
     _, recs, _ = closed_loop(cfg, [[-2.0, -2.0, -1.0]], 10)
     for r in recs:
-        for qp, z in ((r['qp1'], r['z1']), (r['qp2'], r['z2'])):
+        for qp, z in ((r.sub1.qp, r.sub1.z), (r.sub2.qp, r.sub2.z)):
             ref = solve_qp_osqp(qp.H[0], qp.c[0], qp.E[0], qp.b[0], qp.z_min[0], qp.z_max[0])
             assert np.abs(np.asarray(ref.z) - z[0]).max() <= 1e-5
 
@@ -188,6 +188,6 @@ def test_an_osqp_controller_ignores_the_pdnn_backend_variable(monkeypatch):
     from rmpc_controller.core.qp_result import QPError
     monkeypatch.setenv('RMPC_PDNN_BACKEND', 'fortran')
     rec = RMPC(ControllerConfig(solver='osqp')).step(np.array([[1.0, 1.0, 0.0]]))
-    assert np.isfinite(rec['v']).all()
+    assert np.isfinite(rec.v).all()
     with pytest.raises(QPError, match='backend must be one of'):
         RMPC(ControllerConfig(solver='pdnn')).step(np.array([[1.0, 1.0, 0.0]]))

@@ -50,8 +50,8 @@ def test_pdnn_agrees_with_osqp_on_closed_loop_qps_of_all_modes():
     worst = 0.0
     for mode, name in (('none', 'fig6'), ('paper', 'fig7'), ('tightened', 'fig9')):
         res = run(name, duration=18.0, solver='osqp', robust=mode)
-        for key in ('qp1', 'qp2'):
-            qps = [r[key] for r in res['records']]
+        for sub in ('sub1', 'sub2'):
+            qps = [getattr(r, sub).qp for r in res['records']]
             h = np.concatenate([q.H for q in qps])
             c = np.concatenate([q.c for q in qps])
             e = np.concatenate([q.E for q in qps])

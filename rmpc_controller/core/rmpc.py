@@ -14,10 +14,8 @@ Warm starts are the previous primal-dual solutions shifted by one step.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
 import math
 import time
-from typing import Any
 
 import numpy as np
 
@@ -27,23 +25,9 @@ from .osqp_backend import solve_qp_osqp
 from .pdnn import backend_in_use, trusted_solver
 from .prediction import hold_matrix, predict_subsystem1, predict_subsystem2
 from .qp import QPData, build_qp
+from .record import SubsystemSolution, TickRecord
 
 PLAN_TOL = 1e-6
-
-
-@dataclass
-class SubsystemSolution:
-    """Outcome of one subsystem's QPs for the whole batch."""
-
-    qp: QPData
-    z: np.ndarray            # (B, n) the applied plan [du, d]
-    iterations: np.ndarray   # (B,) PDNN iterations (OSQP's when that backend is chosen)
-    residual: np.ndarray     # (B,)
-    converged: np.ndarray    # (B,) the chosen backend converged
-    fallback: np.ndarray     # (B,) a fallback supplied the plan
-    violation: np.ndarray    # (B,) largest violation of the QP's constraints by the plan
-    solve_time: float        # wall time of the solve for the batch [s]
-    next_warm: np.ndarray    # (B, n + m) shifted primal-dual warm start for the next tick
 
 
 class RMPC:
@@ -111,7 +95,7 @@ class RMPC:
         return -self.lam.reshape((-1,) + (1,) * (tau.ndim - 1)) * scale * np.exp(-a * tau)
 
     # ------------------------------------------------------------------ tick
-    def step(self, pose_error: np.ndarray, t: float | None = None) -> dict[str, Any]:
+    def step(self, pose_error: np.ndarray, t: float | None = None) -> TickRecord:
         """Run one tick.
 
         Parameters
@@ -123,9 +107,10 @@ class RMPC:
 
         Returns
         -------
-        dict
-            The tick record: chained state, u1, u2, du1, du2, v, omega, disturbance
-            variables, iterations, residuals, solve times, predicted states, flags.
+        TickRecord
+            Chained state, u1, u2, du1, du2, v, omega, disturbance variables, predicted
+            states, and both subsystems' solutions (iterations, residuals, solve times,
+            flags); ``.robot(i)`` is robot i's view.
         """
         cfg, bsz = self.config, self.batch
         err = np.asarray(pose_error, float).reshape(bsz, 3)
@@ -183,35 +168,24 @@ class RMPC:
         u2 = self.u2 + du2[:, 0]
 
         v = u2 + u1 * xi[:, 0]
-        record = {
-            't': t, 'tau': tau.copy(), 'lambda': self.lam.copy(), 'x1': theta.copy(),
-            'xi1': xi[:, 0].copy(), 'xi2': xi[:, 1].copy(),
-            'x1_mpc': np.atleast_1d(x1).copy(),
-            'u1': u1, 'u1_star': u1_star_seq[:, 0].copy(), 'excitation': exc[:, 0].copy(),
-            'u2': u2, 'du1': du1[:, 0].copy(), 'du2': du2[:, 0].copy(), 'v': v, 'omega': u1,
-            'd1': s1.z[:, nu1].copy() if s1.qp.n_dist else np.zeros(bsz),
-            'd2': s2.z[:, nu2:nu2 + 2].copy() if s2.qp.n_dist else np.zeros((bsz, 2)),
-            'iterations1': s1.iterations, 'iterations2': s2.iterations,
-            'residual1': s1.residual, 'residual2': s2.residual,
-            'converged1': s1.converged, 'converged2': s2.converged,
-            'fallback1': s1.fallback, 'fallback2': s2.fallback,
-            'violation1': s1.violation, 'violation2': s2.violation,
-            'solve_time1': s1.solve_time, 'solve_time2': s2.solve_time,
-            'pred_x1': p1.f + np.einsum('bij,bj->bi', p1.G, du1) + ref_pred,
-            'pred_xi': (p2.f + np.einsum('bij,bj->bi', p2.G, du2)).reshape(bsz, n2, 2),
-            'prediction_error': self.prediction_error.copy(), 'rearms': self.rearms.copy(),
-            'u1_seq': u1_seq,
-            'qp1': qp1, 'qp2': qp2, 'z1': s1.z, 'z2': s2.z,
-        }
+        pred_xi = (p2.f + np.einsum('bij,bj->bi', p2.G, du2)).reshape(bsz, n2, 2)
         # ---- commit: shift plans and warm starts -------------------------------------
         self.u1_star = u1_star_seq[:, 0].copy()
         self.u2 = u2
-        self._xi_pred = record['pred_xi'][:, 0].copy()
+        self._xi_pred = pred_xi[:, 0].copy()
         self._warm1, self._plan1 = s1.next_warm, s1.next_warm[:, :s1.z.shape[1]]
         self._warm2, self._plan2 = s2.next_warm, s2.next_warm[:, :s2.z.shape[1]]
         self.tick += 1
-        record['tick_time'] = time.perf_counter() - t_start
-        return record
+        return TickRecord(
+            t=t, tau=tau.copy(), lam=self.lam.copy(), x1=theta.copy(),
+            xi1=xi[:, 0].copy(), xi2=xi[:, 1].copy(), x1_mpc=np.atleast_1d(x1).copy(),
+            u1=u1, u1_star=u1_star_seq[:, 0].copy(), excitation=exc[:, 0].copy(),
+            u2=u2, du1=du1[:, 0].copy(), du2=du2[:, 0].copy(), v=v, omega=u1,
+            d1=s1.z[:, nu1].copy() if s1.qp.n_dist else np.zeros(bsz),
+            d2=s2.z[:, nu2:nu2 + 2].copy() if s2.qp.n_dist else np.zeros((bsz, 2)),
+            pred_x1=p1.f + np.einsum('bij,bj->bi', p1.G, du1) + ref_pred, pred_xi=pred_xi,
+            prediction_error=self.prediction_error.copy(), rearms=self.rearms.copy(),
+            u1_seq=u1_seq, sub1=s1, sub2=s2, tick_time=time.perf_counter() - t_start)
 
     def _maybe_rearm(self, err: np.ndarray, xi: np.ndarray, t: float) -> None:
         """Restart the excitation of robots that have lost it while away from the goal.

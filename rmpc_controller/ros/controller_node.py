@@ -10,6 +10,7 @@ timer with the MPC period runs one RMPC tick on the latest odometry and publishe
 from __future__ import annotations
 
 from collections import deque
+from enum import Enum
 import math
 import time
 from typing import Any
@@ -29,15 +30,28 @@ from std_srvs.srv import Trigger
 from rmpc_controller.core.chained import pose_error, wrap_angle
 from rmpc_controller.core.config import ConfigError
 from rmpc_controller.core.kinematics import saturate_curvature
+from rmpc_controller.core.record import DEBUG_LABELS, TickRecord
 from rmpc_controller.core.rmpc import RMPC
 from rmpc_controller.ros import conversions as conv
 from rmpc_controller.ros.params import NODE_PARAMS, READ_ONLY, build, declare_all
 
-DEBUG_FIELDS = ('t', 'x1', 'xi1', 'xi2', 'u1', 'u2', 'du1', 'du2', 'd1', 'd2_1', 'd2_2',
-                'excitation', 'v', 'omega', 'iterations1', 'iterations2', 'residual1',
-                'residual2', 'solve_time1', 'solve_time2', 'tick_time', 'fallback1',
-                'fallback2', 'prediction_error', 'rearms')
+#: ``~/debug`` labels (``layout.dim[0].label``), from ``core.record.DEBUG_COLUMNS``
+DEBUG_FIELDS = DEBUG_LABELS
 DIAG_EVERY = 10   # ticks between /diagnostics messages (1 Hz at T = 0.1 s)
+
+
+class NodeState(str, Enum):
+    """What the controller node is doing (``RmpcNode.state``; the value is the diagnostic)."""
+
+    IDLE = 'idle'                   # no goal yet
+    ACTIVE = 'active'               # driving to the goal
+    STALE = 'stale'                 # odometry too old: stopped, goal kept
+    ERROR = 'error'                 # a tick failed: stopped, goal kept
+    CANCELLED = 'cancelled'         # goal dropped by ~/cancel
+    GOAL_REACHED = 'goal reached'   # goal dropped on arrival
+
+    def __str__(self) -> str:
+        return self.value
 
 
 class RmpcNode(Node):
@@ -65,12 +79,12 @@ class RmpcNode(Node):
         self.goal_fresh = False
         self.odom_pose: np.ndarray | None = None
         self.odom_time = None
-        self.state = 'idle'
+        self.state = NodeState.IDLE
         self.counters = dict.fromkeys(('rejected_odom', 'rejected_goal', 'callback_errors',
                                        'fallbacks', 'not_converged', 'ticks', 'goals_reached',
                                        'stale_ticks', 'odom_received'), 0)
         self.tick_times: deque[float] = deque(maxlen=1000)
-        self.last_record: dict[str, Any] | None = None
+        self.last_record: TickRecord | None = None
         self._ticks = 0
         self.timer = self.create_timer(self.cfg.period, self._on_timer)
         self.get_logger().info(f'rmpc_node ready: period {self.cfg.period} s, solver '
@@ -140,13 +154,13 @@ class RmpcNode(Node):
         self.goal = goal
         self.goal_time = self.get_clock().now()
         self.goal_fresh = True
-        self.state = 'active'
+        self.state = NodeState.ACTIVE
         self.get_logger().info(f'new goal x={goal[0]:.3f} y={goal[1]:.3f} '
                                f'theta={goal[2]:.3f}')
 
     def _on_cancel(self, request, response):
         had = self.goal is not None
-        self._drop_goal('cancelled')
+        self._drop_goal(NodeState.CANCELLED)
         response.success = True
         response.message = 'goal cancelled, robot stopped' if had else 'no goal to cancel'
         return response
@@ -159,7 +173,7 @@ class RmpcNode(Node):
         except Exception as e:   # noqa: BLE001 - never die with the wheels turning
             self.counters['callback_errors'] += 1
             self.get_logger().error(f'tick failed, stopping the robot: {e!r}')
-            self.state = 'error'
+            self.state = NodeState.ERROR
             self._publish_cmd(0.0, 0.0)
         self.tick_times.append(time.perf_counter() - t0)
         self._ticks += 1
@@ -173,9 +187,9 @@ class RmpcNode(Node):
         if self.odom_pose is None or \
                 (now - self.odom_time).nanoseconds * 1e-9 > self.p.odom_timeout:
             self.counters['stale_ticks'] += 1
-            if self.state != 'stale':
+            if self.state is not NodeState.STALE:
                 self.get_logger().error('odometry is stale: stopping')
-            self.state = 'stale'
+            self.state = NodeState.STALE
             self._publish_cmd(0.0, 0.0)
             return
         err = pose_error(self.odom_pose, self.goal)
@@ -183,34 +197,38 @@ class RmpcNode(Node):
         if dist <= self.p.xy_goal_tolerance and yaw <= self.p.yaw_goal_tolerance:
             self.counters['goals_reached'] += 1
             self.get_logger().info(f'goal reached: {dist:.3f} m, {yaw:.3f} rad')
-            self._drop_goal('goal reached')
+            self._drop_goal(NodeState.GOAL_REACHED)
             return
         if self.goal_fresh:
             self.rmpc.reset(err[None, :])
             self.goal_time = now
             self.goal_fresh = False
-        self.state = 'active'
+        self.state = NodeState.ACTIVE
         t = (now - self.goal_time).nanoseconds * 1e-9
         rec = self.rmpc.step(err[None, :], t)
         self.last_record = rec
         self.counters['ticks'] += 1
-        fb = int(rec['fallback1'][0]) + int(rec['fallback2'][0])
-        self.counters['fallbacks'] += fb
-        self.counters['not_converged'] += int(not rec['converged1'][0]) + \
-            int(not rec['converged2'][0])
-        v, w = float(rec['v'][0]), float(rec['omega'][0])
+        s1, s2 = rec.sub1, rec.sub2
+        self.counters['fallbacks'] += int(s1.fallback[0]) + int(s2.fallback[0])
+        self.counters['not_converged'] += int(not s1.converged[0]) + int(not s2.converged[0])
+        v, w = float(rec.v[0]), float(rec.omega[0])
         if not (math.isfinite(v) and math.isfinite(w)):
             raise FloatingPointError(f'non-finite command v={v} omega={w}')
         v, w = saturate_curvature(v, w, self.cfg.v_max, self.cfg.u1_max)
         self._publish_cmd(float(v), float(w))
         # built only for a subscriber (RViz, a recorder): the path alone costs ~0.3 ms
-        if self.p.debug_topics and self.debug_pub.get_subscription_count():
-            self.debug_pub.publish(conv.debug_array(rec, DEBUG_FIELDS))
-        if self.p.debug_topics and self.path_pub.get_subscription_count():
-            self.path_pub.publish(conv.predicted_path(rec, self.goal, self.p.odom_frame_id,
-                                                      now.to_msg(), self.cfg.period))
+        if not self.p.debug_topics:
+            return
+        debug, path = (pub.get_subscription_count() for pub in (self.debug_pub, self.path_pub))
+        if debug or path:
+            tick = rec.robot(0)
+            if debug:
+                self.debug_pub.publish(conv.debug_array(tick))
+            if path:
+                self.path_pub.publish(conv.predicted_path(tick, self.goal, self.p.odom_frame_id,
+                                                          now.to_msg(), self.cfg.period))
 
-    def _drop_goal(self, why: str) -> None:
+    def _drop_goal(self, why: NodeState) -> None:
         self.goal = None
         self.state = why
         self._publish_cmd(0.0, 0.0)
@@ -239,19 +257,20 @@ class RmpcNode(Node):
         st = DiagnosticStatus()
         st.name = f'{self.get_name()}: RMPC controller'
         st.hardware_id = 'rmpc_controller'
-        if self.state == 'stale' or self.state == 'error':
+        rec = self.last_record
+        if self.state in (NodeState.STALE, NodeState.ERROR):
             st.level = DiagnosticStatus.ERROR
-            st.message = 'odometry stale, robot stopped' if self.state == 'stale' else \
-                'tick failed, robot stopped'
-        elif self.last_record is not None and self.goal is not None and (
-                self.last_record['fallback1'][0] or self.last_record['fallback2'][0]):
+            st.message = 'odometry stale, robot stopped' if self.state is NodeState.STALE \
+                else 'tick failed, robot stopped'
+        elif rec is not None and self.goal is not None and (
+                rec.sub1.fallback[0] or rec.sub2.fallback[0]):
             st.level = DiagnosticStatus.WARN
             st.message = 'QP solver fallback in use'
         else:
             st.level = DiagnosticStatus.OK
-            st.message = self.state
+            st.message = self.state.value
         p50, p99 = self.tick_time_percentiles()
-        values = {'state': self.state, 'tick_time_ms_p50': f'{p50 * 1e3:.3f}',
+        values = {'state': self.state.value, 'tick_time_ms_p50': f'{p50 * 1e3:.3f}',
                   'tick_time_ms_p99': f'{p99 * 1e3:.3f}', 'solver': self.cfg.solver,
                   'robust': self.cfg.robust}
         if self.goal is not None:
@@ -260,11 +279,13 @@ class RmpcNode(Node):
             err = pose_error(self.odom_pose, self.goal)
             values['distance_m'] = f'{math.hypot(err[0], err[1]):.4f}'
             values['heading_error_rad'] = f'{float(wrap_angle(err[2])):.4f}'
-        rec = self.last_record
         if rec is not None:
-            for k in ('iterations1', 'iterations2', 'residual1', 'residual2'):
-                values[f'last_{k}'] = f'{float(np.atleast_1d(rec[k])[0]):.3g}'
-            values['last_solve_time_ms'] = f'{(rec["solve_time1"] + rec["solve_time2"]) * 1e3:.3f}'
+            for i, sub in ((1, rec.sub1), (2, rec.sub2)):
+                values[f'last_iterations{i}'] = f'{float(sub.iterations[0]):.3g}'
+            for i, sub in ((1, rec.sub1), (2, rec.sub2)):
+                values[f'last_residual{i}'] = f'{float(sub.residual[0]):.3g}'
+            solve = rec.sub1.solve_time + rec.sub2.solve_time
+            values['last_solve_time_ms'] = f'{solve * 1e3:.3f}'
         values.update({k: str(v) for k, v in self.counters.items()})
         st.values = conv.key_values(values)
         msg = DiagnosticArray()

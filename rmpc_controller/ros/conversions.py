@@ -17,6 +17,7 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray, MultiArrayDimension
 
 from rmpc_controller.core.chained import from_chained
+from rmpc_controller.core.record import DEBUG_LABELS, RobotTick
 
 OK = DiagnosticStatus.OK
 WARN = DiagnosticStatus.WARN
@@ -146,32 +147,23 @@ def key_values(values: dict) -> list[KeyValue]:
     return [_kv(k, v) for k, v in values.items()]
 
 
-def debug_array(rec: dict, fields: Sequence[str]):
-    """std_msgs/Float64MultiArray of one tick record, one value per field (robot 0).
+def debug_array(tick: RobotTick) -> Float64MultiArray:
+    """std_msgs/Float64MultiArray of one robot's tick, the columns of ``DEBUG_COLUMNS``.
 
-    ``layout.dim[0].label`` holds the comma-separated field names, so a bag is
-    self-describing; ``d2_1``/``d2_2`` are the two components of d2.
+    ``layout.dim[0].label`` holds the comma-separated labels (``DEBUG_LABELS``), so a bag is
+    self-describing.
     """
-    import numpy as np
-    out = []
-    for f in fields:
-        if f.startswith('d2_'):
-            out.append(float(np.asarray(rec['d2'])[0, int(f[-1]) - 1]))
-        elif f in ('t', 'solve_time1', 'solve_time2', 'tick_time'):
-            out.append(float(rec.get(f, math.nan)))
-        else:
-            out.append(float(np.atleast_1d(rec[f])[0]))
     msg = Float64MultiArray()
-    msg.layout.dim = [MultiArrayDimension(label=','.join(fields), size=len(fields),
-                                          stride=len(fields))]
-    msg.data = out
+    n = len(DEBUG_LABELS)
+    msg.layout.dim = [MultiArrayDimension(label=','.join(DEBUG_LABELS), size=n, stride=n)]
+    msg.data = tick.debug_row()
     return msg
 
 
-def predicted_path(rec: dict, goal, frame_id: str, stamp: Time, period: float):
-    """nav_msgs/Path of the predicted poses k+1..k+N (odometry frame) of robot 0."""
-    theta = np.asarray(rec['pred_x1'])[0]
-    xi = np.asarray(rec['pred_xi'])[0]
+def predicted_path(tick: RobotTick, goal, frame_id: str, stamp: Time, period: float) -> Path:
+    """nav_msgs/Path of one robot's predicted poses k+1..k+N (odometry frame)."""
+    theta = tick.pred_x1
+    xi = tick.pred_xi
     n = min(theta.shape[0], xi.shape[0])
     local = from_chained(np.column_stack([theta[:n], xi[:n, 0], xi[:n, 1]]))
     c, s = math.cos(goal[2]), math.sin(goal[2])

@@ -16,7 +16,7 @@ from rclpy.parameter import Parameter
 from rosgraph_msgs.msg import Clock
 from std_msgs.msg import Float64MultiArray
 
-from rmpc_controller.ros.controller_node import RmpcNode
+from rmpc_controller.ros.controller_node import NodeState, RmpcNode
 from rmpc_controller.ros.conversions import yaw_to_quaternion
 from rmpc_controller.ros.unicycle_sim_node import UnicycleSim
 
@@ -101,7 +101,7 @@ class Lockstep:
             msg.clock.nanosec = int(round((self.t - int(self.t)) * 1e9))
             self.clock_pub.publish(msg)
             self._wait(lambda: self.ctrl._ticks > ticks, limit=60.0)
-            if self.ctrl.goal is not None or self.ctrl.state == 'goal reached':
+            if self.ctrl.goal is not None or self.ctrl.state is NodeState.GOAL_REACHED:
                 self._wait(lambda: self.sim.commands > cmds, limit=5.0)
             self.spin(2)
             if self.odom_enabled:

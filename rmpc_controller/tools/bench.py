@@ -88,7 +88,7 @@ def record(duration: float, modes: Sequence[str] = MODES) -> dict[tuple, list]:
             for sub in (1, 2):
                 seqs[(mode, name, sub)] = [
                     tuple(a[0] for a in (q.H, q.c, q.E, q.b, q.z_min, q.z_max)) + (q.nu,)
-                    for q in (r[f'qp{sub}'] for r in res['records'])]
+                    for q in ((r.sub1 if sub == 1 else r.sub2).qp for r in res['records'])]
     return seqs
 
 
@@ -507,7 +507,7 @@ def _node_run(h, drop: bool, seconds: float) -> dict[str, Any]:
 
     def timed(*args, **kw):
         rec = step(*args, **kw)
-        steps.append(rec['tick_time'])
+        steps.append(rec.tick_time)
         return rec
     h.ctrl.rmpc.step = timed
     h.ctrl.tick_times.clear()

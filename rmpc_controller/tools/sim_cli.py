@@ -8,6 +8,7 @@ uniform disturbance |d| <= d_max is added to the chained coordinates each tick.
 from __future__ import annotations
 
 import argparse
+from dataclasses import dataclass
 import json
 import math
 import sys
@@ -16,7 +17,7 @@ from typing import Any, Sequence
 import numpy as np
 
 from rmpc_controller.core.chained import from_chained, pose_error, to_chained, wrap_angle
-from rmpc_controller.core.config import ConfigError, ControllerConfig, paper_config
+from rmpc_controller.core.config import ConfigError, ControllerConfig, RobotConfig, paper_config
 from rmpc_controller.core.kinematics import integrate_unicycle, saturate_curvature
 from rmpc_controller.core.rmpc import PLAN_TOL, RMPC
 from rmpc_controller.tools import scenarios as scen
@@ -48,7 +49,9 @@ def simulate(config: ControllerConfig, starts: np.ndarray, *, duration: float = 
     Returns
     -------
     dict
-        'poses' (ticks+1, K, 3), 'records' (list of per-tick dicts) and per-run metrics.
+        'poses' (ticks+1, K, 3), 'records' (the ticks' ``TickRecord``), 'v_applied' and
+        'omega_applied' (ticks, K: the saturated commands the plant got; both only with
+        ``keep_history``) and per-run metrics.
     """
     starts = np.asarray(starts, float).reshape(-1, 3)
     if not np.all(np.isfinite(starts)):
@@ -64,6 +67,7 @@ def simulate(config: ControllerConfig, starts: np.ndarray, *, duration: float = 
     pose = starts.copy()
     poses = [pose.copy()]
     records = []
+    applied: list[tuple[np.ndarray, np.ndarray]] = []
     stats = {'plan_violations': np.zeros(k, int), 'state_violations': np.zeros(k, int),
              'not_converged': np.zeros(k, int), 'fallbacks': np.zeros(k, int),
              'it_max': np.zeros(k, int), 'max_v': np.zeros(k), 'max_w': np.zeros(k)}
@@ -72,10 +76,9 @@ def simulate(config: ControllerConfig, starts: np.ndarray, *, duration: float = 
     for _ in range(ticks):
         err = pose_error(pose, goal)
         rec = ctrl.step(err)
-        tick_times.append(rec['tick_time'])
-        v, w = saturate_curvature(rec['v'], rec['omega'], v_max, omega_max)
+        tick_times.append(rec.tick_time)
+        v, w = saturate_curvature(rec.v, rec.omega, v_max, omega_max)
         v, w = np.atleast_1d(v), np.atleast_1d(w)
-        rec['v_applied'], rec['omega_applied'] = v, w
         pose = np.atleast_2d(integrate_unicycle(pose, v, w, config.period))
         if disturbance == 'uniform':
             chi = to_chained(pose_error(pose, goal)) + rng.uniform(-dmax, dmax, (k, 3))
@@ -85,17 +88,19 @@ def simulate(config: ControllerConfig, starts: np.ndarray, *, duration: float = 
         out = ((np.abs(chi[:, 0]) > config.x1_max + PLAN_TOL) |
                (np.abs(chi[:, 1:]) > config.xi_max + PLAN_TOL).any(axis=1))
         stats['state_violations'] += out
-        bad_plan = (rec['violation1'] > PLAN_TOL) | (rec['violation2'] > PLAN_TOL)
+        s1, s2 = rec.sub1, rec.sub2
+        bad_plan = (s1.violation > PLAN_TOL) | (s2.violation > PLAN_TOL)
         stats['plan_violations'] += bad_plan
-        stats['not_converged'] += (~rec['converged1']).astype(int) + (~rec['converged2'])
-        stats['fallbacks'] += rec['fallback1'].astype(int) + rec['fallback2']
+        stats['not_converged'] += (~s1.converged).astype(int) + (~s2.converged)
+        stats['fallbacks'] += s1.fallback.astype(int) + s2.fallback
         stats['it_max'] = np.maximum(stats['it_max'],
-                                     np.maximum(rec['iterations1'], rec['iterations2']))
+                                     np.maximum(s1.iterations, s2.iterations))
         stats['max_v'] = np.maximum(stats['max_v'], np.abs(v))
         stats['max_w'] = np.maximum(stats['max_w'], np.abs(w))
         poses.append(pose.copy())
         if keep_history:
             records.append(rec)
+            applied.append((v, w))
     poses = np.array(poses)
     err = pose_error(poses, goal)
     dist = np.hypot(err[..., 0], err[..., 1])
@@ -109,7 +114,10 @@ def simulate(config: ControllerConfig, starts: np.ndarray, *, duration: float = 
         outside = np.flatnonzero(~inside[:, i])
         settle.append(0.0 if outside.size == 0 else float(times[outside[-1] + 1]))
     tt = np.array(tick_times)
-    return {'poses': poses, 'records': records, 'settle': settle, 'dist': dist[-1],
+    v_applied = np.array([a[0] for a in applied]).reshape(-1, k)
+    omega_applied = np.array([a[1] for a in applied]).reshape(-1, k)
+    return {'poses': poses, 'records': records, 'v_applied': v_applied,
+            'omega_applied': omega_applied, 'settle': settle, 'dist': dist[-1],
             'yaw': np.abs(err[-1, :, 2]), 'stats': stats, 'qp_solves': 2 * ticks * k,
             'tick_time': tt, 'times': times}
 
@@ -117,8 +125,8 @@ def simulate(config: ControllerConfig, starts: np.ndarray, *, duration: float = 
 def summary_one(res: dict[str, Any]) -> dict[str, Any]:
     """JSON summary of a single run."""
     st = res['stats']
-    it = np.concatenate([np.r_[r['iterations1'], r['iterations2']] for r in res['records']]) \
-        if res['records'] else np.zeros(1)
+    it = np.concatenate([np.r_[r.sub1.iterations, r.sub2.iterations]
+                         for r in res['records']]) if res['records'] else np.zeros(1)
     return {
         'settle_time_s': res['settle'][0],
         'final_position_error_m': float(res['dist'][0]),
@@ -169,10 +177,10 @@ def plot(res: dict[str, Any], path: str, title: str) -> None:
     import matplotlib.pyplot as plt
 
     recs = res['records']
-    t = np.array([r['t'] for r in recs])
+    t = np.array([r.t for r in recs])
 
-    def col(key, i=0):
-        return np.array([np.atleast_1d(r[key])[i] for r in recs])
+    def col(value):   # robot 0's value per tick
+        return np.array([value(r)[0] for r in recs])
 
     poses = res['poses'][:, 0]
     fig, ax = plt.subplots(2, 3, figsize=(15, 8.5))
@@ -189,32 +197,32 @@ def plot(res: dict[str, Any], path: str, title: str) -> None:
     a.axis('equal')
     a.legend()
     a = ax[0, 1]
-    a.plot(t, col('x1'), label='x1 = θ [rad]')
-    a.plot(t, col('xi1'), label='ξ1 [m]')
-    a.plot(t, col('xi2'), label='ξ2 [m]')
+    a.plot(t, col(lambda r: r.x1), label='x1 = θ [rad]')
+    a.plot(t, col(lambda r: r.xi1), label='ξ1 [m]')
+    a.plot(t, col(lambda r: r.xi2), label='ξ2 [m]')
     a.set_title('chained states')
     a.legend()
     a = ax[0, 2]
-    a.plot(t, col('omega_applied'), label='ω [rad/s]')
-    a.plot(t, col('v_applied'), label='v [m/s]')
+    a.plot(t, res['omega_applied'][:, 0], label='ω [rad/s]')
+    a.plot(t, res['v_applied'][:, 0], label='v [m/s]')
     a.set_title('inputs (applied)')
     a.legend()
     a = ax[1, 0]
-    a.plot(t, col('du1'), label='Δu1')
-    a.plot(t, col('du2'), label='Δu2')
+    a.plot(t, col(lambda r: r.du1), label='Δu1')
+    a.plot(t, col(lambda r: r.du2), label='Δu2')
     a.set_title('optimal input increments')
     a.legend()
     a = ax[1, 1]
-    a.plot(t, col('u1'), label='u1 = u1* + λe^{-αt}')
-    a.plot(t, col('excitation'), '--', label='λe^{-αt}')
-    a.plot(t, col('u2'), label='u2')
+    a.plot(t, col(lambda r: r.u1), label='u1 = u1* + λe^{-αt}')
+    a.plot(t, col(lambda r: r.excitation), '--', label='λe^{-αt}')
+    a.plot(t, col(lambda r: r.u2), label='u2')
     a.set_title('chained inputs')
     a.legend()
     a = ax[1, 2]
-    a.semilogy(t, np.maximum(col('iterations1'), 1), label='iterations, sub. 1')
-    a.semilogy(t, np.maximum(col('iterations2'), 1), label='iterations, sub. 2')
+    a.semilogy(t, np.maximum(col(lambda r: r.sub1.iterations), 1), label='iterations, sub. 1')
+    a.semilogy(t, np.maximum(col(lambda r: r.sub2.iterations), 1), label='iterations, sub. 2')
     a2 = a.twinx()
-    a2.plot(t, 1e3 * np.array([r['solve_time1'] + r['solve_time2'] for r in recs]), 'k:',
+    a2.plot(t, 1e3 * np.array([r.sub1.solve_time + r.sub2.solve_time for r in recs]), 'k:',
             lw=0.8, label='solve time [ms]')
     a2.set_ylabel('solve time, both QPs [ms]')
     a.set_title('solver')
@@ -228,7 +236,8 @@ def plot(res: dict[str, Any], path: str, title: str) -> None:
     plt.close(fig)
 
 
-def _parse(argv: Sequence[str] | None) -> argparse.Namespace:
+def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
+    """Parse and check ``rmpc_sim``'s command line (argparse exits on an error)."""
     p = argparse.ArgumentParser(prog='rmpc_sim', description=__doc__.splitlines()[0])
     p.add_argument('--scenario', default='fig6', help='fig6|fig7|fig8|fig9 (scenarios.yaml)')
     p.add_argument('--start', nargs=3, type=float, metavar=('X', 'Y', 'THETA'))
@@ -281,58 +290,76 @@ def yaml_scalar(raw: str) -> Any:
     return yaml.safe_load(raw)
 
 
+@dataclass(frozen=True)
+class Setup:
+    """What an ``rmpc_sim`` command line runs: controller, start poses, robot, excitation."""
+
+    config: ControllerConfig
+    starts: np.ndarray            # (K, 3) start poses [m, m, rad]
+    robot: RobotConfig            # its v_max, omega_max saturate the command
+    excitation: dict[str, float]  # 'lambda', 'alpha'
+    label: str                    # plot title
+    many: bool                    # several runs: the Monte-Carlo summary
+
+
+def setup(a: argparse.Namespace) -> Setup:
+    """Build the run of parsed arguments (:func:`parse_args`); ConfigError if invalid."""
+    data = scen.load(a.config)
+    if a.random_starts is not None:
+        rs = data['random_starts']
+        exc = dict(rs['tuned'])
+        robot = rs['robot']
+        rng = np.random.default_rng(a.seed)
+        xy = rs['xy_max']
+        starts = np.c_[rng.uniform(-xy, xy, (a.random_starts, 2)),
+                       rng.uniform(-math.pi, math.pi, a.random_starts)]
+        label = f'{a.random_starts} random starts'
+    else:
+        if a.scenario not in data['scenarios']:
+            raise ConfigError(f'--scenario (={a.scenario!r}) must be one of '
+                              f"{sorted(data['scenarios'])}")
+        sc = data['scenarios'][a.scenario]
+        exc = dict(sc.paper if a.excitation == 'paper' or a.formulation == 'paper'
+                   else sc.tuned)
+        robot = sc.robot
+        starts = np.array([a.start if a.start else sc.start], float)
+        if a.runs is not None:
+            starts = np.repeat(starts, a.runs, axis=0)
+        if not np.all(np.isfinite(starts)):
+            raise ConfigError(f'--start (={starts[0].tolist()}) must be finite')
+        label = f'{a.scenario} ({sc.robot.name}, {sc.road})'
+    if a.lam is not None:
+        exc['lambda'] = a.lam
+    if a.alpha is not None:
+        exc['alpha'] = a.alpha
+    opts = dict(data['controller'].to_dict())
+    if a.formulation == 'paper':
+        opts = paper_config().to_dict()
+    opts.update(excitation_lambda=exc['lambda'], excitation_alpha=exc['alpha'],
+                solver=a.solver, robust=a.robust)
+    opts.update(_overrides(a.set))
+    return Setup(ControllerConfig.from_dict(opts), starts, robot, exc, label,
+                 a.random_starts is not None or a.runs is not None)
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of ``rmpc_sim``."""
-    a = _parse(argv)
+    a = parse_args(argv)
     try:
-        data = scen.load(a.config)
-        if a.random_starts is not None:
-            rs = data['random_starts']
-            exc = dict(rs['tuned'])
-            robot = rs['robot']
-            rng = np.random.default_rng(a.seed)
-            xy = rs['xy_max']
-            starts = np.c_[rng.uniform(-xy, xy, (a.random_starts, 2)),
-                           rng.uniform(-math.pi, math.pi, a.random_starts)]
-            label = f'{a.random_starts} random starts'
-        else:
-            if a.scenario not in data['scenarios']:
-                raise ConfigError(f'--scenario (={a.scenario!r}) must be one of '
-                                  f"{sorted(data['scenarios'])}")
-            sc = data['scenarios'][a.scenario]
-            exc = dict(sc.paper if a.excitation == 'paper' or a.formulation == 'paper'
-                       else sc.tuned)
-            robot = sc.robot
-            starts = np.array([a.start if a.start else sc.start], float)
-            if a.runs is not None:
-                starts = np.repeat(starts, a.runs, axis=0)
-            if not np.all(np.isfinite(starts)):
-                raise ConfigError(f'--start (={starts[0].tolist()}) must be finite')
-            label = f'{a.scenario} ({sc.robot.name}, {sc.road})'
-        if a.lam is not None:
-            exc['lambda'] = a.lam
-        if a.alpha is not None:
-            exc['alpha'] = a.alpha
-        opts = dict(data['controller'].to_dict())
-        if a.formulation == 'paper':
-            opts = paper_config().to_dict()
-        opts.update(excitation_lambda=exc['lambda'], excitation_alpha=exc['alpha'],
-                    solver=a.solver, robust=a.robust)
-        opts.update(_overrides(a.set))
-        cfg = ControllerConfig.from_dict(opts)
+        run = setup(a)
     except (ConfigError, ValueError, FileNotFoundError) as e:
         print(f'rmpc_sim: error: {e}', file=sys.stderr)
         return 2
-    many = a.random_starts is not None or a.runs is not None
-    res = simulate(cfg, starts, duration=a.duration, v_max=robot.v_max,
-                   omega_max=robot.omega_max, disturbance=a.disturbance, seed=a.seed,
+    exc, many = run.excitation, run.many
+    res = simulate(run.config, run.starts, duration=a.duration, v_max=run.robot.v_max,
+                   omega_max=run.robot.omega_max, disturbance=a.disturbance, seed=a.seed,
                    keep_history=not many)
     out = summary_many(res) if many else summary_one(res)
     out.update({'scenario': None if many else a.scenario, 'formulation': a.formulation,
                 'lambda': exc['lambda'], 'alpha': exc['alpha'], 'solver': a.solver,
                 'robust': a.robust, 'disturbance': a.disturbance, 'duration_s': a.duration})
     if a.plot and not many:
-        plot(res, a.plot, f'{label}: λ={exc["lambda"]}, α={exc["alpha"]}, '
+        plot(res, a.plot, f'{run.label}: λ={exc["lambda"]}, α={exc["alpha"]}, '
                           f'{a.formulation} formulation, solver {a.solver}, robust {a.robust}')
     print_result(out, a.json)
     return 0
