@@ -36,7 +36,7 @@ from rmpc_controller.core.kinematics import (
     wheel_speeds,
 )
 from rmpc_controller.drive import cia402
-from rmpc_controller.drive.cia402 import State
+from rmpc_controller.drive.cia402 import State, Target
 from rmpc_controller.drive.config import BridgeConfig
 from rmpc_controller.drive.elmo import (
     DriveStartupError,
@@ -223,7 +223,7 @@ class DiffDriveBase:
             self.want_enabled = True
             self._wheel_cmd[:] = 0.0
             for drive in self.drives:
-                drive.set_target('enabled')
+                drive.set_target(Target.ENABLED)
             return True, 'enable requested'
 
     def disable(self) -> tuple[bool, str]:
@@ -243,7 +243,7 @@ class DiffDriveBase:
             self.counters.consecutive_missed = 0
             for drive in self.drives:
                 drive.take_emcy()
-                drive.set_target('disabled')
+                drive.set_target(Target.DISABLED)
                 if drive.state in (State.FAULT, State.FAULT_REACTION_ACTIVE):
                     drive.request_fault_reset()
             return True, 'reset requested; cleared: ' + ('; '.join(cleared) or 'nothing')
@@ -274,7 +274,7 @@ class DiffDriveBase:
             state = drive.state
             if state in (State.FAULT, State.FAULT_REACTION_ACTIVE) and not drive.control.resetting:
                 self.latch_fault(f'{drive.name} drive in {state.value}')
-            if (self.want_enabled and drive.control.target == 'enabled'
+            if (self.want_enabled and drive.control.target is Target.ENABLED
                     and drive.control.state is State.OPERATION_ENABLED
                     and state not in (State.OPERATION_ENABLED, None)):
                 self.latch_fault(f'{drive.name} drive left OPERATION ENABLED '
@@ -312,14 +312,14 @@ class DiffDriveBase:
             return
         for drive in self.drives:
             if self.want_enabled:
-                drive.set_target('enabled')
-            elif drive.control.target == 'enabled':
+                drive.set_target(Target.ENABLED)
+            elif drive.control.target is Target.ENABLED:
                 # disable: wait for standstill (bounded), then power down
                 standstill = all(abs(counts_to_metres(d.snapshot().velocity, 1, cfg))
                                  <= cfg.zero_speed_threshold for d in self.drives)
                 waited = now - self._disable_time
                 if standstill or waited > cfg.stop_timeout:
-                    drive.set_target('disabled')
+                    drive.set_target(Target.DISABLED)
 
     def cycle(self) -> None:
         """One CAN cycle: checks, wheel commands, RPDOs, SYNC, TPDO wait, odometry."""
@@ -435,7 +435,7 @@ class DiffDriveBase:
             drives_on = [d for d in self.drives if d.state is State.OPERATION_ENABLED]
             # 1. zero: target velocity 0, wait for standstill
             for drive in drives_on:
-                drive.set_target('enabled')
+                drive.set_target(Target.ENABLED)
 
             def standstill() -> bool:
                 return all(abs(counts_to_metres(d.snapshot().velocity, 1, cfg))
@@ -445,13 +445,13 @@ class DiffDriveBase:
             report.append('zero: ' + ('standstill' if ok else 'timeout'))
             # 2. quick stop
             for drive in self.drives:
-                drive.set_target('quick_stop')
+                drive.set_target(Target.QUICK_STOP)
             ok = self.run_until(lambda: all(d.target_reached for d in self.drives),
                                 cia402.STATE_TIMEOUTS[State.QUICK_STOP_ACTIVE], realtime)
             report.append('quick stop: ' + ('switch on disabled' if ok else 'timeout'))
             # 3. disable voltage
             for drive in self.drives:
-                drive.set_target('off')
+                drive.set_target(Target.OFF)
             self.run_until(lambda: all(d.target_reached for d in self.drives), 0.2, realtime)
             report.append('disable voltage: ' + ', '.join(
                 f'{d.name} {d.state.value if d.state else "unknown"}' for d in self.drives))
@@ -490,7 +490,7 @@ class DiffDriveBase:
                 'nmt': drive.node.nmt.state,
                 'state': state.value if state else 'unknown',
                 'statusword': fb.statusword,
-                'target': drive.control.target,
+                'target': drive.control.target.value,
                 'position': fb.position,
                 'velocity': fb.velocity,
                 'torque': fb.torque,

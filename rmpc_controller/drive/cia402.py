@@ -251,10 +251,26 @@ OFF_PATH: Final[dict[State, tuple[Command, int] | None]] = {
     State.FAULT: (Command.DISABLE_VOLTAGE, 0),  # hold (a reset is a separate request)
 }
 
-#: Every target the master can pursue: name -> (route table, state that completes it).
-PATHS: Final[dict[str, tuple[dict[State, tuple[Command, int] | None], frozenset[State]]]] = {
-    'enabled': (ENABLE_PATH, frozenset({State.OPERATION_ENABLED})),
-    'disabled': (DISABLE_PATH, frozenset({State.READY_TO_SWITCH_ON, State.SWITCH_ON_DISABLED})),
-    'quick_stop': (QUICK_STOP_PATH, frozenset({State.SWITCH_ON_DISABLED})),
-    'off': (OFF_PATH, frozenset({State.SWITCH_ON_DISABLED, State.FAULT})),
+class Target(str, enum.Enum):
+    """A state the master can drive a drive to (its route in :data:`PATHS`).
+
+    The values are the names diagnostics show (``str(Target.ENABLED) == 'enabled'``).
+    """
+
+    ENABLED = 'enabled'
+    DISABLED = 'disabled'
+    QUICK_STOP = 'quick_stop'
+    OFF = 'off'
+
+    def __str__(self) -> str:
+        return self.value
+
+
+#: Every target the master can pursue: target -> (route table, state that completes it).
+PATHS: Final[dict[Target, tuple[dict[State, tuple[Command, int] | None], frozenset[State]]]] = {
+    Target.ENABLED: (ENABLE_PATH, frozenset({State.OPERATION_ENABLED})),
+    Target.DISABLED: (DISABLE_PATH, frozenset({State.READY_TO_SWITCH_ON,
+                                               State.SWITCH_ON_DISABLED})),
+    Target.QUICK_STOP: (QUICK_STOP_PATH, frozenset({State.SWITCH_ON_DISABLED})),
+    Target.OFF: (OFF_PATH, frozenset({State.SWITCH_ON_DISABLED, State.FAULT})),
 }

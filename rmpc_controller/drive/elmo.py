@@ -189,7 +189,7 @@ def configuration_writes(profile_acceleration: int, profile_deceleration: int,
 class _Control:
     """Master-side progress of one drive toward its target state."""
 
-    target: str = 'disabled'
+    target: cia402.Target = cia402.Target.DISABLED
     state: State | None = None
     state_since: float = 0.0
     error: str | None = None
@@ -450,10 +450,13 @@ class ElmoDrive:
         except cia402.UnknownStatuswordError:
             return None
 
-    def set_target(self, target: str) -> None:
-        """Pursue ``'enabled'``, ``'disabled'``, ``'quick_stop'`` or ``'off'`` from now on."""
-        if target not in cia402.PATHS:
-            raise ValueError(f'target (={target!r}) must be one of {sorted(cia402.PATHS)}')
+    def set_target(self, target: cia402.Target) -> None:
+        """Pursue ``target`` (enabled, disabled, quick stop or off) from now on."""
+        try:
+            target = cia402.Target(target)
+        except ValueError:
+            raise ValueError(f'target (={target!r}) must be one of '
+                             f'{sorted(t.value for t in cia402.Target)}') from None
         if target != self.control.target:
             self.control.target = target
             self.control.state = self.state  # a new route starts from the present state
