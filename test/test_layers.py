@@ -3,9 +3,10 @@
 Layers, bottom to top (README, Layout): ``core`` (numpy only) <- ``drive`` (CAN, CiA 402)
 <- ``sim`` (simulated drives and plant, built on the drive's protocol tables) <- ``ros`` (the
 nodes) <- ``tools`` (command-line tools, the demo); ``io`` (bags, rosbags only) stands on
-``core`` alone and only ``ros`` and ``tools`` import it. Every import statement of every module (module level or inside a function, absolute or relative,
-and ``importlib.import_module('rmpc_controller...')``) is read with ast and must point to
-its own package or one listed for it in :data:`MAY_IMPORT`.
+``core`` alone and only ``ros`` and ``tools`` import it. Every import of every module
+(module level or inside a function, absolute or relative, and
+``importlib.import_module('rmpc_controller...')``) is read with ast and must point to its
+own package or one listed for it in :data:`MAY_IMPORT`.
 """
 
 import ast
