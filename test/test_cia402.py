@@ -137,3 +137,11 @@ def test_object_dictionary_covers_the_bridge():
     assert od[0x1400][1].default == 0x205 and od[0x1801][1].default == 0x80000285
     with pytest.raises(ValueError, match=r'node_id \(=0\) must be in \[1...127\]'):
         build_object_dictionary(0)
+
+
+def test_every_target_has_a_route_and_shows_its_name():
+    assert set(cia402.PATHS) == set(cia402.Target)
+    assert cia402.Target('quick_stop') is cia402.Target.QUICK_STOP
+    assert str(cia402.Target.ENABLED) == 'enabled' and f'{cia402.Target.OFF}' == 'off'
+    with pytest.raises(ValueError):
+        cia402.Target('on')

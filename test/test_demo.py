@@ -64,6 +64,22 @@ def test_unknown_scenario_and_bad_poses_are_rejected(tmp_path):
         demo.main(['--duration', '-1'])
 
 
+def test_demo_functions_are_short_and_read_the_nodes_through_their_public_api():
+    import ast
+    import inspect
+    import re
+    src = inspect.getsource(demo)
+    for node in ast.walk(ast.parse(src)):
+        if isinstance(node, (ast.FunctionDef, ast.AsyncFunctionDef)):
+            lines = node.end_lineno - node.lineno + 1
+            if ast.get_docstring(node):
+                doc = node.body[0]
+                lines -= doc.end_lineno - doc.lineno + 1
+            assert lines < 80, f'demo.{node.name} has {lines} lines'
+    # no reaching through a node into its internals (sim.sim.plant, bridge.base, ctrl._x)
+    assert not re.search(r'\bsim\.sim\b|\bbridge\.base\b|\bctrl\._', src)
+
+
 def test_settle_time_is_the_last_entry_into_the_box():
     import numpy as np
     t = np.arange(5.0)

@@ -22,6 +22,7 @@ import can
 from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import Twist, TwistStamped
 from nav_msgs.msg import Odometry
+import numpy as np
 from rcl_interfaces.msg import SetParametersResult
 import rclpy
 from rclpy.executors import ExternalShutdownException
@@ -108,6 +109,26 @@ class CanBridgeNode(Node):
             f'CAN bridge on {self.config.can_interface}:{self.config.can_channel}, drives '
             f'{self.config.left_node_id}/{self.config.right_node_id}, SYNC '
             f'{self.config.sync_period * 1000:g} ms')
+
+    # -- state -------------------------------------------------------------------------------
+
+    @property
+    def enabled(self) -> bool:
+        """True when both drives are in OPERATION ENABLED and no fault is latched."""
+        return self.base.enabled
+
+    @property
+    def faults(self) -> list[str]:
+        """The latched faults (a copy; empty when none)."""
+        return list(self.base.faults)
+
+    def odometry_pose(self) -> np.ndarray:
+        """Return the odometry's pose (x, y, theta) in ``odom`` [m, m, rad] (a copy)."""
+        return np.array(self.base.odometry.pose)
+
+    def status(self) -> dict[str, Any]:
+        """Counters, faults and per-drive state (:meth:`DiffDriveBase.status`)."""
+        return self.base.status()
 
     # -- parameters --------------------------------------------------------------------------
 

@@ -13,6 +13,7 @@ from typing import Any, ClassVar
 
 import can
 from nav_msgs.msg import Odometry
+import numpy as np
 import rclpy
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
@@ -65,6 +66,14 @@ class DriveSimNode(Node):
                                  conditions=conditions, drive_kwargs=drive_kwargs)
         self.truth_pub = self.create_publisher(Odometry, '~/ground_truth', 10)
         self.create_timer(p['publish_period'], self._publish)
+
+    def true_pose(self) -> np.ndarray:
+        """Return the plant's true pose (x, y, theta) in ``odom`` [m, m, rad] (a copy)."""
+        return self.sim.plant.pose.copy()
+
+    def emcy_sent(self) -> dict[str, list[int]]:
+        """Return the EMCY error codes each simulated drive has sent so far, by drive name."""
+        return {d.name: list(d.emcy_sent) for d in self.sim.drives}
 
     def _publish(self) -> None:
         plant = self.sim.plant

@@ -17,6 +17,7 @@ frame. Writes into ``--out``: ``bag/`` (rosbag2, mcap), ``<scenario>.png`` and
 from __future__ import annotations
 
 import argparse
+from dataclasses import dataclass
 import json
 import math
 import os
@@ -30,7 +31,7 @@ import uuid
 import numpy as np
 
 from rmpc_controller.core.chained import pose_error
-from rmpc_controller.core.config import ConfigError
+from rmpc_controller.core.config import ConfigError, RobotConfig
 from rmpc_controller.core.kinematics import counts_per_metre
 from rmpc_controller.tools import scenarios as scen
 
@@ -101,6 +102,211 @@ class _Spinner:
             ex.shutdown(timeout_sec=1.0)
 
 
+@dataclass(frozen=True)
+class _Plan:
+    """Everything a run needs that is decided before ROS starts (scenario, frames, params)."""
+
+    scenario: str
+    sc: scen.Scenario
+    robot: RobotConfig
+    mass: float                  # robot + payload [kg]
+    start_w: np.ndarray          # (3,) start pose, world frame
+    goal_w: np.ndarray           # (3,) goal pose, world frame
+    goal_odom: np.ndarray        # (3,) the goal in odom (the frame of the start pose)
+    road: Any                    # sim.plant.Road (collects wheel acceleration, slip)
+    peak_acc: float              # motor peak wheel acceleration [m/s^2]
+    out: Path
+    bag: Path
+    channel: str                 # python-can virtual channel of this run
+    domain_id: int
+    sim_params: dict[str, Any]
+    bridge_params: dict[str, Any]
+    ctrl_params: dict[str, Any]
+    drive_kwargs: dict[str, Any]
+    seed: int
+
+
+def _plan(scenario: str, robot: str | None, start: Sequence[float] | None,
+          goal: Sequence[float], out: str | Path | None, seed: int,
+          config: str | Path | None, domain_id: int | None) -> _Plan:
+    """Check the arguments against scenarios.yaml and work out frames, paths and parameters."""
+    from rmpc_controller.sim.plant import Road, motor_acceleration
+
+    data = scen.load(config)
+    if scenario not in data['scenarios']:
+        raise ConfigError(f'--scenario (={scenario!r}) must be one of '
+                          f"{sorted(data['scenarios'])}")
+    sc = data['scenarios'][scenario]
+    rob = data['robots'][robot] if robot else sc.robot
+    if robot and robot not in data['robots']:
+        raise ConfigError(f'--robot (={robot!r}) must be one of {sorted(data["robots"])}')
+    mass = rob.mass + sc.payload
+    start_w = np.array(start if start is not None else sc.start, float)
+    goal_w = np.array(goal, float)
+    if start_w.shape != (3,) or goal_w.shape != (3,) or not (
+            np.all(np.isfinite(start_w)) and np.all(np.isfinite(goal_w))):
+        raise ConfigError(f'start (={start_w.tolist()}) and goal (={goal_w.tolist()}) must be '
+                          'three finite numbers each')
+    road_spec = data['roads'][sc.road]
+    road = Road(road_spec, uphill=math.radians(road_spec.uphill_deg) - start_w[2], seed=seed)
+    out = Path(out) if out else Path('runs') / f'{scenario}_{time.strftime("%Y%m%d_%H%M%S")}'
+    out.mkdir(parents=True, exist_ok=True)
+    bag = out / 'bag'
+    if bag.exists():
+        raise FileExistsError(f'{bag} exists already; choose another --out')
+    geometry = dict(wheel_radius=rob.wheel_radius, wheel_separation=rob.wheel_separation,
+                    gear_ratio=rob.gear_ratio, encoder_lines=rob.encoder_lines)
+    cpm = counts_per_metre(rob.encoder_lines, rob.gear_ratio, rob.wheel_radius)
+    peak_acc = motor_acceleration(data['motor'], mass, rob.gear_ratio, rob.wheel_radius)
+    params = _params_file(rob.name if (scen.config_dir() / f'{rob.name}.yaml').is_file()
+                          else 'rob1')
+    channel = f'rmpc-demo-{uuid.uuid4().hex[:8]}'
+    bridge = dict(params['rmpc_can_bridge'])
+    bridge.update(can_interface='virtual', can_channel=channel, v_max=rob.v_max,
+                  omega_max=rob.omega_max, a_max=rob.a_max, **geometry)
+    ctrl = dict(params['rmpc_node'])
+    ctrl.update(excitation_lambda=sc.tuned['lambda'], excitation_alpha=sc.tuned['alpha'])
+    sim = dict(geometry, **{k: bridge[k] for k in ('left_sign', 'right_sign', 'left_node_id',
+                                                   'right_node_id')})
+    if domain_id is None:
+        domain_id = int(np.random.default_rng().integers(1, 101))
+    return _Plan(scenario, sc, rob, mass, start_w, goal_w, pose_error(goal_w, start_w), road,
+                 peak_acc, out, bag, channel, domain_id, sim, bridge, ctrl,
+                 {'rated_acceleration': peak_acc * cpm}, seed)
+
+
+class _Stack:
+    """The run's nodes (controller, bridge, drive simulator, recorder, goal publisher).
+
+    Each node is spun by its own executor thread, all in one rclpy context of the run's DDS
+    domain, the bridge and the simulated drives on one python-can virtual channel.
+    """
+
+    def __init__(self, plan: _Plan) -> None:
+        import can
+        import rclpy
+        self.context = rclpy.Context()
+        rclpy.init(context=self.context, domain_id=plan.domain_id)
+        self.buses = [can.Bus(interface='virtual', channel=plan.channel) for _ in range(2)]
+        self.nodes: dict[str, Any] = {}
+        self.spinner = _Spinner(self.context)
+
+    def build(self, plan: _Plan) -> None:
+        """Create the nodes, start spinning them, and wait until the graph is connected."""
+        from geometry_msgs.msg import PoseStamped
+        import rclpy
+
+        from rmpc_controller.ros.can_bridge_node import CanBridgeNode
+        from rmpc_controller.ros.controller_node import RmpcNode
+        from rmpc_controller.ros.drive_sim_node import DriveSimNode
+        from rmpc_controller.ros.recorder_node import RecorderNode
+        ctx, nodes = self.context, self.nodes
+        self.sim = nodes['sim'] = DriveSimNode(
+            self.buses[1], conditions=plan.road, drive_kwargs=plan.drive_kwargs, context=ctx,
+            parameter_overrides=_parameters(plan.sim_params))
+        self.record = nodes['record'] = RecorderNode(context=ctx, parameter_overrides=_parameters(
+            {'output': str(plan.bag), 'flush_period': 0.5}))
+        self.bridge = nodes['bridge'] = CanBridgeNode(
+            self.buses[0], context=ctx, parameter_overrides=_parameters(plan.bridge_params))
+        self.ctrl = nodes['ctrl'] = RmpcNode(context=ctx,
+                                             parameter_overrides=_parameters(plan.ctrl_params))
+        self.demo = nodes['demo'] = rclpy.create_node('rmpc_demo', context=ctx)
+        self.goal_pub = self.demo.create_publisher(PoseStamped, 'goal_pose', 10)
+        for node in nodes.values():
+            self.spinner.add(node)
+        _wait(lambda: self.bridge.enabled, 10.0, 'drives enabled')
+        _wait(lambda: len([t for t, i in self.record.subscribed.items() if i]) >= 6, 10.0,
+              'recorder subscribed')
+        _wait(lambda: self.goal_pub.get_subscription_count() >= 2, 10.0, 'goal_pose matched')
+        _wait(lambda: self.ctrl.odom_pose is not None, 5.0, 'odometry at the controller')
+        time.sleep(0.3)  # let the recorder's subscriptions match their publishers
+
+    def send_goal(self, goal_odom: np.ndarray) -> float:
+        """Publish the goal (odom frame); return the time it was sent (``time.monotonic``)."""
+        from geometry_msgs.msg import PoseStamped
+
+        from rmpc_controller.ros.conversions import yaw_to_quaternion
+        msg = PoseStamped()
+        msg.header.frame_id = self.ctrl.p.odom_frame_id
+        msg.header.stamp = self.demo.get_clock().now().to_msg()
+        msg.pose.position.x, msg.pose.position.y = float(goal_odom[0]), float(goal_odom[1])
+        msg.pose.orientation = yaw_to_quaternion(float(goal_odom[2]))
+        self.goal_pub.publish(msg)
+        return time.monotonic()
+
+    def final_state(self, goal_odom: np.ndarray) -> dict[str, Any]:
+        """Return what the summary needs from the running nodes, read at the end of the run."""
+        p50, p99 = self.ctrl.tick_time_percentiles()
+        status = self.bridge.status()
+        drives = {name: {k: d[k] for k in ('tpdo1_rx', 'heartbeats_rx', 'emcy_rx',
+                                           'last_emcy', 'state')}
+                  for name, d in status['drives'].items()}
+        return {
+            'tick_p50': p50, 'tick_p99': p99, 'bridge_status': status,
+            'counters': dict(self.ctrl.counters), 'drives': drives,
+            'sim_emcy': {name: [f'0x{c:04X}' for c in codes]
+                         for name, codes in self.sim.emcy_sent().items()},
+            'true_final': pose_error(self.sim.true_pose(), goal_odom),
+            'odom_final': pose_error(self.bridge.odometry_pose(), goal_odom),
+        }
+
+    def close(self) -> None:
+        """Stop the executors, destroy the nodes, shut the buses and the context down."""
+        import rclpy
+        self.spinner.shutdown()
+        for key in ('record', 'ctrl', 'bridge', 'demo', 'sim'):
+            if key in self.nodes:
+                try:
+                    self.nodes[key].destroy_node()
+                except Exception as e:  # noqa: BLE001 - keep shutting the rest down
+                    print(f'rmpc_demo: destroying {key}: {e!r}', file=sys.stderr)
+        for b in self.buses:
+            b.shutdown()
+        rclpy.try_shutdown(context=self.context)
+
+
+def _drive(stack: _Stack, plan: _Plan, t_goal: float, duration: float, hold_time: float,
+           progress: bool) -> tuple[str, float | None]:
+    """Wait for the goal to be reached and held, a fault or the end of ``duration``.
+
+    Returns the run's status and the time the controller reported the goal reached [s].
+    """
+    status = 'duration ended'
+    reached_at = None
+    next_print = t_goal
+    bridge, ctrl, sim = stack.bridge, stack.ctrl, stack.sim
+    while True:
+        now = time.monotonic()
+        t = now - t_goal
+        truth = pose_error(sim.true_pose(), plan.goal_odom)
+        faults = bridge.faults
+        if faults:
+            status = 'fault: ' + '; '.join(faults)
+            break
+        if reached_at is None and ctrl.counters['goals_reached'] >= 1:
+            reached_at = t
+        if reached_at is not None and t - reached_at >= hold_time:
+            status = 'goal reached and held'
+            break
+        if t > duration:
+            break
+        if progress and now >= next_print:
+            next_print += 1.0
+            _print_progress(t, truth, ctrl, plan.goal_odom)
+        time.sleep(0.05)
+    return status, reached_at
+
+
+def _print_progress(t: float, truth: np.ndarray, ctrl, goal_odom: np.ndarray) -> None:
+    p50, p99 = ctrl.tick_time_percentiles()
+    odo = ctrl.odom_pose
+    od = pose_error(odo, goal_odom) if odo is not None else truth
+    print(f'  t {t:5.1f} s  distance {math.hypot(*truth[:2]):6.3f} m (odometry '
+          f'{math.hypot(*od[:2]):6.3f})  heading {abs(truth[2]):5.3f} rad  '
+          f'tick p50 {p50 * 1e3:5.2f} ms p99 {p99 * 1e3:5.2f} ms  '
+          f'{ctrl.state}', file=sys.stderr)
+
+
 def run(scenario: str = 'fig6', robot: str | None = None,
         start: Sequence[float] | None = None, goal: Sequence[float] = (0.0, 0.0, 0.0),
         duration: float = 90.0, out: str | Path | None = None, seed: int = 0,
@@ -128,148 +334,30 @@ def run(scenario: str = 'fig6', robot: str | None = None,
         DDS domain of the run (default: a random one in 1..100, so that other ROS
         processes on the machine cannot cross-talk on ``odom``, ``cmd_vel``, ``goal_pose``).
     """
-    import can
-    from geometry_msgs.msg import PoseStamped
-    import rclpy
+    plan = _plan(scenario, robot, start, goal, out, seed, config, domain_id)
+    stack = _Stack(plan)
+    t_wall0 = time.monotonic()
+    try:
+        stack.build(plan)
+        t_goal = stack.send_goal(plan.goal_odom)
+        if progress:
+            print(f'rmpc_demo: {scenario}: {plan.robot.name} ({plan.mass:g} kg) on '
+                  f'{plan.sc.road}, start {plan.start_w.round(3).tolist()}, goal '
+                  f'{plan.goal_w.round(3).tolist()}; bag {plan.bag}; '
+                  f'ROS_DOMAIN_ID={plan.domain_id}', file=sys.stderr)
+        status, reached_at = _drive(stack, plan, t_goal, duration, hold_time, progress)
+        final = stack.final_state(plan.goal_odom)
+    finally:
+        stack.close()
+    return _summarise(plan, status, reached_at, final, time.monotonic() - t_wall0)
 
-    from rmpc_controller.ros.can_bridge_node import CanBridgeNode
-    from rmpc_controller.ros.controller_node import RmpcNode
-    from rmpc_controller.ros.conversions import yaw_to_quaternion
-    from rmpc_controller.ros.drive_sim_node import DriveSimNode
-    from rmpc_controller.ros.recorder_node import RecorderNode
-    from rmpc_controller.sim.plant import Road, motor_acceleration
+
+def _summarise(plan: _Plan, status: str, reached_at: float | None, final: dict[str, Any],
+               wall: float) -> dict[str, Any]:
+    """Summary of a run from its bag and the nodes' final state; writes the png and json."""
     from rmpc_controller.tools.plot import load_run, plot_run
 
-    data = scen.load(config)
-    if scenario not in data['scenarios']:
-        raise ConfigError(f'--scenario (={scenario!r}) must be one of '
-                          f"{sorted(data['scenarios'])}")
-    sc = data['scenarios'][scenario]
-    rob = data['robots'][robot] if robot else sc.robot
-    if robot and robot not in data['robots']:
-        raise ConfigError(f'--robot (={robot!r}) must be one of {sorted(data["robots"])}')
-    mass = rob.mass + sc.payload
-    start_w = np.array(start if start is not None else sc.start, float)
-    goal_w = np.array(goal, float)
-    if start_w.shape != (3,) or goal_w.shape != (3,) or not (
-            np.all(np.isfinite(start_w)) and np.all(np.isfinite(goal_w))):
-        raise ConfigError(f'start (={start_w.tolist()}) and goal (={goal_w.tolist()}) must be '
-                          'three finite numbers each')
-    goal_odom = pose_error(goal_w, start_w)  # the goal in the frame of the start pose
-    road_spec = data['roads'][sc.road]
-    road = Road(road_spec, uphill=math.radians(road_spec.uphill_deg) - start_w[2], seed=seed)
-    out = Path(out) if out else Path('runs') / f'{scenario}_{time.strftime("%Y%m%d_%H%M%S")}'
-    out.mkdir(parents=True, exist_ok=True)
-    bag = out / 'bag'
-    if bag.exists():
-        raise FileExistsError(f'{bag} exists already; choose another --out')
-    geometry = dict(wheel_radius=rob.wheel_radius, wheel_separation=rob.wheel_separation,
-                    gear_ratio=rob.gear_ratio, encoder_lines=rob.encoder_lines)
-    cpm = counts_per_metre(rob.encoder_lines, rob.gear_ratio, rob.wheel_radius)
-    peak_acc = motor_acceleration(data['motor'], mass, rob.gear_ratio, rob.wheel_radius)
-    params = _params_file(rob.name if (scen.config_dir() / f'{rob.name}.yaml').is_file()
-                          else 'rob1')
-    channel = f'rmpc-demo-{uuid.uuid4().hex[:8]}'
-    bridge_params = dict(params['rmpc_can_bridge'])
-    bridge_params.update(can_interface='virtual', can_channel=channel, v_max=rob.v_max,
-                         omega_max=rob.omega_max, a_max=rob.a_max, **geometry)
-    ctrl_params = dict(params['rmpc_node'])
-    ctrl_params.update(excitation_lambda=sc.tuned['lambda'], excitation_alpha=sc.tuned['alpha'])
-
-    if domain_id is None:
-        domain_id = int(np.random.default_rng().integers(1, 101))
-    context = rclpy.Context()
-    rclpy.init(context=context, domain_id=domain_id)
-    buses = [can.Bus(interface='virtual', channel=channel) for _ in range(2)]
-    nodes: dict[str, Any] = {}
-    spinner = _Spinner(context)
-    t_wall0 = time.monotonic()
-    status = 'duration ended'
-    reached_at = None
-    try:
-        nodes['sim'] = DriveSimNode(
-            buses[1], conditions=road, drive_kwargs={'rated_acceleration': peak_acc * cpm},
-            context=context, parameter_overrides=_parameters(
-                dict(geometry, left_sign=bridge_params['left_sign'],
-                     right_sign=bridge_params['right_sign'],
-                     left_node_id=bridge_params['left_node_id'],
-                     right_node_id=bridge_params['right_node_id'])))
-        nodes['record'] = RecorderNode(context=context, parameter_overrides=_parameters(
-            {'output': str(bag), 'flush_period': 0.5}))
-        nodes['bridge'] = CanBridgeNode(buses[0], context=context,
-                                        parameter_overrides=_parameters(bridge_params))
-        nodes['ctrl'] = RmpcNode(context=context, parameter_overrides=_parameters(ctrl_params))
-        demo = nodes['demo'] = rclpy.create_node('rmpc_demo', context=context)
-        goal_pub = demo.create_publisher(PoseStamped, 'goal_pose', 10)
-        for node in nodes.values():
-            spinner.add(node)
-        bridge, ctrl, rec, sim = nodes['bridge'], nodes['ctrl'], nodes['record'], nodes['sim']
-        _wait(lambda: bridge.base.enabled, 10.0, 'drives enabled')
-        _wait(lambda: len([t for t, i in rec.subscribed.items() if i]) >= 6, 10.0,
-              'recorder subscribed')
-        _wait(lambda: goal_pub.get_subscription_count() >= 2, 10.0, 'goal_pose matched')
-        _wait(lambda: ctrl.odom_pose is not None, 5.0, 'odometry at the controller')
-        time.sleep(0.3)  # let the recorder's subscriptions match their publishers
-        msg = PoseStamped()
-        msg.header.frame_id = ctrl.p.odom_frame_id
-        msg.header.stamp = demo.get_clock().now().to_msg()
-        msg.pose.position.x, msg.pose.position.y = float(goal_odom[0]), float(goal_odom[1])
-        msg.pose.orientation = yaw_to_quaternion(float(goal_odom[2]))
-        goal_pub.publish(msg)
-        t_goal = time.monotonic()
-        if progress:
-            print(f'rmpc_demo: {scenario}: {rob.name} ({mass:g} kg) on {sc.road}, start '
-                  f'{start_w.round(3).tolist()}, goal {goal_w.round(3).tolist()}; '
-                  f'bag {bag}; ROS_DOMAIN_ID={domain_id}', file=sys.stderr)
-        next_print = t_goal
-        while True:
-            now = time.monotonic()
-            t = now - t_goal
-            truth = pose_error(sim.sim.plant.pose.copy(), goal_odom)
-            if bridge.base.faults:
-                status = 'fault: ' + '; '.join(bridge.base.faults)
-                break
-            if reached_at is None and ctrl.counters['goals_reached'] >= 1:
-                reached_at = t
-            if reached_at is not None and t - reached_at >= hold_time:
-                status = 'goal reached and held'
-                break
-            if t > duration:
-                break
-            if progress and now >= next_print:
-                next_print += 1.0
-                p50, p99 = ctrl.tick_time_percentiles()
-                odo = ctrl.odom_pose
-                od = pose_error(odo, goal_odom) if odo is not None else truth
-                print(f'  t {t:5.1f} s  distance {math.hypot(*truth[:2]):6.3f} m (odometry '
-                      f'{math.hypot(*od[:2]):6.3f})  heading {abs(truth[2]):5.3f} rad  '
-                      f'tick p50 {p50 * 1e3:5.2f} ms p99 {p99 * 1e3:5.2f} ms  '
-                      f'{ctrl.state}', file=sys.stderr)
-            time.sleep(0.05)
-        p50, p99 = ctrl.tick_time_percentiles()
-        base_status = bridge.base.status()
-        counters = dict(ctrl.counters)
-        drives = {name: {'tpdo1_rx': d['tpdo1_rx'], 'heartbeats_rx': d['heartbeats_rx'],
-                         'emcy_rx': d['emcy_rx'], 'last_emcy': d['last_emcy'],
-                         'state': d['state']}
-                  for name, d in base_status['drives'].items()}
-        sim_emcy = {d.name: [f'0x{c:04X}' for c in d.emcy_sent] for d in sim.sim.drives}
-        true_final = pose_error(sim.sim.plant.pose.copy(), goal_odom)
-        odom_final = pose_error(np.array(bridge.base.odometry.pose), goal_odom)
-    finally:
-        spinner.shutdown()
-        for key in ('record', 'ctrl', 'bridge', 'demo', 'sim'):
-            if key in nodes:
-                try:
-                    nodes[key].destroy_node()
-                except Exception as e:  # noqa: BLE001 - keep shutting the rest down
-                    print(f'rmpc_demo: destroying {key}: {e!r}', file=sys.stderr)
-        for b in buses:
-            b.shutdown()
-        rclpy.try_shutdown(context=context)
-    wall = time.monotonic() - t_wall0
-
-    runlog = load_run(bag)
+    runlog = load_run(plan.bag)
     tr, od = runlog['truth'], runlog['odom']
     g = runlog['goal']
     e_true = pose_error(np.column_stack([tr['x'], tr['y'], tr['theta']]), g)
@@ -279,11 +367,14 @@ def run(scenario: str = 'fig6', robot: str | None = None,
     it = np.concatenate([dbg.get('iterations1', []), dbg.get('iterations2', [])])
     solve = (dbg['solve_time1'] + dbg['solve_time2']) if 'solve_time1' in dbg else np.zeros(0)
     cmd = runlog['cmd']
+    sc, road = plan.sc, plan.road
+    true_final, odom_final = final['true_final'], final['odom_final']
+    counters, base_status = final['counters'], final['bridge_status']
     summary = {
-        'scenario': scenario, 'robot': rob.name, 'mass_kg': mass, 'road': sc.road,
-        'start': start_w.tolist(), 'goal': goal_w.tolist(),
+        'scenario': plan.scenario, 'robot': plan.robot.name, 'mass_kg': plan.mass,
+        'road': sc.road, 'start': plan.start_w.tolist(), 'goal': plan.goal_w.tolist(),
         'lambda': sc.tuned['lambda'], 'alpha': sc.tuned['alpha'],
-        'status': status, 'seed': seed, 'ros_domain_id': domain_id,
+        'status': status, 'seed': plan.seed, 'ros_domain_id': plan.domain_id,
         'goal_reached_time_s': reached_at,
         'settle_time_s': settle_time(tr['t'][keep_t], e_true[keep_t], *TRUE_BOX),
         'settle_box_true': list(TRUE_BOX), 'settle_box_odom': [POS_TOL, YAW_TOL],
@@ -296,10 +387,10 @@ def run(scenario: str = 'fig6', robot: str | None = None,
         'max_abs_v': float(np.max(np.abs(cmd['v']))) if len(cmd['v']) else 0.0,
         'max_abs_omega': float(np.max(np.abs(cmd['omega']))) if len(cmd['omega']) else 0.0,
         'max_wheel_acceleration': road.max_wheel_acceleration,
-        'motor_peak_acceleration': peak_acc,
+        'motor_peak_acceleration': plan.peak_acc,
         'wheel_sliding_time_s': road.sliding_time,
         'max_slip_speed': road.max_slip_speed,
-        'tick_time_ms_p50': p50 * 1e3, 'tick_time_ms_p99': p99 * 1e3,
+        'tick_time_ms_p50': final['tick_p50'] * 1e3, 'tick_time_ms_p99': final['tick_p99'] * 1e3,
         'solve_time_ms_p50': float(np.percentile(solve, 50) * 1e3) if len(solve) else None,
         'solve_time_ms_p99': float(np.percentile(solve, 99) * 1e3) if len(solve) else None,
         'pdnn_iterations_max': int(it.max()) if len(it) else 0,
@@ -307,19 +398,19 @@ def run(scenario: str = 'fig6', robot: str | None = None,
         'controller': {k: counters[k] for k in ('ticks', 'fallbacks', 'not_converged',
                                                  'callback_errors', 'stale_ticks',
                                                  'rejected_odom', 'goals_reached')},
-        'can_frames': dict(base_status['counters'], drives=drives),
-        'faults': {'bridge': base_status['faults'], 'drive_emcy_sent': sim_emcy},
-        'bag': str(bag), 'bag_message_counts': runlog['counts'],
+        'can_frames': dict(base_status['counters'], drives=final['drives']),
+        'faults': {'bridge': base_status['faults'], 'drive_emcy_sent': final['sim_emcy']},
+        'bag': str(plan.bag), 'bag_message_counts': runlog['counts'],
         'wall_time_s': wall,
     }
-    png = out / f'{scenario}.png'
-    plot_run(runlog, png, f'{scenario}: {rob.name} ({mass:g} kg) on {sc.road}, full stack '
-             f'(controller + CAN bridge + simulated drives), λ={sc.tuned["lambda"]}, '
+    png = plan.out / f'{plan.scenario}.png'
+    plot_run(runlog, png, f'{plan.scenario}: {plan.robot.name} ({plan.mass:g} kg) on {sc.road}, '
+             f'full stack (controller + CAN bridge + simulated drives), λ={sc.tuned["lambda"]}, '
              f'α={sc.tuned["alpha"]}; true pose settled (0.1 m, 0.1 rad) at '
              + (f'{summary["settle_time_s"]:.1f} s' if summary['settle_time_s'] is not None
                 else 'never'))
     summary['png'] = str(png)
-    (out / 'summary.json').write_text(json.dumps(summary, indent=2) + '\n')
+    (plan.out / 'summary.json').write_text(json.dumps(summary, indent=2) + '\n')
     return summary
 
 
