@@ -55,6 +55,16 @@ rmpc_can_bridge:
 rmpc_node:
   ros__parameters:
     period: 0.1
+    # error-driven excitation: line-of-sight heading reference (README, Differences 9)
+    excitation: error
+    los_rate_fraction: 0.5
+    reverse_hysteresis: 0.3
+    align_radius: 0.02
+    align_exit_radius: 0.04
+    backoff_distance: 0.45
+    backoff_lateral: 0.12
+    backoff_angle: 0.4
+    # the paper's clock excitation (excitation: clock) and its options
     excitation_lambda: 0.75
     excitation_alpha: 0.3
     excitation_sign: auto

@@ -26,8 +26,8 @@ def closed_loop(cfg, starts, ticks):
 
 @pytest.mark.parametrize('solver', ['pdnn', 'osqp'])
 def test_excitation_and_inverse_input_map(solver):
-    cfg = ControllerConfig(solver=solver, excitation_lambda=0.6, excitation_alpha=0.4,
-                           excitation_sign='fixed')
+    cfg = ControllerConfig(solver=solver, excitation='clock', excitation_lambda=0.6,
+                           excitation_alpha=0.4, excitation_sign='fixed')
     _, recs, _ = closed_loop(cfg, [[1.0, 0.5, 0.3]], 12)
     for k, r in enumerate(recs):
         e = 0.6 * math.exp(-0.4 * k * 0.1)
@@ -42,13 +42,32 @@ def test_excitation_and_inverse_input_map(solver):
 
 def test_reference_mode_state_obeys_the_mpc_model_exactly():
     """Theta - theta_e(t) evolves as x1+ = x1 + T u1* (what subsystem 1 predicts)."""
-    cfg = ControllerConfig(solver='osqp')
+    cfg = ControllerConfig(solver='osqp', excitation='clock')
     _, recs, _ = closed_loop(cfg, [[-2.0, 1.0, 2.0]], 40)
     for a, b in zip(recs[:-1], recs[1:]):
         expected = a.x1_mpc[0] + cfg.period * a.u1_star[0]
         assert wrap_angle(b.x1_mpc[0] - expected) == pytest.approx(0.0, abs=1e-9)
         # the first predicted heading is the realised one
         assert wrap_angle(a.pred_x1[0, 0] - b.x1[0]) == pytest.approx(0.0, abs=1e-9)
+
+
+def test_error_excitation_is_the_line_of_sight_and_its_rate():
+    """Error mode: x1 = theta - line of sight (either end), u1 = u1* + v xi1 / rho^2."""
+    cfg = ControllerConfig(solver='osqp')
+    ctrl, recs, _ = closed_loop(cfg, [[-2.0, 1.0, 2.0]], 40)
+    v_prev = 0.0
+    for a, b in zip(recs[:-1], recs[1:]):
+        # the first predicted heading is the realised one
+        assert wrap_angle(a.pred_x1[0, 0] - b.x1[0]) == pytest.approx(0.0, abs=1e-9)
+        xi1, xi2 = a.xi1[0], a.xi2[0]
+        rate = np.clip(v_prev * xi1 / (xi1 ** 2 + xi2 ** 2), -0.5, 0.5)
+        assert a.excitation[0] == pytest.approx(rate, abs=1e-12)
+        assert a.u1[0] == pytest.approx(a.u1_star[0] + a.excitation[0], abs=1e-12)
+        v_prev = a.v[0]
+    # the robot's axis points at the goal (xi1 = 0) after the first turn, the goal ahead
+    # of its nearer end
+    r = recs[-1]
+    assert abs(r.xi1[0]) < 0.05 * abs(r.xi2[0])
 
 
 def test_subsystem2_prediction_matches_the_realised_chained_state():
@@ -112,7 +131,7 @@ def test_pdnn_at_its_cap_falls_back_and_stays_in_bounds():
 
 
 def test_rearm_restarts_the_excitation_after_a_push():
-    cfg = ControllerConfig(solver='osqp')
+    cfg = ControllerConfig(solver='osqp', excitation='clock')
     ctrl, _, pose = closed_loop(cfg, [[1.0, -1.0, -1.5]], 200)
     assert np.hypot(*pose[0, :2]) < 0.05 and ctrl.rearms[0] == 0
     pushed = pose + np.array([[0.0, 0.4, 0.0]])
@@ -130,7 +149,8 @@ def test_disturbance_trigger_holds_a_robot_pushed_around_near_the_goal():
     starts = np.tile([[3.0, 2.0, 0.0]], (24, 1))
     final = {}
     for thr in (0.0, 0.01):
-        cfg = ControllerConfig(robust='tightened', rearm_prediction_error=thr)
+        cfg = ControllerConfig(robust='tightened', excitation='clock',
+                               rearm_prediction_error=thr)
         run = simulate(cfg, starts, duration=40.0, disturbance='uniform', seed=3,
                        keep_history=False)
         poses = run['poses']
@@ -140,11 +160,12 @@ def test_disturbance_trigger_holds_a_robot_pushed_around_near_the_goal():
 
 
 def test_disturbance_trigger_leaves_an_undisturbed_approach_alone():
-    on = ControllerConfig(solver='osqp', rearm_prediction_error=0.01)
+    on = ControllerConfig(solver='osqp', excitation='clock', rearm_prediction_error=0.01)
     ctrl, recs, pose = closed_loop(on, [[3.0, 2.0, 0.0]], 200)
     assert ctrl.rearms[0] == 0
     assert max(r.prediction_error[0] for r in recs) < 0.5 * on.rearm_prediction_error
-    _, _, pose_off = closed_loop(ControllerConfig(solver='osqp'), [[3.0, 2.0, 0.0]], 200)
+    _, _, pose_off = closed_loop(ControllerConfig(solver='osqp', excitation='clock'),
+                                 [[3.0, 2.0, 0.0]], 200)
     np.testing.assert_allclose(pose, pose_off, atol=1e-12)
 
 

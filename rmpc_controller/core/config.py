@@ -31,7 +31,30 @@ class ControllerConfig(Config):
     """
 
     period: float = _f(0.1, 'MPC period T [s]', lo=0.001, hi=1.0)
-    # excitation u1 = u1* + lambda exp(-alpha t)
+    excitation: str = _f('error', "'error': references and excitation chosen from the pose "
+                         'error every tick (line of sight, core/reference.py); '
+                         "'clock': the paper's u1 = u1* + lambda exp(-alpha t) with the "
+                         'excitation_* / heading_mode / scaling / rearm_* parameters below',
+                         choices=('error', 'clock'))
+    # error-driven excitation (excitation='error')
+    los_rate_fraction: float = _f(0.5, 'error: |v| <= this x u1_max x rho^2 / |xi1|, so the '
+                                  'line of sight turns at most this fraction of the fastest '
+                                  'turn', lo=0.0, hi=10.0, lo_open=True)
+    reverse_hysteresis: float = _f(0.3, 'error: the other end of the robot is chosen to face '
+                                   'the goal once it is better by this angle [rad]',
+                                   lo=0.0, hi=1.5)
+    align_radius: float = _f(0.02, 'error: within this distance the goal heading becomes the '
+                             'reference [m]', lo=0.0, hi=10.0, lo_open=True)
+    align_exit_radius: float = _f(0.04, 'error: ... until the robot is farther than this [m] '
+                                  '(>= align_radius)', lo=0.0, hi=10.0, lo_open=True)
+    backoff_distance: float = _f(0.45, 'error: a robot with the goal off its axis and nearer '
+                                 'than this along it backs away to it while turning [m]; '
+                                 '0 = off', lo=0.0, hi=10.0)
+    backoff_lateral: float = _f(0.12, 'error: the goal is off the axis when |xi1| exceeds '
+                                'this [m] ...', lo=0.0, hi=10.0)
+    backoff_angle: float = _f(0.4, 'error: ... and the heading is farther than this from the '
+                              'line of sight [rad]', lo=0.0, hi=math.pi)
+    # clock excitation u1 = u1* + lambda exp(-alpha t) (excitation='clock')
     excitation_lambda: float = _f(0.75, 'excitation gain lambda [rad/s] (nonzero)',
                                   lo=-5.0, hi=5.0)
     excitation_alpha: float = _f(0.3, 'excitation decay rate alpha [1/s]', lo=0.0,
@@ -109,13 +132,16 @@ class ControllerConfig(Config):
             raise ConfigError('excitation_lambda (=0) must be nonzero, in [-5, 5]')
         if self.nu1 > self.n1:
             raise ConfigError(f'nu1 (={self.nu1}) must be in [1, n1 = {self.n1}]')
+        if self.align_exit_radius < self.align_radius:
+            raise ConfigError(f'align_exit_radius (={self.align_exit_radius}) must be in '
+                              f'[align_radius = {self.align_radius}, 10]')
         if self.nu2 > self.n2:
             raise ConfigError(f'nu2 (={self.nu2}) must be in [1, n2 = {self.n2}]')
 
 
 def paper_config(**overrides: Any) -> ControllerConfig:
     """Return the paper's scheme as written (Sec. III and VI): N = 3, Nu = 2, no scaling."""
-    base = dict(n1=3, nu1=2, n2=3, nu2=2, heading_mode='paper', scaling='none',
+    base = dict(excitation='clock', n1=3, nu1=2, n2=3, nu2=2, heading_mode='paper', scaling='none',
                 excitation_sign='fixed', velocity_constraint=False, rearm_distance=0.0)
     base.update(overrides)
     return ControllerConfig.from_dict(base)

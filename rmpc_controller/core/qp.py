@@ -81,7 +81,8 @@ def build_qp(pred: Prediction, weights: np.ndarray, r: float, u_prev: np.ndarray
              u_offset: np.ndarray, u_max: float, du_max: float, x_lo: np.ndarray,
              x_hi: np.ndarray, mode: str = 'none', d_max: float = 0.0,
              extra_rows: np.ndarray | None = None,
-             extra_rhs: np.ndarray | None = None) -> QPData:
+             extra_rhs: np.ndarray | None = None,
+             x_ref: np.ndarray | None = None) -> QPData:
     """Build the QP of one subsystem.
 
     Parameters
@@ -107,6 +108,9 @@ def build_qp(pred: Prediction, weights: np.ndarray, r: float, u_prev: np.ndarray
         Disturbance bound per state and step.
     extra_rows, extra_rhs : ndarray, shape (B, k, Nu) and (B, k), optional
         Further rows ``extra_rows @ du <= extra_rhs`` (e.g. the velocity constraint).
+    x_ref : ndarray, shape (B, mN), optional
+        Reference of the predicted states in the cost, ||x - x_ref||_Q^2 (default 0); the
+        state bounds stay on x.
     """
     if mode not in MODES:
         raise ValueError(f'mode (={mode!r}) must be one of {MODES}')
@@ -121,7 +125,8 @@ def build_qp(pred: Prediction, weights: np.ndarray, r: float, u_prev: np.ndarray
     _diagonal(h)[:, :nu] += r
     h[:, :nu, :nu] *= 2.0
     c = np.empty((bsz, n))
-    np.multiply(2.0, np.matmul(f[:, None, :], gq)[:, 0], out=c[:, :nu])
+    fc = f if x_ref is None else f - x_ref                   # cost on x - x_ref
+    np.multiply(2.0, np.matmul(fc[:, None, :], gq)[:, 0], out=c[:, :nu])
     base = np.asarray(u_prev, float)[:, None] + np.asarray(u_offset, float)
     lo, hi = np.asarray(x_lo, float), np.asarray(x_hi, float)
     if mode == 'tightened':
@@ -151,7 +156,7 @@ def build_qp(pred: Prediction, weights: np.ndarray, r: float, u_prev: np.ndarray
         np.multiply(2.0, gq, out=h[:, nu:, :nu])
         h[:, :nu, nu:] = np.swapaxes(h[:, nu:, :nu], 1, 2)
         _diagonal(h)[:, nu:] = 2.0 * q
-        np.multiply(2.0 * q, f, out=c[:, nu:])
+        np.multiply(2.0 * q, fc, out=c[:, nu:])
         zmin[:, nu:] = -d_max
         zmax[:, nu:] = d_max
     return QPData(h, c, e, b, zmin, zmax, nu, 2 * mn)

@@ -26,6 +26,7 @@ from .pdnn import backend_in_use, trusted_solver
 from .prediction import hold_matrix, predict_subsystem1, predict_subsystem2
 from .qp import QPData, build_qp
 from .record import SubsystemSolution, TickRecord
+from .reference import LineOfSight
 
 PLAN_TOL = 1e-6
 
@@ -48,6 +49,7 @@ class RMPC:
         self.batch = int(batch)
         self._pdnn: tuple | None = None     # (options, solver), made at the first PDNN solve
         self._backend: str | None = None    # PDNN backend, chosen at the first PDNN solve
+        self.los = LineOfSight(config, self.batch)   # error-driven references
         self.reset()
 
     # ------------------------------------------------------------------ state
@@ -66,6 +68,8 @@ class RMPC:
         self._xi_pred: np.ndarray | None = None
         self.u1_star = np.zeros(b)
         self.u2 = np.zeros(b)
+        self.v = np.zeros(b)          # v of the previous tick
+        self.los.reset()
         self._warm1: np.ndarray | None = None
         self._warm2: np.ndarray | None = None
         self._plan1: np.ndarray | None = None
@@ -119,24 +123,29 @@ class RMPC:
         t = self.tick * cfg.period if t is None else float(t)
         t_start = time.perf_counter()
         chi = to_chained(err)
-        self._maybe_rearm(err, chi[:, 1:], t)
-        tau = t - self.t_start                      # time since the excitation started
         theta, xi = chi[:, 0], chi[:, 1:]
         n1, nu1, n2, nu2, tp = cfg.n1, cfg.nu1, cfg.n2, cfg.nu2, cfg.period
-        exc = self.excitation(tau, max(n1, n2))
+        if cfg.excitation == 'error':
+            self._track_prediction(xi)
+            tau = np.full(bsz, t)
+            ref = self.los.update(err, xi, self.v)
+            x1 = wrap_finite(theta - ref.theta_r)
+            exc = np.repeat(ref.rate[:, None], max(n1, n2), axis=1)
+            # predicted heading, unwrapped from the current one (the bound is on theta)
+            ref_pred = (theta - x1)[:, None] + \
+                (tp * np.arange(1, n1 + 1))[None, :] * ref.rate[:, None]
+            u_off1 = exc[:, :nu1]
+            v_bound = ref.v_limit[:, None]
+            x_ref = np.zeros((bsz, 2 * n2))
+            x_ref[:, 1::2] = ref.xi2_ref[:, None]
+        else:
+            self._maybe_rearm(err, xi, t)
+            tau = t - self.t_start                      # time since the excitation started
+            exc = self.excitation(tau, max(n1, n2))
+            x1, ref_pred, u_off1 = self._clock_heading(theta, tau, exc)
+            v_bound, x_ref = cfg.v_max, None
 
         # ---- subsystem 1 -------------------------------------------------------------
-        steps1 = tau[:, None] + tp * np.arange(1, n1 + 1)[None, :]
-        if cfg.heading_mode == 'reference':
-            ref_now = self.heading_reference(tau)
-            x1 = wrap_finite(theta - ref_now)
-            # predicted heading, unwrapped from the current one (the bound is on theta)
-            ref_pred = self.heading_reference(steps1) + (theta - x1 - ref_now)[:, None]
-            u_off1 = exc[:, :nu1]
-        else:
-            x1 = theta
-            ref_pred = np.zeros((bsz, n1))
-            u_off1 = np.zeros((bsz, nu1))
         p1 = predict_subsystem1(np.atleast_1d(x1), self.u1_star, n1, nu1, tp)
         qp1 = build_qp(p1, np.full((bsz, n1), cfg.q_x1), cfg.r_u1, self.u1_star, u_off1,
                        cfg.u1_max, cfg.du1_max, -cfg.x1_max - ref_pred, cfg.x1_max - ref_pred,
@@ -151,7 +160,7 @@ class RMPC:
         p2 = predict_subsystem2(xi, self.u2, u1_seq, nu2, tp)
         w = np.empty((bsz, 2 * n2))
         w[:, 1::2] = cfg.q_xi2
-        if cfg.scaling == 'exp':
+        if cfg.scaling == 'exp' and cfg.excitation == 'clock':
             tj = tau[:, None] + tp * np.arange(1, n2 + 1)[None, :]
             rho = np.maximum(np.exp(-cfg.excitation_alpha * tj), cfg.rho_min)
             w[:, 0::2] = cfg.q_xi1 / rho ** 2
@@ -159,10 +168,10 @@ class RMPC:
             w[:, 0::2] = cfg.q_xi1
         rows = rhs = None
         if cfg.velocity_constraint:
-            rows, rhs = velocity_rows(p2, xi[:, 0], self.u2, u1_seq, nu2, cfg.v_max)
+            rows, rhs = velocity_rows(p2, xi[:, 0], self.u2, u1_seq, nu2, v_bound)
         xlim = np.full((bsz, 2 * n2), cfg.xi_max)
         qp2 = build_qp(p2, w, cfg.r_u2, self.u2, np.zeros((bsz, nu2)), cfg.u2_max,
-                       cfg.du2_max, -xlim, xlim, cfg.robust, cfg.d2_max, rows, rhs)
+                       cfg.du2_max, -xlim, xlim, cfg.robust, cfg.d2_max, rows, rhs, x_ref)
         s2 = self._solve(qp2, self._warm2, self._plan2, 2)
         du2 = s2.z[:, :nu2]
         u2 = self.u2 + du2[:, 0]
@@ -172,6 +181,7 @@ class RMPC:
         # ---- commit: shift plans and warm starts -------------------------------------
         self.u1_star = u1_star_seq[:, 0].copy()
         self.u2 = u2
+        self.v = v
         self._xi_pred = pred_xi[:, 0].copy()
         self._warm1, self._plan1 = s1.next_warm, s1.next_warm[:, :s1.z.shape[1]]
         self._warm2, self._plan2 = s2.next_warm, s2.next_warm[:, :s2.z.shape[1]]
@@ -186,6 +196,30 @@ class RMPC:
             pred_x1=p1.f + np.einsum('bij,bj->bi', p1.G, du1) + ref_pred, pred_xi=pred_xi,
             prediction_error=self.prediction_error.copy(), rearms=self.rearms.copy(),
             u1_seq=u1_seq, sub1=s1, sub2=s2, tick_time=time.perf_counter() - t_start)
+
+    def _clock_heading(self, theta: np.ndarray, tau: np.ndarray,
+                       exc: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """State x1 of subsystem 1, its predicted heading offset and u1's known term (clock).
+
+        In reference mode x1 = theta - theta_e(tau), theta_e the heading the remaining
+        excitation will still turn; in the paper's mode x1 = theta and the excitation is an
+        unmodelled add-on.
+        """
+        cfg, bsz, n1, nu1 = self.config, self.batch, self.config.n1, self.config.nu1
+        if cfg.heading_mode == 'reference':
+            steps1 = tau[:, None] + cfg.period * np.arange(1, n1 + 1)[None, :]
+            ref_now = self.heading_reference(tau)
+            x1 = wrap_finite(theta - ref_now)
+            # predicted heading, unwrapped from the current one (the bound is on theta)
+            ref_pred = self.heading_reference(steps1) + (theta - x1 - ref_now)[:, None]
+            return x1, ref_pred, exc[:, :nu1]
+        return theta, np.zeros((bsz, n1)), np.zeros((bsz, nu1))
+
+    def _track_prediction(self, xi: np.ndarray) -> None:
+        """Update the running mean (weight 0.1 per tick) of |xi - xi predicted before|."""
+        if self._xi_pred is not None:
+            miss = np.hypot(*(xi - self._xi_pred).T)
+            self.prediction_error += 0.1 * (miss - self.prediction_error)
 
     def _maybe_rearm(self, err: np.ndarray, xi: np.ndarray, t: float) -> None:
         """Restart the excitation of robots that have lost it while away from the goal.
@@ -207,9 +241,7 @@ class RMPC:
         ``rearm_distance = 0`` switches both off.
         """
         cfg = self.config
-        if self._xi_pred is not None:
-            miss = np.hypot(*(xi - self._xi_pred).T)
-            self.prediction_error += 0.1 * (miss - self.prediction_error)
+        self._track_prediction(xi)
         if cfg.rearm_distance <= 0.0:
             return
         dist = np.hypot(err[:, 0], err[:, 1])

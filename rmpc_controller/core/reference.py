@@ -1,0 +1,118 @@
+"""The error-driven excitation: references of the two subsystems chosen from the pose error.
+
+The paper excites u1 with the clock, u1 = u1* + lambda exp(-alpha t): open loop, right only
+for the goals its sweep was tuned for, and gone once it has decayed (README, "Differences
+from the paper").  Here the excitation comes from the error, re-chosen every tick, so that it
+vanishes only as the error does and comes back when the robot is pushed:
+
+* **Heading reference** of subsystem 1: the line of sight to the goal, psi = atan2(-y, -x)
+  in the goal frame, or psi + pi when the rear of the robot is the nearer end (the robot
+  reverses; a hysteresis keeps the choice until the other end is better by
+  ``reverse_hysteresis``).  Within ``align_radius`` of the goal the reference becomes the
+  goal heading 0 (until the robot leaves ``align_exit_radius``).  Subsystem 1 regulates
+  x1 = wrap(theta - theta_r): the heading is never unwrapped against a fixed origin, so a
+  heading that crosses +-pi is no jump.
+* **Excitation** u1 = u1* + e: e is the rate at which the line of sight turns, v xi1 / rho^2
+  (the feedforward of the moving reference; v of the previous tick), clipped to u1_max.  The
+  reference over the horizon moves with it, theta_r(k + j) = theta_r(k) + j T e, so x1 obeys
+  x1+ = x1 + T u1* exactly, as with the paper's excitation in reference mode.
+* **Speed bound** of subsystem 2: |v| <= los_rate_fraction u1_max rho^2 / |xi1|, i.e. the
+  line of sight may turn at most that fraction of the fastest turn.  A robot that is not
+  facing the goal then turns before it drives fast; without it, a robot that drives while
+  the goal is abeam orbits the goal on a spiral (the line of sight turns as fast as it).
+* **Back-off** (reference of xi2): with the goal off the robot's axis (|xi1| >
+  ``backoff_lateral`` and |x1| > ``backoff_angle``) and nearer than ``backoff_distance``
+  along it, subsystem 2 is given xi2_ref = +-backoff_distance instead of 0: the robot backs
+  away along its axis while it turns, because xi1' = u1 xi2 -- a turn moves the goal
+  sideways only in proportion to the distance along the axis.  This is what the
+  average-reward optimal policy under the simulator's disturbance does (README, "Measured
+  figures").
+
+Everything is batched over B robots and keeps a small state (direction, aligning) per robot.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+import math
+
+import numpy as np
+
+from .chained import wrap_finite
+from .config import ControllerConfig
+
+
+@dataclass(frozen=True)
+class ErrorReference:
+    """One tick's references (all shape (B,)).
+
+    Attributes
+    ----------
+    theta_r : heading reference in the goal frame [rad] (not wrapped).
+    rate : excitation e, the reference's rate over the horizon [rad/s].
+    v_limit : bound of |v| over subsystem 2's control horizon [m/s].
+    xi2_ref : reference of xi2 in subsystem 2's cost [m].
+    aligning : the goal heading is the reference (the robot is at the goal).
+    direction : +1 the front, -1 the rear of the robot points at the goal.
+    """
+
+    theta_r: np.ndarray
+    rate: np.ndarray
+    v_limit: np.ndarray
+    xi2_ref: np.ndarray
+    aligning: np.ndarray
+    direction: np.ndarray
+
+
+class LineOfSight:
+    """State and rule of the error-driven references for a batch of robots."""
+
+    def __init__(self, config: ControllerConfig, batch: int) -> None:
+        self.config = config
+        self.batch = int(batch)
+        self.reset()
+
+    def reset(self) -> None:
+        """Forget the direction and the aligning phase (a new goal)."""
+        self.direction = np.zeros(self.batch)
+        self.aligning = np.zeros(self.batch, bool)
+
+    def update(self, pose_error: np.ndarray, xi: np.ndarray,
+               v_prev: np.ndarray) -> ErrorReference:
+        """Choose this tick's references.
+
+        Parameters
+        ----------
+        pose_error : ndarray, shape (B, 3)
+            Pose (x, y, theta) in the goal frame [m, m, rad].
+        xi : ndarray, shape (B, 2)
+            Chained (xi1, xi2) of that pose [m].
+        v_prev : ndarray, shape (B,)
+            v commanded at the previous tick [m/s].
+        """
+        cfg = self.config
+        x, y, theta = pose_error[:, 0], pose_error[:, 1], pose_error[:, 2]
+        rho2 = x * x + y * y
+        psi = np.arctan2(-y, -x)                       # bearing of the goal from the robot
+        facing = np.cos(psi - theta)                   # > 0: the front is the nearer end
+        keep = (self.direction != 0.0) & \
+            (facing * self.direction > -math.sin(cfg.reverse_hysteresis))
+        self.direction = np.where(keep, self.direction, np.where(facing >= 0.0, 1.0, -1.0))
+        self.aligning = np.where(self.aligning, rho2 < cfg.align_exit_radius ** 2,
+                                 rho2 < cfg.align_radius ** 2)
+        los = np.where(self.direction > 0.0, psi, psi + math.pi)
+        theta_r = np.where(self.aligning, 0.0, los)
+        xi1, xi2 = xi[:, 0], xi[:, 1]
+        rho2_safe = np.maximum(rho2, 1e-12)
+        rate = np.clip(v_prev * xi1 / rho2_safe, -cfg.u1_max, cfg.u1_max)
+        rate = np.where(self.aligning, 0.0, rate)
+        v_limit = cfg.los_rate_fraction * cfg.u1_max * rho2_safe / \
+            np.maximum(np.abs(xi1), 1e-12)
+        v_limit = np.where(self.aligning, cfg.v_max, np.minimum(cfg.v_max, v_limit))
+        off_axis = (np.abs(xi1) > cfg.backoff_lateral) & \
+            (np.abs(wrap_finite(theta - theta_r)) > cfg.backoff_angle) & \
+            (np.abs(xi2) < cfg.backoff_distance) & ~self.aligning
+        xi2_ref = np.where(off_axis, self.direction * -1.0 * cfg.backoff_distance, 0.0)
+        # direction +1: the goal is ahead, xi2 < 0; backing away makes xi2 more negative
+        return ErrorReference(theta_r=theta_r, rate=rate, v_limit=v_limit, xi2_ref=xi2_ref,
+                              aligning=self.aligning.copy(), direction=self.direction.copy())
