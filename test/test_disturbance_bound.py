@@ -37,3 +37,152 @@ def test_cli(capsys):
     assert 'grid (=-1.0) must be a finite number > 0' in capsys.readouterr().err
     assert main(['--grid', '0.02']) == 2      # 0.05 / 0.02 cells: the noise would be rounded
     assert 'd_max (=0.05) must be a whole number of grid cells' in capsys.readouterr().err
+
+
+# ---------------------------------------------------------------- long-run (average reward)
+
+SMALL = dict(grid=0.01, extent=0.5)   # 101 x 101 nodes: well under a second per solve
+
+
+def _clamped_noise_matrix(n: int, d_max: float, grid: float) -> np.ndarray:
+    """1-D transition matrix of the trapezoid-rule uniform noise, clamped at the edges."""
+    half = int(round(d_max / grid))
+    k = np.ones(2 * half + 1)
+    k[[0, -1]] = 0.5
+    k /= k.sum()
+    p = np.zeros((n, n))
+    for i in range(n):
+        for j, w in zip(range(i - half, i + half + 1), k):
+            p[i, min(max(j, 0), n - 1)] += w
+    return p
+
+
+def _stationary(step, n_states: int, iterations: int = 5000) -> np.ndarray:
+    """Stationary distribution of a chain given as a map pi -> pi P (power iteration)."""
+    pi = np.full(n_states, 1.0 / n_states)
+    for _ in range(iterations):
+        nxt = step(pi)
+        if np.abs(nxt - pi).sum() < 1e-10:
+            break
+        pi = nxt
+    return nxt
+
+
+def test_transition_is_rmpc_sims_plant_and_noise():
+    from rmpc_controller.core.chained import from_chained, pose_error, to_chained
+    from rmpc_controller.core.kinematics import integrate_unicycle
+    from rmpc_controller.tools.disturbance_bound import _move
+
+    rng = np.random.default_rng(1)
+    pose = rng.uniform([-1, -1, -np.pi], [1, 1, np.pi], (200, 3))
+    v, w = rng.uniform(-0.5, 0.5, 200), rng.uniform(-0.5, 0.5, 200)
+    chi = to_chained(pose_error(pose, np.zeros(3)))
+    after = to_chained(pose_error(integrate_unicycle(pose, v, w, 0.1), np.zeros(3)))
+    for i in range(200):
+        n2, n1 = _move(chi[i, 2], chi[i, 1], v[i] * 0.1, w[i] * 0.1)
+        assert (n2, n1) == pytest.approx((after[i, 2], after[i, 1]), abs=1e-12)
+    # rmpc_sim's noise on (x1, xi1, xi2): xi1, xi2 move by exactly d1, d2, whatever x1 gets
+    d = rng.uniform(-0.05, 0.05, (200, 3))
+    noisy = to_chained(pose_error(from_chained(after + d), np.zeros(3)))
+    assert noisy[:, 1:] == pytest.approx(after[:, 1:] + d[:, 1:], abs=1e-12)
+
+
+def test_long_run_gain_is_bracketed_grows_as_noise_shrinks_and_is_below_the_end_bound():
+    from rmpc_controller.tools.disturbance_bound import long_run_fraction
+
+    gains = []
+    for d in (0.05, 0.03, 0.02):
+        out = long_run_fraction(d_max=d, **SMALL)
+        lo, g, hi = (out['long_run_fraction_lower'], out['long_run_fraction'],
+                     out['long_run_fraction_upper'])
+        assert out['long_run_converged'] and lo <= g <= hi and hi - lo < 1e-4
+        gains.append(g)
+    assert 0.5 < gains[0] < gains[1] < gains[2] < 1.0, gains
+    # a fraction of all ticks can be no better than the best chance at one tick
+    assert gains[0] < best_end_probability(d_max=0.05, ticks=40, **SMALL)['p_best'] - 0.1
+
+
+def test_a_robot_that_cannot_move_gets_the_random_walks_stationary_fraction():
+    from rmpc_controller.tools.disturbance_bound import long_run_fraction
+
+    grid, d = SMALL['grid'], 0.05
+    axis = grid * np.arange(-50, 51)
+    p1 = _clamped_noise_matrix(len(axis), d, grid)
+    # the zero policy: the chain is the product of two independent 1-D clamped walks
+    w, vecs = np.linalg.eig(p1.T)
+    pi1 = np.real(vecs[:, np.argmin(np.abs(w - 1.0))])
+    pi1 /= pi1.sum()
+    e2, e1 = np.meshgrid(axis, axis, indexing='ij')
+    inside = np.hypot(e2, e1) <= 0.1 + 1e-12
+    zero = float((np.outer(pi1, pi1) * inside).sum())
+    still = long_run_fraction(d_max=d, v_max=0.0, omega_max=0.0, n_step=1, n_turn=1,
+                              **SMALL)
+    assert still['long_run_fraction_lower'] - 1e-6 <= zero <= \
+        still['long_run_fraction_upper'] + 1e-6
+    best = long_run_fraction(d_max=d, **SMALL)
+    assert best['long_run_fraction_lower'] > 10 * zero   # control helps, a lot
+
+
+def test_the_optimal_policy_achieves_the_gain_on_the_chain_and_in_simulation():
+    import scipy.sparse as sp
+
+    from rmpc_controller.core.chained import from_chained, pose_error, to_chained
+    from rmpc_controller.core.kinematics import integrate_unicycle
+    from rmpc_controller.tools.disturbance_bound import long_run_policy
+
+    grid, d = SMALL['grid'], 0.05
+    pol = long_run_policy(d_max=d, **SMALL)
+    axis = pol.axis
+    n = len(axis)
+    assert np.all(np.abs(pol.v) <= 0.5) and np.all(np.abs(pol.omega) <= 0.5)
+    # the grid chain of the node policy, built independently: the plant from each node with
+    # its command (heading 0: xi2 = x, xi1 = -y), bilinear weights, then the clamped noise
+    e2, e1 = np.meshgrid(axis, axis, indexing='ij')
+    pose = np.stack([e2.ravel(), -e1.ravel(), np.zeros(n * n)], axis=-1)
+    nxt = to_chained(pose_error(integrate_unicycle(pose, pol.v.ravel(), pol.omega.ravel(),
+                                                   0.1), np.zeros(3)))
+    x2 = np.clip((nxt[:, 2] - axis[0]) / grid, 0, n - 1)
+    x1 = np.clip((nxt[:, 1] - axis[0]) / grid, 0, n - 1)
+    i2 = np.minimum(np.floor(x2).astype(int), n - 2)
+    i1 = np.minimum(np.floor(x1).astype(int), n - 2)
+    f2, f1 = x2 - i2, x1 - i1
+    rows = np.repeat(np.arange(n * n), 4)
+    cols = np.stack([i2 * n + i1, i2 * n + i1 + 1, (i2 + 1) * n + i1,
+                     (i2 + 1) * n + i1 + 1], axis=-1).ravel()
+    vals = np.stack([(1 - f2) * (1 - f1), (1 - f2) * f1, f2 * (1 - f1), f2 * f1],
+                    axis=-1).ravel()
+    move = sp.csr_matrix((vals, (rows, cols)), shape=(n * n, n * n))
+    p1 = _clamped_noise_matrix(n, d, grid)
+
+    def step(pi):
+        return (p1.T @ (move.T @ pi).reshape(n, n) @ p1).ravel()
+    pi = _stationary(step, n * n)
+    inside = (np.hypot(e2, e1) <= 0.1 + 1e-12).ravel()
+    assert float(pi[inside].sum()) == pytest.approx(pol.gain, abs=2e-3)
+    # replayed in rmpc_sim's own plant and noise (continuous state, nearest node's command)
+    rng = np.random.default_rng(7)
+    k, ticks = 500, 250
+    pose = np.zeros((k, 3))
+    within = []
+    for t in range(ticks):
+        chi = to_chained(pose_error(pose, np.zeros(3)))
+        v, w = pol.command(chi[:, 1], chi[:, 2])
+        pose = integrate_unicycle(pose, v, w, 0.1)
+        chi = to_chained(pose_error(pose, np.zeros(3))) + rng.uniform(-d, d, (k, 3))
+        pose = from_chained(chi)
+        if t >= 50:
+            within.append(np.hypot(chi[:, 1], chi[:, 2]) <= 0.1)
+    assert np.mean(within) == pytest.approx(pol.gain, abs=0.03)
+
+
+def test_cli_long_run(capsys):
+    args = ['--long-run', '--grid', '0.025', '--extent', '0.4', '--ticks', '5', '--json']
+    assert main(args) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert 0.0 < out['long_run_fraction_lower'] <= out['long_run_fraction'] <= \
+        out['long_run_fraction_upper'] <= 1.0
+    assert out['long_run_converged'] and out['p_best'] > out['long_run_fraction']
+    assert 'long-run fraction' in out['long_run_meaning']
+    assert 'after the last' in out['final_instant_meaning']
+    assert main(['--long-run', '--tol', '0', '--grid', '0.025']) == 2
+    assert 'tol (=0.0) must be a finite number > 0' in capsys.readouterr().err

@@ -1,38 +1,133 @@
 """rmpc_disturbance_bound: the best any controller can do under rmpc_sim's noise.
 
 ``rmpc_sim --disturbance uniform`` adds, after every period T, independent uniform noise
-|d| <= d_max to each chained coordinate (x1, xi1, xi2).  (xi2, xi1) is the goal's position
-in the robot's frame, so the noise on x1 (turning robot and position together about the
-goal) leaves it unchanged, and the distance to the goal is |(xi1, xi2)|.  In one period a
-unicycle with |v| <= v_max, |omega| <= omega_max moves that vector by a chord of length
-s sinc(delta / 2) (s = v T) along the heading turned by delta / 2 (delta = omega T) and
-turns it by delta: exactly, for any controller.
+|d| <= d_max to each chained coordinate (x1, xi1, xi2) (``simulate`` in
+:mod:`rmpc_controller.tools.sim_cli`: the pose goes to chained form, gets the noise and comes
+back).  (xi2, -xi1) is the robot's position relative to the goal in the robot's own frame
+(forward, left), so the noise on x1 (turning robot and position together about the goal)
+leaves (xi1, xi2) unchanged, the noise on xi1, xi2 moves it by exactly (d1, d2), and the
+distance to the goal is |(xi1, xi2)|.  In one period the exact unicycle (after the
+saturation, |v| <= v_max, |omega| <= omega_max) moves the robot by a chord of length
+s sinc(delta / 2) (s = v T) along its heading turned by delta / 2 (delta = omega T) and
+turns it by delta, which moves (xi2, xi1) by a map of its own: the state (xi2, xi1) is
+exact and complete, for any controller.
 
-This tool computes, by dynamic programming on a grid of (xi2, xi1), the largest
-probability over *all* policies (any feedback of the exact state, even one that knows when
-the run ends) that the robot is within ``radius`` of the goal after the last period:
+Two bounds, both by dynamic programming on a grid of (xi2, xi1), over *all* feedback
+policies of the exact state, with the expectation over the uniform noise done as a
+separable (trapezoid-rule) box filter and bilinear interpolation between grid points:
 
-    V_0(e) = 1[|e| <= radius],  V_k+1(e) = max_(s, delta) E_d V_k(f(e, s, delta) + d),
+* **final instant** (:func:`best_end_probability`): the largest probability, even for a
+  policy that knows when the run ends, that the robot is within ``radius`` of the goal
+  after the last period:
 
-with the expectation over the uniform noise done as a separable (trapezoid-rule) box filter
-and bilinear interpolation between grid points.  The answer is
-max_e V_K(e), which stops changing after a few dozen periods.  The grid (``--grid``) and
-the control grid limit the accuracy: the value is an estimate from below of the grid
-model's optimum, and finer grids give slightly larger values (see the README).
+      V_0(e) = 1[|e| <= radius],  V_k+1(e) = max_(s, delta) E_d V_k(f(e, s, delta) + d),
+
+  max_e V_K(e), which stops changing after a few dozen periods; leaving the grid counts as
+  failure.
+* **long run** (:func:`long_run_fraction`, ``--long-run``): the largest long-run average
+  fraction of periods that end within ``radius`` (the average-reward optimum, the same for
+  every start), by relative value iteration
+
+      h_n+1(e) = r(e) + max_(s, delta) E_d h_n(f(e, s, delta) + d) - (same at e = 0),
+
+  r = 1[|e| <= radius], until the span of h_n+1 - h_n is below ``tol``.  At every
+  iteration min_e and max_e of (h_n+1 - h_n) bracket the optimal gain of the grid model
+  (Odoni's bounds), so the result comes with a lower and an upper estimate.  Here a state
+  beyond the grid is taken as the nearest edge point (0.8 m out, far from where an optimal
+  policy ever goes; without it the long run would have an absorbing failure state).
+  :func:`long_run_policy` returns the optimal stationary policy.
+
+Nothing else of the robot enters: any heading, any history, any knowledge of the clock.
+The grid (``--grid``) and the control grid limit the accuracy: each value is an estimate of
+the grid model's optimum, and finer grids give slightly larger values (see the README).
 """
 
 from __future__ import annotations
 
 import argparse
+from dataclasses import dataclass
 import math
 import sys
+import time
 from typing import Sequence
 
 import numpy as np
 
 from rmpc_controller.tools.sim_cli import print_result
 
-__all__ = ['best_end_probability', 'main']
+__all__ = ['LongRunPolicy', 'best_end_probability', 'long_run_fraction', 'long_run_policy',
+           'main']
+
+FINAL_MEANING = ('best probability over all feedback policies (even ones that know when the '
+                 'run ends) of being within radius_m of the goal after the last of `ticks` '
+                 'periods: p_best from the best start, p_at_goal from the goal')
+LONG_RUN_MEANING = ('best long-run fraction of periods that end within radius_m of the goal, '
+                    'over all feedback policies (average-reward dynamic programming, the same '
+                    'from every start): long_run_fraction, with the optimal gain of the grid '
+                    'model bracketed by long_run_fraction_lower and long_run_fraction_upper')
+
+
+def _check(radius: float, d_max: float, v_max: float, omega_max: float, period: float,
+           grid: float, extent: float, n_step: int, n_turn: int) -> None:
+    for name, val in (('radius', radius), ('grid', grid), ('extent', extent),
+                      ('period', period)):
+        if not (math.isfinite(val) and val > 0):
+            raise ValueError(f'{name} (={val!r}) must be a finite number > 0')
+    for name, val in (('d_max', d_max), ('v_max', v_max), ('omega_max', omega_max)):
+        if not (math.isfinite(val) and val >= 0):
+            raise ValueError(f'{name} (={val!r}) must be a finite number >= 0')
+    if extent < 2 * radius:
+        raise ValueError(f'extent (={extent}) must be at least 2 radius (={2 * radius})')
+    cells = d_max / grid
+    if abs(cells - round(cells)) > 1e-9 * max(1.0, cells):
+        raise ValueError(f'd_max (={d_max}) must be a whole number of grid cells '
+                         f'(grid = {grid}), or the noise would be rounded')
+    if int(n_step) < 1 or int(n_turn) < 1:
+        raise ValueError('ticks, n_step and n_turn must be integers >= 1')
+
+
+def _axis(extent: float, grid: float) -> np.ndarray:
+    """Grid nodes [m] of both axes: symmetric about the goal, which is a node."""
+    m = int(round(extent / grid))
+    return grid * np.arange(-m, m + 1)
+
+
+def _reward(e2: np.ndarray, e1: np.ndarray, radius: float) -> np.ndarray:
+    """1 at the nodes within ``radius`` of the goal, those on the circle included."""
+    return (np.hypot(e2, e1) <= radius * (1.0 + 1e-9)).astype(float)
+
+
+def _noise_kernel(d_max: float, grid: float) -> np.ndarray:
+    """Uniform density on [-d_max, d_max] on the grid, by the trapezoid rule.
+
+    The end points weigh 1/2, so the discrete noise has the continuous variance up to
+    O(grid^2).
+    """
+    half = int(round(d_max / grid))
+    kernel = np.ones(2 * half + 1)
+    kernel[[0, -1]] = 0.5
+    return kernel / kernel.sum()
+
+
+def _controls(v_max: float, omega_max: float, period: float, n_step: int,
+              n_turn: int) -> list[tuple[float, float]]:
+    """(s, delta) = (v T, omega T) tried per period, smallest |s| + |delta| first."""
+    out = [(float(s), float(d))
+           for d in np.linspace(-omega_max * period, omega_max * period, int(n_turn))
+           for s in np.linspace(-v_max * period, v_max * period, int(n_step))]
+    return sorted(out, key=lambda c: abs(c[0]) / max(v_max * period, 1e-300) +
+                  abs(c[1]) / max(omega_max * period, 1e-300))
+
+
+def _move(e2, e1, s: float, delta: float):
+    """Return (xi2, xi1) after one period of (s, delta) = (v T, omega T) from (e2, e1)."""
+    chord = np.sinc(delta / (2 * math.pi))   # sin(delta/2) / (delta/2)
+    a = delta / 2
+    # the robot, at (xi2, -xi1) in its own frame, moves by the chord, then turns by delta
+    c2 = e2 + s * chord * math.cos(a)
+    c1 = e1 - s * chord * math.sin(a)
+    return (math.cos(delta) * c2 - math.sin(delta) * c1,
+            math.sin(delta) * c2 + math.cos(delta) * c1)
 
 
 def best_end_probability(*, radius: float = 0.1, d_max: float = 0.05, v_max: float = 0.5,
@@ -68,41 +163,18 @@ def best_end_probability(*, radius: float = 0.1, d_max: float = 0.05, v_max: flo
     """
     from scipy.ndimage import convolve1d, map_coordinates
 
-    for name, val in (('radius', radius), ('grid', grid), ('extent', extent),
-                      ('period', period)):
-        if not (math.isfinite(val) and val > 0):
-            raise ValueError(f'{name} (={val!r}) must be a finite number > 0')
-    for name, val in (('d_max', d_max), ('v_max', v_max), ('omega_max', omega_max)):
-        if not (math.isfinite(val) and val >= 0):
-            raise ValueError(f'{name} (={val!r}) must be a finite number >= 0')
-    if extent < 2 * radius:
-        raise ValueError(f'extent (={extent}) must be at least 2 radius (={2 * radius})')
-    cells = d_max / grid
-    if abs(cells - round(cells)) > 1e-9 * max(1.0, cells):
-        raise ValueError(f'd_max (={d_max}) must be a whole number of grid cells '
-                         f'(grid = {grid}), or the noise would be rounded')
-    if int(ticks) < 1 or int(n_step) < 1 or int(n_turn) < 1:
+    _check(radius, d_max, v_max, omega_max, period, grid, extent, n_step, n_turn)
+    if int(ticks) < 1:
         raise ValueError('ticks, n_step and n_turn must be integers >= 1')
-    g = np.arange(-extent, extent + grid / 2, grid)
+    g = _axis(extent, grid)
     e2, e1 = np.meshgrid(g, g, indexing='ij')
-    value = (np.hypot(e2, e1) <= radius).astype(float)
+    value = _reward(e2, e1, radius)
     half = int(round(d_max / grid))
-    # the uniform density on [-d_max, d_max] by the trapezoid rule (end points weigh 1/2),
-    # so the discrete noise has the continuous variance up to O(grid^2)
-    kernel = np.ones(2 * half + 1)
-    kernel[[0, -1]] = 0.5
-    kernel /= kernel.sum()
+    kernel = _noise_kernel(d_max, grid)
     maps = []
-    for delta in np.linspace(-omega_max * period, omega_max * period, int(n_turn)):
-        chord = np.sinc(delta / (2 * math.pi))   # sin(delta/2) / (delta/2)
-        for s in np.linspace(-v_max * period, v_max * period, int(n_step)):
-            # the goal seen from the robot: translate by the chord, then turn by delta
-            a = delta / 2
-            c2 = e2 - s * chord * math.cos(a)
-            c1 = e1 + s * chord * math.sin(a)
-            n2 = math.cos(delta) * c2 - math.sin(delta) * c1
-            n1 = math.sin(delta) * c2 + math.cos(delta) * c1
-            maps.append(np.array([(n2 + extent) / grid, (n1 + extent) / grid]))
+    for s, delta in _controls(v_max, omega_max, period, n_step, n_turn):
+        n2, n1 = _move(e2, e1, s, delta)
+        maps.append(np.array([(n2 - g[0]) / grid, (n1 - g[0]) / grid]))
     for _ in range(int(ticks)):
         noisy = value
         if half:
@@ -120,23 +192,211 @@ def best_end_probability(*, radius: float = 0.1, d_max: float = 0.05, v_max: flo
             'controls': int(n_step) * int(n_turn)}
 
 
+@dataclass(frozen=True)
+class LongRunPolicy:
+    """The optimal stationary policy of the long-run problem (:func:`long_run_policy`).
+
+    Attributes
+    ----------
+    axis : ndarray, shape (n,)
+        Grid node coordinates [m], the same on the xi2 axis (first index) and xi1 (second).
+    v, omega : ndarray, shape (n, n)
+        Optimal command at each node [m/s, rad/s], indexed ``[xi2, xi1]``: the control
+        maximising r + E_d h at the converged relative value h.
+    relative_value : ndarray, shape (n, n)
+        The converged relative value h (0 at the goal).
+    period : float
+        Control period T [s].
+    gain : float
+        The long-run fraction of :func:`long_run_fraction`.
+    """
+
+    axis: np.ndarray
+    v: np.ndarray
+    omega: np.ndarray
+    relative_value: np.ndarray
+    period: float
+    gain: float
+
+    def command(self, xi1, xi2) -> tuple[np.ndarray, np.ndarray]:
+        """Command (v, omega) [m/s, rad/s] at chained states (xi1, xi2) [m]: nearest node.
+
+        The heading x1 does not matter; beyond the grid the edge nodes' commands apply.
+        Arrays broadcast.
+        """
+        xi1, xi2 = np.broadcast_arrays(np.asarray(xi1, float), np.asarray(xi2, float))
+        grid = self.axis[1] - self.axis[0]
+        n = len(self.axis)
+        i2 = np.clip(np.rint((xi2 - self.axis[0]) / grid), 0, n - 1).astype(int)
+        i1 = np.clip(np.rint((xi1 - self.axis[0]) / grid), 0, n - 1).astype(int)
+        return self.v[i2, i1], self.omega[i2, i1]
+
+
+def _gather_setup(axis_n: int, n2: np.ndarray, n1: np.ndarray, lo: float, grid: float):
+    """Bilinear gather of the grid at (n2, n1) [m], nearest beyond the edge."""
+    x2 = np.clip((n2 - lo) / grid, 0.0, axis_n - 1.0)
+    x1 = np.clip((n1 - lo) / grid, 0.0, axis_n - 1.0)
+    i2 = np.minimum(np.floor(x2), axis_n - 2).astype(np.int32)
+    i1 = np.minimum(np.floor(x1), axis_n - 2).astype(np.int32)
+    return (i2 * axis_n + i1, (x2 - i2).astype(np.float32), (x1 - i1).astype(np.float32))
+
+
+def _bilinear(flat: np.ndarray, n: int, base: np.ndarray, f2: np.ndarray,
+              f1: np.ndarray) -> np.ndarray:
+    v00 = flat[base]
+    v01 = flat[base + 1]
+    v10 = flat[base + n]
+    v11 = flat[base + (n + 1)]
+    a = v00 + f1 * (v01 - v00)
+    b = v10 + f1 * (v11 - v10)
+    return a + f2 * (b - a)
+
+
+def _solve_long_run(*, radius: float, d_max: float, v_max: float, omega_max: float,
+                    period: float, grid: float, extent: float, n_step: int, n_turn: int,
+                    tol: float, max_iter: int, symmetric: bool = True):
+    from scipy.ndimage import convolve1d
+
+    _check(radius, d_max, v_max, omega_max, period, grid, extent, n_step, n_turn)
+    if not (math.isfinite(tol) and tol > 0):
+        raise ValueError(f'tol (={tol!r}) must be a finite number > 0')
+    if int(max_iter) < 1:
+        raise ValueError(f'max_iter (={max_iter!r}) must be an integer >= 1')
+    t0 = time.perf_counter()
+    axis = _axis(extent, grid)
+    n = len(axis)
+    mid = n // 2
+    e2, e1 = np.meshgrid(axis, axis, indexing='ij')
+    reward = _reward(e2, e1, radius)
+    kernel = _noise_kernel(d_max, grid)
+    controls = _controls(v_max, omega_max, period, n_step, n_turn)
+    # The model is symmetric under e -> -e (with s -> -s) and (xi2, xi1) -> (xi2, -xi1)
+    # (with delta -> -delta), and so is the control grid: the value is even in both
+    # coordinates, and only the quadrant xi2, xi1 >= 0 needs the Bellman update.
+    sub = slice(mid, None) if symmetric else slice(None)
+    q2, q1 = e2[sub, sub], e1[sub, sub]
+    gathers = [_gather_setup(n, *_move(q2, q1, s, d), axis[0], grid)
+               for s, d in controls]
+    r_sub = reward[sub, sub]
+
+    def unfold(part: np.ndarray) -> np.ndarray:
+        if not symmetric:
+            return part
+        part = np.concatenate([part[:0:-1], part], axis=0)
+        return np.concatenate([part[:, :0:-1], part], axis=1)
+
+    def expect(h: np.ndarray) -> np.ndarray:
+        if kernel.size == 1:
+            return h
+        out = convolve1d(h, kernel, axis=0, mode='nearest')
+        return convolve1d(out, kernel, axis=1, mode='nearest')
+
+    h = reward.copy()
+    lower, upper = 0.0, 1.0
+    converged = False
+    it = 0
+    for it in range(1, int(max_iter) + 1):
+        flat = expect(h).ravel()
+        best = np.full(r_sub.shape, -np.inf)
+        for base, f2, f1 in gathers:
+            np.maximum(best, _bilinear(flat, n, base, f2, f1), out=best)
+        new = r_sub + best
+        diff = new - h[sub, sub]
+        lower, upper = max(lower, float(diff.min())), min(upper, float(diff.max()))
+        h = unfold(new - new[0, 0] if symmetric else new - new[mid, mid])
+        if float(diff.max() - diff.min()) < tol:
+            converged = True
+            break
+    # the greedy policy on the converged h, on the whole grid
+    flat = expect(h).ravel()
+    best = np.full(reward.shape, -np.inf)
+    arg = np.zeros(reward.shape, int)
+    for k, (s, d) in enumerate(controls):
+        q = _bilinear(flat, n, *_gather_setup(n, *_move(e2, e1, s, d), axis[0], grid))
+        better = q > best + 1e-12
+        best[better] = q[better]
+        arg[better] = k
+    ctrl = np.array(controls) / period
+    gain = 0.5 * (lower + upper)
+    policy = LongRunPolicy(axis=axis, v=ctrl[arg, 0], omega=ctrl[arg, 1], relative_value=h,
+                           period=period, gain=gain)
+    out = {'long_run_fraction': gain, 'long_run_fraction_lower': lower,
+           'long_run_fraction_upper': upper, 'long_run_iterations': it,
+           'long_run_converged': converged, 'long_run_tol': tol,
+           'long_run_time_s': time.perf_counter() - t0, 'radius_m': radius, 'd_max': d_max,
+           'v_max': v_max, 'omega_max': omega_max, 'period_s': period, 'grid_m': grid,
+           'extent_m': extent, 'controls': len(controls)}
+    return out, policy
+
+
+def long_run_fraction(*, radius: float = 0.1, d_max: float = 0.05, v_max: float = 0.5,
+                      omega_max: float = 0.5, period: float = 0.1, grid: float = 0.005,
+                      extent: float = 0.8, n_step: int = 11, n_turn: int = 7,
+                      tol: float = 1e-4, max_iter: int = 2000) -> dict[str, float]:
+    """Best long-run fraction of periods ending within ``radius`` (module docstring).
+
+    Parameters are those of :func:`best_end_probability` (without ``ticks``), and
+
+    tol : float
+        Stop when the span of h_n+1 - h_n (the width of the bracket) is below this.
+    max_iter : int
+        Cap of the iterations (``long_run_converged`` is False if it is hit).
+
+    Returns
+    -------
+    dict
+        ``long_run_fraction`` (midpoint of the bracket), ``long_run_fraction_lower`` /
+        ``_upper`` (the bracket of the grid model's optimal gain), ``long_run_iterations``,
+        ``long_run_converged``, ``long_run_time_s`` and the settings.
+    """
+    return _solve_long_run(radius=radius, d_max=d_max, v_max=v_max, omega_max=omega_max,
+                           period=period, grid=grid, extent=extent, n_step=n_step,
+                           n_turn=n_turn, tol=tol, max_iter=max_iter)[0]
+
+
+def long_run_policy(*, radius: float = 0.1, d_max: float = 0.05, v_max: float = 0.5,
+                    omega_max: float = 0.5, period: float = 0.1, grid: float = 0.005,
+                    extent: float = 0.8, n_step: int = 11, n_turn: int = 7,
+                    tol: float = 1e-4, max_iter: int = 2000) -> LongRunPolicy:
+    """Solve as :func:`long_run_fraction` and return the optimal stationary policy.
+
+    Replay it in a simulation with :meth:`LongRunPolicy.command` on the chained state.
+    """
+    return _solve_long_run(radius=radius, d_max=d_max, v_max=v_max, omega_max=omega_max,
+                           period=period, grid=grid, extent=extent, n_step=n_step,
+                           n_turn=n_turn, tol=tol, max_iter=max_iter)[1]
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of ``rmpc_disturbance_bound``."""
     p = argparse.ArgumentParser(prog='rmpc_disturbance_bound',
                                 description=__doc__.splitlines()[0])
     p.add_argument('--radius', type=float, default=0.1)
-    p.add_argument('--d-max', type=float, default=0.05)
+    p.add_argument('--d-max', type=float, default=0.05,
+                   help='noise bound per period on xi1 and xi2 [m] (default 0.05)')
     p.add_argument('--v-max', type=float, default=0.5)
     p.add_argument('--omega-max', type=float, default=0.5)
     p.add_argument('--period', type=float, default=0.1)
     p.add_argument('--ticks', type=int, default=40)
     p.add_argument('--grid', type=float, default=0.005)
+    p.add_argument('--extent', type=float, default=0.8,
+                   help='half width of the (xi2, xi1) grid [m] (default 0.8)')
+    p.add_argument('--long-run', action='store_true',
+                   help='also the best long-run fraction of periods within --radius')
+    p.add_argument('--tol', type=float, default=1e-4,
+                   help='--long-run: width of the bracket at which to stop (default 1e-4)')
     p.add_argument('--json', action='store_true')
     a = p.parse_args(argv)
+    common = dict(radius=a.radius, d_max=a.d_max, v_max=a.v_max, omega_max=a.omega_max,
+                  period=a.period, grid=a.grid, extent=a.extent)
     try:
-        out = best_end_probability(radius=a.radius, d_max=a.d_max, v_max=a.v_max,
-                                   omega_max=a.omega_max, period=a.period, ticks=a.ticks,
-                                   grid=a.grid)
+        t0 = time.perf_counter()
+        out = best_end_probability(ticks=a.ticks, **common)
+        if a.long_run:
+            out['final_instant_time_s'] = time.perf_counter() - t0
+            out['final_instant_meaning'] = FINAL_MEANING
+            out.update(long_run_fraction(tol=a.tol, **common))
+            out['long_run_meaning'] = LONG_RUN_MEANING
     except ValueError as e:
         print(f'rmpc_disturbance_bound: error: {e}', file=sys.stderr)
         return 2
