@@ -14,9 +14,26 @@ roads:
   ceramic_tile:    # smooth: low friction, creep slip; hard accelerations slide
     {friction: 0.2, creep: 0.05, rolling_resistance: 0.01}
   flat_hard: {}    # nominal
-  rough_concrete:  # bumps load the motors (wheel-speed dips), the rolling radius varies
-    {friction: 0.7, creep: 0.02, rolling_resistance: 0.02, bump_load: 4.0, bump_spacing: 0.1,
-     bump_length: 0.03, radius_noise: 0.01}
+  # Rough concrete: bumps of 3 mm that the wheel (r = 0.195 m) must climb, in half of the
+  # 10 cm track segments, and a rolling radius varying by +-1 %. The numbers are estimates:
+  # - bump_height 3 mm per 0.1 m: DIN 18202, Table 3 (flatness tolerances, gap under a
+  #   straightedge between measuring points 0.1 m apart) allows 5 mm on row 2 (unfinished
+  #   concrete surfaces with stricter requirements, and finished surfaces for minor purposes
+  #   such as storerooms and basements) and 2 mm on row 3 (finished floors, e.g. screed as a
+  #   wearing course); a rough, unground concrete floor lies in between (estimate).
+  # - bump_length 3 cm, bump_spacing 0.1 m: ridges, trowel marks and aggregate edges of
+  #   megatexture size (ISO 13473-1 / PIARC: wavelengths 50-500 mm, amplitudes up to tens of
+  #   mm); the finer macrotexture (< 50 mm, texture depth ~0.5-1.5 mm for brushed concrete)
+  #   is enveloped by the tyre and only appears in the rolling resistance (0.02, estimate).
+  # - tyre_contact 2 cm: contact patch of a 0.39 m rubber tyre carrying ~600 N (estimate).
+  # With these, the wheel centre's path over a bump has a peak slope of 0.117 (a rigid
+  # wheel on a 3 mm step: 0.177), so a bump takes g 0.117 = 1.15 m/s^2 of a standing wheel's
+  # motor (+ 0.2 m/s^2 rolling resistance, + y' y'' v^2 <= 0.14 m/s^2 at 0.5 m/s): Rob2's
+  # 1.77 m/s^2 (Rob1's 2.5) climbs it from standstill, more slowly (RoadSpec, sim/road.py).
+  # The radius variation (+-1 %, not seen by the encoders) is an estimate too.
+  rough_concrete:
+    {friction: 0.7, creep: 0.02, rolling_resistance: 0.02, bump_height: 0.003,
+     bump_spacing: 0.1, bump_length: 0.03, tyre_contact: 0.02, radius_noise: 0.01}
   slope_10deg:     # concrete, 10 deg; ascent towards the goal of fig9 (from (-1, 1) to 0)
     {friction: 0.7, creep: 0.02, rolling_resistance: 0.015, slope_deg: 10.0,
      uphill_deg: -45.0}

@@ -138,16 +138,7 @@ def test_slope_loads_the_motors_along_the_heading_and_payload_matters():
     assert isinstance(motor, MotorSpec)
 
 
-def test_rough_concrete_bumps_are_bounded_and_average_out():
-    import numpy as np
-    spec = scen.load()['roads']['rough_concrete']
-    road = Road(spec, seed=3)
-    pose = np.zeros(3)
-    loads = [road.load_acceleration('left', pose, 0.3, x) for x in np.arange(0, 20, 0.002)]
-    rr = spec.rolling_resistance * GRAVITY
-    bumps = np.array(loads) - rr
-    assert np.max(np.abs(bumps)) == pytest.approx(spec.bump_load)
-    assert abs(np.mean(bumps)) < 0.05 * spec.bump_load
+# rough concrete's bumps (a wheel climbing them in a simulated drive): test_road.py
 
 
 @pytest.mark.parametrize('bad, match', [

@@ -85,12 +85,16 @@ class RoadSpec:
         Slope of the plane [deg], 0..30; gravity along the heading loads the motors.
     uphill_deg : float
         Direction of steepest ascent in the scenario's frame [deg] (0: +x).
-    bump_load : float
-        Peak load acceleration of a bump [m/s^2] (up the bump, then down), 0..50.
+    bump_height : float
+        Height of a bump [m], 0..0.05 (0: no bumps). A bump is a cosine ridge
+        ``h (1 - cos(2 pi u / bump_length)) / 2`` that the wheel must climb (see :class:`Road`).
     bump_spacing : float
         Length of the track segments [m]; a bump starts half of them (at random).
     bump_length : float
-        Length of one bump [m].
+        Length of one bump along the track [m], at most ``bump_spacing``.
+    tyre_contact : float
+        Length of the tyre's contact patch [m], 0..0.2, over which the tyre envelops a
+        bump: the wheel centre's path over a rigid bump is averaged over this length.
     radius_noise : float
         Bound of the relative variation of the effective rolling radius (|e| <= value,
         constant over each track segment), 0..0.1; not seen by the encoders.
@@ -102,15 +106,17 @@ class RoadSpec:
     rolling_resistance: float = 0.0
     slope_deg: float = 0.0
     uphill_deg: float = 0.0
-    bump_load: float = 0.0
+    bump_height: float = 0.0
     bump_spacing: float = 0.2
     bump_length: float = 0.03
+    tyre_contact: float = 0.02
     radius_noise: float = 0.0
 
     _RANGES = {'friction': (0.05, 2.0), 'creep': (0.0, 0.5), 'rolling_resistance': (0.0, 0.2),
                'slope_deg': (0.0, 30.0), 'uphill_deg': (-360.0, 360.0),
-               'bump_load': (0.0, 50.0), 'bump_spacing': (0.01, 10.0),
-               'bump_length': (0.001, 1.0), 'radius_noise': (0.0, 0.1)}
+               'bump_height': (0.0, 0.05), 'bump_spacing': (0.01, 10.0),
+               'bump_length': (0.001, 1.0), 'tyre_contact': (0.0, 0.2),
+               'radius_noise': (0.0, 0.1)}
 
     def __post_init__(self) -> None:
         for key, (lo, hi) in self._RANGES.items():
@@ -124,6 +130,9 @@ class RoadSpec:
             object.__setattr__(self, key, float(value))
         if self.creep and self.friction is None:
             raise ValueError(f'road {self.name}: creep (={self.creep}) needs a friction')
+        if self.bump_length > self.bump_spacing:
+            raise ValueError(f'road {self.name}: bump_length (={self.bump_length}) must be at '
+                             f'most bump_spacing (={self.bump_spacing})')
 
     @classmethod
     def keys(cls) -> set[str]:
@@ -137,6 +146,20 @@ class Road(RoadConditions):
     The bumps and the radius variation are laid out along each wheel's track (a function of
     the wheel's travel), so they are the same whichever way and however fast it rolls.
 
+    **Bumps.** A wheel of radius r rolling over a ridge z(u) of height h lifts its centre
+    along the envelope y(x) = max_u [z(u) + sqrt(r^2 - (x - u)^2)] - r: it touches a short
+    bump first on its flank (a step of height h: slope sqrt(2 r h - h^2) / (r - h), the
+    classic step-climbing ratio), then rolls over its top.  The tyre envelops the bump over
+    its contact length (``tyre_contact``): y is averaged over it, so the slope has no jump.
+    The wheel carries its share m of the robot (half: the same share as the motor's
+    :func:`motor_acceleration`), and holding the horizontal speed v over the bump takes the
+    horizontal force m (g y' + y' y'' v^2) (from the energy m (g y + (y' v)^2 / 2)), i.e.
+    the load acceleration g y' + y' y'' v^2: the weight's share times the slope under the
+    wheel, and the kinetic term of lifting the mass at speed.  It averages out over a bump
+    (what is climbed is given back on the way down) and a standing wheel climbs a bump as
+    long as the motor's peak acceleration exceeds g max y' plus the rolling resistance; the
+    term y'^2 dv/dt (a few % more effective mass on the flank) is left out.
+
     Parameters
     ----------
     spec : RoadSpec
@@ -146,10 +169,16 @@ class Road(RoadConditions):
         ``uphill_deg`` minus the start heading, as the plant starts at the origin).
     seed : int
         Seed of the bumps and of the radius variation.
+    wheel_radius : float
+        Radius of the wheels that roll over the bumps [m] (Rob1 and Rob2: 0.195).
     """
 
-    def __init__(self, spec: RoadSpec, uphill: float = 0.0, seed: int = 0) -> None:
+    def __init__(self, spec: RoadSpec, uphill: float = 0.0, seed: int = 0,
+                 wheel_radius: float = 0.195) -> None:
+        if not (math.isfinite(wheel_radius) and wheel_radius > 0.0):
+            raise ValueError(f'wheel_radius (={wheel_radius!r}) must be a finite number > 0')
         self.spec = spec
+        self.wheel_radius = float(wheel_radius)
         self.uphill = float(uphill)
         self.g_slope = GRAVITY * math.sin(math.radians(spec.slope_deg))
         self.limit = spec.friction * GRAVITY if spec.friction is not None else math.inf
@@ -158,6 +187,8 @@ class Road(RoadConditions):
         self._radius_err = {s: rng.uniform(-1.0, 1.0, n) * spec.radius_noise
                             for s in ('left', 'right')}
         self._bump_at = {s: rng.uniform(0.0, 1.0, n) < 0.5 for s in ('left', 'right')}
+        self._bumps = {s: self._bump_track(self._bump_at[s]) for s in ('left', 'right')} \
+            if spec.bump_height > 0.0 else None
         self._rolling: dict[str, float | None] = {'left': None, 'right': None}
         self._travel = {'left': 0.0, 'right': 0.0}  # [m] of contact travel, for the radius
         self._wheel: dict[str, float | None] = {'left': None, 'right': None}
@@ -171,6 +202,61 @@ class Road(RoadConditions):
 
     def _segment(self, position: float) -> int:
         return int(math.floor(position / self.spec.bump_spacing)) % 4096
+
+    def _bump_track(self, bump_at: np.ndarray) -> tuple[float, np.ndarray, np.ndarray,
+                                                          np.ndarray]:
+        """Wheel centre height y, slope y' and curvature y'' along one side's track.
+
+        Sampled every ``dx`` (about 1 mm) over up to 1024 segments (the track wraps).
+        """
+        spec = self.spec
+        per_seg = max(int(math.ceil(spec.bump_spacing / min(1e-3, spec.bump_length / 20))),
+                      2)
+        dx = spec.bump_spacing / per_seg
+        n_seg = int(min(1024, max(8, 2 ** 17 // per_seg)))
+        u = dx * np.arange(per_seg)
+        ridge = np.where(u <= spec.bump_length, 0.5 * spec.bump_height * (
+            1.0 - np.cos(2.0 * math.pi * np.minimum(u / spec.bump_length, 1.0))), 0.0)
+        # the rigid wheel: its centre is lifted by the highest point of the profile under it,
+        # here for one bump (the ridges are disjoint, so the track's envelope is the highest
+        # of the single bumps' envelopes and the flat ground)
+        r = self.wheel_radius
+        h = min(spec.bump_height, r)
+        reach = min(int(math.sqrt(2.0 * r * h - h * h) / dx) + 2, int(r / dx))
+        on = np.flatnonzero(ridge > 0.0)
+        offsets = np.arange(on[0] - reach, on[-1] + reach + 1)
+        gap = dx * (offsets[:, None] - on[None, :])
+        lift = ridge[None, on] + np.sqrt(np.maximum(r * r - gap * gap, 0.0)) - r
+        single = np.maximum(np.where(np.abs(gap) < r, lift, -np.inf).max(axis=1), 0.0)
+        starts = per_seg * np.flatnonzero(bump_at[:n_seg])
+        y = np.zeros(n_seg * per_seg)
+        index = (starts[:, None] + offsets[None, :]) % y.size
+        np.maximum.at(y, index.ravel(), np.broadcast_to(single, index.shape).ravel())
+        # the tyre envelops the bump over its contact length (moving average, wrapping)
+        m = 2 * int(round(0.5 * spec.tyre_contact / dx)) + 1
+        if m > 1:
+            pad = m // 2
+            c = np.cumsum(np.concatenate([[0.0], y[-pad:], y, y[:pad]]))
+            y = (c[m:] - c[:-m]) / m
+        slope = (np.roll(y, -1) - np.roll(y, 1)) / (2.0 * dx)
+        curvature = (np.roll(y, -1) - 2.0 * y + np.roll(y, 1)) / (dx * dx)
+        return dx, y, slope, curvature
+
+    def bump(self, side: str, wheel_position: float) -> tuple[float, float, float]:
+        """Wheel centre height [m], its slope and curvature [1/m] at a wheel's travel [m].
+
+        All 0 on a road without bumps; linear between the samples of the track.
+        """
+        if self._bumps is None:
+            return 0.0, 0.0, 0.0
+        dx, y, slope, curvature = self._bumps[side]
+        x = wheel_position / dx
+        i = math.floor(x)
+        f = x - i
+        n = len(y)
+        i0, i1 = i % n, (i + 1) % n
+        return (y[i0] + f * (y[i1] - y[i0]), slope[i0] + f * (slope[i1] - slope[i0]),
+                curvature[i0] + f * (curvature[i1] - curvature[i0]))
 
     def _contact(self, side: str, w: float, theta: float, dt: float) -> float:
         spec = self.spec
@@ -211,17 +297,15 @@ class Road(RoadConditions):
                           wheel_position: float = 0.0) -> float:
         """Slope along the heading, rolling resistance and bumps [m/s^2] (see the base).
 
-        ``wheel_position`` is the wheel's travel along its track [m] (for the bumps).
+        ``wheel_position`` is the wheel's travel along its track [m] (for the bumps, see the
+        class docstring: g y' + y' y'' v^2 at the wheel's position and speed).
         """
         spec = self.spec
         load = self.gravity_along(float(pose[2]))
         if spec.rolling_resistance and abs(wheel_speed) > 1e-3:
             load += math.copysign(spec.rolling_resistance * GRAVITY, wheel_speed)
-        if spec.bump_load:
-            seg = self._segment(wheel_position)
-            into = wheel_position - math.floor(wheel_position / spec.bump_spacing) * \
-                spec.bump_spacing
-            if self._bump_at[side][seg] and into < spec.bump_length:
-                # height profile up then down: the load is its slope, whichever way it rolls
-                load += spec.bump_load if into < 0.5 * spec.bump_length else -spec.bump_load
+        if self._bumps is not None:
+            # weight share times the slope under the wheel, and lifting the mass at speed
+            _, slope, curvature = self.bump(side, wheel_position)
+            load += GRAVITY * slope + slope * curvature * wheel_speed * wheel_speed
         return load
