@@ -108,7 +108,8 @@ class LineOfSight:
         rate = np.where(self.aligning, 0.0, rate)
         v_limit = cfg.los_rate_fraction * cfg.u1_max * rho2_safe / \
             np.maximum(np.abs(xi1), 1e-12)
-        v_limit = np.where(self.aligning, cfg.v_max, np.minimum(cfg.v_max, v_limit))
+        free = self.aligning | (np.abs(xi1) <= cfg.backoff_lateral)   # goal near the axis
+        v_limit = np.where(free, cfg.v_max, np.minimum(cfg.v_max, v_limit))
         off_axis = (np.abs(xi1) > cfg.backoff_lateral) & \
             (np.abs(wrap_finite(theta - theta_r)) > cfg.backoff_angle) & \
             (np.abs(xi2) < cfg.backoff_distance) & ~self.aligning

@@ -69,6 +69,7 @@ class RMPC:
         self.u1_star = np.zeros(b)
         self.u2 = np.zeros(b)
         self.v = np.zeros(b)          # v of the previous tick
+        self.omega = np.zeros(b)      # u1 = omega of the previous tick
         self.los.reset()
         self._warm1: np.ndarray | None = None
         self._warm2: np.ndarray | None = None
@@ -129,6 +130,9 @@ class RMPC:
             self._track_prediction(xi)
             tau = np.full(bsz, t)
             ref = self.los.update(err, xi, self.v)
+            # the increment bound is on the applied u1 = omega: u1* is re-based on it, so a
+            # change of the excitation from one tick to the next needs no increment
+            self.u1_star = self.omega - ref.rate
             x1 = wrap_finite(theta - ref.theta_r)
             exc = np.repeat(ref.rate[:, None], max(n1, n2), axis=1)
             # predicted heading, unwrapped from the current one (the bound is on theta)
@@ -182,6 +186,7 @@ class RMPC:
         self.u1_star = u1_star_seq[:, 0].copy()
         self.u2 = u2
         self.v = v
+        self.omega = u1
         self._xi_pred = pred_xi[:, 0].copy()
         self._warm1, self._plan1 = s1.next_warm, s1.next_warm[:, :s1.z.shape[1]]
         self._warm2, self._plan2 = s2.next_warm, s2.next_warm[:, :s2.z.shape[1]]
