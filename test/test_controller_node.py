@@ -72,6 +72,21 @@ def test_goal_away_from_the_origin_with_a_heading(harness_factory):
     assert dist <= 0.08 and yaw <= 0.08
 
 
+@pytest.mark.parametrize('start, goal', [
+    ((2.5, -2.0, -1.0), (0.5, 0.5, 1.5)),     # parked 0.9 m beside it with the clock law
+    ((1.0, 1.0, 0.0), (-0.5, 1.0, 0.0)),      # straight behind the robot
+    ((1.0, 1.0, 0.0), (1.0, 2.0, 0.0)),       # purely sideways, same heading
+    ((1.0, 1.0, 0.0), (1.0, 1.0, 2.5)),       # purely a rotation
+])
+def test_rob1_file_settles_goals_behind_sideways_and_on_the_spot(harness_factory, start, goal):
+    h = harness_factory(start=start, params_file=REPO / 'config' / 'rob1.yaml')
+    h.send_goal(*goal)
+    assert h.run(30.0, until=lambda: h.ctrl.counters['goals_reached'] == 1), \
+        f'not reached, state {h.ctrl.state}, pose {h.sim.pose}'
+    dist, yaw = pose_error(h, goal)
+    assert dist <= 0.05 + 0.03 and yaw <= 0.05 + 0.03   # one sim step of motion after the check
+
+
 def test_stale_odometry_stops_the_robot(harness_factory):
     h = harness_factory(start=(2.0, 1.0, 0.0))
     h.send_goal(0.0, 0.0, 0.0)
