@@ -52,6 +52,19 @@ def trajectory(duration):
     return out
 
 
+def cpu_fingerprint() -> str:
+    """CPU model and instruction-set flags (numba compiles for the host's features)."""
+    import hashlib
+    import platform
+    try:
+        text = Path('/proc/cpuinfo').read_text()
+    except OSError:
+        text = ''
+    keep = sorted({ln.strip() for ln in text.splitlines()
+                   if ln.startswith(('model name', 'flags'))})
+    return hashlib.sha256('\n'.join([platform.machine(), *keep]).encode()).hexdigest()[:16]
+
+
 def path(backend):
     return DATA / f'fig6_trajectory_{backend}.npz'
 
@@ -73,8 +86,18 @@ def test_fig6_closed_loop_is_bitwise_the_stored_one(backend, monkeypatch):
     monkeypatch.setenv(BACKEND_ENV, backend)
     with np.load(path(backend)) as f:
         stored = dict(f)
+    host = str(stored.pop('cpu', ''))
     got = trajectory(DURATION[backend])
     assert set(got) == set(stored)
+    if host != cpu_fingerprint():
+        # another CPU (other SIMD paths in BLAS and numba's code): rounding may differ, so
+        # only near-equality can be asked for here; bitwise on the machine that stored it
+        for key, ref in stored.items():
+            if key.startswith(('iterations', 'residual')):
+                continue      # solver internals: counts and residuals follow the rounding
+            np.testing.assert_allclose(got[key], ref, rtol=0, atol=1e-6, equal_nan=True,
+                                       err_msg=key)
+        return
     for key, ref in stored.items():
         assert got[key].shape == ref.shape, key
         bad = np.flatnonzero(~((got[key] == ref) | (np.isnan(got[key]) & np.isnan(ref))))
@@ -90,7 +113,8 @@ def write() -> None:
     DATA.mkdir(exist_ok=True)
     for backend in backends():
         os.environ[BACKEND_ENV] = backend
-        np.savez_compressed(path(backend), **trajectory(DURATION[backend]))
+        np.savez_compressed(path(backend), cpu=cpu_fingerprint(),
+                            **trajectory(DURATION[backend]))
         print(f'wrote {path(backend)}')
 
 
