@@ -103,6 +103,8 @@ rmpc_node:
     pdnn_polish: true
     xy_goal_tolerance: 0.05
     yaw_goal_tolerance: 0.05
+    trans_stopped_velocity: 0.05
+    rot_stopped_velocity: 0.1
     odom_timeout: 0.5
     use_stamped_cmd_vel: false
     base_frame_id: base_link

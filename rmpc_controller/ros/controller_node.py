@@ -78,6 +78,7 @@ class RmpcNode(Node):
         self.goal_time = None
         self.goal_fresh = False
         self.odom_pose: np.ndarray | None = None
+        self.odom_twist: tuple[float, float] = (0.0, 0.0)   # (v, omega) of the odometry
         self.odom_time = None
         self.state = NodeState.IDLE
         self.counters = dict.fromkeys(('rejected_odom', 'rejected_goal', 'callback_errors',
@@ -130,6 +131,9 @@ class RmpcNode(Node):
     def _on_odom(self, msg: Odometry) -> None:
         try:
             pose = conv.pose_from_msg(msg.pose.pose)
+            twist = conv.twist_to_vw(msg.twist.twist)
+            if not all(map(math.isfinite, twist)):
+                raise ValueError(f'odometry twist (v, omega) = {twist} is not finite')
             if msg.header.frame_id and msg.header.frame_id != self.p.odom_frame_id:
                 raise ValueError(f"odometry frame '{msg.header.frame_id}' is not "
                                  f"odom_frame_id '{self.p.odom_frame_id}'")
@@ -138,6 +142,7 @@ class RmpcNode(Node):
             self.get_logger().warn(f'odometry rejected: {e}', throttle_duration_sec=1.0)
             return
         self.odom_pose = pose
+        self.odom_twist = twist
         self.odom_time = self.get_clock().now()
         self.counters['odom_received'] += 1
 
@@ -194,7 +199,9 @@ class RmpcNode(Node):
             return
         err = pose_error(self.odom_pose, self.goal)
         dist, yaw = math.hypot(err[0], err[1]), abs(float(wrap_angle(err[2])))
-        if dist <= self.p.xy_goal_tolerance and yaw <= self.p.yaw_goal_tolerance:
+        stopped = abs(self.odom_twist[0]) <= self.p.trans_stopped_velocity and \
+            abs(self.odom_twist[1]) <= self.p.rot_stopped_velocity
+        if dist <= self.p.xy_goal_tolerance and yaw <= self.p.yaw_goal_tolerance and stopped:
             self.counters['goals_reached'] += 1
             self.get_logger().info(f'goal reached: {dist:.3f} m, {yaw:.3f} rad')
             self._drop_goal(NodeState.GOAL_REACHED)

@@ -97,6 +97,11 @@ class NodeParams(Config):
                                      'this [m]', lo=0.0, hi=10.0, lo_open=True)
     yaw_goal_tolerance: float = param(0.05, 'goal reached when the heading error is below '
                                       'this [rad]', lo=0.0, hi=3.2, lo_open=True)
+    trans_stopped_velocity: float = param(0.05, '... and the odometry speed |v| is below '
+                                          'this [m/s] (as the StoppedGoalChecker of Nav2)',
+                                          lo=0.0, hi=10.0, lo_open=True)
+    rot_stopped_velocity: float = param(0.1, '... and the odometry turn rate |omega| is below '
+                                        'this [rad/s]', lo=0.0, hi=10.0, lo_open=True)
     odom_timeout: float = param(0.5, 'odometry older than this stops the robot [s]',
                                 lo=0.0, hi=60.0, lo_open=True)
     use_stamped_cmd_vel: bool = param(False, 'publish geometry_msgs/TwistStamped on cmd_vel')
