@@ -1,6 +1,7 @@
 # The paper's four experiments (Figs 6-9) and the robots (Sec. VI).
-# Each scenario keeps the paper's excitation (lambda, alpha) runnable as `paper` and the
-# values this package uses by default as `tuned` (see README, "Differences from the paper").
+# The controller's parameters are those of config/<robot>.yaml (rmpc_node section), the same
+# for every goal; each scenario keeps the paper's clock excitation (lambda, alpha) runnable as
+# `paper` (rmpc_sim --excitation paper, --formulation paper).
 robots:
   rob1: {mass: 85.0, wheel_radius: 0.195, wheel_separation: 0.45, gear_ratio: 85.33,
          encoder_lines: 2048, v_max: 0.5, omega_max: 0.5, a_max: 5.0}
@@ -37,8 +38,6 @@ roads:
   slope_10deg:     # concrete, 10 deg; ascent towards the goal of fig9 (from (-1, 1) to 0)
     {friction: 0.7, creep: 0.02, rolling_resistance: 0.015, slope_deg: 10.0,
      uphill_deg: -45.0}
-# Overrides of the controller defaults (rmpc_controller/core/config.py), shared by all.
-controller: {}
 scenarios:
   fig6:
     robot: rob1
@@ -46,27 +45,23 @@ scenarios:
     start: [3.0, 2.0, 0.0]
     payload: 0.0        # [kg] on top of the robot's mass
     paper: {lambda: 1.2, alpha: 0.62}
-    tuned: {lambda: 0.75, alpha: 0.3}
   fig7:
     robot: rob2
     road: flat_hard
     start: [-2.0, -2.0, -1.0471975511965976]
     paper: {lambda: 1.05, alpha: 0.2}
-    tuned: {lambda: 0.75, alpha: 0.3}
   fig8:
     robot: rob2
     road: rough_concrete
     start: [1.0, -1.0, -1.5707963267948966]
     paper: {lambda: 1.1, alpha: 0.04}
-    tuned: {lambda: 0.75, alpha: 0.3}
   fig9:
     robot: rob1
     road: slope_10deg
     start: [-1.0, 1.0, 1.5707963267948966]
     paper: {lambda: 1.1, alpha: 0.04}
-    tuned: {lambda: 0.75, alpha: 0.3}
-# Monte-Carlo starts: |x|, |y| <= xy_max, any heading, goal at the origin.
+# Monte-Carlo starts (rmpc_sim --random-starts): |x|, |y| <= xy_max (--xy-max), any heading,
+# goal at the origin; the robot's parameters as shipped.
 random_starts:
   robot: rob1
   xy_max: 3.0
-  tuned: {lambda: 0.45, alpha: 0.15}

@@ -84,12 +84,21 @@ def test_scenarios_yaml_loads_with_the_papers_values():
 @pytest.mark.parametrize('text, match', [
     ('bogus: 1\n', r"unknown key\(s\) \['bogus'\]"),
     ('robots: {r: {mass: 1}}\nscenarios: {s: {robot: r, start: [0, 0, 0], paper: '
-     '{lambda: 1, alpha: 1}, tuned: {lambda: 1, alpha: 1}, color: red}}\nrandom_starts: '
-     '{robot: r, xy_max: 1, tuned: {lambda: 1, alpha: 1}}\n', r'scenario s: unknown key'),
+     '{lambda: 1, alpha: 1}, color: red}}\nrandom_starts: '
+     '{robot: r, xy_max: 1}\n', r'scenario s: unknown key'),
     ('robots: {r: {mass: 1}}\nscenarios: {s: {robot: q, start: [0, 0, 0], paper: '
-     '{lambda: 1, alpha: 1}, tuned: {lambda: 1, alpha: 1}}}\nrandom_starts: '
-     '{robot: r, xy_max: 1, tuned: {lambda: 1, alpha: 1}}\n', r"robot \(='q'\) must be one of"),
+     '{lambda: 1, alpha: 1}}}\nrandom_starts: '
+     '{robot: r, xy_max: 1}\n', r"robot \(='q'\) must be one of"),
     ('robots: {r: {mass: -1}}\nscenarios: {}\nrandom_starts: {}\n', r'mass \(=-1'),
+    ('robots: {r: {mass: 1}}\nscenarios: {}\nrandom_starts: {robot: r, xy_max: 1, tuned: '
+     '{lambda: 1, alpha: 1}}\n', r"random_starts: 'tuned' was dropped: .*config/<robot>.yaml"),
+    ('robots: {r: {mass: 1}}\nscenarios: {s: {robot: r, start: [0, 0, 0], paper: {lambda: 1, '
+     'alpha: 1}, tuned: {lambda: 1, alpha: 1}}}\nrandom_starts: {robot: r, xy_max: 1}\n',
+     r"scenario s: 'tuned' was dropped"),
+    ('controller: {}\nrobots: {r: {mass: 1}}\nscenarios: {}\nrandom_starts: {robot: r, '
+     'xy_max: 1}\n', r"'controller' was dropped: .*rmpc_node section"),
+    ('robots: {r: {mass: 1}}\nscenarios: {}\nrandom_starts: {robot: r, xy_max: 0}\n',
+     r'xy_max \(=0\) must be a number in \(0, 1000\]'),
 ])
 def test_bad_scenario_files(tmp_path, text, match):
     path = tmp_path / 'scenarios.yaml'

@@ -158,7 +158,7 @@ def test_road_spec_validation(bad, match):
 ])
 def test_bad_roads_and_motor_in_scenarios_yaml(tmp_path, text, match):
     base = ('robots: {r: {mass: 1}}\nscenarios: {}\nrandom_starts: '
-            '{robot: r, xy_max: 1, tuned: {lambda: 1, alpha: 1}}\n')
+            '{robot: r, xy_max: 1}\n')
     path = tmp_path / 'scenarios.yaml'
     path.write_text(base + text)
     with pytest.raises(scen.ConfigError, match=match):
@@ -167,8 +167,8 @@ def test_bad_roads_and_motor_in_scenarios_yaml(tmp_path, text, match):
 
 def test_scenario_road_must_exist_and_payload_adds_mass(tmp_path):
     base = ('robots: {r: {mass: 80}}\nroads: {flat: {}}\nrandom_starts: '
-            '{robot: r, xy_max: 1, tuned: {lambda: 1, alpha: 1}}\nscenarios: {s: {robot: r, '
-            'start: [0, 0, 0], paper: {lambda: 1, alpha: 1}, tuned: {lambda: 1, alpha: 1}, ')
+            '{robot: r, xy_max: 1}\nscenarios: {s: {robot: r, '
+            'start: [0, 0, 0], paper: {lambda: 1, alpha: 1}, ')
     path = tmp_path / 'scenarios.yaml'
     path.write_text(base + 'road: ice}}\n')
     with pytest.raises(scen.ConfigError, match=r"road \(='ice'\) must be one of \['flat'\]"):

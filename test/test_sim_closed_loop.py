@@ -13,11 +13,15 @@ from rmpc_controller.tools import scenarios, sim_cli
 SCEN = scenarios.load()['scenarios']
 
 
+def shipped(robot, **over):
+    """Return the controller of config/<robot>.yaml as shipped, with ``over`` on top."""
+    return ControllerConfig.from_dict({**scenarios.controller_params(robot), **over})
+
+
 def run(name, duration=25.0, **over):
     sc = SCEN[name]
-    cfg = ControllerConfig.from_dict({'excitation_lambda': sc.tuned['lambda'],
-                                      'excitation_alpha': sc.tuned['alpha'], **over})
-    return sim_cli.simulate(cfg, np.array([sc.start]), duration=duration)
+    return sim_cli.simulate(shipped(sc.robot.name, **over), np.array([sc.start]),
+                            duration=duration)
 
 
 @pytest.mark.parametrize('name', ['fig6', 'fig7', 'fig8', 'fig9'])
@@ -76,9 +80,7 @@ def test_osqp_backend_gives_the_same_closed_loop():
 
 def test_tightened_mode_under_uniform_disturbance_keeps_state_bounds():
     sc = SCEN['fig6']
-    cfg = ControllerConfig(excitation_lambda=sc.tuned['lambda'],
-                           excitation_alpha=sc.tuned['alpha'], robust='tightened',
-                           solver='osqp')
+    cfg = shipped('rob1', robust='tightened', solver='osqp')
     res = sim_cli.simulate(cfg, np.array([sc.start]), duration=30.0, disturbance='uniform',
                            seed=4)
     assert res['stats']['state_violations'][0] == 0
@@ -135,3 +137,119 @@ def test_cli_rejects_bad_duration(capsys):
     with pytest.raises(SystemExit):
         sim_cli.main(['--duration', '-1'])
     assert 'must be in (0, 3600]' in capsys.readouterr().err
+
+
+# ----------------------------------------------------------------- options of rmpc_sim
+def setup_of(*args):
+    return sim_cli.setup(sim_cli.parse_args(list(args)))
+
+
+@pytest.mark.parametrize('args, robot', [((), 'rob1'), (('--scenario', 'fig7'), 'rob2'),
+                                         (('--random-starts', '3'), 'rob1')])
+def test_default_controller_is_the_robot_files_rmpc_node_section(args, robot):
+    import yaml
+    path = scenarios.config_dir() / f'{robot}.yaml'
+    section = yaml.safe_load(path.read_text())['rmpc_node']['ros__parameters']
+    cfg = setup_of(*args).config.to_dict()
+    shared = set(section) & set(cfg)
+    assert {'excitation', 'excitation_lambda', 'n1', 'd2_max', 'solver'} <= shared
+    assert {k: cfg[k] for k in shared} == {k: section[k] for k in shared}
+    from rmpc_controller.ros.params import NODE_PARAMS
+    assert set(section) - shared <= set(NODE_PARAMS)   # the rest is the node's own
+
+
+def test_excitation_options():
+    error = setup_of('--scenario', 'fig8')
+    assert error.config.excitation == 'error' and error.excitation is None
+    clock = setup_of('--scenario', 'fig8', '--excitation', 'clock')
+    assert clock.config.excitation == 'clock'
+    assert clock.excitation == {'lambda': 0.75, 'alpha': 0.3}
+    paper = setup_of('--scenario', 'fig8', '--excitation', 'paper', '--alpha', '0.1')
+    assert paper.config.excitation == 'clock'
+    assert paper.excitation == {'lambda': SCEN['fig8'].paper['lambda'], 'alpha': 0.1}
+    # everything but the excitation is the robot file's
+    same = {k: v for k, v in clock.config.to_dict().items() if k != 'excitation'}
+    assert same == {k: v for k, v in error.config.to_dict().items() if k != 'excitation'}
+    formulation = setup_of('--scenario', 'fig6', '--formulation', 'paper')
+    assert formulation.config == paper_config(excitation_lambda=1.2, excitation_alpha=0.62)
+
+
+def test_xy_max_sets_the_square_of_the_random_starts(capsys):
+    default = setup_of('--random-starts', '200', '--seed', '3')
+    wide = setup_of('--random-starts', '200', '--seed', '3', '--xy-max', '8')
+    assert np.abs(default.starts[:, :2]).max() <= 3.0
+    assert 3.0 < np.abs(wide.starts[:, :2]).max() <= 8.0
+    assert np.allclose(wide.starts[:, :2], default.starts[:, :2] * 8.0 / 3.0)
+    assert sim_cli.main(['--random-starts', '2', '--xy-max', '8', '--duration', '0.5',
+                         '--solver', 'osqp', '--json']) == 0
+    assert json.loads(capsys.readouterr().out)['xy_max'] == 8.0
+    with pytest.raises(SystemExit):
+        sim_cli.main(['--scenario', 'fig6', '--xy-max', '8'])
+    assert '--xy-max needs --random-starts' in capsys.readouterr().err
+
+
+def test_noise_sets_the_simulated_disturbance_not_the_controllers_bound(capsys):
+    from rmpc_controller.core.chained import to_chained, wrap_angle
+    from rmpc_controller.core.kinematics import integrate_unicycle
+    a = sim_cli.parse_args(['--scenario', 'fig6', '--runs', '2', '--noise', '0.02',
+                            '--robust', 'tightened', '--solver', 'osqp', '--seed', '7'])
+    assert a.disturbance == 'uniform'        # implied by --noise
+    run = sim_cli.setup(a)
+    assert run.config.d1_max == run.config.d2_max == 0.05    # as in rob1.yaml
+    ticks = 20
+    res = sim_cli.simulate(run.config, run.starts, duration=ticks * 0.1, seed=7,
+                           disturbance=a.disturbance, noise=a.noise)
+    assert res['noise'] == [0.02] * 3
+    poses = res['poses']
+    clean = integrate_unicycle(poses[:-1], res['v_applied'], res['omega_applied'], 0.1)
+    d = to_chained(poses[1:]) - to_chained(clean)
+    d[..., 0] = wrap_angle(d[..., 0])
+    want = np.random.default_rng(7).uniform(-0.02, 0.02, (ticks, 2, 3))
+    assert np.abs(d - want).max() < 1e-9
+    assert sim_cli.main(['--scenario', 'fig6', '--duration', '0.5', '--noise', '0.03',
+                         '--solver', 'osqp', '--json']) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert out['disturbance'] == 'uniform' and out['noise'] == [0.03] * 3
+    with pytest.raises(SystemExit):
+        sim_cli.main(['--noise', '0.02', '--disturbance', 'none'])
+    assert '--noise needs --disturbance uniform' in capsys.readouterr().err
+
+
+def test_polar_baseline_settles_fig6_with_the_same_fields(capsys):
+    assert sim_cli.main(['--scenario', 'fig6', '--json']) == 0
+    rmpc = json.loads(capsys.readouterr().out)
+    assert sim_cli.main(['--scenario', 'fig6', '--baseline', 'polar', '--json']) == 0
+    polar = json.loads(capsys.readouterr().out)
+    assert set(polar) == set(rmpc)
+    assert (rmpc['controller'], polar['controller']) == ('rmpc', 'polar')
+    assert polar['settle_time_s'] is not None and polar['settle_time_s'] <= 20.0
+    assert polar['max_abs_v'] <= 0.5 + 1e-12 and polar['max_abs_omega'] <= 0.5 + 1e-12
+    assert polar['qp_solves'] == polar['pdnn_iterations_max'] == polar['fallbacks'] == 0
+    assert polar['solver'] is None and polar['constraint_violations'] == 0
+
+
+def test_hold_fractions_from_the_poses():
+    cfg = shipped('rob1', solver='osqp')
+    starts = np.repeat([[0.06, 0.03, 0.08]], 4, axis=0)
+    res = sim_cli.simulate(cfg, starts, duration=6.0, disturbance='uniform', noise=0.02,
+                           seed=3, keep_history=False)
+    out = sim_cli.summary_many(res)
+    # independently: the poses after the last 30 of the 60 ticks, goal at the origin
+    last = res['poses'][31:]
+    assert last.shape == (30, 4, 3)
+    near = np.hypot(last[..., 0], last[..., 1]) <= 0.1
+    aligned = np.abs(np.angle(np.exp(1j * last[..., 2]))) <= 0.1
+    assert out['hold_fraction'] == pytest.approx(near.mean(), abs=1e-12)
+    assert out['hold_pose_fraction'] == pytest.approx((near & aligned).mean(), abs=1e-12)
+    assert 0.0 < out['hold_fraction'] < 1.0
+    settled = [s for s in res['settle'] if s is not None]
+    want = np.percentile(settled, 90) if settled else None
+    assert out['settle_time_s_p90'] == pytest.approx(want)
+
+
+def test_hold_fractions_pool_the_last_half_of_the_ticks():
+    # 4 ticks (5 poses), 2 runs: the last half are the poses after ticks 3 and 4
+    dist = np.array([[9, 9], [9, 9], [9, 9], [0.05, 0.2], [0.1, 0.01]])
+    yaw = np.array([[0, 0], [0, 0], [0, 0], [0.2, 0.0], [0.1, 0.05]])
+    assert sim_cli.hold_fractions(dist, yaw) == {'hold_fraction': 0.75,
+                                                 'hold_pose_fraction': 0.5}

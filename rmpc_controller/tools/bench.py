@@ -63,13 +63,16 @@ ROUNDS = 3
 
 # ----------------------------------------------------------------------------- recording
 def configs(mode: str) -> list[tuple[str, ControllerConfig, Any]]:
-    """(scenario name, controller config, scenario) of the four scenarios in ``mode``."""
+    """(scenario name, controller config, scenario) of the four scenarios in ``mode``.
+
+    The robot file's parameters with its clock excitation (lambda 0.75, alpha 0.3), the
+    setting docs/benchmarks.md was measured with.
+    """
     data = scen.load()
     out = []
     for name, sc in data['scenarios'].items():
-        opts = dict(data['controller'].to_dict())
-        opts.update(excitation_lambda=sc.tuned['lambda'], excitation_alpha=sc.tuned['alpha'],
-                    robust=mode)
+        opts = scen.controller_params(sc.robot.name)
+        opts.update(excitation='clock', robust=mode)
         out.append((name, ControllerConfig.from_dict(opts), sc))
     return out
 

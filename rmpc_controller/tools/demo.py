@@ -4,8 +4,9 @@ The controller node (``rmpc_node``), the CAN bridge (``rmpc_can_bridge``), two s
 drives coupled to the plant with the scenario's road and payload (``rmpc_drive_sim``) and the
 recorder (``rmpc_record``) run in one process, each node spun by its own executor thread (as
 separate processes would be), over python-can's ``virtual`` bus and real DDS topics, in real
-time. The nodes get their parameters from ``config/<robot>.yaml`` (the bus replaced by the
-virtual one) and the scenario's excitation (``tuned``).
+time. The nodes get their parameters from ``config/<robot>.yaml`` as shipped (the bus replaced
+by the virtual one); ``--excitation clock|paper`` switches the controller to the paper's clock
+excitation with the robot file's or the scenario's paper lambda, alpha.
 
 Frames: the plant and the odometry both start at the origin of ``odom`` (REP 105); the
 scenario's start and goal (world frame) become a goal in ``odom``. The true pose (plant,
@@ -55,13 +56,6 @@ def settle_time(t: np.ndarray, err: np.ndarray, pos_tol: float = POS_TOL,
         return None
     outside = np.flatnonzero(~inside)
     return float(t[0] if outside.size == 0 else t[outside[-1] + 1])
-
-
-def _params_file(robot: str) -> dict[str, dict[str, Any]]:
-    import yaml
-    path = scen.config_dir() / f'{robot}.yaml'
-    data = yaml.safe_load(path.read_text())
-    return {node: (sec or {}).get('ros__parameters', {}) for node, sec in data.items()}
 
 
 def _parameters(values: dict[str, Any]):
@@ -124,11 +118,13 @@ class _Plan:
     ctrl_params: dict[str, Any]
     drive_kwargs: dict[str, Any]
     seed: int
+    excitation: dict[str, Any]   # 'excitation' of the controller; 'lambda', 'alpha' if clock
 
 
 def _plan(scenario: str, robot: str | None, start: Sequence[float] | None,
           goal: Sequence[float], out: str | Path | None, seed: int,
-          config: str | Path | None, domain_id: int | None) -> _Plan:
+          config: str | Path | None, domain_id: int | None,
+          excitation: str | None = None) -> _Plan:
     """Check the arguments against scenarios.yaml and work out frames, paths and parameters."""
     from rmpc_controller.sim.plant import Road, motor_acceleration
 
@@ -158,21 +154,29 @@ def _plan(scenario: str, robot: str | None, start: Sequence[float] | None,
                     gear_ratio=rob.gear_ratio, encoder_lines=rob.encoder_lines)
     cpm = counts_per_metre(rob.encoder_lines, rob.gear_ratio, rob.wheel_radius)
     peak_acc = motor_acceleration(data['motor'], mass, rob.gear_ratio, rob.wheel_radius)
-    params = _params_file(rob.name if (scen.config_dir() / f'{rob.name}.yaml').is_file()
-                          else 'rob1')
+    params = scen.robot_params(rob.name)
     channel = f'rmpc-demo-{uuid.uuid4().hex[:8]}'
     bridge = dict(params['rmpc_can_bridge'])
     bridge.update(can_interface='virtual', can_channel=channel, v_max=rob.v_max,
                   omega_max=rob.omega_max, a_max=rob.a_max, **geometry)
     ctrl = dict(params['rmpc_node'])
-    ctrl.update(excitation_lambda=sc.tuned['lambda'], excitation_alpha=sc.tuned['alpha'])
+    if excitation not in (None, 'clock', 'paper'):
+        raise ConfigError(f"excitation (={excitation!r}) must be None, 'clock' or 'paper'")
+    if excitation is not None:
+        ctrl['excitation'] = 'clock'
+    if excitation == 'paper':
+        ctrl.update(excitation_lambda=sc.paper['lambda'], excitation_alpha=sc.paper['alpha'])
+    exc = {'excitation': ctrl.get('excitation', 'error')}
+    if exc['excitation'] == 'clock':
+        exc.update({'lambda': ctrl.get('excitation_lambda'),
+                    'alpha': ctrl.get('excitation_alpha')})
     sim = dict(geometry, **{k: bridge[k] for k in ('left_sign', 'right_sign', 'left_node_id',
                                                    'right_node_id')})
     if domain_id is None:
         domain_id = int(np.random.default_rng().integers(1, 101))
     return _Plan(scenario, sc, rob, mass, start_w, goal_w, pose_error(goal_w, start_w), road,
                  peak_acc, out, bag, channel, domain_id, sim, bridge, ctrl,
-                 {'rated_acceleration': peak_acc * cpm}, seed)
+                 {'rated_acceleration': peak_acc * cpm}, seed, exc)
 
 
 class _Stack:
@@ -311,7 +315,8 @@ def run(scenario: str = 'fig6', robot: str | None = None,
         start: Sequence[float] | None = None, goal: Sequence[float] = (0.0, 0.0, 0.0),
         duration: float = 90.0, out: str | Path | None = None, seed: int = 0,
         progress: bool = True, config: str | Path | None = None,
-        hold_time: float = HOLD_TIME, domain_id: int | None = None) -> dict[str, Any]:
+        hold_time: float = HOLD_TIME, domain_id: int | None = None,
+        excitation: str | None = None) -> dict[str, Any]:
     """Run one scenario in the full stack; return the summary (also in ``out/summary.json``).
 
     Parameters
@@ -333,8 +338,12 @@ def run(scenario: str = 'fig6', robot: str | None = None,
     domain_id : int, optional
         DDS domain of the run (default: a random one in 1..100, so that other ROS
         processes on the machine cannot cross-talk on ``odom``, ``cmd_vel``, ``goal_pose``).
+    excitation : {None, 'clock', 'paper'}
+        None: the robot file's controller parameters as shipped; 'clock': its clock
+        excitation (its lambda, alpha); 'paper': the clock excitation with the scenario's
+        paper lambda, alpha.
     """
-    plan = _plan(scenario, robot, start, goal, out, seed, config, domain_id)
+    plan = _plan(scenario, robot, start, goal, out, seed, config, domain_id, excitation)
     stack = _Stack(plan)
     t_wall0 = time.monotonic()
     try:
@@ -373,7 +382,8 @@ def _summarise(plan: _Plan, status: str, reached_at: float | None, final: dict[s
     summary = {
         'scenario': plan.scenario, 'robot': plan.robot.name, 'mass_kg': plan.mass,
         'road': sc.road, 'start': plan.start_w.tolist(), 'goal': plan.goal_w.tolist(),
-        'lambda': sc.tuned['lambda'], 'alpha': sc.tuned['alpha'],
+        'excitation': plan.excitation['excitation'],
+        'lambda': plan.excitation.get('lambda'), 'alpha': plan.excitation.get('alpha'),
         'status': status, 'seed': plan.seed, 'ros_domain_id': plan.domain_id,
         'goal_reached_time_s': reached_at,
         'settle_time_s': settle_time(tr['t'][keep_t], e_true[keep_t], *TRUE_BOX),
@@ -404,9 +414,12 @@ def _summarise(plan: _Plan, status: str, reached_at: float | None, final: dict[s
         'wall_time_s': wall,
     }
     png = plan.out / f'{plan.scenario}.png'
+    exc = plan.excitation
+    how = (f'clock excitation λ={exc["lambda"]}, α={exc["alpha"]}' if 'lambda' in exc else
+           f'{exc["excitation"]} excitation')
     plot_run(runlog, png, f'{plan.scenario}: {plan.robot.name} ({plan.mass:g} kg) on {sc.road}, '
-             f'full stack (controller + CAN bridge + simulated drives), λ={sc.tuned["lambda"]}, '
-             f'α={sc.tuned["alpha"]}; true pose settled (0.1 m, 0.1 rad) at '
+             f'full stack (controller + CAN bridge + simulated drives), {how}; true pose '
+             'settled (0.1 m, 0.1 rad) at '
              + (f'{summary["settle_time_s"]:.1f} s' if summary['settle_time_s'] is not None
                 else 'never'))
     summary['png'] = str(png)
@@ -437,6 +450,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     p.add_argument('--config', help='path of scenarios.yaml')
     p.add_argument('--quiet', action='store_true', help='no progress lines')
     p.add_argument('--domain-id', type=int, help='DDS domain (default: random in 1..100)')
+    p.add_argument('--excitation', choices=('clock', 'paper'),
+                   help="default: the robot file's controller as shipped; 'clock': its clock "
+                        "excitation (its lambda, alpha); 'paper': the clock excitation with the "
+                        "scenario's paper lambda, alpha")
     a = p.parse_args(argv)
     if a.domain_id is not None and not 0 <= a.domain_id <= 232:
         p.error(f'--domain-id (={a.domain_id}) must be in [0, 232]')
@@ -444,7 +461,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         p.error(f'--duration (={a.duration}) must be in (0, 3600] s')
     try:
         summary = run(a.scenario, a.robot, a.start, a.goal, a.duration, a.out, a.seed,
-                      not a.quiet, a.config, domain_id=a.domain_id)
+                      not a.quiet, a.config, domain_id=a.domain_id, excitation=a.excitation)
     except (ConfigError, FileExistsError, TimeoutError) as e:
         print(f'rmpc_demo: error: {e}', file=sys.stderr)
         return 2

@@ -1,4 +1,9 @@
-"""Load config/scenarios.yaml: the paper's experiments, the robots, Monte-Carlo starts."""
+"""Load config/scenarios.yaml and the robots' parameter files config/<robot>.yaml.
+
+scenarios.yaml holds the paper's experiments, the robots, the roads and the Monte-Carlo starts;
+config/<robot>.yaml is the one source of the controller's parameters (its rmpc_node section),
+for rmpc_node, rmpc_demo and rmpc_sim alike.
+"""
 
 from __future__ import annotations
 
@@ -11,10 +16,16 @@ from typing import Any
 
 import yaml
 
-from rmpc_controller.core.config import ConfigError, ControllerConfig, RobotConfig
+from rmpc_controller.core.config import ConfigError, RobotConfig, controller_schema
 from rmpc_controller.sim.road import MotorSpec, RoadSpec
 
-SCENARIO_KEYS = {'robot', 'road', 'start', 'paper', 'tuned', 'payload'}
+SCENARIO_KEYS = {'robot', 'road', 'start', 'paper', 'payload'}
+RANDOM_STARTS_KEYS = {'robot', 'xy_max'}
+#: keys of older scenarios.yaml files that are gone, with the reason
+DROPPED = {'tuned': 'the controller parameters (excitation included) come from '
+                    "config/<robot>.yaml's rmpc_node section",
+           'controller': "the controller parameters come from config/<robot>.yaml's rmpc_node "
+                         "section (rmpc_sim --set KEY=VALUE to try others)"}
 EXCITATION_KEYS = {'lambda', 'alpha'}
 MOTOR_KEYS = {'torque_constant', 'peak_current', 'gear_efficiency'}
 #: the road a file without ``roads:`` knows (ideal)
@@ -42,14 +53,13 @@ def config_dir() -> Path:
 
 @dataclass(frozen=True)
 class Scenario:
-    """One experiment: robot, road, start pose, and the two excitation settings."""
+    """One experiment: robot, road, start pose and the paper's excitation (lambda, alpha)."""
 
     name: str
     robot: RobotConfig
     road: str
     start: tuple[float, float, float]
     paper: dict[str, float]
-    tuned: dict[str, float]
     payload: float = 0.0  # [kg] on top of robot.mass
 
     @property
@@ -65,25 +75,46 @@ def _excitation(where: str, value: Any) -> dict[str, float]:
     return {k: float(v) for k, v in value.items()}
 
 
+def _check_keys(where: str, keys, allowed: set[str]) -> None:
+    for key in sorted(set(keys) & set(DROPPED)):
+        raise ConfigError(f'{where}: {key!r} was dropped: {DROPPED[key]}')
+    unknown = sorted(set(keys) - allowed)
+    if unknown:
+        raise ConfigError(f'{where}: unknown key(s) {unknown}; allowed: {sorted(allowed)}')
+
+
+def robot_params(robot: str) -> dict[str, dict[str, Any]]:
+    """Node name -> ROS parameters of config/<robot>.yaml (config/rob1.yaml if it is absent)."""
+    path = config_dir() / f'{robot}.yaml'
+    if not path.is_file():
+        path = config_dir() / 'rob1.yaml'
+    data = yaml.safe_load(path.read_text()) or {}
+    return {node: dict((sec or {}).get('ros__parameters', {})) for node, sec in data.items()}
+
+
+def controller_params(robot: str) -> dict[str, Any]:
+    """Return the controller parameters of rmpc_node in config/<robot>.yaml (:func:`robot_params`).
+
+    Only the keys of :class:`~rmpc_controller.core.config.ControllerConfig`; the node's own
+    (frames, timeouts, goal tolerances, QoS) are left out.
+    """
+    schema = controller_schema()
+    section = robot_params(robot).get('rmpc_node', {})
+    return {k: v for k, v in section.items() if k in schema}
+
+
 def load(path: str | Path | None = None) -> dict[str, Any]:
     """Parse and validate scenarios.yaml; unknown keys are errors."""
     path = Path(path) if path else config_dir() / 'scenarios.yaml'
     data = yaml.safe_load(path.read_text())
-    top = {'robots', 'controller', 'scenarios', 'random_starts', 'roads', 'motor'}
-    unknown = sorted(set(data) - top)
-    if unknown:
-        raise ConfigError(f'{path}: unknown key(s) {unknown}; allowed: {sorted(top)}')
+    _check_keys(str(path), data, {'robots', 'scenarios', 'random_starts', 'roads', 'motor'})
     robots = {name: RobotConfig.from_dict({'name': name, **(vals or {})})
               for name, vals in data['robots'].items()}
-    controller = ControllerConfig.from_dict(data.get('controller') or {})
     roads = _roads(data['roads']) if 'roads' in data else dict(DEFAULT_ROADS)
     motor = _motor(data.get('motor') or {})
     scenarios = {}
     for name, sc in data['scenarios'].items():
-        unknown = sorted(set(sc) - SCENARIO_KEYS)
-        if unknown:
-            raise ConfigError(f'scenario {name}: unknown key(s) {unknown}; '
-                              f'allowed: {sorted(SCENARIO_KEYS)}')
+        _check_keys(f'scenario {name}', sc, SCENARIO_KEYS)
         if sc['robot'] not in robots:
             raise ConfigError(f"scenario {name}: robot (={sc['robot']!r}) must be one of "
                               f'{sorted(robots)}')
@@ -101,15 +132,20 @@ def load(path: str | Path | None = None) -> dict[str, Any]:
                               '[0, 1000] kg')
         scenarios[name] = Scenario(name, robots[sc['robot']], road,
                                    start, _excitation(f'{name}.paper', sc['paper']),
-                                   _excitation(f'{name}.tuned', sc['tuned']), float(payload))
+                                   float(payload))
     rs = dict(data['random_starts'])
-    unknown = sorted(set(rs) - {'robot', 'xy_max', 'tuned'})
-    if unknown:
-        raise ConfigError(f'random_starts: unknown key(s) {unknown}')
+    _check_keys('random_starts', rs, RANDOM_STARTS_KEYS)
+    if rs.get('robot') not in robots:
+        raise ConfigError(f"random_starts: robot (={rs.get('robot')!r}) must be one of "
+                          f'{sorted(robots)}')
     rs['robot'] = robots[rs['robot']]
-    rs['tuned'] = _excitation('random_starts.tuned', rs['tuned'])
-    return {'robots': robots, 'controller': controller, 'scenarios': scenarios,
-            'random_starts': rs, 'roads': roads, 'motor': motor}
+    xy = rs.get('xy_max')
+    if isinstance(xy, bool) or not isinstance(xy, (int, float)) or not math.isfinite(xy) or \
+            not 0.0 < xy <= 1000.0:
+        raise ConfigError(f'random_starts: xy_max (={xy!r}) must be a number in (0, 1000] m')
+    rs['xy_max'] = float(xy)
+    return {'robots': robots, 'scenarios': scenarios, 'random_starts': rs, 'roads': roads,
+            'motor': motor}
 
 
 def _roads(value: Any) -> dict[str, RoadSpec]:

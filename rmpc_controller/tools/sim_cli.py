@@ -12,10 +12,12 @@ from dataclasses import dataclass
 import json
 import math
 import sys
+import time
 from typing import Any, Sequence
 
 import numpy as np
 
+from rmpc_controller.core.baseline import polar_law
 from rmpc_controller.core.chained import from_chained, pose_error, to_chained, wrap_angle
 from rmpc_controller.core.config import ConfigError, ControllerConfig, RobotConfig, paper_config
 from rmpc_controller.core.kinematics import integrate_unicycle, saturate_curvature
@@ -24,17 +26,25 @@ from rmpc_controller.tools import scenarios as scen
 
 POS_TOL = 0.05
 YAW_TOL = 0.05
+#: the goal region of the holding metrics (hold_fraction, hold_pose_fraction) [m, rad]
+HOLD_POS_TOL = 0.1
+HOLD_YAW_TOL = 0.1
+#: what ``--baseline`` may run instead of the RMPC (None: the RMPC)
+BASELINES = (None, 'polar')
+#: ``--excitation``: the robot file's (error), its clock excitation, the paper's lambda/alpha
+EXCITATIONS = ('error', 'clock', 'paper')
 
 
 def simulate(config: ControllerConfig, starts: np.ndarray, *, duration: float = 60.0,
              v_max: float = 0.5, omega_max: float = 0.5, disturbance: str = 'none',
-             seed: int = 0, keep_history: bool = True) -> dict[str, Any]:
+             seed: int = 0, keep_history: bool = True, noise: float | None = None,
+             baseline: str | None = None) -> dict[str, Any]:
     """Run ``len(starts)`` closed loops in lockstep (goal at the origin, heading 0).
 
     Parameters
     ----------
     config : ControllerConfig
-        Controller parameters.
+        Controller parameters (with a baseline: only its period and state bounds are used).
     starts : ndarray, shape (K, 3)
         Start poses (x, y, theta) [m, m, rad].
     duration : float
@@ -42,26 +52,40 @@ def simulate(config: ControllerConfig, starts: np.ndarray, *, duration: float = 
     v_max, omega_max : float
         Saturation of the command [m/s, rad/s].
     disturbance : {'none', 'uniform'}
-        Additive disturbance on the chained coordinates, |d_i| <= d1_max / d2_max.
+        Additive disturbance on the chained coordinates (x1, xi1, xi2) each tick, uniform in
+        [-D, D] independently per coordinate, run and tick.
     seed : int
         Seed of the disturbance.
+    noise : float, optional
+        The bound D of the disturbance on all three coordinates; default: the controller's
+        d1_max (x1) and d2_max (xi1, xi2). Either way the controller keeps its own bounds.
+    baseline : {None, 'polar'}
+        None: the RMPC; 'polar': the polar-coordinate law of
+        :func:`~rmpc_controller.core.baseline.polar_law` instead (same plant, saturation,
+        noise draws).
 
     Returns
     -------
     dict
-        'poses' (ticks+1, K, 3), 'records' (the ticks' ``TickRecord``), 'v_applied' and
+        'poses' (ticks+1, K, 3), 'records' (the RMPC ticks' ``TickRecord``), 'v_applied' and
         'omega_applied' (ticks, K: the saturated commands the plant got; both only with
-        ``keep_history``) and per-run metrics.
+        ``keep_history``), 'noise' (the bound on (x1, xi1, xi2), None without disturbance)
+        and per-run metrics.
     """
     starts = np.asarray(starts, float).reshape(-1, 3)
     if not np.all(np.isfinite(starts)):
         raise ValueError(f'start poses must be finite, got {starts.tolist()}')
     if disturbance not in ('none', 'uniform'):
         raise ValueError(f"disturbance (={disturbance!r}) must be 'none' or 'uniform'")
+    if baseline not in BASELINES:
+        raise ValueError(f'baseline (={baseline!r}) must be one of {BASELINES}')
+    if noise is not None and not (math.isfinite(noise) and 0.0 <= noise <= 10.0):
+        raise ValueError(f'noise (={noise}) must be in [0, 10]')
     k = starts.shape[0]
-    ctrl = RMPC(config, batch=k)
+    ctrl = RMPC(config, batch=k) if baseline is None else None
     goal = np.zeros(3)
-    ctrl.reset(pose_error(starts, goal))
+    if ctrl is not None:
+        ctrl.reset(pose_error(starts, goal))
     rng = np.random.default_rng(seed)
     ticks = int(round(duration / config.period))
     pose = starts.copy()
@@ -71,13 +95,20 @@ def simulate(config: ControllerConfig, starts: np.ndarray, *, duration: float = 
     stats = {'plan_violations': np.zeros(k, int), 'state_violations': np.zeros(k, int),
              'not_converged': np.zeros(k, int), 'fallbacks': np.zeros(k, int),
              'it_max': np.zeros(k, int), 'max_v': np.zeros(k), 'max_w': np.zeros(k)}
-    dmax = np.array([config.d1_max, config.d2_max, config.d2_max])
+    dmax = (np.full(3, float(noise)) if noise is not None else
+            np.array([config.d1_max, config.d2_max, config.d2_max]))
     tick_times = []
     for _ in range(ticks):
         err = pose_error(pose, goal)
-        rec = ctrl.step(err)
-        tick_times.append(rec.tick_time)
-        v, w = saturate_curvature(rec.v, rec.omega, v_max, omega_max)
+        if ctrl is None:
+            t0 = time.perf_counter()
+            v, w = polar_law(err)
+            tick_times.append(time.perf_counter() - t0)
+        else:
+            rec = ctrl.step(err)
+            tick_times.append(rec.tick_time)
+            v, w = rec.v, rec.omega
+        v, w = saturate_curvature(v, w, v_max, omega_max)
         v, w = np.atleast_1d(v), np.atleast_1d(w)
         pose = np.atleast_2d(integrate_unicycle(pose, v, w, config.period))
         if disturbance == 'uniform':
@@ -88,23 +119,26 @@ def simulate(config: ControllerConfig, starts: np.ndarray, *, duration: float = 
         out = ((np.abs(chi[:, 0]) > config.x1_max + PLAN_TOL) |
                (np.abs(chi[:, 1:]) > config.xi_max + PLAN_TOL).any(axis=1))
         stats['state_violations'] += out
-        s1, s2 = rec.sub1, rec.sub2
-        bad_plan = (s1.violation > PLAN_TOL) | (s2.violation > PLAN_TOL)
-        stats['plan_violations'] += bad_plan
-        stats['not_converged'] += (~s1.converged).astype(int) + (~s2.converged)
-        stats['fallbacks'] += s1.fallback.astype(int) + s2.fallback
-        stats['it_max'] = np.maximum(stats['it_max'],
-                                     np.maximum(s1.iterations, s2.iterations))
+        if ctrl is not None:
+            s1, s2 = rec.sub1, rec.sub2
+            bad_plan = (s1.violation > PLAN_TOL) | (s2.violation > PLAN_TOL)
+            stats['plan_violations'] += bad_plan
+            stats['not_converged'] += (~s1.converged).astype(int) + (~s2.converged)
+            stats['fallbacks'] += s1.fallback.astype(int) + s2.fallback
+            stats['it_max'] = np.maximum(stats['it_max'],
+                                         np.maximum(s1.iterations, s2.iterations))
         stats['max_v'] = np.maximum(stats['max_v'], np.abs(v))
         stats['max_w'] = np.maximum(stats['max_w'], np.abs(w))
         poses.append(pose.copy())
         if keep_history:
-            records.append(rec)
+            if ctrl is not None:
+                records.append(rec)
             applied.append((v, w))
     poses = np.array(poses)
     err = pose_error(poses, goal)
     dist = np.hypot(err[..., 0], err[..., 1])
-    inside = (dist <= POS_TOL) & (np.abs(err[..., 2]) <= YAW_TOL)
+    yaw = np.abs(err[..., 2])
+    inside = (dist <= POS_TOL) & (yaw <= YAW_TOL)
     settle = []
     times = config.period * np.arange(ticks + 1)
     for i in range(k):
@@ -118,8 +152,28 @@ def simulate(config: ControllerConfig, starts: np.ndarray, *, duration: float = 
     omega_applied = np.array([a[1] for a in applied]).reshape(-1, k)
     return {'poses': poses, 'records': records, 'v_applied': v_applied,
             'omega_applied': omega_applied, 'settle': settle, 'dist': dist[-1],
-            'yaw': np.abs(err[-1, :, 2]), 'stats': stats, 'qp_solves': 2 * ticks * k,
-            'tick_time': tt, 'times': times}
+            'yaw': yaw[-1], 'stats': stats,
+            'qp_solves': 2 * ticks * k if ctrl is not None else 0,
+            'tick_time': tt, 'times': times, 'hold': hold_fractions(dist, yaw),
+            'noise': dmax.tolist() if disturbance == 'uniform' else None,
+            'controller': baseline or 'rmpc'}
+
+
+def hold_fractions(dist: np.ndarray, yaw: np.ndarray) -> dict[str, float]:
+    """How well the runs hold the goal: fractions of the last half of the ticks.
+
+    ``dist``, ``yaw`` (ticks+1, K) are the distance [m] and |heading error| [rad] of every
+    run at t = 0, T, ..., ticks T. The last half are the poses after the last ``ticks // 2``
+    ticks (the last 30 s of a 60 s run), pooled over all runs: 'hold_fraction' within
+    HOLD_POS_TOL (0.1 m), 'hold_pose_fraction' within 0.1 m and HOLD_YAW_TOL (0.1 rad).
+    """
+    n = (dist.shape[0] - 1) // 2
+    if n < 1:
+        return {'hold_fraction': None, 'hold_pose_fraction': None}
+    d, y = dist[-n:], yaw[-n:]
+    near = d <= HOLD_POS_TOL
+    return {'hold_fraction': float(np.mean(near)),
+            'hold_pose_fraction': float(np.mean(near & (y <= HOLD_YAW_TOL)))}
 
 
 def summary_one(res: dict[str, Any]) -> dict[str, Any]:
@@ -143,6 +197,7 @@ def summary_one(res: dict[str, Any]) -> dict[str, Any]:
         'fallbacks': int(st['fallbacks'][0]),
         'tick_time_ms_p50': float(np.percentile(res['tick_time'], 50) * 1e3),
         'tick_time_ms_p99': float(np.percentile(res['tick_time'], 99) * 1e3),
+        **res['hold'],
     }
 
 
@@ -155,6 +210,7 @@ def summary_many(res: dict[str, Any]) -> dict[str, Any]:
         'runs': n,
         'settled_fraction': len(settled) / n,
         'settle_time_s_median': float(np.median(settled)) if settled else None,
+        'settle_time_s_p90': float(np.percentile(settled, 90)) if settled else None,
         'settle_time_s_max': float(np.max(settled)) if settled else None,
         'final_position_error_m_median': float(np.median(res['dist'])),
         'final_position_error_m_p90': float(np.percentile(res['dist'], 90)),
@@ -162,11 +218,13 @@ def summary_many(res: dict[str, Any]) -> dict[str, Any]:
         'ended_within_0.1m_fraction': float(np.mean(res['dist'] <= 0.1)),
         'constraint_violations': int(st['plan_violations'].sum() + st['state_violations'].sum()),
         'state_constraint_violations': int(st['state_violations'].sum()),
+        'plan_constraint_violations': int(st['plan_violations'].sum()),
         'qp_solves': int(res['qp_solves']),
         'pdnn_iterations_max': int(st['it_max'].max()),
         'pdnn_not_converged': int(st['not_converged'].sum()),
         'fallbacks': int(st['fallbacks'].sum()),
         'batched_tick_time_ms_median': float(np.median(res['tick_time']) * 1e3),
+        **res['hold'],
     }
 
 
@@ -238,21 +296,44 @@ def plot(res: dict[str, Any], path: str, title: str) -> None:
 
 def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
     """Parse and check ``rmpc_sim``'s command line (argparse exits on an error)."""
-    p = argparse.ArgumentParser(prog='rmpc_sim', description=__doc__.splitlines()[0])
+    p = argparse.ArgumentParser(
+        prog='rmpc_sim', description=__doc__.splitlines()[0],
+        epilog="The controller's parameters are config/<robot>.yaml's rmpc_node section (the "
+               "scenario's robot; random_starts.robot, rob1, for --random-starts), as rmpc_node "
+               'and rmpc_demo run them.')
     p.add_argument('--scenario', default='fig6', help='fig6|fig7|fig8|fig9 (scenarios.yaml)')
     p.add_argument('--start', nargs=3, type=float, metavar=('X', 'Y', 'THETA'))
-    p.add_argument('--lambda', dest='lam', type=float, help='excitation gain lambda')
-    p.add_argument('--alpha', type=float, help='excitation decay alpha [1/s]')
-    p.add_argument('--excitation', choices=('tuned', 'paper'), default='tuned',
-                   help="the scenario's (lambda, alpha): ours (default) or the paper's")
+    p.add_argument('--excitation', choices=EXCITATIONS,
+                   help="default: the robot file's (as shipped: error); 'error': the "
+                        "error-driven excitation; 'clock': the paper's u1 = u1* + lambda "
+                        "exp(-alpha t) with the robot file's lambda, alpha; 'paper': the clock "
+                        "excitation with the scenario's lambda, alpha from the paper")
+    p.add_argument('--lambda', dest='lam', type=float,
+                   help='excitation gain lambda (acts on the clock excitation only)')
+    p.add_argument('--alpha', type=float,
+                   help='excitation decay alpha [1/s] (acts on the clock excitation only)')
     p.add_argument('--formulation', choices=('scaled', 'paper'), default='scaled',
-                   help="'paper': the scheme exactly as written (does not converge)")
+                   help="'paper': the scheme exactly as written, with the scenario's paper "
+                        'lambda, alpha (does not converge)')
+    p.add_argument('--baseline', choices=('polar',),
+                   help='run the polar-coordinate posture law (Aicardi et al. 1995; '
+                        'core/baseline.py) instead of the RMPC, on the same starts, noise '
+                        'and saturation')
     p.add_argument('--duration', type=float, default=60.0)
     p.add_argument('--solver', choices=('pdnn', 'osqp'), default='pdnn')
     p.add_argument('--robust', choices=('none', 'paper', 'tightened'), default='none')
-    p.add_argument('--disturbance', choices=('none', 'uniform'), default='none')
+    p.add_argument('--disturbance', choices=('none', 'uniform'),
+                   help="'uniform': |d| <= D on x1, xi1, xi2 each tick (D: --noise, default "
+                        "the controller's d1_max, d2_max); default none, uniform with --noise")
+    p.add_argument('--noise', type=float, metavar='D',
+                   help='bound D of the simulated disturbance (implies --disturbance uniform); '
+                        "the controller's d1_max, d2_max (its robust bound) stay as configured")
     p.add_argument('--seed', type=int, default=0)
-    p.add_argument('--random-starts', type=int, metavar='K')
+    p.add_argument('--random-starts', type=int, metavar='K',
+                   help='K random starts (|x|, |y| <= --xy-max, any heading) in lockstep')
+    p.add_argument('--xy-max', type=float, metavar='M',
+                   help='half side of the square of --random-starts [m] (default: '
+                        'random_starts.xy_max of scenarios.yaml)')
     p.add_argument('--runs', type=int, metavar='K',
                    help='K runs of the scenario in lockstep, each with its own disturbance '
                         'draws; prints the Monte-Carlo summary')
@@ -270,6 +351,24 @@ def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
         p.error(f'--runs (={a.runs}) must be in [1, 100000]')
     if a.runs is not None and a.random_starts is not None:
         p.error('--runs and --random-starts exclude each other')
+    if a.xy_max is not None:
+        if a.random_starts is None:
+            p.error('--xy-max needs --random-starts')
+        if not math.isfinite(a.xy_max) or not 0 < a.xy_max <= 1000:
+            p.error(f'--xy-max (={a.xy_max}) must be in (0, 1000] m')
+    if a.noise is not None:
+        if not math.isfinite(a.noise) or not 0 <= a.noise <= 10:
+            p.error(f'--noise (={a.noise}) must be in [0, 10]')
+        if a.disturbance == 'none':
+            p.error('--noise needs --disturbance uniform (implied when not given)')
+        a.disturbance = 'uniform'
+    if a.disturbance is None:
+        a.disturbance = 'none'
+    if a.baseline is not None and a.plot:
+        p.error("--plot draws the RMPC's panels; not with --baseline")
+    if a.excitation == 'paper' and a.random_starts is not None:
+        p.error("--excitation paper needs a scenario (the paper's lambda, alpha are per "
+                "experiment); --excitation clock for the robot file's")
     return a
 
 
@@ -297,30 +396,37 @@ class Setup:
     config: ControllerConfig
     starts: np.ndarray            # (K, 3) start poses [m, m, rad]
     robot: RobotConfig            # its v_max, omega_max saturate the command
-    excitation: dict[str, float]  # 'lambda', 'alpha'
+    excitation: dict[str, float] | None   # clock excitation: 'lambda', 'alpha'; else None
     label: str                    # plot title
     many: bool                    # several runs: the Monte-Carlo summary
+    baseline: str | None = None   # None: the RMPC; 'polar': the polar law
+    xy_max: float | None = None   # half side of the square of random starts [m]
 
 
 def setup(a: argparse.Namespace) -> Setup:
-    """Build the run of parsed arguments (:func:`parse_args`); ConfigError if invalid."""
+    """Build the run of parsed arguments (:func:`parse_args`); ConfigError if invalid.
+
+    The controller's parameters: config/<robot>.yaml's rmpc_node section
+    (:func:`~rmpc_controller.tools.scenarios.controller_params`); ``--formulation paper``:
+    :func:`~rmpc_controller.core.config.paper_config` instead. Then the excitation of
+    ``--excitation`` / ``--lambda`` / ``--alpha``, ``--solver``, ``--robust`` and ``--set``.
+    """
     data = scen.load(a.config)
+    paper_exc = xy = None
     if a.random_starts is not None:
         rs = data['random_starts']
-        exc = dict(rs['tuned'])
         robot = rs['robot']
         rng = np.random.default_rng(a.seed)
-        xy = rs['xy_max']
+        xy = rs['xy_max'] if a.xy_max is None else a.xy_max
         starts = np.c_[rng.uniform(-xy, xy, (a.random_starts, 2)),
                        rng.uniform(-math.pi, math.pi, a.random_starts)]
-        label = f'{a.random_starts} random starts'
+        label = f'{a.random_starts} random starts (|x|, |y| <= {xy:g} m)'
     else:
         if a.scenario not in data['scenarios']:
             raise ConfigError(f'--scenario (={a.scenario!r}) must be one of '
                               f"{sorted(data['scenarios'])}")
         sc = data['scenarios'][a.scenario]
-        exc = dict(sc.paper if a.excitation == 'paper' or a.formulation == 'paper'
-                   else sc.tuned)
+        paper_exc = dict(sc.paper)
         robot = sc.robot
         starts = np.array([a.start if a.start else sc.start], float)
         if a.runs is not None:
@@ -328,18 +434,30 @@ def setup(a: argparse.Namespace) -> Setup:
         if not np.all(np.isfinite(starts)):
             raise ConfigError(f'--start (={starts[0].tolist()}) must be finite')
         label = f'{a.scenario} ({sc.robot.name}, {sc.road})'
-    if a.lam is not None:
-        exc['lambda'] = a.lam
-    if a.alpha is not None:
-        exc['alpha'] = a.alpha
-    opts = dict(data['controller'].to_dict())
     if a.formulation == 'paper':
+        if paper_exc is None:
+            raise ConfigError("--formulation paper needs a scenario (the paper's lambda, "
+                              'alpha are per experiment)')
         opts = paper_config().to_dict()
-    opts.update(excitation_lambda=exc['lambda'], excitation_alpha=exc['alpha'],
-                solver=a.solver, robust=a.robust)
+        opts.update(excitation_lambda=paper_exc['lambda'], excitation_alpha=paper_exc['alpha'])
+    else:
+        opts = ControllerConfig.from_dict(scen.controller_params(robot.name)).to_dict()
+        if a.excitation in ('error', 'clock'):
+            opts['excitation'] = a.excitation
+        elif a.excitation == 'paper':
+            opts.update(excitation='clock', excitation_lambda=paper_exc['lambda'],
+                        excitation_alpha=paper_exc['alpha'])
+    if a.lam is not None:
+        opts['excitation_lambda'] = a.lam
+    if a.alpha is not None:
+        opts['excitation_alpha'] = a.alpha
+    opts.update(solver=a.solver, robust=a.robust)
     opts.update(_overrides(a.set))
-    return Setup(ControllerConfig.from_dict(opts), starts, robot, exc, label,
-                 a.random_starts is not None or a.runs is not None)
+    cfg = ControllerConfig.from_dict(opts)
+    exc = ({'lambda': cfg.excitation_lambda, 'alpha': cfg.excitation_alpha}
+           if cfg.excitation == 'clock' else None)
+    many = a.random_starts is not None or a.runs is not None
+    return Setup(cfg, starts, robot, exc, label, many, a.baseline, xy)
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -350,17 +468,34 @@ def main(argv: Sequence[str] | None = None) -> int:
     except (ConfigError, ValueError, FileNotFoundError) as e:
         print(f'rmpc_sim: error: {e}', file=sys.stderr)
         return 2
-    exc, many = run.excitation, run.many
-    res = simulate(run.config, run.starts, duration=a.duration, v_max=run.robot.v_max,
+    exc, many, cfg = run.excitation, run.many, run.config
+    if (a.lam is not None or a.alpha is not None) and exc is None and run.baseline is None:
+        print('rmpc_sim: note: --lambda/--alpha act on the clock excitation only '
+              '(--excitation clock|paper); this run uses excitation '
+              f'{cfg.excitation!r}', file=sys.stderr)
+    res = simulate(cfg, run.starts, duration=a.duration, v_max=run.robot.v_max,
                    omega_max=run.robot.omega_max, disturbance=a.disturbance, seed=a.seed,
-                   keep_history=not many)
+                   keep_history=not many, noise=a.noise, baseline=run.baseline)
     out = summary_many(res) if many else summary_one(res)
-    out.update({'scenario': None if many else a.scenario, 'formulation': a.formulation,
-                'lambda': exc['lambda'], 'alpha': exc['alpha'], 'solver': a.solver,
-                'robust': a.robust, 'disturbance': a.disturbance, 'duration_s': a.duration})
+    rmpc = run.baseline is None
+    out.update({
+        'controller': res['controller'],
+        'scenario': None if a.random_starts is not None else a.scenario,
+        'robot': run.robot.name,
+        'formulation': a.formulation if rmpc else None,
+        'excitation': cfg.excitation if rmpc else None,
+        'lambda': exc['lambda'] if rmpc and exc else None,
+        'alpha': exc['alpha'] if rmpc and exc else None,
+        'solver': a.solver if rmpc else None, 'robust': a.robust if rmpc else None,
+        'disturbance': a.disturbance, 'noise': res['noise'], 'seed': a.seed,
+        'duration_s': a.duration})
+    if a.random_starts is not None:
+        out['xy_max'] = run.xy_max
     if a.plot and not many:
-        plot(res, a.plot, f'{run.label}: λ={exc["lambda"]}, α={exc["alpha"]}, '
-                          f'{a.formulation} formulation, solver {a.solver}, robust {a.robust}')
+        how = (f'λ={exc["lambda"]}, α={exc["alpha"]}' if exc else
+               f'excitation {cfg.excitation}')
+        plot(res, a.plot, f'{run.label}: {how}, {a.formulation} formulation, solver '
+                          f'{a.solver}, robust {a.robust}')
     print_result(out, a.json)
     return 0
 
