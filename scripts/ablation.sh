@@ -1,6 +1,7 @@
 #!/usr/bin/env bash
-# Figures for the README's "Differences from the paper": each fix removed on its own, on the
-# four experiments (rmpc_sim, OSQP backend for speed; the PDNN gives the same closed loop).
+# Figures for the README's "Differences from the paper": each fix of the clock excitation
+# removed on its own, on the four experiments (rmpc_sim with the robot files' parameters, OSQP
+# backend for speed; the PDNN gives the same closed loop).
 # Prints one line per (variant, scenario): settle time [s] and final position error [m].
 set -euo pipefail
 repo="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
@@ -17,10 +18,12 @@ print(f\"{'$label':34s} $s  settle {('%.1f s' % st) if st is not None else 'neve
   done
 }
 run 'paper scheme, paper lambda/alpha' --formulation paper
-run 'ours, paper lambda/alpha' --excitation paper
-run 'ours' 
-run 'ours without state scaling' --set scaling=none
-run 'ours without heading reference' --set heading_mode=paper
-run 'ours without lambda sign choice' --set excitation_sign=fixed
-run 'ours without velocity rows' --set velocity_constraint=false
-run 'ours with N=3, Nu=2' --set n1=3 --set nu1=2 --set n2=3 --set nu2=2
+run 'ours (shipped: error excitation)'
+run 'ours, clock, paper lambda/alpha' --excitation paper
+run 'ours, clock (lambda 0.75, alpha 0.3)' --excitation clock
+# the fixes of the clock scheme, each removed on its own (they act on excitation: clock)
+run 'clock without state scaling' --excitation clock --set scaling=none
+run 'clock without heading reference' --excitation clock --set heading_mode=paper
+run 'clock without lambda sign choice' --excitation clock --set excitation_sign=fixed
+run 'clock without velocity rows' --excitation clock --set velocity_constraint=false
+run 'clock with N=3, Nu=2' --excitation clock --set n1=3 --set nu1=2 --set n2=3 --set nu2=2
