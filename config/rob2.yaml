@@ -83,8 +83,8 @@ rmpc_node:
     q_x1: 0.1
     r_u1: 0.1
     q_xi1: 0.1
-    q_xi2: 0.1
-    r_u2: 0.1
+    q_xi2: 1.0                    # the paper's Q = R = 0.1: --set q_xi2=0.1 --set r_u2=0.1
+    r_u2: 0.01
     u1_max: 0.5
     u2_max: 7.57
     du1_max: 0.833

@@ -19,11 +19,12 @@ print(f\"{'$label':34s} $s  settle {('%.1f s' % st) if st is not None else 'neve
 }
 run 'paper scheme, paper lambda/alpha' --formulation paper
 run 'ours (shipped: error excitation)'
-run 'ours, clock, paper lambda/alpha' --excitation paper
-run 'ours, clock (lambda 0.75, alpha 0.3)' --excitation clock
+W='--set q_xi2=0.1 --set r_u2=0.1'   # the weights the clock scheme was tuned with (the paper's)
+run 'ours, clock, paper lambda/alpha' --excitation paper $W
+run 'ours, clock (lambda 0.75, alpha 0.3)' --excitation clock $W
 # the fixes of the clock scheme, each removed on its own (they act on excitation: clock)
-run 'clock without state scaling' --excitation clock --set scaling=none
-run 'clock without heading reference' --excitation clock --set heading_mode=paper
-run 'clock without lambda sign choice' --excitation clock --set excitation_sign=fixed
-run 'clock without velocity rows' --excitation clock --set velocity_constraint=false
-run 'clock with N=3, Nu=2' --excitation clock --set n1=3 --set nu1=2 --set n2=3 --set nu2=2
+run 'clock without state scaling' --excitation clock --set scaling=none $W
+run 'clock without heading reference' --excitation clock --set heading_mode=paper $W
+run 'clock without lambda sign choice' --excitation clock --set excitation_sign=fixed $W
+run 'clock without velocity rows' --excitation clock --set velocity_constraint=false $W
+run 'clock with N=3, Nu=2' --excitation clock --set n1=3 --set nu1=2 --set n2=3 --set nu2=2 $W

@@ -29,7 +29,9 @@ def test_short_full_stack_run_reaches_the_goal_and_leaves_bag_png_summary(tmp_pa
     assert s['can_frames']['sync_tx'] > 100 and s['can_frames']['rx_frames'] > 100
     assert s['max_abs_v'] <= 0.5 + 1e-9 and s['max_abs_omega'] <= 0.5 + 1e-9
     assert 0 < s['tick_time_ms_p50'] <= s['tick_time_ms_p99']
-    assert s['pdnn_iterations_max'] > 0
+    # the PDNN solved every tick's QPs (with polishing it may need 0 network steps)
+    assert s['controller']['ticks'] > 10 and s['solve_time_ms_p50'] > 0
+    assert s['controller']['not_converged'] == 0
     summary = json.loads((out / 'summary.json').read_text())
     for key in ('settle_time_s', 'final_position_error_m', 'final_heading_error_rad',
                 'settle_time_odom_s', 'final_position_error_odom_m',

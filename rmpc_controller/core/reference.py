@@ -108,11 +108,12 @@ class LineOfSight:
         rate = np.where(self.aligning, 0.0, rate)
         v_limit = cfg.los_rate_fraction * cfg.u1_max * rho2_safe / \
             np.maximum(np.abs(xi1), 1e-12)
-        free = self.aligning | (np.abs(xi1) <= cfg.backoff_lateral)   # goal near the axis
-        v_limit = np.where(free, cfg.v_max, np.minimum(cfg.v_max, v_limit))
-        off_axis = (np.abs(xi1) > cfg.backoff_lateral) & \
-            (np.abs(wrap_finite(theta - theta_r)) > cfg.backoff_angle) & \
+        facing = np.abs(wrap_finite(theta - theta_r)) <= cfg.backoff_angle
+        off_axis = (np.abs(xi1) > cfg.backoff_lateral) & ~facing & \
             (np.abs(xi2) < cfg.backoff_distance) & ~self.aligning
+        # free: the goal lies near the robot's axis, or the robot backs away from it
+        free = self.aligning | facing | off_axis
+        v_limit = np.where(free, cfg.v_max, np.minimum(cfg.v_max, v_limit))
         xi2_ref = np.where(off_axis, self.direction * -1.0 * cfg.backoff_distance, 0.0)
         # direction +1: the goal is ahead, xi2 < 0; backing away makes xi2 more negative
         return ErrorReference(theta_r=theta_r, rate=rate, v_limit=v_limit, xi2_ref=xi2_ref,

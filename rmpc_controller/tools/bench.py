@@ -65,14 +65,14 @@ ROUNDS = 3
 def configs(mode: str) -> list[tuple[str, ControllerConfig, Any]]:
     """(scenario name, controller config, scenario) of the four scenarios in ``mode``.
 
-    The robot file's parameters with its clock excitation (lambda 0.75, alpha 0.3), the
-    setting docs/benchmarks.md was measured with.
+    The robot file's parameters with its clock excitation (lambda 0.75, alpha 0.3) and the
+    paper's Q = R = 0.1, the setting docs/benchmarks.md was measured with.
     """
     data = scen.load()
     out = []
     for name, sc in data['scenarios'].items():
         opts = scen.controller_params(sc.robot.name)
-        opts.update(excitation='clock', robust=mode)
+        opts.update(excitation='clock', q_xi2=0.1, r_u2=0.1, robust=mode)
         out.append((name, ControllerConfig.from_dict(opts), sc))
     return out
 
