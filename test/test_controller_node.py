@@ -87,6 +87,21 @@ def test_rob1_file_settles_goals_behind_sideways_and_on_the_spot(harness_factory
     assert dist <= 0.05 + 0.03 and yaw <= 0.05 + 0.03   # one sim step of motion after the check
 
 
+def test_goal_is_declared_only_once_the_robot_has_stopped(harness_factory):
+    # A turn on the spot passes the 0.05 rad tolerance at speed; the goal is declared only
+    # when the odometry's turn rate is below rot_stopped_velocity (0.1 rad/s) as well.
+    h = harness_factory(start=(0.0, 0.0, 0.6), params_file=REPO / 'config' / 'rob1.yaml')
+    h.send_goal(0.0, 0.0, 0.0)
+    assert h.run(20.0, until=lambda: h.ctrl.counters['goals_reached'] == 1)
+    assert max(abs(c.angular.z) for c in h.cmds) == pytest.approx(0.5)
+    v_odom, w_odom = h.ctrl.odom_twist                   # the odometry when it was declared
+    assert abs(w_odom) <= 0.1 and abs(v_odom) <= 0.05
+    # while the heading was first inside the tolerance the robot still turned fast
+    headings = [abs(c.angular.z) for c in h.cmds]
+    assert max(headings[-15:]) > 0.1
+    assert pose_error(h, (0.0, 0.0, 0.0))[1] <= 0.05 + 0.03   # one sim step after the check
+
+
 def test_stale_odometry_stops_the_robot(harness_factory):
     h = harness_factory(start=(2.0, 1.0, 0.0))
     h.send_goal(0.0, 0.0, 0.0)

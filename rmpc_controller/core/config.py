@@ -39,7 +39,9 @@ class ControllerConfig(Config):
     # error-driven excitation (excitation='error')
     los_rate_fraction: float = _f(0.5, 'error: |v| <= this x u1_max x rho^2 / |xi1|, so the '
                                   'line of sight turns at most this fraction of the fastest '
-                                  'turn', lo=0.0, hi=10.0, lo_open=True)
+                                  'turn (not while the robot faces the goal within '
+                                  'backoff_angle or backs off)', lo=0.0, hi=10.0,
+                                  lo_open=True)
     reverse_hysteresis: float = _f(0.3, 'error: the other end of the robot is chosen to face '
                                    'the goal once it is better by this angle [rad]',
                                    lo=0.0, hi=1.5)

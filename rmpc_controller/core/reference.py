@@ -17,9 +17,10 @@ vanishes only as the error does and comes back when the robot is pushed:
   reference over the horizon moves with it, theta_r(k + j) = theta_r(k) + j T e, so x1 obeys
   x1+ = x1 + T u1* exactly, as with the paper's excitation in reference mode.
 * **Speed bound** of subsystem 2: |v| <= los_rate_fraction u1_max rho^2 / |xi1|, i.e. the
-  line of sight may turn at most that fraction of the fastest turn.  A robot that is not
-  facing the goal then turns before it drives fast; without it, a robot that drives while
-  the goal is abeam orbits the goal on a spiral (the line of sight turns as fast as it).
+  line of sight may turn at most that fraction of the fastest turn, unless the robot faces
+  the goal (|x1| <= ``backoff_angle``) or backs off (below).  A robot that is not facing
+  the goal then turns before it drives fast; without it, a robot that drives while the goal
+  is abeam orbits the goal on a spiral (the line of sight turns as fast as it).
 * **Back-off** (reference of xi2): with the goal off the robot's axis (|xi1| >
   ``backoff_lateral`` and |x1| > ``backoff_angle``) and nearer than ``backoff_distance``
   along it, subsystem 2 is given xi2_ref = +-backoff_distance instead of 0: the robot backs
@@ -94,10 +95,10 @@ class LineOfSight:
         x, y, theta = pose_error[:, 0], pose_error[:, 1], pose_error[:, 2]
         rho2 = x * x + y * y
         psi = np.arctan2(-y, -x)                       # bearing of the goal from the robot
-        facing = np.cos(psi - theta)                   # > 0: the front is the nearer end
+        front = np.cos(psi - theta)                    # > 0: the front is the nearer end
         keep = (self.direction != 0.0) & \
-            (facing * self.direction > -math.sin(cfg.reverse_hysteresis))
-        self.direction = np.where(keep, self.direction, np.where(facing >= 0.0, 1.0, -1.0))
+            (front * self.direction > -math.sin(cfg.reverse_hysteresis))
+        self.direction = np.where(keep, self.direction, np.where(front >= 0.0, 1.0, -1.0))
         self.aligning = np.where(self.aligning, rho2 < cfg.align_exit_radius ** 2,
                                  rho2 < cfg.align_radius ** 2)
         los = np.where(self.direction > 0.0, psi, psi + math.pi)
