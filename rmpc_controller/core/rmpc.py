@@ -161,6 +161,11 @@ class RMPC:
         u1 = u1_seq[:, 0]
 
         # ---- subsystem 2 -------------------------------------------------------------
+        if cfg.excitation == 'error':
+            # u2 re-based on the applied v: v = u2 + u1 xi1 continues from the last tick's v
+            # and |du2| bounds the change of v itself (u1 xi1 alone can jump by more than
+            # du2_max when |xi1| is large, which made the velocity rows infeasible)
+            self.u2 = np.clip(self.v, -cfg.v_max, cfg.v_max) - u1 * xi[:, 0]
         p2 = predict_subsystem2(xi, self.u2, u1_seq, nu2, tp)
         w = np.empty((bsz, 2 * n2))
         w[:, 1::2] = cfg.q_xi2
