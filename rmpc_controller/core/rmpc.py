@@ -3,11 +3,15 @@
 One tick (Sec. IV, steps 2-6, with the fixes of the README's "Differences from the paper"):
 
 1. pose error in the goal frame -> chained state (x1, xi1, xi2);
-2. subsystem 1: the QP of the heading in increment form, solved by the PDNN; u1 = u1* +
+2. the excitation and references: ``excitation='error'`` (default) chooses them from the
+   error every tick (:mod:`.reference`: line-of-sight heading reference, its rate e as the
+   excitation, a speed bound and a back-off reference of xi2); ``'clock'`` is the paper's
    lambda exp(-alpha t), t counted from the goal's arrival;
-3. subsystem 2: given the planned u1 sequence, the exact LTV prediction of (xi1, xi2), the
-   cost in scaled coordinates z1 = xi1 / rho(t), the QP solved by the PDNN; u2;
-4. v = u2 + u1 xi1, omega = u1.
+3. subsystem 1: the QP of the heading (relative to the reference) in increment form, solved
+   by the PDNN; u1 = u1* + excitation;
+4. subsystem 2: given the planned u1 sequence, the exact LTV prediction of (xi1, xi2), the
+   QP solved by the PDNN (clock: cost in scaled coordinates z1 = xi1 / rho(t)); u2;
+5. v = u2 + u1 xi1, omega = u1.
 
 Warm starts are the previous primal-dual solutions shifted by one step.
 """
