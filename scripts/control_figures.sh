@@ -5,12 +5,14 @@
 # holding bound of rmpc_disturbance_bound. Not a test: the whole run takes tens of minutes
 # (the 1000-start batches and the 12 x 100 noisy runs of the RMPC dominate).
 #
-# Usage: scripts/control_figures.sh [--out DIR] [--only REGEX] [--list]
+# Usage: scripts/control_figures.sh [--out DIR] [--only REGEX] [--list] [--demos]
 #   --out DIR     each job's JSON goes to DIR/<job>.json (default runs/control_figures); a job
 #                 whose JSON exists is not run again (delete it to re-run), so an interrupted
 #                 run resumes where it stopped
 #   --only REGEX  run only the jobs whose name matches (grep -E), e.g. 'fig6_rmpc$'
 #   --list        print the jobs and their commands, run nothing
+#   --demos       afterwards also run the full-stack figures (scripts/demo_figures.sh: rmpc_demo
+#                 on fig6..fig9 x seeds 1..5, real time, about 10 more minutes) into DIR/demos
 # At the end it prints one table of every JSON in DIR, with the issue's criterion per row.
 set -euo pipefail
 repo="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
@@ -20,12 +22,14 @@ py="$repo/.venv/bin/python"
 out="$repo/runs/control_figures"
 only=''
 list=0
+demos=0
 while (($#)); do
   case "$1" in
     --out) out="$2"; shift 2 ;;
     --only) only="$2"; shift 2 ;;
     --list) list=1; shift ;;
-    -h|--help) sed -n '2,15p' "${BASH_SOURCE[0]}" | sed 's/^# \{0,1\}//'; exit 0 ;;
+    --demos) demos=1; shift ;;
+    -h|--help) sed -n '2,17p' "${BASH_SOURCE[0]}" | sed 's/^# \{0,1\}//'; exit 0 ;;
     *) echo "control_figures.sh: unknown argument $1 (see --help)" >&2; exit 2 ;;
   esac
 done
@@ -156,3 +160,6 @@ widths = [max(len(str(x)) for x in col) for col in zip(head, *rows)]
 for line in (head, tuple('-' * w for w in widths), *rows):
     print('  '.join(str(x).ljust(w) for x, w in zip(line, widths)).rstrip())
 EOF
+if ((demos)); then
+  "$repo/scripts/demo_figures.sh" --out "$out/demos"
+fi
