@@ -65,9 +65,10 @@ class TickRecord:
     t : float
         Time since the goal's arrival [s].
     tau : ndarray, shape (B,)
-        Time since the current excitation episode started [s].
+        Time since the current excitation episode started [s] (error excitation: since the
+        goal).
     lam : ndarray, shape (B,)
-        Excitation gain lambda of the episode [rad/s].
+        Excitation gain lambda of the episode [rad/s] (0 with the error excitation).
     x1 : ndarray, shape (B,)
         Heading error theta [rad] (chained x1).
     xi1, xi2 : ndarray, shape (B,)

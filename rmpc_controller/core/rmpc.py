@@ -201,7 +201,9 @@ class RMPC:
         self._warm2, self._plan2 = s2.next_warm, s2.next_warm[:, :s2.z.shape[1]]
         self.tick += 1
         return TickRecord(
-            t=t, tau=tau.copy(), lam=self.lam.copy(), x1=theta.copy(),
+            t=t, tau=tau.copy(),
+            lam=self.lam.copy() if cfg.excitation == 'clock' else np.zeros(bsz),
+            x1=theta.copy(),
             xi1=xi[:, 0].copy(), xi2=xi[:, 1].copy(), x1_mpc=np.atleast_1d(x1).copy(),
             u1=u1, u1_star=u1_star_seq[:, 0].copy(), excitation=exc[:, 0].copy(),
             u2=u2, du1=du1[:, 0].copy(), du2=du2[:, 0].copy(), v=v, omega=u1,
