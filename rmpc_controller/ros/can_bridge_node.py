@@ -24,8 +24,6 @@ from geometry_msgs.msg import Twist, TwistStamped
 from nav_msgs.msg import Odometry
 import numpy as np
 from rcl_interfaces.msg import SetParametersResult
-import rclpy
-from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from sensor_msgs.msg import JointState
 from std_srvs.srv import Trigger
@@ -34,6 +32,7 @@ from rmpc_controller.core.schema import ConfigError
 from rmpc_controller.drive.base import DiffDriveBase
 from rmpc_controller.drive.config import BRIDGE_SCHEMA, BridgeConfig
 from rmpc_controller.ros import conversions
+from rmpc_controller.ros.entry import run_node
 from rmpc_controller.ros.params import declare_parameters
 
 #: Parameters that may change while the node runs; all others are read-only after start.
@@ -46,7 +45,7 @@ DYNAMIC_PARAMETERS = frozenset({
 def open_bus(config: BridgeConfig) -> can.BusABC:
     """Open the python-can bus named by the parameters (entry point only)."""
     kwargs: dict[str, Any] = dict(interface=config.can_interface, channel=config.can_channel)
-    if config.can_interface != 'virtual':
+    if config.can_interface not in ('virtual', 'remote'):  # remote: the server's bus
         kwargs['bitrate'] = config.can_bitrate
     return can.Bus(**kwargs)
 
@@ -212,24 +211,14 @@ class CanBridgeNode(Node):
 
 
 def main(args=None) -> int:
-    """Entry point of ``rmpc_can_bridge``."""
-    rclpy.init(args=args)
-    node = None
-    code = 0
-    try:
-        node = CanBridgeNode(bus_factory=open_bus)
-        rclpy.spin(node)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    except Exception as exc:  # start-up errors: wrong vendor, unsupported mode, SDO timeout
-        print(f'rmpc_can_bridge: {exc}', file=sys.stderr)
-        code = 1
-    finally:
-        if node is not None:
-            node.destroy_node()
-        rclpy.try_shutdown()
-    return code
+    """Entry point of ``rmpc_can_bridge``.
 
+    SIGINT / SIGTERM: the wheels are commanded to zero, the drives quick-stopped and
+    disabled, NMT stopped (:meth:`CanBridgeNode.destroy_node`), exit 0; an invalid parameter
+    exits 2, a start-up error (a drive that does not answer, wrong vendor) 1.
+    """
+    return run_node('rmpc_can_bridge', lambda: CanBridgeNode(bus_factory=open_bus), args,
+                    config_errors=(ConfigError,), startup_errors=(Exception,))
 
 if __name__ == '__main__':
     sys.exit(main())

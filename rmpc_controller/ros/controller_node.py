@@ -12,6 +12,7 @@ from __future__ import annotations
 from collections import deque
 from enum import Enum
 import math
+import sys
 import time
 from typing import Any
 
@@ -20,8 +21,7 @@ from geometry_msgs.msg import PoseStamped, Twist, TwistStamped
 from nav_msgs.msg import Odometry, Path
 import numpy as np
 from rcl_interfaces.msg import SetParametersResult
-import rclpy
-from rclpy.executors import ExternalShutdownException
+from rclpy.duration import Duration
 from rclpy.node import Node
 from rclpy.qos import QoSProfile
 from std_msgs.msg import Float64MultiArray
@@ -33,6 +33,7 @@ from rmpc_controller.core.kinematics import saturate_curvature
 from rmpc_controller.core.record import DEBUG_LABELS, TickRecord
 from rmpc_controller.core.rmpc import RMPC
 from rmpc_controller.ros import conversions as conv
+from rmpc_controller.ros.entry import run_node
 from rmpc_controller.ros.params import NODE_PARAMS, READ_ONLY, build, declare_all
 
 #: ``~/debug`` labels (``layout.dim[0].label``), from ``core.record.DEBUG_COLUMNS``
@@ -301,20 +302,22 @@ class RmpcNode(Node):
         self.diag_pub.publish(msg)
 
 
-def main(args: list[str] | None = None) -> None:
-    """Entry point of ``ros2 run rmpc_controller rmpc_node``."""
-    rclpy.init(args=args)
-    node = None
-    try:
-        node = RmpcNode()
-        rclpy.spin(node)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    except ConfigError as e:
-        print(f'rmpc_node: invalid parameter: {e}')
-        raise SystemExit(2) from None
-    finally:
-        if node is not None:
-            node._publish_cmd(0.0, 0.0)   # leave the robot commanded to stop
-            node.destroy_node()
-        rclpy.try_shutdown()
+    def stop_robot(self, ack_timeout: float = 0.25) -> None:
+        """Publish a zero command and wait (at most ``ack_timeout`` s) until it is delivered."""
+        self._publish_cmd(0.0, 0.0)
+        self.cmd_pub.wait_for_all_acked(Duration(seconds=ack_timeout))
+
+
+def main(args: list[str] | None = None) -> int:
+    """Entry point of ``ros2 run rmpc_controller rmpc_node``.
+
+    SIGINT / SIGTERM publish a zero command before the node goes, then exit 0
+    (:func:`rmpc_controller.ros.entry.run_node`); an invalid parameter exits 2.
+    """
+    return run_node('rmpc_node', RmpcNode, args, on_exit=RmpcNode.stop_robot,
+                    config_errors=(ConfigError,))
+
+
+
+if __name__ == '__main__':
+    sys.exit(main())

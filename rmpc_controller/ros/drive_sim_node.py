@@ -14,12 +14,11 @@ from typing import Any, ClassVar
 import can
 from nav_msgs.msg import Odometry
 import numpy as np
-import rclpy
-from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 
-from rmpc_controller.core.schema import Config, param
+from rmpc_controller.core.schema import Config, ConfigError, param
 from rmpc_controller.ros import conversions
+from rmpc_controller.ros.entry import run_node
 from rmpc_controller.ros.params import declare_parameters
 from rmpc_controller.sim.plant import RoadConditions, SimulatedBase, WheelGeometry
 
@@ -94,26 +93,15 @@ def open_bus(params: dict) -> can.BusABC:
     """Open the bus named by the parameters (entry point only)."""
     kwargs: dict[str, Any] = dict(interface=params['can_interface'],
                                   channel=params['can_channel'])
-    if params['can_interface'] != 'virtual':
+    if params['can_interface'] not in ('virtual', 'remote'):  # remote: the server's bus
         kwargs['bitrate'] = params['can_bitrate']
     return can.Bus(**kwargs)
 
 
 def main(args=None) -> int:
-    """Entry point of ``rmpc_drive_sim``."""
-    rclpy.init(args=args)
-    node = None
-    try:
-        node = DriveSimNode(bus_factory=open_bus)
-        rclpy.spin(node)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    finally:
-        if node is not None:
-            node.destroy_node()
-        rclpy.try_shutdown()
-    return 0
-
+    """Entry point of ``rmpc_drive_sim`` (SIGINT / SIGTERM stop the drives, exit 0)."""
+    return run_node('rmpc_drive_sim', lambda: DriveSimNode(bus_factory=open_bus), args,
+                    config_errors=(ConfigError,), startup_errors=(OSError, can.CanError))
 
 if __name__ == '__main__':
     sys.exit(main())

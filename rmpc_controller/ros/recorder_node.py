@@ -16,19 +16,17 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 import importlib
-import signal
 import sys
 import threading
 import time
 from typing import Any, ClassVar
 
-import rclpy
-from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.qos import QoSProfile
 
-from rmpc_controller.core.schema import Config, param
+from rmpc_controller.core.schema import Config, ConfigError, param
 from rmpc_controller.io.bagio import CrashSafeBagWriter
+from rmpc_controller.ros.entry import run_node
 from rmpc_controller.ros.params import declare_parameters
 
 #: the topics of a run (controller, bridge, simulated drives)
@@ -135,30 +133,10 @@ class RecorderNode(Node):
         super().destroy_node()
 
 
-def _interrupt(signum, frame) -> None:
-    raise KeyboardInterrupt
-
-
 def main(args: list[str] | None = None) -> int:
     """Entry point of ``rmpc_record`` (stops on SIGINT / SIGTERM, closing the bag)."""
-    rclpy.init(args=args)
-    signal.signal(signal.SIGTERM, _interrupt)
-    node = None
-    code = 0
-    try:
-        node = RecorderNode()
-        rclpy.spin(node)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    except (ValueError, FileExistsError) as e:
-        print(f'rmpc_record: {e}', file=sys.stderr)
-        code = 2
-    finally:
-        if node is not None:
-            node.destroy_node()
-        rclpy.try_shutdown()
-    return code
-
+    return run_node('rmpc_record', RecorderNode, args, config_errors=(ConfigError, ValueError),
+                    startup_errors=(FileExistsError,))
 
 if __name__ == '__main__':
     sys.exit(main())

@@ -11,18 +11,18 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 import math
+import sys
 from typing import Any, ClassVar
 
 from geometry_msgs.msg import Twist, TwistStamped
 from nav_msgs.msg import Odometry
 import numpy as np
-import rclpy
-from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 
 from rmpc_controller.core.kinematics import integrate_unicycle, saturate_curvature
-from rmpc_controller.core.schema import Config, param
+from rmpc_controller.core.schema import Config, ConfigError, param
 from rmpc_controller.ros import conversions as conv
+from rmpc_controller.ros.entry import run_node
 from rmpc_controller.ros.params import declare_parameters
 
 
@@ -94,16 +94,11 @@ class UnicycleSim(Node):
                                  self.pose, v, w, [1e-4] * 6, [1e-4] * 6)
 
 
-def main(args: list[str] | None = None) -> None:
+def main(args: list[str] | None = None) -> int:
     """Entry point of ``ros2 run rmpc_controller rmpc_unicycle_sim``."""
-    rclpy.init(args=args)
-    node = None
-    try:
-        node = UnicycleSim()
-        rclpy.spin(node)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    finally:
-        if node is not None:
-            node.destroy_node()
-        rclpy.try_shutdown()
+    return run_node('rmpc_unicycle_sim', UnicycleSim, args, config_errors=(ConfigError,))
+
+
+
+if __name__ == '__main__':
+    sys.exit(main())

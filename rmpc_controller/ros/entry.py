@@ -1,0 +1,114 @@
+"""The one entry-point loop of every node: spin until SIGINT/SIGTERM, then stop safely.
+
+rclpy's own signal handlers (``rclpy.init``'s default) shut the context down from inside the
+signal handler, so a node's last act, publishing a zero Twist or disabling the drives, can
+find its publisher already invalid (``RCLError: publisher's context is invalid``), a race
+that leaves the last nonzero command in force. Here rclpy is initialised without signal
+handlers (``SignalHandlerOptions.NO``); SIGINT and SIGTERM only set a flag, the executor
+spins in short slices and stops at the next slice once the flag is set, the node's
+``on_exit`` (zero command, safe CAN shutdown, bag close) runs with the context still valid,
+and only then the node is destroyed and the context shut down. The process exits 0 on a
+signal, 2 on an invalid parameter (the message names it), 1 on any other start-up error.
+As ``ros2 run`` and ``ros2 launch`` send SIGINT first and SIGTERM after a grace period, both
+lead to the same orderly stop.
+"""
+
+from __future__ import annotations
+
+import signal
+import sys
+import threading
+from typing import Any, Callable, Sequence
+
+#: longest time the loop waits in the executor before checking for a stop request [s]
+SLICE = 0.02
+
+
+class StopRequest:
+    """Set by SIGINT / SIGTERM (or by :meth:`set`); the signal number is kept."""
+
+    def __init__(self) -> None:
+        self._event = threading.Event()
+        self.signum: int | None = None
+
+    def set(self, signum: int | None = None) -> None:
+        if self.signum is None:
+            self.signum = signum
+        self._event.set()
+
+    def is_set(self) -> bool:
+        return self._event.is_set()
+
+    def install(self) -> dict[int, Any]:
+        """Install the handlers for SIGINT and SIGTERM; return the previous ones."""
+        previous = {}
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            previous[sig] = signal.signal(sig, lambda signum, frame: self.set(signum))
+        return previous
+
+
+def run_node(name: str, make_node: Callable[[], Any], args: Sequence[str] | None = None, *,
+             on_exit: Callable[[Any], None] | None = None,
+             config_errors: tuple[type[BaseException], ...] = (),
+             startup_errors: tuple[type[BaseException], ...] = ()) -> int:
+    """Create the node, spin it until a stop is requested, stop it safely; return the code.
+
+    Parameters
+    ----------
+    name : str
+        Executable name for messages.
+    make_node : callable
+        Creates the node (after ``rclpy.init``).
+    on_exit : callable, optional
+        ``node -> None``, run after the spin ends and before the node is destroyed, with the
+        context still valid (e.g. publish a zero command).
+    config_errors : tuple of exception types
+        Errors of invalid parameters: printed as ``<name>: invalid parameter: ...``, exit 2.
+    startup_errors : tuple of exception types
+        Other expected start-up errors (a drive that does not answer): printed, exit 1.
+    """
+    import rclpy
+    from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+    from rclpy.signals import SignalHandlerOptions
+
+    stop = StopRequest()
+    previous = stop.install()
+    rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
+    node = None
+    code = 0
+    executor = SingleThreadedExecutor()
+    try:
+        node = make_node()
+        executor.add_node(node)
+        while not stop.is_set() and rclpy.ok():
+            executor.spin_once(timeout_sec=SLICE)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    except config_errors as e:
+        print(f'{name}: invalid parameter: {e}', file=sys.stderr)
+        code = 2
+    except startup_errors as e:
+        print(f'{name}: {e}', file=sys.stderr)
+        code = 1
+    finally:
+        try:
+            if node is not None:
+                if on_exit is not None and rclpy.ok():
+                    try:
+                        on_exit(node)
+                    except Exception as e:  # noqa: BLE001 - still destroy and shut down
+                        print(f'{name}: on exit: {e!r}', file=sys.stderr)
+                        code = code or 1
+                executor.remove_node(node)
+                node.destroy_node()
+        finally:
+            executor.shutdown(timeout_sec=1.0)
+            rclpy.try_shutdown()
+            for sig, handler in previous.items():
+                signal.signal(sig, handler)
+    if stop.signum is not None and code == 0:
+        print(f'{name}: stopped by {signal.Signals(stop.signum).name}', file=sys.stderr)
+    return code
+
+
+__all__ = ['SLICE', 'StopRequest', 'run_node']

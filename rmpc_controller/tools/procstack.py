@@ -1,0 +1,191 @@
+"""The stack as separate OS processes, as on the robot: a CAN bus server and one process a node.
+
+* :class:`CanServer`: python-can-remote's server (``python -m can_remote``) serving a
+  python-can ``virtual`` bus on 127.0.0.1 over a websocket; the bridge and the simulated
+  drives open it with ``can_interface: remote``, ``can_channel: ws://127.0.0.1:PORT/``, so
+  their CAN frames cross process boundaries as they would cross the cable.
+* :class:`NodeProcess`: one node started from its console script (``rmpc_node``,
+  ``rmpc_can_bridge``, ...) with ``--ros-args --params-file`` files, its own DDS domain on
+  loopback, stdout/stderr in a log file; stopped with a real signal.
+
+Used by ``rmpc_demo --processes``, ``rmpc_faults`` and the process tests.
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+import shutil
+import signal as _signal
+import socket
+import subprocess
+import sys
+import time
+from typing import Any, Mapping, Sequence
+
+import yaml
+
+
+def free_port() -> int:
+    """Return a TCP port on 127.0.0.1 that is free now."""
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+        s.bind(('127.0.0.1', 0))
+        return int(s.getsockname()[1])
+
+
+def executable(name: str) -> list[str]:
+    """Command line of a console script: beside this interpreter, else on PATH."""
+    here = Path(sys.executable).parent / name
+    if here.is_file():
+        return [str(here)]
+    found = shutil.which(name)
+    if found:
+        return [found]
+    raise FileNotFoundError(f'console script {name!r} not found beside {sys.executable} nor '
+                            'on PATH (is the package installed?)')
+
+
+def ros_env(domain_id: int, extra: Mapping[str, str] | None = None) -> dict[str, str]:
+    """Environment of a node process: the run's DDS domain, discovery on loopback only."""
+    env = dict(os.environ)
+    env.update(ROS_DOMAIN_ID=str(domain_id), ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST',
+               PYTHONUNBUFFERED='1')
+    env.pop('ROS_LOCALHOST_ONLY', None)
+    if extra:
+        env.update(extra)
+    return env
+
+
+def write_params(path: Path, node: str, values: Mapping[str, Any]) -> Path:
+    """Write a ROS 2 parameter file ``{node: {ros__parameters: values}}``."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(yaml.safe_dump({node: {'ros__parameters': dict(values)}}, sort_keys=True))
+    return path
+
+
+class CanServer:
+    """python-can-remote's server on 127.0.0.1 serving one ``virtual`` channel."""
+
+    def __init__(self, log: Path, channel: str = 'rmpc', port: int | None = None,
+                 timeout: float = 10.0) -> None:
+        self.port = port or free_port()
+        self.channel = channel
+        self.url = f'ws://127.0.0.1:{self.port}/'
+        log.parent.mkdir(parents=True, exist_ok=True)
+        self._log = open(log, 'wb')
+        self.proc = subprocess.Popen(
+            [sys.executable, '-m', 'can_remote', '-i', 'virtual', '-c', channel,
+             '-H', '127.0.0.1', '-p', str(self.port), '-v', '1'],
+            stdout=self._log, stderr=subprocess.STDOUT, start_new_session=True)
+        deadline = time.monotonic() + timeout
+        while True:
+            if self.proc.poll() is not None:
+                raise RuntimeError(f'CAN server exited with {self.proc.returncode}; see {log}')
+            try:
+                with socket.create_connection(('127.0.0.1', self.port), timeout=0.2):
+                    break
+            except OSError:
+                if time.monotonic() > deadline:
+                    self.close()
+                    raise TimeoutError(f'CAN server not listening on {self.port}') from None
+                time.sleep(0.05)
+
+    def bus_params(self) -> dict[str, Any]:
+        """The bridge's / drive simulator's bus parameters for this server."""
+        return {'can_interface': 'remote', 'can_channel': self.url}
+
+    def bus(self):
+        """Open a python-can client bus on this server (for injecting or sniffing frames)."""
+        import can
+        return can.Bus(interface='remote', channel=self.url)
+
+    def close(self) -> None:
+        if self.proc.poll() is None:
+            self.proc.send_signal(_signal.SIGINT)
+            try:
+                self.proc.wait(3.0)
+            except subprocess.TimeoutExpired:
+                self.proc.kill()
+                self.proc.wait(3.0)
+        self._log.close()
+
+
+class NodeProcess:
+    """One node as an OS process started from its console script.
+
+    Parameters
+    ----------
+    script : str
+        Console script (``rmpc_node``, ``rmpc_can_bridge``, ``rmpc_drive_sim``, ...).
+    params_files : sequence of paths
+        ``--params-file`` arguments, in order (later ones override earlier ones).
+    log : path
+        File for the process's stdout and stderr.
+    domain_id : int
+        ROS_DOMAIN_ID of the run.
+    overrides : mapping, optional
+        ``-p name:=value`` arguments (after the files).
+    """
+
+    def __init__(self, script: str, params_files: Sequence[Path], log: Path, domain_id: int,
+                 overrides: Mapping[str, Any] | None = None,
+                 env: Mapping[str, str] | None = None) -> None:
+        self.script = script
+        self.log_path = log
+        cmd = executable(script) + ['--ros-args']
+        for f in params_files:
+            cmd += ['--params-file', str(f)]
+        for k, v in (overrides or {}).items():
+            cmd += ['-p', f'{k}:={_ros_value(v)}']
+        log.parent.mkdir(parents=True, exist_ok=True)
+        self._log = open(log, 'wb')
+        self.cmd = cmd
+        self.proc = subprocess.Popen(cmd, stdout=self._log, stderr=subprocess.STDOUT,
+                                     env=ros_env(domain_id, env), start_new_session=True)
+        self.started = time.monotonic()
+        self.signalled_at: float | None = None
+
+    @property
+    def pid(self) -> int:
+        return self.proc.pid
+
+    def alive(self) -> bool:
+        return self.proc.poll() is None
+
+    def signal(self, sig: int) -> float:
+        """Send ``sig``; return the time it was sent (``time.monotonic``)."""
+        t = time.monotonic()
+        if self.alive():
+            self.proc.send_signal(sig)
+        self.signalled_at = self.signalled_at or t
+        return t
+
+    def stop(self, sig: int = _signal.SIGINT, timeout: float = 10.0) -> int:
+        """Stop with ``sig`` (SIGKILL after ``timeout``); return the exit code."""
+        if self.alive():
+            self.signal(sig)
+            try:
+                self.proc.wait(timeout)
+            except subprocess.TimeoutExpired:
+                self.proc.kill()
+                self.proc.wait(5.0)
+        if not self._log.closed:
+            self._log.close()
+        return int(self.proc.returncode)
+
+    def output(self) -> str:
+        """What the process has written so far (stdout and stderr)."""
+        if not self._log.closed:
+            self._log.flush()
+        return self.log_path.read_text(errors='replace')
+
+
+def _ros_value(v: Any) -> str:
+    if isinstance(v, bool):
+        return 'true' if v else 'false'
+    if isinstance(v, (list, tuple)):
+        return '[' + ','.join(_ros_value(x) for x in v) + ']'
+    return str(v)
+
+
+__all__ = ['CanServer', 'NodeProcess', 'executable', 'free_port', 'ros_env', 'write_params']
