@@ -1,4 +1,8 @@
-"""ament_python build script for rmpc_controller (dependencies: requirements.txt, package.xml)."""
+"""ament_python build script for rmpc_controller.
+
+Dependencies: requirements.txt (development pins), requirements-robot.txt (the robot, beside
+apt's ROS 2), package.xml (rosdep keys).
+"""
 
 from glob import glob
 
@@ -29,6 +33,8 @@ setup(
         ('share/ament_index/resource_index/packages', ['resource/' + package_name]),
         ('share/' + package_name, ['package.xml']),
         ('share/' + package_name + '/config', sorted(glob('config/*.yaml'))),
+        # ros2 launch rmpc_controller rmpc.launch.py (test/test_launch.py)
+        ('share/' + package_name + '/launch', sorted(glob('launch/*.launch.py'))),
     ],
     install_requires=['setuptools'],
     zip_safe=True,

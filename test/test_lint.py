@@ -17,6 +17,7 @@ def test_ruff_check_passes():
             '--no-cache',
             'rmpc_controller',
             'test',
+            'launch',
             'setup.py',
         ],
         cwd=REPO,
