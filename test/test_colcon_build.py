@@ -1,10 +1,14 @@
 """`colcon build` of the package into a temporary workspace, as on a ROS 2 machine.
 
 Build, install and log bases are all under pytest's tmp_path; the test also checks
-that the build wrote nothing into the source tree.
+that the build wrote nothing into the source tree. colcon runs as ``python -m colcon`` with
+the test's interpreter, as the README's robot steps run it with the venv's python (there
+colcon is apt's, outside the venv).
 """
 
+import ast
 import configparser
+import importlib.util
 import os
 from pathlib import Path
 import subprocess
@@ -33,15 +37,16 @@ def snapshot(root):
 def workspace(tmp_path_factory):
     """Run colcon build once for the module; return the install prefix of the package."""
     ws = tmp_path_factory.mktemp('colcon_ws')
-    colcon = Path(sys.executable).parent / 'colcon'
-    assert colcon.is_file(), f'colcon not found next to {sys.executable}'
+    assert importlib.util.find_spec('colcon') is not None, f'{sys.executable} has no colcon'
     env = dict(os.environ)
     env['COLCON_HOME'] = str(ws / 'colcon_home')  # ignore any user defaults.yaml
     env['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
     before = snapshot(REPO)
     proc = subprocess.run(
         [
-            str(colcon),
+            sys.executable,
+            '-m',
+            'colcon',
             '--log-base',
             str(ws / 'log'),
             'build',
@@ -130,3 +135,34 @@ def test_installed_rmpc_sim_runs(workspace, tmp_path):
         timeout=120,
     )
     assert proc.returncode == 0, proc.stdout + proc.stderr
+
+
+def launch_file_names():
+    """Return the executables and robots that launch/rmpc.launch.py names (read with ast)."""
+    tree = ast.parse((REPO / 'launch' / 'rmpc.launch.py').read_text())
+    executables = sorted(
+        kw.value.value for node in ast.walk(tree) if isinstance(node, ast.Call)
+        for kw in node.keywords if kw.arg == 'executable')
+    robots = next(ast.literal_eval(node.value) for node in tree.body
+                  if isinstance(node, ast.Assign) and node.targets[0].id == 'ROBOTS')
+    return executables, robots
+
+
+def test_launch_file_and_what_it_starts_installed(workspace):
+    share = workspace / 'share' / PKG
+    installed = share / 'launch' / 'rmpc.launch.py'
+    assert installed.read_text() == (REPO / 'launch' / 'rmpc.launch.py').read_text()
+    executables, robots = launch_file_names()
+    assert executables and robots
+    for name in executables:
+        script = workspace / 'lib' / PKG / name
+        assert script.is_file() and os.access(script, os.X_OK), script
+    for robot in robots:
+        assert (share / 'config' / f'{robot}.yaml').is_file(), robot
+
+
+def test_executables_run_with_the_building_interpreter(workspace):
+    """The #! line is the python colcon ran with (on the robot: the venv's, for ros2 run)."""
+    for name in console_scripts(workspace):
+        first = (workspace / 'lib' / PKG / name).read_text().splitlines()[0]
+        assert first == f'#!{sys.executable}', (name, first)
