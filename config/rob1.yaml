@@ -1,5 +1,8 @@
-# ROS 2 parameters of Rob1 (ros2 run rmpc_controller <node> --ros-args --params-file config/rob1.yaml).
-# Each node reads its own section; rmpc_node's section is added by the controller.
+# ROS 2 parameters of Rob1: ros2 launch rmpc_controller rmpc.launch.py robot:=rob1, or
+# ros2 run rmpc_controller <node> --ros-args --params-file config/rob1.yaml.
+# Each node reads its own section (rmpc_can_bridge, rmpc_node, rmpc_record). The launch file
+# gives can_interface, can_channel and use_stamped_cmd_vel on top of this file; its defaults
+# are the values here.
 rmpc_can_bridge:
   ros__parameters:
     # bus: socketcan on can0 (Kvaser USB via SocketCAN); or can_interface: kvaser, can_channel: '0'
@@ -111,3 +114,13 @@ rmpc_node:
     odom_frame_id: odom
     qos_depth: 10
     debug_topics: true
+
+# The recorder (ros2 launch ... record:=true): the topics of the robot.
+rmpc_record:
+  ros__parameters:
+    topics: [/goal_pose, /odom, /cmd_vel, /rmpc_node/debug, /rmpc_node/predicted_path,
+             /joint_states, /diagnostics]
+    output: ''                    # empty: rmpc_<date>_<time>/ in the working directory
+    flush_period: 0.5
+    discovery_period: 0.2
+    qos_depth: 100
