@@ -24,8 +24,14 @@
   <exec_depend>python3-yaml</exec_depend>
   <exec_depend>python3-matplotlib</exec_depend>
   <exec_depend>python3-can</exec_depend>
-  <!-- osqp, canopen and rosbags have no rosdep key we rely on: they are
-       installed from requirements.txt (pip), the one place versions are pinned. -->
+  <!-- ros2 launch rmpc_controller rmpc.launch.py -->
+  <exec_depend>launch</exec_depend>
+  <exec_depend>launch_ros</exec_depend>
+  <!-- osqp, canopen, rosbags and numba (llvmlite) come from PyPI into a venv made with
+       (system site packages) on top of apt's ROS 2: requirements-robot.txt (README, "Running on
+       a robot"). Their rosdep keys are pip keys (canopen-pip, python3-rosbags-pip; none for
+       osqp), which rosdep would install with the system pip, refused on Ubuntu 24.04 (PEP 668);
+       python3-numba (apt) is not used, the PDNN kernel is tested with requirements-robot.txt's. -->
 
   <test_depend>python3-pytest</test_depend>
 

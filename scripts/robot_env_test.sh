@@ -1,0 +1,208 @@
+#!/usr/bin/env bash
+# The README's robot install ("Running on a robot"), followed step by step in a stand-in for
+# Ubuntu 24.04 with ROS 2 Jazzy from apt, then the whole test suite there.
+#
+#   scripts/robot_env_test.sh [--keep] [PYTEST_ARGS ...]     e.g. scripts/robot_env_test.sh -x
+#
+# The stand-in, built under a new temporary directory (ROBOT_ENV_DIR to choose it):
+#   usr/             a copy of this machine's CPython (3.10-3.12, as setup.sh picks it) without
+#                    its site-packages: the "system" python3. Its site-packages get apt's
+#                    versions of numpy, scipy, matplotlib, pyyaml, python-can, setuptools, colcon
+#                    (scripts/ubuntu-24.04-apt.txt), then it is marked externally managed
+#                    (PEP 668), as Ubuntu 24.04's python3 is.
+#   opt/ros/jazzy/   the ROS 2 Jazzy PyPI wheels of requirements.txt (rclpy with Fast DDS, the
+#                    common interfaces) and a setup.bash that puts them on PYTHONPATH and
+#                    LD_LIBRARY_PATH, as /opt/ros/jazzy/setup.bash does.
+#   rmpc_ws/         the workspace of the README: src/rmpc_controller (this repo's files, as
+#                    `git ls-files` lists them, uncommitted changes included), the venv made
+#                    with --system-site-packages, `pip install -r requirements-robot.txt`,
+#                    `python -m colcon build`.
+# Checks: numpy & co. stay apt's and rclpy the /opt/ros one (none of them in the venv); colcon
+# installed the launch file, the parameter files and every console script, whose #! line is
+# the venv's python (so `ros2 run` finds the venv's packages, even from a shell without the
+# venv activated); then requirements-robot-test.txt (pytest, ruff) and the whole suite.
+# Takes the suite's time (6-9 min on 2 cores) plus 1-3 min to build the stand-in (pip's cache
+# makes a second run faster). The directory is removed at the end unless --keep is given.
+# Exits with pytest's code (non-zero also when no test ran), or 1 with a message.
+set -euo pipefail
+
+repo="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
+keep=0
+if [[ "${1:-}" == "--keep" ]]; then
+  keep=1
+  shift
+fi
+pip_opts=(--quiet --disable-pip-version-check --no-input)
+say() { echo "robot_env_test: $*" >&2; }
+die() { say "$*"; exit 1; }
+
+# --- the interpreter to copy: the one scripts/setup.sh would use -------------------------
+py=""
+for cand in python3.11 python3; do
+  if command -v "$cand" >/dev/null 2>&1 \
+    && "$cand" -c 'import sys; sys.exit(0 if (3, 10) <= sys.version_info[:2] <= (3, 12) else 1)' \
+      >/dev/null 2>&1; then
+    py="$cand"
+    break
+  fi
+done
+[[ -n "$py" ]] || die "need Python 3.10-3.12 (python3.11 or python3)"
+base="$("$py" -c 'import sys; print(sys.base_prefix)')"
+ver="$("$py" -c 'import sys; print("%d.%d" % sys.version_info[:2])')"
+[[ -x "$base/bin/python$ver" && -f "$base/lib/python$ver/os.py" ]] \
+  || die "$py: expected $base/bin/python$ver and $base/lib/python$ver/os.py (a CPython built" \
+         "with prefix $base, e.g. pyenv's); this layout is what gets copied"
+
+work="${ROBOT_ENV_DIR:-$(mktemp -d "${TMPDIR:-/tmp}/rmpc_robot_env.XXXXXX")}"
+mkdir -p "$work"
+[[ -z "$(ls -A "$work")" ]] || die "$work is not empty"
+cleanup() {
+  if [[ $keep == 1 ]]; then say "kept $work"; else rm -rf "$work"; fi
+}
+trap cleanup EXIT
+say "stand-in for Ubuntu 24.04 + apt's ROS 2 Jazzy in $work (Python $ver from $base)"
+
+# --- usr/: the "system" python3 with apt's Python packages --------------------------------
+sysroot="$work/usr"
+mkdir -p "$sysroot"
+libs=()
+for f in "$base"/lib/libpython"$ver"*.so*; do
+  [[ -e "$f" ]] && libs+=("lib/$(basename "$f")")
+done
+tar -C "$base" -cf - --exclude="lib/python$ver/site-packages" --exclude="lib/python$ver/test" \
+  --exclude='__pycache__' "bin/python$ver" "lib/python$ver" "${libs[@]}" \
+  | tar -C "$sysroot" -xf -
+mkdir -p "$sysroot/lib/python$ver/site-packages"
+ln -s "python$ver" "$sysroot/bin/python3"
+sys_py="$sysroot/bin/python3"
+got="$("$sys_py" -c 'import site, sys; print(sys.prefix, *site.getsitepackages())')"
+[[ "$got" == "$sysroot $sysroot/lib/python$ver/site-packages" ]] \
+  || die "the copied interpreter does not take $sysroot as its prefix (got: $got)"
+"$sys_py" -m ensurepip --default-pip >/dev/null
+"$sys_py" -m pip install "${pip_opts[@]}" --no-warn-script-location \
+  -r "$repo/scripts/ubuntu-24.04-apt.txt"
+stdlib="$("$sys_py" -c 'import sysconfig; print(sysconfig.get_path("stdlib"))')"
+printf '[externally-managed]\nError=Stand-in for Ubuntu 24.04: use a venv.\n' \
+  > "$stdlib/EXTERNALLY-MANAGED"
+if "$sys_py" -m pip install "${pip_opts[@]}" --dry-run osqp >/dev/null 2>&1; then
+  die "the stand-in system python accepts pip installs (PEP 668 marker not honoured)"
+fi
+
+# --- opt/ros/jazzy: the ROS 2 wheels, and its setup.bash ------------------------------------
+ros="$work/opt/ros/jazzy"
+mapfile -t ros_pins < <(grep -E '^ros-jazzy-' "$repo/requirements.txt")
+[[ ${#ros_pins[@]} -gt 0 ]] || die "requirements.txt pins no ros-jazzy-* wheel"
+"$sys_py" -m venv --system-site-packages "$ros"
+"$ros/bin/python" -m pip install "${pip_opts[@]}" "${ros_pins[@]}"
+ros_site="$ros/lib/python$ver/site-packages"
+for name in numpy scipy yaml matplotlib can; do
+  [[ ! -e "$ros_site/$name" ]] || die "the ROS wheels replaced apt's $name ($ros_site/$name)"
+done
+ld="$ros/lib"
+for d in "$ros_site"/ros_*.libs; do
+  [[ -d "$d" ]] && ld="$ld:$d"
+done
+cat > "$ros/setup.bash" <<EOF
+# stand-in for /opt/ros/jazzy/setup.bash (scripts/robot_env_test.sh)
+export ROS_DISTRO=jazzy ROS_VERSION=2 ROS_PYTHON_VERSION=3
+export AMENT_PREFIX_PATH="$ros\${AMENT_PREFIX_PATH:+:\$AMENT_PREFIX_PATH}"
+export PYTHONPATH="$ros_site\${PYTHONPATH:+:\$PYTHONPATH}"
+export LD_LIBRARY_PATH="$ld\${LD_LIBRARY_PATH:+:\$LD_LIBRARY_PATH}"
+EOF
+
+# --- the README's steps --------------------------------------------------------------------
+# A clean environment: nothing of this repo's .venv or of a sourced ROS on the paths.
+unset VIRTUAL_ENV PYTHONPATH PYTHONHOME AMENT_PREFIX_PATH COLCON_PREFIX_PATH CMAKE_PREFIX_PATH \
+  LD_LIBRARY_PATH _ROS_WHEELS_BOOTSTRAP_COMPLETE
+export PATH="$sysroot/bin:/usr/local/bin:/usr/bin:/bin"
+export ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST
+ws="$work/rmpc_ws"
+mkdir -p "$ws/src/rmpc_controller"
+(cd "$repo" && git ls-files -z --cached --others --exclude-standard \
+  | xargs -0 sh -c 'for f; do [ -e "$f" ] && printf "%s\0" "$f"; done' sh \
+  | tar --null -T - -cf -) | tar -C "$ws/src/rmpc_controller" -xf -
+
+set +u  # the ROS and colcon setup scripts read unset variables
+# shellcheck disable=SC1091
+source "$ros/setup.bash"                                   # source /opt/ros/jazzy/setup.bash
+cd "$ws"                                                   # cd ~/rmpc_ws
+python3 -m venv --system-site-packages venv                # (rosdep install: the stand-in has
+touch venv/COLCON_IGNORE                                   #  apt's packages already)
+# shellcheck disable=SC1091
+source venv/bin/activate
+pip install "${pip_opts[@]}" -r src/rmpc_controller/requirements-robot.txt
+python -m colcon build --event-handlers console_direct- console_cohesion- summary+ \
+  > "$work/colcon_build.log" 2>&1 || { cat "$work/colcon_build.log" >&2; die "colcon build failed"; }
+# shellcheck disable=SC1091
+source install/setup.bash
+set -u
+
+# --- checks ----------------------------------------------------------------------------------
+python - "$sysroot" "$ros" "$ws" <<'EOF' || die "the robot venv does not use apt's packages"
+import importlib, sys
+sysroot, ros, ws = sys.argv[1:]
+want = {'numpy': '1.26.4', 'scipy': '1.11.4', 'matplotlib': '3.6.3', 'yaml': '6.0.1',
+        'can': '4.1.0'}
+bad = []
+for name, version in want.items():
+    m = importlib.import_module(name)
+    if m.__version__ != version or not m.__file__.startswith(sysroot + '/'):
+        bad.append(f'{name} {m.__version__} from {m.__file__} (want apt\'s {version})')
+for name in ('rclpy', 'geometry_msgs'):
+    m = importlib.import_module(name)
+    if not m.__file__.startswith(ros + '/'):
+        bad.append(f'{name} from {m.__file__} (want /opt/ros/jazzy)')
+for name in ('osqp', 'canopen', 'rosbags', 'numba'):
+    m = importlib.import_module(name)
+    if not m.__file__.startswith(ws + '/venv/'):
+        bad.append(f'{name} from {m.__file__} (want the venv)')
+m = importlib.import_module('rmpc_controller')
+if not m.__file__.startswith(ws + '/install/'):
+    bad.append(f'rmpc_controller from {m.__file__} (want install/)')
+print('\n'.join(bad), file=sys.stderr)
+sys.exit(1 if bad else 0)
+EOF
+in_venv="$(pip list --local --format=freeze | cut -d= -f1 | tr 'A-Z_' 'a-z-' \
+  | grep -xE 'numpy|scipy|matplotlib|pyyaml|python-can|ros-.*|rclpy' || true)"
+[[ -z "$in_venv" ]] || die "pip put into the venv what apt provides: $in_venv"
+
+prefix="$ws/install/rmpc_controller"
+[[ -f "$prefix/share/rmpc_controller/launch/rmpc.launch.py" ]] \
+  || die "colcon build did not install the launch file"
+for robot in rob1 rob2; do
+  [[ -f "$prefix/share/rmpc_controller/config/$robot.yaml" ]] \
+    || die "colcon build did not install config/$robot.yaml"
+done
+mapfile -t scripts < <(python -c '
+import ast, sys
+tree = ast.parse(open(sys.argv[1]).read())
+for node in ast.walk(tree):
+    if isinstance(node, ast.Assign) and any(getattr(t, "id", "") == "console_scripts"
+                                            for t in node.targets):
+        for entry in ast.literal_eval(node.value):
+            print(entry.split("=")[0].strip())
+' src/rmpc_controller/setup.py)
+[[ ${#scripts[@]} -gt 0 ]] || die "no console_scripts found in setup.py"
+for name in "${scripts[@]}"; do
+  exe="$prefix/lib/rmpc_controller/$name"
+  [[ -x "$exe" ]] || die "colcon build did not install the executable $exe"
+  [[ "$(head -n1 "$exe")" == "#!$ws/venv/bin/python"* ]] \
+    || die "$exe starts with $(head -n1 "$exe"), not the venv's python"
+done
+# `ros2 run` executes these files: from a shell with the venv not active they still run with
+# the venv's python and find its packages (osqp, canopen, rosbags).
+(deactivate && "$prefix/lib/rmpc_controller/rmpc_sim" --scenario fig6 --duration 2 --json \
+  > "$work/rmpc_sim.json") || die "rmpc_sim of the install failed without the venv active"
+say "apt's numpy/scipy/matplotlib/yaml/can and /opt/ros rclpy in use; colcon installed the" \
+    "launch file, config/rob1.yaml, rob2.yaml and ${#scripts[@]} executables (venv #!)"
+
+# --- the whole test suite ---------------------------------------------------------------------
+pip install "${pip_opts[@]}" -r src/rmpc_controller/requirements-robot-test.txt
+cd src/rmpc_controller
+set +e
+python -m pytest -q -p no:cacheprovider "$@"
+code=$?
+set -e
+say "pytest exited $code (Python $ver, numpy 1.26.4, scipy 1.11.4, matplotlib 3.6.3, pyyaml" \
+    "6.0.1, python-can 4.1.0, ROS 2 Jazzy wheels as /opt/ros/jazzy)"
+exit "$code"
