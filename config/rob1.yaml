@@ -52,6 +52,9 @@ rmpc_can_bridge:
     pose_covariance_diagonal: [0.001, 0.001, 1000000.0, 1000000.0, 1000000.0, 0.01]
     twist_covariance_diagonal: [0.001, 0.001, 1000000.0, 1000000.0, 1000000.0, 0.01]
     diagnostics_period: 1.0
+    # SCHED_FIFO priority of the CAN loop (SYNC, heartbeats, receive), as ros2_control's
+    # thread_priority; needs an rtprio limit (README: real-time priority), else it warns
+    thread_priority: 50
 
 # The controller. Control parameters are the same on both robots (Sec. VI of the paper);
 # defaults and ranges: rmpc_controller/core/config.py and the README's parameter table.

@@ -17,6 +17,7 @@ The bus is injected (the caller owns and shuts it down); everything else is buil
 
 from __future__ import annotations
 
+from collections import deque
 from dataclasses import dataclass, field
 import logging
 import math
@@ -49,6 +50,7 @@ from rmpc_controller.drive.od import load_object_dictionary
 LOG = logging.getLogger(__name__)
 
 NOTIFIER_CYCLE = 0.1  # [s] receive timeout of the notifier thread
+PERIOD_WINDOW = 60000  # cycle periods kept for the statistics (10 min at 100 Hz)
 
 HEARTBEAT_OPERATIONAL = 0x05
 
@@ -92,6 +94,7 @@ class CycleCounters:
     consecutive_missed: int = 0
     bus_errors: int = 0
     rejected_commands: int = 0
+    late_cycles: int = 0  # cycles that started more than half a period late
 
 
 def mps_to_counts(speed: float, sign: int, config: BridgeConfig) -> int:
@@ -148,6 +151,8 @@ class DiffDriveBase:
         for drive in self.drives:
             drive.tpdo_listeners.append(self._on_tpdo)
         self.counters = CycleCounters()
+        self._last_cycle: float | None = None
+        self.cycle_periods: deque[float] = deque(maxlen=PERIOD_WINDOW)  # [s], the latest
         self.odometry = Odometry()
         self.faults: list[str] = []
         self.fault_time: float | None = None
@@ -326,12 +331,16 @@ class DiffDriveBase:
         with self._lock:
             now = self._clock()
             self.counters.cycles += 1
+            if self._last_cycle is not None:
+                period = now - self._last_cycle
+                self.cycle_periods.append(period)
+                if period > 1.5 * self.config.sync_period:
+                    self.counters.late_cycles += 1
+            self._last_cycle = now
             self._safety_checks(now)
             self._update_targets(now)
             wheel = self._wheel_command(now)
             targets = tuple(mps_to_counts(w, s, self.config) for w, s in zip(wheel, self.signs))
-            with self._tpdo_cond:
-                self._fresh.clear()
             try:
                 for drive, target in zip(self.drives, targets):
                     drive.send_rpdo(drive.next_controlword(), target)
@@ -345,7 +354,10 @@ class DiffDriveBase:
             with self._tpdo_cond:
                 self._tpdo_cond.wait_for(lambda: len(self._fresh) == 2,
                                          timeout=self.config.tpdo_timeout)
+                # TPDOs that come after the wait (a slow bus or a busy computer) count for
+                # the next cycle: a drive is missing only when nothing came for a whole period
                 fresh = set(self._fresh)
+                self._fresh.clear()
             if len(fresh) == 2:
                 self.counters.consecutive_missed = 0
             else:
@@ -375,6 +387,14 @@ class DiffDriveBase:
         odo.v, odo.omega = body_twist(v_left, v_right, cfg.wheel_separation)
         odo.time = now
         odo.updates += 1
+
+    def period_stats(self) -> dict[str, float]:
+        """p50 / p99 / max of the latest cycle (SYNC) periods [ms] (NaN before two cycles)."""
+        d = np.array(self.cycle_periods) * 1e3
+        if not len(d):
+            return {'p50': math.nan, 'p99': math.nan, 'max': math.nan}
+        return {'p50': float(np.percentile(d, 50)), 'p99': float(np.percentile(d, 99)),
+                'max': float(d.max())}
 
     def wheel_angles(self) -> tuple[float, float]:
         """Wheel angles [rad] since start, positive forward on both sides."""
@@ -511,8 +531,9 @@ class DiffDriveBase:
                 'cycles': c.cycles, 'sync_tx': c.sync_tx, 'rpdo_tx': c.rpdo_tx,
                 'missed_tpdo': c.missed_tpdo, 'bus_errors': c.bus_errors,
                 'error_frames': self.monitor.error_frames, 'rx_frames': self.monitor.rx_frames,
-                'rejected_commands': c.rejected_commands,
+                'rejected_commands': c.rejected_commands, 'late_cycles': c.late_cycles,
             },
+            'sync_period_ms': self.period_stats(),
             'targets': list(self.targets),
         }
 

@@ -97,6 +97,8 @@ class BridgeConfig(Config):
     twist_covariance_diagonal: tuple[float, ...] = _f(
         _COV6, 'diagonal of the odometry twist covariance', length=6, lo=0.0)
     diagnostics_period: float = _f(1.0, 'period of /diagnostics [s]', lo=0.05, hi=60.0)
+    thread_priority: int = _f(0, 'SCHED_FIFO priority of the CAN threads (SYNC, heartbeat, '
+                              'receive) and the executor; 0: the normal scheduler', lo=0, hi=99)
 
 
     KIND: ClassVar[str] = 'bridge'

@@ -29,10 +29,11 @@ from sensor_msgs.msg import JointState
 from std_srvs.srv import Trigger
 
 from rmpc_controller.core.schema import ConfigError
+from rmpc_controller.drive import bus as drive_bus
 from rmpc_controller.drive.base import DiffDriveBase
 from rmpc_controller.drive.config import BRIDGE_SCHEMA, BridgeConfig
 from rmpc_controller.ros import conversions
-from rmpc_controller.ros.entry import run_node
+from rmpc_controller.ros.entry import run_node, set_thread_priority
 from rmpc_controller.ros.params import declare_parameters
 
 #: Parameters that may change while the node runs; all others are read-only after start.
@@ -44,10 +45,7 @@ DYNAMIC_PARAMETERS = frozenset({
 
 def open_bus(config: BridgeConfig) -> can.BusABC:
     """Open the python-can bus named by the parameters (entry point only)."""
-    kwargs: dict[str, Any] = dict(interface=config.can_interface, channel=config.can_channel)
-    if config.can_interface not in ('virtual', 'remote'):  # remote: the server's bus
-        kwargs['bitrate'] = config.can_bitrate
-    return can.Bus(**kwargs)
+    return drive_bus.open_bus(config.can_interface, config.can_channel, config.can_bitrate)
 
 
 class CanBridgeNode(Node):
@@ -75,6 +73,10 @@ class CanBridgeNode(Node):
                                     read_only=set(BRIDGE_SCHEMA) - DYNAMIC_PARAMETERS)
         self.config = BridgeConfig.from_dict(values)  # ConfigError names the parameter
         self.add_on_set_parameters_callback(self._on_set_parameters)
+        rt = set_thread_priority(self.config.thread_priority)  # before the CAN threads start
+        if rt:
+            (self.get_logger().warning if rt.startswith('could not') else
+             self.get_logger().info)(rt)
         if bus is None:
             if bus_factory is None:
                 raise ValueError('either bus or bus_factory must be given')

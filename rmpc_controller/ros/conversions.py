@@ -110,6 +110,8 @@ def bridge_diagnostics(prefix: str, hardware_id: str, status: dict) -> list[Diag
                       _kv('want_enabled', status['want_enabled']),
                       _kv('target_left', status['targets'][0]),
                       _kv('target_right', status['targets'][1])]
+    bridge.values += [_kv(f'sync_period_ms_{k}', f'{v:.3f}')
+                      for k, v in status.get('sync_period_ms', {}).items()]
     bridge.values += [_kv(f'fault_{i}', f) for i, f in enumerate(faults)]
     out.append(bridge)
     for name, drive in status['drives'].items():

@@ -12,15 +12,18 @@ import sys
 from typing import Any, ClassVar
 
 import can
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from nav_msgs.msg import Odometry
 import numpy as np
 from rclpy.node import Node
 
 from rmpc_controller.core.schema import Config, ConfigError, param
+from rmpc_controller.drive import bus as drive_bus
 from rmpc_controller.ros import conversions
-from rmpc_controller.ros.entry import run_node
+from rmpc_controller.ros.entry import run_node, set_thread_priority
 from rmpc_controller.ros.params import declare_parameters
 from rmpc_controller.sim.plant import RoadConditions, SimulatedBase, WheelGeometry
+from rmpc_controller.sim.road import Road, RoadSpec
 
 
 @dataclass(frozen=True)
@@ -39,6 +42,43 @@ class DriveSimConfig(Config):
     left_sign: int = param(1, 'sign of the left drive', choices=(-1, 1))
     right_sign: int = param(-1, 'sign of the right drive', choices=(-1, 1))
     publish_period: float = param(0.02, 'period of ~/ground_truth [s]', lo=0.001, hi=10.0)
+    # The road under the plant (sim/road.py RoadSpec; scenarios.yaml ``roads:``): the
+    # defaults are the ideal flat road. rmpc_demo --processes writes a scenario's road here.
+    road_name: str = param('flat_hard', 'name of the road (for the log)')
+    road_friction: float = param(0.0, 'tyre/ground friction coefficient (0: no limit)',
+                                 lo=0.0, hi=2.0)
+    road_creep: float = param(0.0, 'slip ratio at full traction (needs a friction)',
+                              lo=0.0, hi=0.5)
+    road_rolling_resistance: float = param(0.0, 'rolling resistance coefficient',
+                                           lo=0.0, hi=0.2)
+    road_slope_deg: float = param(0.0, 'slope of the plane [deg]', lo=0.0, hi=30.0)
+    road_uphill: float = param(0.0, 'direction of steepest ascent in odom [rad]',
+                               lo=-6.2832, hi=6.2832)
+    road_bump_height: float = param(0.0, 'height of a bump [m] (0: no bumps)', lo=0.0, hi=0.05)
+    road_bump_spacing: float = param(0.2, 'length of the track segments [m]', lo=0.01, hi=10.0)
+    road_bump_length: float = param(0.03, 'length of one bump [m]', lo=0.001, hi=1.0)
+    road_tyre_contact: float = param(0.02, 'length of the tyre contact patch [m]',
+                                     lo=0.0, hi=0.2)
+    road_radius_noise: float = param(0.0, 'bound of the rolling radius variation (relative)',
+                                     lo=0.0, hi=0.1)
+    road_seed: int = param(0, 'seed of the bumps and of the radius variation', lo=0,
+                           hi=2147483647)
+    thread_priority: int = param(0, 'SCHED_FIFO priority of the simulated drives (they stand '
+                                 'in for hardware with its own processor); 0: normal', lo=0,
+                                 hi=99)
+    rated_acceleration: float = param(0.0, "drives' peak acceleration [counts/s^2] "
+                                      '(0: the drive model default)', lo=0.0, hi=1e9)
+
+    def road(self) -> Road:
+        """Return the road of the ``road_*`` parameters."""
+        spec = RoadSpec(name=self.road_name, friction=self.road_friction or None,
+                        creep=self.road_creep, rolling_resistance=self.road_rolling_resistance,
+                        slope_deg=self.road_slope_deg, bump_height=self.road_bump_height,
+                        bump_spacing=self.road_bump_spacing, bump_length=self.road_bump_length,
+                        tyre_contact=self.road_tyre_contact,
+                        radius_noise=self.road_radius_noise)
+        return Road(spec, uphill=self.road_uphill, seed=self.road_seed,
+                    wheel_radius=self.wheel_radius)
 
     KIND: ClassVar[str] = 'drive simulator'
 
@@ -47,7 +87,9 @@ class DriveSimNode(Node):
     """Simulated base on an injected bus, publishing the true pose.
 
     ``conditions`` (road and load of the plant) and ``drive_kwargs`` (e.g. the drives'
-    ``rated_acceleration``) are passed to :class:`SimulatedBase` (used by ``rmpc_demo``).
+    ``rated_acceleration``) are passed to :class:`SimulatedBase` (used by ``rmpc_demo``);
+    without them the ``road_*`` and ``rated_acceleration`` parameters give them (the node
+    as its own process).
     """
 
     def __init__(self, bus: can.BusABC | None = None, *, bus_factory=None,
@@ -55,8 +97,20 @@ class DriveSimNode(Node):
                  **kwargs: Any) -> None:
         super().__init__('rmpc_drive_sim', **kwargs)
         values = declare_parameters(self, DriveSimConfig.schema(), read_only=True)
-        p = DriveSimConfig.from_dict(values).to_dict()
+        cfg = DriveSimConfig.from_dict(values)
+        p = cfg.to_dict()
+        if conditions is None:
+            try:
+                conditions = cfg.road()
+            except ValueError as e:
+                raise ConfigError(str(e)) from None
+        if drive_kwargs is None and cfg.rated_acceleration > 0.0:
+            drive_kwargs = {'rated_acceleration': cfg.rated_acceleration}
+        self.road = conditions
         self._own_bus = None
+        rt = set_thread_priority(cfg.thread_priority)  # before the drives' threads start
+        if rt:
+            self.get_logger().info(rt)
         if bus is None:
             bus = self._own_bus = bus_factory(p)
         geometry = WheelGeometry(p['wheel_radius'], p['wheel_separation'], p['gear_ratio'],
@@ -64,7 +118,9 @@ class DriveSimNode(Node):
         self.sim = SimulatedBase(bus, p['left_node_id'], p['right_node_id'], geometry=geometry,
                                  conditions=conditions, drive_kwargs=drive_kwargs)
         self.truth_pub = self.create_publisher(Odometry, '~/ground_truth', 10)
+        self.diag_pub = self.create_publisher(DiagnosticArray, '/diagnostics', 10)
         self.create_timer(p['publish_period'], self._publish)
+        self.create_timer(1.0, self._publish_diagnostics)
 
     def true_pose(self) -> np.ndarray:
         """Return the plant's true pose (x, y, theta) in ``odom`` [m, m, rad] (a copy)."""
@@ -73,6 +129,27 @@ class DriveSimNode(Node):
     def emcy_sent(self) -> dict[str, list[int]]:
         """Return the EMCY error codes each simulated drive has sent so far, by drive name."""
         return {d.name: list(d.emcy_sent) for d in self.sim.drives}
+
+    def diagnostics(self) -> DiagnosticArray:
+        """Build the simulator's /diagnostics: EMCY codes sent, the road's wheel statistics."""
+        road = self.road
+        values = {f'emcy_sent_{name}': ' '.join(f'0x{c:04X}' for c in codes)
+                  for name, codes in self.emcy_sent().items()}
+        values.update({
+            'road': getattr(getattr(road, 'spec', None), 'name', 'ideal'),
+            'max_wheel_acceleration': f"{getattr(road, 'max_wheel_acceleration', 0.0):.6g}",
+            'sliding_time_s': f"{getattr(road, 'sliding_time', 0.0):.6g}",
+            'max_slip_speed': f"{getattr(road, 'max_slip_speed', 0.0):.6g}"})
+        st = DiagnosticStatus(level=DiagnosticStatus.OK, name=f'{self.get_name()}: simulated '
+                              'drives', message='simulating', hardware_id='simulation')
+        st.values = conversions.key_values(values)
+        msg = DiagnosticArray()
+        msg.header.stamp = self.get_clock().now().to_msg()
+        msg.status = [st]
+        return msg
+
+    def _publish_diagnostics(self) -> None:
+        self.diag_pub.publish(self.diagnostics())
 
     def _publish(self) -> None:
         plant = self.sim.plant
@@ -91,11 +168,8 @@ class DriveSimNode(Node):
 
 def open_bus(params: dict) -> can.BusABC:
     """Open the bus named by the parameters (entry point only)."""
-    kwargs: dict[str, Any] = dict(interface=params['can_interface'],
-                                  channel=params['can_channel'])
-    if params['can_interface'] not in ('virtual', 'remote'):  # remote: the server's bus
-        kwargs['bitrate'] = params['can_bitrate']
-    return can.Bus(**kwargs)
+    return drive_bus.open_bus(params['can_interface'], params['can_channel'],
+                              params['can_bitrate'])
 
 
 def main(args=None) -> int:

@@ -24,6 +24,26 @@ from typing import Any, Callable, Sequence
 SLICE = 0.02
 
 
+def set_thread_priority(priority: int) -> str:
+    """Run the calling thread, and the threads it starts later, at SCHED_FIFO ``priority``.
+
+    As ros2_control's ``thread_priority``: the timing-critical loops (the bridge's SYNC and
+    heartbeat threads, its CAN receive thread, its executor) then preempt ordinary processes
+    of a busy robot computer. Needs CAP_SYS_NICE or an rtprio limit (``/etc/security/
+    limits.conf``: ``@realtime - rtprio 99``); without it the normal scheduler stays and the
+    returned message says so. 0 does nothing. Returns a message for the log.
+    """
+    if priority <= 0:
+        return ''
+    import os
+    try:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(int(priority)))
+    except (PermissionError, OSError, AttributeError) as e:
+        return (f'could not enable SCHED_FIFO priority {priority} ({e}); running with the '
+                'normal scheduler (see the README: real-time priority)')
+    return f'SCHED_FIFO priority {priority}'
+
+
 class StopRequest:
     """Set by SIGINT / SIGTERM (or by :meth:`set`); the signal number is kept."""
 
@@ -111,4 +131,4 @@ def run_node(name: str, make_node: Callable[[], Any], args: Sequence[str] | None
     return code
 
 
-__all__ = ['SLICE', 'StopRequest', 'run_node']
+__all__ = ['SLICE', 'StopRequest', 'run_node', 'set_thread_priority']

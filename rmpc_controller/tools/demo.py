@@ -124,7 +124,7 @@ class _Plan:
 def _plan(scenario: str, robot: str | None, start: Sequence[float] | None,
           goal: Sequence[float], out: str | Path | None, seed: int,
           config: str | Path | None, domain_id: int | None,
-          excitation: str | None = None) -> _Plan:
+          excitation: str | None = None, processes: bool = False) -> _Plan:
     """Check the arguments against scenarios.yaml and work out frames, paths and parameters."""
     from rmpc_controller.sim.plant import Road, motor_acceleration
 
@@ -159,6 +159,8 @@ def _plan(scenario: str, robot: str | None, start: Sequence[float] | None,
     bridge = dict(params['rmpc_can_bridge'])
     bridge.update(can_interface='virtual', can_channel=channel, v_max=rob.v_max,
                   omega_max=rob.omega_max, a_max=rob.a_max, **geometry)
+    if not processes:
+        bridge['thread_priority'] = 0  # the nodes are threads of this one process
     ctrl = dict(params['rmpc_node'])
     if excitation not in (None, 'clock', 'paper'):
         raise ConfigError(f"excitation (={excitation!r}) must be None, 'clock' or 'paper'")
@@ -316,7 +318,7 @@ def run(scenario: str = 'fig6', robot: str | None = None,
         duration: float = 90.0, out: str | Path | None = None, seed: int = 0,
         progress: bool = True, config: str | Path | None = None,
         hold_time: float = HOLD_TIME, domain_id: int | None = None,
-        excitation: str | None = None) -> dict[str, Any]:
+        excitation: str | None = None, processes: bool = False) -> dict[str, Any]:
     """Run one scenario in the full stack; return the summary (also in ``out/summary.json``).
 
     Parameters
@@ -342,9 +344,17 @@ def run(scenario: str = 'fig6', robot: str | None = None,
         None: the robot file's controller parameters as shipped; 'clock': its clock
         excitation (its lambda, alpha); 'paper': the clock excitation with the scenario's
         paper lambda, alpha.
+    processes : bool
+        Run every node as its own OS process from its console script, on python-can-remote's
+        bus (:mod:`rmpc_controller.tools.proc_demo`), instead of threads of this process.
     """
-    plan = _plan(scenario, robot, start, goal, out, seed, config, domain_id, excitation)
-    stack = _Stack(plan)
+    plan = _plan(scenario, robot, start, goal, out, seed, config, domain_id, excitation,
+                 processes)
+    if processes:
+        from rmpc_controller.tools.proc_demo import ProcStack
+        stack = ProcStack(plan)
+    else:
+        stack = _Stack(plan)
     t_wall0 = time.monotonic()
     try:
         stack.build(plan)
@@ -358,6 +368,11 @@ def run(scenario: str = 'fig6', robot: str | None = None,
         final = stack.final_state(plan.goal_odom)
     finally:
         stack.close()
+    if processes:
+        from rmpc_controller.tools.proc_demo import tracebacks
+        final['processes'] = {'exit_codes': {stack.procs[k].script: c
+                                             for k, c in stack.exit_codes.items()},
+                              'tracebacks': tracebacks(stack), 'logs': str(stack.logs)}
     return _summarise(plan, status, reached_at, final, time.monotonic() - t_wall0)
 
 
@@ -376,7 +391,7 @@ def _summarise(plan: _Plan, status: str, reached_at: float | None, final: dict[s
     it = np.concatenate([dbg.get('iterations1', []), dbg.get('iterations2', [])])
     solve = (dbg['solve_time1'] + dbg['solve_time2']) if 'solve_time1' in dbg else np.zeros(0)
     cmd = runlog['cmd']
-    sc, road = plan.sc, plan.road
+    sc, road = plan.sc, final.get('road', plan.road)
     true_final, odom_final = final['true_final'], final['odom_final']
     counters, base_status = final['counters'], final['bridge_status']
     summary = {
@@ -413,6 +428,8 @@ def _summarise(plan: _Plan, status: str, reached_at: float | None, final: dict[s
         'bag': str(plan.bag), 'bag_message_counts': runlog['counts'],
         'wall_time_s': wall,
     }
+    if 'processes' in final:
+        summary['processes'] = final['processes']
     png = plan.out / f'{plan.scenario}.png'
     exc = plan.excitation
     how = (f'clock excitation λ={exc["lambda"]}, α={exc["alpha"]}' if 'lambda' in exc else
@@ -450,6 +467,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     p.add_argument('--config', help='path of scenarios.yaml')
     p.add_argument('--quiet', action='store_true', help='no progress lines')
     p.add_argument('--domain-id', type=int, help='DDS domain (default: random in 1..100)')
+    p.add_argument('--processes', action='store_true',
+                   help='every node its own OS process (console scripts, python-can-remote '
+                        'bus on 127.0.0.1), as on the robot')
     p.add_argument('--excitation', choices=('clock', 'paper'),
                    help="default: the robot file's controller as shipped; 'clock': its clock "
                         "excitation (its lambda, alpha); 'paper': the clock excitation with the "
@@ -461,12 +481,16 @@ def main(argv: Sequence[str] | None = None) -> int:
         p.error(f'--duration (={a.duration}) must be in (0, 3600] s')
     try:
         summary = run(a.scenario, a.robot, a.start, a.goal, a.duration, a.out, a.seed,
-                      not a.quiet, a.config, domain_id=a.domain_id, excitation=a.excitation)
-    except (ConfigError, FileExistsError, TimeoutError) as e:
+                      not a.quiet, a.config, domain_id=a.domain_id, excitation=a.excitation,
+                      processes=a.processes)
+    except (ConfigError, FileExistsError, TimeoutError, RuntimeError) as e:
         print(f'rmpc_demo: error: {e}', file=sys.stderr)
         return 2
     print(json.dumps(summary, indent=2))
     ok = (summary['final_position_error_m'] <= 0.1 and summary['final_heading_error_rad'] <= 0.1)
+    if 'processes' in summary:
+        procs = summary['processes']
+        ok = ok and not procs['tracebacks'] and all(c == 0 for c in procs['exit_codes'].values())
     print(f"rmpc_demo: {summary['status']}; true final error "
           f"{summary['final_position_error_m']:.3f} m, "
           f"{summary['final_heading_error_rad']:.3f} rad; wrote {summary['png']}, "

@@ -75,7 +75,7 @@ class CanServer:
         self._log = open(log, 'wb')
         self.proc = subprocess.Popen(
             [sys.executable, '-m', 'can_remote', '-i', 'virtual', '-c', channel,
-             '-H', '127.0.0.1', '-p', str(self.port), '-v', '1'],
+             '-H', '127.0.0.1', '-p', str(self.port)],
             stdout=self._log, stderr=subprocess.STDOUT, start_new_session=True)
         deadline = time.monotonic() + timeout
         while True:
@@ -91,7 +91,7 @@ class CanServer:
                 time.sleep(0.05)
 
     def bus_params(self) -> dict[str, Any]:
-        """The bridge's / drive simulator's bus parameters for this server."""
+        """Return the bridge's / drive simulator's bus parameters for this server."""
         return {'can_interface': 'remote', 'can_channel': self.url}
 
     def bus(self):
@@ -174,7 +174,7 @@ class NodeProcess:
         return int(self.proc.returncode)
 
     def output(self) -> str:
-        """What the process has written so far (stdout and stderr)."""
+        """Return what the process has written so far (stdout and stderr)."""
         if not self._log.closed:
             self._log.flush()
         return self.log_path.read_text(errors='replace')

@@ -1,0 +1,385 @@
+"""``rmpc_demo --processes``: the run's nodes as separate OS processes, as on the robot.
+
+The simulated drives (``rmpc_drive_sim``), the CAN bridge (``rmpc_can_bridge``), the controller
+(``rmpc_node``) and the recorder (``rmpc_record``) are started from their console scripts with
+``config/<robot>.yaml`` and a parameter file of the run's overrides (the bus: python-can-remote's
+server on 127.0.0.1, :class:`~rmpc_controller.tools.procstack.CanServer`; the scenario's road
+for the simulator). The demo process only publishes the goal and watches: ``/diagnostics``
+(controller and bridge state, counters, faults), ``odom``, ``cmd_vel`` and the simulator's
+``~/ground_truth``. :class:`ProcStack` offers what :class:`rmpc_controller.tools.demo._Stack`
+offers, read from those topics, so the run, its end and the summary are the same code.
+"""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+import signal
+import threading
+import time
+from typing import Any
+
+import numpy as np
+
+from rmpc_controller.core.chained import pose_error
+from rmpc_controller.tools import scenarios as scen
+from rmpc_controller.tools.procstack import CanServer, NodeProcess, write_params
+
+#: processes in start order (stopped in reverse: controller first, so a zero Twist goes out)
+ORDER = ('sim', 'record', 'bridge', 'ctrl')
+SCRIPTS = {'sim': 'rmpc_drive_sim', 'record': 'rmpc_record', 'bridge': 'rmpc_can_bridge',
+           'ctrl': 'rmpc_node'}
+NODE_NAMES = {'sim': 'rmpc_drive_sim', 'record': 'rmpc_record', 'bridge': 'rmpc_can_bridge',
+              'ctrl': 'rmpc_node'}
+
+
+#: SCHED_FIFO priority of the simulated drives and of the CAN server (they stand in for
+#: hardware: drives with their own processors and the cable); above the bridge's
+SIM_PRIORITY = 70
+
+
+def _values(status) -> dict[str, str]:
+    return {kv.key: kv.value for kv in status.values}
+
+
+class _Watch:
+    """The latest of each watched topic, from the demo's own node (thread-safe enough)."""
+
+    def __init__(self) -> None:
+        self.lock = threading.Lock()
+        self.truth: np.ndarray | None = None
+        self.truth_vw = (0.0, 0.0)
+        self.odom: np.ndarray | None = None
+        self.ctrl: dict[str, str] = {}
+        self.ctrl_level = 0
+        self.bridge: dict[str, str] = {}
+        self.bridge_level = 0
+        self.bridge_message = ''
+        self.drives: dict[str, dict[str, str]] = {}
+        self.sim: dict[str, str] = {}
+        self.cmds: list[tuple[float, float, float]] = []  # (monotonic, v, omega)
+        self.truths: list[tuple[float, float, float]] = []  # (monotonic, v, omega) true
+
+
+class _CtrlView:
+    def __init__(self, w: _Watch, odom_frame_id: str) -> None:
+        self.w = w
+        self.p = type('P', (), {'odom_frame_id': odom_frame_id})()
+
+    @property
+    def counters(self) -> dict[str, int]:
+        out = {}
+        for k, v in self.w.ctrl.items():
+            try:
+                out[k] = int(v)
+            except ValueError:
+                pass
+        out.setdefault('goals_reached', 0)
+        return out
+
+    @property
+    def state(self) -> str:
+        return self.w.ctrl.get('state', 'unknown')
+
+    @property
+    def odom_pose(self) -> np.ndarray | None:
+        return self.w.odom
+
+    def tick_time_percentiles(self) -> tuple[float, float]:
+        c = self.w.ctrl
+        return (float(c.get('tick_time_ms_p50', 'nan')) * 1e-3,
+                float(c.get('tick_time_ms_p99', 'nan')) * 1e-3)
+
+
+class _BridgeView:
+    def __init__(self, w: _Watch) -> None:
+        self.w = w
+
+    @property
+    def enabled(self) -> bool:
+        return self.w.bridge.get('enabled') == 'True'
+
+    @property
+    def faults(self) -> list[str]:
+        return [v for k, v in sorted(self.w.bridge.items()) if k.startswith('fault_')]
+
+    def odometry_pose(self) -> np.ndarray:
+        return np.array(self.w.odom if self.w.odom is not None else np.full(3, np.nan))
+
+    def status(self) -> dict[str, Any]:
+        counters = {}
+        for k in ('cycles', 'sync_tx', 'rpdo_tx', 'missed_tpdo', 'bus_errors', 'error_frames',
+                  'rx_frames', 'rejected_commands'):
+            if k in self.w.bridge:
+                counters[k] = int(self.w.bridge[k])
+        drives = {}
+        for name, d in self.w.drives.items():
+            drives[name] = {k: _num(d.get(k, '')) for k in ('tpdo1_rx', 'heartbeats_rx',
+                                                           'emcy_rx', 'last_emcy', 'state')}
+        return {'counters': counters, 'faults': self.faults, 'drives': drives,
+                'enabled': self.enabled}
+
+
+class _SimView:
+    def __init__(self, w: _Watch) -> None:
+        self.w = w
+
+    def true_pose(self) -> np.ndarray:
+        return np.array(self.w.truth if self.w.truth is not None else np.full(3, np.nan))
+
+    def emcy_sent(self) -> dict[str, list[int]]:
+        out = {}
+        for side in ('left', 'right'):
+            text = self.w.sim.get(f'emcy_sent_{side}', '')
+            out[side] = [int(c, 16) for c in text.split()]
+        return out
+
+
+def _level(st) -> int:
+    lv = st.level
+    return lv[0] if isinstance(lv, (bytes, bytearray)) else int(lv)
+
+
+def _num(v: str) -> Any:
+    try:
+        return int(v)
+    except ValueError:
+        return v
+
+
+class _RoadView:
+    """The simulator's road statistics, from its diagnostics (as sim.road.Road has them)."""
+
+    def __init__(self, w: _Watch) -> None:
+        self.w = w
+
+    def _f(self, key: str) -> float:
+        return float(self.w.sim.get(key, 'nan'))
+
+    @property
+    def max_wheel_acceleration(self) -> float:
+        return self._f('max_wheel_acceleration')
+
+    @property
+    def sliding_time(self) -> float:
+        return self._f('sliding_time_s')
+
+    @property
+    def max_slip_speed(self) -> float:
+        return self._f('max_slip_speed')
+
+
+class ProcStack:
+    """The run's nodes as processes (see the module docstring); the interface of ``_Stack``."""
+
+    def __init__(self, plan) -> None:
+        import rclpy
+        self.plan = plan
+        self.logs = plan.out / 'logs'
+        self.server = CanServer(self.logs / 'can_server.log', channel=plan.channel)
+        _realtime(self.server.proc.pid, SIM_PRIORITY)
+        self.procs: dict[str, NodeProcess] = {}
+        self.exit_codes: dict[str, int] = {}
+        self.watch = _Watch()
+        self.context = rclpy.Context()
+        rclpy.init(context=self.context, domain_id=plan.domain_id)
+        self._stop = threading.Event()
+        self.ctrl = _CtrlView(self.watch, plan.ctrl_params.get('odom_frame_id', 'odom'))
+        self.bridge = _BridgeView(self.watch)
+        self.sim = _SimView(self.watch)
+        self.road = _RoadView(self.watch)
+
+    # -- processes -------------------------------------------------------------------------
+    def _param_files(self) -> dict[str, list[Path]]:
+        plan, bus = self.plan, self.server.bus_params()
+        robot_yaml = scen.config_dir() / f'{plan.robot.name}.yaml'
+        d = self.logs.parent / 'params'
+        road = plan.road
+        spec = road.spec
+        sim = dict(plan.sim_params, **bus, road_name=spec.name,
+                   road_friction=spec.friction or 0.0, road_creep=spec.creep,
+                   road_rolling_resistance=spec.rolling_resistance,
+                   road_slope_deg=spec.slope_deg, road_uphill=road.uphill,
+                   road_bump_height=spec.bump_height, road_bump_spacing=spec.bump_spacing,
+                   road_bump_length=spec.bump_length, road_tyre_contact=spec.tyre_contact,
+                   road_radius_noise=spec.radius_noise, road_seed=plan.seed,
+                   rated_acceleration=plan.drive_kwargs['rated_acceleration'])
+        sim['thread_priority'] = SIM_PRIORITY
+        bridge = dict(plan.bridge_params, **bus)
+        record = {'output': str(plan.bag), 'flush_period': 0.5}
+        return {
+            'sim': [write_params(d / 'rmpc_drive_sim.yaml', 'rmpc_drive_sim', sim)],
+            'record': [write_params(d / 'rmpc_record.yaml', 'rmpc_record', record)],
+            'bridge': [robot_yaml, write_params(d / 'rmpc_can_bridge.yaml', 'rmpc_can_bridge',
+                                                bridge)],
+            'ctrl': [robot_yaml, write_params(d / 'rmpc_node.yaml', 'rmpc_node',
+                                              plan.ctrl_params)],
+        }
+
+    def start(self, key: str, files: list[Path] | None = None) -> NodeProcess:
+        """(Re)start one node's process."""
+        files = files or self._files[key]
+        p = NodeProcess(SCRIPTS[key], files, self.logs / f'{SCRIPTS[key]}.log',
+                        self.plan.domain_id)
+        self.procs[key] = p
+        return p
+
+    def build(self, plan) -> None:
+        """Start the processes and the watcher; wait until the graph is connected."""
+        self._files = self._param_files()
+        self._make_watcher()
+        for key in ORDER:
+            self.start(key)
+            if key == 'sim':
+                time.sleep(0.5)   # drives up before the bridge looks for them
+        node = self.node
+        self._wait(lambda: self.bridge.enabled, 30.0, 'drives enabled (bridge diagnostics)')
+        self._wait(lambda: node.count_subscribers('/goal_pose') >= 2, 20.0,
+                   'goal_pose subscribed by the controller and the recorder')
+        self._wait(lambda: node.count_subscribers('/rmpc_node/debug') >= 1, 20.0,
+                   'the recorder subscribed to the controller')
+        self._wait(lambda: 'state' in self.watch.ctrl, 20.0, 'controller diagnostics')
+        self._wait(lambda: self.watch.truth is not None and self.watch.odom is not None, 10.0,
+                   'ground truth and odometry')
+        time.sleep(1.0)   # let the recorder's subscriptions match their publishers
+
+    def _wait(self, pred, timeout: float, what: str) -> None:
+        deadline = time.monotonic() + timeout
+        while not pred():
+            for key, p in self.procs.items():
+                if not p.alive() and key not in self.exit_codes:
+                    raise RuntimeError(f'{SCRIPTS[key]} exited with {p.proc.returncode} while '
+                                       f'waiting for {what}:\n{p.output()[-2000:]}')
+            if time.monotonic() > deadline:
+                raise TimeoutError(f'rmpc_demo --processes: timed out waiting for {what}')
+            time.sleep(0.05)
+
+    # -- the watcher node ------------------------------------------------------------------
+    def _make_watcher(self) -> None:
+        from diagnostic_msgs.msg import DiagnosticArray
+        from geometry_msgs.msg import PoseStamped, Twist
+        from nav_msgs.msg import Odometry
+        import rclpy
+        from rclpy.executors import SingleThreadedExecutor
+
+        from rmpc_controller.ros.conversions import quaternion_to_yaw
+        self.node = node = rclpy.create_node('rmpc_demo', context=self.context)
+        w = self.watch
+
+        def pose(msg) -> np.ndarray:
+            p = msg.pose.pose
+            return np.array([p.position.x, p.position.y, quaternion_to_yaw(p.orientation)])
+
+        def on_truth(msg) -> None:
+            w.truth = pose(msg)
+            w.truths.append((time.monotonic(), msg.twist.twist.linear.x,
+                             msg.twist.twist.angular.z))
+
+        def on_odom(msg) -> None:
+            w.odom = pose(msg)
+
+        def on_cmd(msg) -> None:
+            w.cmds.append((time.monotonic(), msg.linear.x, msg.angular.z))
+
+        def on_diag(msg) -> None:
+            for st in msg.status:
+                name = st.name
+                if name.endswith('RMPC controller'):
+                    w.ctrl, w.ctrl_level = _values(st), _level(st)
+                elif name.endswith(': bridge'):
+                    w.bridge, w.bridge_message = _values(st), st.message
+                elif name.endswith(' drive') and 'rmpc_can_bridge' in name:
+                    w.drives[name.rsplit(': ', 1)[1].split()[0]] = _values(st)
+                elif 'rmpc_drive_sim' in name:
+                    w.sim = _values(st)
+
+        node.create_subscription(Odometry, '/rmpc_drive_sim/ground_truth', on_truth, 50)
+        node.create_subscription(Odometry, 'odom', on_odom, 50)
+        node.create_subscription(Twist, 'cmd_vel', on_cmd, 50)
+        node.create_subscription(DiagnosticArray, '/diagnostics', on_diag, 50)
+        self.goal_pub = node.create_publisher(PoseStamped, 'goal_pose', 10)
+        self.executor = SingleThreadedExecutor(context=self.context)
+        self.executor.add_node(node)
+
+        def spin() -> None:
+            while not self._stop.is_set():
+                self.executor.spin_once(timeout_sec=0.02)
+        self._thread = threading.Thread(target=spin, name='rmpc_demo-watch', daemon=True)
+        self._thread.start()
+
+    # -- the run ---------------------------------------------------------------------------
+    def send_goal(self, goal_odom: np.ndarray) -> float:
+        from geometry_msgs.msg import PoseStamped
+
+        from rmpc_controller.ros.conversions import yaw_to_quaternion
+        msg = PoseStamped()
+        msg.header.frame_id = self.ctrl.p.odom_frame_id
+        msg.header.stamp = self.node.get_clock().now().to_msg()
+        msg.pose.position.x, msg.pose.position.y = float(goal_odom[0]), float(goal_odom[1])
+        msg.pose.orientation = yaw_to_quaternion(float(goal_odom[2]))
+        self.goal_pub.publish(msg)
+        return time.monotonic()
+
+    def final_state(self, goal_odom: np.ndarray) -> dict[str, Any]:
+        time.sleep(1.2)   # one more /diagnostics period of every node
+        p50, p99 = self.ctrl.tick_time_percentiles()
+        status = self.bridge.status()
+        return {
+            'tick_p50': p50, 'tick_p99': p99, 'bridge_status': status,
+            'counters': self.ctrl.counters, 'drives': status['drives'],
+            'sim_emcy': {name: [f'0x{c:04X}' for c in codes]
+                         for name, codes in self.sim.emcy_sent().items()},
+            'true_final': pose_error(self.sim.true_pose(), goal_odom),
+            'odom_final': pose_error(self.bridge.odometry_pose(), goal_odom),
+            'road': self.road,
+        }
+
+    def stop(self, key: str, sig: int = signal.SIGINT, timeout: float = 10.0) -> int:
+        """Stop one process with ``sig``; return (and keep) its exit code."""
+        p = self.procs[key]
+        code = p.stop(sig, timeout)
+        self.exit_codes[key] = code
+        return code
+
+    def close(self) -> None:
+        """SIGINT every process (controller first), then the server and the watcher."""
+        import rclpy
+        try:
+            for key in reversed(ORDER):
+                if key in self.procs and key not in self.exit_codes:
+                    self.stop(key)
+        finally:
+            self.server.close()
+            self._stop.set()
+            if hasattr(self, '_thread'):
+                self._thread.join(2.0)
+                self.executor.shutdown(timeout_sec=1.0)
+                self.node.destroy_node()
+            rclpy.try_shutdown(context=self.context)
+
+
+def _realtime(pid: int, priority: int) -> bool:
+    """Put every thread of process ``pid`` at SCHED_FIFO ``priority`` (if the OS allows)."""
+    import os
+    ok = True
+    for tid in os.listdir(f'/proc/{pid}/task') if os.path.isdir(f'/proc/{pid}/task') else []:
+        try:
+            os.sched_setscheduler(int(tid), os.SCHED_FIFO, os.sched_param(priority))
+        except OSError:
+            ok = False
+    return ok
+
+
+def tracebacks(stack: ProcStack) -> dict[str, str]:
+    """Return the processes whose log holds a traceback: name -> the log's tail."""
+    out = {}
+    for key, p in stack.procs.items():
+        text = p.output()
+        if 'Traceback' in text:
+            out[SCRIPTS[key]] = text[-3000:]
+    return out
+
+
+def distance(pose: np.ndarray, goal: np.ndarray) -> float:
+    e = pose_error(pose, goal)
+    return math.hypot(e[0], e[1])
