@@ -32,8 +32,11 @@ if [[ "${1:-}" == "--keep" ]]; then
   keep=1
   shift
 fi
-pip_opts=(--quiet --disable-pip-version-check --no-input)
+pip_opts=(--quiet --disable-pip-version-check --no-input --root-user-action=ignore)
 say() { echo "robot_env_test: $*" >&2; }
+# pip, without the notes about find-links/index folders of this machine's pip config that
+# do not exist here (one per package)
+quiet_pip() { "$@" 2> >(grep -v "^WARNING: Location 'file:" >&2); }
 die() { say "$*"; exit 1; }
 
 # --- the interpreter to copy: the one scripts/setup.sh would use -------------------------
@@ -79,7 +82,7 @@ got="$("$sys_py" -c 'import site, sys; print(sys.prefix, *site.getsitepackages()
 [[ "$got" == "$sysroot $sysroot/lib/python$ver/site-packages" ]] \
   || die "the copied interpreter does not take $sysroot as its prefix (got: $got)"
 "$sys_py" -m ensurepip --default-pip >/dev/null
-"$sys_py" -m pip install "${pip_opts[@]}" --no-warn-script-location \
+quiet_pip "$sys_py" -m pip install "${pip_opts[@]}" --no-warn-script-location \
   -r "$repo/scripts/ubuntu-24.04-apt.txt"
 stdlib="$("$sys_py" -c 'import sysconfig; print(sysconfig.get_path("stdlib"))')"
 printf '[externally-managed]\nError=Stand-in for Ubuntu 24.04: use a venv.\n' \
@@ -93,7 +96,7 @@ ros="$work/opt/ros/jazzy"
 mapfile -t ros_pins < <(grep -E '^ros-jazzy-' "$repo/requirements.txt")
 [[ ${#ros_pins[@]} -gt 0 ]] || die "requirements.txt pins no ros-jazzy-* wheel"
 "$sys_py" -m venv --system-site-packages "$ros"
-"$ros/bin/python" -m pip install "${pip_opts[@]}" "${ros_pins[@]}"
+quiet_pip "$ros/bin/python" -m pip install "${pip_opts[@]}" "${ros_pins[@]}"
 ros_site="$ros/lib/python$ver/site-packages"
 for name in numpy scipy yaml matplotlib can; do
   [[ ! -e "$ros_site/$name" ]] || die "the ROS wheels replaced apt's $name ($ros_site/$name)"
@@ -130,7 +133,7 @@ python3 -m venv --system-site-packages venv                # (rosdep install: th
 touch venv/COLCON_IGNORE                                   #  apt's packages already)
 # shellcheck disable=SC1091
 source venv/bin/activate
-pip install "${pip_opts[@]}" -r src/rmpc_controller/requirements-robot.txt
+quiet_pip pip install "${pip_opts[@]}" -r src/rmpc_controller/requirements-robot.txt
 python -m colcon build --event-handlers console_direct- console_cohesion- summary+ \
   > "$work/colcon_build.log" 2>&1 || { cat "$work/colcon_build.log" >&2; die "colcon build failed"; }
 # shellcheck disable=SC1091
@@ -141,24 +144,31 @@ set -u
 python - "$sysroot" "$ros" "$ws" <<'EOF' || die "the robot venv does not use apt's packages"
 import importlib, sys
 sysroot, ros, ws = sys.argv[1:]
+
+
+def where(name):
+    m = importlib.import_module(name)
+    return m, m.__file__ or list(m.__path__)[0]  # __file__ is None for a namespace package
+
+
 want = {'numpy': '1.26.4', 'scipy': '1.11.4', 'matplotlib': '3.6.3', 'yaml': '6.0.1',
         'can': '4.1.0'}
 bad = []
 for name, version in want.items():
-    m = importlib.import_module(name)
-    if m.__version__ != version or not m.__file__.startswith(sysroot + '/'):
-        bad.append(f'{name} {m.__version__} from {m.__file__} (want apt\'s {version})')
+    m, path = where(name)
+    if m.__version__ != version or not path.startswith(sysroot + '/'):
+        bad.append(f'{name} {m.__version__} from {path} (want apt\'s {version})')
 for name in ('rclpy', 'geometry_msgs'):
-    m = importlib.import_module(name)
-    if not m.__file__.startswith(ros + '/'):
-        bad.append(f'{name} from {m.__file__} (want /opt/ros/jazzy)')
-for name in ('osqp', 'canopen', 'rosbags', 'numba'):
-    m = importlib.import_module(name)
-    if not m.__file__.startswith(ws + '/venv/'):
-        bad.append(f'{name} from {m.__file__} (want the venv)')
-m = importlib.import_module('rmpc_controller')
-if not m.__file__.startswith(ws + '/install/'):
-    bad.append(f'rmpc_controller from {m.__file__} (want install/)')
+    m, path = where(name)
+    if not path.startswith(ros + '/'):
+        bad.append(f'{name} from {path} (want /opt/ros/jazzy)')
+for name in ('osqp', 'canopen', 'rosbags', 'can_remote', 'numba'):
+    m, path = where(name)
+    if not path.startswith(ws + '/venv/'):
+        bad.append(f'{name} from {path} (want the venv)')
+m, path = where('rmpc_controller')
+if not path.startswith(ws + '/install/'):
+    bad.append(f'rmpc_controller from {path} (want install/)')
 print('\n'.join(bad), file=sys.stderr)
 sys.exit(1 if bad else 0)
 EOF
@@ -197,7 +207,7 @@ say "apt's numpy/scipy/matplotlib/yaml/can and /opt/ros rclpy in use; colcon ins
     "launch file, config/rob1.yaml, rob2.yaml and ${#scripts[@]} executables (venv #!)"
 
 # --- the whole test suite ---------------------------------------------------------------------
-pip install "${pip_opts[@]}" -r src/rmpc_controller/requirements-robot-test.txt
+quiet_pip pip install "${pip_opts[@]}" -r src/rmpc_controller/requirements-robot-test.txt
 cd src/rmpc_controller
 set +e
 python -m pytest -q -p no:cacheprovider "$@"
