@@ -23,6 +23,7 @@ console_scripts = [
     'rmpc_record = rmpc_controller.ros.recorder_node:main',
     'rmpc_plot = rmpc_controller.tools.plot:main',
     'rmpc_demo = rmpc_controller.tools.demo:main',
+    'rmpc_faults = rmpc_controller.tools.faults:main',
 ]
 
 setup(

@@ -55,16 +55,23 @@ PERIOD_WINDOW = 60000  # cycle periods kept for the statistics (10 min at 100 Hz
 HEARTBEAT_OPERATIONAL = 0x05
 
 
+#: SocketCAN error class "bus off" (linux/can/error.h CAN_ERR_BUSOFF) in an error frame's id
+CAN_ERR_BUSOFF = 0x00000040
+
+
 class _BusMonitor(can.Listener):
-    """Counts received frames and error frames on the master's bus."""
+    """Counts received frames and error frames (and bus-off reports) on the master's bus."""
 
     def __init__(self) -> None:
         self.rx_frames = 0
         self.error_frames = 0
+        self.bus_off = 0
 
     def on_message_received(self, msg: can.Message) -> None:
         if msg.is_error_frame:
             self.error_frames += 1
+            if msg.arbitration_id & CAN_ERR_BUSOFF:
+                self.bus_off += 1
         else:
             self.rx_frames += 1
 
@@ -152,6 +159,7 @@ class DiffDriveBase:
             drive.tpdo_listeners.append(self._on_tpdo)
         self.counters = CycleCounters()
         self._last_cycle: float | None = None
+        self._bus_off_seen = 0
         self.cycle_periods: deque[float] = deque(maxlen=PERIOD_WINDOW)  # [s], the latest
         self.odometry = Odometry()
         self.faults: list[str] = []
@@ -292,6 +300,9 @@ class DiffDriveBase:
             if drive.control.error:
                 self.latch_fault(drive.control.error)
                 drive.control.error = None
+        if self.monitor.bus_off > self._bus_off_seen:
+            self._bus_off_seen = self.monitor.bus_off
+            self.latch_fault('CAN controller bus-off (error frame)')
         if self.counters.consecutive_missed >= cfg.max_missed_tpdo:
             self.latch_fault(f'stale TPDOs: none for {self.counters.consecutive_missed} cycles')
 

@@ -27,7 +27,7 @@ from rclpy.qos import QoSProfile
 from std_msgs.msg import Float64MultiArray
 from std_srvs.srv import Trigger
 
-from rmpc_controller.core.chained import pose_error, wrap_angle
+from rmpc_controller.core.chained import pose_error, to_chained, wrap_angle
 from rmpc_controller.core.config import ConfigError
 from rmpc_controller.core.kinematics import saturate_curvature
 from rmpc_controller.core.record import DEBUG_LABELS, TickRecord
@@ -153,6 +153,7 @@ class RmpcNode(Node):
                 raise ValueError(f"goal frame '{msg.header.frame_id}' is not the odometry "
                                  f"frame '{self.p.odom_frame_id}' (no tf2 transform is done)")
             goal = conv.pose_from_msg(msg.pose)
+            self._check_goal_bounds(goal)
         except ValueError as e:
             self.counters['rejected_goal'] += 1
             self.get_logger().error(f'goal rejected: {e}')
@@ -163,6 +164,22 @@ class RmpcNode(Node):
         self.state = NodeState.ACTIVE
         self.get_logger().info(f'new goal x={goal[0]:.3f} y={goal[1]:.3f} '
                                f'theta={goal[2]:.3f}')
+
+    def _check_goal_bounds(self, goal: np.ndarray) -> None:
+        """ValueError when the robot, seen from ``goal``, is outside the state bounds.
+
+        The MPC's state constraints |xi1|, |xi2| <= xi_max hold in the goal's chained
+        coordinates; a goal so far away that the current pose violates them has no feasible
+        QP (checked against the latest odometry; without odometry the tick checks later).
+        """
+        if self.odom_pose is None:
+            return
+        chi = to_chained(pose_error(self.odom_pose, goal))
+        worst = float(max(abs(chi[1]), abs(chi[2])))
+        if worst > self.cfg.xi_max:
+            raise ValueError(f'goal x={goal[0]:.3f} y={goal[1]:.3f} is outside the state bounds '
+                             f'from the current pose: |xi| = {worst:.3f} m > xi_max '
+                             f'(={self.cfg.xi_max:.3f} m)')
 
     def _on_cancel(self, request, response):
         had = self.goal is not None

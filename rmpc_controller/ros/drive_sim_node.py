@@ -15,6 +15,7 @@ import can
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from nav_msgs.msg import Odometry
 import numpy as np
+from rcl_interfaces.msg import SetParametersResult
 from rclpy.node import Node
 
 from rmpc_controller.core.schema import Config, ConfigError, param
@@ -28,7 +29,7 @@ from rmpc_controller.sim.road import Road, RoadSpec
 
 @dataclass(frozen=True)
 class DriveSimConfig(Config):
-    """Parameters of ``rmpc_drive_sim`` (all read-only)."""
+    """Parameters of ``rmpc_drive_sim`` (read-only but the ``*_fault`` ones)."""
 
     can_interface: str = param('virtual', 'python-can interface')
     can_channel: str = param('rmpc', 'python-can channel')
@@ -66,6 +67,11 @@ class DriveSimConfig(Config):
     thread_priority: int = param(0, 'SCHED_FIFO priority of the simulated drives (they stand '
                                  'in for hardware with its own processor); 0: normal', lo=0,
                                  hi=99)
+    left_fault: str = param('', "simulated fault of the left drive (dynamic): '' none, 'emcy' "
+                            "a drive fault with EMCY 0x2310, 'mute' heartbeat and TPDOs lost",
+                            choices=('', 'emcy', 'mute'))
+    right_fault: str = param('', 'simulated fault of the right drive (as left_fault)',
+                             choices=('', 'emcy', 'mute'))
     rated_acceleration: float = param(0.0, "drives' peak acceleration [counts/s^2] "
                                       '(0: the drive model default)', lo=0.0, hi=1e9)
 
@@ -83,6 +89,10 @@ class DriveSimConfig(Config):
     KIND: ClassVar[str] = 'drive simulator'
 
 
+#: the dynamic fault parameters -> drive
+FAULT_PARAMS = {'left_fault': 'left', 'right_fault': 'right'}
+
+
 class DriveSimNode(Node):
     """Simulated base on an injected bus, publishing the true pose.
 
@@ -96,7 +106,8 @@ class DriveSimNode(Node):
                  conditions: RoadConditions | None = None, drive_kwargs: dict | None = None,
                  **kwargs: Any) -> None:
         super().__init__('rmpc_drive_sim', **kwargs)
-        values = declare_parameters(self, DriveSimConfig.schema(), read_only=True)
+        values = declare_parameters(self, DriveSimConfig.schema(),
+                                    read_only=set(DriveSimConfig.schema()) - set(FAULT_PARAMS))
         cfg = DriveSimConfig.from_dict(values)
         p = cfg.to_dict()
         if conditions is None:
@@ -117,6 +128,9 @@ class DriveSimNode(Node):
                                  p['encoder_lines'], p['left_sign'], p['right_sign'])
         self.sim = SimulatedBase(bus, p['left_node_id'], p['right_node_id'], geometry=geometry,
                                  conditions=conditions, drive_kwargs=drive_kwargs)
+        for name, side in FAULT_PARAMS.items():
+            self._apply_fault(side, p[name])
+        self.add_on_set_parameters_callback(self._on_set_parameters)
         self.truth_pub = self.create_publisher(Odometry, '~/ground_truth', 10)
         self.diag_pub = self.create_publisher(DiagnosticArray, '/diagnostics', 10)
         self.create_timer(p['publish_period'], self._publish)
@@ -129,6 +143,31 @@ class DriveSimNode(Node):
     def emcy_sent(self) -> dict[str, list[int]]:
         """Return the EMCY error codes each simulated drive has sent so far, by drive name."""
         return {d.name: list(d.emcy_sent) for d in self.sim.drives}
+
+    def _apply_fault(self, side: str, fault: str) -> None:
+        drive = self.sim.left if side == 'left' else self.sim.right
+        if fault == 'emcy':
+            drive.inject_fault(0x2310)
+        elif fault == 'mute':
+            drive.set_mute(True)
+        else:
+            drive.clear_fault_condition()
+            drive.set_mute(False)
+        if fault:
+            self.get_logger().warning(f'{side} drive: simulated fault {fault!r}')
+
+    def _on_set_parameters(self, params) -> SetParametersResult:
+        for prm in params:
+            if prm.name not in FAULT_PARAMS:
+                return SetParametersResult(successful=False,
+                                           reason=f'{prm.name} is read-only; restart the node')
+            if prm.value not in ('', 'emcy', 'mute'):
+                return SetParametersResult(
+                    successful=False, reason=f"{prm.name} (={prm.value!r}) must be one of "
+                                             "'', 'emcy', 'mute'")
+        for prm in params:
+            self._apply_fault(FAULT_PARAMS[prm.name], prm.value)
+        return SetParametersResult(successful=True)
 
     def diagnostics(self) -> DiagnosticArray:
         """Build the simulator's /diagnostics: EMCY codes sent, the road's wheel statistics."""

@@ -57,8 +57,8 @@ class _Watch:
         self.bridge_message = ''
         self.drives: dict[str, dict[str, str]] = {}
         self.sim: dict[str, str] = {}
-        self.cmds: list[tuple[float, float, float]] = []  # (monotonic, v, omega)
-        self.truths: list[tuple[float, float, float]] = []  # (monotonic, v, omega) true
+        self.cmds: list[tuple[float, float, float]] = []  # (time.time, v, omega) cmd_vel
+        self.truths: list[tuple[float, float, float]] = []  # (stamp [s], v, omega) true
 
 
 class _CtrlView:
@@ -135,6 +135,14 @@ class _SimView:
         return out
 
 
+def _call(cli, req, timeout: float):
+    fut = cli.call_async(req)
+    deadline = time.monotonic() + timeout
+    while not fut.done() and time.monotonic() < deadline:
+        time.sleep(0.01)
+    return fut.result() if fut.done() else None
+
+
 def _level(st) -> int:
     lv = st.level
     return lv[0] if isinstance(lv, (bytes, bytearray)) else int(lv)
@@ -179,6 +187,10 @@ class ProcStack:
         self.server = CanServer(self.logs / 'can_server.log', channel=plan.channel)
         _realtime(self.server.proc.pid, SIM_PRIORITY)
         self.procs: dict[str, NodeProcess] = {}
+        self.remaps: dict[str, dict[str, str]] = {}  # node key -> topic remaps
+        self.extra_bags: list[Path] = []
+        self._relay = False
+        self.relay_paused = False
         self.exit_codes: dict[str, int] = {}
         self.watch = _Watch()
         self.context = rclpy.Context()
@@ -217,12 +229,46 @@ class ProcStack:
         }
 
     def start(self, key: str, files: list[Path] | None = None) -> NodeProcess:
-        """(Re)start one node's process."""
+        """(Re)start one node's process (with the remaps in :attr:`remaps`)."""
         files = files or self._files[key]
-        p = NodeProcess(SCRIPTS[key], files, self.logs / f'{SCRIPTS[key]}.log',
-                        self.plan.domain_id)
+        n = sum(1 for k in self.exit_codes if k == key)
+        log = self.logs / (f'{SCRIPTS[key]}.log' if key not in self.procs else
+                           f'{SCRIPTS[key]}.{n + 1}.log')
+        p = NodeProcess(SCRIPTS[key], files, log, self.plan.domain_id,
+                        remaps=self.remaps.get(key))
         self.procs[key] = p
         return p
+
+    def restart_files(self, key: str) -> list[Path]:
+        """Parameter files for a restart (the recorder gets a new bag beside the old one)."""
+        files = list(self._files[key])
+        if key == 'record':
+            n = len([k for k in self.exit_codes if k == key]) + 1
+            bag = self.plan.out / f'bag_{n}'
+            files = [write_params(self.logs.parent / 'params' / f'rmpc_record.{n}.yaml',
+                                  'rmpc_record', {'output': str(bag), 'flush_period': 0.5})]
+            self.extra_bags.append(bag)
+        return files
+
+    def wait_connected(self, key: str, timeout: float = 30.0) -> None:
+        """Wait until a (re)started node is back in the graph and working."""
+        node = self.node
+        if key == 'bridge':
+            self.watch.bridge = {}
+            self._wait(lambda: self.bridge.enabled, timeout, 'the bridge enabled again')
+        elif key == 'ctrl':
+            self.watch.ctrl = {}
+            self._wait(lambda: 'state' in self.watch.ctrl, timeout, 'controller diagnostics')
+        elif key == 'record':
+            self._wait(lambda: node.count_subscribers('/goal_pose') >= 2, timeout,
+                       'the recorder subscribed')
+            time.sleep(1.0)
+
+    def relay_odometry(self) -> None:
+        """Route the bridge's odometry through this process (``relay_paused`` stops it)."""
+        self.remaps['bridge'] = {'odom': 'odom_bridge'}
+        self.relay_paused = False
+        self._relay = True
 
     def build(self, plan) -> None:
         """Start the processes and the watcher; wait until the graph is connected."""
@@ -272,14 +318,15 @@ class ProcStack:
 
         def on_truth(msg) -> None:
             w.truth = pose(msg)
-            w.truths.append((time.monotonic(), msg.twist.twist.linear.x,
+            st = msg.header.stamp
+            w.truths.append((st.sec + st.nanosec * 1e-9, msg.twist.twist.linear.x,
                              msg.twist.twist.angular.z))
 
         def on_odom(msg) -> None:
             w.odom = pose(msg)
 
         def on_cmd(msg) -> None:
-            w.cmds.append((time.monotonic(), msg.linear.x, msg.angular.z))
+            w.cmds.append((time.time(), msg.linear.x, msg.angular.z))
 
         def on_diag(msg) -> None:
             for st in msg.status:
@@ -295,6 +342,13 @@ class ProcStack:
 
         node.create_subscription(Odometry, '/rmpc_drive_sim/ground_truth', on_truth, 50)
         node.create_subscription(Odometry, 'odom', on_odom, 50)
+        if self._relay:
+            relay_pub = node.create_publisher(Odometry, 'odom', 10)
+
+            def on_bridge_odom(msg) -> None:
+                if not self.relay_paused:
+                    relay_pub.publish(msg)
+            node.create_subscription(Odometry, 'odom_bridge', on_bridge_odom, 50)
         node.create_subscription(Twist, 'cmd_vel', on_cmd, 50)
         node.create_subscription(DiagnosticArray, '/diagnostics', on_diag, 50)
         self.goal_pub = node.create_publisher(PoseStamped, 'goal_pose', 10)
@@ -319,6 +373,41 @@ class ProcStack:
         msg.pose.orientation = yaw_to_quaternion(float(goal_odom[2]))
         self.goal_pub.publish(msg)
         return time.monotonic()
+
+    def set_parameters(self, node: str, values: dict[str, Any],
+                       timeout: float = 5.0) -> tuple[bool, str]:
+        """Set parameters of ``node`` (e.g. ``rmpc_node``) over its parameter service."""
+        from rcl_interfaces.srv import SetParameters
+        from rclpy.parameter import Parameter
+        cli = self.node.create_client(SetParameters, f'/{node}/set_parameters')
+        try:
+            if not cli.wait_for_service(timeout_sec=timeout):
+                return False, f'/{node}/set_parameters not available'
+            req = SetParameters.Request()
+            req.parameters = [Parameter(k, value=v).to_parameter_msg() for k, v in values.items()]
+            res = _call(cli, req, timeout)
+            if res is None:
+                return False, 'no answer'
+            bad = [r.reason for r in res.results if not r.successful]
+            return (not bad), '; '.join(bad)
+        finally:
+            self.node.destroy_client(cli)
+
+    def trigger(self, service: str, timeout: float = 5.0) -> tuple[bool, str]:
+        """Call a std_srvs/Trigger service; return (success, message)."""
+        from std_srvs.srv import Trigger
+        cli = self.node.create_client(Trigger, service)
+        try:
+            if not cli.wait_for_service(timeout_sec=timeout):
+                return False, f'{service} not available'
+            res = _call(cli, Trigger.Request(), timeout)
+            return (False, 'no answer') if res is None else (res.success, res.message)
+        finally:
+            self.node.destroy_client(cli)
+
+    def publisher(self, msg_type, topic: str):
+        """Return a publisher of the watcher node (for injecting messages)."""
+        return self.node.create_publisher(msg_type, topic, 10)
 
     def final_state(self, goal_odom: np.ndarray) -> dict[str, Any]:
         time.sleep(1.2)   # one more /diagnostics period of every node
@@ -346,7 +435,7 @@ class ProcStack:
         import rclpy
         try:
             for key in reversed(ORDER):
-                if key in self.procs and key not in self.exit_codes:
+                if key in self.procs and self.procs[key].alive():
                     self.stop(key)
         finally:
             self.server.close()

@@ -1,7 +1,9 @@
 """The stack as separate OS processes, as on the robot: a CAN bus server and one process a node.
 
-* :class:`CanServer`: python-can-remote's server (``python -m can_remote``) serving a
-  python-can ``virtual`` bus on 127.0.0.1 over a websocket; the bridge and the simulated
+* :class:`CanServer`: python-can-remote's server (its ``RemoteServer``, as
+  ``python -m can_remote`` runs it, in :mod:`rmpc_controller.tools.can_server`, which can
+  also lose frames on request) serving a python-can ``virtual`` bus on 127.0.0.1 over a
+  websocket; the bridge and the simulated
   drives open it with ``can_interface: remote``, ``can_channel: ws://127.0.0.1:PORT/``, so
   their CAN frames cross process boundaries as they would cross the cable.
 * :class:`NodeProcess`: one node started from its console script (``rmpc_node``,
@@ -74,9 +76,10 @@ class CanServer:
         log.parent.mkdir(parents=True, exist_ok=True)
         self._log = open(log, 'wb')
         self.proc = subprocess.Popen(
-            [sys.executable, '-m', 'can_remote', '-i', 'virtual', '-c', channel,
-             '-H', '127.0.0.1', '-p', str(self.port)],
-            stdout=self._log, stderr=subprocess.STDOUT, start_new_session=True)
+            [sys.executable, '-m', 'rmpc_controller.tools.can_server', '--channel', channel,
+             '--host', '127.0.0.1', '--port', str(self.port)],
+            stdin=subprocess.PIPE, stdout=self._log, stderr=subprocess.STDOUT,
+            start_new_session=True)
         deadline = time.monotonic() + timeout
         while True:
             if self.proc.poll() is not None:
@@ -90,6 +93,11 @@ class CanServer:
                     raise TimeoutError(f'CAN server not listening on {self.port}') from None
                 time.sleep(0.05)
 
+    def set_drop(self, fraction: float) -> None:
+        """Lose this fraction of the frames from now on (0: none)."""
+        self.proc.stdin.write(f'drop {fraction}\n'.encode())
+        self.proc.stdin.flush()
+
     def bus_params(self) -> dict[str, Any]:
         """Return the bridge's / drive simulator's bus parameters for this server."""
         return {'can_interface': 'remote', 'can_channel': self.url}
@@ -101,6 +109,10 @@ class CanServer:
 
     def close(self) -> None:
         if self.proc.poll() is None:
+            try:
+                self.proc.stdin.close()
+            except OSError:
+                pass
             self.proc.send_signal(_signal.SIGINT)
             try:
                 self.proc.wait(3.0)
@@ -125,11 +137,16 @@ class NodeProcess:
         ROS_DOMAIN_ID of the run.
     overrides : mapping, optional
         ``-p name:=value`` arguments (after the files).
+    env : mapping, optional
+        Extra environment variables.
+    remaps : mapping, optional
+        ``-r from:=to`` topic remappings.
     """
 
     def __init__(self, script: str, params_files: Sequence[Path], log: Path, domain_id: int,
                  overrides: Mapping[str, Any] | None = None,
-                 env: Mapping[str, str] | None = None) -> None:
+                 env: Mapping[str, str] | None = None,
+                 remaps: Mapping[str, str] | None = None) -> None:
         self.script = script
         self.log_path = log
         cmd = executable(script) + ['--ros-args']
@@ -137,6 +154,8 @@ class NodeProcess:
             cmd += ['--params-file', str(f)]
         for k, v in (overrides or {}).items():
             cmd += ['-p', f'{k}:={_ros_value(v)}']
+        for a, b in (remaps or {}).items():
+            cmd += ['-r', f'{a}:={b}']
         log.parent.mkdir(parents=True, exist_ok=True)
         self._log = open(log, 'wb')
         self.cmd = cmd

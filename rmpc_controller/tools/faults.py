@@ -1,0 +1,474 @@
+"""rmpc_faults: inject each fault into a full run of the stack as processes and measure it.
+
+Every row is one run of ``rmpc_demo --processes`` (fig6's start, the goal at the origin,
+:class:`~rmpc_controller.tools.proc_demo.ProcStack`): the goal is sent, the fault is
+injected ``--at`` seconds later while the robot drives, held, cleared, and the run goes on
+until the goal is reached and held (or ``--duration`` ends). A sniffer on the CAN bus
+records every RPDO (the wheel commands the drives get) and EMCY, timestamped by the bus
+server; the simulator's ground truth gives the wheels' standstill. Measured per row:
+
+* ``time_to_zero_command_s``: fault -> the wheels commanded to zero: the first RPDO of the
+  final descent of both drives' target velocities to zero (a ramp on a cmd_vel timeout
+  starts there; a latched fault is a step), or the drive's own EMCY when it stops by itself
+  because the bridge is gone; None when the row must not stop the robot.
+* ``time_to_standstill_s``: fault -> the true wheels stopped (|v| < 5 mm/s, |w| < 0.01 rad/s).
+* ``recovered`` / ``goal_reached``: after the fault is cleared (and, for a latched bridge
+  fault, ``~/reset_faults`` and ``~/enable`` called and the goal sent again, as an operator
+  would), the controller reports the goal reached.
+* ``bag_readable``: the run's rosbag2 opens (an mcap cut off by a killed recorder is
+  repaired into a copy, which counts as readable).
+* ``crashed``: a process that was not killed on purpose printed a traceback or exited != 0.
+
+``--json`` prints ``{"faults": [...], "passed": N, "total": M}``.
+"""
+
+from __future__ import annotations
+
+import argparse
+from dataclasses import dataclass, field
+import json
+import math
+import os
+from pathlib import Path
+import signal
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+from typing import Any, Callable, Sequence
+
+os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
+
+STANDSTILL_V = 0.005    # [m/s]
+STANDSTILL_W = 0.01     # [rad/s]
+STEP_LIMIT = 0.2        # [s] a fault that is not a timeout: zero command within this
+
+
+@dataclass
+class Fault:
+    """One row: how to inject and clear it, what must happen."""
+
+    name: str
+    inject: Callable[['Run'], None]
+    clear: Callable[['Run'], None] | None = None
+    hold: float = 1.0              # [s] between inject and clear
+    stops: bool = True             # the wheels must be commanded to zero
+    limit: Callable[['Run'], float] | None = None   # default STEP_LIMIT
+    recover: str = 'reset'         # 'reset': reset_faults + enable + goal; 'goal'; 'none'
+    check: Callable[['Run'], str] | None = None     # '' or why the row failed
+    burners: int = 0               # CPU burner processes for the whole run
+    killed: tuple[str, ...] = ()   # processes killed on purpose
+    setup: Callable[['Run'], None] | None = None    # before the stack starts
+
+
+@dataclass
+class Run:
+    """What a row's functions work with."""
+
+    stack: Any
+    plan: Any
+    sniff: 'Sniffer'
+    t_fault: float = math.nan          # wall time (time.time) of the injection
+    notes: list[str] = field(default_factory=list)
+    extra: dict[str, Any] = field(default_factory=dict)
+
+
+class Sniffer:
+    """Records RPDO1 targets and EMCY frames of both drives from the bus server."""
+
+    def __init__(self, server, node_ids: tuple[int, int]) -> None:
+        self.bus = server.bus()
+        self.ids = node_ids
+        self.rpdo: dict[int, list[tuple[float, int]]] = {n: [] for n in node_ids}
+        self.emcy: list[tuple[float, int, int]] = []   # (time, node, code)
+        self._stop = threading.Event()
+        self._th = threading.Thread(target=self._run, daemon=True, name='sniffer')
+        self._th.start()
+
+    def _run(self) -> None:
+        import struct
+        while not self._stop.is_set():
+            try:
+                msg = self.bus.recv(0.2)
+            except Exception:  # noqa: BLE001 - the server went away
+                return
+            if msg is None or msg.is_error_frame:
+                continue
+            cob = msg.arbitration_id
+            for n in self.ids:
+                if cob == 0x200 + n and len(msg.data) >= 6:
+                    self.rpdo[n].append((msg.timestamp, struct.unpack_from('<l', msg.data, 2)[0]))
+                elif cob == 0x80 + n and len(msg.data) >= 2 and any(msg.data):
+                    self.emcy.append((msg.timestamp, n, int.from_bytes(msg.data[:2], 'little')))
+
+    def close(self) -> None:
+        self._stop.set()
+        self._th.join(1.0)
+        self.bus.shutdown()
+
+
+def zero_command_time(rpdo: dict[int, list[tuple[float, int]]], t0: float,
+                      t1: float) -> float | None:
+    """Time [s after t0] the wheels were commanded to zero in [t0, t1] (module docstring)."""
+    times = []
+    for series in rpdo.values():
+        pts = [(t, abs(v)) for t, v in series if t0 <= t <= t1]
+        if not pts or pts[-1][1] != 0:
+            return None
+        k = len(pts) - 1
+        while k > 0 and pts[k - 1][1] == 0:
+            k -= 1
+        while k > 0 and pts[k - 1][1] > pts[k][1]:   # back along the ramp down
+            k -= 1
+        times.append(pts[k][0] - t0)
+    return max(0.0, max(times)) if times else None
+
+
+def standstill_time(truths: list[tuple[float, float, float]], t0: float,
+                    hold: float = 0.2) -> float | None:
+    """First time [s after t0] the true twist is zero and stays so for ``hold`` s."""
+    start = None
+    for t, v, w in truths:
+        if t < t0:
+            continue
+        if abs(v) < STANDSTILL_V and abs(w) < STANDSTILL_W:
+            start = t if start is None else start
+            if t - start >= hold:
+                return start - t0
+        else:
+            start = None
+    return None
+
+
+# -- the rows ------------------------------------------------------------------------------
+def _cfg(run: Run, key: str) -> float:
+    return float(run.plan.bridge_params[key])
+
+
+def _sim_fault(side: str, fault: str) -> Callable[[Run], None]:
+    def f(run: Run) -> None:
+        ok, why = run.stack.set_parameters('rmpc_drive_sim', {f'{side}_fault': fault})
+        if not ok:
+            run.notes.append(f'could not set {side}_fault: {why}')
+    return f
+
+
+def _kill(key: str) -> Callable[[Run], None]:
+    def f(run: Run) -> None:
+        run.stack.stop(key, signal.SIGKILL, timeout=5.0)
+    return f
+
+
+def _restart(key: str) -> Callable[[Run], None]:
+    def f(run: Run) -> None:
+        if key == 'record':   # a new bag beside the killed one
+            run.extra['killed_bag'] = run.plan.bag
+        run.stack.start(key, run.stack.restart_files(key))
+        run.stack.wait_connected(key)
+    return f
+
+
+def _drop(fraction: float) -> Callable[[Run], None]:
+    def f(run: Run) -> None:
+        run.stack.server.set_drop(fraction)
+    return f
+
+
+def _error_frames(run: Run) -> None:
+    import can
+    bus = run.stack.server.bus()
+    try:
+        for i in range(100):   # a burst of bus errors, the controller then reports bus-off
+            bus.send(can.Message(arbitration_id=0x00000088, is_error_frame=True, dlc=8,
+                                 data=bytes(8), is_extended_id=True))
+        bus.send(can.Message(arbitration_id=0x00000040, is_error_frame=True, dlc=8,
+                             data=bytes(8), is_extended_id=True))
+    finally:
+        bus.shutdown()
+
+
+def _relay(stop: bool) -> Callable[[Run], None]:
+    def f(run: Run) -> None:
+        run.stack.relay_paused = stop
+    return f
+
+
+def _publish_bad(what: str) -> Callable[[Run], None]:
+    def f(run: Run) -> None:
+        from geometry_msgs.msg import PoseStamped, Twist
+        from nav_msgs.msg import Odometry
+        if what in ('odom_nan', 'odom_inf'):
+            pub, msg = run.stack.publisher(Odometry, 'odom'), Odometry()
+            msg.header.frame_id, msg.child_frame_id = 'odom', 'base_link'
+            bad = math.nan if what == 'odom_nan' else math.inf
+            msg.pose.pose.position.x = bad
+            msg.twist.twist.linear.x = bad
+            msg.pose.pose.orientation.w = 1.0
+        elif what in ('cmd_nan', 'cmd_inf'):
+            pub, msg = run.stack.publisher(Twist, 'cmd_vel'), Twist()
+            msg.linear.x = math.nan if what == 'cmd_nan' else math.inf
+            msg.angular.z = -math.inf
+        else:
+            pub, msg = run.stack.publisher(PoseStamped, 'goal_pose'), PoseStamped()
+            msg.header.frame_id = 'map' if what == 'goal_frame' else 'odom'
+            msg.pose.position.x = 0.0 if what == 'goal_frame' else 40.0
+            msg.pose.orientation.w = 1.0
+        for _ in range(10):
+            msg.header.stamp = run.stack.node.get_clock().now().to_msg() \
+                if hasattr(msg, 'header') else None
+            pub.publish(msg)
+            time.sleep(0.02)
+    return f
+
+
+def _set_ctrl(values: dict[str, Any], expect_ok: bool = True) -> Callable[[Run], None]:
+    def f(run: Run) -> None:
+        ok, why = run.stack.set_parameters('rmpc_node', values)
+        run.extra.setdefault('set_parameters', []).append({'values': values, 'ok': ok,
+                                                           'reason': why})
+        if ok != expect_ok:
+            run.notes.append(f'set {values}: ok={ok} ({why})')
+    return f
+
+
+def _counter(name: str, node: str = 'ctrl') -> Callable[[Run], str]:
+    def f(run: Run) -> str:
+        src = run.stack.watch.ctrl if node == 'ctrl' else run.stack.watch.bridge
+        n = int(src.get(name, '0'))
+        run.extra[name] = n
+        return '' if n > 0 else f'{name} is 0: the fault was not seen'
+    return f
+
+
+def _rejected_param(run: Run) -> str:
+    res = run.extra.get('set_parameters', [{}])[0]
+    run.extra['reaction'] = res.get('reason', '')
+    return '' if not res.get('ok', True) and 'n1' in res.get('reason', '') else \
+        f'invalid parameter not rejected with its name: {res}'
+
+
+def rows() -> list[Fault]:
+    """Return the fault matrix (see the module docstring)."""
+    hb = lambda r: _cfg(r, 'drive_heartbeat_timeout') + _cfg(r, 'sync_period')  # noqa: E731
+    consumer = lambda r: _cfg(r, 'consumer_heartbeat_time') + _cfg(r, 'sync_period')  # noqa
+    cmd_to = lambda r: _cfg(r, 'cmd_vel_timeout') + _cfg(r, 'sync_period')  # noqa: E731
+    odom_to = lambda r: float(r.plan.ctrl_params.get('odom_timeout', 0.5)) + 0.1 + \
+        _cfg(r, 'sync_period')  # noqa: E731  (+ one controller tick)
+    return [
+        Fault('drive_fault_emcy_left', _sim_fault('left', 'emcy'), _sim_fault('left', '')),
+        Fault('drive_fault_emcy_right', _sim_fault('right', 'emcy'), _sim_fault('right', '')),
+        Fault('drive_heartbeat_loss_left', _sim_fault('left', 'mute'), _sim_fault('left', ''),
+              limit=hb),
+        Fault('bridge_sigkill', _kill('bridge'), _restart('bridge'), limit=consumer,
+              killed=('bridge',)),
+        Fault('controller_sigkill', _kill('ctrl'), _restart('ctrl'), limit=cmd_to,
+              recover='goal', killed=('ctrl',)),
+        Fault('recorder_sigkill', _kill('record'), _restart('record'), stops=False,
+              recover='none', killed=('record',)),
+        Fault('can_frames_dropped_10pct_5s', _drop(0.1), _drop(0.0), hold=5.0, stops=False,
+              recover='none'),
+        Fault('can_error_frames_bus_off', _error_frames, None, hold=0.5),
+        Fault('stale_odometry', _relay(True), _relay(False), hold=2.0, limit=odom_to,
+              recover='none', setup=lambda r: r.stack.relay_odometry()),
+        Fault('odometry_nan', _publish_bad('odom_nan'), None, stops=False, recover='none',
+              check=_counter('rejected_odom')),
+        Fault('odometry_inf', _publish_bad('odom_inf'), None, stops=False, recover='none',
+              check=_counter('rejected_odom')),
+        Fault('cmd_vel_nan', _publish_bad('cmd_nan'), None, stops=False, recover='none',
+              check=_counter('rejected_commands', 'bridge')),
+        Fault('cmd_vel_inf', _publish_bad('cmd_inf'), None, stops=False, recover='none',
+              check=_counter('rejected_commands', 'bridge')),
+        Fault('goal_wrong_frame', _publish_bad('goal_frame'), None, stops=False,
+              recover='none', check=_counter('rejected_goal')),
+        Fault('goal_outside_state_bounds', _publish_bad('goal_far'), None, stops=False,
+              recover='none', check=_counter('rejected_goal')),
+        Fault('infeasible_qp', _set_ctrl({'xi_max': 0.05}), _set_ctrl({'xi_max': 14.142}),
+              recover='goal'),
+        Fault('pdnn_iteration_cap', _set_ctrl({'pdnn_max_iter': 1, 'pdnn_polish': False}),
+              _set_ctrl({'pdnn_max_iter': 20000, 'pdnn_polish': True}), hold=2.0,
+              stops=False, recover='none', check=_counter('not_converged')),
+        Fault('invalid_parameter_at_run_time', _set_ctrl({'n1': 0}, expect_ok=False), None,
+              stops=False, recover='none', check=_rejected_param),
+        Fault('cpu_load_2_burners_per_core', lambda r: None, None, stops=False,
+              recover='none', burners=2 * (os.cpu_count() or 1)),
+    ]
+
+
+# -- one run -------------------------------------------------------------------------------
+def _burners(n: int) -> list[subprocess.Popen]:
+    return [subprocess.Popen([sys.executable, '-c', 'while True: pass'],
+                             start_new_session=True) for _ in range(n)]
+
+
+def _recover(run: Run, how: str) -> None:
+    stack = run.stack
+    if how == 'reset':
+        time.sleep(0.5)
+        stack.trigger('/rmpc_can_bridge/reset_faults')
+        stack._wait(lambda: not stack.bridge.faults, 10.0, 'the faults cleared')
+        time.sleep(0.3)
+        stack.trigger('/rmpc_can_bridge/enable')
+        stack._wait(lambda: stack.bridge.enabled, 15.0, 'the drives enabled again')
+    if how in ('reset', 'goal'):
+        stack.send_goal(run.plan.goal_odom)
+
+
+def _wait_goal(stack, deadline: float, hold: float) -> bool:
+    since = None
+    while time.monotonic() < deadline:
+        if stack.ctrl.counters.get('goals_reached', 0) >= 1 and not stack.bridge.faults:
+            since = since or time.monotonic()
+            if time.monotonic() - since >= hold:
+                return True
+        else:
+            since = None
+        time.sleep(0.1)
+    return False
+
+
+def _drive_row(f: Fault, run: Run, at: float, duration: float) -> dict[str, Any]:
+    stack = run.stack
+    t_goal = time.monotonic()
+    stack.send_goal(run.plan.goal_odom)
+    time.sleep(at)
+    run.t_fault = time.time()
+    faults_before = list(stack.bridge.faults)
+    f.inject(run)
+    time.sleep(f.hold)
+    t_clear = time.time()
+    if f.clear is not None:
+        f.clear(run)
+    reaction = '; '.join(stack.bridge.faults) or stack.ctrl.state
+    _recover(run, f.recover)
+    reached = _wait_goal(stack, t_goal + duration, 2.0)
+    time.sleep(0.3)
+    return {'reaction': reaction, 'goal_reached': reached, 't_clear': t_clear,
+            'faults_before': faults_before}
+
+
+def _measure(f: Fault, run: Run, res: dict[str, Any]) -> dict[str, Any]:
+    t0, t1 = run.t_fault, res['t_clear'] + 0.5
+    if 'bridge' in f.killed:   # the drives stop by themselves: their EMCY
+        firsts = {}
+        for t, n, code in run.sniff.emcy:
+            if t >= t0 and n not in firsts:
+                firsts[n] = t
+        tz = max(firsts.values()) - t0 if len(firsts) == 2 else None
+    else:
+        tz = zero_command_time(run.sniff.rpdo, t0, t1)
+    ts = standstill_time(run.stack.watch.truths, t0)
+    return {'time_to_zero_command_s': tz if f.stops else None,
+            'time_to_standstill_s': ts if f.stops else None,
+            'wheels_stopped_unasked': (tz is not None and ts is not None and ts < f.hold
+                                       and not f.stops and tz < f.hold)}
+
+
+def _bags_readable(run: Run) -> bool:
+    from rmpc_controller.io.bagio import open_any
+    ok = True
+    for bag in [run.plan.bag, *run.stack.extra_bags]:
+        try:
+            reader = open_any(bag, workdir=tempfile.mkdtemp(prefix='rmpc_faults_'))
+            n = sum(1 for _ in reader.messages())
+            reader.close()
+            ok = ok and n > 0
+        except Exception as e:  # noqa: BLE001 - unreadable is the finding
+            run.notes.append(f'bag {bag}: {e!r}')
+            ok = False
+    return ok
+
+
+def run_fault(f: Fault, out: Path, at: float = 3.0, duration: float = 60.0,
+              seed: int = 0) -> dict[str, Any]:
+    """Run one row; return its result (the module docstring's fields and details)."""
+    from rmpc_controller.tools.demo import _plan
+    from rmpc_controller.tools.proc_demo import SCRIPTS, ProcStack, tracebacks
+    plan = _plan('fig6', None, None, (0.0, 0.0, 0.0), out / f.name, seed, None, None,
+                 processes=True)
+    burners = _burners(f.burners)
+    stack = ProcStack(plan)
+    run = Run(stack, plan, None)   # type: ignore[arg-type]
+    res: dict[str, Any] = {'reaction': '', 'goal_reached': False, 't_clear': math.nan}
+    try:
+        if f.setup:
+            f.setup(run)
+        stack.build(plan)
+        run.sniff = Sniffer(stack.server, (int(plan.bridge_params['left_node_id']),
+                                           int(plan.bridge_params['right_node_id'])))
+        res = _drive_row(f, run, at, duration)
+        check = f.check(run) if f.check else ''
+        if check:
+            run.notes.append(check)
+        meas = _measure(f, run, res)
+        sync = {k: stack.watch.bridge.get(f'sync_period_ms_{k}') for k in ('p50', 'p99', 'max')}
+        late = stack.watch.bridge.get('late_cycles')
+        tick = stack.ctrl.tick_time_percentiles()
+    except Exception as e:  # noqa: BLE001 - a row that cannot run fails, the others go on
+        run.notes.append(f'{type(e).__name__}: {e}')
+        meas, sync, late, tick, check = ({'time_to_zero_command_s': None,
+                                          'time_to_standstill_s': None}, {}, None,
+                                         (math.nan, math.nan), 'error')
+    finally:
+        if run.sniff is not None:
+            run.sniff.close()
+        stack.close()
+        for b in burners:
+            b.kill()
+            b.wait()
+    crashed = {SCRIPTS[k]: c for k, c in stack.exit_codes.items()
+               if c != 0 and k not in f.killed}
+    crashed.update({k: 'traceback' for k in tracebacks(stack)})
+    limit = f.limit(run) if f.limit else STEP_LIMIT
+    tz = meas['time_to_zero_command_s']
+    bag_ok = _bags_readable(run)
+    passed = (not check and not crashed and bag_ok and res['goal_reached']
+              and (not f.stops or (tz is not None and tz <= limit)))
+    return {'name': f.name, 'time_to_zero_command_s': tz,
+            'time_to_standstill_s': meas['time_to_standstill_s'],
+            'limit_s': limit if f.stops else None, 'recovered': res['goal_reached'],
+            'goal_reached': res['goal_reached'], 'bag_readable': bag_ok, 'passed': passed,
+            'reaction': res['reaction'], 'crashed': crashed, 'notes': run.notes,
+            'sync_period_ms': sync, 'late_cycles': late,
+            'tick_ms_p99': tick[1] * 1e3, **{k: v for k, v in run.extra.items()
+                                             if k != 'killed_bag'}}
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Entry point of ``rmpc_faults``."""
+    names = [f.name for f in rows()]
+    p = argparse.ArgumentParser(prog='rmpc_faults', description=__doc__.splitlines()[0])
+    p.add_argument('--only', nargs='+', metavar='NAME', choices=names,
+                   help='run only these rows: ' + ', '.join(names))
+    p.add_argument('--out', default=None, help='output directory (default runs/faults_<time>)')
+    p.add_argument('--at', type=float, default=3.0, help='fault this long after the goal [s]')
+    p.add_argument('--duration', type=float, default=60.0, help='longest run per row [s]')
+    p.add_argument('--json', action='store_true', help='print the JSON result only')
+    a = p.parse_args(argv)
+    if not (math.isfinite(a.at) and 0.5 <= a.at <= 30.0):
+        p.error(f'--at (={a.at}) must be in [0.5, 30] s')
+    if not (math.isfinite(a.duration) and 10.0 <= a.duration <= 600.0):
+        p.error(f'--duration (={a.duration}) must be in [10, 600] s')
+    out = Path(a.out or f'runs/faults_{time.strftime("%Y%m%d_%H%M%S")}')
+    results = []
+    for f in rows():
+        if a.only and f.name not in a.only:
+            continue
+        r = run_fault(f, out, a.at, a.duration)
+        results.append(r)
+        if not a.json:
+            tz = r['time_to_zero_command_s']
+            print(f"{r['name']:32s} {'PASS' if r['passed'] else 'FAIL'}  zero command "
+                  f"{'-' if tz is None else f'{tz:.3f}'} s (limit "
+                  f"{'-' if r['limit_s'] is None else format(r['limit_s'], '.3f')}), "
+                  f"goal {r['goal_reached']}, bag {r['bag_readable']}; {r['reaction']}"
+                  + (f"; notes: {r['notes']}" if r['notes'] else ''), file=sys.stderr)
+    doc = {'faults': results, 'passed': sum(r['passed'] for r in results),
+           'total': len(results)}
+    (out / 'faults.json').write_text(json.dumps(doc, indent=2, default=str) + '\n')
+    print(json.dumps(doc, indent=2, default=str))
+    return 0 if doc['passed'] == doc['total'] else 1
+
+
+if __name__ == '__main__':
+    sys.exit(main())
