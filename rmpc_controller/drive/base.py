@@ -160,6 +160,7 @@ class DiffDriveBase:
         self.counters = CycleCounters()
         self._last_cycle: float | None = None
         self._bus_off_seen = 0
+        self._max_period = (0.0, 0.0)  # (longest cycle period [s], when [s after start])
         self.cycle_periods: deque[float] = deque(maxlen=PERIOD_WINDOW)  # [s], the latest
         self.odometry = Odometry()
         self.faults: list[str] = []
@@ -345,6 +346,8 @@ class DiffDriveBase:
             if self._last_cycle is not None:
                 period = now - self._last_cycle
                 self.cycle_periods.append(period)
+                if period > self._max_period[0]:
+                    self._max_period = (period, now - self._started_time)
                 if period > 1.5 * self.config.sync_period:
                     self.counters.late_cycles += 1
             self._last_cycle = now
@@ -400,12 +403,12 @@ class DiffDriveBase:
         odo.updates += 1
 
     def period_stats(self) -> dict[str, float]:
-        """p50 / p99 / max of the latest cycle (SYNC) periods [ms] (NaN before two cycles)."""
+        """p50 / p99 / max [ms] of the latest cycle (SYNC) periods, and when the max was [s]."""
         d = np.array(self.cycle_periods) * 1e3
         if not len(d):
-            return {'p50': math.nan, 'p99': math.nan, 'max': math.nan}
+            return {'p50': math.nan, 'p99': math.nan, 'max': math.nan, 'max_at_s': math.nan}
         return {'p50': float(np.percentile(d, 50)), 'p99': float(np.percentile(d, 99)),
-                'max': float(d.max())}
+                'max': float(d.max()), 'max_at_s': self._max_period[1]}
 
     def wheel_angles(self) -> tuple[float, float]:
         """Wheel angles [rad] since start, positive forward on both sides."""

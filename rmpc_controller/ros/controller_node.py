@@ -73,6 +73,7 @@ class RmpcNode(Node):
         self.debug_pub = self.create_publisher(Float64MultiArray, '~/debug', qos)
         self.diag_pub = self.create_publisher(DiagnosticArray, '/diagnostics', qos)
         self.create_service(Trigger, '~/cancel', self._on_cancel)
+        self.thread_priority = self.p.thread_priority  # applied by the entry point
         self.rmpc = RMPC(self.cfg)
         self._warm_up()
         self.goal: np.ndarray | None = None

@@ -7,7 +7,9 @@ that leaves the last nonzero command in force. Here rclpy is initialised without
 handlers (``SignalHandlerOptions.NO``); SIGINT and SIGTERM only set a flag, the executor
 spins in short slices and stops at the next slice once the flag is set, the node's
 ``on_exit`` (zero command, safe CAN shutdown, bag close) runs with the context still valid,
-and only then the node is destroyed and the context shut down. The process exits 0 on a
+and only then the node is destroyed and the context shut down. A node's ``thread_priority``
+(an attribute, from its parameter) is applied here, to every thread of the process, so it
+never applies to nodes running as threads of a test or of ``rmpc_demo``. The process exits 0 on a
 signal, 2 on an invalid parameter (the message names it), 1 on any other start-up error.
 As ``ros2 run`` and ``ros2 launch`` send SIGINT first and SIGTERM after a grace period, both
 lead to the same orderly stop.
@@ -25,7 +27,7 @@ SLICE = 0.02
 
 
 def set_thread_priority(priority: int) -> str:
-    """Run the calling thread, and the threads it starts later, at SCHED_FIFO ``priority``.
+    """Run the process's threads, and those it starts later, at SCHED_FIFO ``priority``.
 
     As ros2_control's ``thread_priority``: the timing-critical loops (the bridge's SYNC and
     heartbeat threads, its CAN receive thread, its executor) then preempt ordinary processes
@@ -38,6 +40,13 @@ def set_thread_priority(priority: int) -> str:
     import os
     try:
         os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(int(priority)))
+        # and the threads started before (DDS's receive threads): they hand the node its data
+        tasks = f'/proc/{os.getpid()}/task'
+        for tid in (os.listdir(tasks) if os.path.isdir(tasks) else []):
+            try:
+                os.sched_setscheduler(int(tid), os.SCHED_FIFO, os.sched_param(int(priority)))
+            except OSError:
+                pass
     except (PermissionError, OSError, AttributeError) as e:
         return (f'could not enable SCHED_FIFO priority {priority} ({e}); running with the '
                 'normal scheduler (see the README: real-time priority)')
@@ -99,6 +108,10 @@ def run_node(name: str, make_node: Callable[[], Any], args: Sequence[str] | None
     executor = SingleThreadedExecutor()
     try:
         node = make_node()
+        rt = set_thread_priority(int(getattr(node, 'thread_priority', 0)))
+        if rt:
+            log = node.get_logger()
+            (log.warning if rt.startswith('could not') else log.info)(rt)
         executor.add_node(node)
         while not stop.is_set() and rclpy.ok():
             executor.spin_once(timeout_sec=SLICE)

@@ -104,6 +104,8 @@ class NodeParams(Config):
                                         'this [rad/s]', lo=0.0, hi=10.0, lo_open=True)
     odom_timeout: float = param(0.5, 'odometry older than this stops the robot [s]',
                                 lo=0.0, hi=60.0, lo_open=True)
+    thread_priority: int = param(0, 'SCHED_FIFO priority of the node (its MPC tick); 0: the '
+                                 'normal scheduler', lo=0, hi=99)
     use_stamped_cmd_vel: bool = param(False, 'publish geometry_msgs/TwistStamped on cmd_vel')
     base_frame_id: str = param('base_link', 'frame_id of a stamped cmd_vel', nonempty=True)
     odom_frame_id: str = param('odom', 'frame of the odometry; goals must be in this frame',
@@ -116,7 +118,8 @@ class NodeParams(Config):
 
 
 NODE_PARAMS: dict[str, Param] = schema_of(NodeParams)
-READ_ONLY = frozenset({'qos_depth', 'use_stamped_cmd_vel', 'debug_topics', 'period'})
+READ_ONLY = frozenset({'qos_depth', 'use_stamped_cmd_vel', 'debug_topics', 'period',
+                       'thread_priority'})
 
 
 def declare_all(node) -> None:

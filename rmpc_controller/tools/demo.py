@@ -124,7 +124,7 @@ class _Plan:
 def _plan(scenario: str, robot: str | None, start: Sequence[float] | None,
           goal: Sequence[float], out: str | Path | None, seed: int,
           config: str | Path | None, domain_id: int | None,
-          excitation: str | None = None, processes: bool = False) -> _Plan:
+          excitation: str | None = None) -> _Plan:
     """Check the arguments against scenarios.yaml and work out frames, paths and parameters."""
     from rmpc_controller.sim.plant import Road, motor_acceleration
 
@@ -159,8 +159,6 @@ def _plan(scenario: str, robot: str | None, start: Sequence[float] | None,
     bridge = dict(params['rmpc_can_bridge'])
     bridge.update(can_interface='virtual', can_channel=channel, v_max=rob.v_max,
                   omega_max=rob.omega_max, a_max=rob.a_max, **geometry)
-    if not processes:
-        bridge['thread_priority'] = 0  # the nodes are threads of this one process
     ctrl = dict(params['rmpc_node'])
     if excitation not in (None, 'clock', 'paper'):
         raise ConfigError(f"excitation (={excitation!r}) must be None, 'clock' or 'paper'")
@@ -348,8 +346,7 @@ def run(scenario: str = 'fig6', robot: str | None = None,
         Run every node as its own OS process from its console script, on python-can-remote's
         bus (:mod:`rmpc_controller.tools.proc_demo`), instead of threads of this process.
     """
-    plan = _plan(scenario, robot, start, goal, out, seed, config, domain_id, excitation,
-                 processes)
+    plan = _plan(scenario, robot, start, goal, out, seed, config, domain_id, excitation)
     if processes:
         from rmpc_controller.tools.proc_demo import ProcStack
         stack = ProcStack(plan)
@@ -424,6 +421,7 @@ def _summarise(plan: _Plan, status: str, reached_at: float | None, final: dict[s
                                                  'callback_errors', 'stale_ticks',
                                                  'rejected_odom', 'goals_reached')},
         'can_frames': dict(base_status['counters'], drives=final['drives']),
+        'sync_period_ms': base_status.get('sync_period_ms'),
         'faults': {'bridge': base_status['faults'], 'drive_emcy_sent': final['sim_emcy']},
         'bag': str(plan.bag), 'bag_message_counts': runlog['counts'],
         'wall_time_s': wall,

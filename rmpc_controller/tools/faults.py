@@ -60,6 +60,7 @@ class Fault:
     burners: int = 0               # CPU burner processes for the whole run
     killed: tuple[str, ...] = ()   # processes killed on purpose
     setup: Callable[['Run'], None] | None = None    # before the stack starts
+    run_for: float = 0.0           # [s] after the goal: keep running (and checking) this long
 
 
 @dataclass
@@ -291,7 +292,7 @@ def rows() -> list[Fault]:
         Fault('invalid_parameter_at_run_time', _set_ctrl({'n1': 0}, expect_ok=False), None,
               stops=False, recover='none', check=_rejected_param),
         Fault('cpu_load_2_burners_per_core', lambda r: None, None, stops=False,
-              recover='none', burners=2 * (os.cpu_count() or 1)),
+              recover='none', burners=2 * (os.cpu_count() or 1), run_for=60.0),
     ]
 
 
@@ -341,7 +342,12 @@ def _drive_row(f: Fault, run: Run, at: float, duration: float) -> dict[str, Any]
         f.clear(run)
     reaction = '; '.join(stack.bridge.faults) or stack.ctrl.state
     _recover(run, f.recover)
-    reached = _wait_goal(stack, t_goal + duration, 2.0)
+    reached = _wait_goal(stack, t_goal + max(duration, f.run_for), 2.0)
+    while reached and time.monotonic() < t_goal + f.run_for:   # and it stays so
+        reached = not stack.bridge.faults and stack.ctrl.state not in ('stale', 'error')
+        time.sleep(0.1)
+    if stack.bridge.faults:
+        reaction = '; '.join(stack.bridge.faults)
     time.sleep(0.3)
     return {'reaction': reaction, 'goal_reached': reached, 't_clear': t_clear,
             'faults_before': faults_before}
@@ -384,8 +390,7 @@ def run_fault(f: Fault, out: Path, at: float = 3.0, duration: float = 60.0,
     """Run one row; return its result (the module docstring's fields and details)."""
     from rmpc_controller.tools.demo import _plan
     from rmpc_controller.tools.proc_demo import SCRIPTS, ProcStack, tracebacks
-    plan = _plan('fig6', None, None, (0.0, 0.0, 0.0), out / f.name, seed, None, None,
-                 processes=True)
+    plan = _plan('fig6', None, None, (0.0, 0.0, 0.0), out / f.name, seed, None, None)
     burners = _burners(f.burners)
     stack = ProcStack(plan)
     run = Run(stack, plan, None)   # type: ignore[arg-type]
@@ -401,7 +406,8 @@ def run_fault(f: Fault, out: Path, at: float = 3.0, duration: float = 60.0,
         if check:
             run.notes.append(check)
         meas = _measure(f, run, res)
-        sync = {k: stack.watch.bridge.get(f'sync_period_ms_{k}') for k in ('p50', 'p99', 'max')}
+        sync = {k: stack.watch.bridge.get(f'sync_period_ms_{k}')
+                for k in ('p50', 'p99', 'max', 'max_at_s')}
         late = stack.watch.bridge.get('late_cycles')
         tick = stack.ctrl.tick_time_percentiles()
     except Exception as e:  # noqa: BLE001 - a row that cannot run fails, the others go on
@@ -444,17 +450,23 @@ def main(argv: Sequence[str] | None = None) -> int:
     p.add_argument('--at', type=float, default=3.0, help='fault this long after the goal [s]')
     p.add_argument('--duration', type=float, default=60.0, help='longest run per row [s]')
     p.add_argument('--json', action='store_true', help='print the JSON result only')
+    p.add_argument('--load-runs', type=int, default=1, metavar='K',
+                   help='run the CPU-load row K times (the README quotes K = 5)')
     a = p.parse_args(argv)
     if not (math.isfinite(a.at) and 0.5 <= a.at <= 30.0):
         p.error(f'--at (={a.at}) must be in [0.5, 30] s')
+    if not 1 <= a.load_runs <= 100:
+        p.error(f'--load-runs (={a.load_runs}) must be in [1, 100]')
     if not (math.isfinite(a.duration) and 10.0 <= a.duration <= 600.0):
         p.error(f'--duration (={a.duration}) must be in [10, 600] s')
     out = Path(a.out or f'runs/faults_{time.strftime("%Y%m%d_%H%M%S")}')
     results = []
+    todo = []
     for f in rows():
-        if a.only and f.name not in a.only:
-            continue
-        r = run_fault(f, out, a.at, a.duration)
+        if not a.only or f.name in a.only:
+            todo += [f] * (a.load_runs if f.burners else 1)
+    for i, f in enumerate(todo):
+        r = run_fault(f, out / f'{i:02d}', a.at, a.duration)
         results.append(r)
         if not a.json:
             tz = r['time_to_zero_command_s']

@@ -36,6 +36,8 @@ NODE_NAMES = {'sim': 'rmpc_drive_sim', 'record': 'rmpc_record', 'bridge': 'rmpc_
 #: SCHED_FIFO priority of the simulated drives and of the CAN server (they stand in for
 #: hardware: drives with their own processors and the cable); above the bridge's
 SIM_PRIORITY = 70
+#: longest wait for the nodes to come up [s] (the controller compiles its PDNN kernel first)
+STARTUP = 90.0
 
 
 def _values(status) -> dict[str, str]:
@@ -109,15 +111,17 @@ class _BridgeView:
     def status(self) -> dict[str, Any]:
         counters = {}
         for k in ('cycles', 'sync_tx', 'rpdo_tx', 'missed_tpdo', 'bus_errors', 'error_frames',
-                  'rx_frames', 'rejected_commands'):
+                  'rx_frames', 'rejected_commands', 'late_cycles'):
             if k in self.w.bridge:
                 counters[k] = int(self.w.bridge[k])
         drives = {}
         for name, d in self.w.drives.items():
             drives[name] = {k: _num(d.get(k, '')) for k in ('tpdo1_rx', 'heartbeats_rx',
                                                            'emcy_rx', 'last_emcy', 'state')}
+        sync = {k: float(self.w.bridge.get(f'sync_period_ms_{k}', 'nan'))
+                for k in ('p50', 'p99', 'max')}
         return {'counters': counters, 'faults': self.faults, 'drives': drives,
-                'enabled': self.enabled}
+                'enabled': self.enabled, 'sync_period_ms': sync}
 
 
 class _SimView:
@@ -250,7 +254,7 @@ class ProcStack:
             self.extra_bags.append(bag)
         return files
 
-    def wait_connected(self, key: str, timeout: float = 30.0) -> None:
+    def wait_connected(self, key: str, timeout: float = STARTUP) -> None:
         """Wait until a (re)started node is back in the graph and working."""
         node = self.node
         if key == 'bridge':
@@ -279,12 +283,12 @@ class ProcStack:
             if key == 'sim':
                 time.sleep(0.5)   # drives up before the bridge looks for them
         node = self.node
-        self._wait(lambda: self.bridge.enabled, 30.0, 'drives enabled (bridge diagnostics)')
+        self._wait(lambda: self.bridge.enabled, STARTUP, 'drives enabled (bridge diagnostics)')
         self._wait(lambda: node.count_subscribers('/goal_pose') >= 2, 20.0,
                    'goal_pose subscribed by the controller and the recorder')
         self._wait(lambda: node.count_subscribers('/rmpc_node/debug') >= 1, 20.0,
                    'the recorder subscribed to the controller')
-        self._wait(lambda: 'state' in self.watch.ctrl, 20.0, 'controller diagnostics')
+        self._wait(lambda: 'state' in self.watch.ctrl, STARTUP, 'controller diagnostics')
         self._wait(lambda: self.watch.truth is not None and self.watch.odom is not None, 10.0,
                    'ground truth and odometry')
         time.sleep(1.0)   # let the recorder's subscriptions match their publishers
