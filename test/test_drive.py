@@ -441,3 +441,48 @@ def test_bridge_with_elmo_eds_as_master_dictionary(rig):
     base.set_command(0.2, 0.1)
     base.run_until(lambda: False, 0.2, realtime=False)
     assert base.odometry.pose[0] > 0.0 and not base.faults
+
+
+def test_bus_off_error_frame_latches_a_fault_and_zero(rig):
+    base = rig.make()
+    rig.enable()
+    base.set_command(0.3, 0.0)
+    base.run_until(lambda: False, 0.1, realtime=True)
+    # error frames that are not bus-off (e.g. a protocol violation, class 0x08) are counted
+    for _ in range(5):
+        rig.sniffer.send(can.Message(arbitration_id=0x08, is_error_frame=True, dlc=8,
+                                     data=bytes(8), is_extended_id=True))
+    base.run_until(lambda: False, 0.05, realtime=True)
+    assert not base.faults and base.monitor.error_frames == 5
+    rig.sniffer.send(can.Message(arbitration_id=0x40, is_error_frame=True, dlc=8,
+                                 data=bytes(8), is_extended_id=True))   # CAN_ERR_BUSOFF
+    assert base.run_until(lambda: bool(base.faults), 0.5, realtime=True)
+    assert base.faults == ['CAN controller bus-off (error frame)']
+    assert base.targets == (0, 0)
+
+
+def test_cycle_period_statistics_and_late_cycles(rig):
+    base = rig.make()
+    rig.enable()
+    for _ in range(20):
+        base.cycle()
+        time.sleep(base.config.sync_period)
+    time.sleep(4 * base.config.sync_period)   # one late cycle
+    base.cycle()
+    st = base.status()
+    assert st['counters']['late_cycles'] >= 1
+    sync = st['sync_period_ms']
+    assert sync['p50'] >= base.config.sync_period * 1e3 * 0.9
+    assert sync['max'] >= 4 * base.config.sync_period * 1e3
+    assert sync['p50'] <= sync['p99'] <= sync['max']
+
+
+def test_a_tpdo_after_the_wait_counts_for_the_next_cycle(rig):
+    # a slow bus: the drives answer SYNC later than tpdo_timeout; the bridge must not call
+    # them stale as long as their TPDOs keep coming once a period
+    base = rig.make(tpdo_timeout=0.0005)
+    rig.enable()
+    for _ in range(3 * base.config.max_missed_tpdo):
+        base.cycle()
+        time.sleep(base.config.sync_period)
+    assert not base.faults, base.faults

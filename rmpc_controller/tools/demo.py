@@ -477,6 +477,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         p.error(f'--domain-id (={a.domain_id}) must be in [0, 232]')
     if not math.isfinite(a.duration) or not 0 < a.duration <= 3600:
         p.error(f'--duration (={a.duration}) must be in (0, 3600] s')
+    from rmpc_controller.tools.procstack import interrupt_on_sigterm
+    interrupt_on_sigterm()
     try:
         summary = run(a.scenario, a.robot, a.start, a.goal, a.duration, a.out, a.seed,
                       not a.quiet, a.config, domain_id=a.domain_id, excitation=a.excitation,
@@ -484,6 +486,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     except (ConfigError, FileExistsError, TimeoutError, RuntimeError) as e:
         print(f'rmpc_demo: error: {e}', file=sys.stderr)
         return 2
+    except KeyboardInterrupt:
+        print('rmpc_demo: interrupted; the nodes were stopped', file=sys.stderr)
+        return 130
     print(json.dumps(summary, indent=2))
     ok = (summary['final_position_error_m'] <= 0.1 and summary['final_heading_error_rad'] <= 0.1)
     if 'processes' in summary:

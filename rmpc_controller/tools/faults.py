@@ -117,12 +117,13 @@ def zero_command_time(rpdo: dict[int, list[tuple[float, int]]], t0: float,
         pts = [(t, abs(v)) for t, v in series if t0 <= t <= t1]
         if not pts or pts[-1][1] != 0:
             return None
-        k = len(pts) - 1
-        while k > 0 and pts[k - 1][1] == 0:
+        z = len(pts) - 1
+        while z > 0 and pts[z - 1][1] == 0:   # the first of the final zeros
+            z -= 1
+        k = z
+        while k > 0 and pts[k - 1][1] > pts[k][1]:   # back up the ramp to its top
             k -= 1
-        while k > 0 and pts[k - 1][1] > pts[k][1]:   # back along the ramp down
-            k -= 1
-        times.append(pts[k][0] - t0)
+        times.append(pts[z if k == z else k + 1][0] - t0)   # the first lowered command
     return max(0.0, max(times)) if times else None
 
 
@@ -459,6 +460,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         p.error(f'--load-runs (={a.load_runs}) must be in [1, 100]')
     if not (math.isfinite(a.duration) and 10.0 <= a.duration <= 600.0):
         p.error(f'--duration (={a.duration}) must be in [10, 600] s')
+    from rmpc_controller.tools.procstack import interrupt_on_sigterm
+    interrupt_on_sigterm()
     out = Path(a.out or f'runs/faults_{time.strftime("%Y%m%d_%H%M%S")}')
     results = []
     todo = []

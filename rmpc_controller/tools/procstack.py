@@ -28,6 +28,13 @@ from typing import Any, Mapping, Sequence
 import yaml
 
 
+def interrupt_on_sigterm() -> None:
+    """Make SIGTERM raise KeyboardInterrupt, so the ``finally`` blocks stop the processes."""
+    def handler(signum, frame):
+        raise KeyboardInterrupt
+    _signal.signal(_signal.SIGTERM, handler)
+
+
 def free_port() -> int:
     """Return a TCP port on 127.0.0.1 that is free now."""
     with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
@@ -207,4 +214,5 @@ def _ros_value(v: Any) -> str:
     return str(v)
 
 
-__all__ = ['CanServer', 'NodeProcess', 'executable', 'free_port', 'ros_env', 'write_params']
+__all__ = ['CanServer', 'NodeProcess', 'executable', 'free_port', 'interrupt_on_sigterm',
+           'ros_env', 'write_params']

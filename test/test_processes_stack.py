@@ -1,0 +1,127 @@
+"""The stack as OS processes on python-can-remote's bus, and the pieces rmpc_faults measures with.
+
+The whole fault matrix is a command (``rmpc_faults``, minutes); here: fig6 to the goal with
+every node its own process, the bus across processes (client-side periodic frames, lost
+frames), and the measurement functions on hand-made series.
+"""
+
+import os
+from pathlib import Path
+import signal
+import subprocess
+import sys
+import time
+
+os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
+
+import can  # noqa: E402
+
+from rmpc_controller.drive.bus import open_bus  # noqa: E402
+from rmpc_controller.tools.faults import rows, standstill_time, zero_command_time  # noqa: E402
+from rmpc_controller.tools.procstack import CanServer  # noqa: E402
+
+
+def _drain(bus, seconds):
+    out = []
+    deadline = time.monotonic() + seconds
+    while time.monotonic() < deadline:
+        m = bus.recv(0.05)
+        if m is not None:
+            out.append(m)
+    return out
+
+
+def test_frames_cross_processes_and_the_server_loses_them_on_request(tmp_path):
+    srv = CanServer(tmp_path / 'srv.log', channel='t')
+    a, b = open_bus('remote', srv.url, 0), open_bus('remote', srv.url, 0)
+    try:
+        for i in range(200):
+            a.send(can.Message(arbitration_id=0x181, data=[i % 256], is_extended_id=False))
+        got = _drain(b, 1.0)
+        assert [m.data[0] for m in got] == [i % 256 for i in range(200)]   # all, in order
+        srv.set_drop(0.3)
+        time.sleep(0.3)
+        for i in range(400):
+            a.send(can.Message(arbitration_id=0x181, data=[1], is_extended_id=False))
+        lost = 400 - len(_drain(b, 1.0))
+        assert 60 <= lost <= 180, lost   # 30 % of 400 = 120, binomial sd 9
+        srv.set_drop(0.0)
+        time.sleep(0.3)
+        for i in range(100):
+            a.send(can.Message(arbitration_id=0x181, data=[1], is_extended_id=False))
+        assert len(_drain(b, 1.0)) == 100
+    finally:
+        a.shutdown()
+        b.shutdown()
+        srv.close()
+
+
+def test_periodic_frames_stop_when_their_sender_process_dies(tmp_path):
+    # python-can-remote would run periodic frames on the server; a killed bridge's
+    # heartbeat would go on and the drives would never stop by their consumer heartbeat
+    srv = CanServer(tmp_path / 'srv.log', channel='t')
+    sniff = open_bus('remote', srv.url, 0)
+    code = ('import sys, time, can\n'
+            'from rmpc_controller.drive.bus import open_bus\n'
+            f'bus = open_bus("remote", "{srv.url}", 0)\n'
+            'bus.send_periodic(can.Message(arbitration_id=0x77F, data=[5], '
+            'is_extended_id=False), 0.02)\n'
+            'print("sending", flush=True)\n'
+            'time.sleep(60)\n')
+    proc = subprocess.Popen([sys.executable, '-c', code], stdout=subprocess.PIPE)
+    try:
+        assert proc.stdout.readline().strip() == b'sending'
+        assert len([m for m in _drain(sniff, 0.5) if m.arbitration_id == 0x77F]) >= 10
+        proc.send_signal(signal.SIGKILL)
+        proc.wait(5.0)
+        _drain(sniff, 0.2)
+        assert not [m for m in _drain(sniff, 0.5) if m.arbitration_id == 0x77F]
+    finally:
+        proc.kill()
+        sniff.shutdown()
+        srv.close()
+
+
+def test_zero_command_time_finds_the_step_and_the_start_of_the_ramp():
+    t0 = 100.0
+    step = {1: [(99.9, 500), (100.0, 500), (100.05, 0), (100.1, 0)],
+            2: [(99.9, -500), (100.02, -500), (100.06, 0), (100.1, 0)]}
+    assert abs(zero_command_time(step, t0, 101.0) - 0.06) < 1e-9
+    ramp = {1: [(100.0, 500), (100.5, 500), (100.51, 400), (100.52, 300), (100.53, 0)],
+            2: [(100.0, 500), (100.5, 500), (100.51, 400), (100.52, 300), (100.53, 0)]}
+    assert abs(zero_command_time(ramp, t0, 101.0) - 0.51) < 1e-9
+    never = {1: [(100.0, 500), (100.5, 400)], 2: [(100.0, 0)]}
+    assert zero_command_time(never, t0, 101.0) is None
+
+
+def test_standstill_needs_the_twist_to_stay_zero():
+    truths = [(10.0 + 0.02 * i, 0.3 if i < 10 else 0.0, 0.0) for i in range(40)]
+    truths[15] = (truths[15][0], 0.01, 0.0)   # a twitch restarts the count
+    assert abs(standstill_time(truths, 10.0) - 0.32) < 1e-9
+    assert standstill_time(truths[:20], 10.0) is None
+
+
+def test_the_fault_matrix_has_the_issue_rows():
+    names = {f.name for f in rows()}
+    for need in ('drive_fault_emcy_left', 'drive_fault_emcy_right', 'drive_heartbeat_loss_left',
+                 'bridge_sigkill', 'controller_sigkill', 'recorder_sigkill',
+                 'can_frames_dropped_10pct_5s', 'can_error_frames_bus_off', 'stale_odometry',
+                 'odometry_nan', 'odometry_inf', 'cmd_vel_nan', 'cmd_vel_inf',
+                 'goal_wrong_frame', 'goal_outside_state_bounds', 'infeasible_qp',
+                 'pdnn_iteration_cap', 'invalid_parameter_at_run_time',
+                 'cpu_load_2_burners_per_core'):
+        assert need in names
+
+
+def test_fig6_with_every_node_its_own_process_reaches_the_goal(tmp_path):
+    from rmpc_controller.tools.demo import run
+    s = run('fig6', out=tmp_path / 'run', duration=60.0, progress=False, processes=True)
+    assert s['status'] == 'goal reached and held', s['status']
+    assert s['final_position_error_m'] <= 0.1 and s['final_heading_error_rad'] <= 0.1
+    procs = s['processes']
+    assert set(procs['exit_codes']) == {'rmpc_node', 'rmpc_can_bridge', 'rmpc_record',
+                                        'rmpc_drive_sim'}
+    assert all(c == 0 for c in procs['exit_codes'].values()), procs
+    assert not procs['tracebacks'], procs['tracebacks']
+    assert s['bag_message_counts']['/cmd_vel'] > 50
+    assert Path(s['png']).is_file()
