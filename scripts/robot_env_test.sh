@@ -32,7 +32,8 @@ if [[ "${1:-}" == "--keep" ]]; then
   keep=1
   shift
 fi
-pip_opts=(--quiet --disable-pip-version-check --no-input --root-user-action=ignore)
+pip_opts=(--quiet --disable-pip-version-check --no-input)
+export PIP_ROOT_USER_ACTION=ignore  # the stand-in runs as root in CI; pip need not warn
 say() { echo "robot_env_test: $*" >&2; }
 # pip, without the notes about find-links/index folders of this machine's pip config that
 # do not exist here (one per package)
