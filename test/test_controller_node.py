@@ -229,3 +229,36 @@ def test_rmpc_bench_node_measures_the_callback_with_and_without_subscribers():
         (r,) = rows
         assert r['ticks'] == 10
         assert 0 < r['step_p50_ms'] <= r['p50_ms'] and r['p50_ms'] <= r['p99_ms']
+
+
+def test_wheels_that_do_not_follow_abort_the_goal_and_stop(harness_factory):
+    # the wheels are blocked: the robot neither moves nor reports motion (encoders at rest)
+    h = harness_factory(start=(2.0, 0.0, 0.0), params_file=REPO / 'config' / 'rob1.yaml')
+    real_step = h.sim.step
+
+    def blocked(dt, publish=True):
+        h.sim.twist = (0.0, 0.0)
+    h.sim.step = blocked
+    h.send_goal(0.0, 0.0, 0.0)
+    timeout = h.ctrl.p.stall_timeout
+    assert h.run(timeout + 2.0, until=lambda: h.ctrl.state == 'stalled')
+    assert h.ctrl.counters['stalls'] == 1 and h.ctrl.goal is None
+    assert h.cmds[-1].linear.x == 0.0 and h.cmds[-1].angular.z == 0.0
+    assert h.t >= timeout   # not before the timeout
+    h.run(1.0)
+    levels = [s.level for d in h.diags for s in d.status if s.name.endswith('RMPC controller')]
+    assert levels and levels[-1] in (b'\x02', 2)
+    # unblocked, a new goal is driven to
+    h.sim.step = real_step
+    h.send_goal(0.0, 0.0, 0.0)
+    assert h.run(30.0, until=lambda: h.ctrl.counters['goals_reached'] == 1)
+
+
+def test_a_goal_outside_the_state_bounds_is_rejected_with_the_bound(harness_factory):
+    h = harness_factory(start=(0.0, 0.0, 0.0), params_file=REPO / 'config' / 'rob1.yaml')
+    h.send_goal(40.0, 0.0, 0.0)
+    h.run(0.3)
+    assert h.ctrl.counters['rejected_goal'] == 1 and h.ctrl.goal is None
+    h.send_goal(3.0, 0.0, 0.0)
+    h.run(0.3)
+    assert h.ctrl.goal is not None

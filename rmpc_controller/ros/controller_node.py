@@ -50,6 +50,7 @@ class NodeState(str, Enum):
     ERROR = 'error'                 # a tick failed: stopped, goal kept
     CANCELLED = 'cancelled'         # goal dropped by ~/cancel
     GOAL_REACHED = 'goal reached'   # goal dropped on arrival
+    STALLED = 'stalled'             # goal dropped: the wheels did not follow the commands
 
     def __str__(self) -> str:
         return self.value
@@ -85,7 +86,9 @@ class RmpcNode(Node):
         self.state = NodeState.IDLE
         self.counters = dict.fromkeys(('rejected_odom', 'rejected_goal', 'callback_errors',
                                        'fallbacks', 'not_converged', 'ticks', 'goals_reached',
-                                       'stale_ticks', 'odom_received'), 0)
+                                       'stale_ticks', 'odom_received', 'stalls'), 0)
+        self._last_cmd = (0.0, 0.0)   # the last command published while driving
+        self._stall_since = None
         self.tick_times: deque[float] = deque(maxlen=1000)
         self.last_record: TickRecord | None = None
         self._ticks = 0
@@ -241,7 +244,10 @@ class RmpcNode(Node):
         if not (math.isfinite(v) and math.isfinite(w)):
             raise FloatingPointError(f'non-finite command v={v} omega={w}')
         v, w = saturate_curvature(v, w, self.cfg.v_max, self.cfg.u1_max)
+        if self._stalled(now, stopped):
+            return
         self._publish_cmd(float(v), float(w))
+        self._last_cmd = (float(v), float(w))
         # built only for a subscriber (RViz, a recorder): the path alone costs ~0.3 ms
         if not self.p.debug_topics:
             return
@@ -254,10 +260,40 @@ class RmpcNode(Node):
                 self.path_pub.publish(conv.predicted_path(tick, self.goal, self.p.odom_frame_id,
                                                           now.to_msg(), self.cfg.period))
 
+    def _stalled(self, now, stopped: bool) -> bool:
+        """Progress check: abort the goal when the wheels do not follow the commands.
+
+        The last command asked for motion (|v| or |omega| above the stopped velocities) but
+        the odometry reports the robot stopped: a wheel blocked, an obstacle, a drive that
+        does not move. After ``stall_timeout`` of that the goal is aborted, the robot
+        stopped and the state is an error (as Nav2's progress checker fails a goal that
+        makes no progress); a new goal starts again.
+        """
+        v, w = self._last_cmd
+        moving_cmd = abs(v) > self.p.trans_stopped_velocity or \
+            abs(w) > self.p.rot_stopped_velocity
+        if not (moving_cmd and stopped) or self.p.stall_timeout <= 0.0:
+            self._stall_since = None
+            return False
+        if self._stall_since is None:
+            self._stall_since = now
+            return False
+        stalled_for = (now - self._stall_since).nanoseconds * 1e-9
+        if stalled_for < self.p.stall_timeout:
+            return False
+        self.counters['stalls'] += 1
+        self.get_logger().error(
+            f'wheels do not follow the command (v={v:.3f} m/s, omega={w:.3f} rad/s, odometry '
+            f'stopped for {stalled_for:.1f} s): goal aborted, robot stopped')
+        self._drop_goal(NodeState.STALLED)
+        return True
+
     def _drop_goal(self, why: NodeState) -> None:
         self.goal = None
         self.state = why
         self._publish_cmd(0.0, 0.0)
+        self._last_cmd = (0.0, 0.0)
+        self._stall_since = None
 
     def _publish_cmd(self, v: float, w: float) -> None:
         twist = Twist()
@@ -284,10 +320,12 @@ class RmpcNode(Node):
         st.name = f'{self.get_name()}: RMPC controller'
         st.hardware_id = 'rmpc_controller'
         rec = self.last_record
-        if self.state in (NodeState.STALE, NodeState.ERROR):
+        if self.state in (NodeState.STALE, NodeState.ERROR, NodeState.STALLED):
             st.level = DiagnosticStatus.ERROR
-            st.message = 'odometry stale, robot stopped' if self.state is NodeState.STALE \
-                else 'tick failed, robot stopped'
+            st.message = {NodeState.STALE: 'odometry stale, robot stopped',
+                          NodeState.STALLED: 'wheels did not follow the commands: goal '
+                                             'aborted, robot stopped'}.get(
+                self.state, 'tick failed, robot stopped')
         elif rec is not None and self.goal is not None and (
                 rec.sub1.fallback[0] or rec.sub2.fallback[0]):
             st.level = DiagnosticStatus.WARN

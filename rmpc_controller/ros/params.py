@@ -104,6 +104,10 @@ class NodeParams(Config):
                                         'this [rad/s]', lo=0.0, hi=10.0, lo_open=True)
     odom_timeout: float = param(0.5, 'odometry older than this stops the robot [s]',
                                 lo=0.0, hi=60.0, lo_open=True)
+    stall_timeout: float = param(3.0, 'wheels not following: the robot commanded to move '
+                                 '(|v| or |omega| above the stopped velocities) but the '
+                                 'odometry stopped for this long aborts the goal and stops '
+                                 'the robot [s]; 0: never', lo=0.0, hi=600.0)
     thread_priority: int = param(0, 'SCHED_FIFO priority of the node (its MPC tick); 0: the '
                                  'normal scheduler', lo=0, hi=99)
     use_stamped_cmd_vel: bool = param(False, 'publish geometry_msgs/TwistStamped on cmd_vel')

@@ -61,6 +61,7 @@ class UnicycleSim(Node):
         self.commands = 0     # commands received
         self.cmd = (0.0, 0.0)
         self.cmd_time = None
+        self.twist = (0.0, 0.0)   # (v, omega) of the last step
         self.create_subscription(TwistStamped if cfg.use_stamped_cmd_vel else Twist, 'cmd_vel',
                                  self._on_cmd, 10)
         self.odom_pub = self.create_publisher(Odometry, 'odom', 10)
@@ -84,12 +85,15 @@ class UnicycleSim(Node):
         v, w = saturate_curvature(v, w, float(self.get_parameter('v_max').value),
                                   float(self.get_parameter('omega_max').value))
         self.pose = np.asarray(integrate_unicycle(self.pose, v, w, dt), float)
+        self.twist = (float(v), float(w))
         self.steps += 1
         if publish:
-            self.odom_pub.publish(self.odometry(v, w))
+            self.odom_pub.publish(self.odometry())
 
-    def odometry(self, v: float = 0.0, w: float = 0.0) -> Odometry:
-        """Odometry message of the current pose, stamped now."""
+    def odometry(self, v: float | None = None, w: float | None = None) -> Odometry:
+        """Odometry message of the current pose and (default) the last step's twist."""
+        v = self.twist[0] if v is None else v
+        w = self.twist[1] if w is None else w
         return conv.odometry_msg(self.get_clock().now().to_msg(), 'odom', 'base_link',
                                  self.pose, v, w, [1e-4] * 6, [1e-4] * 6)
 
