@@ -184,6 +184,8 @@ def _error_frames(run: Run) -> None:
         for i in range(100):   # a burst of bus errors, the controller then reports bus-off
             bus.send(can.Message(arbitration_id=0x00000088, is_error_frame=True, dlc=8,
                                  data=bytes(8), is_extended_id=True))
+        time.sleep(0.2)
+        run.t_fault = time.time()   # the fault that must stop the robot: bus-off
         bus.send(can.Message(arbitration_id=0x00000040, is_error_frame=True, dlc=8,
                              data=bytes(8), is_extended_id=True))
     finally:
@@ -379,7 +381,7 @@ def _bags_readable(run: Run) -> bool:
             reader = open_any(bag, workdir=tempfile.mkdtemp(prefix='rmpc_faults_'))
             n = sum(1 for _ in reader.messages())
             reader.close()
-            ok = ok and n > 0
+            ok = ok and (n > 0 or bag != run.plan.bag)   # a restarted recorder's may be empty
         except Exception as e:  # noqa: BLE001 - unreadable is the finding
             run.notes.append(f'bag {bag}: {e!r}')
             ok = False

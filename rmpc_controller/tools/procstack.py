@@ -111,8 +111,8 @@ class CanServer:
 
     def bus(self):
         """Open a python-can client bus on this server (for injecting or sniffing frames)."""
-        import can
-        return can.Bus(interface='remote', channel=self.url)
+        from rmpc_controller.drive.bus import open_bus
+        return open_bus('remote', self.url, 0)
 
     def close(self) -> None:
         if self.proc.poll() is None:
