@@ -219,8 +219,8 @@ def _publish_bad(what: str) -> Callable[[Run], None]:
             msg.pose.position.x = 0.0 if what == 'goal_frame' else 40.0
             msg.pose.orientation.w = 1.0
         for _ in range(10):
-            msg.header.stamp = run.stack.node.get_clock().now().to_msg() \
-                if hasattr(msg, 'header') else None
+            if hasattr(msg, 'header'):
+                msg.header.stamp = run.stack.node.get_clock().now().to_msg()
             pub.publish(msg)
             time.sleep(0.02)
     return f
@@ -287,8 +287,10 @@ def rows() -> list[Fault]:
               recover='none', check=_counter('rejected_goal')),
         Fault('goal_outside_state_bounds', _publish_bad('goal_far'), None, stops=False,
               recover='none', check=_counter('rejected_goal')),
+        # the state bounds cannot hold: the OSQP fallback drops the state rows for the tick
+        # and keeps the input, increment and velocity rows (README, Known limits)
         Fault('infeasible_qp', _set_ctrl({'xi_max': 0.05}), _set_ctrl({'xi_max': 14.142}),
-              recover='goal'),
+              stops=False, recover='none', check=_counter('fallbacks')),
         Fault('pdnn_iteration_cap', _set_ctrl({'pdnn_max_iter': 1, 'pdnn_polish': False}),
               _set_ctrl({'pdnn_max_iter': 20000, 'pdnn_polish': True}), hold=2.0,
               stops=False, recover='none', check=_counter('not_converged')),
@@ -357,7 +359,7 @@ def _drive_row(f: Fault, run: Run, at: float, duration: float) -> dict[str, Any]
 
 
 def _measure(f: Fault, run: Run, res: dict[str, Any]) -> dict[str, Any]:
-    t0, t1 = run.t_fault, res['t_clear'] + 0.5
+    t0, t1 = run.t_fault, res['t_clear']
     if 'bridge' in f.killed:   # the drives stop by themselves: their EMCY
         firsts = {}
         for t, n, code in run.sniff.emcy:

@@ -36,6 +36,8 @@ NODE_NAMES = {'sim': 'rmpc_drive_sim', 'record': 'rmpc_record', 'bridge': 'rmpc_
 #: SCHED_FIFO priority of the simulated drives and of the CAN server (they stand in for
 #: hardware: drives with their own processors and the cable); above the bridge's
 SIM_PRIORITY = 70
+#: SCHED_FIFO priority of the watcher when it relays odometry (between controller and bridge)
+RELAY_PRIORITY = 45
 #: longest wait for the nodes to come up [s] (the controller compiles its PDNN kernel first)
 STARTUP = 90.0
 
@@ -360,6 +362,8 @@ class ProcStack:
         self.executor.add_node(node)
 
         def spin() -> None:
+            if self._relay:   # the relayed odometry must not be late because this is busy
+                _realtime_thread(RELAY_PRIORITY)
             while not self._stop.is_set():
                 self.executor.spin_once(timeout_sec=0.02)
         self._thread = threading.Thread(target=spin, name='rmpc_demo-watch', daemon=True)
@@ -449,6 +453,15 @@ class ProcStack:
                 self.executor.shutdown(timeout_sec=1.0)
                 self.node.destroy_node()
             rclpy.try_shutdown(context=self.context)
+
+
+def _realtime_thread(priority: int) -> None:
+    """Put the calling thread (only) at SCHED_FIFO ``priority`` if the OS allows."""
+    import os
+    try:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
+    except OSError:
+        pass
 
 
 def _realtime(pid: int, priority: int) -> bool:
