@@ -220,23 +220,28 @@ def test_batch_of_box_only_problems():
         assert np.max(np.abs(batch.z[i] - osqp_ref(qp).z)) <= Z_TOL
 
 
-def test_infeasible_problem_returns_finite_best_iterate():
+def test_infeasible_problem_is_reported_with_a_finite_best_iterate():
     # Rows z1 <= -1 and -z1 <= -1 contradict each other.
     h = np.eye(2)
     c = np.array([1.0, -1.0])
     e = np.array([[1.0, 0.0], [-1.0, 0.0]])
     b = np.array([-1.0, -1.0])
-    for kw in (dict(), dict(step='adaptive'), dict(accel='none'), dict(scaling='none')):
-        res = solve_qp(h, c, e, b, -5.0, 5.0, max_iter=500, **kw)
-        assert res.converged is False
-        assert res.iterations == 500
-        assert np.all(np.isfinite(res.z)) and np.all(np.isfinite(res.y))
-        assert np.isfinite(res.residual) and res.residual > 1e-3
+    for kw in (dict(), dict(step='adaptive'), dict(accel='none'), dict(scaling='none'),
+               dict(step='fixed', polish=True)):
+        for backend in ('numpy', 'numba'):
+            res = solve_qp(h, c, e, b, -5.0, 5.0, max_iter=500, backend=backend, **kw)
+            assert res.converged is False and res.status == 'infeasible', (kw, backend)
+            assert res.iterations < 500
+            assert np.all(np.isfinite(res.z)) and np.all(np.isfinite(res.y))
+            assert np.isfinite(res.residual) and res.residual > 1e-3
+        capped = solve_qp(h, c, e, b, -5.0, 5.0, max_iter=50, **kw)
+        assert capped.status == 'max_iter' and capped.iterations == 50
     assert not solve_qp_osqp(h, c, e, b, -5.0, 5.0).converged
     batch = solve_qp(np.stack([h, h]), np.stack([c, c]), np.stack([e, np.eye(2)]),
                      np.stack([b, [1.0, 1.0]]), -5.0, 5.0, max_iter=300)
     assert batch.converged.tolist() == [False, True]
-    assert batch.iterations[0] == 300 and batch.iterations[1] < 300
+    assert batch.status.tolist() == ['infeasible', 'solved']
+    assert batch.iterations[0] < 300 and batch.iterations[1] < 300
 
 
 def test_iteration_cap_returns_best_iterate():
@@ -383,7 +388,7 @@ def test_validation_of_batches_and_warm_starts():
 @pytest.mark.parametrize('kw,pattern', [
     (dict(theta=0.0), 'theta must be a positive finite number'),
     (dict(theta=np.inf), 'theta must be a positive finite number'),
-    (dict(step='rk4'), r"step must be one of \('fixed', 'adaptive'\)"),
+    (dict(step='rk4'), r"step must be one of \('switch', 'fixed', 'adaptive'\)"),
     (dict(tol=-1e-9), 'tol must be a positive finite number'),
     (dict(max_iter=-1), 'max_iter must be an integer >= 0'),
     (dict(max_iter=10.5), 'max_iter must be an integer >= 0'),

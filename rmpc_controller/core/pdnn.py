@@ -122,7 +122,7 @@ from .qp_result import QPError, QPResult, trusted_qp, validate_qp
 __all__ = ['solve_qp', 'trusted_solver', 'get_solver', 'backend_in_use', 'STEP_RULES',
            'ACCELERATIONS', 'SCALINGS', 'BACKENDS']
 
-STEP_RULES = ('fixed', 'adaptive')
+STEP_RULES = ('switch', 'fixed', 'adaptive')
 ACCELERATIONS = ('anderson', 'none')
 SCALINGS = ('ruiz', 'none')
 
@@ -143,6 +143,10 @@ BETA_LOW, BETA_HIGH, BETA_FACTOR = 0.3, 0.7, 1.5
 _BETA_MIN, _BETA_MAX = 1e-6, 1e6
 #: Anderson safeguard: accept a candidate with ||e|| <= AA_SAFEGUARD * best ||e||.
 AA_SAFEGUARD = 2.0
+#: Anderson safeguard: accept a candidate only if it moves the iterate by at most
+#: AA_STEP_LIMIT * max(1, ||zeta||_inf) (an extrapolation along a direction the residual does
+#: not see, e.g. a ray of multipliers of opposite rows, could otherwise run away).
+AA_STEP_LIMIT = 10.0
 #: Tikhonov regularisation of the Anderson least-squares problem (relative to its trace).
 AA_REGULARIZATION = 1e-10
 #: Compact the active batch once this fraction of it has converged.
@@ -154,6 +158,27 @@ POLISH_EVERY = 5
 POLISH_NEWTON = 10
 #: Polishing: relative pivot below which the reduced KKT system counts as singular.
 POLISH_PIVOT = 1e-13
+#: Safeguarded switch (step='switch'): every SWITCH_WINDOW iterations the best residual must
+#: have fallen below SWITCH_PROGRESS times its value at the previous check, else the problem
+#: leaves the fixed step for the adaptive rule (for good, Anderson history cleared), and at a
+#: second such stall it leaves Anderson acceleration and freezes beta (from then on the plain
+#: projection-contraction network with constant beta, which converges for every monotone LVI
+#: with a solution: He 1997; the self-adaptive beta can cycle).
+SWITCH_WINDOW = 200
+SWITCH_PROGRESS = 0.5
+#: Infeasibility / unboundedness certificates: every DETECT_EVERY iterations the change of
+#: the iterate since the previous check is tested as a Farkas certificate (relative
+#: tolerance DETECT_TOL), as OSQP does with its iterate differences (Banjac et al. 2019).
+DETECT_EVERY = 100
+DETECT_TOL = 1e-6
+#: Tolerance of H dz = 0 in the unboundedness certificate (relative to max|H| ||dz||): tighter
+#: than DETECT_TOL, since H may have eigenvalues 1e-6 max|H| and still be definite.
+DETECT_TOL_H = 1e-10
+#: Status codes of the solver loops (QPResult.status names them).
+STATUS_NAMES = ('max_iter', 'solved', 'infeasible', 'unbounded')
+#: Polishing: a predicted active row is kept only if the part of it on the free variables
+#: keeps this relative norm after removing the rows kept before (see _independent_rows).
+POLISH_INDEPENDENT = 1e-8
 #: Backends of :func:`solve_qp` (``'auto'``: compiled when importable, else numpy).
 BACKENDS = ('auto', 'numba', 'numpy')
 #: Environment variable giving the default backend (``auto`` when unset).
@@ -195,9 +220,9 @@ def get_solver(name):
 class _Problem:
     """Scaled data of the active problems (leading axis = active batch)."""
 
-    __slots__ = ('n', 'm', 'gt', 'es', 'eta', 'lo', 'hi', 'lo_u', 'hi_u', 'xs', 'fs')
+    __slots__ = ('n', 'm', 'gt', 'es', 'eta', 'lo', 'hi', 'lo_u', 'hi_u', 'xs', 'fs', 'raw')
 
-    def __init__(self, n, m, gt, es, eta, lo, hi, lo_u, hi_u, xs, fs):
+    def __init__(self, n, m, gt, es, eta, lo, hi, lo_u, hi_u, xs, fs, raw):
         self.n, self.m = n, m
         self.gt = gt     # (A, n, n + m) = [H~, E~^T]  (so z @ gt = [H~ z, E~ z])
         self.es = es     # (A, m, n) = E~
@@ -206,9 +231,11 @@ class _Problem:
         self.lo_u, self.hi_u = lo_u, hi_u  # unscaled Omega bounds (A, k)
         self.xs = xs     # zeta_unscaled = xs * zeta_scaled
         self.fs = fs     # F_scaled = fs * F_unscaled
+        self.raw = raw   # unscaled (H, c, E, b) for the certificates
 
     def take(self, idx):
-        return _Problem(self.n, self.m, *(getattr(self, s)[idx] for s in self.__slots__[2:]))
+        return _Problem(self.n, self.m, *(getattr(self, s)[idx] for s in self.__slots__[2:-1]),
+                        tuple(a[idx] for a in self.raw))
 
     def mz(self, zeta):
         """M zeta (scaled), shape (A, k)."""
@@ -226,6 +253,11 @@ class _Problem:
             t[:, :n] += np.matmul(e[:, None, n:], self.es)[:, 0, :]
             t[:, n:] *= -1.0
         return t
+
+    def residual_vector(self, zeta, u):
+        """Unscaled P_Omega(zeta - F) - zeta (eq. 50) from scaled zeta and u = M zeta + eta."""
+        zu = self.xs * zeta
+        return np.minimum(np.maximum(-u / self.fs, self.lo_u - zu), self.hi_u - zu)
 
     def residual(self, zeta, u):
         """Unscaled stopping residual (eq. 50) from scaled zeta and u = M zeta + eta."""
@@ -294,7 +326,59 @@ def _scale(data, scaling):
     hi_u = np.concatenate([data.z_max, zero], axis=1)
     xs = np.concatenate([d, r / cs[:, None]], axis=1)
     fs = np.concatenate([cs[:, None] * d, r], axis=1)
-    return _Problem(n, m, gt, np.ascontiguousarray(es), eta, lo, hi, lo_u, hi_u, xs, fs)
+    return _Problem(n, m, gt, np.ascontiguousarray(es), eta, lo, hi, lo_u, hi_u, xs, fs,
+                    (h, c, e, b))
+
+
+def _certificates(prob, dzeta):
+    """Infeasibility / unboundedness certificate in the change ``dzeta`` of the iterates.
+
+    Returns (A,) int8: 0 none, 2 primal infeasible, 3 unbounded (dual infeasible).  With
+    lam = max(-dy, 0) (dy: change of the multipliers, unscaled), the rows are infeasible on
+    the box if min over the box of lam^T (E z - b) > 0 (Farkas), to the relative tolerance
+    ``DETECT_TOL``; with dz the change of z, the QP is unbounded if H dz = 0,
+    c^T dz < 0, E dz <= 0 and dz is a recession direction of the box (H to
+    ``DETECT_TOL_H``).  Diverging iterates of the network point along such certificates
+    (Pazy's theorem for nonexpansive maps; Banjac et al., "Infeasibility detection in the
+    alternating direction method of multipliers for convex optimization", JOTA 2019).
+    """
+    n = prob.n
+    h, c, e, b = prob.raw
+    du = dzeta
+    dz, dy = du[:, :n], du[:, n:]
+    lo, hi = prob.lo_u[:, :n], prob.hi_u[:, :n]
+    flo, fhi = np.isfinite(lo), np.isfinite(hi)
+    code = np.zeros(du.shape[0], np.int8)
+    if prob.m:
+        lam = np.maximum(-dy, 0.0)
+        nl = np.max(lam, axis=1)
+        g = np.matmul(lam[:, None, :], e)[:, 0, :]
+        tg = DETECT_TOL * nl * np.max(np.abs(e), axis=(1, 2))
+        big = np.abs(g) > tg[:, None]
+        needed = np.where(g > 0, flo, fhi)
+        term = np.where(g > 0, g * np.where(flo, lo, 0.0), g * np.where(fhi, hi, 0.0))
+        term = np.where(big | needed, term, 0.0)
+        gap = term.sum(axis=1) - np.einsum('bi,bi->b', lam, b)
+        scale = nl * np.maximum(1.0, np.max(np.abs(b), axis=1))
+        infeas = (nl > 0) & np.all(~big | needed, axis=1) & (gap > DETECT_TOL * scale)
+        code[infeas] = 2
+    # the candidate direction, projected onto the null space of H (eigenvalues <=
+    # DETECT_TOL_H * the largest): a strictly convex QP has none and is never unbounded
+    lam_h, vec = np.linalg.eigh(h)
+    null = lam_h <= DETECT_TOL_H * np.maximum(lam_h[:, -1:], 0.0)
+    vn = vec * null[:, None, :]
+    dz = np.matmul(vn, np.matmul(np.swapaxes(vn, 1, 2), dz[:, :, None]))[:, :, 0]
+    nz = np.max(np.abs(dz), axis=1)
+    tz = DETECT_TOL * nz
+    ok = np.any(null, axis=1)
+    ok &= np.einsum('bi,bi->b', c, dz) < -tz * np.max(np.abs(c), axis=1)
+    if prob.m:
+        ed = np.matmul(e, dz[:, :, None])[:, :, 0]
+        ok &= np.all(ed <= (tz * np.max(np.abs(e), axis=(1, 2)))[:, None], axis=1)
+    ok &= np.all(~flo | (dz >= -tz[:, None]), axis=1) & np.all(~fhi | (dz <= tz[:, None]),
+                                                                axis=1)
+    code[(code == 0) & (nz > 0) & ok] = 3
+    return code
 
 
 def _norm_sq(x):
@@ -358,7 +442,7 @@ def _check_options(theta, step, tol, max_iter, scaling, accel, memory):
         raise QPError(f'memory must be an integer >= 1, got {memory!r}')
 
 
-def solve_qp(H, c, E, b, z_min, z_max, *, warm_start=None, theta=0.1, step='fixed',  # noqa: N803
+def solve_qp(H, c, E, b, z_min, z_max, *, warm_start=None, theta=0.1, step='switch',  # noqa: N803
              tol=1e-9, max_iter=20000, scaling='ruiz', accel='anderson', memory=10,
              polish=False, backend=None, check=True):
     """Solve a convex QP (or a batch of them) with the LVI primal-dual neural network.
@@ -468,7 +552,7 @@ def solve_qp(H, c, E, b, z_min, z_max, *, warm_start=None, theta=0.1, step='fixe
     return _make_result(data, *out)
 
 
-def trusted_solver(*, theta=0.1, step='fixed', tol=1e-9, max_iter=20000, scaling='ruiz',
+def trusted_solver(*, theta=0.1, step='switch', tol=1e-9, max_iter=20000, scaling='ruiz',
                    accel='anderson', memory=10, polish=False, backend=None):
     """Return ``solve(H, c, E, b, z_min, z_max, warm_start=None) -> QPResult`` (options bound).
 
@@ -550,17 +634,22 @@ def backend_in_use(backend=None):
     return 'numpy' if _backend(backend) is None else 'numba'
 
 
-def _make_result(data, z, y, converged, iterations, residual, network_time):
+def _make_result(data, z, y, converged, iterations, residual, network_time, status):
     if not data.batched:
         return QPResult(z=z[0], y=y[0], converged=bool(converged[0]),
                         iterations=int(iterations[0]), residual=float(residual[0]),
-                        solver='pdnn', network_time=float(network_time[0]))
-    return _batched_result(z, y, converged, iterations, residual, network_time)
+                        solver='pdnn', network_time=float(network_time[0]),
+                        status=STATUS_NAMES[int(status[0])])
+    return _batched_result(z, y, converged, iterations, residual, network_time, status)
 
 
-def _batched_result(z, y, converged, iterations, residual, network_time):
+_STATUS_ARRAY = np.array(STATUS_NAMES)
+
+
+def _batched_result(z, y, converged, iterations, residual, network_time, status):
     return QPResult(z=z, y=y, converged=converged, iterations=iterations,
-                    residual=residual, solver='pdnn', network_time=network_time)
+                    residual=residual, solver='pdnn', network_time=network_time,
+                    status=_STATUS_ARRAY[status])
 
 
 def _run(data, *, theta, step, tol, max_iter, scaling, accel, memory, polish=False):
@@ -577,8 +666,12 @@ def _run(data, *, theta, step, tol, max_iter, scaling, accel, memory, polish=Fal
     zeta = minimum(maximum(zeta, prob.lo), prob.hi)
 
     beta = np.ones(nb)
-    adaptive = step == 'adaptive'
-    alpha_fix = None if adaptive else GAMMA / _lanczos_norm_sq(prob, beta)
+    adp = np.full(nb, step == 'adaptive')        # problems on the adaptive rule
+    switch = step == 'switch'
+    alpha_fix = None if step == 'adaptive' else GAMMA / _lanczos_norm_sq(prob, beta)
+    chk_res = np.full(nb, np.inf)                 # best residual at the last switch check
+    plain = np.zeros(nb, dtype=bool)              # problems that left Anderson acceleration
+    z_ref = zeta.copy()                           # iterate at the last certificate check
 
     # Outputs (unscaled), indexed by the original problem number.
     z_out = np.zeros((nb, n))
@@ -587,6 +680,7 @@ def _run(data, *, theta, step, tol, max_iter, scaling, accel, memory, polish=Fal
     it_out = np.zeros(nb, dtype=np.int64)
     res_out = np.full(nb, np.inf)
     time_out = np.zeros(nb)
+    status_out = np.zeros(nb, dtype=np.int8)
 
     # State of the active problems.
     ids = np.arange(nb)
@@ -630,46 +724,52 @@ def _run(data, *, theta, step, tol, max_iter, scaling, accel, memory, polish=Fal
             idx = np.flatnonzero(fin)
             ok = res[idx] <= tol
             src = where(ok[:, None], zeta[idx], best_zeta[idx])
+            res_f = where(ok, res[idx], best_res[idx])
+            for j in np.flatnonzero(ok) if polish else ():   # polish the network's solution
+                zp, rp = _polish_chain(prob, idx[j], zeta[idx[j]], u[idx[j]], tol, None)
+                if rp <= res_f[j]:
+                    src[j], res_f[j] = zp, rp
             zu = src * prob.xs[idx]
             oid = ids[idx]
             z_out[oid] = zu[:, :n]
             y_out[oid] = zu[:, n:]
             conv_out[oid] = ok
-            res_out[oid] = where(ok, res[idx], best_res[idx])
+            status_out[oid] = ok
+            res_out[oid] = res_f
             it_out[oid] = it
             time_out[oid] = ntime[idx] / theta
             done |= fin
         if polish and not last and it % POLISH_EVERY == 0:
             for a in np.flatnonzero(~done):
-                zp, act = _polish_one(prob, a, zeta[a], u[a])
-                if zp is None or np.array_equal(act, last_act[a]):
-                    continue
-                last_act[a] = act
-                one = prob.take([a])
-                up = one.mz(zp[None])[0] + one.eta[0]
-                rp = one.residual(zp[None], up[None])[0]
-                for _ in range(POLISH_NEWTON):   # active-set updates from the polished point
-                    if rp <= tol:
-                        break
-                    zn, act_n = _polish_one(prob, a, zp, up)
-                    if zn is None or np.array_equal(act_n, act):
-                        break
-                    zp, act = zn, act_n
-                    up = one.mz(zp[None])[0] + one.eta[0]
-                    rp = one.residual(zp[None], up[None])[0]
+                zp, rp = _polish_chain(prob, a, zeta[a], u[a], tol, last_act)
                 if rp <= tol:
                     zu = zp * prob.xs[a]
                     oid = ids[a]
                     z_out[oid], y_out[oid] = zu[:n], zu[n:]
                     conv_out[oid], res_out[oid], it_out[oid] = True, rp, it
+                    status_out[oid] = 1
                     time_out[oid] = ntime[a] / theta
                     done[a] = True
+        if not last and it and it % DETECT_EVERY == 0:
+            live = np.flatnonzero(~done)
+            one = prob.take(live)
+            code = _certificates(one, one.residual_vector(zeta[live], u[live]))
+            code = where(code > 0, code, _certificates(one, (zeta[live] - z_ref[live]) * one.xs))
+            z_ref = zeta.copy()
+            for a, cd in zip(live[code > 0], code[code > 0]):
+                zu = best_zeta[a] * prob.xs[a]
+                oid = ids[a]
+                z_out[oid], y_out[oid] = zu[:n], zu[n:]
+                res_out[oid], it_out[oid], status_out[oid] = best_res[a], it, cd
+                time_out[oid] = ntime[a] / theta
+                done[a] = True
         if last or done.all():
             break
         ndone = int(np.count_nonzero(done))
         if ndone and ndone >= max(1, _COMPACT_FRACTION * done.size):
             keep = np.flatnonzero(~done)
             ids, prob, zeta, u, beta = ids[keep], prob.take(keep), zeta[keep], u[keep], beta[keep]
+            adp, chk_res, z_ref, plain = adp[keep], chk_res[keep], z_ref[keep], plain[keep]
             best_zeta, best_res, ntime = best_zeta[keep], best_res[keep], ntime[keep]
             done = done[keep]
             lo, hi = prob.lo, prob.hi
@@ -682,6 +782,22 @@ def _run(data, *, theta, step, tol, max_iter, scaling, accel, memory, polish=Fal
                 cnt, pos = cnt[keep], pos[keep]
                 has_prev, z_prev, f_prev = has_prev[keep], z_prev[keep], f_prev[keep]
                 e_best, since = e_best[keep], since[keep]
+        if switch and it and it % SWITCH_WINDOW == 0:
+            stall = best_res > SWITCH_PROGRESS * chk_res
+            chk_res = best_res.copy()
+            restart = stall & adp & ~plain      # third phase: restart at the best iterate
+            if restart.any():
+                plain = plain | restart
+                zeta[restart] = best_zeta[restart]
+                rr = np.flatnonzero(restart)
+                u[rr] = prob.take(rr).mz(zeta[rr]) + prob.eta[rr]
+            stall = stall & ~adp
+            if stall.any():
+                adp = adp | stall
+                if accel:
+                    cnt, pos = where(stall, 0, cnt), where(stall, 0, pos)
+                    has_prev = has_prev & ~stall
+                    e_best, since = where(stall, np.inf, e_best), where(stall, 0, since)
         it += 1
 
         # ---- one Euler step of (51): zeta+ = zeta - alpha (I + beta M^T) e ----------------
@@ -693,16 +809,17 @@ def _run(data, *, theta, step, tol, max_iter, scaling, accel, memory, polish=Fal
         dd = _norm_sq(d)
         pos_d = dd > 0.0
         pc = where(pos_d, GAMMA * ee / where(pos_d, dd, 1.0), 0.0)
-        alpha = pc if adaptive else minimum(alpha_fix, pc)
+        alpha = pc if alpha_fix is None else where(adp, pc, minimum(alpha_fix, pc))
         ntime += alpha
         f = -alpha[:, None] * d
         g = zeta + f
 
+        adaptive = adp.any()
         if adaptive:
             r = beta * np.sqrt(_norm_sq(v) / where(ee > 0.0, ee, 1.0))
             new_beta = where(r < BETA_LOW, beta * BETA_FACTOR,
                              where(r > BETA_HIGH, beta / BETA_FACTOR, beta))
-            new_beta = minimum(maximum(new_beta, _BETA_MIN), _BETA_MAX)
+            new_beta = where(adp & ~plain, minimum(maximum(new_beta, _BETA_MIN), _BETA_MAX), beta)
         if not accel:
             zeta = g
             u = prob.mz(zeta) + prob.eta
@@ -735,7 +852,7 @@ def _run(data, *, theta, step, tol, max_iter, scaling, accel, memory, polish=Fal
         z_prev = zeta
         f_prev = f
         has_prev = np.ones(zeta.shape[0], dtype=bool)
-        attempt = cnt > 0
+        attempt = (cnt > 0) & ~plain
         if attempt.any():
             valid = cols[None, :] < cnt[:, None]
             gv = where(valid[:, :, None] & valid[:, None, :], gram, 0.0)
@@ -751,7 +868,9 @@ def _run(data, *, theta, step, tol, max_iter, scaling, accel, memory, polish=Fal
         u_c = prob.mz(cand) + prob.eta
         e_c = minimum(maximum(bcol * u_c, cand - hi), cand - lo)
         nc = np.sqrt(_norm_sq(e_c))                   # NaN if cand is not finite
-        accept = attempt & (nc <= AA_SAFEGUARD * e_best)
+        jump = np.max(np.abs(cand - zeta), axis=1)
+        accept = attempt & (nc <= AA_SAFEGUARD * e_best) & \
+            (jump <= AA_STEP_LIMIT * maximum(1.0, np.max(np.abs(zeta), axis=1)))
         reject = attempt & ~accept
         zeta = cand
         u = u_c
@@ -771,7 +890,60 @@ def _run(data, *, theta, step, tol, max_iter, scaling, accel, memory, polish=Fal
                 has_prev = has_prev & ~changed
                 e_best = where(changed, np.inf, e_best)
 
-    return z_out, y_out, conv_out, it_out, res_out, time_out
+    return z_out, y_out, conv_out, it_out, res_out, time_out, status_out
+
+
+def _polish_chain(prob, a, zeta, u, tol, last_act):
+    """Polish problem ``a`` from (zeta, u) and follow the chain of active-set updates.
+
+    Returns (scaled polished zeta, its residual), (None, inf) if there is none.  With
+    ``last_act`` (the sets tried first, per problem) a first set tried before is skipped.
+    """
+    zp, act = _polish_one(prob, a, zeta, u)
+    if zp is None:
+        return None, np.inf
+    if last_act is not None:
+        if np.array_equal(act, last_act[a]):
+            return None, np.inf
+        last_act[a] = act
+    one = prob.take([a])
+    up = one.mz(zp[None])[0] + one.eta[0]
+    rp = one.residual(zp[None], up[None])[0]
+    for _ in range(POLISH_NEWTON):   # active-set updates from the polished point
+        if rp <= tol:
+            break
+        zn, act_n = _polish_one(prob, a, zp, up)
+        if zn is None or np.array_equal(act_n, act):
+            break
+        zp, act = zn, act_n
+        up = one.mz(zp[None])[0] + one.eta[0]
+        rp = one.residual(zp[None], up[None])[0]
+    return zp, rp
+
+
+def _independent_rows(es, act, w, n):
+    """Keep a linearly independent subset of the predicted active rows (in place).
+
+    The rows are taken in the order of w = y - (E z - b) (most strongly active first) and
+    kept when their part on the free variables is independent of the rows kept before
+    (modified Gram-Schmidt, relative threshold ``POLISH_INDEPENDENT``): with more predicted
+    rows than free variables, or dependent ones (a degenerate vertex, LICQ fails), the
+    reduced KKT system would be singular.
+    """
+    free = act[:n] == 0
+    basis = []
+    for i in np.argsort(w[n:], kind='stable'):
+        if not act[n + i]:
+            continue
+        v = es[i] * free
+        nv = np.sqrt(v @ v)
+        for q in basis:
+            v = v - (q @ v) * q
+        nr = np.sqrt(v @ v)
+        if nr > POLISH_INDEPENDENT * nv and nr > 0.0:
+            basis.append(v / nr)
+        else:
+            act[n + i] = 0
 
 
 def _polish_one(prob, a, zeta, u):
@@ -789,6 +961,7 @@ def _polish_one(prob, a, zeta, u):
     hs = prob.gt[a][:, :n]
     es = prob.es[a]
     eta = prob.eta[a]
+    _independent_rows(es, act, w, n)
     out = np.zeros(n + m)
     out[:n] = np.where(act[:n] < 0, lo[:n], np.where(act[:n] > 0, hi[:n], 0.0))
     free = act[:n] == 0

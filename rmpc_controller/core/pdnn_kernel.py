@@ -36,6 +36,8 @@ __all__ = ['run', 'run_trusted', 'trusted_runner', 'VERSION', 'PARALLEL_FROM']
 
 #: numba version that compiled the kernel.
 VERSION = numba.__version__
+#: Step rules of pdnn.STEP_RULES as the kernel's integer codes.
+STEP_CODES = {'fixed': 0, 'adaptive': 1, 'switch': 2}
 #: Batch size from which the threaded driver is used.
 PARALLEL_FROM = 64
 
@@ -45,7 +47,8 @@ PARALLEL_FROM = 64
 # running with its old value.  The positions are part of this file.
 (K_GAMMA, K_DUAL_SCALE, K_RUIZ, K_SMIN, K_SMAX, K_LANCZOS_STEPS, K_LANCZOS_MARGIN,
  K_BETA_LOW, K_BETA_HIGH, K_BETA_FACTOR, K_BETA_MIN, K_BETA_MAX, K_AA_SAFE, K_AA_REG,
- K_POL_EVERY, K_POL_NEWTON, K_POL_PIVOT) = range(17)
+ K_POL_EVERY, K_POL_NEWTON, K_POL_PIVOT, K_SW_WINDOW, K_SW_PROGRESS, K_DET_EVERY, K_DET_TOL,
+ K_DET_TOL_H, K_AA_STEP, K_POL_INDEP) = range(24)
 
 
 def constants() -> np.ndarray:
@@ -54,7 +57,9 @@ def constants() -> np.ndarray:
     return np.array([p.GAMMA, p.DUAL_SCALE, p.RUIZ_ITERATIONS, p._SCALE_MIN, p._SCALE_MAX,
                      p.LANCZOS_STEPS, p.LANCZOS_MARGIN, p.BETA_LOW, p.BETA_HIGH,
                      p.BETA_FACTOR, p._BETA_MIN, p._BETA_MAX, p.AA_SAFEGUARD,
-                     p.AA_REGULARIZATION, p.POLISH_EVERY, p.POLISH_NEWTON, p.POLISH_PIVOT],
+                     p.AA_REGULARIZATION, p.POLISH_EVERY, p.POLISH_NEWTON, p.POLISH_PIVOT,
+                     p.SWITCH_WINDOW, p.SWITCH_PROGRESS, p.DETECT_EVERY, p.DETECT_TOL,
+                     p.DETECT_TOL_H, p.AA_STEP_LIMIT, p.POLISH_INDEPENDENT],
                     dtype=np.float64)
 
 
@@ -120,6 +125,105 @@ def residual(zeta, u, xs, fs, lo_u, hi_u, k):
         if a > r or a != a:
             r = a
     return r
+
+
+@njit(**opts)
+def residual_vector(zeta, u, xs, fs, lo_u, hi_u, k, out):
+    """Set out = P_Omega(zeta - F) - zeta, unscaled (as pdnn._Problem.residual_vector)."""
+    for j in range(k):
+        zu = xs[j] * zeta[j]
+        out[j] = min(max(-(u[j] / fs[j]), lo_u[j] - zu), hi_u[j] - zu)
+
+
+@njit(**opts)
+def null_basis(h, n, tol):
+    """Eigenvectors of H (columns) with eigenvalue <= tol * the largest, and their count."""
+    lam, vec = np.linalg.eigh(h)
+    out = np.zeros((n, n))
+    p = 0
+    for j in range(n):
+        if lam[j] <= tol * max(lam[n - 1], 0.0):
+            for i in range(n):
+                out[i, p] = vec[i, j]
+            p += 1
+    return out, p
+
+
+@njit(**opts)
+def certificate(h, c, e, b, zmin, zmax, n, m, du, kc, nb, npn):
+    """0, or 2 (infeasible) / 3 (unbounded) if ``du`` is a certificate (pdnn._certificates)."""
+    tol = kc[K_DET_TOL]
+    if m:
+        nl = 0.0
+        emax = 0.0
+        bmax = 0.0
+        for i in range(m):
+            nl = max(nl, max(-du[n + i], 0.0))
+            bmax = max(bmax, abs(b[i]))
+            for j in range(n):
+                emax = max(emax, abs(e[i, j]))
+        if nl > 0.0:
+            tg = tol * nl * emax
+            ok = True
+            val = 0.0
+            for j in range(n):
+                g = 0.0
+                for i in range(m):
+                    g += max(-du[n + i], 0.0) * e[i, j]
+                big = abs(g) > tg
+                fin = math.isfinite(zmin[j]) if g > 0 else math.isfinite(zmax[j])
+                if big and not fin:
+                    ok = False
+                    break
+                if big or fin:
+                    if g > 0:
+                        val += g * (zmin[j] if math.isfinite(zmin[j]) else 0.0)
+                    else:
+                        val += g * (zmax[j] if math.isfinite(zmax[j]) else 0.0)
+            if ok:
+                for i in range(m):
+                    val -= max(-du[n + i], 0.0) * b[i]
+                if val > tol * nl * max(1.0, bmax):
+                    return 2
+    if npn == 0:          # H has no null space: the QP is bounded below
+        return 0
+    # the direction projected onto the null space of H (as pdnn._certificates)
+    coef = np.zeros(npn)
+    for q in range(npn):
+        for j in range(n):
+            coef[q] += nb[j, q] * du[j]
+    dz = np.zeros(n)
+    for j in range(n):
+        for q in range(npn):
+            dz[j] += nb[j, q] * coef[q]
+    for j in range(n):
+        du[j] = dz[j]
+    nz = 0.0
+    cmax = 0.0
+    for j in range(n):
+        nz = max(nz, abs(du[j]))
+        cmax = max(cmax, abs(c[j]))
+    if not nz > 0.0:
+        return 0
+    tz = tol * nz
+    cd = 0.0
+    for i in range(n):
+        cd += c[i] * du[i]
+        if (math.isfinite(zmin[i]) and du[i] < -tz) or (math.isfinite(zmax[i]) and du[i] > tz):
+            return 0
+    if not cd < -tz * cmax:
+        return 0
+    emax = 0.0
+    for i in range(m):
+        for j in range(n):
+            emax = max(emax, abs(e[i, j]))
+    for i in range(m):
+        ed = 0.0
+        for j in range(n):
+            ed += e[i, j] * du[j]
+        if ed > tz * emax:
+            return 0
+    return 3
 
 
 @njit(**opts)
@@ -196,7 +300,45 @@ def lu_solve(a, rhs, sz, piv_tol):
 
 
 @njit(**opts)
-def polish(hs, es, eta, lo, hi, zeta, u, n, m, out, kkt, rhs, act, piv_tol):
+def independent_rows(es, act, zeta, u, n, m, tol):
+    """Keep an independent subset of the predicted active rows (pdnn._independent_rows)."""
+    if m == 0:
+        return
+    w = np.empty(m)
+    for i in range(m):
+        w[i] = zeta[n + i] - u[n + i]
+    order = np.argsort(w, kind='mergesort')
+    basis = np.empty((min(n, m), n))
+    nb = 0
+    v = np.empty(n)
+    for i in order:
+        if act[n + i] == 0:
+            continue
+        nv = 0.0
+        for j in range(n):
+            v[j] = es[i, j] if act[j] == 0 else 0.0
+            nv += v[j] * v[j]
+        nv = math.sqrt(nv)
+        for q in range(nb):
+            d = 0.0
+            for j in range(n):
+                d += basis[q, j] * v[j]
+            for j in range(n):
+                v[j] -= d * basis[q, j]
+        nr = 0.0
+        for j in range(n):
+            nr += v[j] * v[j]
+        nr = math.sqrt(nr)
+        if nr > tol * nv and nr > 0.0 and nb < n:
+            for j in range(n):
+                basis[nb, j] = v[j] / nr
+            nb += 1
+        else:
+            act[n + i] = 0
+
+
+@njit(**opts)
+def polish(hs, es, eta, lo, hi, zeta, u, n, m, out, kkt, rhs, act, piv_tol, indep):
     """Exact KKT solution on the active set predicted by P(zeta - u); ok flag.
 
     act (k,) int8: 0 free / inactive, -1 at the lower bound, +1 at the upper bound
@@ -208,6 +350,7 @@ def polish(hs, es, eta, lo, hi, zeta, u, n, m, out, kkt, rhs, act, piv_tol):
         act[i] = -1 if w < lo[i] else (1 if w > hi[i] else 0)
     for i in range(m):
         act[n + i] = 1 if zeta[n + i] - u[n + i] < 0.0 else 0
+    independent_rows(es, act, zeta, u, n, m, indep)
     nf = 0
     na = 0
     for i in range(k):
@@ -284,6 +427,62 @@ def polish(hs, es, eta, lo, hi, zeta, u, n, m, out, kkt, rhs, act, piv_tol):
 
 
 @njit(**opts)
+def finish(zeta, xs, n, m, z_out, y_out, info, status, it, res, ntime):
+    """Write the unscaled result of ``zeta`` and the info vector."""
+    for j in range(n):
+        z_out[j] = zeta[j] * xs[j]
+    for i in range(m):
+        y_out[i] = zeta[n + i] * xs[n + i]
+    info[0] = 1.0 if status == 1 else 0.0
+    info[1] = it
+    info[2] = res
+    info[3] = ntime
+    info[4] = status
+
+
+@njit(**opts)
+def polish_chain(gt, hs, es, eta, lo, hi, xs, fs, lo_u, hi_u, zeta, u, n, m, ws, act, act_n,
+                 last_act, skip_repeat, tol, newton, pivot, indep):
+    """Polish from zeta and the chain of active-set updates (pdnn._polish_chain).
+
+    Returns the residual of the polished point ws[0] (inf if none).  With ``skip_repeat``
+    a first active set equal to ``last_act`` (tried before) is not tried again.
+    """
+    k = n + m
+    zp, up, zc = ws[0], ws[1], ws[2]
+    kkt = np.empty((min(2 * n, k), min(2 * n, k)))
+    prhs = np.empty(k)
+    if not polish(hs, es, eta, lo, hi, zeta, u, n, m, zp, kkt, prhs, act, pivot, indep):
+        return inf
+    same = True
+    for j in range(k):
+        if act[j] != last_act[j]:
+            same = False
+        last_act[j] = act[j]
+    if same and skip_repeat:
+        return inf
+    mz(gt, es, n, m, zp, eta, up)
+    rp = residual(zp, up, xs, fs, lo_u, hi_u, k)
+    for _ in range(newton):    # active-set updates from the polished point
+        if rp <= tol:
+            break
+        for j in range(k):
+            zc[j] = zp[j]
+        if not polish(hs, es, eta, lo, hi, zc, up, n, m, zp, kkt, prhs, act_n, pivot, indep):
+            break
+        same = True
+        for j in range(k):
+            if act_n[j] != act[j]:
+                same = False
+            act[j] = act_n[j]
+        if same:
+            break
+        mz(gt, es, n, m, zp, eta, up)
+        rp = residual(zp, up, xs, fs, lo_u, hi_u, k)
+    return rp
+
+
+@njit(**opts)
 def lanczos_alpha(gt, es, n, m, w1, w2, kc):
     """GAMMA / L, L = ||I + M^T||_2^2 estimated as pdnn._lanczos_norm_sq (beta = 1)."""
     k = n + m
@@ -328,7 +527,7 @@ def lanczos_alpha(gt, es, n, m, w1, w2, kc):
 
 
 @njit(**opts)
-def solve_one(h_in, c, e, b, zmin, zmax, warm, has_warm, theta, adaptive, tol, max_iter,
+def solve_one(h_in, c, e, b, zmin, zmax, warm, has_warm, theta, step_rule, tol, max_iter,
               ruiz, accel, memory, use_polish, kc, z_out, y_out, info):
     gamma_ = kc[K_GAMMA]
     beta_low, beta_high, beta_factor = kc[K_BETA_LOW], kc[K_BETA_HIGH], kc[K_BETA_FACTOR]
@@ -336,6 +535,11 @@ def solve_one(h_in, c, e, b, zmin, zmax, warm, has_warm, theta, adaptive, tol, m
     aa_safe, aa_reg = kc[K_AA_SAFE], kc[K_AA_REG]
     pol_every, pol_newton = int(kc[K_POL_EVERY]), int(kc[K_POL_NEWTON])
     pol_pivot = kc[K_POL_PIVOT]
+    pol_indep = kc[K_POL_INDEP]
+    adaptive = step_rule == 1            # 0 fixed, 1 adaptive, 2 switch (fixed until a stall)
+    switch = step_rule == 2
+    sw_window, sw_progress = int(kc[K_SW_WINDOW]), kc[K_SW_PROGRESS]
+    det_every = int(kc[K_DET_EVERY])
     n = c.shape[0]
     m = b.shape[0]
     k = n + m
@@ -468,15 +672,18 @@ def solve_one(h_in, c, e, b, zmin, zmax, warm, has_warm, theta, adaptive, tol, m
     e_best = inf
     since = 0
     window = 2 * memory
-    if use_polish:
-        zp = np.empty(k)
-        up = np.empty(k)
-        kkt = np.empty((min(2 * n, k), min(2 * n, k)))   # nf + na <= 2 nf (polish)
-        prhs = np.empty(k)
-        act = np.zeros(k, np.int8)
-        last_act = np.full(k, np.int8(2))
-        act_n = np.zeros(k, np.int8)
-        zc = np.empty(k)
+    chk_res = inf
+    plain = False
+    z_ref = zeta.copy()
+    rvec = np.empty(k)
+    npn = -1                         # null space of H: computed at the first check
+    nbasis = np.zeros((n, n))
+    # polish workspace: the polished point zp, its M zp + eta and a copy (rows 0-2)
+    ws = np.empty((3, k)) if use_polish else np.empty((3, 0))
+    zp = ws[0]
+    act = np.zeros(k, np.int8)
+    last_act = np.full(k, np.int8(2))
+    act_n = np.zeros(k, np.int8)
 
     it = 0
     while True:
@@ -487,6 +694,13 @@ def solve_one(h_in, c, e, b, zmin, zmax, warm, has_warm, theta, adaptive, tol, m
             best_res = res
             for j in range(k):
                 best_zeta[j] = zeta[j]
+        if res <= tol and use_polish:        # polish the network's solution (accuracy)
+            rp = polish_chain(gt, hs, es, eta, lo, hi, xs, fs, lo_u, hi_u, zeta, u, n, m, ws,
+                              act, act_n, last_act, False, tol, pol_newton, pol_pivot,
+                              pol_indep)
+            if rp <= res:
+                finish(zp, xs, n, m, z_out, y_out, info, 1, it, rp, ntime / theta)
+                return
         if res <= tol or it >= max_iter:
             ok = res <= tol
             for j in range(n):
@@ -497,49 +711,55 @@ def solve_one(h_in, c, e, b, zmin, zmax, warm, has_warm, theta, adaptive, tol, m
             info[1] = it
             info[2] = res if ok else best_res
             info[3] = ntime / theta
+            info[4] = 1.0 if ok else 0.0
             return
         if use_polish and it % pol_every == 0:
-            if polish(hs, es, eta, lo, hi, zeta, u, n, m, zp, kkt, prhs, act, pol_pivot):
-                same = True
+            rp = polish_chain(gt, hs, es, eta, lo, hi, xs, fs, lo_u, hi_u, zeta, u, n, m, ws,
+                              act, act_n, last_act, True, tol, pol_newton, pol_pivot,
+                              pol_indep)
+            if rp <= tol:
+                finish(zp, xs, n, m, z_out, y_out, info, 1, it, rp, ntime / theta)
+                return
+        if it and it % det_every == 0:
+            if npn < 0:
+                nbasis, npn = null_basis(h, n, kc[K_DET_TOL_H])
+            residual_vector(zeta, u, xs, fs, lo_u, hi_u, k, rvec)
+            code = certificate(h, c, e, b, zmin, zmax, n, m, rvec, kc, nbasis, npn)
+            if code == 0:
                 for j in range(k):
-                    if act[j] != last_act[j]:
-                        same = False
-                    last_act[j] = act[j]
-                if not same:
-                    mz(gt, es, n, m, zp, eta, up)
-                    rp = residual(zp, up, xs, fs, lo_u, hi_u, k)
-                    # active-set updates from the polished point (pdnn.POLISH_NEWTON)
-                    for _ in range(pol_newton):
-                        if rp <= tol:
-                            break
-                        for j in range(k):
-                            zc[j] = zp[j]
-                        if not polish(hs, es, eta, lo, hi, zc, up, n, m, zp, kkt, prhs,
-                                      act_n, pol_pivot):
-                            break
-                        same = True
-                        for j in range(k):
-                            if act_n[j] != act[j]:
-                                same = False
-                            act[j] = act_n[j]
-                        if same:
-                            break
-                        mz(gt, es, n, m, zp, eta, up)
-                        rp = residual(zp, up, xs, fs, lo_u, hi_u, k)
-                    if rp <= tol:
-                        for j in range(n):
-                            z_out[j] = zp[j] * xs[j]
-                        for i in range(m):
-                            y_out[i] = zp[n + i] * xs[n + i]
-                        info[0] = 1.0
-                        info[1] = it
-                        info[2] = rp
-                        info[3] = ntime / theta
-                        return
+                    rvec[j] = (zeta[j] - z_ref[j]) * xs[j]
+                code = certificate(h, c, e, b, zmin, zmax, n, m, rvec, kc, nbasis, npn)
+            for j in range(k):
+                z_ref[j] = zeta[j]
+            if code:
+                for j in range(n):
+                    z_out[j] = best_zeta[j] * xs[j]
+                for i in range(m):
+                    y_out[i] = best_zeta[n + i] * xs[n + i]
+                info[0] = 0.0
+                info[1] = it
+                info[2] = best_res
+                info[3] = ntime / theta
+                info[4] = code
+                return
+        if switch and it and it % sw_window == 0:
+            if adaptive and not plain and best_res > sw_progress * chk_res:
+                plain = True              # third phase: restart at the best iterate
+                for j in range(k):
+                    zeta[j] = best_zeta[j]
+                mz(gt, es, n, m, zeta, eta, u)
+            if not adaptive and best_res > sw_progress * chk_res:
+                adaptive = True
+                cnt = 0
+                pos = 0
+                has_prev = False
+                e_best = inf
+                since = 0
+            chk_res = best_res
         it += 1
 
         # ---- one Euler step -----------------------------------------------------------
-        if not adaptive and alpha_fix == 0.0:
+        if step_rule != 1 and alpha_fix == 0.0:
             alpha_fix = lanczos_alpha(gt, es, n, m, w1, w2, kc)
         ee = 0.0
         for j in range(k):
@@ -553,13 +773,13 @@ def solve_one(h_in, c, e, b, zmin, zmax, warm, has_warm, theta, adaptive, tol, m
             dd += dv[j] * dv[j]
             vv += v[j] * v[j]
         pc = gamma_ * ee / dd if dd > 0.0 else 0.0
-        alpha = pc if adaptive else min(alpha_fix, pc)
+        alpha = pc if step_rule == 1 else (pc if adaptive else min(alpha_fix, pc))
         ntime += alpha
         for j in range(k):
             f[j] = -alpha * dv[j]
             g[j] = zeta[j] + f[j]
         new_beta = beta
-        if adaptive:
+        if adaptive and not plain:
             rb = beta * math.sqrt(vv / (ee if ee > 0.0 else 1.0))
             if rb < beta_low:
                 new_beta = beta * beta_factor
@@ -603,7 +823,7 @@ def solve_one(h_in, c, e, b, zmin, zmax, warm, has_warm, theta, adaptive, tol, m
             z_prev[j] = zeta[j]
             f_prev[j] = f[j]
         has_prev = True
-        attempt = cnt > 0
+        attempt = cnt > 0 and not plain
         if attempt:
             tr = 0.0
             for i in range(cnt):
@@ -632,7 +852,12 @@ def solve_one(h_in, c, e, b, zmin, zmax, warm, has_warm, theta, adaptive, tol, m
             ec = min(max(beta * u_c[j], cand[j] - hi[j]), cand[j] - lo[j])
             nc += ec * ec
         nc = math.sqrt(nc)
-        accept = attempt and nc <= aa_safe * e_best
+        jump = 0.0
+        zmax_ = 1.0
+        for j in range(k):
+            jump = max(jump, abs(cand[j] - zeta[j]))
+            zmax_ = max(zmax_, abs(zeta[j]))
+        accept = attempt and nc <= aa_safe * e_best and jump <= kc[K_AA_STEP] * zmax_
         if attempt and not accept:
             for j in range(k):
                 zeta[j] = g[j]
@@ -655,34 +880,37 @@ def solve_one(h_in, c, e, b, zmin, zmax, warm, has_warm, theta, adaptive, tol, m
 
 @njit(**opts)
 def _solve_into(p, h, c, e, b, zmin, zmax, warm, has_warm, theta, adaptive, tol, max_iter,
-                ruiz, accel, memory, use_polish, kc, z_out, y_out, conv, iters, res, ntime):
+                ruiz, accel, memory, use_polish, kc, z_out, y_out, conv, iters, res, ntime,
+                status):
     """Solve problem p of the batch into row p of the outputs."""
-    info = np.empty(4)
+    info = np.empty(5)
     solve_one(h[p], c[p], e[p], b[p], zmin[p], zmax[p], warm[p], has_warm, theta, adaptive,
               tol, max_iter, ruiz, accel, memory, use_polish, kc, z_out[p], y_out[p], info)
     conv[p] = info[0] > 0.5
     iters[p] = np.int64(info[1])
     res[p] = info[2]
     ntime[p] = info[3]
+    status[p] = np.int8(info[4])
 
 
 @njit(parallel=True, **opts)
 def _drive_parallel(h, c, e, b, zmin, zmax, warm, has_warm, theta, adaptive, tol, max_iter,
                     ruiz, accel, memory, use_polish, kc, z_out, y_out, conv, iters, res,
-                    ntime):
+                    ntime, status):
     for p in prange(c.shape[0]):
         _solve_into(p, h, c, e, b, zmin, zmax, warm, has_warm, theta, adaptive, tol,
                     max_iter, ruiz, accel, memory, use_polish, kc, z_out, y_out, conv, iters,
-                    res, ntime)
+                    res, ntime, status)
 
 
 @njit(**opts)
 def _drive_serial(h, c, e, b, zmin, zmax, warm, has_warm, theta, adaptive, tol, max_iter,
-                  ruiz, accel, memory, use_polish, kc, z_out, y_out, conv, iters, res, ntime):
+                  ruiz, accel, memory, use_polish, kc, z_out, y_out, conv, iters, res, ntime,
+                status):
     for p in range(c.shape[0]):
         _solve_into(p, h, c, e, b, zmin, zmax, warm, has_warm, theta, adaptive, tol,
                     max_iter, ruiz, accel, memory, use_polish, kc, z_out, y_out, conv, iters,
-                    res, ntime)
+                    res, ntime, status)
 
 
 def trusted_runner(*, theta, step, tol, max_iter, scaling, accel, memory, polish):
@@ -691,7 +919,7 @@ def trusted_runner(*, theta, step, tol, max_iter, scaling, accel, memory, polish
     The function is :func:`run_trusted` without the per-call conversion of the options, for
     a caller that solves one QP after the other with the same options (the controller).
     """
-    opts = (float(theta), step == 'adaptive', float(tol), int(max_iter), scaling == 'ruiz',
+    opts = (float(theta), STEP_CODES[step], float(tol), int(max_iter), scaling == 'ruiz',
             bool(accel), int(memory), bool(polish))
 
     def run(h, c, e, b, zmin, zmax, warm):
@@ -700,7 +928,7 @@ def trusted_runner(*, theta, step, tol, max_iter, scaling, accel, memory, polish
         if not has_warm:
             warm = np.zeros((nb, n + m))
         out = (np.empty((nb, n)), np.empty((nb, m)), np.empty(nb, np.bool_),
-               np.empty(nb, np.int64), np.empty(nb), np.empty(nb))
+               np.empty(nb, np.int64), np.empty(nb), np.empty(nb), np.empty(nb, np.int8))
         drive = _drive_serial if nb < PARALLEL_FROM else _drive_parallel
         drive(h, c, e, b, zmin, zmax, warm, has_warm, *opts, CONSTANTS, *out)
         return out

@@ -68,6 +68,12 @@ class QPResult:
         PDNN only: continuous network time covered by the forward-Euler steps,
         ``sum_k (theta * h_k) / theta`` (see :func:`rmpc_controller.core.pdnn.solve_qp`);
         ``None`` for OSQP.
+    status : str or numpy.ndarray
+        ``'solved'`` (``converged``), ``'infeasible'`` (a Farkas certificate of the
+        constraints was found), ``'unbounded'`` (a direction of unbounded descent was found)
+        or ``'max_iter'`` (none of these within the iteration cap); a (B,) array of str when
+        batched.  Left out (None), it is derived from ``converged`` ('solved' /
+        'max_iter').
     """
 
     z: np.ndarray
@@ -77,6 +83,14 @@ class QPResult:
     residual: 'float | np.ndarray'
     solver: str
     network_time: 'float | np.ndarray | None' = None
+    status: 'str | np.ndarray | None' = None
+
+    def __post_init__(self):
+        if self.status is None:
+            conv = self.converged
+            st = (np.where(conv, 'solved', 'max_iter') if isinstance(conv, np.ndarray)
+                  else ('solved' if conv else 'max_iter'))
+            object.__setattr__(self, 'status', st)
 
     @property
     def zeta(self) -> np.ndarray:

@@ -378,6 +378,136 @@ def bench_batched(seqs, cfg, sizes):
     return out
 
 
+# ----------------------------------------------------------------------------- random QPs
+#: Relative distance ||z - z_ref|| / max(1, ||z_ref||) a solved random QP must reach.
+RANDOM_DIST = 1e-6
+#: Shapes (n, m) of the batched part of the random-QP benchmark.
+RANDOM_BATCH_SHAPES = ((5, 20), (20, 80), (50, 200))
+
+
+def _rel(z, ref):
+    return float(np.linalg.norm(z - ref) / max(1.0, np.linalg.norm(ref)))
+
+
+def _objective(q, z):
+    return float(0.5 * z @ q.H @ z + q.c @ z)
+
+
+def _judge(q, status, z, ref_z, ref_ok):
+    """(ok, distance) of one PDNN answer to a random QP ``q``.
+
+    Solvable: status 'solved' and, for a definite H, z within RANDOM_DIST of OSQP at eps
+    1e-10 (where OSQP solved it; else of the generator's z*) or, for a semidefinite H (z
+    not unique), the objective within RANDOM_DIST (relative) of z*'s.  Infeasible /
+    unbounded: that status.
+    """
+    if q.status != 'solved':
+        return status == q.status, float('nan')
+    if status != 'solved':
+        return False, float('inf')
+    if q.kind == 'semidefinite':
+        f, f0 = _objective(q, z), _objective(q, q.z_star)
+        d = abs(f - f0) / max(1.0, abs(f0))
+        return d <= RANDOM_DIST, d
+    d = _rel(z, ref_z if ref_ok else q.z_star)
+    return d <= RANDOM_DIST, d
+
+
+def _random_stats(rows):
+    """Summary of per-QP rows (kind, ok, status, iterations, seconds, dist, osqp seconds)."""
+    solv = [r for r in rows if r[0] not in ('infeasible', 'unbounded')]
+    its = np.array([r[3] for r in solv], float)
+    out = {'qps': len(rows), 'solvable': len(solv),
+           'converged_fraction': float(np.mean([r[1] for r in solv])) if solv else 1.0,
+           'not_converged': int(sum(not r[1] for r in solv)),
+           'iterations_p50': float(np.percentile(its, 50)) if solv else 0.0,
+           'iterations_p99': float(np.percentile(its, 99)) if solv else 0.0,
+           'iterations_max': float(its.max()) if solv else 0.0,
+           'max_dist': float(max((r[5] for r in solv), default=0.0))}
+    for kind in ('infeasible', 'unbounded'):
+        sel = [r for r in rows if r[0] == kind]
+        out[f'{kind}_detected'] = f'{sum(r[1] for r in sel)}/{len(sel)}'
+    out['false_certificates'] = int(sum(1 for r in rows if r[2] in ('infeasible', 'unbounded')
+                                        and r[2] != r[0]))
+    t = np.array([r[4] for r in rows])
+    to = np.array([r[6] for r in rows])
+    out['median_us'] = float(np.median(t) * 1e6)
+    out['osqp_1e-5_median_us'] = float(np.median(to) * 1e6)
+    out['pdnn/osqp_1e-5 (median of per-QP ratios)'] = float(np.median(t / to))
+    return out
+
+
+def bench_random(count: int, seed: int = 0, *, numpy_count: int | None = None,
+                 batch: int = 100) -> dict[str, Any]:
+    """The PDNN with its defaults on ``count`` random QPs (``core.qp_generators``).
+
+    Per backend (numba, numpy: the first ``numpy_count`` QPs), every QP solved alone with
+    ``solve_qp``'s defaults and judged against OSQP at eps 1e-10 (``_judge``); OSQP at eps
+    1e-5 is timed on the same QP (one-shot API calls both).  ``batched``: ``batch`` QPs of
+    each shape of RANDOM_BATCH_SHAPES in one ``solve_qp`` call per backend.
+    """
+    from rmpc_controller.core.osqp_backend import solve_qp_osqp
+    from rmpc_controller.core.qp_generators import random_qp, random_suite
+    qps = random_suite(count, seed)
+    refs, osqp_t = [], []
+    for q in qps:
+        r = _quiet(solve_qp_osqp, *q.args, eps_abs=1e-10, eps_rel=1e-10)
+        refs.append((np.asarray(r.z), bool(r.converged)))
+        t0 = time.perf_counter()
+        _quiet(solve_qp_osqp, *q.args, eps_abs=1e-5, eps_rel=1e-5)
+        osqp_t.append(time.perf_counter() - t0)
+    out: dict[str, Any] = {'count': count, 'seed': seed,
+                           'osqp_1e-10_solved': int(sum(ok for _, ok in refs))}
+    for backend, num in (('numba', count), ('numpy', numpy_count or count)):
+        rows = []
+        for q, (rz, rok), to in list(zip(qps, refs, osqp_t))[:num]:
+            t0 = time.perf_counter()
+            r = pdnn.solve_qp(*q.args, backend=backend)
+            dt = time.perf_counter() - t0
+            ok, d = _judge(q, r.status, r.z, rz, rok)
+            rows.append((q.kind, ok, r.status, int(r.iterations), dt, d, to))
+        out[backend] = _random_stats(rows)
+    rng = np.random.default_rng(seed + 1)
+    for backend in ('numba', 'numpy'):
+        rows = []
+        for n, m in RANDOM_BATCH_SHAPES:
+            group = [random_qp(rng, n, m, float(np.exp(rng.uniform(0, np.log(1e6)))), kind)
+                     for kind in rng.choice(['solved', 'semidefinite', 'degenerate',
+                                             'infeasible', 'unbounded'], batch,
+                                            p=[0.55, 0.15, 0.15, 0.075, 0.075])]
+            args = [np.stack([getattr(q, a) for q in group])
+                    for a in ('H', 'c', 'E', 'b', 'z_min', 'z_max')]
+            t0 = time.perf_counter()
+            r = pdnn.solve_qp(*args, backend=backend)
+            dt = (time.perf_counter() - t0) / len(group)
+            for i, q in enumerate(group):
+                ref = _quiet(solve_qp_osqp, *q.args, eps_abs=1e-10, eps_rel=1e-10)
+                ok, d = _judge(q, str(r.status[i]), r.z[i], np.asarray(ref.z),
+                               bool(ref.converged))
+                rows.append((q.kind, ok, str(r.status[i]), int(r.iterations[i]), dt, d, dt))
+        st = _random_stats(rows)
+        for key in ('osqp_1e-5_median_us', 'pdnn/osqp_1e-5 (median of per-QP ratios)'):
+            st.pop(key)
+        out[f'batched ({backend})'] = st
+        if backend == 'numba':
+            rng = np.random.default_rng(seed + 1)     # the numpy batch: the same QPs
+    return out
+
+
+def random_table(res: dict[str, Any]) -> str:
+    """Markdown table of :func:`bench_random`."""
+    keys = [k for k in res if isinstance(res[k], dict)]
+    cols = ['qps', 'converged_fraction', 'not_converged', 'iterations_p50', 'iterations_p99',
+            'iterations_max', 'max_dist', 'infeasible_detected', 'unbounded_detected',
+            'false_certificates', 'median_us']
+    lines = ['| backend | ' + ' | '.join(cols) + ' |', '|---|' + '---:|' * len(cols)]
+    for k in keys:
+        lines.append(f'| {k} | ' + ' | '.join(
+            f'{res[k][c]:.4g}' if isinstance(res[k][c], float) else str(res[k][c])
+            for c in cols) + ' |')
+    return '\n'.join(lines)
+
+
 def machine() -> dict[str, Any]:
     """CPU, Python and library versions."""
     import osqp
@@ -426,6 +556,8 @@ def run(quick: bool = False) -> dict[str, Any]:
                     slsqp_every=5 if quick else 10, rounds=1 if quick else ROUNDS)
     ticks = bench_ticks(duration, MODES)
     batched = bench_batched(seqs, cfg, sizes)
+    rand = bench_random(30 if quick else 300, 0, numpy_count=10 if quick else 100,
+                        batch=5 if quick else 20)
     rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
     worst_ratio = max(v['ratios']['pdnn/osqp_1e-5'] for v in qps.values())
     worst_dist = max(v['solvers']['pdnn']['max_dist'] for v in qps.values())
@@ -435,6 +567,11 @@ def run(quick: bool = False) -> dict[str, Any]:
         'pdnn agreement <= 1e-5 (worst QP)': worst_dist,
         'slsqp/pdnn >= 10 (worst QP type)': min(v['ratios']['slsqp/pdnn']
                                                 for v in qps.values()),
+        'pdnn_network/osqp_1e-5 <= 1 (worst QP type)': max(
+            v['ratios']['pdnn_network/osqp_1e-5'] for v in qps.values()),
+        'pdnn/daqp <= 1 (worst QP type)': max(v['ratios']['pdnn/daqp'] for v in qps.values()),
+        'random QPs converged fraction == 1 (numba, numpy, batched)': min(
+            rand[k]['converged_fraction'] for k in rand if isinstance(rand[k], dict)),
     }
     for mode in MODES:
         targets[f'tick p99 <= 1 ms (pdnn, {mode})'] = ticks[f'pdnn ({mode})']['p99_ms']
@@ -443,7 +580,7 @@ def run(quick: bool = False) -> dict[str, Any]:
             batched[f'pdnn ({mode}/2)'][big]['us_per_qp']
     return {'quick': quick, 'duration_s': duration, 'machine': machine(),
             'qp_sequences': {f'{k[0]}/{k[2]}/{k[1]}': len(v) for k, v in seqs.items()},
-            'qp_types': qps, 'tick': ticks, 'batched': batched,
+            'qp_types': qps, 'tick': ticks, 'batched': batched, 'random_qps': rand,
             'memory': {'peak_rss_mb': rss}, 'warmup_s': warmup, 'targets': targets,
             'total_s': time.perf_counter() - t0}
 
@@ -474,6 +611,7 @@ def table(res: dict[str, Any]) -> str:
     lines += ['', f"peak RSS: {res['memory']['peak_rss_mb']:.0f} MB", '',
               '| target | value |', '|---|---:|']
     lines += [f'| {k} | {v:.3g} |' for k, v in res['targets'].items()]
+    lines += ['', random_table(res['random_qps'])]
     return '\n'.join(lines)
 
 
@@ -533,7 +671,16 @@ def main(argv: Sequence[str] | None = None) -> int:
     p.add_argument('--quick', action='store_true', help='small version (for the tests)')
     p.add_argument('--node', action='store_true',
                    help="only rmpc_node's timer callback (ROS, lockstep with the simulator)")
+    p.add_argument('--random-qps', type=int, metavar='N', default=0,
+                   help='only the random-QP benchmark on N QPs (core.qp_generators)')
+    p.add_argument('--numpy-qps', type=int, metavar='N', default=None,
+                   help='with --random-qps: the numpy backend on the first N only')
+    p.add_argument('--seed', type=int, default=0, help='with --random-qps: the seed')
     a = p.parse_args(argv)
+    if a.random_qps:
+        res = bench_random(a.random_qps, a.seed, numpy_count=a.numpy_qps)
+        print(json.dumps(res) if a.json else random_table(res))
+        return 0
     if a.node:
         try:
             import rclpy  # noqa: F401
