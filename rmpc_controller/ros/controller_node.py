@@ -39,6 +39,7 @@ from rmpc_controller.ros.params import NODE_PARAMS, READ_ONLY, build, declare_al
 #: ``~/debug`` labels (``layout.dim[0].label``), from ``core.record.DEBUG_COLUMNS``
 DEBUG_FIELDS = DEBUG_LABELS
 DIAG_EVERY = 10   # ticks between /diagnostics messages (1 Hz at T = 0.1 s)
+ODOM_WATCHDOG = 0.02  # [s] period of the odometry watchdog between ticks
 
 
 class NodeState(str, Enum):
@@ -93,6 +94,9 @@ class RmpcNode(Node):
         self.last_record: TickRecord | None = None
         self._ticks = 0
         self.timer = self.create_timer(self.cfg.period, self._on_timer)
+        # odometry watchdog between ticks: a stale odometry stops the robot within
+        # odom_timeout + ODOM_WATCHDOG, not + one MPC period
+        self.create_timer(ODOM_WATCHDOG, self._watch_odometry)
         self.get_logger().info(f'rmpc_node ready: period {self.cfg.period} s, solver '
                                f'{self.cfg.solver}, robust {self.cfg.robust}')
 
@@ -207,17 +211,29 @@ class RmpcNode(Node):
         if self._ticks % DIAG_EVERY == 0:
             self._publish_diagnostics()
 
+    def _odometry_stale(self, now) -> bool:
+        return self.odom_pose is None or \
+            (now - self.odom_time).nanoseconds * 1e-9 > self.p.odom_timeout
+
+    def _watch_odometry(self) -> None:
+        if self.goal is None or self.state is NodeState.STALE:
+            return
+        if self._odometry_stale(self.get_clock().now()):
+            self._stop_stale()
+
+    def _stop_stale(self) -> None:
+        self.counters['stale_ticks'] += 1
+        if self.state is not NodeState.STALE:
+            self.get_logger().error('odometry is stale: stopping')
+        self.state = NodeState.STALE
+        self._publish_cmd(0.0, 0.0)
+
     def _tick(self) -> None:
         if self.goal is None:
             return
         now = self.get_clock().now()
-        if self.odom_pose is None or \
-                (now - self.odom_time).nanoseconds * 1e-9 > self.p.odom_timeout:
-            self.counters['stale_ticks'] += 1
-            if self.state is not NodeState.STALE:
-                self.get_logger().error('odometry is stale: stopping')
-            self.state = NodeState.STALE
-            self._publish_cmd(0.0, 0.0)
+        if self._odometry_stale(now):
+            self._stop_stale()
             return
         err = pose_error(self.odom_pose, self.goal)
         dist, yaw = math.hypot(err[0], err[1]), abs(float(wrap_angle(err[2])))

@@ -101,7 +101,8 @@ class Lockstep:
             msg.clock.nanosec = int(round((self.t - int(self.t)) * 1e9))
             self.clock_pub.publish(msg)
             self._wait(lambda: self.ctrl._ticks > ticks, limit=60.0)
-            if self.ctrl.goal is not None or self.ctrl.state is NodeState.GOAL_REACHED:
+            if self.ctrl.goal is not None or self.ctrl.state in (NodeState.GOAL_REACHED,
+                                                                 NodeState.STALLED):
                 self._wait(lambda: self.sim.commands > cmds, limit=5.0)
             self.spin(2)
             if self.odom_enabled:

@@ -40,6 +40,8 @@ from typing import Any, Callable, Sequence
 
 os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
 
+ODOM_WATCHDOG = 0.02  # [s] rmpc_node's odometry watchdog (ros/controller_node.py)
+
 STANDSTILL_V = 0.005    # [m/s]
 STANDSTILL_W = 0.01     # [rad/s]
 STEP_LIMIT = 0.2        # [s] a fault that is not a timeout: zero command within this
@@ -257,8 +259,8 @@ def rows() -> list[Fault]:
     hb = lambda r: _cfg(r, 'drive_heartbeat_timeout') + _cfg(r, 'sync_period')  # noqa: E731
     consumer = lambda r: _cfg(r, 'consumer_heartbeat_time') + _cfg(r, 'sync_period')  # noqa
     cmd_to = lambda r: _cfg(r, 'cmd_vel_timeout') + _cfg(r, 'sync_period')  # noqa: E731
-    odom_to = lambda r: float(r.plan.ctrl_params.get('odom_timeout', 0.5)) + 0.1 + \
-        _cfg(r, 'sync_period')  # noqa: E731  (+ one controller tick)
+    odom_to = lambda r: float(r.plan.ctrl_params.get('odom_timeout', 0.5)) + \
+        ODOM_WATCHDOG + _cfg(r, 'sync_period')  # noqa: E731  (+ the node's watchdog period)
     return [
         Fault('drive_fault_emcy_left', _sim_fault('left', 'emcy'), _sim_fault('left', '')),
         Fault('drive_fault_emcy_right', _sim_fault('right', 'emcy'), _sim_fault('right', '')),
