@@ -27,7 +27,7 @@ SLICE = 0.02
 
 
 def set_thread_priority(priority: int) -> str:
-    """Run the process's threads, and those it starts later, at SCHED_FIFO ``priority``.
+    """Run the process's Python threads, and those they start later, at SCHED_FIFO ``priority``.
 
     As ros2_control's ``thread_priority``: the timing-critical loops (the bridge's SYNC and
     heartbeat threads, its CAN receive thread, its executor) then preempt ordinary processes
@@ -40,13 +40,16 @@ def set_thread_priority(priority: int) -> str:
     import os
     try:
         os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(int(priority)))
-        # and the threads started before (DDS's receive threads): they hand the node its data
-        tasks = f'/proc/{os.getpid()}/task'
-        for tid in (os.listdir(tasks) if os.path.isdir(tasks) else []):
-            try:
-                os.sched_setscheduler(int(tid), os.SCHED_FIFO, os.sched_param(int(priority)))
-            except OSError:
-                pass
+        # and the Python threads started before (CAN receive, SYNC and heartbeat tasks); the
+        # middleware's own threads stay with the normal scheduler (at FIFO, Fast DDS's
+        # shutdown can hang)
+        for th in threading.enumerate():
+            if th.native_id is not None and th is not threading.current_thread():
+                try:
+                    os.sched_setscheduler(th.native_id, os.SCHED_FIFO,
+                                          os.sched_param(int(priority)))
+                except OSError:
+                    pass
     except (PermissionError, OSError, AttributeError) as e:
         return (f'could not enable SCHED_FIFO priority {priority} ({e}); running with the '
                 'normal scheduler (see the README: real-time priority)')
