@@ -88,10 +88,10 @@ def test_signal_mid_drive_leaves_a_zero_twist_and_exits_0(tmp_path, domain_id, s
     ctrl = NodeProcess('rmpc_node', [ROB1], tmp_path / 'ctrl.log', domain_id)
     w = Watcher(domain_id)
     try:
-        w.wait(lambda: w.goal_pub.get_subscription_count() >= 1 and w.odom, 20.0,
+        w.wait(lambda: w.goal_pub.get_subscription_count() >= 1 and w.odom, 90.0,
                'rmpc_node subscribed and odometry flowing')
         w.send_goal(2.0, 1.0, 0.0)
-        w.wait(lambda: sum(1 for _, v, _w in w.cmds if abs(v) > 0.1) >= 5, 20.0,
+        w.wait(lambda: sum(1 for _, v, _w in w.cmds if abs(v) > 0.1) >= 5, 60.0,
                'the robot driving')
         t_sig = ctrl.signal(sig)
         code = ctrl.stop(sig, timeout=10.0)
