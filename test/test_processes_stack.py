@@ -125,3 +125,17 @@ def test_fig6_with_every_node_its_own_process_reaches_the_goal(tmp_path):
     assert not procs['tracebacks'], procs['tracebacks']
     assert s['bag_message_counts']['/cmd_vel'] > 50
     assert Path(s['png']).is_file()
+
+
+def test_the_readme_table_of_a_result():
+    from rmpc_controller.tools.faults import table
+    doc = {'faults': [{'name': 'x', 'reaction': 'left drive: EMCY 0x2310; more',
+                       'time_to_zero_command_s': 0.0123, 'limit_s': 0.2,
+                       'time_to_standstill_s': None, 'goal_reached': True,
+                       'bag_readable': True, 'passed': True,
+                       'sync_period_ms': {'p99': '10.5', 'max': '30.1'}}],
+           'passed': 1, 'total': 1}
+    out = table(doc)
+    assert '| x | left drive: EMCY 0x2310 | 0.012 | 0.200 | – | yes | readable | 10.5 / 30.1 ' \
+           '| yes |' in out
+    assert '1 of 1 passed.' in out

@@ -447,6 +447,30 @@ def run_fault(f: Fault, out: Path, at: float = 3.0, duration: float = 60.0,
                                              if k != 'killed_bag'}}
 
 
+def table(doc: dict[str, Any]) -> str:
+    """Return the README's table of a ``--json`` result (``rmpc_faults --table FILE``)."""
+    def f(v: Any) -> str:
+        return '–' if v is None else f'{v:.3f}'
+    lines = ['| fault | reaction | zero command [s] | limit [s] | standstill [s] | goal '
+             'reached after | bag | SYNC p99 / max [ms] | passed |',
+             '|---|---|---|---|---|---|---|---|---|']
+    for r in doc['faults']:
+        react = r['reaction'].split('; ')[0] if r['reaction'] else ''
+        for key in ('rejected_odom', 'rejected_commands', 'rejected_goal', 'fallbacks',
+                    'not_converged'):
+            if key in r:
+                react += f' ({key} {r[key]})'
+        sync = r.get('sync_period_ms') or {}
+        lines.append(f"| {r['name']} | {react} | {f(r['time_to_zero_command_s'])} | "
+                     f"{f(r['limit_s'])} | {f(r['time_to_standstill_s'])} | "
+                     f"{'yes' if r['goal_reached'] else 'no'} | "
+                     f"{'readable' if r['bag_readable'] else 'NOT readable'} | "
+                     f"{sync.get('p99', '–')} / {sync.get('max', '–')} | "
+                     f"{'yes' if r['passed'] else 'NO'} |")
+    lines.append(f"\n{doc['passed']} of {doc['total']} passed.")
+    return '\n'.join(lines) + '\n'
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of ``rmpc_faults``."""
     names = [f.name for f in rows()]
@@ -459,7 +483,12 @@ def main(argv: Sequence[str] | None = None) -> int:
     p.add_argument('--json', action='store_true', help='print the JSON result only')
     p.add_argument('--load-runs', type=int, default=1, metavar='K',
                    help='run the CPU-load row K times (the README quotes K = 5)')
+    p.add_argument('--table', metavar='JSON', help="print the README's table of a saved "
+                                                   'result (faults.json) and exit')
     a = p.parse_args(argv)
+    if a.table:
+        print(table(json.loads(Path(a.table).read_text())), end='')
+        return 0
     if not (math.isfinite(a.at) and 0.5 <= a.at <= 30.0):
         p.error(f'--at (={a.at}) must be in [0.5, 30] s')
     if not 1 <= a.load_runs <= 100:
