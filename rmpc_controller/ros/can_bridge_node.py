@@ -33,7 +33,7 @@ from rmpc_controller.drive import bus as drive_bus
 from rmpc_controller.drive.base import DiffDriveBase
 from rmpc_controller.drive.config import BRIDGE_SCHEMA, BridgeConfig
 from rmpc_controller.ros import conversions
-from rmpc_controller.ros.entry import run_node
+from rmpc_controller.ros.entry import early_thread_priority, run_node
 from rmpc_controller.ros.params import declare_parameters
 
 #: Parameters that may change while the node runs; all others are read-only after start.
@@ -73,7 +73,8 @@ class CanBridgeNode(Node):
                                     read_only=set(BRIDGE_SCHEMA) - DYNAMIC_PARAMETERS)
         self.config = BridgeConfig.from_dict(values)  # ConfigError names the parameter
         self.add_on_set_parameters_callback(self._on_set_parameters)
-        self.thread_priority = self.config.thread_priority  # applied by the entry point
+        self.thread_priority = self.config.thread_priority
+        early_thread_priority(self, self.thread_priority)  # before the CAN threads start
         if bus is None:
             if bus_factory is None:
                 raise ValueError('either bus or bus_factory must be given')

@@ -21,7 +21,7 @@ from rclpy.node import Node
 from rmpc_controller.core.schema import Config, ConfigError, param
 from rmpc_controller.drive import bus as drive_bus
 from rmpc_controller.ros import conversions
-from rmpc_controller.ros.entry import run_node
+from rmpc_controller.ros.entry import early_thread_priority, run_node
 from rmpc_controller.ros.params import declare_parameters
 from rmpc_controller.sim.plant import RoadConditions, SimulatedBase, WheelGeometry
 from rmpc_controller.sim.road import Road, RoadSpec
@@ -119,7 +119,8 @@ class DriveSimNode(Node):
             drive_kwargs = {'rated_acceleration': cfg.rated_acceleration}
         self.road = conditions
         self._own_bus = None
-        self.thread_priority = cfg.thread_priority  # applied by the entry point
+        self.thread_priority = cfg.thread_priority
+        early_thread_priority(self, self.thread_priority)  # before the drives' threads start
         if bus is None:
             bus = self._own_bus = bus_factory(p)
         geometry = WheelGeometry(p['wheel_radius'], p['wheel_separation'], p['gear_ratio'],

@@ -56,6 +56,25 @@ def set_thread_priority(priority: int) -> str:
     return f'SCHED_FIFO priority {priority}'
 
 
+#: True in a process started by :func:`run_node` (a node's own process): only there may a
+#: node change the process's scheduling (never in a test or in rmpc_demo's threads)
+_OWN_PROCESS = False
+
+
+def early_thread_priority(node, priority: int) -> None:
+    """Apply ``thread_priority`` from inside a node's constructor, in its own process only.
+
+    The bridge and the simulated drives call it before they start their CAN threads, so the
+    heartbeat and SYNC threads never run at the normal priority, also not while the drives are
+    configured and enabled.
+    """
+    if _OWN_PROCESS and priority > 0:
+        msg = set_thread_priority(priority)
+        log = node.get_logger()
+        (log.warning if msg.startswith('could not') else log.info)(msg)
+        node.thread_priority_applied = True
+
+
 class StopRequest:
     """Set by SIGINT / SIGTERM (or by :meth:`set`); the signal number is kept."""
 
@@ -103,6 +122,8 @@ def run_node(name: str, make_node: Callable[[], Any], args: Sequence[str] | None
     from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
     from rclpy.signals import SignalHandlerOptions
 
+    global _OWN_PROCESS
+    _OWN_PROCESS = True
     stop = StopRequest()
     previous = stop.install()
     rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
@@ -111,7 +132,8 @@ def run_node(name: str, make_node: Callable[[], Any], args: Sequence[str] | None
     executor = SingleThreadedExecutor()
     try:
         node = make_node()
-        rt = set_thread_priority(int(getattr(node, 'thread_priority', 0)))
+        rt = '' if getattr(node, 'thread_priority_applied', False) else \
+            set_thread_priority(int(getattr(node, 'thread_priority', 0)))
         if rt:
             log = node.get_logger()
             (log.warning if rt.startswith('could not') else log.info)(rt)
