@@ -25,8 +25,11 @@ from rmpc_controller.core.chained import pose_error
 from rmpc_controller.tools import scenarios as scen
 from rmpc_controller.tools.procstack import CanServer, NodeProcess, write_params
 
-#: processes in start order (stopped in reverse: controller first, so a zero Twist goes out)
-ORDER = ('sim', 'record', 'bridge', 'ctrl')
+#: processes in start order: the controller first, which compiles its solver (seconds of CPU)
+#: before the CAN loops start; then the recorder, the drives and the bridge
+ORDER = ('ctrl', 'record', 'sim', 'bridge')
+#: stop order: the controller first (its zero Twist goes out), the recorder last
+STOP_ORDER = ('ctrl', 'bridge', 'sim', 'record')
 SCRIPTS = {'sim': 'rmpc_drive_sim', 'record': 'rmpc_record', 'bridge': 'rmpc_can_bridge',
            'ctrl': 'rmpc_node'}
 NODE_NAMES = {'sim': 'rmpc_drive_sim', 'record': 'rmpc_record', 'bridge': 'rmpc_can_bridge',
@@ -280,11 +283,14 @@ class ProcStack:
         """Start the processes and the watcher; wait until the graph is connected."""
         self._files = self._param_files()
         self._make_watcher()
+        node = self.node
         for key in ORDER:
             self.start(key)
+            if key == 'ctrl':
+                self._wait(lambda: 'state' in self.watch.ctrl, STARTUP,
+                           'controller diagnostics (its solver compiled)')
             if key == 'sim':
                 time.sleep(0.5)   # drives up before the bridge looks for them
-        node = self.node
         self._wait(lambda: self.bridge.enabled, STARTUP, 'drives enabled (bridge diagnostics)')
         self._wait(lambda: node.count_subscribers('/goal_pose') >= 2, 20.0,
                    'goal_pose subscribed by the controller and the recorder')
@@ -442,7 +448,7 @@ class ProcStack:
         """SIGINT every process (controller first), then the server and the watcher."""
         import rclpy
         try:
-            for key in reversed(ORDER):
+            for key in STOP_ORDER:
                 if key in self.procs and self.procs[key].alive():
                     self.stop(key)
         finally:
