@@ -153,7 +153,7 @@ def where(name):
 
 
 want = {'numpy': '1.26.4', 'scipy': '1.11.4', 'matplotlib': '3.6.3', 'yaml': '6.0.1',
-        'can': '4.1.0'}
+        'can': '4.2.0'}
 bad = []
 for name, version in want.items():
     m, path = where(name)
@@ -209,11 +209,13 @@ say "apt's numpy/scipy/matplotlib/yaml/can and /opt/ros rclpy in use; colcon ins
 
 # --- the whole test suite ---------------------------------------------------------------------
 quiet_pip pip install "${pip_opts[@]}" -r src/rmpc_controller/requirements-robot-test.txt
+# the process tests start the console scripts from PATH (README's test step)
+export PATH="$prefix/lib/rmpc_controller:$PATH"
 cd src/rmpc_controller
 set +e
 python -m pytest -q -p no:cacheprovider "$@"
 code=$?
 set -e
 say "pytest exited $code (Python $ver, numpy 1.26.4, scipy 1.11.4, matplotlib 3.6.3, pyyaml" \
-    "6.0.1, python-can 4.1.0, ROS 2 Jazzy wheels as /opt/ros/jazzy)"
+    "6.0.1, python-can 4.2.0, ROS 2 Jazzy wheels as /opt/ros/jazzy)"
 exit "$code"

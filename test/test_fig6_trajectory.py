@@ -65,6 +65,14 @@ def cpu_fingerprint() -> str:
     return hashlib.sha256('\n'.join([platform.machine(), *keep]).encode()).hexdigest()[:16]
 
 
+def pinned(name):
+    """Version of ``name`` pinned in requirements.txt (the stored files are written in .venv)."""
+    for line in (Path(__file__).resolve().parents[1] / 'requirements.txt').read_text().split('\n'):
+        if line.startswith(f'{name}=='):
+            return line.split('==')[1].split()[0]
+    return None
+
+
 def path(backend):
     return DATA / f'fig6_trajectory_{backend}.npz'
 
@@ -89,9 +97,11 @@ def test_fig6_closed_loop_is_bitwise_the_stored_one(backend, monkeypatch):
     host = str(stored.pop('cpu', ''))
     got = trajectory(DURATION[backend])
     assert set(got) == set(stored)
-    if host != cpu_fingerprint():
-        # another CPU (other SIMD paths in BLAS and numba's code): rounding may differ, so
-        # only near-equality can be asked for here; bitwise on the machine that stored it
+    if host != cpu_fingerprint() or np.__version__ != pinned('numpy'):
+        # another CPU (other SIMD paths in BLAS and numba's code) or another numpy than the
+        # one the files are written with (requirements.txt's; e.g. the robot's apt numpy
+        # 1.26, scripts/robot_env_test.sh): rounding may differ, so only near-equality can
+        # be asked for here; bitwise on the machine and numpy that stored it
         for key, ref in stored.items():
             if key.startswith(('iterations', 'residual')):
                 continue      # solver internals: counts and residuals follow the rounding
