@@ -178,7 +178,7 @@ def run_osqp(seq, eps, polish):
     return times, its, zs
 
 
-def _quiet(fn, *args):
+def _quiet(fn, *args, **kwargs):
     """Call fn with the C-level stdout sent to /dev/null (OSQP prints polishing notes)."""
     sys.stdout.flush()
     saved = os.dup(1)
@@ -186,7 +186,7 @@ def _quiet(fn, *args):
     try:
         os.dup2(null, 1)
         with contextlib.redirect_stdout(io.StringIO()):
-            return fn(*args)
+            return fn(*args, **kwargs)
     finally:
         _c_flush()
         os.dup2(saved, 1)

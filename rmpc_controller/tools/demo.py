@@ -369,7 +369,9 @@ def run(scenario: str = 'fig6', robot: str | None = None,
         from rmpc_controller.tools.proc_demo import tracebacks
         final['processes'] = {'exit_codes': {stack.procs[k].script: c
                                              for k, c in stack.exit_codes.items()},
-                              'tracebacks': tracebacks(stack), 'logs': str(stack.logs)}
+                              'tracebacks': tracebacks(stack), 'logs': str(stack.logs),
+                              'startup_fault_resets': stack.startup_fault_resets,
+                              'startup_faults': stack.startup_faults}
     return _summarise(plan, status, reached_at, final, time.monotonic() - t_wall0)
 
 

@@ -443,7 +443,8 @@ def run_fault(f: Fault, out: Path, at: float = 3.0, duration: float = 60.0,
             'goal_reached': res['goal_reached'], 'bag_readable': bag_ok, 'passed': passed,
             'reaction': res['reaction'], 'crashed': crashed, 'notes': run.notes,
             'sync_period_ms': sync, 'late_cycles': late,
-            'tick_ms_p99': tick[1] * 1e3, **{k: v for k, v in run.extra.items()
+            'tick_ms_p99': tick[1] * 1e3, 'startup_fault_resets': stack.startup_fault_resets,
+            'startup_faults': stack.startup_faults, **{k: v for k, v in run.extra.items()
                                              if k != 'killed_bag'}}
 
 

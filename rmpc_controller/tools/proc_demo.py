@@ -198,6 +198,8 @@ class ProcStack:
         self.procs: dict[str, NodeProcess] = {}
         self.remaps: dict[str, dict[str, str]] = {}  # node key -> topic remaps
         self.extra_bags: list[Path] = []
+        self.startup_faults: list[str] = []
+        self.startup_fault_resets = 0
         self._relay = False
         self.relay_paused = False
         self.exit_codes: dict[str, int] = {}
@@ -291,7 +293,7 @@ class ProcStack:
                            'controller diagnostics (its solver compiled)')
             if key == 'sim':
                 time.sleep(0.5)   # drives up before the bridge looks for them
-        self._wait(lambda: self.bridge.enabled, STARTUP, 'drives enabled (bridge diagnostics)')
+        self._enable_at_startup()
         self._wait(lambda: node.count_subscribers('/goal_pose') >= 2, 20.0,
                    'goal_pose subscribed by the controller and the recorder')
         self._wait(lambda: node.count_subscribers('/rmpc_node/debug') >= 1, 20.0,
@@ -300,6 +302,30 @@ class ProcStack:
         self._wait(lambda: self.watch.truth is not None and self.watch.odom is not None, 10.0,
                    'ground truth and odometry')
         time.sleep(1.0)   # let the recorder's subscriptions match their publishers
+
+    def _enable_at_startup(self, attempts: int = 2) -> None:
+        """Wait for the drives enabled; after a fault at start-up reset it (at most twice).
+
+        Each reset is counted (``startup_fault_resets`` in the summary) and its fault kept in
+        ``startup_faults``: a heartbeat lost while a busy machine starts the stack is
+        reported, not hidden.
+        """
+        for i in range(attempts + 1):
+            self._wait(lambda: self.bridge.enabled or self.bridge.faults, STARTUP,
+                       'drives enabled (bridge diagnostics)')
+            if self.bridge.enabled and not self.bridge.faults:
+                return
+            if i == attempts:
+                raise RuntimeError('drives not enabled at start-up: ' +
+                                   '; '.join(self.bridge.faults))
+            self.startup_faults.extend(self.bridge.faults)
+            self.startup_fault_resets += 1
+            time.sleep(0.5)
+            self.trigger('/rmpc_can_bridge/reset_faults')
+            self.watch.bridge = {}
+            self._wait(lambda: self.watch.bridge and not self.bridge.faults, 10.0,
+                       'the start-up fault cleared')
+            self.trigger('/rmpc_can_bridge/enable')
 
     def _wait(self, pred, timeout: float, what: str) -> None:
         deadline = time.monotonic() + timeout
