@@ -197,6 +197,9 @@ def _error_frames(run: Run) -> None:
 def _relay(stop: bool) -> Callable[[Run], None]:
     def f(run: Run) -> None:
         run.stack.relay_paused = stop
+        if stop:   # the odometry is stale from the last one delivered
+            time.sleep(0.05)
+            run.t_fault = run.stack.last_relay
     return f
 
 

@@ -202,6 +202,7 @@ class ProcStack:
         self.startup_fault_resets = 0
         self._relay = False
         self.relay_paused = False
+        self.last_relay = float('nan')   # time.time() of the last relayed odometry
         self.exit_codes: dict[str, int] = {}
         self.watch = _Watch()
         self.context = rclpy.Context()
@@ -386,6 +387,7 @@ class ProcStack:
             def on_bridge_odom(msg) -> None:
                 if not self.relay_paused:
                     relay_pub.publish(msg)
+                    self.last_relay = time.time()
             node.create_subscription(Odometry, 'odom_bridge', on_bridge_odom, 50)
         node.create_subscription(Twist, 'cmd_vel', on_cmd, 50)
         node.create_subscription(DiagnosticArray, '/diagnostics', on_diag, 50)
