@@ -7,7 +7,7 @@ import sys
 import numpy as np
 import pytest
 
-from rmpc_controller.core import pdnn
+from rmpc_controller.core import pdnn, pdnn_constants
 from rmpc_controller.core.config import ControllerConfig
 from rmpc_controller.tools import bench
 
@@ -155,7 +155,7 @@ def test_polish_newton_chain_solves_from_a_wrong_active_set(monkeypatch):
         chain = pdnn.solve_qp(*qp, polish=True, backend='numpy')
         assert chain.converged and chain.iterations == 0
         assert np.max(np.abs(chain.z - ref.z)) <= 1e-7
-        monkeypatch.setattr(pdnn, 'POLISH_NEWTON', 0)
+        monkeypatch.setattr(pdnn_constants, 'POLISH_NEWTON', 0)
         single = pdnn.solve_qp(*qp, polish=True, backend='numpy')
         assert single.converged and single.iterations > 0
         assert np.max(np.abs(single.z - ref.z)) <= 1e-7
@@ -190,7 +190,7 @@ def test_kernel_takes_the_constants_at_run_time(monkeypatch):
     from rmpc_controller.core import pdnn_kernel
     qp = random_qp(5, 40, 1)
     base = pdnn.solve_qp(*qp, backend='numba', accel='none')
-    monkeypatch.setattr(pdnn, 'RUIZ_ITERATIONS', 1)
+    monkeypatch.setattr(pdnn_constants, 'RUIZ_ITERATIONS', 1)
     monkeypatch.setattr(pdnn_kernel, 'CONSTANTS', pdnn_kernel.constants())
     ref = pdnn.solve_qp(*qp, backend='numpy', accel='none')
     fast = pdnn.solve_qp(*qp, backend='numba', accel='none')

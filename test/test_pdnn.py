@@ -1,6 +1,7 @@
 """Tests of the PDNN QP solver, with OSQP as the reference for every PDNN solve."""
 
 import dataclasses
+import importlib.util
 import os
 import subprocess
 import sys
@@ -175,15 +176,16 @@ def assert_batch_equals_single(batch, singles):
         assert batch.residual[i] == pytest.approx(single.residual, rel=1e-9, abs=1e-15)
 
 
-@pytest.mark.parametrize('kw', [dict(), dict(step='adaptive'),
-                                dict(step='adaptive', accel='none', max_iter=3000)])
+@pytest.mark.parametrize('kw', [dict(polish=False), dict(step='adaptive', polish=False),
+                                dict(step='adaptive', accel='none', max_iter=3000,
+                                     polish=False), dict()])
 def test_batched_equals_single(kw):
     qps = [random_qp(10, 40, 200 + s) for s in range(10)]
     batch = solve_qp(*stack(qps), **kw)
     singles = [solve_qp(*qp, **kw) for qp in qps]
     assert batch.z.shape == (10, 10) and batch.y.shape == (10, 40)
     assert batch.iterations.shape == (10,) and batch.converged.dtype == bool
-    assert len(set(batch.iterations.tolist())) > 3          # converge at different iterations
+    assert len(set(batch.iterations.tolist())) > 3 - ('polish' not in kw)   # different its
     assert_batch_equals_single(batch, singles)
     assert np.all(batch.converged)
 
@@ -193,8 +195,9 @@ def test_batched_with_cap_warm_start_and_broadcasting():
     h, c, e, b, lo, hi = stack(qps)
     e = e[0]                                                # shared rows (broadcast)
     lo, hi = lo[0], hi[0]                                   # shared box
-    singles = [solve_qp(h[i], c[i], e, b[i], lo, hi, max_iter=40) for i in range(6)]
-    batch = solve_qp(h, c, e, b, lo, hi, max_iter=40)
+    singles = [solve_qp(h[i], c[i], e, b[i], lo, hi, max_iter=40, polish=False)
+               for i in range(6)]
+    batch = solve_qp(h, c, e, b, lo, hi, max_iter=40, polish=False)
     assert_batch_equals_single(batch, singles)
     assert not np.all(batch.converged) and np.any(batch.converged)
     assert np.all(batch.iterations[~batch.converged] == 40)
@@ -265,7 +268,8 @@ def test_result_type_and_determinism():
     with pytest.raises(dataclasses.FrozenInstanceError):
         r1.z = None
     # theta only rescales the network time, not the iterates.
-    r3 = solve_qp(*qp, theta=0.2)
+    r1 = solve_qp(*qp, polish=False)
+    r3 = solve_qp(*qp, theta=0.2, polish=False)
     assert np.array_equal(r1.z, r3.z)
     assert r3.network_time == pytest.approx(r1.network_time / 2)
     assert r1.network_time > 0
@@ -499,3 +503,39 @@ def test_trusted_solver_equals_solve_qp_and_checks_its_options_once():
         assert got.z.shape == (n,)
     with pytest.raises(QPError, match='tol'):
         trusted_solver(tol=-1.0)
+
+
+def test_pdnn_backends_share_constants_and_do_not_import_each_other():
+    """pdnn.py and pdnn_kernel.py take their constants from pdnn_constants; the kernel never
+    imports pdnn, and pdnn imports the kernel only lazily (in ``_backend``)."""
+    import ast
+    core = os.path.join(REPO, 'rmpc_controller', 'core')
+
+    def imported(name):
+        tree = ast.parse(open(os.path.join(core, name)).read())
+        out = []
+        for node in ast.walk(tree):
+            if isinstance(node, ast.ImportFrom):
+                out += [(node.module or '') + ':' + a.name for a in node.names]
+            elif isinstance(node, ast.Import):
+                out += [a.name for a in node.names]
+        return out
+    kernel = imported('pdnn_kernel.py')
+    assert not [i for i in kernel if i in (':pdnn',) or i.startswith('pdnn:')
+                or 'core.pdnn:' in i or i.endswith('core.pdnn')], kernel
+    assert any(i.startswith('pdnn_constants') or i == ':pdnn_constants' for i in kernel)
+    assert any(i == ':pdnn_constants' for i in imported('pdnn.py'))
+
+
+@pytest.mark.skipif(importlib.util.find_spec('numba') is None, reason='numba missing')
+@pytest.mark.parametrize('step', ['fixed', 'adaptive', 'switch'])
+def test_backends_agree_step_by_step_without_anderson(step):
+    """After every one of the first Euler steps the two backends hold the same iterate."""
+    qp = random_qp(6, 15, 77)
+    for k in list(range(0, 12)) + [50, 300]:
+        ref = solve_qp(*qp, step=step, accel='none', polish=False, max_iter=k,
+                       backend='numpy')
+        fast = solve_qp(*qp, step=step, accel='none', polish=False, max_iter=k,
+                        backend='numba')
+        assert fast.iterations == ref.iterations and fast.status == ref.status, k
+        np.testing.assert_allclose(fast.zeta, ref.zeta, rtol=0, atol=1e-11, err_msg=str(k))

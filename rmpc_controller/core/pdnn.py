@@ -117,68 +117,13 @@ import os
 
 import numpy as np
 
+from . import pdnn_constants as C
+from .pdnn_constants import ACCELERATIONS, SCALINGS, STATUS_NAMES, STEP_RULES
 from .qp_result import QPError, QPResult, trusted_qp, validate_qp
 
 __all__ = ['solve_qp', 'trusted_solver', 'get_solver', 'backend_in_use', 'STEP_RULES',
            'ACCELERATIONS', 'SCALINGS', 'BACKENDS']
 
-STEP_RULES = ('switch', 'fixed', 'adaptive')
-ACCELERATIONS = ('anderson', 'none')
-SCALINGS = ('ruiz', 'none')
-
-#: Step factor gamma in (0, 2) of both step rules.
-GAMMA = 1.9
-#: Row (dual) scale applied on top of the Ruiz row scaling.
-DUAL_SCALE = 0.3
-#: Ruiz equilibration passes (OSQP uses 10; on the controller's QPs 4 give the plain network
-#: as few or fewer iterations and cost 60% less: see docs/benchmarks.md).
-RUIZ_ITERATIONS = 4
-#: Limits of a single scaling factor (as in OSQP).
-_SCALE_MIN, _SCALE_MAX = 1e-4, 1e4
-#: Lanczos steps and relative margin for L = ||I + beta M^T||_2^2 (step='fixed').
-LANCZOS_STEPS = 20
-LANCZOS_MARGIN = 1e-3
-#: Self-adaptive beta rule (step='adaptive').
-BETA_LOW, BETA_HIGH, BETA_FACTOR = 0.3, 0.7, 1.5
-_BETA_MIN, _BETA_MAX = 1e-6, 1e6
-#: Anderson safeguard: accept a candidate with ||e|| <= AA_SAFEGUARD * best ||e||.
-AA_SAFEGUARD = 2.0
-#: Anderson safeguard: accept a candidate only if it moves the iterate by at most
-#: AA_STEP_LIMIT * max(1, ||zeta||_inf) (an extrapolation along a direction the residual does
-#: not see, e.g. a ray of multipliers of opposite rows, could otherwise run away).
-AA_STEP_LIMIT = 10.0
-#: Tikhonov regularisation of the Anderson least-squares problem (relative to its trace).
-AA_REGULARIZATION = 1e-10
-#: Compact the active batch once this fraction of it has converged.
-_COMPACT_FRACTION = 0.1
-#: Polishing (``polish=True``): try every POLISH_EVERY iterations, starting at 0.
-POLISH_EVERY = 5
-#: Polishing: further active-set updates per attempt, each from the previous polished point
-#: (a primal-dual active-set / semismooth Newton step on the network's projection equation).
-POLISH_NEWTON = 10
-#: Polishing: relative pivot below which the reduced KKT system counts as singular.
-POLISH_PIVOT = 1e-13
-#: Safeguarded switch (step='switch'): every SWITCH_WINDOW iterations the best residual must
-#: have fallen below SWITCH_PROGRESS times its value at the previous check, else the problem
-#: leaves the fixed step for the adaptive rule (for good, Anderson history cleared), and at a
-#: second such stall it leaves Anderson acceleration and freezes beta (from then on the plain
-#: projection-contraction network with constant beta, which converges for every monotone LVI
-#: with a solution: He 1997; the self-adaptive beta can cycle).
-SWITCH_WINDOW = 200
-SWITCH_PROGRESS = 0.5
-#: Infeasibility / unboundedness certificates: every DETECT_EVERY iterations the change of
-#: the iterate since the previous check is tested as a Farkas certificate (relative
-#: tolerance DETECT_TOL), as OSQP does with its iterate differences (Banjac et al. 2019).
-DETECT_EVERY = 100
-DETECT_TOL = 1e-6
-#: Tolerance of H dz = 0 in the unboundedness certificate (relative to max|H| ||dz||): tighter
-#: than DETECT_TOL, since H may have eigenvalues 1e-6 max|H| and still be definite.
-DETECT_TOL_H = 1e-10
-#: Status codes of the solver loops (QPResult.status names them).
-STATUS_NAMES = ('max_iter', 'solved', 'infeasible', 'unbounded')
-#: Polishing: a predicted active row is kept only if the part of it on the free variables
-#: keeps this relative norm after removing the rows kept before (see _independent_rows).
-POLISH_INDEPENDENT = 1e-8
 #: Backends of :func:`solve_qp` (``'auto'``: compiled when importable, else numpy).
 BACKENDS = ('auto', 'numba', 'numpy')
 #: Environment variable giving the default backend (``auto`` when unset).
@@ -269,7 +214,7 @@ class _Problem:
 
 
 def _limit(x):
-    return np.clip(np.where(x < _SCALE_MIN, 1.0, x), _SCALE_MIN, _SCALE_MAX)
+    return np.clip(np.where(x < C.SCALE_MIN, 1.0, x), C.SCALE_MIN, C.SCALE_MAX)
 
 
 def _ruiz(h, e, iterations):
@@ -302,13 +247,13 @@ def _scale(data, scaling):
     h, c, e, b = data.H, data.c, data.E, data.b
     nb, n, m = data.batch_size, data.n, data.m
     if scaling == 'ruiz':
-        d, r = _ruiz(h, e, RUIZ_ITERATIONS)
+        d, r = _ruiz(h, e, C.RUIZ_ITERATIONS)
         hd = h * d[:, :, None] * d[:, None, :]
         cd = c * d
         hn = np.mean(np.max(np.abs(hd), axis=1), axis=1)
         cn = np.max(np.abs(cd), axis=1)
         cs = 1.0 / _limit(np.maximum(hn, cn))
-        r = r * DUAL_SCALE
+        r = r * C.DUAL_SCALE
     else:
         d = np.ones((nb, n))
         r = np.ones((nb, m))
@@ -336,9 +281,9 @@ def _certificates(prob, dzeta):
     Returns (A,) int8: 0 none, 2 primal infeasible, 3 unbounded (dual infeasible).  With
     lam = max(-dy, 0) (dy: change of the multipliers, unscaled), the rows are infeasible on
     the box if min over the box of lam^T (E z - b) > 0 (Farkas), to the relative tolerance
-    ``DETECT_TOL``; with dz the change of z, the QP is unbounded if H dz = 0,
+    ``C.DETECT_TOL``; with dz the change of z, the QP is unbounded if H dz = 0,
     c^T dz < 0, E dz <= 0 and dz is a recession direction of the box (H to
-    ``DETECT_TOL_H``).  Diverging iterates of the network point along such certificates
+    ``C.DETECT_TOL_H``).  Diverging iterates of the network point along such certificates
     (Pazy's theorem for nonexpansive maps; Banjac et al., "Infeasibility detection in the
     alternating direction method of multipliers for convex optimization", JOTA 2019).
     """
@@ -353,23 +298,23 @@ def _certificates(prob, dzeta):
         lam = np.maximum(-dy, 0.0)
         nl = np.max(lam, axis=1)
         g = np.matmul(lam[:, None, :], e)[:, 0, :]
-        tg = DETECT_TOL * nl * np.max(np.abs(e), axis=(1, 2))
+        tg = C.DETECT_TOL * nl * np.max(np.abs(e), axis=(1, 2))
         big = np.abs(g) > tg[:, None]
         needed = np.where(g > 0, flo, fhi)
         term = np.where(g > 0, g * np.where(flo, lo, 0.0), g * np.where(fhi, hi, 0.0))
         term = np.where(big | needed, term, 0.0)
         gap = term.sum(axis=1) - np.einsum('bi,bi->b', lam, b)
         scale = nl * np.maximum(1.0, np.max(np.abs(b), axis=1))
-        infeas = (nl > 0) & np.all(~big | needed, axis=1) & (gap > DETECT_TOL * scale)
+        infeas = (nl > 0) & np.all(~big | needed, axis=1) & (gap > C.DETECT_TOL * scale)
         code[infeas] = 2
     # the candidate direction, projected onto the null space of H (eigenvalues <=
-    # DETECT_TOL_H * the largest): a strictly convex QP has none and is never unbounded
+    # C.DETECT_TOL_H * the largest): a strictly convex QP has none and is never unbounded
     lam_h, vec = np.linalg.eigh(h)
-    null = lam_h <= DETECT_TOL_H * np.maximum(lam_h[:, -1:], 0.0)
+    null = lam_h <= C.DETECT_TOL_H * np.maximum(lam_h[:, -1:], 0.0)
     vn = vec * null[:, None, :]
     dz = np.matmul(vn, np.matmul(np.swapaxes(vn, 1, 2), dz[:, :, None]))[:, :, 0]
     nz = np.max(np.abs(dz), axis=1)
-    tz = DETECT_TOL * nz
+    tz = C.DETECT_TOL * nz
     ok = np.any(null, axis=1)
     ok &= np.einsum('bi,bi->b', c, dz) < -tz * np.max(np.abs(c), axis=1)
     if prob.m:
@@ -388,12 +333,12 @@ def _norm_sq(x):
 def _lanczos_norm_sq(prob, beta):
     """Estimate of L = ||I + beta M^T||_2^2 per problem, shape (A,).
 
-    ``LANCZOS_STEPS`` Lanczos steps on the symmetric matrix (I + beta M^T)(I + beta M)
+    ``C.LANCZOS_STEPS`` Lanczos steps on the symmetric matrix (I + beta M^T)(I + beta M)
     from a fixed start vector; the largest Ritz value (a lower bound of L, accurate to
-    ~1e-6 relative on the test QPs) is multiplied by ``1 + LANCZOS_MARGIN``.
+    ~1e-6 relative on the test QPs) is multiplied by ``1 + C.LANCZOS_MARGIN``.
     """
     na, k = prob.eta.shape
-    steps = min(LANCZOS_STEPS, k)
+    steps = min(C.LANCZOS_STEPS, k)
     q = np.broadcast_to(1.0 + 0.5 * np.sin(1.0 + 7.0 * np.arange(k)), (na, k)).copy()
     q /= np.sqrt(_norm_sq(q))[:, None]
     q_prev = np.zeros((na, k))
@@ -415,7 +360,7 @@ def _lanczos_norm_sq(prob, beta):
         b_prev = np.where(alive, bj, 0.0)
         q = np.where(alive[:, None], w / np.where(alive, bj, 1.0)[:, None], 0.0)
     ritz = np.linalg.eigvalsh(tri)[:, -1]
-    return np.maximum(ritz, 1.0) * (1.0 + LANCZOS_MARGIN)
+    return np.maximum(ritz, 1.0) * (1.0 + C.LANCZOS_MARGIN)
 
 
 # ----------------------------------------------------------------------------------------
@@ -444,7 +389,7 @@ def _check_options(theta, step, tol, max_iter, scaling, accel, memory):
 
 def solve_qp(H, c, E, b, z_min, z_max, *, warm_start=None, theta=0.1, step='switch',  # noqa: N803
              tol=1e-9, max_iter=20000, scaling='ruiz', accel='anderson', memory=10,
-             polish=False, backend=None, check=True):
+             polish=True, backend=None, check=True):
     """Solve a convex QP (or a batch of them) with the LVI primal-dual neural network.
 
     Minimises ``1/2 z^T H z + c^T z`` subject to ``E z <= b`` and ``z_min <= z <= z_max``
@@ -484,14 +429,16 @@ def solve_qp(H, c, E, b, z_min, z_max, *, warm_start=None, theta=0.1, step='swit
         Safeguarded Anderson extrapolation of the Euler iterates, or none.
     memory : int, default 10
         Anderson memory (number of stored differences).
-    polish : bool, default False
-        Active-set polishing: every ``POLISH_EVERY`` iterations (from iteration 0, i.e.
+    polish : bool, default True
+        Active-set polishing: every ``C.POLISH_EVERY`` iterations (from iteration 0, i.e.
         at the warm start) the active set predicted by P_Omega(zeta - (M zeta + eta)) is
         taken, the equality-constrained KKT system on it is solved exactly and the point
-        is returned if it meets the stopping test; else up to ``POLISH_NEWTON`` further
+        is returned if it meets the stopping test; else up to ``C.POLISH_NEWTON`` further
         sets, each predicted at the previous polished point, are tried (see "Polishing"
-        above), and then the iteration goes on from the network state, unchanged.  Off
-        by default: the plain network.
+        above), and then the iteration goes on from the network state, unchanged.  On by
+        default (the network alone, ``polish=False``, converges too but needs far more
+        steps on ill-conditioned or many-row QPs, and its tolerance-limited answer is
+        only cond(H) * tol accurate).
     backend : {'auto', 'numba', 'numpy'} or None, default None
         ``'numpy'``: this module (the reference); ``'numba'``: the compiled kernel of
         :mod:`rmpc_controller.core.pdnn_kernel` (same algorithm, results equal to
@@ -553,7 +500,7 @@ def solve_qp(H, c, E, b, z_min, z_max, *, warm_start=None, theta=0.1, step='swit
 
 
 def trusted_solver(*, theta=0.1, step='switch', tol=1e-9, max_iter=20000, scaling='ruiz',
-                   accel='anderson', memory=10, polish=False, backend=None):
+                   accel='anderson', memory=10, polish=True, backend=None):
     """Return ``solve(H, c, E, b, z_min, z_max, warm_start=None) -> QPResult`` (options bound).
 
     The same as ``solve_qp(..., check=False)`` with these options, which are checked once,
@@ -668,7 +615,7 @@ def _run(data, *, theta, step, tol, max_iter, scaling, accel, memory, polish=Fal
     beta = np.ones(nb)
     adp = np.full(nb, step == 'adaptive')        # problems on the adaptive rule
     switch = step == 'switch'
-    alpha_fix = None if step == 'adaptive' else GAMMA / _lanczos_norm_sq(prob, beta)
+    alpha_fix = None if step == 'adaptive' else C.GAMMA / _lanczos_norm_sq(prob, beta)
     chk_res = np.full(nb, np.inf)                 # best residual at the last switch check
     plain = np.zeros(nb, dtype=bool)              # problems that left Anderson acceleration
     z_ref = zeta.copy()                           # iterate at the last certificate check
@@ -739,7 +686,7 @@ def _run(data, *, theta, step, tol, max_iter, scaling, accel, memory, polish=Fal
             it_out[oid] = it
             time_out[oid] = ntime[idx] / theta
             done |= fin
-        if polish and not last and it % POLISH_EVERY == 0:
+        if polish and not last and it % C.POLISH_EVERY == 0:
             for a in np.flatnonzero(~done):
                 zp, rp = _polish_chain(prob, a, zeta[a], u[a], tol, last_act)
                 if rp <= tol:
@@ -750,7 +697,7 @@ def _run(data, *, theta, step, tol, max_iter, scaling, accel, memory, polish=Fal
                     status_out[oid] = 1
                     time_out[oid] = ntime[a] / theta
                     done[a] = True
-        if not last and it and it % DETECT_EVERY == 0:
+        if not last and it and it % C.DETECT_EVERY == 0:
             live = np.flatnonzero(~done)
             one = prob.take(live)
             code = _certificates(one, one.residual_vector(zeta[live], u[live]))
@@ -766,7 +713,7 @@ def _run(data, *, theta, step, tol, max_iter, scaling, accel, memory, polish=Fal
         if last or done.all():
             break
         ndone = int(np.count_nonzero(done))
-        if ndone and ndone >= max(1, _COMPACT_FRACTION * done.size):
+        if ndone and ndone >= max(1, C.COMPACT_FRACTION * done.size):
             keep = np.flatnonzero(~done)
             ids, prob, zeta, u, beta = ids[keep], prob.take(keep), zeta[keep], u[keep], beta[keep]
             adp, chk_res, z_ref, plain = adp[keep], chk_res[keep], z_ref[keep], plain[keep]
@@ -782,8 +729,8 @@ def _run(data, *, theta, step, tol, max_iter, scaling, accel, memory, polish=Fal
                 cnt, pos = cnt[keep], pos[keep]
                 has_prev, z_prev, f_prev = has_prev[keep], z_prev[keep], f_prev[keep]
                 e_best, since = e_best[keep], since[keep]
-        if switch and it and it % SWITCH_WINDOW == 0:
-            stall = best_res > SWITCH_PROGRESS * chk_res
+        if switch and it and it % C.SWITCH_WINDOW == 0:
+            stall = best_res > C.SWITCH_PROGRESS * chk_res
             chk_res = best_res.copy()
             restart = stall & adp & ~plain      # third phase: restart at the best iterate
             if restart.any():
@@ -808,7 +755,7 @@ def _run(data, *, theta, step, tol, max_iter, scaling, accel, memory, polish=Fal
         d = e + bcol * v
         dd = _norm_sq(d)
         pos_d = dd > 0.0
-        pc = where(pos_d, GAMMA * ee / where(pos_d, dd, 1.0), 0.0)
+        pc = where(pos_d, C.GAMMA * ee / where(pos_d, dd, 1.0), 0.0)
         alpha = pc if alpha_fix is None else where(adp, pc, minimum(alpha_fix, pc))
         ntime += alpha
         f = -alpha[:, None] * d
@@ -817,9 +764,9 @@ def _run(data, *, theta, step, tol, max_iter, scaling, accel, memory, polish=Fal
         adaptive = adp.any()
         if adaptive:
             r = beta * np.sqrt(_norm_sq(v) / where(ee > 0.0, ee, 1.0))
-            new_beta = where(r < BETA_LOW, beta * BETA_FACTOR,
-                             where(r > BETA_HIGH, beta / BETA_FACTOR, beta))
-            new_beta = where(adp & ~plain, minimum(maximum(new_beta, _BETA_MIN), _BETA_MAX), beta)
+            new_beta = where(r < C.BETA_LOW, beta * C.BETA_FACTOR,
+                             where(r > C.BETA_HIGH, beta / C.BETA_FACTOR, beta))
+            new_beta = where(adp & ~plain, minimum(maximum(new_beta, C.BETA_MIN), C.BETA_MAX), beta)
         if not accel:
             zeta = g
             u = prob.mz(zeta) + prob.eta
@@ -856,7 +803,7 @@ def _run(data, *, theta, step, tol, max_iter, scaling, accel, memory, polish=Fal
         if attempt.any():
             valid = cols[None, :] < cnt[:, None]
             gv = where(valid[:, :, None] & valid[:, None, :], gram, 0.0)
-            lam = AA_REGULARIZATION * np.trace(gv, axis1=1, axis2=2) + 1e-300
+            lam = C.AA_REGULARIZATION * np.trace(gv, axis1=1, axis2=2) + 1e-300
             gv += where(valid, lam[:, None], 1.0)[:, :, None] * eye
             rhs = where(valid, np.matmul(f_hist, f[:, :, None])[:, :, 0], 0.0)
             gam = np.linalg.solve(gv, rhs[:, :, None])
@@ -869,8 +816,8 @@ def _run(data, *, theta, step, tol, max_iter, scaling, accel, memory, polish=Fal
         e_c = minimum(maximum(bcol * u_c, cand - hi), cand - lo)
         nc = np.sqrt(_norm_sq(e_c))                   # NaN if cand is not finite
         jump = np.max(np.abs(cand - zeta), axis=1)
-        accept = attempt & (nc <= AA_SAFEGUARD * e_best) & \
-            (jump <= AA_STEP_LIMIT * maximum(1.0, np.max(np.abs(zeta), axis=1)))
+        accept = attempt & (nc <= C.AA_SAFEGUARD * e_best) & \
+            (jump <= C.AA_STEP_LIMIT * maximum(1.0, np.max(np.abs(zeta), axis=1)))
         reject = attempt & ~accept
         zeta = cand
         u = u_c
@@ -909,7 +856,7 @@ def _polish_chain(prob, a, zeta, u, tol, last_act):
     one = prob.take([a])
     up = one.mz(zp[None])[0] + one.eta[0]
     rp = one.residual(zp[None], up[None])[0]
-    for _ in range(POLISH_NEWTON):   # active-set updates from the polished point
+    for _ in range(C.POLISH_NEWTON):   # active-set updates from the polished point
         if rp <= tol:
             break
         zn, act_n = _polish_one(prob, a, zp, up)
@@ -926,7 +873,7 @@ def _independent_rows(es, act, w, n):
 
     The rows are taken in the order of w = y - (E z - b) (most strongly active first) and
     kept when their part on the free variables is independent of the rows kept before
-    (modified Gram-Schmidt, relative threshold ``POLISH_INDEPENDENT``): with more predicted
+    (modified Gram-Schmidt, relative threshold ``C.POLISH_INDEPENDENT``): with more predicted
     rows than free variables, or dependent ones (a degenerate vertex, LICQ fails), the
     reduced KKT system would be singular.
     """
@@ -940,7 +887,7 @@ def _independent_rows(es, act, w, n):
         for q in basis:
             v = v - (q @ v) * q
         nr = np.sqrt(v @ v)
-        if nr > POLISH_INDEPENDENT * nv and nr > 0.0:
+        if nr > C.POLISH_INDEPENDENT * nv and nr > 0.0:
             basis.append(v / nr)
         else:
             act[n + i] = 0
@@ -978,7 +925,7 @@ def _polish_one(prob, a, zeta, u):
     kkt[nf:, :nf] = es[np.ix_(rows, free)]
     rhs = np.concatenate([-eta[:n][free] - hs[free] @ zfix, -eta[n:][rows] - es[rows] @ zfix])
     piv = np.abs(np.linalg.qr(kkt, mode='r').diagonal()) if nf + na else np.ones(0)
-    if not np.all(piv > POLISH_PIVOT * np.max(np.abs(kkt))):
+    if not np.all(piv > C.POLISH_PIVOT * np.max(np.abs(kkt))):
         return None, act
     sol = np.linalg.solve(kkt, rhs)
     if not np.all(np.isfinite(sol)):

@@ -30,37 +30,30 @@ import numba
 from numba import njit, prange
 import numpy as np
 
-from . import pdnn as _pdnn
+from . import pdnn_constants as C
+from .pdnn_constants import (K_AA_REG, K_AA_SAFE, K_AA_STEP, K_BETA_FACTOR, K_BETA_HIGH,  # noqa: F401
+                             K_BETA_LOW, K_BETA_MAX, K_BETA_MIN, K_DET_EVERY, K_DET_TOL,
+                             K_DET_TOL_H, K_DUAL_SCALE, K_GAMMA, K_LANCZOS_MARGIN,
+                             K_LANCZOS_STEPS, K_POL_EVERY, K_POL_INDEP, K_POL_NEWTON,
+                             K_POL_PIVOT, K_RUIZ, K_SMAX, K_SMIN, K_SW_PROGRESS, K_SW_WINDOW,
+                             STEP_CODES)
 
 __all__ = ['run', 'run_trusted', 'trusted_runner', 'VERSION', 'PARALLEL_FROM']
 
 #: numba version that compiled the kernel.
 VERSION = numba.__version__
-#: Step rules of pdnn.STEP_RULES as the kernel's integer codes.
-STEP_CODES = {'fixed': 0, 'adaptive': 1, 'switch': 2}
 #: Batch size from which the threaded driver is used.
 PARALLEL_FROM = 64
 
-# The tuning constants of :mod:`.pdnn` reach the compiled code as an argument (this
-# vector), never as globals: numba freezes globals into its on-disk cache, which is keyed
-# on this file's content only, so a changed constant in pdnn.py would otherwise keep
-# running with its old value.  The positions are part of this file.
-(K_GAMMA, K_DUAL_SCALE, K_RUIZ, K_SMIN, K_SMAX, K_LANCZOS_STEPS, K_LANCZOS_MARGIN,
- K_BETA_LOW, K_BETA_HIGH, K_BETA_FACTOR, K_BETA_MIN, K_BETA_MAX, K_AA_SAFE, K_AA_REG,
- K_POL_EVERY, K_POL_NEWTON, K_POL_PIVOT, K_SW_WINDOW, K_SW_PROGRESS, K_DET_EVERY, K_DET_TOL,
- K_DET_TOL_H, K_AA_STEP, K_POL_INDEP) = range(24)
+# The tuning constants of :mod:`.pdnn_constants` reach the compiled code as an argument
+# (this vector), never as globals: numba freezes globals into its on-disk cache, which is
+# keyed on this file's content only, so a changed constant would otherwise keep running with
+# its old value.  The positions K_* are defined in pdnn_constants.
 
 
 def constants() -> np.ndarray:
-    """Return the vector of :mod:`.pdnn` tuning constants in the kernel order (read now)."""
-    p = _pdnn
-    return np.array([p.GAMMA, p.DUAL_SCALE, p.RUIZ_ITERATIONS, p._SCALE_MIN, p._SCALE_MAX,
-                     p.LANCZOS_STEPS, p.LANCZOS_MARGIN, p.BETA_LOW, p.BETA_HIGH,
-                     p.BETA_FACTOR, p._BETA_MIN, p._BETA_MAX, p.AA_SAFEGUARD,
-                     p.AA_REGULARIZATION, p.POLISH_EVERY, p.POLISH_NEWTON, p.POLISH_PIVOT,
-                     p.SWITCH_WINDOW, p.SWITCH_PROGRESS, p.DETECT_EVERY, p.DETECT_TOL,
-                     p.DETECT_TOL_H, p.AA_STEP_LIMIT, p.POLISH_INDEPENDENT],
-                    dtype=np.float64)
+    """Return the vector of :mod:`.pdnn_constants` in the kernel order (read now)."""
+    return np.array(C.vector(), dtype=np.float64)
 
 
 #: The constants as read at import (``run_trusted`` passes them; tests may replace it).
