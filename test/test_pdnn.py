@@ -506,8 +506,10 @@ def test_trusted_solver_equals_solve_qp_and_checks_its_options_once():
 
 
 def test_pdnn_backends_share_constants_and_do_not_import_each_other():
-    """pdnn.py and pdnn_kernel.py take their constants from pdnn_constants; the kernel never
-    imports pdnn, and pdnn imports the kernel only lazily (in ``_backend``)."""
+    """The two backends share pdnn_constants and do not import each other's module.
+
+    The kernel never imports pdnn; pdnn imports the kernel only lazily (in ``_backend``).
+    """
     import ast
     core = os.path.join(REPO, 'rmpc_controller', 'core')
 

@@ -117,7 +117,7 @@ import os
 
 import numpy as np
 
-from . import pdnn_constants as C
+from . import pdnn_constants as C  # noqa: N812
 from .pdnn_constants import ACCELERATIONS, SCALINGS, STATUS_NAMES, STEP_RULES
 from .qp_result import QPError, QPResult, trusted_qp, validate_qp
 
@@ -766,7 +766,8 @@ def _run(data, *, theta, step, tol, max_iter, scaling, accel, memory, polish=Fal
             r = beta * np.sqrt(_norm_sq(v) / where(ee > 0.0, ee, 1.0))
             new_beta = where(r < C.BETA_LOW, beta * C.BETA_FACTOR,
                              where(r > C.BETA_HIGH, beta / C.BETA_FACTOR, beta))
-            new_beta = where(adp & ~plain, minimum(maximum(new_beta, C.BETA_MIN), C.BETA_MAX), beta)
+            new_beta = where(adp & ~plain,
+                             minimum(maximum(new_beta, C.BETA_MIN), C.BETA_MAX), beta)
         if not accel:
             zeta = g
             u = prob.mz(zeta) + prob.eta

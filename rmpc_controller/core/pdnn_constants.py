@@ -82,6 +82,6 @@ STEP_CODES = {'fixed': 0, 'adaptive': 1, 'switch': 2}
 
 
 def vector():
-    """The constants of KERNEL_NAMES as they are now, a list of floats (kernel order)."""
+    """Return the constants of KERNEL_NAMES as they are now, as floats (kernel order)."""
     g = globals()
     return [float(g[name]) for name in KERNEL_NAMES]

@@ -30,13 +30,34 @@ import numba
 from numba import njit, prange
 import numpy as np
 
-from . import pdnn_constants as C
-from .pdnn_constants import (K_AA_REG, K_AA_SAFE, K_AA_STEP, K_BETA_FACTOR, K_BETA_HIGH,  # noqa: F401
-                             K_BETA_LOW, K_BETA_MAX, K_BETA_MIN, K_DET_EVERY, K_DET_TOL,
-                             K_DET_TOL_H, K_DUAL_SCALE, K_GAMMA, K_LANCZOS_MARGIN,
-                             K_LANCZOS_STEPS, K_POL_EVERY, K_POL_INDEP, K_POL_NEWTON,
-                             K_POL_PIVOT, K_RUIZ, K_SMAX, K_SMIN, K_SW_PROGRESS, K_SW_WINDOW,
-                             STEP_CODES)
+from . import pdnn_constants as C  # noqa: N812
+from .pdnn_constants import (  # noqa: F401
+    K_AA_REG,
+    K_AA_SAFE,
+    K_AA_STEP,
+    K_BETA_FACTOR,
+    K_BETA_HIGH,
+    K_BETA_LOW,
+    K_BETA_MAX,
+    K_BETA_MIN,
+    K_DET_EVERY,
+    K_DET_TOL,
+    K_DET_TOL_H,
+    K_DUAL_SCALE,
+    K_GAMMA,
+    K_LANCZOS_MARGIN,
+    K_LANCZOS_STEPS,
+    K_POL_EVERY,
+    K_POL_INDEP,
+    K_POL_NEWTON,
+    K_POL_PIVOT,
+    K_RUIZ,
+    K_SMAX,
+    K_SMIN,
+    K_SW_PROGRESS,
+    K_SW_WINDOW,
+    STEP_CODES,
+)
 
 __all__ = ['run', 'run_trusted', 'trusted_runner', 'VERSION', 'PARALLEL_FROM']
 

@@ -438,8 +438,8 @@ def _random_stats(rows):
 
 
 def bench_random(count: int, seed: int = 0, *, numpy_count: int | None = None,
-                 batch: int = 100) -> dict[str, Any]:
-    """The PDNN with its defaults on ``count`` random QPs (``core.qp_generators``).
+                 batch: int = 100, shapes=RANDOM_BATCH_SHAPES) -> dict[str, Any]:
+    """Run the PDNN with its defaults on ``count`` random QPs (``core.qp_generators``).
 
     Per backend (numba, numpy: the first ``numpy_count`` QPs), every QP solved alone with
     ``solve_qp``'s defaults and judged against OSQP at eps 1e-10 (``_judge``); OSQP at eps
@@ -470,7 +470,7 @@ def bench_random(count: int, seed: int = 0, *, numpy_count: int | None = None,
     rng = np.random.default_rng(seed + 1)
     for backend in ('numba', 'numpy'):
         rows = []
-        for n, m in RANDOM_BATCH_SHAPES:
+        for n, m in shapes:
             group = [random_qp(rng, n, m, float(np.exp(rng.uniform(0, np.log(1e6)))), kind)
                      for kind in rng.choice(['solved', 'semidefinite', 'degenerate',
                                              'infeasible', 'unbounded'], batch,
@@ -556,8 +556,9 @@ def run(quick: bool = False) -> dict[str, Any]:
                     slsqp_every=5 if quick else 10, rounds=1 if quick else ROUNDS)
     ticks = bench_ticks(duration, MODES)
     batched = bench_batched(seqs, cfg, sizes)
-    rand = bench_random(30 if quick else 300, 0, numpy_count=10 if quick else 100,
-                        batch=5 if quick else 20)
+    rand = bench_random(10 if quick else 300, 0, numpy_count=3 if quick else 100,
+                        batch=2 if quick else 20,
+                        shapes=RANDOM_BATCH_SHAPES[:1] if quick else RANDOM_BATCH_SHAPES)
     rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
     worst_ratio = max(v['ratios']['pdnn/osqp_1e-5'] for v in qps.values())
     worst_dist = max(v['solvers']['pdnn']['max_dist'] for v in qps.values())
