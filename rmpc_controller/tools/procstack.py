@@ -43,15 +43,22 @@ def free_port() -> int:
 
 
 def executable(name: str) -> list[str]:
-    """Command line of a console script: beside this interpreter, else on PATH."""
+    """Command line of a console script: beside this interpreter, on PATH, or colcon's."""
     here = Path(sys.executable).parent / name
     if here.is_file():
         return [str(here)]
     found = shutil.which(name)
     if found:
         return [found]
-    raise FileNotFoundError(f'console script {name!r} not found beside {sys.executable} nor '
-                            'on PATH (is the package installed?)')
+    try:   # a colcon install: lib/<package>/<name>, where ros2 run looks
+        from ament_index_python.packages import get_package_prefix
+        lib = Path(get_package_prefix('rmpc_controller')) / 'lib' / 'rmpc_controller' / name
+        if lib.is_file():
+            return [str(lib)]
+    except Exception:  # noqa: BLE001 - the ament index is optional here
+        pass
+    raise FileNotFoundError(f'console script {name!r} not found beside {sys.executable}, on '
+                            'PATH nor in the ament index (is the package installed?)')
 
 
 def ros_env(domain_id: int, extra: Mapping[str, str] | None = None) -> dict[str, str]:
