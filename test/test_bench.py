@@ -133,7 +133,7 @@ def test_polish_matches_plain_network_and_cuts_iterations():
     for backend in ('numpy',) + (('numba',) if HAS_NUMBA else ()):
         for n, m, seed in ((10, 40, 21), (30, 120, 22)):
             qp = random_qp(n, m, seed)
-            plain = pdnn.solve_qp(*qp, backend=backend)
+            plain = pdnn.solve_qp(*qp, polish=False, backend=backend)
             pol = pdnn.solve_qp(*qp, polish=True, backend=backend)
             assert pol.converged and pol.residual <= 1e-9
             assert np.max(np.abs(pol.z - plain.z)) <= 1e-7
@@ -189,10 +189,10 @@ def test_kernel_takes_the_constants_at_run_time(monkeypatch):
     # an argument instead, so a changed constant takes effect without recompiling.
     from rmpc_controller.core import pdnn_kernel
     qp = random_qp(5, 40, 1)
-    base = pdnn.solve_qp(*qp, backend='numba', accel='none')
+    base = pdnn.solve_qp(*qp, backend='numba', accel='none', polish=False)
     monkeypatch.setattr(pdnn_constants, 'RUIZ_ITERATIONS', 1)
     monkeypatch.setattr(pdnn_kernel, 'CONSTANTS', pdnn_kernel.constants())
-    ref = pdnn.solve_qp(*qp, backend='numpy', accel='none')
-    fast = pdnn.solve_qp(*qp, backend='numba', accel='none')
+    ref = pdnn.solve_qp(*qp, backend='numpy', accel='none', polish=False)
+    fast = pdnn.solve_qp(*qp, backend='numba', accel='none', polish=False)
     assert fast.iterations == ref.iterations != base.iterations
     np.testing.assert_allclose(fast.z, ref.z, rtol=0, atol=1e-11)
