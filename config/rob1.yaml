@@ -61,8 +61,9 @@ rmpc_can_bridge:
 rmpc_node:
   ros__parameters:
     period: 0.1
-    # SCHED_FIFO priority of the MPC tick (below the CAN loop's 50); needs an rtprio limit
-    thread_priority: 40
+    # SCHED_FIFO priority of the MPC tick; 0: the normal scheduler (at FIFO, rmpc_node's exit
+    # on SIGTERM hung once in Fast DDS's shutdown on the test machine)
+    thread_priority: 0
     # error-driven excitation: line-of-sight heading reference (README, Differences 9)
     excitation: error
     los_rate_fraction: 0.5

@@ -537,7 +537,7 @@ def machine() -> dict[str, Any]:
 
 def run(quick: bool = False) -> dict[str, Any]:
     """Run the whole benchmark and return the JSON-able results."""
-    duration = 1.0 if quick else 30.0
+    duration = 0.5 if quick else 30.0
     sizes = (1, 10, 100) if quick else (1, 100, 10000)
     cfg = ControllerConfig()
     t0 = time.perf_counter()
