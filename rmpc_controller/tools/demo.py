@@ -58,6 +58,20 @@ def settle_time(t: np.ndarray, err: np.ndarray, pos_tol: float = POS_TOL,
     return float(t[0] if outside.size == 0 else t[outside[-1] + 1])
 
 
+def publish_goal(node, pub, frame_id: str, goal_odom: np.ndarray) -> float:
+    """Publish ``goal_odom`` (x, y, theta in ``frame_id``); return ``time.monotonic()``."""
+    from geometry_msgs.msg import PoseStamped
+
+    from rmpc_controller.ros.conversions import yaw_to_quaternion
+    msg = PoseStamped()
+    msg.header.frame_id = frame_id
+    msg.header.stamp = node.get_clock().now().to_msg()
+    msg.pose.position.x, msg.pose.position.y = float(goal_odom[0]), float(goal_odom[1])
+    msg.pose.orientation = yaw_to_quaternion(float(goal_odom[2]))
+    pub.publish(msg)
+    return time.monotonic()
+
+
 def _parameters(values: dict[str, Any]):
     from rclpy.parameter import Parameter
     return [Parameter(k, value=v) for k, v in values.items()]
@@ -227,16 +241,7 @@ class _Stack:
 
     def send_goal(self, goal_odom: np.ndarray) -> float:
         """Publish the goal (odom frame); return the time it was sent (``time.monotonic``)."""
-        from geometry_msgs.msg import PoseStamped
-
-        from rmpc_controller.ros.conversions import yaw_to_quaternion
-        msg = PoseStamped()
-        msg.header.frame_id = self.ctrl.p.odom_frame_id
-        msg.header.stamp = self.demo.get_clock().now().to_msg()
-        msg.pose.position.x, msg.pose.position.y = float(goal_odom[0]), float(goal_odom[1])
-        msg.pose.orientation = yaw_to_quaternion(float(goal_odom[2]))
-        self.goal_pub.publish(msg)
-        return time.monotonic()
+        return publish_goal(self.demo, self.goal_pub, self.ctrl.p.odom_frame_id, goal_odom)
 
     def final_state(self, goal_odom: np.ndarray) -> dict[str, Any]:
         """Return what the summary needs from the running nodes, read at the end of the run."""

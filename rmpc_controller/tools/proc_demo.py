@@ -405,16 +405,9 @@ class ProcStack:
 
     # -- the run ---------------------------------------------------------------------------
     def send_goal(self, goal_odom: np.ndarray) -> float:
-        from geometry_msgs.msg import PoseStamped
-
-        from rmpc_controller.ros.conversions import yaw_to_quaternion
-        msg = PoseStamped()
-        msg.header.frame_id = self.ctrl.p.odom_frame_id
-        msg.header.stamp = self.node.get_clock().now().to_msg()
-        msg.pose.position.x, msg.pose.position.y = float(goal_odom[0]), float(goal_odom[1])
-        msg.pose.orientation = yaw_to_quaternion(float(goal_odom[2]))
-        self.goal_pub.publish(msg)
-        return time.monotonic()
+        """Publish the goal (odom frame); return the time it was sent (``time.monotonic``)."""
+        from rmpc_controller.tools.demo import publish_goal
+        return publish_goal(self.node, self.goal_pub, self.ctrl.p.odom_frame_id, goal_odom)
 
     def set_parameters(self, node: str, values: dict[str, Any],
                        timeout: float = 5.0) -> tuple[bool, str]:
