@@ -541,3 +541,27 @@ def test_backends_agree_step_by_step_without_anderson(step):
                         backend='numba')
         assert fast.iterations == ref.iterations and fast.status == ref.status, k
         np.testing.assert_allclose(fast.zeta, ref.zeta, rtol=0, atol=1e-11, err_msg=str(k))
+
+
+@pytest.mark.parametrize('backend', ['numpy', 'numba'])
+def test_polish_releases_a_box_bound_just_beyond_an_active_row(backend):
+    """A subsystem-1 QP of the closed loop (rmpc_sim --random-starts 1000 --seed 1).
+
+    z1's box bound (-0.833) lies 4e-5 beyond the row -z1 <= 0.83296 that is active at the
+    solution, together with the four rows below it.  The network's iterate sits on the box,
+    so the predicted set was "z1 at its bound" with the row dropped as dependent, and the
+    polished point violated the row by 4e-5 at every try: 20 000 iterations, not
+    converged.  The polish now releases the bound the predicted row contradicts.
+    """
+    if backend == 'numba' and importlib.util.find_spec('numba') is None:
+        pytest.fail('numba is pinned in requirements.txt and must be installed')
+    d = np.load(os.path.join(REPO, 'test', 'data', 'qp_box_beyond_row.npz'))
+    qp = tuple(d[k] for k in ('H', 'c', 'E', 'b', 'z_min', 'z_max'))
+    ref = osqp_ref(qp)
+    for warm in (d['warm'], None):
+        res = solve_qp(*qp, warm_start=warm, backend=backend)
+        assert res.converged and res.status == 'solved'
+        assert res.iterations <= 50
+        assert np.max(np.abs(res.z - ref.z)) <= Z_TOL
+    # the row, not the box, is what holds z1
+    assert ref.z[0] > d['z_min'][0] + 1e-5

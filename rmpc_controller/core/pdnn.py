@@ -869,6 +869,29 @@ def _polish_chain(prob, a, zeta, u, tol, last_act):
     return zp, rp
 
 
+def _release_bounds(es, eta, lo, hi, act, n):
+    """Free the bound-fixed variables of a predicted active row that they violate (in place).
+
+    A row whose part on the free variables is zero (relative threshold
+    ``C.POLISH_INDEPENDENT``) cannot be made active by the free variables; if the bound
+    values of its fixed variables violate it (E_i z > b_i), the predicted bounds contradict
+    the predicted row, so the row is kept and its fixed variables are released.  This is
+    the case of a box bound just beyond a row that ends at almost the same value: the
+    network's iterate sits on the box while the solution lies on the row (rows are taken
+    in index order; the sets are the same in both backends).
+    """
+    tol = C.POLISH_INDEPENDENT
+    for i in np.flatnonzero(act[n:]):
+        row = es[i]
+        fixed = act[:n] != 0
+        free_part = row * ~fixed
+        if np.sqrt(free_part @ free_part) > tol * np.sqrt(row @ row):
+            continue
+        zf = np.where(act[:n] < 0, lo[:n], np.where(act[:n] > 0, hi[:n], 0.0))
+        if row @ zf + eta[n + i] > tol * max(1.0, abs(eta[n + i])):
+            act[:n][fixed & (row != 0.0)] = 0
+
+
 def _independent_rows(es, act, w, n):
     """Keep a linearly independent subset of the predicted active rows (in place).
 
@@ -909,6 +932,7 @@ def _polish_one(prob, a, zeta, u):
     hs = prob.gt[a][:, :n]
     es = prob.es[a]
     eta = prob.eta[a]
+    _release_bounds(es, eta, lo, hi, act, n)
     _independent_rows(es, act, w, n)
     out = np.zeros(n + m)
     out[:n] = np.where(act[:n] < 0, lo[:n], np.where(act[:n] > 0, hi[:n], 0.0))

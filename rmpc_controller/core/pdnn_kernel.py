@@ -314,6 +314,31 @@ def lu_solve(a, rhs, sz, piv_tol):
 
 
 @njit(**opts)
+def release_bounds(es, eta, lo, hi, act, n, m, tol):
+    """Free the fixed variables of a predicted active row they violate (pdnn._release_bounds)."""
+    for i in range(m):
+        if act[n + i] == 0:
+            continue
+        nfree = 0.0
+        nrow = 0.0
+        viol = eta[n + i]
+        for j in range(n):
+            nrow += es[i, j] * es[i, j]
+            if act[j] == 0:
+                nfree += es[i, j] * es[i, j]
+            elif act[j] < 0:
+                viol += es[i, j] * lo[j]
+            else:
+                viol += es[i, j] * hi[j]
+        if math.sqrt(nfree) > tol * math.sqrt(nrow):
+            continue
+        if viol > tol * max(1.0, abs(eta[n + i])):
+            for j in range(n):
+                if es[i, j] != 0.0:
+                    act[j] = 0
+
+
+@njit(**opts)
 def independent_rows(es, act, zeta, u, n, m, tol):
     """Keep an independent subset of the predicted active rows (pdnn._independent_rows)."""
     if m == 0:
@@ -364,6 +389,7 @@ def polish(hs, es, eta, lo, hi, zeta, u, n, m, out, kkt, rhs, act, piv_tol, inde
         act[i] = -1 if w < lo[i] else (1 if w > hi[i] else 0)
     for i in range(m):
         act[n + i] = 1 if zeta[n + i] - u[n + i] < 0.0 else 0
+    release_bounds(es, eta, lo, hi, act, n, m, indep)
     independent_rows(es, act, zeta, u, n, m, indep)
     nf = 0
     na = 0
