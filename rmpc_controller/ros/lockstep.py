@@ -16,7 +16,7 @@ from rclpy.parameter import Parameter
 from rosgraph_msgs.msg import Clock
 from std_msgs.msg import Float64MultiArray
 
-from rmpc_controller.ros.controller_node import NodeState, RmpcNode
+from rmpc_controller.ros.controller_node import RmpcNode
 from rmpc_controller.ros.conversions import yaw_to_quaternion
 from rmpc_controller.ros.unicycle_sim_node import UnicycleSim
 
@@ -95,14 +95,14 @@ class Lockstep:
                 self.sim.odom_pub.publish(self.sim.odometry())
                 self._wait(lambda: self.ctrl.counters['odom_received'] > got)
             ticks, cmds = self.ctrl._ticks, self.sim.commands
+            had_goal = self.ctrl.goal is not None   # a tick with a goal publishes a command
             self.t += period
             msg = Clock()
             msg.clock.sec = int(self.t)
             msg.clock.nanosec = int(round((self.t - int(self.t)) * 1e9))
             self.clock_pub.publish(msg)
             self._wait(lambda: self.ctrl._ticks > ticks, limit=60.0)
-            if self.ctrl.goal is not None or self.ctrl.state in (NodeState.GOAL_REACHED,
-                                                                 NodeState.STALLED):
+            if had_goal or self.ctrl.goal is not None:
                 self._wait(lambda: self.sim.commands > cmds, limit=5.0)
             self.spin(2)
             if self.odom_enabled:
