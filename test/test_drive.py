@@ -346,6 +346,10 @@ def test_drive_silence_latches_fault_and_zero(rig):
     base.cycle()
     assert base.targets == (0, 0)
     assert any('stale TPDO' in f or 'heartbeat' in f for f in base.faults)
+    for _ in range(3 * base.config.max_missed_tpdo):   # still silent: the list does not grow
+        base.cycle()
+    assert len(base.faults) == len(set(base.faults)) <= 6, base.faults
+    assert sum('stale TPDO' in f for f in base.faults) <= 1, base.faults
 
 
 def test_position_counter_wraparound(rig):

@@ -304,8 +304,8 @@ class DiffDriveBase:
         if self.monitor.bus_off > self._bus_off_seen:
             self._bus_off_seen = self.monitor.bus_off
             self.latch_fault('CAN controller bus-off (error frame)')
-        if self.counters.consecutive_missed >= cfg.max_missed_tpdo:
-            self.latch_fault(f'stale TPDOs: none for {self.counters.consecutive_missed} cycles')
+        if self.counters.consecutive_missed >= cfg.max_missed_tpdo:   # one entry, not one a cycle
+            self.latch_fault(f'stale TPDOs: none for {cfg.max_missed_tpdo} cycles in a row')
 
     def _wheel_command(self, now: float) -> np.ndarray:
         cfg = self.config
