@@ -58,7 +58,10 @@ def test_reaches_the_fig6_goal_with_the_rob1_parameter_file(harness_factory):
     p50, p99 = h.ctrl.tick_time_percentiles()
     assert 0 < p50 <= p99
     keys = {kv.key for d in h.diags for s in d.status for kv in s.values}
-    assert {'tick_time_ms_p50', 'tick_time_ms_p99', 'rejected_odom', 'last_iterations2'} <= keys
+    assert {'tick_time_ms_p50', 'tick_time_ms_p99', 'rejected_odom', 'last_iterations2',
+            'tick_period_ms_p99', 'tick_period_ms_max'} <= keys
+    per = h.ctrl.tick_period_stats()
+    assert 0 < per[0] <= per[1] <= per[2]   # wall time between ticks (lockstep: not 0.1 s)
     # the parameter file was applied
     assert h.ctrl.get_parameter('xy_goal_tolerance').value == pytest.approx(0.05)
 

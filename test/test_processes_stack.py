@@ -133,9 +133,10 @@ def test_the_readme_table_of_a_result():
                        'time_to_zero_command_s': 0.0123, 'limit_s': 0.2,
                        'time_to_standstill_s': None, 'goal_reached': True,
                        'bag_readable': True, 'passed': True,
-                       'sync_period_ms': {'p99': '10.5', 'max': '30.1'}}],
+                       'sync_period_ms': {'p50': '10.0', 'p99': '10.5', 'max': '30.1'},
+                       'late_cycles': '2', 'tick_period_ms': {'p99': 104.26}}],
            'passed': 1, 'total': 1}
     out = table(doc)
-    assert '| x | left drive: EMCY 0x2310 | 0.012 | 0.200 | – | yes | readable | 10.5 / 30.1 ' \
-           '| yes |' in out
+    assert '| x | left drive: EMCY 0x2310 | 0.012 | 0.200 | – | yes | readable | ' \
+           '10.0 / 10.5 / 30.1 | 2 | 104.3 | yes |' in out
     assert '1 of 1 passed.' in out

@@ -91,6 +91,8 @@ class RmpcNode(Node):
         self._last_cmd = (0.0, 0.0)   # the last command published while driving
         self._stall_since = None
         self.tick_times: deque[float] = deque(maxlen=1000)
+        self.tick_periods: deque[float] = deque(maxlen=1000)   # wall time between ticks [s]
+        self._last_tick_wall: float | None = None
         self.last_record: TickRecord | None = None
         self._ticks = 0
         self.timer = self.create_timer(self.cfg.period, self._on_timer)
@@ -199,6 +201,9 @@ class RmpcNode(Node):
     # ----------------------------------------------------------------- the tick
     def _on_timer(self) -> None:
         t0 = time.perf_counter()
+        if self._last_tick_wall is not None:
+            self.tick_periods.append(t0 - self._last_tick_wall)
+        self._last_tick_wall = t0
         try:
             self._tick()
         except Exception as e:   # noqa: BLE001 - never die with the wheels turning
@@ -331,6 +336,13 @@ class RmpcNode(Node):
         arr = np.array(self.tick_times)
         return float(np.percentile(arr, 50)), float(np.percentile(arr, 99))
 
+    def tick_period_stats(self) -> tuple[float, float, float]:
+        """p50, p99 and max of the wall time between ticks [s] over the last 1000 ticks."""
+        if not self.tick_periods:
+            return math.nan, math.nan, math.nan
+        arr = np.array(self.tick_periods)
+        return float(np.percentile(arr, 50)), float(np.percentile(arr, 99)), float(arr.max())
+
     def _publish_diagnostics(self) -> None:
         st = DiagnosticStatus()
         st.name = f'{self.get_name()}: RMPC controller'
@@ -352,6 +364,8 @@ class RmpcNode(Node):
         p50, p99 = self.tick_time_percentiles()
         values = {'state': self.state.value, 'tick_time_ms_p50': f'{p50 * 1e3:.3f}',
                   'tick_time_ms_p99': f'{p99 * 1e3:.3f}', 'solver': self.cfg.solver,
+                  **{f'tick_period_ms_{k}': f'{v * 1e3:.3f}' for k, v in
+                     zip(('p50', 'p99', 'max'), self.tick_period_stats())},
                   'robust': self.cfg.robust}
         if self.goal is not None:
             values['goal'] = ' '.join(f'{g:.3f}' for g in self.goal)

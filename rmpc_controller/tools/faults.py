@@ -41,6 +41,10 @@ from typing import Any, Callable, Sequence
 os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
 
 ODOM_WATCHDOG = 0.02  # [s] rmpc_node's odometry watchdog (ros/controller_node.py)
+#: [s] allowance per DDS hop on loopback where a row's time runs through topics (the stale
+#: odometry row: the last odometry goes relay -> rmpc_node, the zero Twist rmpc_node -> bridge;
+#: the fault's time is when the relay published, not when rmpc_node received it)
+DDS_HOP = 0.01
 
 STANDSTILL_V = 0.005    # [m/s]
 STANDSTILL_W = 0.01     # [rad/s]
@@ -263,7 +267,7 @@ def rows() -> list[Fault]:
     consumer = lambda r: _cfg(r, 'consumer_heartbeat_time') + _cfg(r, 'sync_period')  # noqa
     cmd_to = lambda r: _cfg(r, 'cmd_vel_timeout') + _cfg(r, 'sync_period')  # noqa: E731
     odom_to = lambda r: float(r.plan.ctrl_params.get('odom_timeout', 0.5)) + \
-        ODOM_WATCHDOG + _cfg(r, 'sync_period')  # noqa: E731  (+ the node's watchdog period)
+        ODOM_WATCHDOG + _cfg(r, 'sync_period') + 2 * DDS_HOP  # noqa: E731
     return [
         Fault('drive_fault_emcy_left', _sim_fault('left', 'emcy'), _sim_fault('left', '')),
         Fault('drive_fault_emcy_right', _sim_fault('right', 'emcy'), _sim_fault('right', '')),
@@ -420,11 +424,13 @@ def run_fault(f: Fault, out: Path, at: float = 3.0, duration: float = 60.0,
                 for k in ('p50', 'p99', 'max', 'max_at_s')}
         late = stack.watch.bridge.get('late_cycles')
         tick = stack.ctrl.tick_time_percentiles()
+        period = stack.ctrl.tick_period_stats()
     except Exception as e:  # noqa: BLE001 - a row that cannot run fails, the others go on
         run.notes.append(f'{type(e).__name__}: {e}')
         meas, sync, late, tick, check = ({'time_to_zero_command_s': None,
                                           'time_to_standstill_s': None}, {}, None,
                                          (math.nan, math.nan), 'error')
+        period = (math.nan,) * 3
     finally:
         if run.sniff is not None:
             run.sniff.close()
@@ -446,9 +452,15 @@ def run_fault(f: Fault, out: Path, at: float = 3.0, duration: float = 60.0,
             'goal_reached': res['goal_reached'], 'bag_readable': bag_ok, 'passed': passed,
             'reaction': res['reaction'], 'crashed': crashed, 'notes': run.notes,
             'sync_period_ms': sync, 'late_cycles': late,
-            'tick_ms_p99': tick[1] * 1e3, 'startup_fault_resets': stack.startup_fault_resets,
+            'tick_ms_p99': tick[1] * 1e3,
+            'tick_period_ms': dict(zip(('p50', 'p99', 'max'), (v * 1e3 for v in period))),
+            'startup_fault_resets': stack.startup_fault_resets,
             'startup_faults': stack.startup_faults, **{k: v for k, v in run.extra.items()
                                              if k != 'killed_bag'}}
+
+
+def _ms(v: Any) -> str:
+    return '–' if v is None or not math.isfinite(v) else f'{v:.1f}'
 
 
 def table(doc: dict[str, Any]) -> str:
@@ -456,8 +468,9 @@ def table(doc: dict[str, Any]) -> str:
     def f(v: Any) -> str:
         return '–' if v is None else f'{v:.3f}'
     lines = ['| fault | reaction | zero command [s] | limit [s] | standstill [s] | goal '
-             'reached after | bag | SYNC p99 / max [ms] | passed |',
-             '|---|---|---|---|---|---|---|---|---|']
+             'reached after | bag | SYNC p50 / p99 / max [ms] | late cycles | tick period '
+             'p99 [ms] | passed |',
+             '|---|---|---|---|---|---|---|---|---|---|---|']
     for r in doc['faults']:
         react = r['reaction'].split('; ')[0] if r['reaction'] else ''
         for key in ('rejected_odom', 'rejected_commands', 'rejected_goal', 'fallbacks',
@@ -469,7 +482,9 @@ def table(doc: dict[str, Any]) -> str:
                      f"{f(r['limit_s'])} | {f(r['time_to_standstill_s'])} | "
                      f"{'yes' if r['goal_reached'] else 'no'} | "
                      f"{'readable' if r['bag_readable'] else 'NOT readable'} | "
-                     f"{sync.get('p99', '–')} / {sync.get('max', '–')} | "
+                     f"{sync.get('p50', '–')} / {sync.get('p99', '–')} / "
+                     f"{sync.get('max', '–')} | {r.get('late_cycles', '–')} | "
+                     f"{_ms(r.get('tick_period_ms', {}).get('p99'))} | "
                      f"{'yes' if r['passed'] else 'NO'} |")
     lines.append(f"\n{doc['passed']} of {doc['total']} passed.")
     return '\n'.join(lines) + '\n'

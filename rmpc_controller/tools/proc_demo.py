@@ -97,6 +97,11 @@ class _CtrlView:
         return (float(c.get('tick_time_ms_p50', 'nan')) * 1e-3,
                 float(c.get('tick_time_ms_p99', 'nan')) * 1e-3)
 
+    def tick_period_stats(self) -> tuple[float, float, float]:
+        c = self.w.ctrl
+        return tuple(float(c.get(f'tick_period_ms_{k}', 'nan')) * 1e-3
+                     for k in ('p50', 'p99', 'max'))
+
 
 class _BridgeView:
     def __init__(self, w: _Watch) -> None:
