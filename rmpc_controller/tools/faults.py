@@ -84,11 +84,16 @@ class Run:
 class Sniffer:
     """Records RPDO1 targets and EMCY frames of both drives from the bus server."""
 
-    def __init__(self, server, node_ids: tuple[int, int]) -> None:
+    def __init__(self, server, node_ids: tuple[int, int], master_id: int) -> None:
         self.bus = server.bus()
         self.ids = node_ids
         self.rpdo: dict[int, list[tuple[float, int]]] = {n: [] for n in node_ids}
         self.emcy: list[tuple[float, int, int]] = []   # (time, node, code)
+        #: times of the periodic frames whose gaps show a stalled sender: SYNC, heartbeats
+        self.periodic: dict[str, list[float]] = {'sync': [], 'master_heartbeat': [],
+                                                 **{f'heartbeat_{n}': [] for n in node_ids}}
+        self._hb = {0x700 + master_id: 'master_heartbeat',
+                    **{0x700 + n: f'heartbeat_{n}' for n in node_ids}}
         self._stop = threading.Event()
         self._th = threading.Thread(target=self._run, daemon=True, name='sniffer')
         self._th.start()
@@ -103,11 +108,29 @@ class Sniffer:
             if msg is None or msg.is_error_frame:
                 continue
             cob = msg.arbitration_id
+            if cob == 0x80 and not msg.data:
+                self.periodic['sync'].append(msg.timestamp)
+            elif cob in self._hb:
+                self.periodic[self._hb[cob]].append(msg.timestamp)
             for n in self.ids:
                 if cob == 0x200 + n and len(msg.data) >= 6:
                     self.rpdo[n].append((msg.timestamp, struct.unpack_from('<l', msg.data, 2)[0]))
                 elif cob == 0x80 + n and len(msg.data) >= 2 and any(msg.data):
                     self.emcy.append((msg.timestamp, n, int.from_bytes(msg.data[:2], 'little')))
+
+    def gaps(self, t0: float) -> dict[str, dict[str, float | None]]:
+        """Longest gap [ms] of each periodic frame on the bus, and when it ended [s after t0]."""
+        out: dict[str, dict[str, float | None]] = {}
+        for name, times in self.periodic.items():
+            t = sorted(times)
+            if len(t) < 2:
+                out[name] = {'max_ms': None, 'at_s': None}
+                continue
+            d = [b - a for a, b in zip(t, t[1:])]
+            i = max(range(len(d)), key=d.__getitem__)
+            out[name] = {'max_ms': round(d[i] * 1e3, 1),
+                         'at_s': round(t[i + 1] - t0, 3) if math.isfinite(t0) else None}
+        return out
 
     def close(self) -> None:
         self._stop.set()
@@ -414,7 +437,8 @@ def run_fault(f: Fault, out: Path, at: float = 3.0, duration: float = 60.0,
             f.setup(run)
         stack.build(plan)
         run.sniff = Sniffer(stack.server, (int(plan.bridge_params['left_node_id']),
-                                           int(plan.bridge_params['right_node_id'])))
+                                           int(plan.bridge_params['right_node_id'])),
+                            int(plan.bridge_params.get('master_node_id', 127)))
         res = _drive_row(f, run, at, duration)
         check = f.check(run) if f.check else ''
         if check:
@@ -438,6 +462,7 @@ def run_fault(f: Fault, out: Path, at: float = 3.0, duration: float = 60.0,
         for b in burners:
             b.kill()
             b.wait()
+    bus_gaps = run.sniff.gaps(run.t_fault) if run.sniff is not None else {}
     crashed = {SCRIPTS[k]: c for k, c in stack.exit_codes.items()
                if c != 0 and k not in f.killed}
     crashed.update({k: 'traceback' for k in tracebacks(stack)})
@@ -452,7 +477,7 @@ def run_fault(f: Fault, out: Path, at: float = 3.0, duration: float = 60.0,
             'goal_reached': res['goal_reached'], 'bag_readable': bag_ok, 'passed': passed,
             'reaction': res['reaction'], 'crashed': crashed, 'notes': run.notes,
             'sync_period_ms': sync, 'late_cycles': late,
-            'tick_ms_p99': tick[1] * 1e3,
+            'tick_ms_p99': tick[1] * 1e3, 'bus_gaps': bus_gaps,
             'tick_period_ms': dict(zip(('p50', 'p99', 'max'), (v * 1e3 for v in period))),
             'startup_fault_resets': stack.startup_fault_resets,
             'startup_faults': stack.startup_faults, **{k: v for k, v in run.extra.items()
