@@ -140,3 +140,22 @@ def test_the_readme_table_of_a_result():
     assert '| x | left drive: EMCY 0x2310 | 0.012 | 0.200 | – | yes | readable | ' \
            '10.0 / 10.5 / 30.1 | 2 | 104.3 | yes |' in out
     assert '1 of 1 passed.' in out
+
+
+def test_the_stall_monitor_sees_a_machine_that_stood_still():
+    import os
+    import signal
+    import time
+
+    from rmpc_controller.tools.faults import StallMonitor
+    mon = StallMonitor()
+    time.sleep(1.0)                     # the interpreter is up and looping
+    os.kill(mon.proc.pid, signal.SIGSTOP)   # as a host that takes the CPUs for 0.3 s
+    time.sleep(0.3)
+    os.kill(mon.proc.pid, signal.SIGCONT)
+    time.sleep(0.2)
+    t_end = time.time()
+    res = mon.result(t_end)
+    assert res['count'] >= 1
+    assert 280 <= res['max_ms'] <= 2000
+    assert -0.6 <= res['at_s'] <= 0.0

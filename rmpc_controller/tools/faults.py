@@ -339,6 +339,56 @@ def _burners(n: int) -> list[subprocess.Popen]:
                              start_new_session=True) for _ in range(n)]
 
 
+#: A process of one thread at SCHED_FIFO 90 (if allowed) that sleeps 2 ms at a time and prints
+#: every wake-up later than STALL_MIN: then the whole machine stood still (a virtual machine's
+#: host took its CPUs, "steal" time), not one of the stack's processes.
+STALL_MIN = 0.03   # [s]
+_STALL_CODE = f"""
+import os, sys, time
+try:
+    os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(90))
+except OSError:
+    pass
+while True:
+    t = time.monotonic()
+    time.sleep(0.002)
+    d = time.monotonic() - t
+    if d > {STALL_MIN}:
+        print(time.time(), d, flush=True)
+"""
+
+
+class StallMonitor:
+    """Machine stalls during a row (see ``_STALL_CODE``) and the CPUs' steal time."""
+
+    def __init__(self) -> None:
+        self.steal0 = _steal()
+        self.proc = subprocess.Popen([sys.executable, '-c', _STALL_CODE],
+                                     stdout=subprocess.PIPE, text=True, start_new_session=True)
+
+    def result(self, t0: float) -> dict[str, Any]:
+        """Stop; return the count, the longest stall [ms] and when it ended [s after t0]."""
+        self.proc.terminate()
+        out, _ = self.proc.communicate(timeout=5.0)
+        stalls = [(float(a), float(b)) for a, b in (ln.split() for ln in out.split('\n') if ln)]
+        worst = max(stalls, key=lambda x: x[1], default=None)
+        steal = _steal()
+        return {'count': len(stalls),
+                'max_ms': round(worst[1] * 1e3, 1) if worst else 0.0,
+                'at_s': round(worst[0] - t0, 3) if worst and math.isfinite(t0) else None,
+                'steal_s': (round((steal - self.steal0) / os.sysconf('SC_CLK_TCK'), 2)
+                            if steal is not None and self.steal0 is not None else None)}
+
+
+def _steal() -> int | None:
+    """Steal time of all CPUs [clock ticks] from /proc/stat (None where there is none)."""
+    try:
+        fields = Path('/proc/stat').read_text().split('\n', 1)[0].split()
+        return int(fields[8])
+    except (OSError, IndexError, ValueError):
+        return None
+
+
 def _recover(run: Run, how: str) -> None:
     stack = run.stack
     if how == 'reset':
@@ -428,6 +478,7 @@ def run_fault(f: Fault, out: Path, at: float = 3.0, duration: float = 60.0,
     from rmpc_controller.tools.demo import _plan
     from rmpc_controller.tools.proc_demo import SCRIPTS, ProcStack, tracebacks
     plan = _plan('fig6', None, None, (0.0, 0.0, 0.0), out / f.name, seed, None, None)
+    monitor = StallMonitor()
     burners = _burners(f.burners)
     stack = ProcStack(plan)
     run = Run(stack, plan, None)   # type: ignore[arg-type]
@@ -463,6 +514,7 @@ def run_fault(f: Fault, out: Path, at: float = 3.0, duration: float = 60.0,
             b.kill()
             b.wait()
     bus_gaps = run.sniff.gaps(run.t_fault) if run.sniff is not None else {}
+    stalls = monitor.result(run.t_fault)
     crashed = {SCRIPTS[k]: c for k, c in stack.exit_codes.items()
                if c != 0 and k not in f.killed}
     crashed.update({k: 'traceback' for k in tracebacks(stack)})
@@ -477,7 +529,7 @@ def run_fault(f: Fault, out: Path, at: float = 3.0, duration: float = 60.0,
             'goal_reached': res['goal_reached'], 'bag_readable': bag_ok, 'passed': passed,
             'reaction': res['reaction'], 'crashed': crashed, 'notes': run.notes,
             'sync_period_ms': sync, 'late_cycles': late,
-            'tick_ms_p99': tick[1] * 1e3, 'bus_gaps': bus_gaps,
+            'tick_ms_p99': tick[1] * 1e3, 'bus_gaps': bus_gaps, 'machine_stalls': stalls,
             'tick_period_ms': dict(zip(('p50', 'p99', 'max'), (v * 1e3 for v in period))),
             'startup_fault_resets': stack.startup_fault_resets,
             'startup_faults': stack.startup_faults, **{k: v for k, v in run.extra.items()
