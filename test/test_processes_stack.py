@@ -134,10 +134,11 @@ def test_the_readme_table_of_a_result():
                        'time_to_standstill_s': None, 'goal_reached': True,
                        'bag_readable': True, 'passed': True,
                        'sync_period_ms': {'p50': '10.0', 'p99': '10.5', 'max': '30.1'},
-                       'late_cycles': '2', 'tick_period_ms': {'p99': 104.26}}],
+                       'late_cycles': '2', 'tick_period_ms': {'p99': 104.26},
+                       'diagnostics': {'/rmpc_can_bridge: bridge': 'ERROR: fault: x'}}],
            'passed': 1, 'total': 1}
     out = table(doc)
-    assert '| x | left drive: EMCY 0x2310 | 0.012 | 0.200 | – | yes | readable | ' \
+    assert '| x | left drive: EMCY 0x2310 | bridge ERROR | 0.012 | 0.200 | – | yes | readable | ' \
            '10.0 / 10.5 / 30.1 | 2 | 104.3 | yes |' in out
     assert '1 of 1 passed.' in out
 
@@ -159,3 +160,15 @@ def test_the_stall_monitor_sees_a_machine_that_stood_still():
     assert res['count'] >= 1
     assert 280 <= res['max_ms'] <= 2000
     assert -0.6 <= res['at_s'] <= 0.0
+
+
+def test_worst_diagnostics_in_the_fault_window():
+    from rmpc_controller.tools.faults import worst_diagnostics
+    changes = [(0.0, 'b: bridge', 0, 'ok'), (5.0, 'c: RMPC controller', 1, 'fallback'),
+               (9.5, 'a: old', 2, 'error before'), (10.2, 'b: bridge', 2, 'fault: EMCY'),
+               (10.4, 'b: bridge', 0, 'ok'), (10.5, 'c: RMPC controller', 0, 'active'),
+               (12.0, 'd: late', 2, 'after the window')]
+    out = worst_diagnostics(changes, 10.0, 11.0)
+    assert out == {'a: old': 'ERROR: error before', 'b: bridge': 'ERROR: fault: EMCY',
+                   'c: RMPC controller': 'WARN: fallback'}
+    assert worst_diagnostics(changes[:1], 10.0, 11.0) == {}

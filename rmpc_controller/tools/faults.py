@@ -138,6 +138,28 @@ class Sniffer:
         self.bus.shutdown()
 
 
+LEVELS = {0: 'OK', 1: 'WARN', 2: 'ERROR', 3: 'STALE'}
+
+
+def worst_diagnostics(changes: list[tuple[float, str, int, str]], t0: float,
+                      t1: float) -> dict[str, str]:
+    """Return the highest /diagnostics level of each status in [t0, t1], with its message.
+
+    ``changes`` are (time, name, level, message) of every change; a status has the level of
+    its last change before t0 until it changes.  Only statuses above OK are returned, as
+    ``{name: 'ERROR: message'}``.
+    """
+    worst: dict[str, tuple[int, str]] = {}
+    for t, name, level, message in sorted(changes):
+        if t > t1:
+            break
+        if t < t0:
+            worst[name] = (level, message)   # the level at t0 (until the next change)
+        elif level > worst.get(name, (-1, ''))[0]:
+            worst[name] = (level, message)
+    return {n: f'{LEVELS.get(lv, lv)}: {m}' for n, (lv, m) in sorted(worst.items()) if lv > 0}
+
+
 def zero_command_time(rpdo: dict[int, list[tuple[float, int]]], t0: float,
                       t1: float) -> float | None:
     """Time [s after t0] the wheels were commanded to zero in [t0, t1] (module docstring)."""
@@ -514,6 +536,7 @@ def run_fault(f: Fault, out: Path, at: float = 3.0, duration: float = 60.0,
             b.kill()
             b.wait()
     bus_gaps = run.sniff.gaps(run.t_fault) if run.sniff is not None else {}
+    diags = worst_diagnostics(stack.watch.diag_changes, run.t_fault, res['t_clear'] + 1.0)
     stalls = monitor.result(run.t_fault)
     crashed = {SCRIPTS[k]: c for k, c in stack.exit_codes.items()
                if c != 0 and k not in f.killed}
@@ -530,6 +553,7 @@ def run_fault(f: Fault, out: Path, at: float = 3.0, duration: float = 60.0,
             'reaction': res['reaction'], 'crashed': crashed, 'notes': run.notes,
             'sync_period_ms': sync, 'late_cycles': late,
             'tick_ms_p99': tick[1] * 1e3, 'bus_gaps': bus_gaps, 'machine_stalls': stalls,
+            'diagnostics': diags,
             'tick_period_ms': dict(zip(('p50', 'p99', 'max'), (v * 1e3 for v in period))),
             'startup_fault_resets': stack.startup_fault_resets,
             'startup_faults': stack.startup_faults, **{k: v for k, v in run.extra.items()
@@ -544,10 +568,10 @@ def table(doc: dict[str, Any]) -> str:
     """Return the README's table of a ``--json`` result (``rmpc_faults --table FILE``)."""
     def f(v: Any) -> str:
         return '–' if v is None else f'{v:.3f}'
-    lines = ['| fault | reaction | zero command [s] | limit [s] | standstill [s] | goal '
-             'reached after | bag | SYNC p50 / p99 / max [ms] | late cycles | tick period '
+    lines = ['| fault | reaction | diagnostics | zero command [s] | limit [s] | standstill [s] '
+             '| goal reached after | bag | SYNC p50 / p99 / max [ms] | late cycles | tick period '
              'p99 [ms] | passed |',
-             '|---|---|---|---|---|---|---|---|---|---|---|']
+             '|---|---|---|---|---|---|---|---|---|---|---|---|']
     for r in doc['faults']:
         react = r['reaction'].split('; ')[0] if r['reaction'] else ''
         for key in ('rejected_odom', 'rejected_commands', 'rejected_goal', 'fallbacks',
@@ -555,7 +579,9 @@ def table(doc: dict[str, Any]) -> str:
             if key in r:
                 react += f' ({key} {r[key]})'
         sync = r.get('sync_period_ms') or {}
-        lines.append(f"| {r['name']} | {react} | {f(r['time_to_zero_command_s'])} | "
+        diag = '; '.join(f"{n.split(': ')[-1]} {v.split(':')[0]}"
+                         for n, v in (r.get('diagnostics') or {}).items()) or 'OK'
+        lines.append(f"| {r['name']} | {react} | {diag} | {f(r['time_to_zero_command_s'])} | "
                      f"{f(r['limit_s'])} | {f(r['time_to_standstill_s'])} | "
                      f"{'yes' if r['goal_reached'] else 'no'} | "
                      f"{'readable' if r['bag_readable'] else 'NOT readable'} | "

@@ -66,6 +66,9 @@ class _Watch:
         self.sim: dict[str, str] = {}
         self.cmds: list[tuple[float, float, float]] = []  # (time.time, v, omega) cmd_vel
         self.truths: list[tuple[float, float, float]] = []  # (stamp [s], v, omega) true
+        #: every change of a /diagnostics status: (time.time, name, level, message)
+        self.diag_changes: list[tuple[float, str, int, str]] = []
+        self._diag_last: dict[str, tuple[int, str]] = {}
 
 
 class _CtrlView:
@@ -373,8 +376,13 @@ class ProcStack:
             w.cmds.append((time.time(), msg.linear.x, msg.angular.z))
 
         def on_diag(msg) -> None:
+            now = time.time()
             for st in msg.status:
                 name = st.name
+                seen = (_level(st), st.message)
+                if w._diag_last.get(name) != seen:
+                    w._diag_last[name] = seen
+                    w.diag_changes.append((now, name, *seen))
                 if name.endswith('RMPC controller'):
                     w.ctrl, w.ctrl_level = _values(st), _level(st)
                 elif name.endswith(': bridge'):
