@@ -565,3 +565,158 @@ def test_polish_releases_a_box_bound_just_beyond_an_active_row(backend):
         assert np.max(np.abs(res.z - ref.z)) <= Z_TOL
     # the row, not the box, is what holds z1
     assert ref.z[0] > d['z_min'][0] + 1e-5
+
+
+def _functions(name):
+    import ast
+    tree = ast.parse(open(os.path.join(REPO, 'rmpc_controller', 'core', name)).read())
+    return {node.name: node for node in ast.walk(tree) if isinstance(node, ast.FunctionDef)}
+
+
+def _body_lines(node):
+    """Lines of a function body without its docstring."""
+    import ast
+    body = node.body
+    if body and isinstance(body[0], ast.Expr) and isinstance(body[0].value, ast.Constant) \
+            and isinstance(body[0].value.value, str):
+        body = body[1:]
+    return body[-1].end_lineno - body[0].lineno + 1 if body else 0
+
+
+@pytest.mark.parametrize('name', ['pdnn.py', 'pdnn_kernel.py'])
+def test_no_function_of_the_backends_is_longer_than_80_lines(name):
+    long = {f: n for f, node in _functions(name).items() if (n := _body_lines(node)) > 80}
+    assert not long, long
+
+
+def test_backends_define_and_run_the_same_phases_in_the_same_order():
+    """Both loops call the phases of pdnn_constants.PHASES, in that order."""
+    import ast
+
+    from rmpc_controller.core.pdnn_constants import PHASES
+    ref, ker = _functions('pdnn.py'), _functions('pdnn_kernel.py')
+    for phase in PHASES:
+        assert '_' + phase in ref and phase in ker, phase
+
+    def calls(node, strip):
+        out = [(c.lineno, c.col_offset, c.func.id) for c in ast.walk(node)
+               if isinstance(c, ast.Call) and isinstance(c.func, ast.Name)]
+        names = [n[len(strip):] if strip and n.startswith(strip) else n for _, _, n in
+                 sorted(out)]
+        return [n for n in names if n in PHASES]
+    assert calls(ref['_run'], '_') == list(PHASES)
+    assert calls(ker['solve_one'], '') == list(PHASES)
+
+
+@pytest.mark.skipif(importlib.util.find_spec('numba') is None, reason='numba missing')
+@pytest.mark.parametrize('step', ['switch', 'adaptive', 'fixed'])
+def test_backends_agree_phase_by_phase(step, monkeypatch):
+    """Each phase of the kernel, fed the numpy backend's state, gives its output.
+
+    Before every phase the numpy state (problem 0 of a batch of one) is copied into the
+    kernel's state vectors (``S_*``, ``V_*``: the same names), both phases run, and every
+    state quantity is compared (rounding only: BLAS vs plain loops).  With a short switch
+    window where every check is a stall, the switch, adaptive beta, Anderson and restart
+    (plain network) branches all run.
+    """
+    from rmpc_controller.core import pdnn
+    from rmpc_controller.core import pdnn_constants as C  # noqa: N812
+    from rmpc_controller.core import pdnn_kernel as K  # noqa: N812
+    monkeypatch.setattr(C, 'SWITCH_WINDOW', 7)
+    monkeypatch.setattr(C, 'SWITCH_PROGRESS', 1e-12)   # every check is a stall
+    kc = np.array(C.vector())
+    qp = random_qp(6, 15, 78)
+    opts = C.PdnnOptions(step=step, polish=False)
+    ko = np.array(opts.vector())
+    data = validate_qp(*qp, None)
+    prob = pdnn._scale(data, opts.scaling)
+    sp = K.scale(data.H[0], data.c[0], data.E[0], data.b[0], data.z_min[0], data.z_max[0],
+                 ko, kc)
+    for name, a in zip(('gt', 'es', 'eta', 'lo', 'hi', 'lo_u', 'hi_u', 'xs', 'fs'), sp[1:]):
+        np.testing.assert_allclose(a, getattr(prob, name)[0], rtol=1e-14, err_msg=name)
+    st = pdnn._initial_point(data, prob, opts)
+    k = data.n + data.m
+    vs, sc = np.zeros((K.NV, k)), np.zeros(K.NS)
+    K.initial_point(sp, np.zeros(k), False, ko, vs, sc)
+    memory = opts.memory
+    aa = tuple(np.zeros(s) for s in ((memory, k), (memory, k), (memory, memory),
+                                     (memory, memory), (memory,)))
+    vec = [n for n in dir(K) if n.startswith('V_')]
+    sca = [n for n in dir(K) if n.startswith('S_')]
+
+    def sync():       # numpy state -> kernel state
+        for v in vec:
+            x = getattr(st, v[2:].lower(), None)
+            if isinstance(x, np.ndarray):
+                vs[getattr(K, v)] = x[0]
+        for s in sca:
+            x = getattr(st, s[2:].lower(), None)
+            if isinstance(x, np.ndarray):
+                sc[getattr(K, s)] = x[0]
+        sc[K.S_IT] = st.it
+        sc[K.S_ALPHA_FIX] = 0.0 if st.alpha_fix is None else st.alpha_fix[0]
+        sc[K.S_NEW_BETA] = st.beta[0] if getattr(st, 'new_beta', None) is None \
+            else st.new_beta[0]
+        for a, b in zip(aa, (st.s_hist, st.f_hist, st.gram)):
+            a[...] = b[0]
+
+    def compare(phase):
+        # cand is scratch, read only after anderson_candidate (numpy's zeta aliases it)
+        skip = () if phase == 'anderson_candidate' else ('V_CAND',)
+        for v in vec:
+            x = getattr(st, v[2:].lower(), None)
+            if isinstance(x, np.ndarray) and v not in skip:
+                np.testing.assert_allclose(vs[getattr(K, v)], x[0], rtol=1e-11, atol=1e-13,
+                                           err_msg=f'{phase}: {v}')
+        for s in sca:
+            x = getattr(st, s[2:].lower(), None)
+            if isinstance(x, np.ndarray):
+                np.testing.assert_allclose(sc[getattr(K, s)], float(x[0]), rtol=1e-11,
+                                           atol=1e-13, err_msg=f'{phase}: {s}')
+    compare('initial_point')
+    seen = set()
+    for _ in range(40):
+        sync()
+        pdnn._track_best(prob, st)
+        K.track_best(sp, vs, sc)
+        compare('track_best')
+        sync()
+        pdnn._switch_phase(prob, st, opts)
+        K.switch_phase(sp, vs, sc, ko, kc)
+        compare('switch_phase')
+        st.it += 1
+        sync()
+        pdnn._euler_step(prob, st, opts)
+        K.euler_step(sp, vs, sc, ko, kc)
+        compare('euler_step')
+        sync()
+        pdnn._beta_update(st)
+        K.beta_update(vs, sc, kc)
+        if st.new_beta is not None:
+            assert sc[K.S_NEW_BETA] == pytest.approx(st.new_beta[0], rel=1e-12)
+            seen.add('beta')
+        sync()
+        pdnn._anderson_record(st, 2 * memory)
+        K.anderson_record(vs, sc, aa, 2 * memory)
+        compare('anderson_record')
+        sync()
+        attempt = pdnn._anderson_candidate(prob, st)
+        assert K.anderson_candidate(sp, vs, sc, aa, kc) == bool(attempt[0])
+        compare('anderson_candidate')
+        seen.add('attempt' if attempt[0] else 'no attempt')
+        sync()
+        pdnn._anderson_accept(prob, st, attempt)
+        K.anderson_accept(sp, vs, sc, kc, bool(attempt[0]))
+        compare('anderson_accept')
+        sync()
+        pdnn._beta_commit(st)
+        K.beta_commit(sc)
+        compare('beta_commit')
+        if st.adp[0]:
+            seen.add('adaptive')
+        if st.plain[0]:
+            seen.add('plain')
+    want = {'fixed': {'attempt', 'no attempt'},
+            'adaptive': {'attempt', 'beta'},
+            'switch': {'attempt', 'adaptive', 'beta', 'plain'}}[step]
+    assert want <= seen, seen

@@ -86,7 +86,7 @@ is the one the problem would give alone.
 
 Polishing
 ---------
-``polish=True`` (off by default) adds an active-set finishing step: every
+``polish=True`` (the default) adds an active-set finishing step: every
 ``POLISH_EVERY`` iterations, from iteration 0 (i.e. at the warm start), the active set
 predicted by P_Omega(zeta - (M zeta + eta)) is taken (bounds of z, rows with y < 0), the
 equality-constrained KKT system on it is solved exactly, and the point is returned if it
@@ -100,15 +100,26 @@ chain usually ends at the solution at iteration 0, so most solves take no Euler 
 all; the network steps are the globalisation when it does not (the Newton chain alone
 can cycle).
 
-Backends
---------
-``backend='numpy'`` is this module, the reference.  ``backend='numba'`` is the compiled
-kernel :mod:`rmpc_controller.core.pdnn_kernel` (same algorithm and options, one loop per
-problem, threads for batches of 64 or more; agreement: see that module).  The default
+Phases and backends
+-------------------
+One solve is the same sequence of named phases in both backends
+(:data:`~rmpc_controller.core.pdnn_constants.PHASES`): ``scale``, ``initial_point``, then per
+iteration ``track_best`` (residual, best iterate), ``stopping_test`` (with the final polish),
+``polish_phase``, ``detect_phase`` (certificates), ``switch_phase`` (the step-rule switch),
+``euler_step``, ``beta_update``, and either ``plain_step`` (``accel='none'``) or
+``anderson_record``, ``anderson_candidate``, ``anderson_accept`` and ``beta_commit``.  The
+options of a solve are one frozen :class:`~rmpc_controller.core.pdnn_constants.PdnnOptions`
+passed down to both.  ``backend='numpy'`` is this module, the reference: the phases run on
+the whole active batch (``_State``; finished problems are compacted away).
+``backend='numba'`` is the compiled kernel :mod:`rmpc_controller.core.pdnn_kernel`: the same
+phases (same names, without the leading underscore) on one problem at a time, its state in
+vectors whose positions have the same names (``S_BEST_RES``, ``V_ZETA``, ...), threads for
+batches of 64 or more.  test_pdnn feeds both the same state phase by phase.  The default
 ``'auto'`` (or ``$RMPC_PDNN_BACKEND``) takes the kernel when numba is importable.  The
-kernel reads the constants of this module at import and passes them to the compiled code
-as an argument (``pdnn_kernel.CONSTANTS``), so its on-disk cache, which numba keys on the
-kernel file's content, never holds a stale value of one.
+constants live in :mod:`~rmpc_controller.core.pdnn_constants`; the kernel gets them as an
+argument (``pdnn_kernel.CONSTANTS``), so its on-disk cache, which numba keys on the kernel
+file's content, never holds a stale value of one.  This module imports the kernel only
+lazily, by name, and the kernel never imports this module.
 
 Everything is deterministic; nothing is printed.
 """
@@ -118,11 +129,11 @@ import os
 import numpy as np
 
 from . import pdnn_constants as C  # noqa: N812
-from .pdnn_constants import ACCELERATIONS, SCALINGS, STATUS_NAMES, STEP_RULES
+from .pdnn_constants import ACCELERATIONS, SCALINGS, STATUS_NAMES, STEP_RULES, PdnnOptions
 from .qp_result import QPError, QPResult, trusted_qp, validate_qp
 
-__all__ = ['solve_qp', 'trusted_solver', 'get_solver', 'backend_in_use', 'STEP_RULES',
-           'ACCELERATIONS', 'SCALINGS', 'BACKENDS']
+__all__ = ['solve_qp', 'trusted_solver', 'get_solver', 'backend_in_use', 'PdnnOptions',
+           'STEP_RULES', 'ACCELERATIONS', 'SCALINGS', 'BACKENDS']
 
 #: Backends of :func:`solve_qp` (``'auto'``: compiled when importable, else numpy).
 BACKENDS = ('auto', 'numba', 'numpy')
@@ -368,23 +379,22 @@ def _lanczos_norm_sq(prob, beta):
 # ----------------------------------------------------------------------------------------
 
 
-def _check_options(theta, step, tol, max_iter, scaling, accel, memory):
-    if not (isinstance(theta, (int, float, np.floating, np.integer)) and np.isfinite(theta)
-            and theta > 0):
-        raise QPError(f'theta must be a positive finite number, got {theta!r}')
-    if step not in STEP_RULES:
-        raise QPError(f'step must be one of {STEP_RULES}, got {step!r}')
-    if not (isinstance(tol, (int, float, np.floating, np.integer)) and np.isfinite(tol)
-            and tol > 0):
-        raise QPError(f'tol must be a positive finite number, got {tol!r}')
-    if isinstance(max_iter, bool) or not isinstance(max_iter, (int, np.integer)) or max_iter < 0:
-        raise QPError(f'max_iter must be an integer >= 0, got {max_iter!r}')
-    if scaling not in SCALINGS:
-        raise QPError(f'scaling must be one of {SCALINGS}, got {scaling!r}')
-    if accel not in ACCELERATIONS:
-        raise QPError(f'accel must be one of {ACCELERATIONS}, got {accel!r}')
-    if isinstance(memory, bool) or not isinstance(memory, (int, np.integer)) or memory < 1:
-        raise QPError(f'memory must be an integer >= 1, got {memory!r}')
+def _options(theta, step, tol, max_iter, scaling, accel, memory, polish):
+    """Return the PdnnOptions of these values (validated; 64 distinct ones are cached)."""
+    key = (type(theta), theta, type(step), step, type(tol), tol, type(max_iter), max_iter,
+           type(scaling), scaling, type(accel), accel, type(memory), memory, type(polish),
+           polish)
+    try:
+        return _OPTIONS[key]
+    except (KeyError, TypeError):   # new, or an unhashable value (rejected below)
+        pass
+    options = PdnnOptions(theta, step, tol, max_iter, scaling, accel, memory, polish)
+    if len(_OPTIONS) < 64:
+        _OPTIONS[key] = options
+    return options
+
+
+_OPTIONS: dict = {}   # option tuples that passed validation -> their PdnnOptions
 
 
 def solve_qp(H, c, E, b, z_min, z_max, *, warm_start=None, theta=0.1, step='switch',  # noqa: N803
@@ -412,33 +422,18 @@ def solve_qp(H, c, E, b, z_min, z_max, *, warm_start=None, theta=0.1, step='swit
         Initial z (duals start at 0) or initial zeta = [z, y] (e.g. a previous
         ``QPResult.zeta``, shifted by the caller); it is projected onto Omega.  Default:
         zeta = 0 projected onto Omega.
-    theta : float, default 0.1
-        Network gain of eq. (51).  Only ``theta * h`` enters the iteration (h: Euler
-        time step), so theta only changes ``QPResult.network_time``.
-    step : {'fixed', 'adaptive'}, default 'fixed'
-        Euler step rule: constant step below the stability limit, or He's adaptive
-        projection-contraction step with self-adaptive beta.
-    tol : float, default 1e-9
-        Stopping tolerance on the unscaled residual of eq. (50) (infinity norm).
-    max_iter : int, default 20000
-        Iteration cap; problems that hit it return their best iterate with
-        ``converged=False``.
-    scaling : {'ruiz', 'none'}, default 'ruiz'
-        Diagonal equilibration of the QP (Ruiz on the KKT matrix, cost scaling).
-    accel : {'anderson', 'none'}, default 'anderson'
-        Safeguarded Anderson extrapolation of the Euler iterates, or none.
-    memory : int, default 10
-        Anderson memory (number of stored differences).
-    polish : bool, default True
-        Active-set polishing: every ``C.POLISH_EVERY`` iterations (from iteration 0, i.e.
-        at the warm start) the active set predicted by P_Omega(zeta - (M zeta + eta)) is
-        taken, the equality-constrained KKT system on it is solved exactly and the point
-        is returned if it meets the stopping test; else up to ``C.POLISH_NEWTON`` further
-        sets, each predicted at the previous polished point, are tried (see "Polishing"
-        above), and then the iteration goes on from the network state, unchanged.  On by
-        default (the network alone, ``polish=False``, converges too but needs far more
-        steps on ill-conditioned or many-row QPs, and its tolerance-limited answer is
-        only cond(H) * tol accurate).
+    theta, step, tol, max_iter, scaling, accel, memory, polish
+        The fields of :class:`~rmpc_controller.core.pdnn_constants.PdnnOptions` (its
+        docstring; validated there): network gain (only ``QPResult.network_time``
+        depends on it), step rule ('switch': the fixed step, then the adaptive rule,
+        then the plain network at a stall), stopping tolerance on the unscaled residual
+        of eq. (50), iteration cap (problems that hit it return their best iterate with
+        ``converged=False``, status 'max_iter'), scaling, Anderson acceleration and its
+        memory, and active-set polishing: every ``C.POLISH_EVERY`` iterations (from
+        iteration 0, i.e. at the warm start) the active set predicted by
+        P_Omega(zeta - (M zeta + eta)) is taken, the equality-constrained KKT system on
+        it is solved exactly and the point is returned if it meets the stopping test;
+        else up to ``C.POLISH_NEWTON`` further sets are tried (see "Polishing" above).
     backend : {'auto', 'numba', 'numpy'} or None, default None
         ``'numpy'``: this module (the reference); ``'numba'``: the compiled kernel of
         :mod:`rmpc_controller.core.pdnn_kernel` (same algorithm, results equal to
@@ -456,8 +451,8 @@ def solve_qp(H, c, E, b, z_min, z_max, *, warm_start=None, theta=0.1, step='swit
     QPResult
         ``z`` (n,) / (B, n), ``y`` (m,) / (B, m) with y <= 0 (``H z + c - E^T y`` in the
         normal cone of the box), ``converged``, ``iterations``, ``residual``,
-        ``network_time``, ``solver='pdnn'``.  Batched inputs give (B,) arrays for the
-        per-problem fields.
+        ``network_time``, ``status`` ('solved', 'max_iter', 'infeasible', 'unbounded'),
+        ``solver='pdnn'``.  Batched inputs give (B,) arrays for the per-problem fields.
 
     Raises
     ------
@@ -466,36 +461,24 @@ def solve_qp(H, c, E, b, z_min, z_max, *, warm_start=None, theta=0.1, step='swit
     TypeError
         Unknown keyword arguments.
     """
-    key = (type(theta), theta, type(step), step, type(tol), tol, type(max_iter), max_iter,
-           type(scaling), scaling, type(accel), accel, type(memory), memory)
-    try:
-        known = key in _CHECKED_OPTIONS
-    except TypeError:   # an unhashable option value: _check_options rejects it
-        known = False
-    if not known:
-        _check_options(theta, step, tol, max_iter, scaling, accel, memory)
-        if len(_CHECKED_OPTIONS) < 64:
-            _CHECKED_OPTIONS.add(key)
-    kernel = _backend(backend)
-    if not check and kernel is not None and _kernel_ready(H, c, E, b, z_min, z_max,
-                                                          warm_start):
+    options = _options(theta, step, tol, max_iter, scaling, accel, memory, polish)
+    return _solve((H, c, E, b, z_min, z_max), warm_start, options, _backend(backend), check)
+
+
+def _solve(qp, warm_start, options, kernel, check):
+    """Solve ``qp`` = (H, c, E, b, z_min, z_max) with ``options`` on ``kernel`` (None: numpy)."""
+    if not check and kernel is not None and _kernel_ready(*qp, warm_start):
         # the controller's path: data valid by construction, straight into the kernel
-        return _batched_result(*kernel.run_trusted(
-            H, c, E, b, z_min, z_max, warm_start, theta=theta, step=step, tol=tol,
-            max_iter=max_iter, scaling=scaling, accel=accel == 'anderson', memory=memory,
-            polish=polish))
-    if check or np.ndim(c) != 2:     # unbatched data is outside trusted_qp's contract
-        data = validate_qp(H, c, E, b, z_min, z_max, warm_start)
+        return _batched_result(*kernel.run_trusted(*qp, warm_start, options))
+    if check or np.ndim(qp[1]) != 2:     # unbatched data is outside trusted_qp's contract
+        data = validate_qp(*qp, warm_start)
     else:
-        data = trusted_qp(H, c, E, b, z_min, z_max, warm_start)
-    opts = dict(theta=float(theta), step=step, tol=float(tol), max_iter=int(max_iter),
-                scaling=scaling, accel=accel == 'anderson', memory=int(memory),
-                polish=bool(polish))
+        data = trusted_qp(*qp, warm_start)
     if kernel is not None:
-        out = kernel.run(data, **opts)
+        out = kernel.run(data, options)
     else:
         with np.errstate(all='ignore'):
-            out = _run(data, **opts)
+            out = _run(data, options)
     return _make_result(data, *out)
 
 
@@ -504,25 +487,19 @@ def trusted_solver(*, theta=0.1, step='switch', tol=1e-9, max_iter=20000, scalin
     """Return ``solve(H, c, E, b, z_min, z_max, warm_start=None) -> QPResult`` (options bound).
 
     The same as ``solve_qp(..., check=False)`` with these options, which are checked once,
-    here (the error is a :class:`QPError`), and the backend chosen once: for a caller that
-    solves QPs valid by construction one after the other (the controller).  Batched float64
-    arrays with a warm start None or (B, n + m) go straight into the compiled kernel; any
-    other data take ``solve_qp(..., check=False)``.  Results are bitwise those of
-    ``solve_qp``.
+    here (one :class:`~rmpc_controller.core.pdnn_constants.PdnnOptions`; the error is a
+    :class:`QPError`), and the backend chosen once: for a caller that solves QPs valid by
+    construction one after the other (the controller).  Batched float64 arrays with a warm
+    start None or (B, n + m) go straight into the compiled kernel; any other data take
+    ``solve_qp(..., check=False)``.  Results are bitwise those of ``solve_qp``.
     """
-    _check_options(theta, step, tol, max_iter, scaling, accel, memory)
-    options = dict(theta=theta, step=step, tol=tol, max_iter=max_iter, scaling=scaling,
-                   accel=accel, memory=memory, polish=polish,
-                   backend=backend_in_use(backend))
-    kernel = _backend(options['backend'])
-    run = None if kernel is None else kernel.trusted_runner(
-        theta=theta, step=step, tol=tol, max_iter=max_iter, scaling=scaling,
-        accel=accel == 'anderson', memory=memory, polish=polish)
+    options = PdnnOptions(theta, step, tol, max_iter, scaling, accel, memory, polish)
+    kernel = _backend(backend_in_use(backend))
+    run = None if kernel is None else kernel.trusted_runner(options)
 
     def solve(H, c, E, b, z_min, z_max, warm_start=None):  # noqa: N803
         if run is None or not _kernel_ready(H, c, E, b, z_min, z_max, warm_start):
-            return solve_qp(H, c, E, b, z_min, z_max, warm_start=warm_start, check=False,
-                            **options)
+            return _solve((H, c, E, b, z_min, z_max), warm_start, options, kernel, False)
         return _batched_result(*run(H, c, E, b, z_min, z_max, warm_start))
     return solve
 
@@ -573,7 +550,6 @@ def _backend(name):
 
 _KERNEL = None
 _KERNEL_ERROR = None
-_CHECKED_OPTIONS: set = set()   # option tuples that passed _check_options
 
 
 def backend_in_use(backend=None):
@@ -599,246 +575,333 @@ def _batched_result(z, y, converged, iterations, residual, network_time, status)
                     status=_STATUS_ARRAY[status])
 
 
-def _run(data, *, theta, step, tol, max_iter, scaling, accel, memory, polish=False):
-    nb, n, m = data.batch_size, data.n, data.m
-    k = n + m
-    prob = _scale(data, scaling)
-    maximum, minimum, where = np.maximum, np.minimum, np.where
+# ----------------------------------------------------------------------------------------
+# Phases of one solve (the same names and order as pdnn_kernel.solve_one; see
+# pdnn_constants.PHASES).  The numpy backend runs the phases on the whole active batch.
+# ----------------------------------------------------------------------------------------
 
-    # Initial point, projected onto Omega (in scaled coordinates).
-    if data.warm_start is None:
-        zeta = np.zeros((nb, k))
-    else:
-        zeta = data.warm_start / prob.xs
-    zeta = minimum(maximum(zeta, prob.lo), prob.hi)
 
-    beta = np.ones(nb)
-    adp = np.full(nb, step == 'adaptive')        # problems on the adaptive rule
-    switch = step == 'switch'
-    alpha_fix = None if step == 'adaptive' else C.GAMMA / _lanczos_norm_sq(prob, beta)
-    chk_res = np.full(nb, np.inf)                 # best residual at the last switch check
-    plain = np.zeros(nb, dtype=bool)              # problems that left Anderson acceleration
-    z_ref = zeta.copy()                           # iterate at the last certificate check
+class _State:
+    """Iteration state of the active problems (leading axis: the active batch).
 
-    # Outputs (unscaled), indexed by the original problem number.
-    z_out = np.zeros((nb, n))
-    y_out = np.zeros((nb, m))
-    conv_out = np.zeros(nb, dtype=bool)
-    it_out = np.zeros(nb, dtype=np.int64)
-    res_out = np.full(nb, np.inf)
-    time_out = np.zeros(nb)
-    status_out = np.zeros(nb, dtype=np.int8)
+    The kernel keeps the same quantities for its one problem (``pdnn_kernel``: scalars
+    ``S_*``, vectors ``V_*``, the same names in upper case).  ``BATCHED`` are compacted with
+    the problems; the per-step values (``res``, ``ee``, ``v``, ``f``, ``g``, ``cand``,
+    ``new_beta``) are recomputed before they are read.
+    """
 
-    # State of the active problems.
-    ids = np.arange(nb)
-    u = prob.mz(zeta) + prob.eta
-    best_zeta = zeta.copy()
-    best_res = np.full(nb, np.inf)
-    ntime = np.zeros(nb)
-    done = np.zeros(nb, dtype=bool)
-    if accel:
-        s_hist = np.zeros((nb, memory, k))   # columns dzeta_j + df_j
-        f_hist = np.zeros((nb, memory, k))   # columns df_j
-        gram = np.zeros((nb, memory, memory))
-        cnt = np.zeros(nb, dtype=np.int64)
-        pos = np.zeros(nb, dtype=np.int64)
-        has_prev = np.zeros(nb, dtype=bool)
-        z_prev = np.zeros((nb, k))
-        f_prev = np.zeros((nb, k))
-        e_best = np.full(nb, np.inf)
-        since = np.zeros(nb, dtype=np.int64)
-        window = 2 * memory
-        cols = np.arange(memory)
-        eye = np.eye(memory)
+    BATCHED = ('ids', 'zeta', 'u', 'best_zeta', 'best_res', 'ntime', 'done', 'beta', 'adp',
+               'plain', 'chk_res', 'z_ref', 'alpha_fix', 'last_act', 's_hist', 'f_hist',
+               'gram', 'cnt', 'pos', 'has_prev', 'z_prev', 'f_prev', 'e_best', 'since')
 
-    if polish:
-        last_act = np.full((nb, k), 2, dtype=np.int8)
+    def take(self, keep):
+        for name in self.BATCHED:
+            value = getattr(self, name)
+            if value is not None:
+                setattr(self, name, value[keep])
 
-    it = 0
+
+class _Outputs:
+    """Unscaled results, indexed by the original problem number."""
+
+    def __init__(self, nb, n, m):
+        self.n = n
+        self.z, self.y = np.zeros((nb, n)), np.zeros((nb, m))
+        self.conv = np.zeros(nb, dtype=bool)
+        self.it = np.zeros(nb, dtype=np.int64)
+        self.res = np.full(nb, np.inf)
+        self.time = np.zeros(nb)
+        self.status = np.zeros(nb, dtype=np.int8)
+
+    def write(self, oid, zu, conv, res, it, time, status):
+        n = self.n
+        self.z[oid], self.y[oid] = zu[..., :n], zu[..., n:]
+        self.conv[oid], self.res[oid], self.it[oid] = conv, res, it
+        self.time[oid], self.status[oid] = time, status
+
+    def arrays(self):
+        return self.z, self.y, self.conv, self.it, self.res, self.time, self.status
+
+
+def _run(data, opts):
+    """Solve the validated batch ``data`` with options ``opts`` (a PdnnOptions).
+
+    The phases of :data:`~rmpc_controller.core.pdnn_constants.PHASES` in the order of
+    ``pdnn_kernel.solve_one``, plus the compaction of the batch (numpy only).  Returns
+    ``(z, y, converged, iterations, residual, network_time, status)``.
+    """
+    prob = _scale(data, opts.scaling)
+    st = _initial_point(data, prob, opts)
+    out = _Outputs(data.batch_size, data.n, data.m)
     while True:
-        lo, hi = prob.lo, prob.hi
-        # ---- stopping test at the current iterate -------------------------------------
-        res = prob.residual(zeta, u)
-        res = where(res == res, res, np.inf)          # NaN -> inf (never the best)
-        better = res < best_res
-        best_res = where(better, res, best_res)
-        best_zeta = where(better[:, None], zeta, best_zeta)
-        fin = (res <= tol) & ~done
-        last = it >= max_iter
-        if last:
-            fin = ~done
-        if fin.any():
-            idx = np.flatnonzero(fin)
-            ok = res[idx] <= tol
-            src = where(ok[:, None], zeta[idx], best_zeta[idx])
-            res_f = where(ok, res[idx], best_res[idx])
-            for j in np.flatnonzero(ok) if polish else ():   # polish the network's solution
-                zp, rp = _polish_chain(prob, idx[j], zeta[idx[j]], u[idx[j]], tol, None)
-                if rp <= res_f[j]:
-                    src[j], res_f[j] = zp, rp
-            zu = src * prob.xs[idx]
-            oid = ids[idx]
-            z_out[oid] = zu[:, :n]
-            y_out[oid] = zu[:, n:]
-            conv_out[oid] = ok
-            status_out[oid] = ok
-            res_out[oid] = res_f
-            it_out[oid] = it
-            time_out[oid] = ntime[idx] / theta
-            done |= fin
-        if polish and not last and it % C.POLISH_EVERY == 0:
-            for a in np.flatnonzero(~done):
-                zp, rp = _polish_chain(prob, a, zeta[a], u[a], tol, last_act)
-                if rp <= tol:
-                    zu = zp * prob.xs[a]
-                    oid = ids[a]
-                    z_out[oid], y_out[oid] = zu[:n], zu[n:]
-                    conv_out[oid], res_out[oid], it_out[oid] = True, rp, it
-                    status_out[oid] = 1
-                    time_out[oid] = ntime[a] / theta
-                    done[a] = True
-        if not last and it and it % C.DETECT_EVERY == 0:
-            live = np.flatnonzero(~done)
-            one = prob.take(live)
-            code = _certificates(one, one.residual_vector(zeta[live], u[live]))
-            code = where(code > 0, code, _certificates(one, (zeta[live] - z_ref[live]) * one.xs))
-            z_ref = zeta.copy()
-            for a, cd in zip(live[code > 0], code[code > 0]):
-                zu = best_zeta[a] * prob.xs[a]
-                oid = ids[a]
-                z_out[oid], y_out[oid] = zu[:n], zu[n:]
-                res_out[oid], it_out[oid], status_out[oid] = best_res[a], it, cd
-                time_out[oid] = ntime[a] / theta
-                done[a] = True
-        if last or done.all():
+        _track_best(prob, st)
+        last = _stopping_test(prob, st, opts, out)
+        if not last:
+            _polish_phase(prob, st, opts, out)
+            _detect_phase(prob, st, opts, out)
+        if last or st.done.all():
             break
-        ndone = int(np.count_nonzero(done))
-        if ndone and ndone >= max(1, C.COMPACT_FRACTION * done.size):
-            keep = np.flatnonzero(~done)
-            ids, prob, zeta, u, beta = ids[keep], prob.take(keep), zeta[keep], u[keep], beta[keep]
-            adp, chk_res, z_ref, plain = adp[keep], chk_res[keep], z_ref[keep], plain[keep]
-            best_zeta, best_res, ntime = best_zeta[keep], best_res[keep], ntime[keep]
-            done = done[keep]
-            lo, hi = prob.lo, prob.hi
-            if alpha_fix is not None:
-                alpha_fix = alpha_fix[keep]
-            if polish:
-                last_act = last_act[keep]
-            if accel:
-                s_hist, f_hist, gram = s_hist[keep], f_hist[keep], gram[keep]
-                cnt, pos = cnt[keep], pos[keep]
-                has_prev, z_prev, f_prev = has_prev[keep], z_prev[keep], f_prev[keep]
-                e_best, since = e_best[keep], since[keep]
-        if switch and it and it % C.SWITCH_WINDOW == 0:
-            stall = best_res > C.SWITCH_PROGRESS * chk_res
-            chk_res = best_res.copy()
-            restart = stall & adp & ~plain      # third phase: restart at the best iterate
-            if restart.any():
-                plain = plain | restart
-                zeta[restart] = best_zeta[restart]
-                rr = np.flatnonzero(restart)
-                u[rr] = prob.take(rr).mz(zeta[rr]) + prob.eta[rr]
-            stall = stall & ~adp
-            if stall.any():
-                adp = adp | stall
-                if accel:
-                    cnt, pos = where(stall, 0, cnt), where(stall, 0, pos)
-                    has_prev = has_prev & ~stall
-                    e_best, since = where(stall, np.inf, e_best), where(stall, 0, since)
-        it += 1
-
-        # ---- one Euler step of (51): zeta+ = zeta - alpha (I + beta M^T) e ----------------
-        bcol = beta[:, None]
-        e = minimum(maximum(bcol * u, zeta - hi), zeta - lo)   # zeta - P(zeta - beta u)
-        ee = _norm_sq(e)
-        v = prob.mtz(e)
-        d = e + bcol * v
-        dd = _norm_sq(d)
-        pos_d = dd > 0.0
-        pc = where(pos_d, C.GAMMA * ee / where(pos_d, dd, 1.0), 0.0)
-        alpha = pc if alpha_fix is None else where(adp, pc, minimum(alpha_fix, pc))
-        ntime += alpha
-        f = -alpha[:, None] * d
-        g = zeta + f
-
-        adaptive = adp.any()
-        if adaptive:
-            r = beta * np.sqrt(_norm_sq(v) / where(ee > 0.0, ee, 1.0))
-            new_beta = where(r < C.BETA_LOW, beta * C.BETA_FACTOR,
-                             where(r > C.BETA_HIGH, beta / C.BETA_FACTOR, beta))
-            new_beta = where(adp & ~plain,
-                             minimum(maximum(new_beta, C.BETA_MIN), C.BETA_MAX), beta)
-        if not accel:
-            zeta = g
-            u = prob.mz(zeta) + prob.eta
-            if adaptive:
-                beta = new_beta
+        prob = _compact(prob, st)
+        _switch_phase(prob, st, opts)
+        st.it += 1
+        _euler_step(prob, st, opts)
+        _beta_update(st)
+        if not opts.anderson:
+            _plain_step(prob, st)
             continue
+        _anderson_record(st, 2 * opts.memory)
+        attempt = _anderson_candidate(prob, st)
+        _anderson_accept(prob, st, attempt)
+        _beta_commit(st)
+    return out.arrays()
 
-        # ---- Anderson extrapolation (type II, safeguarded) ---------------------------------
-        ne = np.sqrt(ee)
-        improved = ne < e_best
-        e_best = where(improved, ne, e_best)
-        since = where(improved, 0, since + 1)
-        stall = since >= window
-        if stall.any():
-            since = where(stall, 0, since)
-            cnt = where(stall, 0, cnt)
-            pos = where(stall, 0, pos)
-            has_prev = has_prev & ~stall
-        if has_prev.any():
-            ii = np.flatnonzero(has_prev)
-            p = pos[ii]
-            df = f[ii] - f_prev[ii]
-            s_hist[ii, p] = (zeta[ii] - z_prev[ii]) + df
-            f_hist[ii, p] = df
-            gnew = np.matmul(f_hist[ii], df[:, :, None])[:, :, 0]
-            gram[ii, p, :] = gnew
-            gram[ii, :, p] = gnew
-            cnt[ii] = minimum(cnt[ii] + 1, memory)
-            pos[ii] = (p + 1) % memory
-        z_prev = zeta
-        f_prev = f
-        has_prev = np.ones(zeta.shape[0], dtype=bool)
-        attempt = (cnt > 0) & ~plain
-        if attempt.any():
-            valid = cols[None, :] < cnt[:, None]
-            gv = where(valid[:, :, None] & valid[:, None, :], gram, 0.0)
-            lam = C.AA_REGULARIZATION * np.trace(gv, axis1=1, axis2=2) + 1e-300
-            gv += where(valid, lam[:, None], 1.0)[:, :, None] * eye
-            rhs = where(valid, np.matmul(f_hist, f[:, :, None])[:, :, 0], 0.0)
-            gam = np.linalg.solve(gv, rhs[:, :, None])
-            corr = np.matmul(np.swapaxes(gam, 1, 2), s_hist)[:, 0, :]
-            cand = minimum(maximum(g - corr, lo), hi)
-            cand = where(attempt[:, None], cand, g)
-        else:
-            cand = g
-        u_c = prob.mz(cand) + prob.eta
-        e_c = minimum(maximum(bcol * u_c, cand - hi), cand - lo)
-        nc = np.sqrt(_norm_sq(e_c))                   # NaN if cand is not finite
-        jump = np.max(np.abs(cand - zeta), axis=1)
-        accept = attempt & (nc <= C.AA_SAFEGUARD * e_best) & \
-            (jump <= C.AA_STEP_LIMIT * maximum(1.0, np.max(np.abs(zeta), axis=1)))
-        reject = attempt & ~accept
-        zeta = cand
-        u = u_c
-        if reject.any():
-            rr = np.flatnonzero(reject)
-            zeta[rr] = g[rr]
-            u[rr] = prob.take(rr).mz(g[rr]) + prob.eta[rr]
-            cnt[rr] = 0
-            pos[rr] = 0
-            has_prev[rr] = False
-        if adaptive:
-            changed = new_beta != beta
-            beta = new_beta
-            if changed.any():
-                cnt = where(changed, 0, cnt)
-                pos = where(changed, 0, pos)
-                has_prev = has_prev & ~changed
-                e_best = where(changed, np.inf, e_best)
 
-    return z_out, y_out, conv_out, it_out, res_out, time_out, status_out
+def _initial_point(data, prob, opts):
+    """Phase 'initial point': the warm start (or 0), scaled, projected onto Omega; state."""
+    nb, k = data.batch_size, data.n + data.m
+    zeta = np.zeros((nb, k)) if data.warm_start is None else data.warm_start / prob.xs
+    st = _State()
+    st.it = 0
+    st.ids = np.arange(nb)
+    st.zeta = np.minimum(np.maximum(zeta, prob.lo), prob.hi)
+    st.u = prob.mz(st.zeta) + prob.eta
+    st.best_zeta, st.z_ref = st.zeta.copy(), st.zeta.copy()
+    st.best_res, st.chk_res = np.full(nb, np.inf), np.full(nb, np.inf)
+    st.ntime = np.zeros(nb)
+    st.done = np.zeros(nb, dtype=bool)
+    st.beta = np.ones(nb)
+    st.adp = np.full(nb, opts.step == 'adaptive')    # problems on the adaptive rule
+    st.plain = np.zeros(nb, dtype=bool)              # problems that left Anderson
+    st.alpha_fix = None                              # fixed step: at the first Euler step
+    st.last_act = np.full((nb, k), 2, dtype=np.int8) if opts.polish else None
+    mem = opts.memory
+    aa = opts.anderson
+    st.s_hist = np.zeros((nb, mem, k)) if aa else None   # columns dzeta_j + df_j
+    st.f_hist = np.zeros((nb, mem, k)) if aa else None   # columns df_j
+    st.gram = np.zeros((nb, mem, mem)) if aa else None
+    st.cnt = np.zeros(nb, dtype=np.int64) if aa else None
+    st.pos = np.zeros(nb, dtype=np.int64) if aa else None
+    st.has_prev = np.zeros(nb, dtype=bool) if aa else None
+    st.z_prev = np.zeros((nb, k)) if aa else None
+    st.f_prev = np.zeros((nb, k)) if aa else None
+    st.e_best = np.full(nb, np.inf) if aa else None
+    st.since = np.zeros(nb, dtype=np.int64) if aa else None
+    return st
+
+
+def _track_best(prob, st):
+    """Phase 'track best': the residual of eq. (50) at the iterate, and the best iterate."""
+    res = prob.residual(st.zeta, st.u)
+    st.res = np.where(res == res, res, np.inf)          # NaN -> inf (never the best)
+    better = st.res < st.best_res
+    st.best_res = np.where(better, st.res, st.best_res)
+    st.best_zeta = np.where(better[:, None], st.zeta, st.best_zeta)
+
+
+def _stopping_test(prob, st, opts, out):
+    """Phase 'stopping test': record the converged problems (polished first); all at the cap.
+
+    Returns True at the iteration cap.
+    """
+    fin = (st.res <= opts.tol) & ~st.done
+    last = st.it >= opts.max_iter
+    if last:
+        fin = ~st.done
+    if fin.any():
+        idx = np.flatnonzero(fin)
+        ok = st.res[idx] <= opts.tol
+        src = np.where(ok[:, None], st.zeta[idx], st.best_zeta[idx])
+        res_f = np.where(ok, st.res[idx], st.best_res[idx])
+        for j in np.flatnonzero(ok) if opts.polish else ():   # polish the network's solution
+            zp, rp = _polish_chain(prob, idx[j], st.zeta[idx[j]], st.u[idx[j]], opts.tol, None)
+            if rp <= res_f[j]:
+                src[j], res_f[j] = zp, rp
+        out.write(st.ids[idx], src * prob.xs[idx], ok, res_f, st.it,
+                  st.ntime[idx] / opts.theta, ok)
+        st.done |= fin
+    return last
+
+
+def _polish_phase(prob, st, opts, out):
+    """Phase 'polish': every POLISH_EVERY iterations the active-set chain of each problem."""
+    if not (opts.polish and st.it % C.POLISH_EVERY == 0):
+        return
+    for a in np.flatnonzero(~st.done):
+        zp, rp = _polish_chain(prob, a, st.zeta[a], st.u[a], opts.tol, st.last_act)
+        if rp <= opts.tol:
+            out.write(st.ids[a], zp * prob.xs[a], True, rp, st.it, st.ntime[a] / opts.theta, 1)
+            st.done[a] = True
+
+
+def _detect_phase(prob, st, opts, out):
+    """Phase 'detect': infeasibility / unboundedness certificates every DETECT_EVERY."""
+    if not (st.it and st.it % C.DETECT_EVERY == 0):
+        return
+    live = np.flatnonzero(~st.done)
+    one = prob.take(live)
+    code = _certificates(one, one.residual_vector(st.zeta[live], st.u[live]))
+    code = np.where(code > 0, code,
+                    _certificates(one, (st.zeta[live] - st.z_ref[live]) * one.xs))
+    st.z_ref = st.zeta.copy()
+    for a, cd in zip(live[code > 0], code[code > 0]):
+        out.write(st.ids[a], st.best_zeta[a] * prob.xs[a], False, st.best_res[a], st.it,
+                  st.ntime[a] / opts.theta, cd)
+        st.done[a] = True
+
+
+def _compact(prob, st):
+    """Drop the finished problems from the batch once COMPACT_FRACTION of it has finished."""
+    ndone = int(np.count_nonzero(st.done))
+    if ndone and ndone >= max(1, C.COMPACT_FRACTION * st.done.size):
+        keep = np.flatnonzero(~st.done)
+        st.take(keep)
+        return prob.take(keep)
+    return prob
+
+
+def _reset_history(st, mask):
+    st.cnt, st.pos = np.where(mask, 0, st.cnt), np.where(mask, 0, st.pos)
+    st.has_prev = st.has_prev & ~mask
+
+
+def _switch_phase(prob, st, opts):
+    """Phase 'switch' (step='switch'): fixed -> adaptive -> plain network at a stall."""
+    if not (opts.step == 'switch' and st.it and st.it % C.SWITCH_WINDOW == 0):
+        return
+    stall = st.best_res > C.SWITCH_PROGRESS * st.chk_res
+    st.chk_res = st.best_res.copy()
+    restart = stall & st.adp & ~st.plain      # third phase: restart at the best iterate
+    if restart.any():
+        st.plain = st.plain | restart
+        st.zeta[restart] = st.best_zeta[restart]
+        rr = np.flatnonzero(restart)
+        st.u[rr] = prob.take(rr).mz(st.zeta[rr]) + prob.eta[rr]
+    stall = stall & ~st.adp
+    if stall.any():
+        st.adp = st.adp | stall
+        if opts.anderson:
+            _reset_history(st, stall)
+            st.e_best = np.where(stall, np.inf, st.e_best)
+            st.since = np.where(stall, 0, st.since)
+
+
+def _euler_step(prob, st, opts):
+    """Phase 'Euler step' of (51): e, d = (I + beta M^T) e, alpha, f = -alpha d, g = zeta + f."""
+    if st.alpha_fix is None and opts.step != 'adaptive':
+        st.alpha_fix = C.GAMMA / _lanczos_norm_sq(prob, np.ones(st.zeta.shape[0]))
+    minimum, maximum, where = np.minimum, np.maximum, np.where
+    bcol = st.beta[:, None]
+    e = minimum(maximum(bcol * st.u, st.zeta - prob.hi), st.zeta - prob.lo)
+    st.ee = _norm_sq(e)
+    st.v = prob.mtz(e)
+    d = e + bcol * st.v
+    dd = _norm_sq(d)
+    pos_d = dd > 0.0
+    pc = where(pos_d, C.GAMMA * st.ee / where(pos_d, dd, 1.0), 0.0)
+    alpha = pc if st.alpha_fix is None else where(st.adp, pc, minimum(st.alpha_fix, pc))
+    st.ntime += alpha
+    st.f = -alpha[:, None] * d
+    st.g = st.zeta + st.f
+
+
+def _beta_update(st):
+    """Phase 'beta update' (adaptive rule): the self-adaptive beta of He / Liao."""
+    if not st.adp.any():
+        st.new_beta = None
+        return
+    beta, where = st.beta, np.where
+    r = beta * np.sqrt(_norm_sq(st.v) / where(st.ee > 0.0, st.ee, 1.0))
+    new_beta = where(r < C.BETA_LOW, beta * C.BETA_FACTOR,
+                     where(r > C.BETA_HIGH, beta / C.BETA_FACTOR, beta))
+    st.new_beta = where(st.adp & ~st.plain,
+                        np.minimum(np.maximum(new_beta, C.BETA_MIN), C.BETA_MAX), beta)
+
+
+def _plain_step(prob, st):
+    """Phase 'plain step' (accel='none'): zeta = g, and the new beta."""
+    st.zeta = st.g
+    st.u = prob.mz(st.zeta) + prob.eta
+    if st.new_beta is not None:
+        st.beta = st.new_beta
+
+
+def _anderson_record(st, window):
+    """Phase 'Anderson record': stall test and the new difference columns of the history."""
+    where = np.where
+    ne = np.sqrt(st.ee)
+    improved = ne < st.e_best
+    st.e_best = where(improved, ne, st.e_best)
+    st.since = where(improved, 0, st.since + 1)
+    stall = st.since >= window
+    if stall.any():
+        st.since = where(stall, 0, st.since)
+        _reset_history(st, stall)
+    memory = st.s_hist.shape[1]
+    if st.has_prev.any():
+        ii = np.flatnonzero(st.has_prev)
+        p = st.pos[ii]
+        df = st.f[ii] - st.f_prev[ii]
+        st.s_hist[ii, p] = (st.zeta[ii] - st.z_prev[ii]) + df
+        st.f_hist[ii, p] = df
+        gnew = np.matmul(st.f_hist[ii], df[:, :, None])[:, :, 0]
+        st.gram[ii, p, :] = gnew
+        st.gram[ii, :, p] = gnew
+        st.cnt[ii] = np.minimum(st.cnt[ii] + 1, memory)
+        st.pos[ii] = (p + 1) % memory
+    st.z_prev = st.zeta
+    st.f_prev = st.f
+    st.has_prev = np.ones(st.zeta.shape[0], dtype=bool)
+
+
+def _anderson_candidate(prob, st):
+    """Phase 'Anderson candidate': the type-II extrapolation of g, projected; attempt mask."""
+    attempt = (st.cnt > 0) & ~st.plain
+    if not attempt.any():
+        st.cand = st.g
+        return attempt
+    where = np.where
+    memory = st.s_hist.shape[1]
+    valid = np.arange(memory)[None, :] < st.cnt[:, None]
+    gv = where(valid[:, :, None] & valid[:, None, :], st.gram, 0.0)
+    lam = C.AA_REGULARIZATION * np.trace(gv, axis1=1, axis2=2) + 1e-300
+    gv += where(valid, lam[:, None], 1.0)[:, :, None] * np.eye(memory)
+    rhs = where(valid, np.matmul(st.f_hist, st.f[:, :, None])[:, :, 0], 0.0)
+    gam = np.linalg.solve(gv, rhs[:, :, None])
+    corr = np.matmul(np.swapaxes(gam, 1, 2), st.s_hist)[:, 0, :]
+    cand = np.minimum(np.maximum(st.g - corr, prob.lo), prob.hi)
+    st.cand = where(attempt[:, None], cand, st.g)
+    return attempt
+
+
+def _anderson_accept(prob, st, attempt):
+    """Phase 'Anderson accept': the safeguard; zeta = the candidate or the Euler point g."""
+    cand, zeta = st.cand, st.zeta
+    bcol = st.beta[:, None]
+    u_c = prob.mz(cand) + prob.eta
+    e_c = np.minimum(np.maximum(bcol * u_c, cand - prob.hi), cand - prob.lo)
+    nc = np.sqrt(_norm_sq(e_c))                   # NaN if cand is not finite
+    jump = np.max(np.abs(cand - zeta), axis=1)
+    accept = attempt & (nc <= C.AA_SAFEGUARD * st.e_best) & \
+        (jump <= C.AA_STEP_LIMIT * np.maximum(1.0, np.max(np.abs(zeta), axis=1)))
+    reject = attempt & ~accept
+    st.zeta = cand
+    st.u = u_c
+    if reject.any():
+        rr = np.flatnonzero(reject)
+        st.zeta[rr] = st.g[rr]
+        st.u[rr] = prob.take(rr).mz(st.g[rr]) + prob.eta[rr]
+        _reset_history(st, reject)
+
+
+def _beta_commit(st):
+    """Phase 'beta commit': take the new beta; a changed beta clears the Anderson history."""
+    if st.new_beta is None:
+        return
+    changed = st.new_beta != st.beta
+    st.beta = st.new_beta
+    if changed.any():
+        _reset_history(st, changed)
+        st.e_best = np.where(changed, np.inf, st.e_best)
 
 
 def _polish_chain(prob, a, zeta, u, tol, last_act):

@@ -2,11 +2,20 @@
 
 :mod:`rmpc_controller.core.pdnn` (numpy reference) and
 :mod:`rmpc_controller.core.pdnn_kernel` (numba) both read their constants here, and
-neither imports the other's constants.  The kernel gets them at run time as one vector
+neither imports the other.  The kernel gets them at run time as one vector
 (:func:`vector`, positions ``K_*``), never as compiled-in globals, since numba keys its
 on-disk cache on the kernel file only.  The sources of every constant's rule are named in
-:mod:`rmpc_controller.core.pdnn`'s docstring.  Only the standard library is imported.
+:mod:`rmpc_controller.core.pdnn`'s docstring.
+
+The solver options of one solve are one frozen :class:`PdnnOptions`, validated when it is
+made and passed down to both backends (the kernel takes :meth:`PdnnOptions.vector`,
+positions ``O_*``).  Only the standard library is imported (and, for the error type,
+:mod:`.qp_result`, lazily).
 """
+
+from dataclasses import dataclass
+import math
+import numbers
 
 STEP_RULES = ('switch', 'fixed', 'adaptive')
 ACCELERATIONS = ('anderson', 'none')
@@ -78,7 +87,100 @@ KERNEL_NAMES = ('GAMMA', 'DUAL_SCALE', 'RUIZ_ITERATIONS', 'SCALE_MIN', 'SCALE_MA
  K_POL_EVERY, K_POL_NEWTON, K_POL_PIVOT, K_SW_WINDOW, K_SW_PROGRESS, K_DET_EVERY, K_DET_TOL,
  K_DET_TOL_H, K_AA_STEP, K_POL_INDEP) = range(24)
 #: Step rules as the kernel's integer codes.
-STEP_CODES = {'fixed': 0, 'adaptive': 1, 'switch': 2}
+STEP_FIXED, STEP_ADAPTIVE, STEP_SWITCH = 0, 1, 2
+STEP_CODES = {'fixed': STEP_FIXED, 'adaptive': STEP_ADAPTIVE, 'switch': STEP_SWITCH}
+#: The named phases of one solve, in the order the loop runs them; both backends define a
+#: function of each name (pdnn.py with a leading underscore) and call them in this order
+#: (test_pdnn checks it).  Before the loop: scale, initial_point; per iteration: the rest
+#: (plain_step without Anderson acceleration, the anderson_* phases and beta_commit with it).
+PHASES = ('scale', 'initial_point', 'track_best', 'stopping_test', 'polish_phase',
+          'detect_phase', 'switch_phase', 'euler_step', 'beta_update', 'plain_step',
+          'anderson_record', 'anderson_candidate', 'anderson_accept', 'beta_commit')
+
+
+#: Positions of the options in :meth:`PdnnOptions.vector` (the kernel's option vector).
+(O_THETA, O_STEP, O_TOL, O_MAX_ITER, O_RUIZ, O_ACCEL, O_MEMORY, O_POLISH) = range(8)
+
+
+def _error(msg):
+    from .qp_result import QPError
+    return QPError(msg)
+
+
+def _positive_finite(x):
+    return isinstance(x, numbers.Real) and math.isfinite(x) and x > 0
+
+
+def _count(x, low):
+    return isinstance(x, numbers.Integral) and not isinstance(x, bool) and x >= low
+
+
+@dataclass(frozen=True)
+class PdnnOptions:
+    """Options of one PDNN solve, validated at construction (a ``QPError`` names the value).
+
+    Parameters
+    ----------
+    theta : float, default 0.1
+        Network gain of eq. (51) (only ``QPResult.network_time`` depends on it).
+    step : {'switch', 'fixed', 'adaptive'}, default 'switch'
+        Euler step rule (:data:`STEP_RULES`).
+    tol : float, default 1e-9
+        Stopping tolerance on the unscaled residual of eq. (50).
+    max_iter : int, default 20000
+        Iteration cap.
+    scaling : {'ruiz', 'none'}, default 'ruiz'
+    accel : {'anderson', 'none'}, default 'anderson'
+    memory : int, default 10
+        Anderson memory.
+    polish : bool, default True
+        Active-set polishing.
+    """
+
+    theta: float = 0.1
+    step: str = 'switch'
+    tol: float = 1e-9
+    max_iter: int = 20000
+    scaling: str = 'ruiz'
+    accel: str = 'anderson'
+    memory: int = 10
+    polish: bool = True
+
+    def __post_init__(self):
+        if not _positive_finite(self.theta):
+            raise _error(f'theta must be a positive finite number, got {self.theta!r}')
+        if not isinstance(self.step, str) or self.step not in STEP_RULES:
+            raise _error(f'step must be one of {STEP_RULES}, got {self.step!r}')
+        if not _positive_finite(self.tol):
+            raise _error(f'tol must be a positive finite number, got {self.tol!r}')
+        if not _count(self.max_iter, 0):
+            raise _error(f'max_iter must be an integer >= 0, got {self.max_iter!r}')
+        if not isinstance(self.scaling, str) or self.scaling not in SCALINGS:
+            raise _error(f'scaling must be one of {SCALINGS}, got {self.scaling!r}')
+        if not isinstance(self.accel, str) or self.accel not in ACCELERATIONS:
+            raise _error(f'accel must be one of {ACCELERATIONS}, got {self.accel!r}')
+        if not _count(self.memory, 1):
+            raise _error(f'memory must be an integer >= 1, got {self.memory!r}')
+        # canonical Python types (numpy scalars in, the same floats out)
+        for name, kind in (('theta', float), ('tol', float), ('max_iter', int),
+                           ('memory', int), ('polish', bool)):
+            object.__setattr__(self, name, kind(getattr(self, name)))
+
+    @property
+    def anderson(self) -> bool:
+        """True with Anderson acceleration."""
+        return self.accel == 'anderson'
+
+    @property
+    def ruiz(self) -> bool:
+        """True with Ruiz scaling."""
+        return self.scaling == 'ruiz'
+
+    def vector(self):
+        """Return the options as floats in the kernel order (positions ``O_*``)."""
+        return [self.theta, float(STEP_CODES[self.step]), self.tol, float(self.max_iter),
+                float(self.ruiz), float(self.anderson), float(self.memory),
+                float(self.polish)]
 
 
 def vector():

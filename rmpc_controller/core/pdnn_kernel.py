@@ -3,10 +3,14 @@
 The same algorithm as the numpy reference in :mod:`~rmpc_controller.core.pdnn` (Ruiz
 scaling, Lanczos estimate of the fixed step, forward-Euler steps of eq. (51), safeguarded
 Anderson extrapolation, optional active-set polishing), written as one loop per problem and
-compiled with numba.  Every problem of a batch runs the identical per-problem code, so a
-batched solve equals the single solves bitwise; a problem stops as soon as it meets the
-stopping test (no compaction is needed).  Batches of ``PARALLEL_FROM`` problems or more
-are spread over the cores (numba ``prange``).
+compiled with numba.  :func:`solve_one` runs the phases of
+:data:`~rmpc_controller.core.pdnn_constants.PHASES` (functions of the same names as
+``pdnn``'s, without the underscore) on a state held in ``sc[S_*]`` (scalars) and
+``vs[V_*]`` (vectors), named as ``pdnn._State``'s attributes; the options come as
+``PdnnOptions.vector()`` (positions ``O_*``).  Every problem of a batch runs the
+identical per-problem code, so a batched solve equals the single solves bitwise; a problem
+stops as soon as it meets the stopping test (no compaction is needed).  Batches of
+``PARALLEL_FROM`` problems or more are spread over the cores (numba ``prange``).
 
 Agreement with the numpy backend: the operations are the same but the summation order
 differs (plain loops instead of BLAS) and the small linear systems use an own LU and
@@ -56,7 +60,16 @@ from .pdnn_constants import (  # noqa: F401
     K_SMIN,
     K_SW_PROGRESS,
     K_SW_WINDOW,
-    STEP_CODES,
+    O_ACCEL,
+    O_MAX_ITER,
+    O_MEMORY,
+    O_POLISH,
+    O_RUIZ,
+    O_STEP,
+    O_THETA,
+    O_TOL,
+    STEP_ADAPTIVE,
+    STEP_SWITCH,
 )
 
 __all__ = ['run', 'run_trusted', 'trusted_runner', 'VERSION', 'PARALLEL_FROM']
@@ -377,13 +390,13 @@ def independent_rows(es, act, zeta, u, n, m, tol):
 
 
 @njit(**opts)
-def polish(hs, es, eta, lo, hi, zeta, u, n, m, out, kkt, rhs, act, piv_tol, indep):
-    """Exact KKT solution on the active set predicted by P(zeta - u); ok flag.
+def predict_active(es, eta, lo, hi, zeta, u, n, m, act, indep):
+    """Set act to the active set predicted by P(zeta - u) (pdnn._polish_one's prediction).
 
-    act (k,) int8: 0 free / inactive, -1 at the lower bound, +1 at the upper bound
-    (z), 1 active row (y).
+    act (k,) int8: 0 free / inactive, -1 at the lower bound, +1 at the upper bound (z),
+    1 active row (y); then the bounds a predicted row contradicts are released and a
+    linearly independent subset of the rows is kept.
     """
-    k = n + m
     for i in range(n):
         w = zeta[i] - u[i]
         act[i] = -1 if w < lo[i] else (1 if w > hi[i] else 0)
@@ -391,29 +404,11 @@ def polish(hs, es, eta, lo, hi, zeta, u, n, m, out, kkt, rhs, act, piv_tol, inde
         act[n + i] = 1 if zeta[n + i] - u[n + i] < 0.0 else 0
     release_bounds(es, eta, lo, hi, act, n, m, indep)
     independent_rows(es, act, zeta, u, n, m, indep)
-    nf = 0
-    na = 0
-    for i in range(k):
-        if act[i] == 0 and i < n:
-            nf += 1
-        elif act[i] != 0 and i >= n:
-            na += 1
-    if na > nf:      # more active rows than free variables: the KKT matrix is singular
-        return False
-    sz = nf + na
-    # z fixed at its bound, y = 0 on inactive rows
-    for i in range(n):
-        if act[i] < 0:
-            out[i] = lo[i]
-        elif act[i] > 0:
-            out[i] = hi[i]
-        else:
-            out[i] = 0.0
-    for i in range(m):
-        out[n + i] = 0.0
-    if sz == 0:
-        return True
-    # index map of unknowns: free z, then active y
+
+
+@njit(**opts)
+def assemble_kkt(hs, es, eta, act, n, m, out, kkt, rhs, sz):
+    """Reduced KKT system on the set act: free z, then active y (out holds the fixed z)."""
     r = 0
     for i in range(n):
         if act[i] != 0:
@@ -449,6 +444,40 @@ def polish(hs, es, eta, lo, hi, zeta, u, n, m, out, kkt, rhs, act, piv_tol, inde
             kkt[r, c2] = 0.0
         rhs[r] = s
         r += 1
+
+
+@njit(**opts)
+def polish(hs, es, eta, lo, hi, zeta, u, n, m, out, kkt, rhs, act, piv_tol, indep):
+    """Exact KKT solution on the active set predicted by P(zeta - u); ok flag.
+
+    act (k,) int8: 0 free / inactive, -1 at the lower bound, +1 at the upper bound
+    (z), 1 active row (y).
+    """
+    k = n + m
+    predict_active(es, eta, lo, hi, zeta, u, n, m, act, indep)
+    nf = 0
+    na = 0
+    for i in range(k):
+        if act[i] == 0 and i < n:
+            nf += 1
+        elif act[i] != 0 and i >= n:
+            na += 1
+    if na > nf:      # more active rows than free variables: the KKT matrix is singular
+        return False
+    sz = nf + na
+    # z fixed at its bound, y = 0 on inactive rows
+    for i in range(n):
+        if act[i] < 0:
+            out[i] = lo[i]
+        elif act[i] > 0:
+            out[i] = hi[i]
+        else:
+            out[i] = 0.0
+    for i in range(m):
+        out[n + i] = 0.0
+    if sz == 0:
+        return True
+    assemble_kkt(hs, es, eta, act, n, m, out, kkt, rhs, sz)
     if not lu_solve(kkt, rhs, sz, piv_tol):
         return False
     r = 0
@@ -481,14 +510,19 @@ def finish(zeta, xs, n, m, z_out, y_out, info, status, it, res, ntime):
 
 
 @njit(**opts)
-def polish_chain(gt, hs, es, eta, lo, hi, xs, fs, lo_u, hi_u, zeta, u, n, m, ws, act, act_n,
-                 last_act, skip_repeat, tol, newton, pivot, indep):
+def polish_chain(sp, zeta, u, ws, acts, skip_repeat, tol, kc):
     """Polish from zeta and the chain of active-set updates (pdnn._polish_chain).
 
-    Returns the residual of the polished point ws[0] (inf if none).  With ``skip_repeat``
-    a first active set equal to ``last_act`` (tried before) is not tried again.
+    Returns the residual of the polished point ws[0] (inf if none).  ``acts`` holds the
+    sets (act, act_n, last_act); with ``skip_repeat`` a first active set equal to
+    ``last_act`` (tried before) is not tried again.
     """
-    k = n + m
+    hs, gt, es, eta, lo, hi, lo_u, hi_u, xs, fs = sp
+    newton, pivot, indep = int(kc[K_POL_NEWTON]), kc[K_POL_PIVOT], kc[K_POL_INDEP]
+    act, act_n, last_act = acts[0], acts[1], acts[2]
+    n = hs.shape[0]
+    k = eta.shape[0]
+    m = k - n
     zp, up, zc = ws[0], ws[1], ws[2]
     kkt = np.empty((min(2 * n, k), min(2 * n, k)))
     prhs = np.empty(k)
@@ -566,87 +600,110 @@ def lanczos_alpha(gt, es, n, m, w1, w2, kc):
     return kc[K_GAMMA] / (max(ritz, 1.0) * (1.0 + kc[K_LANCZOS_MARGIN]))
 
 
+# ----------------------------------------------------------------------------------------
+# Phases of one solve (the same names and order as pdnn._run; see pdnn_constants.PHASES)
+# ----------------------------------------------------------------------------------------
+# The state of the one problem: scalars sc[S_*] and vectors vs[V_*] (length k); pdnn._State
+# holds the same quantities, batched, as attributes of the same names (lower case).
+(S_IT, S_RES, S_BEST_RES, S_NTIME, S_BETA, S_NEW_BETA, S_ALPHA_FIX, S_ADP, S_PLAIN,
+ S_CHK_RES, S_CNT, S_POS, S_HAS_PREV, S_E_BEST, S_SINCE, S_NPN, S_EE) = range(17)
+NS = 17
+(V_ZETA, V_U, V_BEST_ZETA, V_Z_REF, V_E, V_V, V_D, V_F, V_G, V_CAND, V_U_C, V_Z_PREV,
+ V_F_PREV, V_RVEC, V_W1, V_W2) = range(16)
+NV = 16
+
+
 @njit(**opts)
-def solve_one(h_in, c, e, b, zmin, zmax, warm, has_warm, theta, step_rule, tol, max_iter,
-              ruiz, accel, memory, use_polish, kc, z_out, y_out, info):
-    gamma_ = kc[K_GAMMA]
-    beta_low, beta_high, beta_factor = kc[K_BETA_LOW], kc[K_BETA_HIGH], kc[K_BETA_FACTOR]
-    beta_min, beta_max = kc[K_BETA_MIN], kc[K_BETA_MAX]
-    aa_safe, aa_reg = kc[K_AA_SAFE], kc[K_AA_REG]
-    pol_every, pol_newton = int(kc[K_POL_EVERY]), int(kc[K_POL_NEWTON])
-    pol_pivot = kc[K_POL_PIVOT]
-    pol_indep = kc[K_POL_INDEP]
-    adaptive = step_rule == 1            # 0 fixed, 1 adaptive, 2 switch (fixed until a stall)
-    switch = step_rule == 2
-    sw_window, sw_progress = int(kc[K_SW_WINDOW]), kc[K_SW_PROGRESS]
-    det_every = int(kc[K_DET_EVERY])
-    n = c.shape[0]
-    m = b.shape[0]
-    k = n + m
-    # H symmetrised as validate_qp / trusted_qp do (a no-op, bitwise, for a symmetric H)
+def symmetrise(h_in, n):
+    """0.5 (H + H^T), as validate_qp / trusted_qp do (a no-op, bitwise, for a symmetric H)."""
     h = np.empty((n, n))
     for i in range(n):
         for j in range(n):
             h[i, j] = 0.5 * (h_in[i, j] + h_in[j, i])
-    # ---- scaling (as pdnn._scale) ---------------------------------------------------
+    return h
+
+
+@njit(**opts)
+def ruiz(h, e, n, m, kc):
+    """Ruiz equilibration of [[H, E^T], [E, 0]] (pdnn._ruiz): d (n,), r (m,)."""
     d = np.ones(n)
     r = np.ones(m)
-    cs = 1.0
-    if ruiz:
-        hsc = h.copy()
-        esc = e.copy()
-        cn = np.empty(n)
-        dr = np.empty(m)
-        dz = np.empty(n)
-        for _ in range(int(kc[K_RUIZ])):
-            # column maxima of [H; E] and row maxima of E in one row-major pass (a max is
-            # exact, so the order of the loops does not change the result)
-            for j in range(n):
-                cn[j] = 0.0
-            for i in range(n):
-                for j in range(n):
-                    a = abs(hsc[i, j])
-                    if a > cn[j]:
-                        cn[j] = a
-            for i in range(m):
-                v = 0.0
-                for j in range(n):
-                    a = abs(esc[i, j])
-                    if a > cn[j]:
-                        cn[j] = a
-                    if a > v:
-                        v = a
-                dr[i] = 1.0 / math.sqrt(limit(v, kc))
-            for j in range(n):
-                dz[j] = 1.0 / math.sqrt(limit(cn[j], kc))
-                d[j] *= dz[j]
-            for i in range(n):
-                for j in range(n):
-                    hsc[i, j] *= dz[i] * dz[j]
-            if m:
-                for i in range(m):
-                    r[i] *= dr[i]
-                    for j in range(n):
-                        esc[i, j] *= dr[i] * dz[j]
-        hn = 0.0
+    hsc = h.copy()
+    esc = e.copy()
+    cn = np.empty(n)
+    dr = np.empty(m)
+    dz = np.empty(n)
+    for _ in range(int(kc[K_RUIZ])):
+        # column maxima of [H; E] and row maxima of E in one row-major pass (a max is
+        # exact, so the order of the loops does not change the result)
         for j in range(n):
+            cn[j] = 0.0
+        for i in range(n):
+            for j in range(n):
+                a = abs(hsc[i, j])
+                if a > cn[j]:
+                    cn[j] = a
+        for i in range(m):
             v = 0.0
-            for i in range(n):
-                v = max(v, abs(h[i, j] * d[i] * d[j]))
-            hn += v
-        hn /= n
-        cmax = 0.0
+            for j in range(n):
+                a = abs(esc[i, j])
+                if a > cn[j]:
+                    cn[j] = a
+                if a > v:
+                    v = a
+            dr[i] = 1.0 / math.sqrt(limit(v, kc))
         for j in range(n):
-            cmax = max(cmax, abs(c[j] * d[j]))
-        cs = 1.0 / limit(max(hn, cmax), kc)
+            dz[j] = 1.0 / math.sqrt(limit(cn[j], kc))
+            d[j] *= dz[j]
+        for i in range(n):
+            for j in range(n):
+                hsc[i, j] *= dz[i] * dz[j]
+        if m:
+            for i in range(m):
+                r[i] *= dr[i]
+                for j in range(n):
+                    esc[i, j] *= dr[i] * dz[j]
+    return d, r
+
+
+@njit(**opts)
+def cost_scale(h, c, d, n, kc):
+    """Cost scale 1 / max(mean column max of D H D, ||D c||_inf), limited (pdnn._scale)."""
+    hn = 0.0
+    for j in range(n):
+        v = 0.0
+        for i in range(n):
+            v = max(v, abs(h[i, j] * d[i] * d[j]))
+        hn += v
+    hn /= n
+    cmax = 0.0
+    for j in range(n):
+        cmax = max(cmax, abs(c[j] * d[j]))
+    return 1.0 / limit(max(hn, cmax), kc)
+
+
+@njit(**opts)
+def scale(h, c, e, b, zmin, zmax, ko, kc):
+    """Phase 'scale' (pdnn._scale): sp = (hs, gt, es, eta, lo, hi, lo_u, hi_u, xs, fs)."""
+    n = c.shape[0]
+    m = b.shape[0]
+    k = n + m
+    ruiz_on = ko[O_RUIZ] > 0.5
+    if ruiz_on:
+        d, r = ruiz(h, e, n, m, kc)
+        cs = cost_scale(h, c, d, n, kc)
         for i in range(m):
             r[i] = r[i] * kc[K_DUAL_SCALE]
+    else:
+        d = np.ones(n)
+        r = np.ones(m)
+        cs = 1.0
     hs = np.empty((n, n))
     gt = np.empty((n, k))
     es = np.empty((m, n))
     for i in range(n):
         for j in range(n):
-            hs[i, j] = cs * (h[i, j] * d[i] * d[j]) if ruiz else h[i, j]
+            hs[i, j] = cs * (h[i, j] * d[i] * d[j]) if ruiz_on else h[i, j]
             gt[i, j] = hs[i, j]
     for i in range(m):
         for j in range(n):
@@ -660,7 +717,7 @@ def solve_one(h_in, c, e, b, zmin, zmax, warm, has_warm, theta, step_rule, tol, 
     xs = np.empty(k)
     fs = np.empty(k)
     for j in range(n):
-        eta[j] = cs * (c[j] * d[j]) if ruiz else c[j]
+        eta[j] = cs * (c[j] * d[j]) if ruiz_on else c[j]
         lo[j] = zmin[j] / d[j]
         hi[j] = zmax[j] / d[j]
         lo_u[j] = zmin[j]
@@ -675,257 +732,369 @@ def solve_one(h_in, c, e, b, zmin, zmax, warm, has_warm, theta, step_rule, tol, 
         hi_u[n + i] = 0.0
         xs[n + i] = r[i] / cs
         fs[n + i] = r[i]
-
-    # ---- initial point ----------------------------------------------------------------
-    zeta = np.empty(k)
-    for j in range(k):
-        v = warm[j] / xs[j] if has_warm else 0.0
-        zeta[j] = min(max(v, lo[j]), hi[j])
-
-    beta = 1.0
-    w1 = np.empty(k)
-    w2 = np.empty(k)
-    alpha_fix = 0.0      # computed at the first Euler step (not needed before)
-    u = np.empty(k)
-    mz(gt, es, n, m, zeta, eta, u)
-    best_zeta = zeta.copy()
-    best_res = inf
-    ntime = 0.0
-    ev = np.empty(k)
-    v = np.empty(k)
-    dv = np.empty(k)
-    f = np.empty(k)
-    g = np.empty(k)
-    cand = np.empty(k)
-    u_c = np.empty(k)
-    mem = memory if accel else 1
-    s_hist = np.zeros((mem, k))
-    f_hist = np.zeros((mem, k))
-    gram = np.zeros((mem, mem))
-    gv = np.zeros((mem, mem))
-    rhs_aa = np.zeros(mem)
-    cnt = 0
-    pos = 0
-    has_prev = False
-    z_prev = np.zeros(k)
-    f_prev = np.zeros(k)
-    e_best = inf
-    since = 0
-    window = 2 * memory
-    chk_res = inf
-    plain = False
-    z_ref = zeta.copy()
-    rvec = np.empty(k)
-    npn = -1                         # null space of H: computed at the first check
-    nbasis = np.zeros((n, n))
-    # polish workspace: the polished point zp, its M zp + eta and a copy (rows 0-2)
-    ws = np.empty((3, k)) if use_polish else np.empty((3, 0))
-    zp = ws[0]
-    act = np.zeros(k, np.int8)
-    last_act = np.full(k, np.int8(2))
-    act_n = np.zeros(k, np.int8)
-
-    it = 0
-    while True:
-        res = residual(zeta, u, xs, fs, lo_u, hi_u, k)
-        if res != res:
-            res = inf
-        if res < best_res:
-            best_res = res
-            for j in range(k):
-                best_zeta[j] = zeta[j]
-        if res <= tol and use_polish:        # polish the network's solution (accuracy)
-            rp = polish_chain(gt, hs, es, eta, lo, hi, xs, fs, lo_u, hi_u, zeta, u, n, m, ws,
-                              act, act_n, last_act, False, tol, pol_newton, pol_pivot,
-                              pol_indep)
-            if rp <= res:
-                finish(zp, xs, n, m, z_out, y_out, info, 1, it, rp, ntime / theta)
-                return
-        if res <= tol or it >= max_iter:
-            ok = res <= tol
-            for j in range(n):
-                z_out[j] = (zeta[j] if ok else best_zeta[j]) * xs[j]
-            for i in range(m):
-                y_out[i] = (zeta[n + i] if ok else best_zeta[n + i]) * xs[n + i]
-            info[0] = 1.0 if ok else 0.0
-            info[1] = it
-            info[2] = res if ok else best_res
-            info[3] = ntime / theta
-            info[4] = 1.0 if ok else 0.0
-            return
-        if use_polish and it % pol_every == 0:
-            rp = polish_chain(gt, hs, es, eta, lo, hi, xs, fs, lo_u, hi_u, zeta, u, n, m, ws,
-                              act, act_n, last_act, True, tol, pol_newton, pol_pivot,
-                              pol_indep)
-            if rp <= tol:
-                finish(zp, xs, n, m, z_out, y_out, info, 1, it, rp, ntime / theta)
-                return
-        if it and it % det_every == 0:
-            if npn < 0:
-                nbasis, npn = null_basis(h, n, kc[K_DET_TOL_H])
-            residual_vector(zeta, u, xs, fs, lo_u, hi_u, k, rvec)
-            code = certificate(h, c, e, b, zmin, zmax, n, m, rvec, kc, nbasis, npn)
-            if code == 0:
-                for j in range(k):
-                    rvec[j] = (zeta[j] - z_ref[j]) * xs[j]
-                code = certificate(h, c, e, b, zmin, zmax, n, m, rvec, kc, nbasis, npn)
-            for j in range(k):
-                z_ref[j] = zeta[j]
-            if code:
-                for j in range(n):
-                    z_out[j] = best_zeta[j] * xs[j]
-                for i in range(m):
-                    y_out[i] = best_zeta[n + i] * xs[n + i]
-                info[0] = 0.0
-                info[1] = it
-                info[2] = best_res
-                info[3] = ntime / theta
-                info[4] = code
-                return
-        if switch and it and it % sw_window == 0:
-            if adaptive and not plain and best_res > sw_progress * chk_res:
-                plain = True              # third phase: restart at the best iterate
-                for j in range(k):
-                    zeta[j] = best_zeta[j]
-                mz(gt, es, n, m, zeta, eta, u)
-            if not adaptive and best_res > sw_progress * chk_res:
-                adaptive = True
-                cnt = 0
-                pos = 0
-                has_prev = False
-                e_best = inf
-                since = 0
-            chk_res = best_res
-        it += 1
-
-        # ---- one Euler step -----------------------------------------------------------
-        if step_rule != 1 and alpha_fix == 0.0:
-            alpha_fix = lanczos_alpha(gt, es, n, m, w1, w2, kc)
-        ee = 0.0
-        for j in range(k):
-            ev[j] = min(max(beta * u[j], zeta[j] - hi[j]), zeta[j] - lo[j])
-            ee += ev[j] * ev[j]
-        mtz(gt, es, n, m, ev, v)
-        dd = 0.0
-        vv = 0.0
-        for j in range(k):
-            dv[j] = ev[j] + beta * v[j]
-            dd += dv[j] * dv[j]
-            vv += v[j] * v[j]
-        pc = gamma_ * ee / dd if dd > 0.0 else 0.0
-        alpha = pc if step_rule == 1 else (pc if adaptive else min(alpha_fix, pc))
-        ntime += alpha
-        for j in range(k):
-            f[j] = -alpha * dv[j]
-            g[j] = zeta[j] + f[j]
-        new_beta = beta
-        if adaptive and not plain:
-            rb = beta * math.sqrt(vv / (ee if ee > 0.0 else 1.0))
-            if rb < beta_low:
-                new_beta = beta * beta_factor
-            elif rb > beta_high:
-                new_beta = beta / beta_factor
-            new_beta = min(max(new_beta, beta_min), beta_max)
-        if not accel:
-            for j in range(k):
-                zeta[j] = g[j]
-            mz(gt, es, n, m, zeta, eta, u)
-            if adaptive:
-                beta = new_beta
-            continue
-
-        # ---- Anderson extrapolation ---------------------------------------------------
-        ne = math.sqrt(ee)
-        if ne < e_best:
-            e_best = ne
-            since = 0
-        else:
-            since += 1
-        if since >= window:
-            since = 0
-            cnt = 0
-            pos = 0
-            has_prev = False
-        if has_prev:
-            for j in range(k):
-                df = f[j] - f_prev[j]
-                s_hist[pos, j] = (zeta[j] - z_prev[j]) + df
-                f_hist[pos, j] = df
-            for i in range(mem):
-                s = 0.0
-                for j in range(k):
-                    s += f_hist[i, j] * f_hist[pos, j]
-                gram[pos, i] = s
-                gram[i, pos] = s
-            cnt = min(cnt + 1, mem)
-            pos = (pos + 1) % mem
-        for j in range(k):
-            z_prev[j] = zeta[j]
-            f_prev[j] = f[j]
-        has_prev = True
-        attempt = cnt > 0 and not plain
-        if attempt:
-            tr = 0.0
-            for i in range(cnt):
-                tr += gram[i, i]
-            lam = aa_reg * tr + 1e-300
-            for i in range(cnt):
-                for j in range(cnt):
-                    gv[i, j] = gram[i, j]
-                gv[i, i] += lam
-                s = 0.0
-                for j in range(k):
-                    s += f_hist[i, j] * f[j]
-                rhs_aa[i] = s
-            lu_solve(gv, rhs_aa, cnt, 0.0)
-            for j in range(k):
-                corr = 0.0
-                for i in range(cnt):
-                    corr += rhs_aa[i] * s_hist[i, j]
-                cand[j] = min(max(g[j] - corr, lo[j]), hi[j])
-        else:
-            for j in range(k):
-                cand[j] = g[j]
-        mz(gt, es, n, m, cand, eta, u_c)
-        nc = 0.0
-        for j in range(k):
-            ec = min(max(beta * u_c[j], cand[j] - hi[j]), cand[j] - lo[j])
-            nc += ec * ec
-        nc = math.sqrt(nc)
-        jump = 0.0
-        zmax_ = 1.0
-        for j in range(k):
-            jump = max(jump, abs(cand[j] - zeta[j]))
-            zmax_ = max(zmax_, abs(zeta[j]))
-        accept = attempt and nc <= aa_safe * e_best and jump <= kc[K_AA_STEP] * zmax_
-        if attempt and not accept:
-            for j in range(k):
-                zeta[j] = g[j]
-            mz(gt, es, n, m, zeta, eta, u)
-            cnt = 0
-            pos = 0
-            has_prev = False
-        else:
-            for j in range(k):
-                zeta[j] = cand[j]
-                u[j] = u_c[j]
-        if adaptive:
-            if new_beta != beta:
-                cnt = 0
-                pos = 0
-                has_prev = False
-                e_best = inf
-            beta = new_beta
+    return hs, gt, es, eta, lo, hi, lo_u, hi_u, xs, fs
 
 
 @njit(**opts)
-def _solve_into(p, h, c, e, b, zmin, zmax, warm, has_warm, theta, adaptive, tol, max_iter,
-                ruiz, accel, memory, use_polish, kc, z_out, y_out, conv, iters, res, ntime,
-                status):
+def initial_point(sp, warm, has_warm, ko, vs, sc):
+    """Phase 'initial point': the warm start (or 0), scaled, projected onto Omega; state."""
+    hs, gt, es, eta, lo, hi, lo_u, hi_u, xs, fs = sp
+    n = hs.shape[0]
+    k = eta.shape[0]
+    zeta = vs[V_ZETA]
+    for j in range(k):
+        v = warm[j] / xs[j] if has_warm else 0.0
+        zeta[j] = min(max(v, lo[j]), hi[j])
+    mz(gt, es, n, k - n, zeta, eta, vs[V_U])
+    for j in range(k):
+        vs[V_BEST_ZETA, j] = zeta[j]
+        vs[V_Z_REF, j] = zeta[j]
+    sc[:] = 0.0
+    sc[S_BEST_RES] = inf
+    sc[S_BETA] = 1.0
+    sc[S_ADP] = 1.0 if int(ko[O_STEP]) == STEP_ADAPTIVE else 0.0
+    sc[S_CHK_RES] = inf
+    sc[S_E_BEST] = inf
+    sc[S_NPN] = -1.0                 # null space of H: computed at the first check
+
+
+@njit(**opts)
+def track_best(sp, vs, sc):
+    """Phase 'track best': the residual of eq. (50) at the iterate, and the best iterate."""
+    hs, gt, es, eta, lo, hi, lo_u, hi_u, xs, fs = sp
+    k = eta.shape[0]
+    res = residual(vs[V_ZETA], vs[V_U], xs, fs, lo_u, hi_u, k)
+    if res != res:
+        res = inf
+    sc[S_RES] = res
+    if res < sc[S_BEST_RES]:
+        sc[S_BEST_RES] = res
+        for j in range(k):
+            vs[V_BEST_ZETA, j] = vs[V_ZETA, j]
+
+
+@njit(**opts)
+def stopping_test(sp, vs, sc, ko, kc, ws, acts, z_out, y_out, info):
+    """Phase 'stopping test': converged (polished first) or at the cap; True when done."""
+    xs = sp[8]
+    n = sp[0].shape[0]
+    m = xs.shape[0] - n
+    res, tol, it = sc[S_RES], ko[O_TOL], sc[S_IT]
+    ntime = sc[S_NTIME] / ko[O_THETA]
+    if res <= tol and ko[O_POLISH] > 0.5:     # polish the network's solution (accuracy)
+        rp = polish_chain(sp, vs[V_ZETA], vs[V_U], ws, acts, False, tol, kc)
+        if rp <= res:
+            finish(ws[0], xs, n, m, z_out, y_out, info, 1, it, rp, ntime)
+            return True
+    if res <= tol:
+        finish(vs[V_ZETA], xs, n, m, z_out, y_out, info, 1, it, res, ntime)
+        return True
+    if it >= ko[O_MAX_ITER]:
+        finish(vs[V_BEST_ZETA], xs, n, m, z_out, y_out, info, 0, it, sc[S_BEST_RES], ntime)
+        return True
+    return False
+
+
+@njit(**opts)
+def polish_phase(sp, vs, sc, ko, kc, ws, acts, z_out, y_out, info):
+    """Phase 'polish': every POLISH_EVERY iterations the active-set chain; True if solved."""
+    if not (ko[O_POLISH] > 0.5 and int(sc[S_IT]) % int(kc[K_POL_EVERY]) == 0):
+        return False
+    rp = polish_chain(sp, vs[V_ZETA], vs[V_U], ws, acts, True, ko[O_TOL], kc)
+    if rp <= ko[O_TOL]:
+        n = sp[0].shape[0]
+        finish(ws[0], sp[8], n, sp[8].shape[0] - n, z_out, y_out, info, 1, sc[S_IT], rp,
+               sc[S_NTIME] / ko[O_THETA])
+        return True
+    return False
+
+
+@njit(**opts)
+def detect_phase(raw, sp, vs, sc, ko, kc, nbasis, z_out, y_out, info):
+    """Phase 'detect': infeasibility / unboundedness certificates; True if one is found."""
+    it = int(sc[S_IT])
+    if not (it and it % int(kc[K_DET_EVERY]) == 0):
+        return False
+    h, c, e, b, zmin, zmax = raw
+    hs, gt, es, eta, lo, hi, lo_u, hi_u, xs, fs = sp
+    n = c.shape[0]
+    m = b.shape[0]
+    k = n + m
+    if sc[S_NPN] < 0:
+        basis, npn = null_basis(h, n, kc[K_DET_TOL_H])
+        nbasis[:, :] = basis
+        sc[S_NPN] = npn
+    npn = int(sc[S_NPN])
+    zeta, rvec = vs[V_ZETA], vs[V_RVEC]
+    residual_vector(zeta, vs[V_U], xs, fs, lo_u, hi_u, k, rvec)
+    code = certificate(h, c, e, b, zmin, zmax, n, m, rvec, kc, nbasis, npn)
+    if code == 0:
+        for j in range(k):
+            rvec[j] = (zeta[j] - vs[V_Z_REF, j]) * xs[j]
+        code = certificate(h, c, e, b, zmin, zmax, n, m, rvec, kc, nbasis, npn)
+    for j in range(k):
+        vs[V_Z_REF, j] = zeta[j]
+    if code:
+        finish(vs[V_BEST_ZETA], xs, n, m, z_out, y_out, info, code, it, sc[S_BEST_RES],
+               sc[S_NTIME] / ko[O_THETA])
+        return True
+    return False
+
+
+@njit(**opts)
+def reset_history(sc):
+    """Clear the Anderson history (its columns are overwritten before they are read)."""
+    sc[S_CNT] = 0.0
+    sc[S_POS] = 0.0
+    sc[S_HAS_PREV] = 0.0
+
+
+@njit(**opts)
+def switch_phase(sp, vs, sc, ko, kc):
+    """Phase 'switch' (step='switch'): fixed -> adaptive -> plain network at a stall."""
+    it = int(sc[S_IT])
+    if not (int(ko[O_STEP]) == STEP_SWITCH and it and it % int(kc[K_SW_WINDOW]) == 0):
+        return
+    stall = sc[S_BEST_RES] > kc[K_SW_PROGRESS] * sc[S_CHK_RES]
+    if stall and sc[S_ADP] > 0.5 and sc[S_PLAIN] < 0.5:
+        sc[S_PLAIN] = 1.0              # third phase: restart at the best iterate
+        k = sp[3].shape[0]
+        n = sp[0].shape[0]
+        for j in range(k):
+            vs[V_ZETA, j] = vs[V_BEST_ZETA, j]
+        mz(sp[1], sp[2], n, k - n, vs[V_ZETA], sp[3], vs[V_U])
+    elif stall and sc[S_ADP] < 0.5:
+        sc[S_ADP] = 1.0
+        reset_history(sc)
+        sc[S_E_BEST] = inf
+        sc[S_SINCE] = 0.0
+    sc[S_CHK_RES] = sc[S_BEST_RES]
+
+
+@njit(**opts)
+def euler_step(sp, vs, sc, ko, kc):
+    """Phase 'Euler step' of (51): e, d = (I + beta M^T) e, alpha, f = -alpha d, g = zeta + f."""
+    hs, gt, es, eta, lo, hi, lo_u, hi_u, xs, fs = sp
+    n = hs.shape[0]
+    k = eta.shape[0]
+    m = k - n
+    if int(ko[O_STEP]) != STEP_ADAPTIVE and sc[S_ALPHA_FIX] == 0.0:
+        sc[S_ALPHA_FIX] = lanczos_alpha(gt, es, n, m, vs[V_W1], vs[V_W2], kc)
+    beta = sc[S_BETA]
+    zeta, u, ev, v, dv, f, g = vs[V_ZETA], vs[V_U], vs[V_E], vs[V_V], vs[V_D], vs[V_F], vs[V_G]
+    ee = 0.0
+    for j in range(k):
+        ev[j] = min(max(beta * u[j], zeta[j] - hi[j]), zeta[j] - lo[j])
+        ee += ev[j] * ev[j]
+    mtz(gt, es, n, m, ev, v)
+    dd = 0.0
+    for j in range(k):
+        dv[j] = ev[j] + beta * v[j]
+        dd += dv[j] * dv[j]
+    pc = kc[K_GAMMA] * ee / dd if dd > 0.0 else 0.0
+    alpha = pc if sc[S_ADP] > 0.5 else min(sc[S_ALPHA_FIX], pc)
+    sc[S_NTIME] += alpha
+    for j in range(k):
+        f[j] = -alpha * dv[j]
+        g[j] = zeta[j] + f[j]
+    sc[S_EE] = ee
+
+
+@njit(**opts)
+def beta_update(vs, sc, kc):
+    """Phase 'beta update' (adaptive rule): the self-adaptive beta of He / Liao."""
+    beta = sc[S_BETA]
+    new_beta = beta
+    if sc[S_ADP] > 0.5 and sc[S_PLAIN] < 0.5:
+        ee = sc[S_EE]
+        vv = 0.0
+        for j in range(vs.shape[1]):
+            vv += vs[V_V, j] * vs[V_V, j]
+        rb = beta * math.sqrt(vv / (ee if ee > 0.0 else 1.0))
+        if rb < kc[K_BETA_LOW]:
+            new_beta = beta * kc[K_BETA_FACTOR]
+        elif rb > kc[K_BETA_HIGH]:
+            new_beta = beta / kc[K_BETA_FACTOR]
+        new_beta = min(max(new_beta, kc[K_BETA_MIN]), kc[K_BETA_MAX])
+    sc[S_NEW_BETA] = new_beta
+
+
+@njit(**opts)
+def plain_step(sp, vs, sc):
+    """Phase 'plain step' (accel='none'): zeta = g, and the new beta."""
+    k = vs.shape[1]
+    n = sp[0].shape[0]
+    for j in range(k):
+        vs[V_ZETA, j] = vs[V_G, j]
+    mz(sp[1], sp[2], n, k - n, vs[V_ZETA], sp[3], vs[V_U])
+    if sc[S_ADP] > 0.5:
+        sc[S_BETA] = sc[S_NEW_BETA]
+
+
+@njit(**opts)
+def anderson_record(vs, sc, aa, window):
+    """Phase 'Anderson record': stall test and the new difference columns of the history."""
+    s_hist, f_hist, gram = aa[0], aa[1], aa[2]
+    mem = s_hist.shape[0]
+    k = vs.shape[1]
+    ne = math.sqrt(sc[S_EE])
+    if ne < sc[S_E_BEST]:
+        sc[S_E_BEST] = ne
+        sc[S_SINCE] = 0.0
+    else:
+        sc[S_SINCE] += 1.0
+    if sc[S_SINCE] >= window:
+        sc[S_SINCE] = 0.0
+        reset_history(sc)
+    if sc[S_HAS_PREV] > 0.5:
+        pos = int(sc[S_POS])
+        for j in range(k):
+            df = vs[V_F, j] - vs[V_F_PREV, j]
+            s_hist[pos, j] = (vs[V_ZETA, j] - vs[V_Z_PREV, j]) + df
+            f_hist[pos, j] = df
+        for i in range(mem):
+            s = 0.0
+            for j in range(k):
+                s += f_hist[i, j] * f_hist[pos, j]
+            gram[pos, i] = s
+            gram[i, pos] = s
+        sc[S_CNT] = min(sc[S_CNT] + 1.0, mem)
+        sc[S_POS] = (pos + 1) % mem
+    for j in range(k):
+        vs[V_Z_PREV, j] = vs[V_ZETA, j]
+        vs[V_F_PREV, j] = vs[V_F, j]
+    sc[S_HAS_PREV] = 1.0
+
+
+@njit(**opts)
+def anderson_candidate(sp, vs, sc, aa, kc):
+    """Phase 'Anderson candidate': the type-II extrapolation of g, projected; attempt flag."""
+    s_hist, f_hist, gram, gv, rhs_aa = aa
+    lo, hi = sp[4], sp[5]
+    k = vs.shape[1]
+    cnt = int(sc[S_CNT])
+    attempt = cnt > 0 and sc[S_PLAIN] < 0.5
+    if not attempt:
+        for j in range(k):
+            vs[V_CAND, j] = vs[V_G, j]
+        return False
+    tr = 0.0
+    for i in range(cnt):
+        tr += gram[i, i]
+    lam = kc[K_AA_REG] * tr + 1e-300
+    for i in range(cnt):
+        for j in range(cnt):
+            gv[i, j] = gram[i, j]
+        gv[i, i] += lam
+        s = 0.0
+        for j in range(k):
+            s += f_hist[i, j] * vs[V_F, j]
+        rhs_aa[i] = s
+    lu_solve(gv, rhs_aa, cnt, 0.0)
+    for j in range(k):
+        corr = 0.0
+        for i in range(cnt):
+            corr += rhs_aa[i] * s_hist[i, j]
+        vs[V_CAND, j] = min(max(vs[V_G, j] - corr, lo[j]), hi[j])
+    return True
+
+
+@njit(**opts)
+def anderson_accept(sp, vs, sc, kc, attempt):
+    """Phase 'Anderson accept': the safeguard; zeta = the candidate or the Euler point g."""
+    gt, es, eta, lo, hi = sp[1], sp[2], sp[3], sp[4], sp[5]
+    k = vs.shape[1]
+    n = sp[0].shape[0]
+    cand, u_c, zeta = vs[V_CAND], vs[V_U_C], vs[V_ZETA]
+    beta = sc[S_BETA]
+    mz(gt, es, n, k - n, cand, eta, u_c)
+    nc = 0.0
+    for j in range(k):
+        ec = min(max(beta * u_c[j], cand[j] - hi[j]), cand[j] - lo[j])
+        nc += ec * ec
+    nc = math.sqrt(nc)
+    jump = 0.0
+    zmax_ = 1.0
+    for j in range(k):
+        jump = max(jump, abs(cand[j] - zeta[j]))
+        zmax_ = max(zmax_, abs(zeta[j]))
+    accept = attempt and nc <= kc[K_AA_SAFE] * sc[S_E_BEST] and jump <= kc[K_AA_STEP] * zmax_
+    if attempt and not accept:
+        for j in range(k):
+            zeta[j] = vs[V_G, j]
+        mz(gt, es, n, k - n, zeta, eta, vs[V_U])
+        reset_history(sc)
+    else:
+        for j in range(k):
+            zeta[j] = cand[j]
+            vs[V_U, j] = u_c[j]
+
+
+@njit(**opts)
+def beta_commit(sc):
+    """Phase 'beta commit': take the new beta; a changed beta clears the Anderson history."""
+    if sc[S_ADP] > 0.5:
+        if sc[S_NEW_BETA] != sc[S_BETA]:
+            reset_history(sc)
+            sc[S_E_BEST] = inf
+        sc[S_BETA] = sc[S_NEW_BETA]
+
+
+@njit(**opts)
+def solve_one(h_in, c, e, b, zmin, zmax, warm, has_warm, ko, kc, z_out, y_out, info):
+    """Solve one QP with options ``ko`` (PdnnOptions.vector) and constants ``kc``.
+
+    The phases of pdnn_constants.PHASES, in the order of pdnn._run; writes the unscaled
+    z, y and info = (converged, iterations, residual, network time, status).
+    """
+    n = c.shape[0]
+    m = b.shape[0]
+    k = n + m
+    h = symmetrise(h_in, n)
+    raw = (h, c, e, b, zmin, zmax)
+    sp = scale(h, c, e, b, zmin, zmax, ko, kc)
+    vs = np.empty((NV, k))
+    sc = np.zeros(NS)
+    initial_point(sp, warm, has_warm, ko, vs, sc)
+    accel = ko[O_ACCEL] > 0.5
+    memory = int(ko[O_MEMORY])
+    mem = memory if accel else 1
+    aa = (np.zeros((mem, k)), np.zeros((mem, k)), np.zeros((mem, mem)), np.zeros((mem, mem)),
+          np.zeros(mem))
+    # polish workspace: the polished point, its M zp + eta and a copy; the sets act, act_n
+    # and last_act (the first set tried at the previous attempt)
+    ws = np.empty((3, k)) if ko[O_POLISH] > 0.5 else np.empty((3, 0))
+    acts = np.zeros((3, k), np.int8)
+    acts[2, :] = 2
+    nbasis = np.zeros((n, n))
+    while True:
+        track_best(sp, vs, sc)
+        if stopping_test(sp, vs, sc, ko, kc, ws, acts, z_out, y_out, info):
+            return
+        if polish_phase(sp, vs, sc, ko, kc, ws, acts, z_out, y_out, info):
+            return
+        if detect_phase(raw, sp, vs, sc, ko, kc, nbasis, z_out, y_out, info):
+            return
+        switch_phase(sp, vs, sc, ko, kc)
+        sc[S_IT] += 1.0
+        euler_step(sp, vs, sc, ko, kc)
+        beta_update(vs, sc, kc)
+        if not accel:
+            plain_step(sp, vs, sc)
+            continue
+        anderson_record(vs, sc, aa, 2 * memory)
+        attempt = anderson_candidate(sp, vs, sc, aa, kc)
+        anderson_accept(sp, vs, sc, kc, attempt)
+        beta_commit(sc)
+
+
+@njit(**opts)
+def _solve_into(p, h, c, e, b, zmin, zmax, warm, has_warm, ko, kc, z_out, y_out, conv, iters,
+                res, ntime, status):
     """Solve problem p of the batch into row p of the outputs."""
     info = np.empty(5)
-    solve_one(h[p], c[p], e[p], b[p], zmin[p], zmax[p], warm[p], has_warm, theta, adaptive,
-              tol, max_iter, ruiz, accel, memory, use_polish, kc, z_out[p], y_out[p], info)
+    solve_one(h[p], c[p], e[p], b[p], zmin[p], zmax[p], warm[p], has_warm, ko, kc, z_out[p],
+              y_out[p], info)
     conv[p] = info[0] > 0.5
     iters[p] = np.int64(info[1])
     res[p] = info[2]
@@ -934,33 +1103,30 @@ def _solve_into(p, h, c, e, b, zmin, zmax, warm, has_warm, theta, adaptive, tol,
 
 
 @njit(parallel=True, **opts)
-def _drive_parallel(h, c, e, b, zmin, zmax, warm, has_warm, theta, adaptive, tol, max_iter,
-                    ruiz, accel, memory, use_polish, kc, z_out, y_out, conv, iters, res,
-                    ntime, status):
+def _drive_parallel(h, c, e, b, zmin, zmax, warm, has_warm, ko, kc, z_out, y_out, conv, iters,
+                    res, ntime, status):
     for p in prange(c.shape[0]):
-        _solve_into(p, h, c, e, b, zmin, zmax, warm, has_warm, theta, adaptive, tol,
-                    max_iter, ruiz, accel, memory, use_polish, kc, z_out, y_out, conv, iters,
-                    res, ntime, status)
+        _solve_into(p, h, c, e, b, zmin, zmax, warm, has_warm, ko, kc, z_out, y_out, conv,
+                    iters, res, ntime, status)
 
 
 @njit(**opts)
-def _drive_serial(h, c, e, b, zmin, zmax, warm, has_warm, theta, adaptive, tol, max_iter,
-                  ruiz, accel, memory, use_polish, kc, z_out, y_out, conv, iters, res, ntime,
-                status):
+def _drive_serial(h, c, e, b, zmin, zmax, warm, has_warm, ko, kc, z_out, y_out, conv, iters,
+                  res, ntime, status):
     for p in range(c.shape[0]):
-        _solve_into(p, h, c, e, b, zmin, zmax, warm, has_warm, theta, adaptive, tol,
-                    max_iter, ruiz, accel, memory, use_polish, kc, z_out, y_out, conv, iters,
-                    res, ntime, status)
+        _solve_into(p, h, c, e, b, zmin, zmax, warm, has_warm, ko, kc, z_out, y_out, conv,
+                    iters, res, ntime, status)
 
 
-def trusted_runner(*, theta, step, tol, max_iter, scaling, accel, memory, polish):
-    """Return ``run(h, c, e, b, zmin, zmax, warm)`` with these (checked) options bound.
+def trusted_runner(options):
+    """Return ``run(h, c, e, b, zmin, zmax, warm)`` with these options bound.
 
-    The function is :func:`run_trusted` without the per-call conversion of the options, for
-    a caller that solves one QP after the other with the same options (the controller).
+    ``options`` is a :class:`~rmpc_controller.core.pdnn_constants.PdnnOptions` (validated
+    at construction).  The function is :func:`run_trusted` without the per-call conversion
+    of the options, for a caller that solves one QP after the other with the same options
+    (the controller).
     """
-    opts = (float(theta), STEP_CODES[step], float(tol), int(max_iter), scaling == 'ruiz',
-            bool(accel), int(memory), bool(polish))
+    ko = np.array(options.vector(), dtype=np.float64)
 
     def run(h, c, e, b, zmin, zmax, warm):
         nb, n, m = c.shape[0], c.shape[1], b.shape[1]
@@ -970,30 +1136,25 @@ def trusted_runner(*, theta, step, tol, max_iter, scaling, accel, memory, polish
         out = (np.empty((nb, n)), np.empty((nb, m)), np.empty(nb, np.bool_),
                np.empty(nb, np.int64), np.empty(nb), np.empty(nb), np.empty(nb, np.int8))
         drive = _drive_serial if nb < PARALLEL_FROM else _drive_parallel
-        drive(h, c, e, b, zmin, zmax, warm, has_warm, *opts, CONSTANTS, *out)
+        drive(h, c, e, b, zmin, zmax, warm, has_warm, ko, CONSTANTS, *out)
         return out
     return run
 
 
-def run_trusted(h, c, e, b, zmin, zmax, warm, *, theta, step, tol, max_iter, scaling, accel,
-                memory, polish):
+def run_trusted(h, c, e, b, zmin, zmax, warm, options):
     """``run`` for data valid by construction (see ``qp_result.trusted_qp``), fewer copies.
 
     The arrays must be batched float64 of consistent shapes, ``warm`` None or (B, n + m).
     H is symmetrised and the warm start projected onto Omega inside the kernel, exactly as
     ``trusted_qp`` does, so the results are bitwise those of ``run(trusted_qp(...))``.
-    Returns ``(z, y, converged, iterations, residual, network_time)``, as ``pdnn._run``.
-    The outputs are allocated in Python and filled in place (returning arrays from compiled
-    code costs ~0.4 µs each).
+    Returns ``(z, y, converged, iterations, residual, network_time, status)``, as
+    ``pdnn._run``.  The outputs are allocated in Python and filled in place (returning
+    arrays from compiled code costs ~0.4 µs each).
     """
-    return trusted_runner(theta=theta, step=step, tol=tol, max_iter=max_iter,
-                          scaling=scaling, accel=accel, memory=memory,
-                          polish=polish)(h, c, e, b, zmin, zmax, warm)
+    return trusted_runner(options)(h, c, e, b, zmin, zmax, warm)
 
 
-def run(data, *, theta, step, tol, max_iter, scaling, accel, memory, polish):
-    """Solve the validated (batched) QP data; same outputs as ``pdnn._run``."""
-    return run_trusted(
-        data.H, data.c, data.E, data.b, data.z_min, data.z_max, data.warm_start, theta=theta,
-        step=step, tol=tol, max_iter=max_iter, scaling=scaling, accel=accel, memory=memory,
-        polish=polish)
+def run(data, options):
+    """Solve the validated (batched) QP data with ``options``; same outputs as ``pdnn._run``."""
+    return run_trusted(data.H, data.c, data.E, data.b, data.z_min, data.z_max,
+                       data.warm_start, options)
