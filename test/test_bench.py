@@ -196,3 +196,28 @@ def test_kernel_takes_the_constants_at_run_time(monkeypatch):
     fast = pdnn.solve_qp(*qp, backend='numba', accel='none', polish=False)
     assert fast.iterations == ref.iterations != base.iterations
     np.testing.assert_allclose(fast.z, ref.z, rtol=0, atol=1e-11)
+
+
+def test_random_judge_takes_z_star_where_osqp_stops_short():
+    """The random-QP judge measures against z* where OSQP at eps 1e-10 stops short of it.
+
+    QP 84 of random_suite(seed 0): cond(H) = 3e4, one row; OSQP stops 1.5e-4 from the
+    generator's solution z* (its residual test is met), the PDNN's polished point is z* to
+    1e-11.
+    """
+    from rmpc_controller.core.osqp_backend import solve_qp_osqp
+    from rmpc_controller.core.qp_generators import random_suite
+    q = random_suite(85, 0)[84]
+    ref = bench._quiet(solve_qp_osqp, *q.args, eps_abs=1e-10, eps_rel=1e-10)
+    assert ref.converged and bench._rel(np.asarray(ref.z), q.z_star) > 1e-5
+    z_ref, used_osqp = bench._reference(q, np.asarray(ref.z), True)
+    assert not used_osqp and z_ref is q.z_star
+    res = pdnn.solve_qp(*q.args, backend='numpy')
+    ok, d = bench._judge(q, res.status, res.z, np.asarray(ref.z), True)
+    assert ok and d <= 1e-9
+    # where OSQP agrees with z*, OSQP is the reference
+    q0 = random_suite(1, 0)[0]
+    if q0.z_star is not None and q0.kind != 'semidefinite':
+        r0 = bench._quiet(solve_qp_osqp, *q0.args, eps_abs=1e-10, eps_rel=1e-10)
+        if bench._rel(np.asarray(r0.z), q0.z_star) <= bench.RANDOM_DIST:
+            assert bench._reference(q0, np.asarray(r0.z), True)[1]

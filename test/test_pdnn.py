@@ -720,3 +720,26 @@ def test_backends_agree_phase_by_phase(step, monkeypatch):
             'adaptive': {'attempt', 'beta'},
             'switch': {'attempt', 'adaptive', 'beta', 'plain'}}[step]
     assert want <= seen, seen
+
+
+#: Solvable QPs of random_suite(10000, seed 0) the defaults do not solve to 1e-6 of z* (the
+#: numba backend; issue 13, open): the cap at small n with many rows (714: n = 2, m = 4,
+#: cond 48; 3147: n = 1, m = 151; 911: n = 2, m = 171), a degenerate vertex (1391) and a
+#: tolerance-limited network answer whose final polish fails (180: residual 7.5e-10, z 1e-4
+#: off).  numpy solves some of them (its rounding takes another path).
+HARD_RANDOM = (714, 3147, 911, 1391, 180)
+
+
+@pytest.mark.skipif(importlib.util.find_spec('numba') is None, reason='numba missing')
+@pytest.mark.xfail(strict=True, reason='issue 13: open convergence failures of the defaults')
+def test_hard_random_qps_of_the_benchmark():
+    from rmpc_controller.core.qp_generators import random_suite
+    qps = random_suite(max(HARD_RANDOM) + 1, 0)
+    bad = []
+    for i in HARD_RANDOM:
+        q = qps[i]
+        res = solve_qp(*q.args, backend='numba')
+        d = np.linalg.norm(res.z - q.z_star) / max(1.0, np.linalg.norm(q.z_star))
+        if res.status != 'solved' or d > 1e-6:
+            bad.append((i, res.status, int(res.iterations), d))
+    assert not bad, bad

@@ -393,13 +393,26 @@ def _objective(q, z):
     return float(0.5 * z @ q.H @ z + q.c @ z)
 
 
+def _reference(q, ref_z, ref_ok):
+    """(z_ref, osqp_used) for a solvable random QP with a definite H.
+
+    OSQP at eps 1e-10 when it solved the QP and its z is within RANDOM_DIST of the
+    generator's solution z* (unique for a definite H, exact to rounding by construction);
+    else z*: at cond(H) up to 1e6 OSQP's stopping test (on the residuals) can stop 1e-5 to
+    1e-2 away from z*, and the judge must not then fail the solver that found z*.
+    """
+    if ref_ok and _rel(ref_z, q.z_star) <= RANDOM_DIST:
+        return ref_z, True
+    return q.z_star, False
+
+
 def _judge(q, status, z, ref_z, ref_ok):
     """(ok, distance) of one PDNN answer to a random QP ``q``.
 
-    Solvable: status 'solved' and, for a definite H, z within RANDOM_DIST of OSQP at eps
-    1e-10 (where OSQP solved it; else of the generator's z*) or, for a semidefinite H (z
-    not unique), the objective within RANDOM_DIST (relative) of z*'s.  Infeasible /
-    unbounded: that status.
+    Solvable: status 'solved' and, for a definite H, z within RANDOM_DIST of the reference
+    (:func:`_reference`: OSQP at eps 1e-10, or the generator's z* where OSQP is farther
+    than RANDOM_DIST from it) or, for a semidefinite H (z not unique), the objective
+    within RANDOM_DIST (relative) of z*'s.  Infeasible / unbounded: that status.
     """
     if q.status != 'solved':
         return status == q.status, float('nan')
@@ -409,7 +422,7 @@ def _judge(q, status, z, ref_z, ref_ok):
         f, f0 = _objective(q, z), _objective(q, q.z_star)
         d = abs(f - f0) / max(1.0, abs(f0))
         return d <= RANDOM_DIST, d
-    d = _rel(z, ref_z if ref_ok else q.z_star)
+    d = _rel(z, _reference(q, ref_z, ref_ok)[0])
     return d <= RANDOM_DIST, d
 
 
@@ -456,8 +469,12 @@ def bench_random(count: int, seed: int = 0, *, numpy_count: int | None = None,
         t0 = time.perf_counter()
         _quiet(solve_qp_osqp, *q.args, eps_abs=1e-5, eps_rel=1e-5)
         osqp_t.append(time.perf_counter() - t0)
+    definite = [(q, r) for q, r in zip(qps, refs) if q.z_star is not None
+                and q.kind != 'semidefinite']
     out: dict[str, Any] = {'count': count, 'seed': seed,
-                           'osqp_1e-10_solved': int(sum(ok for _, ok in refs))}
+                           'osqp_1e-10_solved': int(sum(ok for _, ok in refs)),
+                           'osqp_1e-10_off_z_star': int(sum(
+                               not _reference(q, *r)[1] for q, r in definite))}
     for backend, num in (('numba', count), ('numpy', numpy_count or count)):
         rows = []
         for q, (rz, rok), to in list(zip(qps, refs, osqp_t))[:num]:
