@@ -172,3 +172,59 @@ def test_worst_diagnostics_in_the_fault_window():
     assert out == {'a: old': 'ERROR: error before', 'b: bridge': 'ERROR: fault: EMCY',
                    'c: RMPC controller': 'WARN: fallback'}
     assert worst_diagnostics(changes[:1], 10.0, 11.0) == {}
+
+
+def test_the_can_loop_keeps_sync_and_heartbeat_while_the_node_process_holds_the_gil(tmp_path):
+    """The bridge's CAN loop is a process of its own (drive/can_process.py).
+
+    In the node's process rclpy holds the GIL while a reliable DDS write waits for a slow
+    subscriber (0.33 s measured in rmpc_faults). Here the test process, which owns the
+    CanProcess proxy, holds its GIL for about 0.5 s in one C call; the loop must go on
+    sending SYNC and the master heartbeat, and the drives (another process) stay enabled.
+    """
+    from rmpc_controller.drive.can_process import CanProcess
+    from rmpc_controller.drive.config import BridgeConfig
+    srv = CanServer(tmp_path / 'srv.log', channel='t')
+    sim_code = ('import time\n'
+                'from rmpc_controller.drive.bus import open_bus\n'
+                'from rmpc_controller.sim.plant import SimulatedBase\n'
+                f'sim = SimulatedBase(open_bus("remote", "{srv.url}", 0))\n'
+                'print("up", flush=True)\n'
+                'time.sleep(120)\n')
+    sim = subprocess.Popen([sys.executable, '-c', sim_code], stdout=subprocess.PIPE)
+    sniff = open_bus('remote', srv.url, 0)
+    loop = None
+    try:
+        assert sim.stdout.readline().strip() == b'up'
+        cfg = BridgeConfig(can_interface='remote', can_channel=srv.url, boot_timeout=5.0,
+                           consumer_heartbeat_time=0.2, drive_heartbeat_timeout=0.3)
+        loop = CanProcess(cfg)
+        loop.start()
+        assert loop.enable()[0]
+        deadline = time.monotonic() + 5.0
+        while not loop.enabled and time.monotonic() < deadline:
+            loop.cycle()
+            time.sleep(0.01)
+        assert loop.enabled, loop.faults
+        _drain(sniff, 0.3)
+        t0 = time.time()
+        sum(range(30_000_000))            # one C call: the GIL is not released
+        held = time.time() - t0
+        frames = _drain(sniff, 0.5)
+        loop.cycle()
+        assert held >= 0.3, held          # the hold was long enough to matter
+        sync = sorted(m.timestamp for m in frames if m.arbitration_id == 0x80)
+        hb = sorted(m.timestamp for m in frames if m.arbitration_id == 0x700 + cfg.master_node_id)
+        during = [t for t in sync if t0 <= t <= t0 + held]
+        assert len(during) >= 0.7 * held / cfg.sync_period, (len(during), held)
+        assert max(b - a for a, b in zip(sync, sync[1:])) < 0.08
+        assert max(b - a for a, b in zip(hb, hb[1:])) < cfg.master_heartbeat_period + 0.08
+        assert loop.enabled and not loop.faults, loop.faults
+        report = loop.shutdown()
+        assert report and report[0] == 'zero: standstill', report
+    finally:
+        if loop is not None:
+            loop.close()
+        sim.kill()
+        sniff.shutdown()
+        srv.close()

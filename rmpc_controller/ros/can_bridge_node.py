@@ -31,6 +31,7 @@ from std_srvs.srv import Trigger
 from rmpc_controller.core.schema import ConfigError
 from rmpc_controller.drive import bus as drive_bus
 from rmpc_controller.drive.base import DiffDriveBase
+from rmpc_controller.drive.can_process import CanProcess
 from rmpc_controller.drive.config import BRIDGE_SCHEMA, BridgeConfig
 from rmpc_controller.ros import conversions
 from rmpc_controller.ros.entry import early_thread_priority, run_node
@@ -56,8 +57,13 @@ class CanBridgeNode(Node):
     bus : can.BusABC, optional
         Injected python-can bus (tests); it is not shut down by the node.
     bus_factory : callable, optional
-        ``BridgeConfig -> can.BusABC`` used when no bus is injected (the entry point passes
-        :func:`open_bus`); a bus it opens is shut down by :meth:`destroy_node`.
+        ``BridgeConfig -> can.BusABC`` used when no bus is injected; a bus it opens is shut
+        down by :meth:`destroy_node`. The CAN cycle then runs on this node's executor.
+    own_process : bool
+        Run the CAN loop in a child process of its own that opens the bus from the
+        parameters (:class:`~rmpc_controller.drive.can_process.CanProcess`; the entry point
+        does this): a DDS write that blocks this process (rclpy holds the GIL while a
+        reliable writer waits for a slow subscriber) cannot delay SYNC or the heartbeat.
     node_name : str
         Node name (default ``rmpc_can_bridge``).
     **kwargs
@@ -67,6 +73,7 @@ class CanBridgeNode(Node):
 
     def __init__(self, bus: can.BusABC | None = None, *,
                  bus_factory: Callable[[BridgeConfig], can.BusABC] | None = None,
+                 own_process: bool = False,
                  node_name: str = 'rmpc_can_bridge', **kwargs: Any) -> None:
         super().__init__(node_name, **kwargs)
         values = declare_parameters(self, BRIDGE_SCHEMA,
@@ -74,23 +81,29 @@ class CanBridgeNode(Node):
         self.config = BridgeConfig.from_dict(values)  # ConfigError names the parameter
         self.add_on_set_parameters_callback(self._on_set_parameters)
         self.thread_priority = self.config.thread_priority
-        early_thread_priority(self, self.thread_priority)  # before the CAN threads start
-        if bus is None:
-            if bus_factory is None:
-                raise ValueError('either bus or bus_factory must be given')
-            bus = bus_factory(self.config)
-            self._own_bus = bus
-        else:
-            self._own_bus = None
+        self._own_bus = None
         self.bus = bus
-        self.base = DiffDriveBase(bus, self.config)
         self._destroyed = False
+        if own_process:   # the CAN loop in a process of its own (drive/can_process.py)
+            self.base = CanProcess(self.config)
+            self.thread_priority_applied = True   # to the loop; this process needs none
+        else:
+            early_thread_priority(self, self.thread_priority)  # before the CAN threads start
+            if bus is None:
+                if bus_factory is None:
+                    raise ValueError('either bus, bus_factory or own_process must be given')
+                self.bus = self._own_bus = bus_factory(self.config)
+            self.base = DiffDriveBase(self.bus, self.config)
         try:
             self.base.start()
         except Exception:
             self.base.close()
             self._close_bus()
             raise
+        note = getattr(self.base, 'priority_note', '')
+        if note:
+            (self.get_logger().warning if note.startswith('could not') else
+             self.get_logger().info)(note)
         if self.config.auto_enable:
             self.base.enable()
         msg_type = TwistStamped if self.config.use_stamped_cmd_vel else Twist
@@ -167,7 +180,8 @@ class CanBridgeNode(Node):
     def _on_cycle(self) -> None:
         if self._destroyed:
             return
-        self.base.cycle()
+        if self.base.cycle() is False:   # the CAN process sent nothing new: nothing to publish
+            return
         stamp = self.get_clock().now().to_msg()
         cfg = self.config
         odo = self.base.odometry
@@ -206,6 +220,7 @@ class CanBridgeNode(Node):
                 report = self.base.shutdown()
                 self.get_logger().info('CAN shutdown: ' + '; '.join(report))
             finally:
+                self.base.close()
                 self._close_bus()
         super().destroy_node()
 
@@ -217,7 +232,7 @@ def main(args=None) -> int:
     disabled, NMT stopped (:meth:`CanBridgeNode.destroy_node`), exit 0; an invalid parameter
     exits 2, a start-up error (a drive that does not answer, wrong vendor) 1.
     """
-    return run_node('rmpc_can_bridge', lambda: CanBridgeNode(bus_factory=open_bus), args,
+    return run_node('rmpc_can_bridge', lambda: CanBridgeNode(own_process=True), args,
                     config_errors=(ConfigError,), startup_errors=(Exception,))
 
 if __name__ == '__main__':

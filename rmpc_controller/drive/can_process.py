@@ -1,0 +1,337 @@
+"""The CAN loop in a process of its own: :class:`DiffDriveBase` behind a proxy.
+
+Why: rclpy holds Python's GIL while a publisher writes to DDS, and a reliable DataWriter
+waits (Fast DDS: up to its ``max_blocking_time``, 100 ms a sample) when a subscriber is slow
+to acknowledge, e.g. a recorder or a visualiser on a busy computer. In the bridge's own
+process that stopped every thread for 0.33 s (three blocked writes, measured with a
+``faulthandler`` dump of all threads): no SYNC, no master heartbeat, and the drives
+quick-stopped by their consumer heartbeat (EMCY 0x8130). ros2_control keeps its control loop
+away from the publishers for the same reason (``realtime_tools::RealtimePublisher``).
+
+So the entry point of ``rmpc_can_bridge`` runs the CAN work (bus, notifier, SYNC, heartbeat,
+safety checks, wheel commands, odometry) in a child process (multiprocessing ``spawn``, no
+rclpy in it) and talks to it through two queues:
+
+* node -> loop: ``('cmd', v, omega)``, ``('config', BridgeConfig)``,
+  ``('call', id, name)`` for enable / disable / reset_faults / shutdown;
+* loop -> node: ``('state', ...)`` after every cycle (odometry, wheel angles and rates,
+  targets, enabled, faults), ``('status', dict)`` every ``diagnostics_period``,
+  ``('reply', id, result)``, ``('started',)`` or ``('error', kind, message)`` at start-up.
+
+The loop runs its cycle on its own clock (``sync_period``, at ``thread_priority`` under
+SCHED_FIFO where the OS allows), whatever the node's process is doing. It dies with the node
+(``PR_SET_PDEATHSIG``: a killed bridge stops the heartbeat at once, and the drives stop by
+their consumer heartbeat), ignores SIGINT / SIGTERM (the node shuts it down in order) and
+brings the wheels to zero by itself when the node's commands stop (``cmd_vel_timeout``).
+"""
+
+from __future__ import annotations
+
+import ctypes
+import itertools
+import math
+import multiprocessing as mp
+import os
+import queue
+import signal
+import time
+from typing import Any
+
+import numpy as np
+
+from rmpc_controller.drive.base import Odometry
+from rmpc_controller.drive.config import BridgeConfig
+from rmpc_controller.drive.elmo import DriveStartupError
+
+#: [s] how long a call (enable, reset_faults, ...) waits for the loop's reply
+CALL_TIMEOUT = 2.0
+#: [s] how long shutdown waits for the loop's safe CAN shutdown (zero, quick stop, disable)
+SHUTDOWN_TIMEOUT = 10.0
+#: [s] how long start-up waits for the drives to boot and be configured
+START_TIMEOUT = 60.0
+CALLS = ('enable', 'disable', 'reset_faults', 'shutdown')
+
+
+class CanLoopError(RuntimeError):
+    """The CAN loop process failed to start (its message names the step) or died."""
+
+
+class CanProcess:
+    """A :class:`DiffDriveBase` in a child process, with the methods the bridge node uses.
+
+    ``start()`` spawns the loop and returns once both drives are configured and started
+    (raises :class:`DriveStartupError` with the loop's message otherwise). ``cycle()`` takes
+    the states the loop sent since the last call (True if there was one); ``odometry``,
+    ``faults``, ``enabled``, ``targets``, ``wheel_angles()``, ``wheel_rates()`` and
+    ``status()`` are the latest of them. ``set_command``, ``enable``, ``disable``,
+    ``reset_faults``, ``shutdown`` and assigning ``config`` are forwarded.
+    """
+
+    def __init__(self, config: BridgeConfig) -> None:
+        self._config = config
+        ctx = mp.get_context('spawn')
+        self._to_loop = ctx.Queue()
+        self._from_loop = ctx.Queue()
+        self._proc = ctx.Process(target=run_loop, args=(config, self._to_loop, self._from_loop,
+                                                        os.getpid()),
+                                 name='rmpc_can_loop', daemon=True)
+        self._ids = itertools.count(1)
+        self._replies: dict[int, Any] = {}
+        self.odometry = Odometry()
+        self.faults: list[str] = []
+        self.enabled = False
+        self.targets = (0, 0)
+        self._angles = (0.0, 0.0)
+        self._rates = (0.0, 0.0)
+        self._status: dict = {}
+        self._dead = False
+        self.rejected_commands = 0
+        self.priority_note = ''   # the loop's SCHED_FIFO outcome ('' at priority 0)
+
+    # -- life --------------------------------------------------------------------------------
+    def start(self, timeout: float = START_TIMEOUT) -> None:
+        """Spawn the loop; wait until the drives are started (or raise its start-up error)."""
+        self._proc.start()
+        deadline = time.monotonic() + timeout
+        while True:
+            try:
+                msg = self._from_loop.get(timeout=0.1)
+            except queue.Empty:
+                if not self._proc.is_alive():
+                    raise CanLoopError(f'the CAN loop process exited ({self._proc.exitcode}) '
+                                       'during start-up') from None
+                if time.monotonic() > deadline:
+                    raise CanLoopError(f'the CAN loop did not start within {timeout:g} s') \
+                        from None
+                continue
+            if msg[0] == 'started':   # and its first status (diagnostics need it)
+                self.priority_note = msg[1]
+                while not self._status and self._proc.is_alive() and \
+                        time.monotonic() < deadline:
+                    self._drain(block=0.05)
+                return
+            if msg[0] == 'error':
+                kind, text = msg[1], msg[2]
+                raise (DriveStartupError if kind == 'DriveStartupError' else CanLoopError)(text)
+
+    def close(self) -> None:
+        """Stop the loop process (no CAN shutdown: see :meth:`shutdown`)."""
+        if self._proc.is_alive():
+            self._proc.terminate()   # SIGTERM is ignored by the loop: kill it
+            self._proc.join(0.5)
+            if self._proc.is_alive():
+                self._proc.kill()
+                self._proc.join(1.0)
+        for q in (self._to_loop, self._from_loop):
+            q.close()
+            q.cancel_join_thread()
+
+    @property
+    def pid(self) -> int | None:
+        """The loop process's pid."""
+        return self._proc.pid
+
+    # -- forwarded ---------------------------------------------------------------------------
+    @property
+    def config(self) -> BridgeConfig:
+        return self._config
+
+    @config.setter
+    def config(self, new: BridgeConfig) -> None:
+        self._config = new
+        self._send(('config', new))
+
+    def set_command(self, v: float, omega: float) -> bool:
+        """Forward a twist; False (and counted by the loop too) if it is not finite."""
+        self._send(('cmd', float(v), float(omega)))
+        ok = math.isfinite(v) and math.isfinite(omega)
+        self.rejected_commands += not ok
+        return ok
+
+    def enable(self) -> tuple[bool, str]:
+        return self._call('enable')
+
+    def disable(self) -> tuple[bool, str]:
+        return self._call('disable')
+
+    def reset_faults(self) -> tuple[bool, str]:
+        return self._call('reset_faults')
+
+    def shutdown(self) -> list[str]:
+        """Safe CAN shutdown in the loop (zero, quick stop, disable, NMT stop); its report."""
+        if self._dead or not self._proc.is_alive():
+            return ['the CAN loop process had exited: nothing to shut down '
+                    '(the drives stop by their consumer heartbeat)']
+        report = self._call('shutdown', timeout=SHUTDOWN_TIMEOUT)
+        self._proc.join(2.0)
+        return report if isinstance(report, list) else [str(report)]
+
+    # -- state -------------------------------------------------------------------------------
+    def cycle(self) -> bool:
+        """Take what the loop sent; True if a new state came (publish then)."""
+        fresh = self._drain()
+        if not self._dead and not self._proc.is_alive():
+            self._dead = True
+            self.enabled = False
+            self.faults = self.faults + [f'CAN loop process exited ({self._proc.exitcode}): '
+                                         'no SYNC, no heartbeat; the drives stop by their '
+                                         'consumer heartbeat']
+        return fresh
+
+    def wheel_angles(self) -> tuple[float, float]:
+        return self._angles
+
+    def wheel_rates(self) -> tuple[float, float]:
+        return self._rates
+
+    def status(self) -> dict:
+        """Return the loop's latest status (sent every ``diagnostics_period``), faults now."""
+        out = dict(self._status)
+        out['faults'] = list(self.faults)
+        out['enabled'] = self.enabled
+        out['loop_pid'] = self._proc.pid
+        return out
+
+    # -- plumbing ----------------------------------------------------------------------------
+    def _send(self, msg: tuple) -> None:
+        if not self._dead:
+            self._to_loop.put(msg)
+
+    def _call(self, name: str, timeout: float = CALL_TIMEOUT):
+        if self._dead or not self._proc.is_alive():
+            return False, 'the CAN loop process has exited'
+        ident = next(self._ids)
+        self._to_loop.put(('call', ident, name))
+        deadline = time.monotonic() + timeout
+        while ident not in self._replies:
+            if time.monotonic() > deadline or not self._proc.is_alive():
+                return False, f'{name}: no answer from the CAN loop within {timeout:g} s'
+            self._drain(block=0.01)
+        return self._replies.pop(ident)
+
+    def _drain(self, block: float = 0.0) -> bool:
+        fresh = False
+        while True:
+            try:
+                msg = self._from_loop.get(timeout=block) if block else \
+                    self._from_loop.get_nowait()
+            except (queue.Empty, OSError, ValueError):
+                return fresh
+            block = 0.0
+            kind = msg[0]
+            if kind == 'state':
+                _, pose, v, omega, t, updates, angles, rates, targets, enabled, faults = msg
+                odo = self.odometry
+                odo.pose, odo.v, odo.omega, odo.time, odo.updates = \
+                    np.array(pose), v, omega, t, updates
+                self._angles, self._rates, self.targets = angles, rates, targets
+                self.enabled, self.faults = enabled, faults
+                fresh = True
+            elif kind == 'status':
+                self._status = msg[1]
+            elif kind == 'reply':
+                self._replies[msg[1]] = msg[2]
+
+
+# -- the loop (child process) ----------------------------------------------------------------
+def _die_with_parent(parent: int) -> None:
+    """SIGKILL this process when its parent dies (Linux prctl PR_SET_PDEATHSIG)."""
+    try:
+        libc = ctypes.CDLL(None, use_errno=True)
+        libc.prctl(1, signal.SIGKILL, 0, 0, 0)   # PR_SET_PDEATHSIG = 1
+    except (OSError, AttributeError):
+        pass
+    if os.getppid() != parent:   # the parent died before prctl took effect
+        os._exit(1)
+
+
+def _set_priority(priority: int) -> str:
+    if priority <= 0:
+        return ''
+    try:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(int(priority)))
+        return f'CAN loop at SCHED_FIFO priority {priority}'
+    except (OSError, AttributeError) as exc:
+        return f'could not set SCHED_FIFO priority {priority} for the CAN loop: {exc}'
+
+
+def _state(base) -> tuple:
+    odo = base.odometry
+    return ('state', tuple(float(x) for x in odo.pose), float(odo.v), float(odo.omega),
+            float(odo.time), int(odo.updates), tuple(base.wheel_angles()),
+            tuple(base.wheel_rates()), tuple(base.targets), bool(base.enabled),
+            list(base.faults))
+
+
+def _serve(base, msg: tuple, out) -> bool:
+    """Carry out one request; False after shutdown (the loop ends)."""
+    kind = msg[0]
+    if kind == 'cmd':
+        base.set_command(msg[1], msg[2])
+    elif kind == 'config':
+        base.config = msg[1]
+    elif kind == 'call' and msg[2] in CALLS:
+        result = getattr(base, msg[2])()
+        out.put(('reply', msg[1], result))
+        return msg[2] != 'shutdown'
+    return True
+
+
+def run_loop(config: BridgeConfig, requests, out, parent: int) -> None:
+    """Body of the loop process: open the bus, start the drives, cycle until shut down."""
+    import logging
+
+    from rmpc_controller.drive.base import DiffDriveBase
+    from rmpc_controller.drive.bus import open_bus
+
+    signal.signal(signal.SIGINT, signal.SIG_IGN)    # the node shuts the loop down in order
+    signal.signal(signal.SIGTERM, signal.SIG_IGN)
+    _die_with_parent(parent)
+    logging.basicConfig(format='[rmpc_can_loop] %(levelname)s %(message)s', level=logging.WARNING)
+    note = _set_priority(config.thread_priority)   # before the CAN threads start
+    try:
+        bus = open_bus(config.can_interface, config.can_channel, config.can_bitrate)
+    except Exception as exc:  # noqa: BLE001 - reported to the node, which exits 1
+        out.put(('error', type(exc).__name__, f'could not open the CAN bus: {exc}'))
+        return
+    base = DiffDriveBase(bus, config)
+    try:
+        base.start()
+    except Exception as exc:  # noqa: BLE001 - reported to the node, which exits 1
+        out.put(('error', type(exc).__name__, str(exc)))
+        base.close()
+        bus.shutdown()
+        return
+    out.put(('started', note))
+    try:
+        _cycle_forever(base, requests, out)
+    finally:
+        base.close()
+        bus.shutdown()
+
+
+def _cycle_forever(base, requests, out) -> None:
+    next_t = time.monotonic()
+    next_status = next_t
+    while True:
+        while True:
+            try:
+                msg = requests.get_nowait()
+            except queue.Empty:
+                break
+            if not _serve(base, msg, out):
+                return
+        base.cycle()
+        out.put(_state(base))
+        now = time.monotonic()
+        if now >= next_status:
+            out.put(('status', base.status()))
+            next_status = now + base.config.diagnostics_period
+        period = base.config.sync_period
+        next_t += period
+        if next_t < now - period:   # more than a period behind: do not try to catch up
+            next_t = now
+        time.sleep(max(0.0, next_t - time.monotonic()))
+
+
+__all__ = ['CanProcess', 'CanLoopError', 'run_loop']
