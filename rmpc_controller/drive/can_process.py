@@ -234,7 +234,7 @@ class CanProcess:
 
 
 # -- the loop (child process) ----------------------------------------------------------------
-def _die_with_parent(parent: int) -> None:
+def die_with_parent(parent: int) -> None:
     """SIGKILL this process when its parent dies (Linux prctl PR_SET_PDEATHSIG)."""
     try:
         libc = ctypes.CDLL(None, use_errno=True)
@@ -245,14 +245,15 @@ def _die_with_parent(parent: int) -> None:
         os._exit(1)
 
 
-def _set_priority(priority: int) -> str:
+def set_fifo_priority(priority: int, what: str = 'CAN loop') -> str:
+    """Put the calling thread (and the threads it starts) under SCHED_FIFO; say how it went."""
     if priority <= 0:
         return ''
     try:
         os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(int(priority)))
-        return f'CAN loop at SCHED_FIFO priority {priority}'
+        return f'{what} at SCHED_FIFO priority {priority}'
     except (OSError, AttributeError) as exc:
-        return f'could not set SCHED_FIFO priority {priority} for the CAN loop: {exc}'
+        return f'could not set SCHED_FIFO priority {priority} for the {what}: {exc}'
 
 
 def _state(base) -> tuple:
@@ -286,9 +287,9 @@ def run_loop(config: BridgeConfig, requests, out, parent: int) -> None:
 
     signal.signal(signal.SIGINT, signal.SIG_IGN)    # the node shuts the loop down in order
     signal.signal(signal.SIGTERM, signal.SIG_IGN)
-    _die_with_parent(parent)
+    die_with_parent(parent)
     logging.basicConfig(format='[rmpc_can_loop] %(levelname)s %(message)s', level=logging.WARNING)
-    note = _set_priority(config.thread_priority)   # before the CAN threads start
+    note = set_fifo_priority(config.thread_priority)   # before the CAN threads start
     try:
         bus = open_bus(config.can_interface, config.can_channel, config.can_bitrate)
     except Exception as exc:  # noqa: BLE001 - reported to the node, which exits 1
@@ -334,4 +335,4 @@ def _cycle_forever(base, requests, out) -> None:
         time.sleep(max(0.0, next_t - time.monotonic()))
 
 
-__all__ = ['CanProcess', 'CanLoopError', 'run_loop']
+__all__ = ['CanProcess', 'CanLoopError', 'die_with_parent', 'run_loop', 'set_fifo_priority']

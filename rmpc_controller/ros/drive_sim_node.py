@@ -25,6 +25,7 @@ from rmpc_controller.ros.entry import early_thread_priority, run_node
 from rmpc_controller.ros.params import declare_parameters
 from rmpc_controller.sim.plant import RoadConditions, SimulatedBase, WheelGeometry
 from rmpc_controller.sim.road import Road, RoadSpec
+from rmpc_controller.sim.sim_process import SimProcess, apply_fault, road_stats
 
 
 @dataclass(frozen=True)
@@ -104,7 +105,7 @@ class DriveSimNode(Node):
 
     def __init__(self, bus: can.BusABC | None = None, *, bus_factory=None,
                  conditions: RoadConditions | None = None, drive_kwargs: dict | None = None,
-                 **kwargs: Any) -> None:
+                 own_process: bool = False, **kwargs: Any) -> None:
         super().__init__('rmpc_drive_sim', **kwargs)
         values = declare_parameters(self, DriveSimConfig.schema(),
                                     read_only=set(DriveSimConfig.schema()) - set(FAULT_PARAMS))
@@ -120,15 +121,28 @@ class DriveSimNode(Node):
         self.road = conditions
         self._own_bus = None
         self.thread_priority = cfg.thread_priority
-        early_thread_priority(self, self.thread_priority)  # before the drives' threads start
-        if bus is None:
-            bus = self._own_bus = bus_factory(p)
-        geometry = WheelGeometry(p['wheel_radius'], p['wheel_separation'], p['gear_ratio'],
-                                 p['encoder_lines'], p['left_sign'], p['right_sign'])
-        self.sim = SimulatedBase(bus, p['left_node_id'], p['right_node_id'], geometry=geometry,
-                                 conditions=conditions, drive_kwargs=drive_kwargs)
-        for name, side in FAULT_PARAMS.items():
-            self._apply_fault(side, p[name])
+        self.sim = self.sim_process = None
+        if own_process:   # the drives and the plant in a child process (sim/sim_process.py)
+            self.thread_priority_applied = True   # to the child; this process needs none
+            self.sim_process = SimProcess(p, conditions, drive_kwargs)
+            self.sim_process.start()
+            if self.sim_process.priority_note:
+                self.get_logger().info(self.sim_process.priority_note)
+            for name, side in FAULT_PARAMS.items():
+                if p[name]:
+                    self.get_logger().warning(f'{side} drive: simulated fault {p[name]!r}')
+        else:
+            early_thread_priority(self, self.thread_priority)  # before the drives' threads
+            if bus is None:
+                bus = self._own_bus = bus_factory(p)
+            geometry = WheelGeometry(p['wheel_radius'], p['wheel_separation'],
+                                     p['gear_ratio'], p['encoder_lines'], p['left_sign'],
+                                     p['right_sign'])
+            self.sim = SimulatedBase(bus, p['left_node_id'], p['right_node_id'],
+                                     geometry=geometry, conditions=conditions,
+                                     drive_kwargs=drive_kwargs)
+            for name, side in FAULT_PARAMS.items():
+                self._apply_fault(side, p[name])
         self.add_on_set_parameters_callback(self._on_set_parameters)
         self.truth_pub = self.create_publisher(Odometry, '~/ground_truth', 10)
         self.diag_pub = self.create_publisher(DiagnosticArray, '/diagnostics', 10)
@@ -137,21 +151,22 @@ class DriveSimNode(Node):
 
     def true_pose(self) -> np.ndarray:
         """Return the plant's true pose (x, y, theta) in ``odom`` [m, m, rad] (a copy)."""
+        if self.sim_process is not None:
+            self.sim_process.poll()
+            return self.sim_process.pose.copy()
         return self.sim.plant.pose.copy()
 
     def emcy_sent(self) -> dict[str, list[int]]:
         """Return the EMCY error codes each simulated drive has sent so far, by drive name."""
+        if self.sim_process is not None:
+            return {k: list(v) for k, v in self.sim_process.emcy.items()}
         return {d.name: list(d.emcy_sent) for d in self.sim.drives}
 
     def _apply_fault(self, side: str, fault: str) -> None:
-        drive = self.sim.left if side == 'left' else self.sim.right
-        if fault == 'emcy':
-            drive.inject_fault(0x2310)
-        elif fault == 'mute':
-            drive.set_mute(True)
+        if self.sim_process is not None:
+            self.sim_process.apply_fault(side, fault)
         else:
-            drive.clear_fault_condition()
-            drive.set_mute(False)
+            apply_fault(self.sim, side, fault)
         if fault:
             self.get_logger().warning(f'{side} drive: simulated fault {fault!r}')
 
@@ -170,14 +185,11 @@ class DriveSimNode(Node):
 
     def diagnostics(self) -> DiagnosticArray:
         """Build the simulator's /diagnostics: EMCY codes sent, the road's wheel statistics."""
-        road = self.road
         values = {f'emcy_sent_{name}': ' '.join(f'0x{c:04X}' for c in codes)
                   for name, codes in self.emcy_sent().items()}
-        values.update({
-            'road': getattr(getattr(road, 'spec', None), 'name', 'ideal'),
-            'max_wheel_acceleration': f"{getattr(road, 'max_wheel_acceleration', 0.0):.6g}",
-            'sliding_time_s': f"{getattr(road, 'sliding_time', 0.0):.6g}",
-            'max_slip_speed': f"{getattr(road, 'max_slip_speed', 0.0):.6g}"})
+        stats = (self.sim_process.road_stats if self.sim_process is not None else
+                 road_stats(self.road)) or road_stats(self.road)
+        values.update({k: v if isinstance(v, str) else f'{v:.6g}' for k, v in stats.items()})
         st = DiagnosticStatus(level=DiagnosticStatus.OK, name=f'{self.get_name()}: simulated '
                               'drives', message='simulating', hardware_id='simulation')
         st.values = conversions.key_values(values)
@@ -190,14 +202,22 @@ class DriveSimNode(Node):
         self.diag_pub.publish(self.diagnostics())
 
     def _publish(self) -> None:
-        plant = self.sim.plant
+        if self.sim_process is not None:
+            if not self.sim_process.poll():
+                return
+            plant = self.sim_process
+        else:
+            plant = self.sim.plant
         self.truth_pub.publish(conversions.odometry_msg(
             self.get_clock().now().to_msg(), 'odom', 'base_link', plant.pose, plant.v,
             plant.omega, [0.0] * 6, [0.0] * 6))
 
     def destroy_node(self) -> None:
         """Stop the simulated drives, then the node."""
-        self.sim.close()
+        if self.sim_process is not None:
+            self.sim_process.close()
+        if self.sim is not None:
+            self.sim.close()
         if self._own_bus is not None:
             self._own_bus.shutdown()
             self._own_bus = None
@@ -212,7 +232,7 @@ def open_bus(params: dict) -> can.BusABC:
 
 def main(args=None) -> int:
     """Entry point of ``rmpc_drive_sim`` (SIGINT / SIGTERM stop the drives, exit 0)."""
-    return run_node('rmpc_drive_sim', lambda: DriveSimNode(bus_factory=open_bus), args,
+    return run_node('rmpc_drive_sim', lambda: DriveSimNode(own_process=True), args,
                     config_errors=(ConfigError,), startup_errors=(OSError, can.CanError))
 
 if __name__ == '__main__':
