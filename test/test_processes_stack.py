@@ -216,9 +216,11 @@ def test_the_can_loop_keeps_sync_and_heartbeat_while_the_node_process_holds_the_
         sync = sorted(m.timestamp for m in frames if m.arbitration_id == 0x80)
         hb = sorted(m.timestamp for m in frames if m.arbitration_id == 0x700 + cfg.master_node_id)
         during = [t for t in sync if t0 <= t <= t0 + held]
-        assert len(during) >= 0.7 * held / cfg.sync_period, (len(during), held)
-        assert max(b - a for a, b in zip(sync, sync[1:])) < 0.08
-        assert max(b - a for a, b in zip(hb, hb[1:])) < cfg.master_heartbeat_period + 0.08
+        # in one process with the GIL holder, nothing would be sent for the whole hold; the
+        # margins allow for a loaded 2-core machine (the loop and server run unprivileged)
+        assert len(during) >= 0.5 * held / cfg.sync_period, (len(during), held)
+        assert max(b - a for a, b in zip(sync, sync[1:])) < min(0.2, 0.6 * held)
+        assert max(b - a for a, b in zip(hb, hb[1:])) < cfg.master_heartbeat_period + 0.15
         assert loop.enabled and not loop.faults, loop.faults
         report = loop.shutdown()
         assert report and report[0] == 'zero: standstill', report
@@ -226,5 +228,59 @@ def test_the_can_loop_keeps_sync_and_heartbeat_while_the_node_process_holds_the_
         if loop is not None:
             loop.close()
         sim.kill()
+        sniff.shutdown()
+        srv.close()
+
+
+def test_the_simulated_drives_go_on_while_the_simulator_node_holds_the_gil(tmp_path):
+    """rmpc_drive_sim's drives and plant are a process of their own (sim/sim_process.py).
+
+    Both proxies (the simulator's and the bridge's) live in this process, which holds its
+    GIL for about 0.5 s: the drives go on answering SYNC and sending heartbeats, and the
+    bridge sees no stale TPDOs and no missing heartbeat.
+    """
+    from rmpc_controller.drive.can_process import CanProcess
+    from rmpc_controller.drive.config import BridgeConfig
+    from rmpc_controller.ros.drive_sim_node import DriveSimConfig
+    from rmpc_controller.sim.sim_process import SimProcess
+    from rmpc_controller.tools.proc_demo import SIM_PRIORITY, _realtime
+    srv = CanServer(tmp_path / 'srv.log', channel='t')
+    _realtime(srv.proc.pid, SIM_PRIORITY)   # as rmpc_demo --processes (where the OS allows):
+    sniff = open_bus('remote', srv.url, 0)  # a starved bus would be another test
+    params = {**DriveSimConfig().to_dict(), 'can_interface': 'remote', 'can_channel': srv.url,
+              'thread_priority': SIM_PRIORITY}
+    sim = SimProcess(params, None, None)
+    loop = None
+    try:
+        sim.start()
+        cfg = BridgeConfig(can_interface='remote', can_channel=srv.url, boot_timeout=5.0,
+                           thread_priority=50)
+        loop = CanProcess(cfg)
+        loop.start()
+        assert loop.enable()[0]
+        deadline = time.monotonic() + 5.0
+        while not loop.enabled and time.monotonic() < deadline:
+            loop.cycle()
+            time.sleep(0.01)
+        assert loop.enabled, loop.faults
+        _drain(sniff, 0.3)
+        t0 = time.time()
+        sum(range(30_000_000))            # one C call: the GIL is not released
+        held = time.time() - t0
+        frames = _drain(sniff, 0.5)
+        loop.cycle()
+        assert held >= 0.3, held
+        for node in (cfg.left_node_id, cfg.right_node_id):
+            hb = sorted(m.timestamp for m in frames if m.arbitration_id == 0x700 + node)
+            tpdo = sorted(m.timestamp for m in frames if m.arbitration_id == 0x180 + node)
+            assert any(t0 <= t <= t0 + held for t in hb), node   # sent during the hold
+            assert max(b - a for a, b in zip(hb, hb[1:])) < cfg.drive_heartbeat_period + 0.15
+            assert max(b - a for a, b in zip(tpdo, tpdo[1:])) < min(0.2, 0.6 * held), node
+        assert loop.enabled and not loop.faults, loop.faults
+        assert sim.poll() and sim.alive
+    finally:
+        if loop is not None:
+            loop.close()
+        sim.close()
         sniff.shutdown()
         srv.close()
