@@ -43,6 +43,16 @@ def yaw_to_quaternion(yaw: float) -> Quaternion:
     return q
 
 
+def pose_stamped_msg(stamp: Time, frame_id: str, pose: Sequence[float]) -> PoseStamped:
+    """Return a PoseStamped of the planar pose (x, y, theta) [m, m, rad] in ``frame_id``."""
+    msg = PoseStamped()
+    msg.header.frame_id = frame_id
+    msg.header.stamp = stamp
+    msg.pose.position.x, msg.pose.position.y = float(pose[0]), float(pose[1])
+    msg.pose.orientation = yaw_to_quaternion(float(pose[2]))
+    return msg
+
+
 def quaternion_to_yaw(q: Quaternion) -> float:
     """Yaw [rad] of a quaternion (rotation about z; roll and pitch ignored)."""
     return math.atan2(2.0 * (q.w * q.z + q.x * q.y), 1.0 - 2.0 * (q.y * q.y + q.z * q.z))

@@ -60,15 +60,8 @@ def settle_time(t: np.ndarray, err: np.ndarray, pos_tol: float = POS_TOL,
 
 def publish_goal(node, pub, frame_id: str, goal_odom: np.ndarray) -> float:
     """Publish ``goal_odom`` (x, y, theta in ``frame_id``); return ``time.monotonic()``."""
-    from geometry_msgs.msg import PoseStamped
-
-    from rmpc_controller.ros.conversions import yaw_to_quaternion
-    msg = PoseStamped()
-    msg.header.frame_id = frame_id
-    msg.header.stamp = node.get_clock().now().to_msg()
-    msg.pose.position.x, msg.pose.position.y = float(goal_odom[0]), float(goal_odom[1])
-    msg.pose.orientation = yaw_to_quaternion(float(goal_odom[2]))
-    pub.publish(msg)
+    from rmpc_controller.ros.conversions import pose_stamped_msg
+    pub.publish(pose_stamped_msg(node.get_clock().now().to_msg(), frame_id, goal_odom))
     return time.monotonic()
 
 

@@ -419,8 +419,10 @@ class ProcStack:
     # -- the run ---------------------------------------------------------------------------
     def send_goal(self, goal_odom: np.ndarray) -> float:
         """Publish the goal (odom frame); return the time it was sent (``time.monotonic``)."""
-        from rmpc_controller.tools.demo import publish_goal
-        return publish_goal(self.node, self.goal_pub, self.ctrl.p.odom_frame_id, goal_odom)
+        from rmpc_controller.ros.conversions import pose_stamped_msg
+        self.goal_pub.publish(pose_stamped_msg(self.node.get_clock().now().to_msg(),
+                                               self.ctrl.p.odom_frame_id, goal_odom))
+        return time.monotonic()
 
     def set_parameters(self, node: str, values: dict[str, Any],
                        timeout: float = 5.0) -> tuple[bool, str]:
