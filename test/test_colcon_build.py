@@ -120,10 +120,6 @@ def test_python_package_importable_from_install(workspace, tmp_path):
     assert Path(proc.stdout.strip()).is_relative_to(workspace), proc.stdout
 
 
-@pytest.mark.skipif(
-    not (REPO / PKG / 'tools' / 'sim_cli.py').is_file(),
-    reason='rmpc_controller/tools/sim_cli.py not written yet',
-)
 def test_installed_rmpc_sim_runs(workspace, tmp_path):
     env = dict(os.environ, PYTHONPATH=str(site_packages(workspace)), MPLBACKEND='Agg')
     proc = subprocess.run(
