@@ -125,6 +125,10 @@ mkdir -p "$ws/src/rmpc_controller"
 (cd "$repo" && git ls-files -z --cached --others --exclude-standard \
   | xargs -0 sh -c 'for f; do [ -e "$f" ] && printf "%s\0" "$f"; done' sh \
   | tar --null -T - -cf -) | tar -C "$ws/src/rmpc_controller" -xf -
+# ../shared beside the repo (Elmo's EDS for the tests that read it), as CI has it
+if [[ -d "$repo/../shared" ]]; then
+  ln -s "$(cd "$repo/../shared" && pwd)" "$ws/src/shared"
+fi
 
 set +u  # the ROS and colcon setup scripts read unset variables
 # shellcheck disable=SC1091
