@@ -174,6 +174,32 @@ def test_worst_diagnostics_in_the_fault_window():
     assert worst_diagnostics(changes[:1], 10.0, 11.0) == {}
 
 
+def _enabled_loop(cfg):
+    """Return a started CanProcess on ``cfg`` with both drives enabled."""
+    from rmpc_controller.drive.can_process import CanProcess
+    loop = CanProcess(cfg)
+    loop.start()
+    assert loop.enable()[0]
+    deadline = time.monotonic() + 5.0
+    while not loop.enabled and time.monotonic() < deadline:
+        loop.cycle()
+        time.sleep(0.01)
+    assert loop.enabled, loop.faults
+    return loop
+
+
+def _hold_the_gil(sniff, loop):
+    """Hold this process's GIL for about 0.5 s; return (frames around it, start, length)."""
+    _drain(sniff, 0.3)
+    t0 = time.time()
+    sum(range(30_000_000))            # one C call: the GIL is not released
+    held = time.time() - t0
+    frames = _drain(sniff, 0.5)
+    loop.cycle()
+    assert held >= 0.3, held          # long enough to matter
+    return frames, t0, held
+
+
 def test_the_can_loop_keeps_sync_and_heartbeat_while_the_node_process_holds_the_gil(tmp_path):
     """The bridge's CAN loop is a process of its own (drive/can_process.py).
 
@@ -182,7 +208,6 @@ def test_the_can_loop_keeps_sync_and_heartbeat_while_the_node_process_holds_the_
     CanProcess proxy, holds its GIL for about 0.5 s in one C call; the loop must go on
     sending SYNC and the master heartbeat, and the drives (another process) stay enabled.
     """
-    from rmpc_controller.drive.can_process import CanProcess
     from rmpc_controller.drive.config import BridgeConfig
     srv = CanServer(tmp_path / 'srv.log', channel='t')
     sim_code = ('import time\n'
@@ -198,21 +223,8 @@ def test_the_can_loop_keeps_sync_and_heartbeat_while_the_node_process_holds_the_
         assert sim.stdout.readline().strip() == b'up'
         cfg = BridgeConfig(can_interface='remote', can_channel=srv.url, boot_timeout=5.0,
                            consumer_heartbeat_time=0.2, drive_heartbeat_timeout=0.3)
-        loop = CanProcess(cfg)
-        loop.start()
-        assert loop.enable()[0]
-        deadline = time.monotonic() + 5.0
-        while not loop.enabled and time.monotonic() < deadline:
-            loop.cycle()
-            time.sleep(0.01)
-        assert loop.enabled, loop.faults
-        _drain(sniff, 0.3)
-        t0 = time.time()
-        sum(range(30_000_000))            # one C call: the GIL is not released
-        held = time.time() - t0
-        frames = _drain(sniff, 0.5)
-        loop.cycle()
-        assert held >= 0.3, held          # the hold was long enough to matter
+        loop = _enabled_loop(cfg)
+        frames, t0, held = _hold_the_gil(sniff, loop)          # the hold was long enough to matter
         sync = sorted(m.timestamp for m in frames if m.arbitration_id == 0x80)
         hb = sorted(m.timestamp for m in frames if m.arbitration_id == 0x700 + cfg.master_node_id)
         during = [t for t in sync if t0 <= t <= t0 + held]
@@ -239,7 +251,6 @@ def test_the_simulated_drives_go_on_while_the_simulator_node_holds_the_gil(tmp_p
     GIL for about 0.5 s: the drives go on answering SYNC and sending heartbeats, and the
     bridge sees no stale TPDOs and no missing heartbeat.
     """
-    from rmpc_controller.drive.can_process import CanProcess
     from rmpc_controller.drive.config import BridgeConfig
     from rmpc_controller.ros.drive_sim_node import DriveSimConfig
     from rmpc_controller.sim.sim_process import SimProcess
@@ -255,21 +266,8 @@ def test_the_simulated_drives_go_on_while_the_simulator_node_holds_the_gil(tmp_p
         sim.start()
         cfg = BridgeConfig(can_interface='remote', can_channel=srv.url, boot_timeout=5.0,
                            thread_priority=50)
-        loop = CanProcess(cfg)
-        loop.start()
-        assert loop.enable()[0]
-        deadline = time.monotonic() + 5.0
-        while not loop.enabled and time.monotonic() < deadline:
-            loop.cycle()
-            time.sleep(0.01)
-        assert loop.enabled, loop.faults
-        _drain(sniff, 0.3)
-        t0 = time.time()
-        sum(range(30_000_000))            # one C call: the GIL is not released
-        held = time.time() - t0
-        frames = _drain(sniff, 0.5)
-        loop.cycle()
-        assert held >= 0.3, held
+        loop = _enabled_loop(cfg)
+        frames, t0, held = _hold_the_gil(sniff, loop)
         for node in (cfg.left_node_id, cfg.right_node_id):
             hb = sorted(m.timestamp for m in frames if m.arbitration_id == 0x700 + node)
             tpdo = sorted(m.timestamp for m in frames if m.arbitration_id == 0x180 + node)

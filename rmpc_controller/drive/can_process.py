@@ -56,6 +56,48 @@ class CanLoopError(RuntimeError):
     """The CAN loop process failed to start (its message names the step) or died."""
 
 
+# -- a child process and its two queues (also the simulated drives', sim/sim_process.py) -----
+def spawn_child(target, args: tuple, name: str):
+    """Make (not start) a spawned child ``target(*args, requests, out, parent_pid)``.
+
+    Returns (process, requests queue, out queue).
+    """
+    ctx = mp.get_context('spawn')
+    requests, out = ctx.Queue(), ctx.Queue()
+    proc = ctx.Process(target=target, args=(*args, requests, out, os.getpid()), name=name,
+                       daemon=True)
+    return proc, requests, out
+
+
+def await_message(proc, out, kinds: tuple[str, ...], timeout: float, what: str) -> tuple:
+    """Wait for the child's first message whose kind is in ``kinds``; CanLoopError if none."""
+    deadline = time.monotonic() + timeout
+    while True:
+        try:
+            msg = out.get(timeout=0.1)
+        except queue.Empty:
+            if not proc.is_alive():
+                raise CanLoopError(f'{what} exited ({proc.exitcode}) during start-up') from None
+            if time.monotonic() > deadline:
+                raise CanLoopError(f'{what} did not start within {timeout:g} s') from None
+            continue
+        if msg[0] in kinds:
+            return msg
+
+
+def stop_child(proc, queues, request: tuple | None = None, wait: float = 3.0) -> None:
+    """Send ``request`` and wait ``wait`` s for the child to end, else kill it; close queues."""
+    if proc.is_alive() and request is not None:
+        queues[0].put(request)
+        proc.join(wait)
+    if proc.is_alive():
+        proc.kill()
+        proc.join(1.0)
+    for q in queues:
+        q.close()
+        q.cancel_join_thread()
+
+
 class CanProcess:
     """A :class:`DiffDriveBase` in a child process, with the methods the bridge node uses.
 
@@ -69,12 +111,8 @@ class CanProcess:
 
     def __init__(self, config: BridgeConfig) -> None:
         self._config = config
-        ctx = mp.get_context('spawn')
-        self._to_loop = ctx.Queue()
-        self._from_loop = ctx.Queue()
-        self._proc = ctx.Process(target=run_loop, args=(config, self._to_loop, self._from_loop,
-                                                        os.getpid()),
-                                 name='rmpc_can_loop', daemon=True)
+        self._proc, self._to_loop, self._from_loop = spawn_child(run_loop, (config,),
+                                                                 'rmpc_can_loop')
         self._ids = itertools.count(1)
         self._replies: dict[int, Any] = {}
         self.odometry = Odometry()
@@ -93,38 +131,17 @@ class CanProcess:
         """Spawn the loop; wait until the drives are started (or raise its start-up error)."""
         self._proc.start()
         deadline = time.monotonic() + timeout
-        while True:
-            try:
-                msg = self._from_loop.get(timeout=0.1)
-            except queue.Empty:
-                if not self._proc.is_alive():
-                    raise CanLoopError(f'the CAN loop process exited ({self._proc.exitcode}) '
-                                       'during start-up') from None
-                if time.monotonic() > deadline:
-                    raise CanLoopError(f'the CAN loop did not start within {timeout:g} s') \
-                        from None
-                continue
-            if msg[0] == 'started':   # and its first status (diagnostics need it)
-                self.priority_note = msg[1]
-                while not self._status and self._proc.is_alive() and \
-                        time.monotonic() < deadline:
-                    self._drain(block=0.05)
-                return
-            if msg[0] == 'error':
-                kind, text = msg[1], msg[2]
-                raise (DriveStartupError if kind == 'DriveStartupError' else CanLoopError)(text)
+        msg = await_message(self._proc, self._from_loop, ('started', 'error'), timeout,
+                            'the CAN loop process')
+        if msg[0] == 'error':
+            raise (DriveStartupError if msg[1] == 'DriveStartupError' else CanLoopError)(msg[2])
+        self.priority_note = msg[1]
+        while not self._status and self._proc.is_alive() and time.monotonic() < deadline:
+            self._drain(block=0.05)   # and its first status (diagnostics need it)
 
     def close(self) -> None:
         """Stop the loop process (no CAN shutdown: see :meth:`shutdown`)."""
-        if self._proc.is_alive():
-            self._proc.terminate()   # SIGTERM is ignored by the loop: kill it
-            self._proc.join(0.5)
-            if self._proc.is_alive():
-                self._proc.kill()
-                self._proc.join(1.0)
-        for q in (self._to_loop, self._from_loop):
-            q.close()
-            q.cancel_join_thread()
+        stop_child(self._proc, (self._to_loop, self._from_loop))
 
     @property
     def pid(self) -> int | None:
@@ -335,4 +352,5 @@ def _cycle_forever(base, requests, out) -> None:
         time.sleep(max(0.0, next_t - time.monotonic()))
 
 
-__all__ = ['CanProcess', 'CanLoopError', 'die_with_parent', 'run_loop', 'set_fifo_priority']
+__all__ = ['CanProcess', 'CanLoopError', 'await_message', 'die_with_parent', 'run_loop',
+           'set_fifo_priority', 'spawn_child', 'stop_child']

@@ -20,6 +20,7 @@ from rclpy.node import Node
 
 from rmpc_controller.core.schema import Config, ConfigError, param
 from rmpc_controller.drive import bus as drive_bus
+from rmpc_controller.drive.can_process import CanLoopError
 from rmpc_controller.ros import conversions
 from rmpc_controller.ros.entry import early_thread_priority, run_node
 from rmpc_controller.ros.params import declare_parameters
@@ -233,7 +234,8 @@ def open_bus(params: dict) -> can.BusABC:
 def main(args=None) -> int:
     """Entry point of ``rmpc_drive_sim`` (SIGINT / SIGTERM stop the drives, exit 0)."""
     return run_node('rmpc_drive_sim', lambda: DriveSimNode(own_process=True), args,
-                    config_errors=(ConfigError,), startup_errors=(OSError, can.CanError))
+                    config_errors=(ConfigError,),
+                    startup_errors=(OSError, can.CanError, CanLoopError))
 
 if __name__ == '__main__':
     sys.exit(main())

@@ -14,8 +14,6 @@ queues.
 
 from __future__ import annotations
 
-import multiprocessing as mp
-import os
 import queue
 import signal
 import time
@@ -23,7 +21,13 @@ from typing import Any
 
 import numpy as np
 
-from rmpc_controller.drive.can_process import die_with_parent, set_fifo_priority
+from rmpc_controller.drive.can_process import (
+    await_message,
+    die_with_parent,
+    set_fifo_priority,
+    spawn_child,
+    stop_child,
+)
 
 #: [s] how long start-up waits for the simulated drives to be on the bus
 START_TIMEOUT = 30.0
@@ -42,12 +46,8 @@ class SimProcess:
     """
 
     def __init__(self, params: dict[str, Any], conditions, drive_kwargs: dict | None) -> None:
-        ctx = mp.get_context('spawn')
-        self._to_sim = ctx.Queue()
-        self._from_sim = ctx.Queue()
-        self._proc = ctx.Process(target=run_sim, name='rmpc_drive_sim_drives', daemon=True,
-                                 args=(params, conditions, drive_kwargs, self._to_sim,
-                                       self._from_sim, os.getpid()))
+        self._proc, self._to_sim, self._from_sim = spawn_child(
+            run_sim, (params, conditions, drive_kwargs), 'rmpc_drive_sim_drives')
         self.pose = np.zeros(3)
         self.v = 0.0
         self.omega = 0.0
@@ -58,20 +58,11 @@ class SimProcess:
     def start(self, timeout: float = START_TIMEOUT) -> None:
         """Spawn the simulation; return once its drives are on the bus (or raise)."""
         self._proc.start()
-        deadline = time.monotonic() + timeout
-        while True:
-            try:
-                msg = self._from_sim.get(timeout=0.1)
-            except queue.Empty:
-                if not self._proc.is_alive() or time.monotonic() > deadline:
-                    raise RuntimeError('the simulated drives did not start (exit code '
-                                       f'{self._proc.exitcode})') from None
-                continue
-            if msg[0] == 'started':
-                self.priority_note = msg[1]
-                return
-            if msg[0] == 'error':
-                raise OSError(msg[1])
+        msg = await_message(self._proc, self._from_sim, ('started', 'error'), timeout,
+                            'the simulated drives')
+        if msg[0] == 'error':
+            raise OSError(msg[1])
+        self.priority_note = msg[1]
 
     def apply_fault(self, side: str, fault: str) -> None:
         """``fault`` '' / 'emcy' / 'mute' on the ``side`` drive (as DriveSimNode._apply_fault)."""
@@ -97,15 +88,7 @@ class SimProcess:
 
     def close(self) -> None:
         """Stop the simulation (its bus is closed by the child)."""
-        if self._proc.is_alive():
-            self._to_sim.put(('stop',))
-            self._proc.join(3.0)
-        if self._proc.is_alive():
-            self._proc.kill()
-            self._proc.join(1.0)
-        for q in (self._to_sim, self._from_sim):
-            q.close()
-            q.cancel_join_thread()
+        stop_child(self._proc, (self._to_sim, self._from_sim), ('stop',))
 
 
 def apply_fault(sim, side: str, fault: str) -> None:
