@@ -174,6 +174,11 @@ def test_worst_diagnostics_in_the_fault_window():
     assert worst_diagnostics(changes[:1], 10.0, 11.0) == {}
 
 
+def _max_gap(times):
+    """Longest interval [s] between successive times of a sorted list."""
+    return max(b - a for a, b in zip(times, times[1:]))
+
+
 def _enabled_loop(cfg):
     """Return a started CanProcess on ``cfg`` with both drives enabled."""
     from rmpc_controller.drive.can_process import CanProcess
@@ -231,8 +236,8 @@ def test_the_can_loop_keeps_sync_and_heartbeat_while_the_node_process_holds_the_
         # in one process with the GIL holder, nothing would be sent for the whole hold; the
         # margins allow for a loaded 2-core machine (the loop and server run unprivileged)
         assert len(during) >= 0.5 * held / cfg.sync_period, (len(during), held)
-        assert max(b - a for a, b in zip(sync, sync[1:])) < min(0.2, 0.6 * held)
-        assert max(b - a for a, b in zip(hb, hb[1:])) < cfg.master_heartbeat_period + 0.15
+        assert _max_gap(sync) < min(0.2, 0.6 * held)
+        assert _max_gap(hb) < cfg.master_heartbeat_period + 0.15
         assert loop.enabled and not loop.faults, loop.faults
         report = loop.shutdown()
         assert report and report[0] == 'zero: standstill', report
@@ -272,8 +277,8 @@ def test_the_simulated_drives_go_on_while_the_simulator_node_holds_the_gil(tmp_p
             hb = sorted(m.timestamp for m in frames if m.arbitration_id == 0x700 + node)
             tpdo = sorted(m.timestamp for m in frames if m.arbitration_id == 0x180 + node)
             assert any(t0 <= t <= t0 + held for t in hb), node   # sent during the hold
-            assert max(b - a for a, b in zip(hb, hb[1:])) < cfg.drive_heartbeat_period + 0.15
-            assert max(b - a for a, b in zip(tpdo, tpdo[1:])) < min(0.2, 0.6 * held), node
+            assert _max_gap(hb) < cfg.drive_heartbeat_period + 0.15
+            assert _max_gap(tpdo) < min(0.2, 0.6 * held), node
         assert loop.enabled and not loop.faults, loop.faults
         assert sim.poll() and sim.alive
     finally:

@@ -123,7 +123,6 @@ class CanProcess:
         self._rates = (0.0, 0.0)
         self._status: dict = {}
         self._dead = False
-        self.rejected_commands = 0
         self.priority_note = ''   # the loop's SCHED_FIFO outcome ('' at priority 0)
 
     # -- life --------------------------------------------------------------------------------
@@ -159,11 +158,9 @@ class CanProcess:
         self._send(('config', new))
 
     def set_command(self, v: float, omega: float) -> bool:
-        """Forward a twist; False (and counted by the loop too) if it is not finite."""
+        """Forward a twist; False if it is not finite (the loop rejects and counts it)."""
         self._send(('cmd', float(v), float(omega)))
-        ok = math.isfinite(v) and math.isfinite(omega)
-        self.rejected_commands += not ok
-        return ok
+        return math.isfinite(v) and math.isfinite(omega)
 
     def enable(self) -> tuple[bool, str]:
         return self._call('enable')

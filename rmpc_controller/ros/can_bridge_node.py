@@ -29,7 +29,6 @@ from sensor_msgs.msg import JointState
 from std_srvs.srv import Trigger
 
 from rmpc_controller.core.schema import ConfigError
-from rmpc_controller.drive import bus as drive_bus
 from rmpc_controller.drive.base import DiffDriveBase
 from rmpc_controller.drive.can_process import CanProcess
 from rmpc_controller.drive.config import BRIDGE_SCHEMA, BridgeConfig
@@ -42,11 +41,6 @@ DYNAMIC_PARAMETERS = frozenset({
     'cmd_vel_timeout', 'v_max', 'omega_max', 'pose_covariance_diagonal',
     'twist_covariance_diagonal',
 })
-
-
-def open_bus(config: BridgeConfig) -> can.BusABC:
-    """Open the python-can bus named by the parameters (entry point only)."""
-    return drive_bus.open_bus(config.can_interface, config.can_channel, config.can_bitrate)
 
 
 class CanBridgeNode(Node):

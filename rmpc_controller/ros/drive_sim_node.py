@@ -19,14 +19,13 @@ from rcl_interfaces.msg import SetParametersResult
 from rclpy.node import Node
 
 from rmpc_controller.core.schema import Config, ConfigError, param
-from rmpc_controller.drive import bus as drive_bus
 from rmpc_controller.drive.can_process import CanLoopError
 from rmpc_controller.ros import conversions
 from rmpc_controller.ros.entry import early_thread_priority, run_node
 from rmpc_controller.ros.params import declare_parameters
-from rmpc_controller.sim.plant import RoadConditions, SimulatedBase, WheelGeometry
+from rmpc_controller.sim.plant import RoadConditions
 from rmpc_controller.sim.road import Road, RoadSpec
-from rmpc_controller.sim.sim_process import SimProcess, apply_fault, road_stats
+from rmpc_controller.sim.sim_process import SimProcess, apply_fault, build_sim, road_stats
 
 
 @dataclass(frozen=True)
@@ -129,21 +128,14 @@ class DriveSimNode(Node):
             self.sim_process.start()
             if self.sim_process.priority_note:
                 self.get_logger().info(self.sim_process.priority_note)
-            for name, side in FAULT_PARAMS.items():
-                if p[name]:
-                    self.get_logger().warning(f'{side} drive: simulated fault {p[name]!r}')
         else:
             early_thread_priority(self, self.thread_priority)  # before the drives' threads
             if bus is None:
                 bus = self._own_bus = bus_factory(p)
-            geometry = WheelGeometry(p['wheel_radius'], p['wheel_separation'],
-                                     p['gear_ratio'], p['encoder_lines'], p['left_sign'],
-                                     p['right_sign'])
-            self.sim = SimulatedBase(bus, p['left_node_id'], p['right_node_id'],
-                                     geometry=geometry, conditions=conditions,
-                                     drive_kwargs=drive_kwargs)
-            for name, side in FAULT_PARAMS.items():
-                self._apply_fault(side, p[name])
+            self.sim = build_sim(bus, p, conditions, drive_kwargs)
+        for name, side in FAULT_PARAMS.items():
+            if p[name]:
+                self.get_logger().warning(f'{side} drive: simulated fault {p[name]!r}')
         self.add_on_set_parameters_callback(self._on_set_parameters)
         self.truth_pub = self.create_publisher(Odometry, '~/ground_truth', 10)
         self.diag_pub = self.create_publisher(DiagnosticArray, '/diagnostics', 10)
@@ -188,8 +180,7 @@ class DriveSimNode(Node):
         """Build the simulator's /diagnostics: EMCY codes sent, the road's wheel statistics."""
         values = {f'emcy_sent_{name}': ' '.join(f'0x{c:04X}' for c in codes)
                   for name, codes in self.emcy_sent().items()}
-        stats = (self.sim_process.road_stats if self.sim_process is not None else
-                 road_stats(self.road)) or road_stats(self.road)
+        stats = (self.sim_process and self.sim_process.road_stats) or road_stats(self.road)
         values.update({k: v if isinstance(v, str) else f'{v:.6g}' for k, v in stats.items()})
         st = DiagnosticStatus(level=DiagnosticStatus.OK, name=f'{self.get_name()}: simulated '
                               'drives', message='simulating', hardware_id='simulation')
@@ -223,12 +214,6 @@ class DriveSimNode(Node):
             self._own_bus.shutdown()
             self._own_bus = None
         super().destroy_node()
-
-
-def open_bus(params: dict) -> can.BusABC:
-    """Open the bus named by the parameters (entry point only)."""
-    return drive_bus.open_bus(params['can_interface'], params['can_channel'],
-                              params['can_bitrate'])
 
 
 def main(args=None) -> int:

@@ -28,6 +28,7 @@ from rmpc_controller.drive.can_process import (
     spawn_child,
     stop_child,
 )
+from rmpc_controller.sim.plant import SimulatedBase, WheelGeometry
 
 #: [s] how long start-up waits for the simulated drives to be on the bus
 START_TIMEOUT = 30.0
@@ -91,6 +92,18 @@ class SimProcess:
         stop_child(self._proc, (self._to_sim, self._from_sim), ('stop',))
 
 
+def build_sim(bus, params: dict[str, Any], conditions, drive_kwargs: dict | None):
+    """Build the simulated base of ``rmpc_drive_sim``'s parameters on ``bus``, faults applied."""
+    p = params
+    geometry = WheelGeometry(p['wheel_radius'], p['wheel_separation'], p['gear_ratio'],
+                             p['encoder_lines'], p['left_sign'], p['right_sign'])
+    sim = SimulatedBase(bus, p['left_node_id'], p['right_node_id'], geometry=geometry,
+                        conditions=conditions, drive_kwargs=drive_kwargs)
+    for side in ('left', 'right'):
+        apply_fault(sim, side, p.get(f'{side}_fault', ''))
+    return sim
+
+
 def apply_fault(sim, side: str, fault: str) -> None:
     """Inject ('emcy', 'mute') or clear ('') a simulated fault on one drive of ``sim``."""
     drive = sim.left if side == 'left' else sim.right
@@ -116,7 +129,6 @@ def run_sim(params, conditions, drive_kwargs, requests, out, parent: int) -> Non
     import logging
 
     from rmpc_controller.drive.bus import open_bus
-    from rmpc_controller.sim.plant import SimulatedBase, WheelGeometry
 
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     signal.signal(signal.SIGTERM, signal.SIG_IGN)
@@ -129,13 +141,8 @@ def run_sim(params, conditions, drive_kwargs, requests, out, parent: int) -> Non
     except Exception as exc:  # noqa: BLE001 - reported to the node
         out.put(('error', f'could not open the CAN bus: {exc}'))
         return
-    geometry = WheelGeometry(p['wheel_radius'], p['wheel_separation'], p['gear_ratio'],
-                             p['encoder_lines'], p['left_sign'], p['right_sign'])
-    sim = SimulatedBase(bus, p['left_node_id'], p['right_node_id'], geometry=geometry,
-                        conditions=conditions, drive_kwargs=drive_kwargs)
+    sim = build_sim(bus, p, conditions, drive_kwargs)
     try:
-        for side in ('left', 'right'):
-            apply_fault(sim, side, p.get(f'{side}_fault', ''))
         out.put(('started', note))
         _serve(sim, conditions, float(p['publish_period']), requests, out)
     finally:
@@ -165,4 +172,4 @@ def _serve(sim, road, period: float, requests, out) -> None:
         time.sleep(period)
 
 
-__all__ = ['SimProcess', 'apply_fault', 'road_stats', 'run_sim']
+__all__ = ['SimProcess', 'apply_fault', 'build_sim', 'road_stats', 'run_sim']
