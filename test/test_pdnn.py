@@ -722,24 +722,47 @@ def test_backends_agree_phase_by_phase(step, monkeypatch):
     assert want <= seen, seen
 
 
-#: Solvable QPs of random_suite(10000, seed 0) the defaults do not solve to 1e-6 of z* (the
-#: numba backend; issue 13, open): the cap at small n with many rows (714: n = 2, m = 4,
-#: cond 48; 3147: n = 1, m = 151; 911: n = 2, m = 171), a degenerate vertex (1391) and a
-#: tolerance-limited network answer whose final polish fails (180: residual 7.5e-10, z 1e-4
-#: off).  numpy solves some of them (its rounding takes another path).
-HARD_RANDOM = (714, 3147, 911, 1391, 180)
+#: QPs of random_suite(10000, seed 0) on which the network stalls and the dual active-set
+#: finisher (issue 13) gives the answer: the cap at small n with many rows (714: n = 2,
+#: m = 4, cond 48, Anderson ran the multipliers along a ray; 3147: n = 1, m = 151; 911:
+#: n = 2, m = 171), a degenerate vertex (1391), a semidefinite H (2143, 4192), infeasible
+#: rows no network certificate had caught (87, 423) and unbounded QPs (338, 728).
+FINISHED_RANDOM = (714, 3147, 911, 1391, 2143, 4192, 87, 423, 338, 728)
+#: Still open (issue 13): answers whose residual meets tol 1e-9 while z is 1e-4 from z*
+#: (180, 1205, 1895, 4040: cond(H) 2e4 to 5e5), and semidefinite H with at most one row
+#: (2603, 5219) where the finisher's regularised point does not polish to a solution.
+HARD_RANDOM = (180, 1205, 1895, 4040, 2603, 5219)
+
+
+def _random_failures(indices, backend):
+    from rmpc_controller.core.qp_generators import random_suite
+    qps = random_suite(max(indices) + 1, 0)
+    bad = []
+    for i in indices:
+        q = qps[i]
+        res = solve_qp(*q.args, backend=backend)
+        if q.z_star is None:
+            if res.status != q.status:
+                bad.append((i, q.status, res.status, int(res.iterations)))
+            continue
+        if q.kind == 'semidefinite':
+            f = lambda z: 0.5 * z @ q.H @ z + q.c @ z   # noqa: E731
+            d = abs(f(res.z) - f(q.z_star)) / max(1.0, abs(f(q.z_star)))
+        else:
+            d = np.linalg.norm(res.z - q.z_star) / max(1.0, np.linalg.norm(q.z_star))
+        if res.status != 'solved' or d > 1e-6:
+            bad.append((i, res.status, int(res.iterations), d))
+    return bad
+
+
+@pytest.mark.parametrize('backend', ['numpy', 'numba'])
+def test_the_finisher_solves_or_certifies_where_the_network_stalls(backend):
+    if backend == 'numba' and importlib.util.find_spec('numba') is None:
+        pytest.fail('numba is pinned in requirements.txt and must be installed')
+    assert not _random_failures(FINISHED_RANDOM, backend)
 
 
 @pytest.mark.skipif(importlib.util.find_spec('numba') is None, reason='numba missing')
 @pytest.mark.xfail(strict=True, reason='issue 13: open convergence failures of the defaults')
 def test_hard_random_qps_of_the_benchmark():
-    from rmpc_controller.core.qp_generators import random_suite
-    qps = random_suite(max(HARD_RANDOM) + 1, 0)
-    bad = []
-    for i in HARD_RANDOM:
-        q = qps[i]
-        res = solve_qp(*q.args, backend='numba')
-        d = np.linalg.norm(res.z - q.z_star) / max(1.0, np.linalg.norm(q.z_star))
-        if res.status != 'solved' or d > 1e-6:
-            bad.append((i, res.status, int(res.iterations), d))
-    assert not bad, bad
+    assert not _random_failures(HARD_RANDOM, 'numba')

@@ -128,6 +128,7 @@ import os
 
 import numpy as np
 
+from . import dual_active_set as D  # noqa: N812
 from . import pdnn_constants as C  # noqa: N812
 from .pdnn_constants import ACCELERATIONS, SCALINGS, STATUS_NAMES, STEP_RULES, PdnnOptions
 from .qp_result import QPError, QPResult, trusted_qp, validate_qp
@@ -591,7 +592,7 @@ class _State:
     """
 
     BATCHED = ('ids', 'zeta', 'u', 'best_zeta', 'best_res', 'ntime', 'done', 'beta', 'adp',
-               'plain', 'chk_res', 'z_ref', 'alpha_fix', 'last_act', 's_hist', 'f_hist',
+               'plain', 'finish', 'chk_res', 'z_ref', 'alpha_fix', 'last_act', 's_hist', 'f_hist',
                'gram', 'cnt', 'pos', 'has_prev', 'z_prev', 'f_prev', 'e_best', 'since')
 
     def take(self, keep):
@@ -643,6 +644,7 @@ def _run(data, opts):
             break
         prob = _compact(prob, st)
         _switch_phase(prob, st, opts)
+        _finish_phase(prob, st, opts, out)
         st.it += 1
         _euler_step(prob, st, opts)
         _beta_update(st)
@@ -672,6 +674,7 @@ def _initial_point(data, prob, opts):
     st.beta = np.ones(nb)
     st.adp = np.full(nb, opts.step == 'adaptive')    # problems on the adaptive rule
     st.plain = np.zeros(nb, dtype=bool)              # problems that left Anderson
+    st.finish = np.zeros(nb, dtype=np.int8)          # finisher: 0 not yet, 1 next, 2 run
     st.alpha_fix = None                              # fixed step: at the first Euler step
     st.last_act = np.full((nb, k), 2, dtype=np.int8) if opts.polish else None
     mem = opts.memory
@@ -778,11 +781,67 @@ def _switch_phase(prob, st, opts):
         st.u[rr] = prob.take(rr).mz(st.zeta[rr]) + prob.eta[rr]
     stall = stall & ~st.adp
     if stall.any():
+        st.finish = np.where(stall & (st.finish == 0), 1, st.finish)
         st.adp = st.adp | stall
         if opts.anderson:
             _reset_history(st, stall)
             st.e_best = np.where(stall, np.inf, st.e_best)
             st.since = np.where(stall, 0, st.since)
+
+
+def _finish_phase(prob, st, opts, out):
+    """Phase 'finish': the dual active-set finisher once, at the first stall (with polish).
+
+    Goldfarb-Idnani (:mod:`.dual_active_set`) on the scaled QP, with H + FINISH_REG max|H| I
+    if H is only semidefinite; its point counts if it (or its polish) meets the stopping
+    test, its Farkas multipliers if they pass the certificate test.
+    """
+    run = np.flatnonzero((st.finish == 1) & ~st.done) if opts.polish else ()
+    st.finish[st.finish == 1] = 2
+    n, m = prob.n, prob.m
+    for a in run:
+        hs, es, eta = prob.gt[a][:, :n], prob.es[a], prob.eta[a]
+        lo, hi = prob.lo[a][:n], prob.hi[a][:n]
+        cand, cert = np.zeros(n + m), np.zeros(m)
+        steps = C.FINISH_STEPS * (m + 2 * n) + 100
+        status, used = D.DAS_FAILED, 0.0
+        for reg in (0.0, C.FINISH_REG * max(np.max(np.abs(hs)), 1e-300)):
+            used = reg
+            status = D.dual_active_set(hs, eta[:n], es, -eta[n:], lo, hi, n, m, reg, steps,
+                                       cand[:n], cand[n:], cert)
+            if status != D.DAS_FAILED:
+                break
+        one = prob.take([a])
+        ntime = st.ntime[a] / opts.theta
+        if status == D.DAS_SOLVED:
+            u_c = one.mz(cand[None])[0] + one.eta[0]
+            rp = one.residual(cand[None], u_c[None])[0]
+            if rp > opts.tol:
+                zq, rq = _polish_chain(prob, a, cand, u_c, opts.tol, None)
+                if rq < rp:
+                    cand, rp = zq, rq
+            if rp <= opts.tol:
+                out.write(st.ids[a], cand * prob.xs[a], True, rp, st.it, ntime, 1)
+                st.done[a] = True
+                continue
+        if status == D.DAS_FAILED or (status == D.DAS_SOLVED and used == 0.0):
+            continue
+        # a certificate: the Farkas multipliers, or z(reg) - z(2 reg) of the regularised
+        # minimisers (about d / (2 reg) along a direction d of unbounded descent, if there
+        # is one; the difference cancels their bounded part)
+        if status == D.DAS_SOLVED:
+            z2 = np.zeros(n + m)
+            if D.dual_active_set(hs, eta[:n], es, -eta[n:], lo, hi, n, m, 2.0 * used, steps,
+                                 z2[:n], z2[n:], cert) != D.DAS_SOLVED:
+                continue
+            dz = np.concatenate([(cand[:n] - z2[:n]) * prob.xs[a][:n], np.zeros(m)])
+        else:
+            dz = np.concatenate([np.zeros(n), -cert * prob.xs[a][n:]])
+        code = 3 if status == D.DAS_SOLVED else 2
+        if _certificates(one, dz[None])[0] == code:
+            out.write(st.ids[a], st.best_zeta[a] * prob.xs[a], False, st.best_res[a],
+                      st.it, ntime, code)
+            st.done[a] = True
 
 
 def _euler_step(prob, st, opts):

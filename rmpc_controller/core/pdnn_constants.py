@@ -61,6 +61,12 @@ POLISH_PIVOT = 1e-13
 #: with a solution: He 1997; the self-adaptive beta can cycle).
 SWITCH_WINDOW = 200
 SWITCH_PROGRESS = 0.5
+#: Finisher (:mod:`.dual_active_set`, with polishing on): run once, at the first stall of
+#: the switch rule, with at most FINISH_STEPS * (m + 2 n) + 100 steps; if H is not positive
+#: definite, on H + FINISH_REG * max|H| * I (its point must then pass the stopping test or
+#: polish to one that does).
+FINISH_STEPS = 10
+FINISH_REG = 1e-9
 #: Infeasibility / unboundedness certificates: every DETECT_EVERY iterations the change of
 #: the iterate since the previous check is tested as a Farkas certificate (relative
 #: tolerance DETECT_TOL), as OSQP does with its iterate differences (Banjac et al. 2019).
@@ -81,11 +87,11 @@ KERNEL_NAMES = ('GAMMA', 'DUAL_SCALE', 'RUIZ_ITERATIONS', 'SCALE_MIN', 'SCALE_MA
                 'BETA_MIN', 'BETA_MAX', 'AA_SAFEGUARD', 'AA_REGULARIZATION', 'POLISH_EVERY',
                 'POLISH_NEWTON', 'POLISH_PIVOT', 'SWITCH_WINDOW', 'SWITCH_PROGRESS',
                 'DETECT_EVERY', 'DETECT_TOL', 'DETECT_TOL_H', 'AA_STEP_LIMIT',
-                'POLISH_INDEPENDENT')
+                'POLISH_INDEPENDENT', 'FINISH_STEPS', 'FINISH_REG')
 (K_GAMMA, K_DUAL_SCALE, K_RUIZ, K_SMIN, K_SMAX, K_LANCZOS_STEPS, K_LANCZOS_MARGIN,
  K_BETA_LOW, K_BETA_HIGH, K_BETA_FACTOR, K_BETA_MIN, K_BETA_MAX, K_AA_SAFE, K_AA_REG,
  K_POL_EVERY, K_POL_NEWTON, K_POL_PIVOT, K_SW_WINDOW, K_SW_PROGRESS, K_DET_EVERY, K_DET_TOL,
- K_DET_TOL_H, K_AA_STEP, K_POL_INDEP) = range(24)
+ K_DET_TOL_H, K_AA_STEP, K_POL_INDEP, K_FIN_STEPS, K_FIN_REG) = range(26)
 #: Step rules as the kernel's integer codes.
 STEP_FIXED, STEP_ADAPTIVE, STEP_SWITCH = 0, 1, 2
 STEP_CODES = {'fixed': STEP_FIXED, 'adaptive': STEP_ADAPTIVE, 'switch': STEP_SWITCH}
@@ -94,8 +100,8 @@ STEP_CODES = {'fixed': STEP_FIXED, 'adaptive': STEP_ADAPTIVE, 'switch': STEP_SWI
 #: (test_pdnn checks it).  Before the loop: scale, initial_point; per iteration: the rest
 #: (plain_step without Anderson acceleration, the anderson_* phases and beta_commit with it).
 PHASES = ('scale', 'initial_point', 'track_best', 'stopping_test', 'polish_phase',
-          'detect_phase', 'switch_phase', 'euler_step', 'beta_update', 'plain_step',
-          'anderson_record', 'anderson_candidate', 'anderson_accept', 'beta_commit')
+          'detect_phase', 'switch_phase', 'finish_phase', 'euler_step', 'beta_update',
+          'plain_step', 'anderson_record', 'anderson_candidate', 'anderson_accept', 'beta_commit')
 
 
 #: Positions of the options in :meth:`PdnnOptions.vector` (the kernel's option vector).

@@ -29,11 +29,13 @@ driver).
 """
 
 import math
+import types
 
 import numba
 from numba import njit, prange
 import numpy as np
 
+from . import dual_active_set as D  # noqa: N812
 from . import pdnn_constants as C  # noqa: N812
 from .pdnn_constants import (  # noqa: F401
     K_AA_REG,
@@ -48,6 +50,8 @@ from .pdnn_constants import (  # noqa: F401
     K_DET_TOL,
     K_DET_TOL_H,
     K_DUAL_SCALE,
+    K_FIN_REG,
+    K_FIN_STEPS,
     K_GAMMA,
     K_LANCZOS_MARGIN,
     K_LANCZOS_STEPS,
@@ -90,11 +94,26 @@ def constants() -> np.ndarray:
     return np.array(C.vector(), dtype=np.float64)
 
 
+def _compiled(module, names):
+    """Compile the functions ``names`` of ``module`` (numpy-only code) with the kernel's options.
+
+    Each copy gets a globals dict in which the module's functions are the compiled copies, so
+    their calls to each other stay in compiled code; the source stays in one place.
+    """
+    space = dict(vars(module))
+    for name in names:
+        f = getattr(module, name)
+        space[name] = njit(**opts)(types.FunctionType(f.__code__, space, name, f.__defaults__))
+    return space
+
+
 #: The constants as read at import (``run_trusted`` passes them; tests may replace it).
 CONSTANTS = constants()
 inf = np.inf
 
 opts = dict(cache=True, nogil=True, error_model='numpy', fastmath=False)
+#: The dual active-set finisher, compiled from :mod:`.dual_active_set`.
+dual_active_set = _compiled(D, D.FUNCTIONS)['dual_active_set']
 
 
 @njit(**opts)
@@ -606,8 +625,8 @@ def lanczos_alpha(gt, es, n, m, w1, w2, kc):
 # The state of the one problem: scalars sc[S_*] and vectors vs[V_*] (length k); pdnn._State
 # holds the same quantities, batched, as attributes of the same names (lower case).
 (S_IT, S_RES, S_BEST_RES, S_NTIME, S_BETA, S_NEW_BETA, S_ALPHA_FIX, S_ADP, S_PLAIN,
- S_CHK_RES, S_CNT, S_POS, S_HAS_PREV, S_E_BEST, S_SINCE, S_NPN, S_EE) = range(17)
-NS = 17
+ S_CHK_RES, S_CNT, S_POS, S_HAS_PREV, S_E_BEST, S_SINCE, S_NPN, S_EE, S_FINISH) = range(18)
+NS = 18
 (V_ZETA, V_U, V_BEST_ZETA, V_Z_REF, V_E, V_V, V_D, V_F, V_G, V_CAND, V_U_C, V_Z_PREV,
  V_F_PREV, V_RVEC, V_W1, V_W2) = range(16)
 NV = 16
@@ -810,6 +829,85 @@ def polish_phase(sp, vs, sc, ko, kc, ws, acts, z_out, y_out, info):
 
 
 @njit(**opts)
+def null_space(h, n, sc, kc, nbasis):
+    """Dimension of the null space of H (its basis in nbasis), computed once per solve."""
+    if sc[S_NPN] < 0:
+        basis, npn = null_basis(h, n, kc[K_DET_TOL_H])
+        nbasis[:, :] = basis
+        sc[S_NPN] = npn
+    return int(sc[S_NPN])
+
+
+@njit(**opts)
+def finish_phase(raw, sp, vs, sc, ko, kc, ws, acts, nbasis, z_out, y_out, info):
+    """Phase 'finish': the dual active-set finisher once, at the first stall; True if done.
+
+    Goldfarb-Idnani (:mod:`.dual_active_set`) on the scaled QP, with H + FINISH_REG max|H| I
+    if H is only semidefinite; its point counts if it (or its polish) meets the stopping
+    test, its Farkas multipliers if they pass the certificate test.
+    """
+    if not (sc[S_FINISH] > 0.5 and sc[S_FINISH] < 1.5 and ko[O_POLISH] > 0.5):
+        return False
+    sc[S_FINISH] = 2.0
+    hs, gt, es, eta, lo, hi, lo_u, hi_u, xs, fs = sp
+    h, c, e, b, zmin, zmax = raw
+    n = hs.shape[0]
+    k = eta.shape[0]
+    m = k - n
+    cand, u_c, rvec = vs[V_CAND], vs[V_U_C], vs[V_RVEC]
+    bs = np.empty(m)
+    for i in range(m):
+        bs[i] = -eta[n + i]
+    cert = np.zeros(m)
+    steps = int(kc[K_FIN_STEPS]) * (m + 2 * n) + 100
+    hmax = 0.0
+    for i in range(n):
+        for j in range(n):
+            hmax = max(hmax, abs(hs[i, j]))
+    status, used = D.DAS_FAILED, 0.0
+    for reg in (0.0, kc[K_FIN_REG] * max(hmax, 1e-300)):
+        used = reg
+        status = dual_active_set(hs, eta[:n], es, bs, lo[:n], hi[:n], n, m, reg, steps,
+                                 cand[:n], cand[n:], cert)
+        if status != D.DAS_FAILED:
+            break
+    ntime = sc[S_NTIME] / ko[O_THETA]
+    if status == D.DAS_SOLVED:
+        mz(gt, es, n, m, cand, eta, u_c)
+        rp = residual(cand, u_c, xs, fs, lo_u, hi_u, k)
+        if rp > ko[O_TOL]:
+            rq = polish_chain(sp, cand, u_c, ws, acts, False, ko[O_TOL], kc)
+            if rq < rp:
+                rp = rq
+                for j in range(k):
+                    cand[j] = ws[0, j]
+        if rp <= ko[O_TOL]:
+            finish(cand, xs, n, m, z_out, y_out, info, 1, sc[S_IT], rp, ntime)
+            return True
+    if status == D.DAS_FAILED or (status == D.DAS_SOLVED and used == 0.0):
+        return False
+    # a certificate: the Farkas multipliers, or z(reg) - z(2 reg) of the regularised
+    # minimisers (about d / (2 reg) along a direction d of unbounded descent, if there is
+    # one; the difference cancels their bounded part)
+    z2 = np.zeros(k)
+    if status == D.DAS_SOLVED and dual_active_set(hs, eta[:n], es, bs, lo[:n], hi[:n], n, m,
+                                                  2.0 * used, steps, z2[:n], z2[n:],
+                                                  cert) != D.DAS_SOLVED:
+        return False
+    for j in range(k):
+        rvec[j] = (cand[j] - z2[j]) * xs[j] if j < n and status == D.DAS_SOLVED else 0.0
+        if j >= n and status == D.DAS_INFEASIBLE:
+            rvec[j] = -cert[j - n] * xs[j]
+    code = certificate(h, c, e, b, zmin, zmax, n, m, rvec, kc, nbasis,
+                       null_space(h, n, sc, kc, nbasis))
+    if code == (3 if status == D.DAS_SOLVED else 2):
+        finish(vs[V_BEST_ZETA], xs, n, m, z_out, y_out, info, code, sc[S_IT],
+               sc[S_BEST_RES], ntime)
+        return True
+    return False
+
+
+@njit(**opts)
 def detect_phase(raw, sp, vs, sc, ko, kc, nbasis, z_out, y_out, info):
     """Phase 'detect': infeasibility / unboundedness certificates; True if one is found."""
     it = int(sc[S_IT])
@@ -820,11 +918,7 @@ def detect_phase(raw, sp, vs, sc, ko, kc, nbasis, z_out, y_out, info):
     n = c.shape[0]
     m = b.shape[0]
     k = n + m
-    if sc[S_NPN] < 0:
-        basis, npn = null_basis(h, n, kc[K_DET_TOL_H])
-        nbasis[:, :] = basis
-        sc[S_NPN] = npn
-    npn = int(sc[S_NPN])
+    npn = null_space(h, n, sc, kc, nbasis)
     zeta, rvec = vs[V_ZETA], vs[V_RVEC]
     residual_vector(zeta, vs[V_U], xs, fs, lo_u, hi_u, k, rvec)
     code = certificate(h, c, e, b, zmin, zmax, n, m, rvec, kc, nbasis, npn)
@@ -865,6 +959,8 @@ def switch_phase(sp, vs, sc, ko, kc):
         mz(sp[1], sp[2], n, k - n, vs[V_ZETA], sp[3], vs[V_U])
     elif stall and sc[S_ADP] < 0.5:
         sc[S_ADP] = 1.0
+        if sc[S_FINISH] < 0.5:
+            sc[S_FINISH] = 1.0         # the finisher runs next (phase 'finish')
         reset_history(sc)
         sc[S_E_BEST] = inf
         sc[S_SINCE] = 0.0
@@ -1076,6 +1172,8 @@ def solve_one(h_in, c, e, b, zmin, zmax, warm, has_warm, ko, kc, z_out, y_out, i
         if detect_phase(raw, sp, vs, sc, ko, kc, nbasis, z_out, y_out, info):
             return
         switch_phase(sp, vs, sc, ko, kc)
+        if finish_phase(raw, sp, vs, sc, ko, kc, ws, acts, nbasis, z_out, y_out, info):
+            return
         sc[S_IT] += 1.0
         euler_step(sp, vs, sc, ko, kc)
         beta_update(vs, sc, kc)

@@ -1,0 +1,77 @@
+"""The dual active-set finisher of the PDNN (Goldfarb-Idnani) against OSQP and Farkas."""
+
+import numpy as np
+import pytest
+
+from rmpc_controller.core import dual_active_set as D  # noqa: N812
+from rmpc_controller.core.osqp_backend import solve_qp_osqp
+from rmpc_controller.core.qp_generators import random_qp
+
+
+def _run(q, reg=0.0):
+    n, m = q.n, q.m
+    z, y, cert = np.zeros(n), np.zeros(m), np.zeros(m)
+    status = D.dual_active_set(q.H, q.c, q.E, q.b, q.z_min, q.z_max, n, m, reg,
+                               10 * (m + 2 * n) + 100, z, y, cert)
+    return status, z, y, cert
+
+
+@pytest.mark.parametrize('kind', ['solved', 'degenerate'])
+def test_strictly_convex_random_qps_match_osqp_and_the_kkt_conditions(kind):
+    rng = np.random.default_rng(13)
+    for _ in range(40):
+        n = int(rng.integers(1, 16))
+        q = random_qp(rng, n, int(rng.integers(0, 40)), float(10 ** rng.uniform(0, 4)), kind)
+        status, z, y, _ = _run(q)
+        assert status == D.DAS_SOLVED
+        ref = solve_qp_osqp(*q.args, eps_abs=1e-10, eps_rel=1e-10)
+        scale = max(1.0, np.linalg.norm(q.z_star))
+        assert np.linalg.norm(z - q.z_star) / scale <= 1e-7
+        assert np.linalg.norm(z - ref.z) / scale <= 1e-5    # OSQP's own accuracy
+        assert np.all(y <= 0.0)
+        assert np.all(q.E @ z - q.b <= 1e-9 * np.maximum(1.0, np.abs(q.b)))
+        assert np.all(np.abs(y * (q.E @ z - q.b)) <= 1e-9)
+        g = q.H @ z + q.c - q.E.T @ y          # the box's normal cone at z
+        free = (z > q.z_min + 1e-9) & (z < q.z_max - 1e-9)
+        assert np.max(np.abs(g[free]), initial=0.0) <= 1e-8 * max(1.0, np.abs(q.c).max())
+
+
+def test_infeasible_rows_give_a_farkas_certificate():
+    rng = np.random.default_rng(5)
+    for _ in range(30):
+        q = random_qp(rng, int(rng.integers(1, 12)), int(rng.integers(2, 30)), 100.0,
+                      'infeasible')
+        status, _, _, cert = _run(q)
+        if status == D.DAS_SOLVED:          # infeasible only through the box: must fail
+            pytest.fail('an infeasible QP was solved')
+        assert status == D.DAS_INFEASIBLE
+        assert np.all(cert >= 0.0) and cert.max() > 0.0
+        # min over the box of cert^T (E z - b) > 0: no point of the box meets the rows
+        g = cert @ q.E
+        lo, hi = q.z_min, q.z_max
+        zb = np.where(g > 0, lo, hi)
+        assert np.all(np.isfinite(zb[np.abs(g) > 1e-9 * cert.max()]))
+        zb = np.where(np.abs(g) > 1e-9 * cert.max(), zb, 0.0)
+        assert g @ zb - cert @ q.b > 1e-9 * cert.max()
+
+
+def test_a_semidefinite_hessian_is_refused_without_regularisation():
+    rng = np.random.default_rng(2)
+    q = random_qp(rng, 6, 8, 10.0, 'unbounded')
+    assert _run(q)[0] == D.DAS_FAILED
+    assert _run(q, reg=1e-6 * np.abs(q.H).max())[0] == D.DAS_SOLVED
+
+
+def test_the_kernel_compiles_the_same_functions():
+    numba = pytest.importorskip('numba')
+    from rmpc_controller.core import pdnn_kernel as K  # noqa: N812
+    assert isinstance(K.dual_active_set, numba.core.registry.CPUDispatcher)
+    rng = np.random.default_rng(3)
+    q = random_qp(rng, 9, 25, 1e3, 'solved')
+    n, m = q.n, q.m
+    out = [np.zeros(n), np.zeros(m), np.zeros(m)]
+    st = K.dual_active_set(q.H, q.c, q.E, q.b, q.z_min, q.z_max, n, m, 0.0, 500, *out)
+    ref = _run(q)
+    assert st == ref[0] == D.DAS_SOLVED
+    np.testing.assert_allclose(out[0], ref[1], rtol=0, atol=1e-12)
+    np.testing.assert_allclose(out[1], ref[2], rtol=0, atol=1e-12)
