@@ -722,16 +722,19 @@ def test_backends_agree_phase_by_phase(step, monkeypatch):
     assert want <= seen, seen
 
 
-#: QPs of random_suite(10000, seed 0) on which the network stalls and the dual active-set
-#: finisher (issue 13) gives the answer: the cap at small n with many rows (714: n = 2,
-#: m = 4, cond 48, Anderson ran the multipliers along a ray; 3147: n = 1, m = 151; 911:
-#: n = 2, m = 171), a degenerate vertex (1391), a semidefinite H (2143, 4192), infeasible
-#: rows no network certificate had caught (87, 423) and unbounded QPs (338, 728).
-FINISHED_RANDOM = (714, 3147, 911, 1391, 2143, 4192, 87, 423, 338, 728)
-#: Still open (issue 13): answers whose residual meets tol 1e-9 while z is 1e-4 from z*
-#: (180, 1205, 1895, 4040: cond(H) 2e4 to 5e5), and semidefinite H with at most one row
-#: (2603, 5219) where the finisher's regularised point does not polish to a solution.
-HARD_RANDOM = (180, 1205, 1895, 4040, 2603, 5219)
+#: QPs of random_suite(10000, seed 0) the dual active-set finisher (issue 13) answers: at a
+#: stall of the network, the cap at small n with many rows (714: n = 2, m = 4, cond 48,
+#: Anderson ran the multipliers along a ray; 3147: n = 1, m = 151; 911: n = 2, m = 171), a
+#: degenerate vertex (1391), a semidefinite H (2143, 4192), infeasible rows no network
+#: certificate had caught (87, 423) and unbounded QPs (338, 728); as the refinement of an
+#: inexact answer, residuals that met tol 1e-9 with z 1e-4 from z* (180, 1205, 1895, 4040:
+#: cond(H) 2e4 to 5e5).
+FINISHED_RANDOM = (714, 3147, 911, 1391, 2143, 4192, 87, 423, 338, 728, 180, 1205, 1895,
+                   4040)
+#: Still open (issue 13): a semidefinite H with at most one row (2603, 5219), where the
+#: finisher's regularised point (H + 1e-9 max|H| I) stays at residual 1e-5 and the network
+#: reaches the cap.
+HARD_RANDOM = (2603, 5219)
 
 
 def _random_failures(indices, backend):

@@ -719,6 +719,7 @@ def _stopping_test(prob, st, opts, out):
             zp, rp = _polish_chain(prob, idx[j], st.zeta[idx[j]], st.u[idx[j]], opts.tol, None)
             if rp <= res_f[j]:
                 src[j], res_f[j] = zp, rp
+            src[j], res_f[j] = _refine(prob, st, idx[j], opts, src[j], res_f[j])
         out.write(st.ids[idx], src * prob.xs[idx], ok, res_f, st.it,
                   st.ntime[idx] / opts.theta, ok)
         st.done |= fin
@@ -732,6 +733,7 @@ def _polish_phase(prob, st, opts, out):
     for a in np.flatnonzero(~st.done):
         zp, rp = _polish_chain(prob, a, st.zeta[a], st.u[a], opts.tol, st.last_act)
         if rp <= opts.tol:
+            zp, rp = _refine(prob, st, a, opts, zp, rp)
             out.write(st.ids[a], zp * prob.xs[a], True, rp, st.it, st.ntime[a] / opts.theta, 1)
             st.done[a] = True
 
@@ -792,56 +794,93 @@ def _switch_phase(prob, st, opts):
 def _finish_phase(prob, st, opts, out):
     """Phase 'finish': the dual active-set finisher once, at the first stall (with polish).
 
-    Goldfarb-Idnani (:mod:`.dual_active_set`) on the scaled QP, with H + FINISH_REG max|H| I
-    if H is only semidefinite; its point counts if it (or its polish) meets the stopping
-    test, its Farkas multipliers if they pass the certificate test.
+    Its point counts if it (or its polish) meets the stopping test, its certificate if it
+    passes the certificate test (:func:`_finisher`).
     """
     run = np.flatnonzero((st.finish == 1) & ~st.done) if opts.polish else ()
-    st.finish[st.finish == 1] = 2
-    n, m = prob.n, prob.m
     for a in run:
-        hs, es, eta = prob.gt[a][:, :n], prob.es[a], prob.eta[a]
-        lo, hi = prob.lo[a][:n], prob.hi[a][:n]
-        cand, cert = np.zeros(n + m), np.zeros(m)
-        steps = C.FINISH_STEPS * (m + 2 * n) + 100
-        status, used = D.DAS_FAILED, 0.0
-        for reg in (0.0, C.FINISH_REG * max(np.max(np.abs(hs)), 1e-300)):
-            used = reg
-            status = D.dual_active_set(hs, eta[:n], es, -eta[n:], lo, hi, n, m, reg, steps,
-                                       cand[:n], cand[n:], cert)
-            if status != D.DAS_FAILED:
-                break
-        one = prob.take([a])
-        ntime = st.ntime[a] / opts.theta
-        if status == D.DAS_SOLVED:
-            u_c = one.mz(cand[None])[0] + one.eta[0]
-            rp = one.residual(cand[None], u_c[None])[0]
-            if rp > opts.tol:
-                zq, rq = _polish_chain(prob, a, cand, u_c, opts.tol, None)
-                if rq < rp:
-                    cand, rp = zq, rq
-            if rp <= opts.tol:
-                out.write(st.ids[a], cand * prob.xs[a], True, rp, st.it, ntime, 1)
-                st.done[a] = True
-                continue
-        if status == D.DAS_FAILED or (status == D.DAS_SOLVED and used == 0.0):
-            continue
-        # a certificate: the Farkas multipliers, or z(reg) - z(2 reg) of the regularised
-        # minimisers (about d / (2 reg) along a direction d of unbounded descent, if there
-        # is one; the difference cancels their bounded part)
-        if status == D.DAS_SOLVED:
-            z2 = np.zeros(n + m)
-            if D.dual_active_set(hs, eta[:n], es, -eta[n:], lo, hi, n, m, 2.0 * used, steps,
-                                 z2[:n], z2[n:], cert) != D.DAS_SOLVED:
-                continue
-            dz = np.concatenate([(cand[:n] - z2[:n]) * prob.xs[a][:n], np.zeros(m)])
-        else:
-            dz = np.concatenate([np.zeros(n), -cert * prob.xs[a][n:]])
-        code = 3 if status == D.DAS_SOLVED else 2
-        if _certificates(one, dz[None])[0] == code:
-            out.write(st.ids[a], st.best_zeta[a] * prob.xs[a], False, st.best_res[a],
-                      st.it, ntime, code)
-            st.done[a] = True
+        code, zp, rp = _finisher(prob, st, a, opts)
+        if code == 1:
+            out.write(st.ids[a], zp * prob.xs[a], True, rp, st.it, st.ntime[a] / opts.theta, 1)
+        elif code:
+            out.write(st.ids[a], st.best_zeta[a] * prob.xs[a], False, st.best_res[a], st.it,
+                      st.ntime[a] / opts.theta, code)
+        st.done[a] = code > 0
+    st.finish[st.finish == 1] = 2
+
+
+def _refine(prob, st, a, opts, zp, rp):
+    """(zeta, residual) of a solved problem, refined by the finisher if zp is not exact.
+
+    A residual above FINISH_EXACT max(1, |zeta|) means that zp is no exact KKT point of an
+    active set; with an ill-conditioned H it may then lie far from the solution although
+    its residual meets tol, so the finisher (once per solve) is tried and kept if better.
+    """
+    if not (opts.polish and st.finish[a] < 2 and
+            rp > C.FINISH_EXACT * max(1.0, np.max(np.abs(zp * prob.xs[a])))):
+        return zp, rp
+    code, zq, rq = _finisher(prob, st, a, opts)
+    return (zq, rq) if code == 1 and rq < rp else (zp, rp)
+
+
+def _finisher(prob, st, a, opts):
+    """Goldfarb-Idnani (:mod:`.dual_active_set`) on problem a: (code, scaled zeta, residual).
+
+    On the scaled QP, with H + reg I (reg = FINISH_REG max|H|) if H is only semidefinite.
+    code 1: a point that meets
+    the stopping test (polished if needed); 2 / 3: the Farkas multipliers / z(reg) - z(2 reg)
+    pass the infeasibility / unboundedness certificate test; 0: neither.
+    """
+    st.finish[a] = 2
+    n, m = prob.n, prob.m
+    hs, es, eta = prob.gt[a][:, :n], prob.es[a], prob.eta[a]
+    lo, hi = prob.lo[a][:n], prob.hi[a][:n]
+    cand, cert = np.zeros(n + m), np.zeros(m)
+    steps = C.FINISH_STEPS * (m + 2 * n) + 100
+
+    def das(reg, c, out):
+        return D.dual_active_set(hs, c, es, -eta[n:], lo, hi, n, m, reg, steps, out[:n],
+                                 out[n:], cert)
+    status, used = D.DAS_FAILED, 0.0
+    for reg in (0.0, C.FINISH_REG * max(np.max(np.abs(hs)), 1e-300)):
+        used = reg
+        status = das(reg, eta[:n], cand)
+        if status != D.DAS_FAILED:
+            break
+    if status == D.DAS_FAILED:
+        return 0, None, np.inf
+    if status == D.DAS_SOLVED:
+        zp, rp = _finisher_point(prob, a, cand, opts)
+        if rp <= opts.tol:
+            return 1, zp, rp
+        if used == 0.0:
+            return 0, None, np.inf
+    # a certificate: the Farkas multipliers, or z(reg) - z(2 reg) of the regularised
+    # minimisers (about d / (2 reg) along a direction d of unbounded descent, if there is
+    # one; the difference cancels their bounded part)
+    if status == D.DAS_SOLVED:
+        z2 = np.zeros(n + m)
+        if das(2.0 * used, eta[:n], z2) != D.DAS_SOLVED:
+            return 0, None, np.inf
+        dz = np.concatenate([(cand[:n] - z2[:n]) * prob.xs[a][:n], np.zeros(m)])
+    else:
+        dz = np.concatenate([np.zeros(n), -cert * prob.xs[a][n:]])
+    code = 3 if status == D.DAS_SOLVED else 2
+    if _certificates(prob.take([a]), dz[None])[0] == code:
+        return code, None, np.inf
+    return 0, None, np.inf
+
+
+def _finisher_point(prob, a, cand, opts):
+    """(point, residual) of the finisher's point cand, or its polish if that is better."""
+    one = prob.take([a])
+    u_c = one.mz(cand[None])[0] + one.eta[0]
+    rp = one.residual(cand[None], u_c[None])[0]
+    if rp > opts.tol:
+        zq, rq = _polish_chain(prob, a, cand, u_c, opts.tol, None)
+        if rq < rp:
+            return zq, rq
+    return cand.copy(), rp
 
 
 def _euler_step(prob, st, opts):

@@ -67,6 +67,11 @@ SWITCH_PROGRESS = 0.5
 #: polish to one that does).
 FINISH_STEPS = 10
 FINISH_REG = 1e-9
+#: A solved point whose residual exceeds FINISH_EXACT * max(1, |zeta|_inf) is no exact KKT
+#: point of an active set (rounding gives 1e-16 to 1e-12); with polishing the finisher is
+#: then run once and its point kept if its residual is smaller (at cond(H) 1e5 a residual of
+#: 1e-11 can be 1e-4 from the solution).
+FINISH_EXACT = 1e-12
 #: Infeasibility / unboundedness certificates: every DETECT_EVERY iterations the change of
 #: the iterate since the previous check is tested as a Farkas certificate (relative
 #: tolerance DETECT_TOL), as OSQP does with its iterate differences (Banjac et al. 2019).
@@ -87,11 +92,11 @@ KERNEL_NAMES = ('GAMMA', 'DUAL_SCALE', 'RUIZ_ITERATIONS', 'SCALE_MIN', 'SCALE_MA
                 'BETA_MIN', 'BETA_MAX', 'AA_SAFEGUARD', 'AA_REGULARIZATION', 'POLISH_EVERY',
                 'POLISH_NEWTON', 'POLISH_PIVOT', 'SWITCH_WINDOW', 'SWITCH_PROGRESS',
                 'DETECT_EVERY', 'DETECT_TOL', 'DETECT_TOL_H', 'AA_STEP_LIMIT',
-                'POLISH_INDEPENDENT', 'FINISH_STEPS', 'FINISH_REG')
+                'POLISH_INDEPENDENT', 'FINISH_STEPS', 'FINISH_REG', 'FINISH_EXACT')
 (K_GAMMA, K_DUAL_SCALE, K_RUIZ, K_SMIN, K_SMAX, K_LANCZOS_STEPS, K_LANCZOS_MARGIN,
  K_BETA_LOW, K_BETA_HIGH, K_BETA_FACTOR, K_BETA_MIN, K_BETA_MAX, K_AA_SAFE, K_AA_REG,
  K_POL_EVERY, K_POL_NEWTON, K_POL_PIVOT, K_SW_WINDOW, K_SW_PROGRESS, K_DET_EVERY, K_DET_TOL,
- K_DET_TOL_H, K_AA_STEP, K_POL_INDEP, K_FIN_STEPS, K_FIN_REG) = range(26)
+ K_DET_TOL_H, K_AA_STEP, K_POL_INDEP, K_FIN_STEPS, K_FIN_REG, K_FIN_EXACT) = range(27)
 #: Step rules as the kernel's integer codes.
 STEP_FIXED, STEP_ADAPTIVE, STEP_SWITCH = 0, 1, 2
 STEP_CODES = {'fixed': STEP_FIXED, 'adaptive': STEP_ADAPTIVE, 'switch': STEP_SWITCH}

@@ -50,6 +50,7 @@ from .pdnn_constants import (  # noqa: F401
     K_DET_TOL,
     K_DET_TOL_H,
     K_DUAL_SCALE,
+    K_FIN_EXACT,
     K_FIN_REG,
     K_FIN_STEPS,
     K_GAMMA,
@@ -793,7 +794,7 @@ def track_best(sp, vs, sc):
 
 
 @njit(**opts)
-def stopping_test(sp, vs, sc, ko, kc, ws, acts, z_out, y_out, info):
+def stopping_test(raw, sp, vs, sc, ko, kc, ws, acts, nbasis, z_out, y_out, info):
     """Phase 'stopping test': converged (polished first) or at the cap; True when done."""
     xs = sp[8]
     n = sp[0].shape[0]
@@ -803,9 +804,11 @@ def stopping_test(sp, vs, sc, ko, kc, ws, acts, z_out, y_out, info):
     if res <= tol and ko[O_POLISH] > 0.5:     # polish the network's solution (accuracy)
         rp = polish_chain(sp, vs[V_ZETA], vs[V_U], ws, acts, False, tol, kc)
         if rp <= res:
+            rp = refine(raw, sp, vs, sc, ko, kc, ws, acts, nbasis, ws[0], rp)
             finish(ws[0], xs, n, m, z_out, y_out, info, 1, it, rp, ntime)
             return True
     if res <= tol:
+        res = refine(raw, sp, vs, sc, ko, kc, ws, acts, nbasis, vs[V_ZETA], res)
         finish(vs[V_ZETA], xs, n, m, z_out, y_out, info, 1, it, res, ntime)
         return True
     if it >= ko[O_MAX_ITER]:
@@ -815,12 +818,13 @@ def stopping_test(sp, vs, sc, ko, kc, ws, acts, z_out, y_out, info):
 
 
 @njit(**opts)
-def polish_phase(sp, vs, sc, ko, kc, ws, acts, z_out, y_out, info):
+def polish_phase(raw, sp, vs, sc, ko, kc, ws, acts, nbasis, z_out, y_out, info):
     """Phase 'polish': every POLISH_EVERY iterations the active-set chain; True if solved."""
     if not (ko[O_POLISH] > 0.5 and int(sc[S_IT]) % int(kc[K_POL_EVERY]) == 0):
         return False
     rp = polish_chain(sp, vs[V_ZETA], vs[V_U], ws, acts, True, ko[O_TOL], kc)
     if rp <= ko[O_TOL]:
+        rp = refine(raw, sp, vs, sc, ko, kc, ws, acts, nbasis, ws[0], rp)
         n = sp[0].shape[0]
         finish(ws[0], sp[8], n, sp[8].shape[0] - n, z_out, y_out, info, 1, sc[S_IT], rp,
                sc[S_NTIME] / ko[O_THETA])
@@ -842,19 +846,66 @@ def null_space(h, n, sc, kc, nbasis):
 def finish_phase(raw, sp, vs, sc, ko, kc, ws, acts, nbasis, z_out, y_out, info):
     """Phase 'finish': the dual active-set finisher once, at the first stall; True if done.
 
-    Goldfarb-Idnani (:mod:`.dual_active_set`) on the scaled QP, with H + FINISH_REG max|H| I
-    if H is only semidefinite; its point counts if it (or its polish) meets the stopping
-    test, its Farkas multipliers if they pass the certificate test.
+    Its point counts if it (or its polish) meets the stopping test, its certificate if it
+    passes the certificate test (:func:`finisher`).
     """
-    if not (sc[S_FINISH] > 0.5 and sc[S_FINISH] < 1.5 and ko[O_POLISH] > 0.5):
+    if not (sc[S_FINISH] > 0.5 and sc[S_FINISH] < 1.5):
         return False
     sc[S_FINISH] = 2.0
+    if ko[O_POLISH] < 0.5:
+        return False
+    code, rp = finisher(raw, sp, vs, sc, ko, kc, ws, acts, nbasis)
+    n = sp[0].shape[0]
+    m = sp[8].shape[0] - n
+    ntime = sc[S_NTIME] / ko[O_THETA]
+    if code == 1:
+        finish(vs[V_CAND], sp[8], n, m, z_out, y_out, info, 1, sc[S_IT], rp, ntime)
+    elif code:
+        finish(vs[V_BEST_ZETA], sp[8], n, m, z_out, y_out, info, code, sc[S_IT],
+               sc[S_BEST_RES], ntime)
+    return code > 0
+
+
+@njit(**opts)
+def refine(raw, sp, vs, sc, ko, kc, ws, acts, nbasis, zp, rp):
+    """Residual of the solved point zp, refined in place by the finisher if zp is not exact.
+
+    A residual above FINISH_EXACT max(1, |zeta|) means that zp is no exact KKT point of an
+    active set; with an ill-conditioned H it may then lie far from the solution although
+    its residual meets tol, so the finisher (once per solve) is tried and kept if better.
+    """
+    if ko[O_POLISH] < 0.5 or sc[S_FINISH] > 1.5:
+        return rp
+    xs = sp[8]
+    zmax_ = 1.0
+    for j in range(xs.shape[0]):
+        zmax_ = max(zmax_, abs(zp[j] * xs[j]))
+    if rp <= kc[K_FIN_EXACT] * zmax_:
+        return rp
+    sc[S_FINISH] = 2.0
+    keep = zp.copy()              # zp may be the polish's buffer, which the finisher uses
+    code, rq = finisher(raw, sp, vs, sc, ko, kc, ws, acts, nbasis)
+    better = code == 1 and rq < rp
+    for j in range(xs.shape[0]):
+        zp[j] = vs[V_CAND, j] if better else keep[j]
+    return rq if better else rp
+
+
+@njit(**opts)
+def finisher(raw, sp, vs, sc, ko, kc, ws, acts, nbasis):
+    """Goldfarb-Idnani (:mod:`.dual_active_set`) on the problem: (code, residual).
+
+    On the scaled QP, with H + reg I (reg = FINISH_REG max|H|) if H is only semidefinite.
+    code 1: the point vs[V_CAND]
+    meets the stopping test (polished if needed); 2 / 3: the Farkas multipliers /
+    z(reg) - z(2 reg) pass the infeasibility / unboundedness certificate test; 0: neither.
+    """
     hs, gt, es, eta, lo, hi, lo_u, hi_u, xs, fs = sp
     h, c, e, b, zmin, zmax = raw
     n = hs.shape[0]
     k = eta.shape[0]
     m = k - n
-    cand, u_c, rvec = vs[V_CAND], vs[V_U_C], vs[V_RVEC]
+    cand, rvec = vs[V_CAND], vs[V_RVEC]
     bs = np.empty(m)
     for i in range(m):
         bs[i] = -eta[n + i]
@@ -871,21 +922,15 @@ def finish_phase(raw, sp, vs, sc, ko, kc, ws, acts, nbasis, z_out, y_out, info):
                                  cand[:n], cand[n:], cert)
         if status != D.DAS_FAILED:
             break
-    ntime = sc[S_NTIME] / ko[O_THETA]
+    if status == D.DAS_FAILED:
+        return 0, inf
+    z1 = cand.copy()
     if status == D.DAS_SOLVED:
-        mz(gt, es, n, m, cand, eta, u_c)
-        rp = residual(cand, u_c, xs, fs, lo_u, hi_u, k)
-        if rp > ko[O_TOL]:
-            rq = polish_chain(sp, cand, u_c, ws, acts, False, ko[O_TOL], kc)
-            if rq < rp:
-                rp = rq
-                for j in range(k):
-                    cand[j] = ws[0, j]
+        rp = finisher_point(sp, vs, ws, acts, ko, kc)
         if rp <= ko[O_TOL]:
-            finish(cand, xs, n, m, z_out, y_out, info, 1, sc[S_IT], rp, ntime)
-            return True
-    if status == D.DAS_FAILED or (status == D.DAS_SOLVED and used == 0.0):
-        return False
+            return 1, rp
+        if used == 0.0:
+            return 0, inf
     # a certificate: the Farkas multipliers, or z(reg) - z(2 reg) of the regularised
     # minimisers (about d / (2 reg) along a direction d of unbounded descent, if there is
     # one; the difference cancels their bounded part)
@@ -893,18 +938,35 @@ def finish_phase(raw, sp, vs, sc, ko, kc, ws, acts, nbasis, z_out, y_out, info):
     if status == D.DAS_SOLVED and dual_active_set(hs, eta[:n], es, bs, lo[:n], hi[:n], n, m,
                                                   2.0 * used, steps, z2[:n], z2[n:],
                                                   cert) != D.DAS_SOLVED:
-        return False
+        return 0, inf
     for j in range(k):
-        rvec[j] = (cand[j] - z2[j]) * xs[j] if j < n and status == D.DAS_SOLVED else 0.0
+        rvec[j] = (z1[j] - z2[j]) * xs[j] if j < n and status == D.DAS_SOLVED else 0.0
         if j >= n and status == D.DAS_INFEASIBLE:
             rvec[j] = -cert[j - n] * xs[j]
-    code = certificate(h, c, e, b, zmin, zmax, n, m, rvec, kc, nbasis,
-                       null_space(h, n, sc, kc, nbasis))
-    if code == (3 if status == D.DAS_SOLVED else 2):
-        finish(vs[V_BEST_ZETA], xs, n, m, z_out, y_out, info, code, sc[S_IT],
-               sc[S_BEST_RES], ntime)
-        return True
-    return False
+    code = 3 if status == D.DAS_SOLVED else 2
+    if certificate(h, c, e, b, zmin, zmax, n, m, rvec, kc, nbasis,
+                   null_space(h, n, sc, kc, nbasis)) == code:
+        return code, inf
+    return 0, inf
+
+
+@njit(**opts)
+def finisher_point(sp, vs, ws, acts, ko, kc):
+    """Residual of the finisher's point vs[V_CAND], replaced by its polish if that is better."""
+    hs, gt, es, eta, lo, hi, lo_u, hi_u, xs, fs = sp
+    n = hs.shape[0]
+    k = eta.shape[0]
+    cand, u_c = vs[V_CAND], vs[V_U_C]
+    mz(gt, es, n, k - n, cand, eta, u_c)
+    rp = residual(cand, u_c, xs, fs, lo_u, hi_u, k)
+    if rp > ko[O_TOL]:
+        keep = cand.copy()
+        rq = polish_chain(sp, keep, u_c.copy(), ws, acts, False, ko[O_TOL], kc)
+        if rq < rp:
+            rp = rq
+            for j in range(k):
+                cand[j] = ws[0, j]
+    return rp
 
 
 @njit(**opts)
@@ -1165,9 +1227,9 @@ def solve_one(h_in, c, e, b, zmin, zmax, warm, has_warm, ko, kc, z_out, y_out, i
     nbasis = np.zeros((n, n))
     while True:
         track_best(sp, vs, sc)
-        if stopping_test(sp, vs, sc, ko, kc, ws, acts, z_out, y_out, info):
+        if stopping_test(raw, sp, vs, sc, ko, kc, ws, acts, nbasis, z_out, y_out, info):
             return
-        if polish_phase(sp, vs, sc, ko, kc, ws, acts, z_out, y_out, info):
+        if polish_phase(raw, sp, vs, sc, ko, kc, ws, acts, nbasis, z_out, y_out, info):
             return
         if detect_phase(raw, sp, vs, sc, ko, kc, nbasis, z_out, y_out, info):
             return
