@@ -87,6 +87,10 @@ def test_quick_json_structure(capsys):
     assert all(b['converged'] == 1.0 for v in out['batched'].values() for b in v.values())
     assert out['memory']['peak_rss_mb'] > 0
     assert out['machine']['numpy'] == np.__version__
+    rand = {k: v for k, v in out['random_qps'].items() if isinstance(v, dict)}
+    assert set(rand) == {'numba', 'numpy', 'batched (numba)', 'batched (numpy)'}
+    for key, v in rand.items():     # solved to 1e-6 of the reference, certificates found
+        assert v['converged_fraction'] == 1.0 and v['detected_fraction'] == 1.0, key
 
 
 # ------------------------------------------------------------------------- PDNN backends

@@ -65,14 +65,14 @@ ROUNDS = 3
 def configs(mode: str) -> list[tuple[str, ControllerConfig, Any]]:
     """(scenario name, controller config, scenario) of the four scenarios in ``mode``.
 
-    The robot file's parameters with its clock excitation (lambda 0.75, alpha 0.3) and the
-    paper's Q = R = 0.1, the setting docs/benchmarks.md was measured with.
+    The parameters of the scenario's robot file (config/<robot>.yaml) as shipped, with
+    ``robust`` set to ``mode``.
     """
     data = scen.load()
     out = []
     for name, sc in data['scenarios'].items():
         opts = scen.controller_params(sc.robot.name)
-        opts.update(excitation='clock', q_xi2=0.1, r_u2=0.1, robust=mode)
+        opts.update(robust=mode)
         out.append((name, ControllerConfig.from_dict(opts), sc))
     return out
 
@@ -440,6 +440,8 @@ def _random_stats(rows):
     for kind in ('infeasible', 'unbounded'):
         sel = [r for r in rows if r[0] == kind]
         out[f'{kind}_detected'] = f'{sum(r[1] for r in sel)}/{len(sel)}'
+    cert = [r for r in rows if r[0] in ('infeasible', 'unbounded')]
+    out['detected_fraction'] = float(np.mean([r[1] for r in cert])) if cert else 1.0
     out['false_certificates'] = int(sum(1 for r in rows if r[2] in ('infeasible', 'unbounded')
                                         and r[2] != r[0]))
     t = np.array([r[4] for r in rows])
@@ -590,6 +592,8 @@ def run(quick: bool = False) -> dict[str, Any]:
         'pdnn/daqp <= 1 (worst QP type)': max(v['ratios']['pdnn/daqp'] for v in qps.values()),
         'random QPs converged fraction == 1 (numba, numpy, batched)': min(
             rand[k]['converged_fraction'] for k in rand if isinstance(rand[k], dict)),
+        'random QPs infeasible/unbounded detected fraction == 1 (numba, numpy, batched)': min(
+            rand[k]['detected_fraction'] for k in rand if isinstance(rand[k], dict)),
     }
     for mode in MODES:
         targets[f'tick p99 <= 1 ms (pdnn, {mode})'] = ticks[f'pdnn ({mode})']['p99_ms']
