@@ -769,3 +769,45 @@ def test_the_finisher_solves_or_certifies_where_the_network_stalls(backend):
 @pytest.mark.xfail(strict=True, reason='issue 13: open convergence failures of the defaults')
 def test_hard_random_qps_of_the_benchmark():
     assert not _random_failures(HARD_RANDOM, 'numba')
+
+
+@pytest.mark.skipif(importlib.util.find_spec('numba') is None, reason='numba missing')
+@pytest.mark.parametrize('index', [714, 87, 338])
+def test_backends_agree_on_the_finish_phase(index):
+    """The phase 'finish' of both backends, on the same state, gives the same answer.
+
+    QP 714 of random_suite(seed 0) is solvable, 87 infeasible, 338 unbounded; the finisher
+    solves from scratch, so the state is the initial point with the finisher due.
+    """
+    from rmpc_controller.core import pdnn
+    from rmpc_controller.core import pdnn_constants as C  # noqa: N812
+    from rmpc_controller.core import pdnn_kernel as K  # noqa: N812
+    from rmpc_controller.core.qp_generators import random_suite
+    q = random_suite(index + 1, 0)[index]
+    opts = C.PdnnOptions()
+    ko, kc = np.array(opts.vector()), np.array(C.vector())
+    data = validate_qp(*q.args, None)
+    prob = pdnn._scale(data, opts.scaling)
+    st = pdnn._initial_point(data, prob, opts)
+    pdnn._track_best(prob, st)
+    st.finish[:] = 1
+    out = pdnn._Outputs(1, q.n, q.m)
+    pdnn._finish_phase(prob, st, opts, out)
+    h = K.symmetrise(data.H[0], q.n)
+    raw = (h, data.c[0], data.E[0], data.b[0], data.z_min[0], data.z_max[0])
+    sp = K.scale(*raw, ko, kc)
+    k = q.n + q.m
+    vs, sc = np.zeros((K.NV, k)), np.zeros(K.NS)
+    K.initial_point(sp, np.zeros(k), False, ko, vs, sc)
+    K.track_best(sp, vs, sc)
+    sc[K.S_FINISH] = 1.0
+    ws, acts = np.empty((3, k)), np.zeros((3, k), np.int8)
+    acts[2, :] = 2
+    z_out, y_out, info = np.zeros(q.n), np.zeros(q.m), np.zeros(5)
+    assert K.finish_phase(raw, sp, vs, sc, ko, kc, ws, acts, np.zeros((q.n, q.n)), z_out,
+                          y_out, info)
+    assert st.done[0] and sc[K.S_FINISH] == 2.0 and st.finish[0] == 2
+    want = {'solved': 1, 'infeasible': 2, 'unbounded': 3}[q.status]
+    assert out.status[0] == int(info[4]) == want
+    np.testing.assert_allclose(z_out, out.z[0], rtol=0, atol=1e-9)
+    np.testing.assert_allclose(y_out, out.y[0], rtol=0, atol=1e-9)

@@ -100,13 +100,29 @@ chain usually ends at the solution at iteration 0, so most solves take no Euler 
 all; the network steps are the globalisation when it does not (the Newton chain alone
 can cycle).
 
+Finisher (with ``polish=True``)
+-------------------------------
+The dual active-set method of Goldfarb & Idnani (Math. Programming 27, 1983;
+:mod:`rmpc_controller.core.dual_active_set`, one implementation that the kernel compiles)
+is the safeguard of the network where its own safeguards are slow: (i) at the first stall of
+``step='switch'`` (the best residual has not halved in ``SWITCH_WINDOW`` steps) and (ii) when
+an answer meets ``tol`` but is no exact KKT point of an active set (residual above
+``FINISH_EXACT`` max(1, |zeta|): with an ill-conditioned H such a point can lie 1e-4 from
+the solution).  It runs once per solve on the scaled QP (the box bounds as rows), with
+H + ``FINISH_REG`` max|H| I if H is only semidefinite.  Its point is taken only if it (or
+its polish) meets the stopping test and, in case (ii), has a smaller residual; if the
+constraints are infeasible its Farkas multipliers, and if the regularised minimiser grows
+like 1 / reg the difference z(reg) - z(2 reg), must pass the certificate test of
+``detect_phase`` before ``QPResult.status`` says 'infeasible' / 'unbounded'.  Otherwise the
+network goes on.  ``polish=False`` (the paper's network alone) never runs it.
+
 Phases and backends
 -------------------
 One solve is the same sequence of named phases in both backends
 (:data:`~rmpc_controller.core.pdnn_constants.PHASES`): ``scale``, ``initial_point``, then per
 iteration ``track_best`` (residual, best iterate), ``stopping_test`` (with the final polish),
 ``polish_phase``, ``detect_phase`` (certificates), ``switch_phase`` (the step-rule switch),
-``euler_step``, ``beta_update``, and either ``plain_step`` (``accel='none'``) or
+``finish_phase`` (the finisher at the first stall), ``euler_step``, ``beta_update``, and either ``plain_step`` (``accel='none'``) or
 ``anderson_record``, ``anderson_candidate``, ``anderson_accept`` and ``beta_commit``.  The
 options of a solve are one frozen :class:`~rmpc_controller.core.pdnn_constants.PdnnOptions`
 passed down to both.  ``backend='numpy'`` is this module, the reference: the phases run on
