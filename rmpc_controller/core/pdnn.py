@@ -123,10 +123,11 @@ One solve is the same sequence of named phases in both backends
 iteration ``track_best`` (residual, best iterate), ``stopping_test`` (with the final polish),
 ``polish_phase``, ``detect_phase`` (certificates), ``switch_phase`` (the step-rule switch),
 ``finish_phase`` (the finisher at the first stall), ``euler_step``, ``beta_update``, and
-either ``plain_step`` (``accel='none'``) or ``anderson_record``, ``anderson_candidate``, ``anderson_accept`` and ``beta_commit``.  The
-options of a solve are one frozen :class:`~rmpc_controller.core.pdnn_constants.PdnnOptions`
-passed down to both.  ``backend='numpy'`` is this module, the reference: the phases run on
-the whole active batch (``_State``; finished problems are compacted away).
+either ``plain_step`` (``accel='none'``) or ``anderson_record``, ``anderson_candidate``,
+``anderson_accept`` and ``beta_commit``.  The options of a solve are one frozen
+:class:`~rmpc_controller.core.pdnn_constants.PdnnOptions` passed down to both.
+``backend='numpy'`` is this module, the reference: the phases run on the whole active batch
+(``_State``; finished problems are compacted away).
 ``backend='numba'`` is the compiled kernel :mod:`rmpc_controller.core.pdnn_kernel`: the same
 phases (same names, without the leading underscore) on one problem at a time, its state in
 vectors whose positions have the same names (``S_BEST_RES``, ``V_ZETA``, ...), threads for
