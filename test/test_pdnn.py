@@ -733,8 +733,8 @@ FINISHED_RANDOM = (714, 3147, 911, 1391, 2143, 4192, 87, 423, 338, 728, 180, 120
                    4040)
 #: Still open (issue 13): a semidefinite H with at most one row (2603, 5219), where the
 #: finisher's regularised point (H + 1e-9 max|H| I) stays at residual 1e-5 and the network
-#: reaches the cap.
-HARD_RANDOM = (2603, 5219)
+#: reaches the cap, and an unbounded QP without a certificate (3228: n = 47, m = 3).
+HARD_RANDOM = (2603, 5219, 3228)
 
 
 def _random_failures(indices, backend):
