@@ -728,13 +728,14 @@ def test_backends_agree_phase_by_phase(step, monkeypatch):
 #: degenerate vertex (1391), a semidefinite H (2143, 4192), infeasible rows no network
 #: certificate had caught (87, 423) and unbounded QPs (338, 728); as the refinement of an
 #: inexact answer, residuals that met tol 1e-9 with z 1e-4 from z* (180, 1205, 1895, 4040:
-#: cond(H) 2e4 to 5e5).
+#: cond(H) 2e4 to 5e5).  And QPs the polish's regularised retry of a singular KKT system
+#: solves: a semidefinite H with at most one row (2603: n = 36, m = 1; 5219: n = 26, box
+#: only), which ended at the cap before.
 FINISHED_RANDOM = (714, 3147, 911, 1391, 2143, 4192, 87, 423, 338, 728, 180, 1205, 1895,
-                   4040)
-#: Still open (issue 13): a semidefinite H with at most one row (2603, 5219), where the
-#: finisher's regularised point (H + 1e-9 max|H| I) stays at residual 1e-5 and the network
-#: reaches the cap, and an unbounded QP without a certificate (3228: n = 47, m = 3).
-HARD_RANDOM = (2603, 5219, 3228)
+                   4040, 2603, 5219)
+#: Still open (issue 13): an unbounded QP without a certificate (3228: n = 47, m = 3,
+#: cond 4e5): the regularised minimisers' difference does not pass the test.
+HARD_RANDOM = (3228,)
 
 
 def _random_failures(indices, backend):

@@ -1129,7 +1129,12 @@ def _polish_one(prob, a, zeta, u):
     rhs = np.concatenate([-eta[:n][free] - hs[free] @ zfix, -eta[n:][rows] - es[rows] @ zfix])
     piv = np.abs(np.linalg.qr(kkt, mode='r').diagonal()) if nf + na else np.ones(0)
     if not np.all(piv > C.POLISH_PIVOT * np.max(np.abs(kkt))):
-        return None, act
+        # singular: with H semidefinite on the free variables, the minimiser of
+        # 1/2 z^T (H + reg I) z + c^T z on the set (its point is taken only if it passes)
+        kkt[:nf, :nf] += C.POLISH_REG * np.max(np.abs(kkt)) * np.eye(nf)
+        piv = np.abs(np.linalg.qr(kkt, mode='r').diagonal())
+        if not np.all(piv > C.POLISH_PIVOT * np.max(np.abs(kkt))):
+            return None, act
     sol = np.linalg.solve(kkt, rhs)
     if not np.all(np.isfinite(sol)):
         return None, act

@@ -53,6 +53,10 @@ POLISH_EVERY = 5
 POLISH_NEWTON = 10
 #: Polishing: relative pivot below which the reduced KKT system counts as singular.
 POLISH_PIVOT = 1e-13
+#: Polishing: a singular reduced KKT system is solved once more with POLISH_REG * max|KKT|
+#: added to its H block (H semidefinite on the free variables: the regularised minimiser on
+#: the set; its residual is about POLISH_REG |z|, and it is taken only if it passes).
+POLISH_REG = 1e-12
 #: Safeguarded switch (step='switch'): every SWITCH_WINDOW iterations the best residual must
 #: have fallen below SWITCH_PROGRESS times its value at the previous check, else the problem
 #: leaves the fixed step for the adaptive rule (for good, Anderson history cleared), and at a
@@ -92,11 +96,12 @@ KERNEL_NAMES = ('GAMMA', 'DUAL_SCALE', 'RUIZ_ITERATIONS', 'SCALE_MIN', 'SCALE_MA
                 'BETA_MIN', 'BETA_MAX', 'AA_SAFEGUARD', 'AA_REGULARIZATION', 'POLISH_EVERY',
                 'POLISH_NEWTON', 'POLISH_PIVOT', 'SWITCH_WINDOW', 'SWITCH_PROGRESS',
                 'DETECT_EVERY', 'DETECT_TOL', 'DETECT_TOL_H', 'AA_STEP_LIMIT',
-                'POLISH_INDEPENDENT', 'FINISH_STEPS', 'FINISH_REG', 'FINISH_EXACT')
+                'POLISH_INDEPENDENT', 'FINISH_STEPS', 'FINISH_REG', 'FINISH_EXACT', 'POLISH_REG')
 (K_GAMMA, K_DUAL_SCALE, K_RUIZ, K_SMIN, K_SMAX, K_LANCZOS_STEPS, K_LANCZOS_MARGIN,
  K_BETA_LOW, K_BETA_HIGH, K_BETA_FACTOR, K_BETA_MIN, K_BETA_MAX, K_AA_SAFE, K_AA_REG,
  K_POL_EVERY, K_POL_NEWTON, K_POL_PIVOT, K_SW_WINDOW, K_SW_PROGRESS, K_DET_EVERY, K_DET_TOL,
- K_DET_TOL_H, K_AA_STEP, K_POL_INDEP, K_FIN_STEPS, K_FIN_REG, K_FIN_EXACT) = range(27)
+ K_DET_TOL_H, K_AA_STEP, K_POL_INDEP, K_FIN_STEPS, K_FIN_REG, K_FIN_EXACT,
+ K_POL_REG) = range(28)
 #: Step rules as the kernel's integer codes.
 STEP_FIXED, STEP_ADAPTIVE, STEP_SWITCH = 0, 1, 2
 STEP_CODES = {'fixed': STEP_FIXED, 'adaptive': STEP_ADAPTIVE, 'switch': STEP_SWITCH}

@@ -60,6 +60,7 @@ from .pdnn_constants import (  # noqa: F401
     K_POL_INDEP,
     K_POL_NEWTON,
     K_POL_PIVOT,
+    K_POL_REG,
     K_RUIZ,
     K_SMAX,
     K_SMIN,
@@ -467,7 +468,7 @@ def assemble_kkt(hs, es, eta, act, n, m, out, kkt, rhs, sz):
 
 
 @njit(**opts)
-def polish(hs, es, eta, lo, hi, zeta, u, n, m, out, kkt, rhs, act, piv_tol, indep):
+def polish(hs, es, eta, lo, hi, zeta, u, n, m, out, kkt, rhs, act, piv_tol, indep, reg):
     """Exact KKT solution on the active set predicted by P(zeta - u); ok flag.
 
     act (k,) int8: 0 free / inactive, -1 at the lower bound, +1 at the upper bound
@@ -499,7 +500,17 @@ def polish(hs, es, eta, lo, hi, zeta, u, n, m, out, kkt, rhs, act, piv_tol, inde
         return True
     assemble_kkt(hs, es, eta, act, n, m, out, kkt, rhs, sz)
     if not lu_solve(kkt, rhs, sz, piv_tol):
-        return False
+        # singular: with H semidefinite on the free variables, the minimiser of
+        # 1/2 z^T (H + reg I) z + c^T z on the set (its point is taken only if it passes)
+        assemble_kkt(hs, es, eta, act, n, m, out, kkt, rhs, sz)
+        amax = 0.0
+        for i in range(sz):
+            for j in range(sz):
+                amax = max(amax, abs(kkt[i, j]))
+        for i in range(nf):
+            kkt[i, i] += reg * amax
+        if not lu_solve(kkt, rhs, sz, piv_tol):
+            return False
     r = 0
     for i in range(n):
         if act[i] == 0:
@@ -539,6 +550,7 @@ def polish_chain(sp, zeta, u, ws, acts, skip_repeat, tol, kc):
     """
     hs, gt, es, eta, lo, hi, lo_u, hi_u, xs, fs = sp
     newton, pivot, indep = int(kc[K_POL_NEWTON]), kc[K_POL_PIVOT], kc[K_POL_INDEP]
+    reg = kc[K_POL_REG]
     act, act_n, last_act = acts[0], acts[1], acts[2]
     n = hs.shape[0]
     k = eta.shape[0]
@@ -546,7 +558,7 @@ def polish_chain(sp, zeta, u, ws, acts, skip_repeat, tol, kc):
     zp, up, zc = ws[0], ws[1], ws[2]
     kkt = np.empty((min(2 * n, k), min(2 * n, k)))
     prhs = np.empty(k)
-    if not polish(hs, es, eta, lo, hi, zeta, u, n, m, zp, kkt, prhs, act, pivot, indep):
+    if not polish(hs, es, eta, lo, hi, zeta, u, n, m, zp, kkt, prhs, act, pivot, indep, reg):
         return inf
     same = True
     for j in range(k):
@@ -562,7 +574,8 @@ def polish_chain(sp, zeta, u, ws, acts, skip_repeat, tol, kc):
             break
         for j in range(k):
             zc[j] = zp[j]
-        if not polish(hs, es, eta, lo, hi, zc, up, n, m, zp, kkt, prhs, act_n, pivot, indep):
+        if not polish(hs, es, eta, lo, hi, zc, up, n, m, zp, kkt, prhs, act_n, pivot, indep,
+                      reg):
             break
         same = True
         for j in range(k):
