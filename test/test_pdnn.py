@@ -730,20 +730,24 @@ def test_backends_agree_phase_by_phase(step, monkeypatch):
 #: inexact answer, residuals that met tol 1e-9 with z 1e-4 from z* (180, 1205, 1895, 4040:
 #: cond(H) 2e4 to 5e5).  And QPs the polish's regularised retry of a singular KKT system
 #: solves: a semidefinite H with at most one row (2603: n = 36, m = 1; 5219: n = 26, box
-#: only), which ended at the cap before.
+#: only), which ended at the cap before; and an unbounded QP whose certificate needs the
+#: extrapolation 2 z(r) - 3 z(2r) + z(4r) of the regularised minimisers (3228: n = 47,
+#: m = 3, cond 4e5).
 FINISHED_RANDOM = (714, 3147, 911, 1391, 2143, 4192, 87, 423, 338, 728, 180, 1205, 1895,
-                   4040, 2603, 5219)
-#: Still open (issue 13): an unbounded QP without a certificate (3228: n = 47, m = 3,
-#: cond 4e5): the regularised minimisers' difference does not pass the test.
-HARD_RANDOM = (3228,)
+                   4040, 2603, 5219, 3228)
+#: Still open (issue 13): an unbounded QP of random_suite(10000, seed 1) without a
+#: certificate (8479: n = 26, m = 15, cond 3e5).
+HARD_RANDOM = ((1, 8479),)
 
 
 def _random_failures(indices, backend):
+    """Failures among the QPs ``indices`` (of seed 0, or (seed, index) pairs)."""
     from rmpc_controller.core.qp_generators import random_suite
-    qps = random_suite(max(indices) + 1, 0)
+    pairs = [i if isinstance(i, tuple) else (0, i) for i in indices]
+    suites = {s: random_suite(max(i for t, i in pairs if t == s) + 1, s) for s, _ in pairs}
     bad = []
-    for i in indices:
-        q = qps[i]
+    for seed, i in pairs:
+        q = suites[seed][i]
         res = solve_qp(*q.args, backend=backend)
         if q.z_star is None:
             if res.status != q.status:

@@ -112,9 +112,10 @@ the solution).  It runs once per solve on the scaled QP (the box bounds as rows)
 H + ``FINISH_REG`` max|H| I if H is only semidefinite.  Its point is taken only if it (or
 its polish) meets the stopping test and, in case (ii), has a smaller residual; if the
 constraints are infeasible its Farkas multipliers, and if the regularised minimiser grows
-like 1 / reg the difference z(reg) - z(2 reg), must pass the certificate test of
-``detect_phase`` before ``QPResult.status`` says 'infeasible' / 'unbounded'.  Otherwise the
-network goes on.  ``polish=False`` (the paper's network alone) never runs it.
+like 1 / reg the extrapolation 2 z(reg) - 3 z(2 reg) + z(4 reg) (which cancels its bounded
+part and its first-order term), must pass the certificate test of ``detect_phase`` before
+``QPResult.status`` says 'infeasible' / 'unbounded'.  Otherwise the network goes on.
+``polish=False`` (the paper's network alone) never runs it.
 
 Phases and backends
 -------------------
@@ -844,9 +845,9 @@ def _finisher(prob, st, a, opts):
     """Goldfarb-Idnani (:mod:`.dual_active_set`) on problem a: (code, scaled zeta, residual).
 
     On the scaled QP, with H + reg I (reg = FINISH_REG max|H|) if H is only semidefinite.
-    code 1: a point that meets
-    the stopping test (polished if needed); 2 / 3: the Farkas multipliers / z(reg) - z(2 reg)
-    pass the infeasibility / unboundedness certificate test; 0: neither.
+    code 1: a point that meets the stopping test (polished if needed); 2 / 3: the Farkas
+    multipliers / 2 z(r) - 3 z(2r) + z(4r) pass the infeasibility / unboundedness
+    certificate test; 0: neither.
     """
     st.finish[a] = 2
     n, m = prob.n, prob.m
@@ -872,14 +873,16 @@ def _finisher(prob, st, a, opts):
             return 1, zp, rp
         if used == 0.0:
             return 0, None, np.inf
-    # a certificate: the Farkas multipliers, or z(reg) - z(2 reg) of the regularised
-    # minimisers (about d / (2 reg) along a direction d of unbounded descent, if there is
-    # one; the difference cancels their bounded part)
+    # a certificate: the Farkas multipliers, or 2 z(reg) - 3 z(2 reg) + z(4 reg) of the
+    # regularised minimisers z(r) = a / r + b + c r + ...: 0.75 a / reg, a a direction of
+    # unbounded descent if there is one (the combination cancels b and c r)
     if status == D.DAS_SOLVED:
-        z2 = np.zeros(n + m)
-        if das(2.0 * used, eta[:n], z2) != D.DAS_SOLVED:
+        z2, z4 = np.zeros(n + m), np.zeros(n + m)
+        if das(2.0 * used, eta[:n], z2) != D.DAS_SOLVED or \
+                das(4.0 * used, eta[:n], z4) != D.DAS_SOLVED:
             return 0, None, np.inf
-        dz = np.concatenate([(cand[:n] - z2[:n]) * prob.xs[a][:n], np.zeros(m)])
+        dz = np.concatenate([(2.0 * cand[:n] - 3.0 * z2[:n] + z4[:n]) * prob.xs[a][:n],
+                             np.zeros(m)])
     else:
         dz = np.concatenate([np.zeros(n), -cert * prob.xs[a][n:]])
     code = 3 if status == D.DAS_SOLVED else 2

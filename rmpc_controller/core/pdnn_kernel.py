@@ -909,9 +909,9 @@ def finisher(raw, sp, vs, sc, ko, kc, ws, acts, nbasis):
     """Goldfarb-Idnani (:mod:`.dual_active_set`) on the problem: (code, residual).
 
     On the scaled QP, with H + reg I (reg = FINISH_REG max|H|) if H is only semidefinite.
-    code 1: the point vs[V_CAND]
-    meets the stopping test (polished if needed); 2 / 3: the Farkas multipliers /
-    z(reg) - z(2 reg) pass the infeasibility / unboundedness certificate test; 0: neither.
+    code 1: the point vs[V_CAND] meets the stopping test (polished if needed); 2 / 3: the
+    Farkas multipliers / 2 z(r) - 3 z(2r) + z(4r) pass the infeasibility / unboundedness
+    certificate test; 0: neither.
     """
     hs, gt, es, eta, lo, hi, lo_u, hi_u, xs, fs = sp
     h, c, e, b, zmin, zmax = raw
@@ -944,16 +944,18 @@ def finisher(raw, sp, vs, sc, ko, kc, ws, acts, nbasis):
             return 1, rp
         if used == 0.0:
             return 0, inf
-    # a certificate: the Farkas multipliers, or z(reg) - z(2 reg) of the regularised
-    # minimisers (about d / (2 reg) along a direction d of unbounded descent, if there is
-    # one; the difference cancels their bounded part)
-    z2 = np.zeros(k)
-    if status == D.DAS_SOLVED and dual_active_set(hs, eta[:n], es, bs, lo[:n], hi[:n], n, m,
-                                                  2.0 * used, steps, z2[:n], z2[n:],
-                                                  cert) != D.DAS_SOLVED:
-        return 0, inf
+    # a certificate: the Farkas multipliers, or 2 z(reg) - 3 z(2 reg) + z(4 reg) of the
+    # regularised minimisers z(r) = a / r + b + c r + ...: 0.75 a / reg, a a direction of
+    # unbounded descent if there is one (the combination cancels b and c r)
+    z2, z4 = np.zeros(k), np.zeros(k)
+    if status == D.DAS_SOLVED:
+        for zr, f in ((z2, 2.0), (z4, 4.0)):
+            if dual_active_set(hs, eta[:n], es, bs, lo[:n], hi[:n], n, m, f * used, steps,
+                               zr[:n], zr[n:], cert) != D.DAS_SOLVED:
+                return 0, inf
     for j in range(k):
-        rvec[j] = (z1[j] - z2[j]) * xs[j] if j < n and status == D.DAS_SOLVED else 0.0
+        rvec[j] = ((2.0 * z1[j] - 3.0 * z2[j] + z4[j]) * xs[j]
+                   if j < n and status == D.DAS_SOLVED else 0.0)
         if j >= n and status == D.DAS_INFEASIBLE:
             rvec[j] = -cert[j - n] * xs[j]
     code = 3 if status == D.DAS_SOLVED else 2
