@@ -1,8 +1,9 @@
 """Dual active-set finisher of the PDNN (Goldfarb & Idnani), one function for both backends.
 
-The PDNN (:mod:`rmpc_controller.core.pdnn`) hands a problem to this finisher when its network
-stalls (``step='switch'``: the first window of ``SWITCH_WINDOW`` iterations in which the best
-residual did not halve).  The finisher is the dual method of
+The PDNN (:mod:`rmpc_controller.core.pdnn`, with polishing) hands a problem to this finisher
+when its network stalls (``step='switch'``: the first window of ``SWITCH_WINDOW`` iterations
+in which the best residual did not halve) or when an answer meets its tolerance without
+being an exact KKT point of an active set.  The finisher is the dual method of
 
     D. Goldfarb, A. Idnani, "A numerically stable dual method for solving strictly convex
     quadratic programs", Mathematical Programming 27 (1983) 1-33,
