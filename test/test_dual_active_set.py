@@ -75,3 +75,13 @@ def test_the_kernel_compiles_the_same_functions():
     assert st == ref[0] == D.DAS_SOLVED
     np.testing.assert_allclose(out[0], ref[1], rtol=0, atol=1e-12)
     np.testing.assert_allclose(out[1], ref[2], rtol=0, atol=1e-12)
+
+
+def test_the_kernel_names_the_finisher_it_was_compiled_with():
+    """A change of dual_active_set.py must also change pdnn_kernel.py (numba's cache key)."""
+    import hashlib
+    import os
+    pytest.importorskip('numba')
+    from rmpc_controller.core import pdnn_kernel as K  # noqa: N812
+    with open(os.path.join(os.path.dirname(D.__file__), 'dual_active_set.py'), 'rb') as f:
+        assert hashlib.sha256(f.read()).hexdigest() == K.DUAL_ACTIVE_SET_SHA256

@@ -116,6 +116,11 @@ inf = np.inf
 opts = dict(cache=True, nogil=True, error_model='numpy', fastmath=False)
 #: The dual active-set finisher, compiled from :mod:`.dual_active_set`.
 dual_active_set = _compiled(D, D.FUNCTIONS)['dual_active_set']
+#: SHA-256 of dual_active_set.py.  Its compiled code is linked into this file's cached
+#: functions, and numba keys that cache on this file alone: a change of the finisher must
+#: change this line too, or the kernel would keep the old finisher (test_dual_active_set
+#: checks that it matches).
+DUAL_ACTIVE_SET_SHA256 = 'eb16359cddfbda74c63c8f4e9f080e906a0f001275672c3747fb7093556c714a'
 
 
 @njit(**opts)
