@@ -353,7 +353,9 @@ def test_drive_silence_latches_fault_and_zero(rig):
 
 
 def test_position_counter_wraparound(rig):
-    base = rig.make()
+    # faster than real time like the 10 s odometry test: supervision relaxed (own tests)
+    base = rig.make(consumer_heartbeat_time=2.0, drive_heartbeat_timeout=2.0,
+                    cmd_vel_timeout=2.0)
     for drive, start in zip(rig.sim.drives, (2**31 - 50_000, -(2**31) + 50_000)):
         drive.set_position(start)  # left counts up, right (sign -1) counts down
     rig.enable()
