@@ -430,7 +430,8 @@ def test_sdo_timeout_is_a_startup_error(rig):
 @pytest.mark.skipif(not ELMO_EDS.is_file(), reason=f'{ELMO_EDS} not available')
 def test_bridge_configures_drive_built_from_elmo_eds(rig):
     base = rig.make(sim_od=lambda n: load_object_dictionary(ELMO_EDS, n),
-                    expected_product_code=0x00030923)
+                    expected_product_code=0x00030923, consumer_heartbeat_time=2.0,
+                    drive_heartbeat_timeout=2.0, cmd_vel_timeout=2.0)  # faster than real time
     assert base.left.identity.product_code == 0x00030923
     rig.enable()
     for _ in range(50):
