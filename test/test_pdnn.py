@@ -771,7 +771,9 @@ def test_the_finisher_solves_or_certifies_where_the_network_stalls(backend):
 
 
 @pytest.mark.skipif(importlib.util.find_spec('numba') is None, reason='numba missing')
-@pytest.mark.xfail(strict=True, reason='issue 13: open convergence failures of the defaults')
+@pytest.mark.xfail(strict=False, reason='issue 13: open failures of the defaults (not strict: '
+                   'with other numpy / BLAS builds the rounding takes another path, and the '
+                   "robot stand-in's apt numpy certifies QP 8479)")
 def test_hard_random_qps_of_the_benchmark():
     assert not _random_failures(HARD_RANDOM, 'numba')
 
