@@ -43,7 +43,7 @@ def test_every_solver_agrees_with_the_reference(seqs):
             continue
         ref = bench.reference(seq)
         runs = {
-            'pdnn': bench.run_pdnn(seq, sub, cfg, polish=True, core=True)[2],
+            'pdnn': bench.run_pdnn(seq, sub, cfg, polish=True)[2],
             'pdnn_network': bench.run_pdnn(seq, sub, cfg)[2],
             'pdnn_numpy': bench.run_pdnn(seq, sub, cfg, backend='numpy', limit=2)[2],
             'osqp_1e-5': bench.run_osqp(seq, 1e-5, False)[2],

@@ -104,8 +104,9 @@ Finisher (with ``polish=True``)
 -------------------------------
 The dual active-set method of Goldfarb & Idnani (Math. Programming 27, 1983;
 :mod:`rmpc_controller.core.dual_active_set`, one implementation that the kernel compiles)
-is the safeguard of the network where its own safeguards are slow: (i) at the first stall of
-``step='switch'`` (the best residual has not halved in ``SWITCH_WINDOW`` steps) and (ii) when
+is the safeguard of the network where its own safeguards are slow: (i) at the first stall
+with ``step='switch'`` (the best residual has not halved in ``FINISH_WINDOW`` = 200 steps; the
+step-rule switch has its own, longer window) and (ii) when
 an answer meets ``tol`` but is no exact KKT point of an active set (residual above
 ``FINISH_EXACT`` max(1, |zeta|): with an ill-conditioned H such a point can lie 1e-4 from
 the solution).  It runs once per solve on the scaled QP (the box bounds as rows), with
@@ -149,7 +150,7 @@ import numpy as np
 from . import dual_active_set as D  # noqa: N812
 from . import pdnn_constants as C  # noqa: N812
 from .pdnn_constants import ACCELERATIONS, SCALINGS, STATUS_NAMES, STEP_RULES, PdnnOptions
-from .qp_result import QPError, QPResult, trusted_qp, validate_qp
+from .qp_result import QPError, solver_result, trusted_qp, validate_qp
 
 __all__ = ['solve_qp', 'trusted_solver', 'get_solver', 'backend_in_use', 'PdnnOptions',
            'STEP_RULES', 'ACCELERATIONS', 'SCALINGS', 'BACKENDS']
@@ -523,25 +524,30 @@ def trusted_solver(*, theta=0.1, step='switch', tol=1e-9, max_iter=20000, scalin
     return solve
 
 
-def _kernel_ready(*arrays):
+def _kernel_ready(h, c, e, b, z_min, z_max, warm):
     """Tell whether trusted data can go to the kernel as they are.
 
     True for batched float64 arrays with a warm start of shape (B, n + m) or None; otherwise
-    ``trusted_qp`` converts them first.
+    ``trusted_qp`` converts them first.  (Written out, not looped: it runs on every
+    controller solve.)
     """
-    *data, warm = arrays
-    for a, ndim in zip(data, _BATCHED_NDIM):    # batched float64 ndarrays
-        if type(a) is not np.ndarray or a.ndim != ndim or \
-                (a.dtype is not _F64 and a.dtype != _F64):   # (an unpickled dtype: equal)
+    nd = np.ndarray
+    if not (type(h) is nd and type(c) is nd and type(e) is nd and type(b) is nd and
+            type(z_min) is nd and type(z_max) is nd):
+        return False
+    if not (h.ndim == 3 and c.ndim == 2 and e.ndim == 3 and b.ndim == 2 and z_min.ndim == 2
+            and z_max.ndim == 2):
+        return False
+    f = _F64
+    if not (h.dtype is f and c.dtype is f and e.dtype is f and b.dtype is f and
+            z_min.dtype is f and z_max.dtype is f):
+        # an unpickled dtype is equal to float64 but not the same object
+        if not all(a.dtype == f for a in (h, c, e, b, z_min, z_max)):
             return False
     if warm is None:
         return True
-    c, b = data[1], data[3]
-    return (type(warm) is np.ndarray and (warm.dtype is _F64 or warm.dtype == _F64) and
+    return (type(warm) is nd and (warm.dtype is f or warm.dtype == f) and
             warm.shape == (c.shape[0], c.shape[1] + b.shape[1]))
-
-
-_BATCHED_NDIM = (3, 2, 3, 2, 2, 2)   # H, c, E, b, z_min, z_max
 
 
 _F64 = np.dtype(np.float64)
@@ -578,10 +584,9 @@ def backend_in_use(backend=None):
 
 def _make_result(data, z, y, converged, iterations, residual, network_time, status):
     if not data.batched:
-        return QPResult(z=z[0], y=y[0], converged=bool(converged[0]),
-                        iterations=int(iterations[0]), residual=float(residual[0]),
-                        solver='pdnn', network_time=float(network_time[0]),
-                        status=STATUS_NAMES[int(status[0])])
+        return solver_result(z[0], y[0], bool(converged[0]), int(iterations[0]),
+                             float(residual[0]), 'pdnn', float(network_time[0]),
+                             STATUS_NAMES[int(status[0])])
     return _batched_result(z, y, converged, iterations, residual, network_time, status)
 
 
@@ -589,9 +594,8 @@ _STATUS_ARRAY = np.array(STATUS_NAMES)
 
 
 def _batched_result(z, y, converged, iterations, residual, network_time, status):
-    return QPResult(z=z, y=y, converged=converged, iterations=iterations,
-                    residual=residual, solver='pdnn', network_time=network_time,
-                    status=_STATUS_ARRAY[status])
+    return solver_result(z, y, converged, iterations, residual, 'pdnn', network_time,
+                         _STATUS_ARRAY.take(status))
 
 
 # ----------------------------------------------------------------------------------------
@@ -610,7 +614,7 @@ class _State:
     """
 
     BATCHED = ('ids', 'zeta', 'u', 'best_zeta', 'best_res', 'ntime', 'done', 'beta', 'adp',
-               'plain', 'finish', 'chk_res', 'z_ref', 'alpha_fix', 'last_act', 's_hist', 'f_hist',
+               'plain', 'finish', 'chk_res', 'fin_chk', 'z_ref', 'alpha_fix', 'last_act', 's_hist', 'f_hist',
                'gram', 'cnt', 'pos', 'has_prev', 'z_prev', 'f_prev', 'e_best', 'since')
 
     def take(self, keep):
@@ -687,6 +691,7 @@ def _initial_point(data, prob, opts):
     st.u = prob.mz(st.zeta) + prob.eta
     st.best_zeta, st.z_ref = st.zeta.copy(), st.zeta.copy()
     st.best_res, st.chk_res = np.full(nb, np.inf), np.full(nb, np.inf)
+    st.fin_chk = np.full(nb, np.inf)                 # the finisher's stall test
     st.ntime = np.zeros(nb)
     st.done = np.zeros(nb, dtype=bool)
     st.beta = np.ones(nb)
@@ -801,7 +806,6 @@ def _switch_phase(prob, st, opts):
         st.u[rr] = prob.take(rr).mz(st.zeta[rr]) + prob.eta[rr]
     stall = stall & ~st.adp
     if stall.any():
-        st.finish = np.where(stall & (st.finish == 0), 1, st.finish)
         st.adp = st.adp | stall
         if opts.anderson:
             _reset_history(st, stall)
@@ -812,9 +816,16 @@ def _switch_phase(prob, st, opts):
 def _finish_phase(prob, st, opts, out):
     """Phase 'finish': the dual active-set finisher once, at the first stall (with polish).
 
-    Its point counts if it (or its polish) meets the stopping test, its certificate if it
-    passes the certificate test (:func:`_finisher`).
+    The stall test (step='switch' with polishing): every FINISH_WINDOW iterations the best
+    residual must have fallen below SWITCH_PROGRESS times its value at the previous such
+    check.  The finisher's point counts if it (or its polish) meets the stopping test, its
+    certificate if it passes the certificate test (:func:`_finisher`).
     """
+    if opts.polish and opts.step == 'switch' and st.it and st.it % C.FINISH_WINDOW == 0:
+        fresh = st.finish == 0
+        stall = fresh & (st.best_res > C.SWITCH_PROGRESS * st.fin_chk)
+        st.fin_chk = np.where(fresh, st.best_res, st.fin_chk)
+        st.finish = np.where(stall, 1, st.finish)
     run = np.flatnonzero((st.finish == 1) & ~st.done) if opts.polish else ()
     for a in run:
         code, zp, rp = _finisher(prob, st, a, opts)

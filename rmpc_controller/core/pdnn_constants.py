@@ -62,9 +62,18 @@ POLISH_REG = 1e-12
 #: leaves the fixed step for the adaptive rule (for good, Anderson history cleared), and at a
 #: second such stall it leaves Anderson acceleration and freezes beta (from then on the plain
 #: projection-contraction network with constant beta, which converges for every monotone LVI
-#: with a solution: He 1997; the self-adaptive beta can cycle).
-SWITCH_WINDOW = 200
+#: with a solution: He 1997; the self-adaptive beta can cycle).  1000, not 200: on an
+#: ill-conditioned QP the fixed step with Anderson acceleration converges linearly with
+#: plateaus of a few hundred steps, and a switch in one of them is for the worse (the
+#: controller's paper/2 QPs without polishing: median 1,800 steps with 1000 or more, none
+#: converged in 20,000 with 200; random strictly convex QPs: 147 of 1,267 not converged in
+#: 20,000 with 1000 against 204 with 200; docs/benchmarks.md).
+SWITCH_WINDOW = 1000
 SWITCH_PROGRESS = 0.5
+#: Stall test of the finisher (step='switch' with polishing): every FINISH_WINDOW iterations
+#: the best residual must have fallen below SWITCH_PROGRESS times its value at the previous
+#: such check, else the finisher runs (once; its own check, apart from the switch's).
+FINISH_WINDOW = 200
 #: Finisher (:mod:`.dual_active_set`, with polishing on): run once, at the first stall of
 #: the switch rule, with at most FINISH_STEPS * (m + 2 n) + 100 steps; if H is not positive
 #: definite, on H + FINISH_REG * max|H| * I (its point must then pass the stopping test or
@@ -96,12 +105,13 @@ KERNEL_NAMES = ('GAMMA', 'DUAL_SCALE', 'RUIZ_ITERATIONS', 'SCALE_MIN', 'SCALE_MA
                 'BETA_MIN', 'BETA_MAX', 'AA_SAFEGUARD', 'AA_REGULARIZATION', 'POLISH_EVERY',
                 'POLISH_NEWTON', 'POLISH_PIVOT', 'SWITCH_WINDOW', 'SWITCH_PROGRESS',
                 'DETECT_EVERY', 'DETECT_TOL', 'DETECT_TOL_H', 'AA_STEP_LIMIT',
-                'POLISH_INDEPENDENT', 'FINISH_STEPS', 'FINISH_REG', 'FINISH_EXACT', 'POLISH_REG')
+                'POLISH_INDEPENDENT', 'FINISH_STEPS', 'FINISH_REG', 'FINISH_EXACT', 'POLISH_REG',
+                'FINISH_WINDOW')
 (K_GAMMA, K_DUAL_SCALE, K_RUIZ, K_SMIN, K_SMAX, K_LANCZOS_STEPS, K_LANCZOS_MARGIN,
  K_BETA_LOW, K_BETA_HIGH, K_BETA_FACTOR, K_BETA_MIN, K_BETA_MAX, K_AA_SAFE, K_AA_REG,
  K_POL_EVERY, K_POL_NEWTON, K_POL_PIVOT, K_SW_WINDOW, K_SW_PROGRESS, K_DET_EVERY, K_DET_TOL,
  K_DET_TOL_H, K_AA_STEP, K_POL_INDEP, K_FIN_STEPS, K_FIN_REG, K_FIN_EXACT,
- K_POL_REG) = range(28)
+ K_POL_REG, K_FIN_WINDOW) = range(29)
 #: Step rules as the kernel's integer codes.
 STEP_FIXED, STEP_ADAPTIVE, STEP_SWITCH = 0, 1, 2
 STEP_CODES = {'fixed': STEP_FIXED, 'adaptive': STEP_ADAPTIVE, 'switch': STEP_SWITCH}

@@ -53,6 +53,7 @@ from .pdnn_constants import (  # noqa: F401
     K_FIN_EXACT,
     K_FIN_REG,
     K_FIN_STEPS,
+    K_FIN_WINDOW,
     K_GAMMA,
     K_LANCZOS_MARGIN,
     K_LANCZOS_STEPS,
@@ -380,7 +381,10 @@ def release_bounds(es, eta, lo, hi, act, n, m, tol):
 @njit(**opts)
 def independent_rows(es, act, zeta, u, n, m, tol):
     """Keep an independent subset of the predicted active rows (pdnn._independent_rows)."""
-    if m == 0:
+    na = 0
+    for i in range(m):
+        na += act[n + i] != 0
+    if na == 0:
         return
     w = np.empty(m)
     for i in range(m):
@@ -644,8 +648,9 @@ def lanczos_alpha(gt, es, n, m, w1, w2, kc):
 # The state of the one problem: scalars sc[S_*] and vectors vs[V_*] (length k); pdnn._State
 # holds the same quantities, batched, as attributes of the same names (lower case).
 (S_IT, S_RES, S_BEST_RES, S_NTIME, S_BETA, S_NEW_BETA, S_ALPHA_FIX, S_ADP, S_PLAIN,
- S_CHK_RES, S_CNT, S_POS, S_HAS_PREV, S_E_BEST, S_SINCE, S_NPN, S_EE, S_FINISH) = range(18)
-NS = 18
+ S_CHK_RES, S_CNT, S_POS, S_HAS_PREV, S_E_BEST, S_SINCE, S_NPN, S_EE, S_FINISH,
+ S_FIN_CHK) = range(19)
+NS = 19
 (V_ZETA, V_U, V_BEST_ZETA, V_Z_REF, V_E, V_V, V_D, V_F, V_G, V_CAND, V_U_C, V_Z_PREV,
  V_F_PREV, V_RVEC, V_W1, V_W2) = range(16)
 NV = 16
@@ -792,6 +797,7 @@ def initial_point(sp, warm, has_warm, ko, vs, sc):
     sc[S_BETA] = 1.0
     sc[S_ADP] = 1.0 if int(ko[O_STEP]) == STEP_ADAPTIVE else 0.0
     sc[S_CHK_RES] = inf
+    sc[S_FIN_CHK] = inf
     sc[S_E_BEST] = inf
     sc[S_NPN] = -1.0                 # null space of H: computed at the first check
 
@@ -864,9 +870,17 @@ def null_space(h, n, sc, kc, nbasis):
 def finish_phase(raw, sp, vs, sc, ko, kc, ws, acts, nbasis, z_out, y_out, info):
     """Phase 'finish': the dual active-set finisher once, at the first stall; True if done.
 
-    Its point counts if it (or its polish) meets the stopping test, its certificate if it
-    passes the certificate test (:func:`finisher`).
+    The stall test (step='switch' with polishing): every FINISH_WINDOW iterations the best
+    residual must have fallen below SWITCH_PROGRESS times its value at the previous such
+    check.  The finisher's point counts if it (or its polish) meets the stopping test, its
+    certificate if it passes the certificate test (:func:`finisher`).
     """
+    it = int(sc[S_IT])
+    if (sc[S_FINISH] < 0.5 and ko[O_POLISH] > 0.5 and int(ko[O_STEP]) == STEP_SWITCH and it
+            and it % int(kc[K_FIN_WINDOW]) == 0):
+        if sc[S_BEST_RES] > kc[K_SW_PROGRESS] * sc[S_FIN_CHK]:
+            sc[S_FINISH] = 1.0
+        sc[S_FIN_CHK] = sc[S_BEST_RES]
     if not (sc[S_FINISH] > 0.5 and sc[S_FINISH] < 1.5):
         return False
     sc[S_FINISH] = 2.0
@@ -1041,8 +1055,6 @@ def switch_phase(sp, vs, sc, ko, kc):
         mz(sp[1], sp[2], n, k - n, vs[V_ZETA], sp[3], vs[V_U])
     elif stall and sc[S_ADP] < 0.5:
         sc[S_ADP] = 1.0
-        if sc[S_FINISH] < 0.5:
-            sc[S_FINISH] = 1.0         # the finisher runs next (phase 'finish')
         reset_history(sc)
         sc[S_E_BEST] = inf
         sc[S_SINCE] = 0.0

@@ -32,7 +32,8 @@ from typing import NamedTuple
 
 import numpy as np
 
-__all__ = ['QPError', 'QPResult', 'ValidatedQP', 'validate_qp', 'trusted_qp', 'kkt_residual']
+__all__ = ['QPError', 'QPResult', 'ValidatedQP', 'validate_qp', 'trusted_qp', 'kkt_residual',
+           'solver_result']
 
 #: Relative tolerance of the symmetry test of H: max|H - H^T| <= tol * max(1, max|H|).
 SYMMETRY_TOL = 1e-9
@@ -101,6 +102,23 @@ class QPResult:
     def batched(self) -> bool:
         """True if the result holds a batch of problems (``z.ndim == 2``)."""
         return self.z.ndim == 2
+
+
+_NEW = object.__new__
+
+
+def solver_result(z, y, converged, iterations, residual, solver, network_time, status):
+    """A :class:`QPResult` from fields already in their final form (``status`` given).
+
+    For the solvers' hot path: the same object as ``QPResult(...)`` with these fields, made
+    without the dataclass's ``__init__`` (which costs ~4 µs, about as much as a small polished
+    PDNN solve; this costs ~0.5 µs).
+    """
+    out = _NEW(QPResult)
+    out.__dict__.update(z=z, y=y, converged=converged, iterations=iterations,
+                        residual=residual, solver=solver, network_time=network_time,
+                        status=status)
+    return out
 
 
 class ValidatedQP(NamedTuple):

@@ -8,9 +8,11 @@
                      :func:`~rmpc_controller.core.pdnn.trusted_solver` with the config's
                      options, polishing on, the compiled backend), warm-started with the
                      shifted previous primal-dual solution (``next_warm``);
-   ``pdnn_network``  the plain network: ``solve_qp`` with its checks and no polishing
-                     (``pdnn_polish: false``);
-   ``pdnn_numpy``    the numpy reference backend (first ticks of each sequence only);
+   ``pdnn_network``  the plain network exactly as the controller calls it with
+                     ``pdnn_polish: false`` (``trusted_solver(polish=False)``, warm-started
+                     the same way);
+   ``pdnn_numpy``    the same on the numpy reference backend (first ticks of each sequence
+                     only);
    ``osqp_1e-5``     OSQP (its own API) set up once, updated and warm-started each tick
                      (eps 1e-5, no polishing); ``osqp_high``: eps 1e-9 with polishing;
    ``daqp``          the compiled dual active-set solver (cold, as it is called);
@@ -111,32 +113,27 @@ def reference(seq: list) -> list[np.ndarray]:
     return out
 
 
-def run_pdnn(seq, sub, cfg, *, polish=False, backend=None, core=False, limit=None):
-    """PDNN over a sequence, warm-started as in the controller; (times, iterations, zs)."""
+def run_pdnn(seq, sub, cfg, *, polish=False, backend=None, limit=None):
+    """PDNN over a sequence as the controller runs it; (times, iterations, zs).
+
+    ``trusted_solver`` with the config's options (checked and the backend chosen once, as
+    ``RMPC`` does), batched float64 data with the checks skipped, warm-started with the
+    shifted previous primal-dual solution (``next_warm``).
+    """
     times, its, zs = [], [], []
     warm = None
-    if core:     # as RMPC makes it: options checked and backend chosen once
-        solve = pdnn.trusted_solver(theta=cfg.pdnn_theta, tol=cfg.pdnn_tol,
-                                    max_iter=cfg.pdnn_max_iter, polish=polish, backend=backend)
+    solve = pdnn.trusted_solver(theta=cfg.pdnn_theta, tol=cfg.pdnn_tol,
+                                max_iter=cfg.pdnn_max_iter, polish=polish, backend=backend)
     for qp in seq[:limit]:
-        h, c, e, b, lo, hi, nu = qp
-        if core:   # as the controller calls it: batched float64 data, checks skipped
-            args = [np.asarray(a, np.float64)[None] for a in (h, c, e, b, lo, hi)]
-            w = None if warm is None else np.asarray(warm, np.float64)[None]
-            t0 = time.perf_counter()
-            r = solve(*args, w)
-            times.append(time.perf_counter() - t0)
-            z, y, it = r.z[0], r.y[0], int(r.iterations[0])
-        else:
-            t0 = time.perf_counter()
-            r = pdnn.solve_qp(h, c, e, b, lo, hi, warm_start=warm, theta=cfg.pdnn_theta,
-                              tol=cfg.pdnn_tol, max_iter=cfg.pdnn_max_iter, polish=polish,
-                              backend=backend)
-            times.append(time.perf_counter() - t0)
-            z, y, it = r.z, r.y, int(r.iterations)
-        its.append(it)
+        args = [np.asarray(a, np.float64)[None] for a in qp[:6]]
+        w = None if warm is None else np.asarray(warm, np.float64)[None]
+        t0 = time.perf_counter()
+        r = solve(*args, w)
+        times.append(time.perf_counter() - t0)
+        z, y = r.z[0], r.y[0]
+        its.append(int(r.iterations[0]))
         zs.append(z)
-        warm = next_warm(z, y, nu, sub)
+        warm = next_warm(z, y, qp[6], sub)
     return times, its, zs
 
 
@@ -273,7 +270,7 @@ def bench_qps(seqs, cfg, *, numpy_ticks, slsqp_every, rounds=ROUNDS):
         timed = []
         for _ in range(rounds):
             timed.append({
-                'pdnn': run_pdnn(seq, sub, cfg, polish=True, core=True),
+                'pdnn': run_pdnn(seq, sub, cfg, polish=True),
                 'pdnn_network': run_pdnn(seq, sub, cfg),
                 'osqp_1e-5': _quiet(run_osqp, seq, 1e-5, False),
                 'osqp_high': _quiet(run_osqp, seq, 1e-9, True),
