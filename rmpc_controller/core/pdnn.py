@@ -614,8 +614,9 @@ class _State:
     """
 
     BATCHED = ('ids', 'zeta', 'u', 'best_zeta', 'best_res', 'ntime', 'done', 'beta', 'adp',
-               'plain', 'finish', 'chk_res', 'fin_chk', 'z_ref', 'alpha_fix', 'last_act', 's_hist', 'f_hist',
-               'gram', 'cnt', 'pos', 'has_prev', 'z_prev', 'f_prev', 'e_best', 'since')
+               'plain', 'finish', 'chk_res', 'fin_chk', 'z_ref', 'alpha_fix', 'last_act',
+               's_hist', 'f_hist', 'gram', 'cnt', 'pos', 'has_prev', 'z_prev', 'f_prev',
+               'e_best', 'since')
 
     def take(self, keep):
         for name in self.BATCHED:

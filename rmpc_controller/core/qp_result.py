@@ -108,7 +108,7 @@ _NEW = object.__new__
 
 
 def solver_result(z, y, converged, iterations, residual, solver, network_time, status):
-    """A :class:`QPResult` from fields already in their final form (``status`` given).
+    """Make a :class:`QPResult` from fields already in their final form (``status`` given).
 
     For the solvers' hot path: the same object as ``QPResult(...)`` with these fields, made
     without the dataclass's ``__init__`` (which costs ~4 µs, about as much as a small polished
