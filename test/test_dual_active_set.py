@@ -85,3 +85,65 @@ def test_the_kernel_names_the_finisher_it_was_compiled_with():
     from rmpc_controller.core import pdnn_kernel as K  # noqa: N812
     with open(os.path.join(os.path.dirname(D.__file__), 'dual_active_set.py'), 'rb') as f:
         assert hashlib.sha256(f.read()).hexdigest() == K.DUAL_ACTIVE_SET_SHA256
+
+
+def _null(h):
+    lam, vec = np.linalg.eigh(h)
+    null = lam <= 1e-10 * max(lam[-1], 0.0)
+    basis = np.zeros(h.shape)
+    basis[:, :int(null.sum())] = vec[:, null]
+    return basis, int(null.sum())
+
+
+def _recession(q, basis=None):
+    basis, p = _null(q.H) if basis is None else basis
+    dz = np.zeros(q.n)
+    ok = D.recession(q.c, q.E, q.z_min, q.z_max, q.n, q.m, basis, p, 2000, dz)
+    return ok, dz
+
+
+def test_the_recession_direction_of_a_small_qp_is_the_analytic_one():
+    """H = diag(1, 0), c = (0, -2): d = (0, 1/2); a row z1 <= 5 makes the QP bounded."""
+    from types import SimpleNamespace as NS
+    q = NS(H=np.diag([1.0, 0.0]), c=np.array([0.0, -2.0]), E=np.zeros((1, 2)),
+           b=np.array([1.0]), z_min=np.array([-1.0, -np.inf]), z_max=np.array([1.0, np.inf]),
+           n=2, m=1)
+    ok, dz = _recession(q)
+    assert ok
+    np.testing.assert_allclose(dz, [0.0, 0.5], atol=1e-15)
+    q.E = np.array([[0.0, 1.0]])
+    assert not _recession(q)[0]
+    q.E, q.z_max = np.zeros((1, 2)), np.array([1.0, 7.0])    # a finite bound does it too
+    assert not _recession(q)[0]
+
+
+def test_recession_directions_of_random_qps_against_osqp():
+    """Unbounded QPs: the minimum-norm d = N w of OSQP on the same QP in w; bounded: none."""
+    rng = np.random.default_rng(21)
+    found = 0
+    for _ in range(30):
+        n = int(rng.integers(2, 20))
+        q = random_qp(rng, n, int(rng.integers(0, 30)), float(10 ** rng.uniform(0, 4)),
+                      'unbounded')
+        basis, p = _null(q.H)
+        ok, dz = _recession(q, (basis, p))
+        assert ok
+        found += 1
+        # the reference: min 1/2 |w|^2, c^T N w <= -1, E N w <= 0, box recession, by OSQP
+        nb = basis[:, :p]
+        rows = [q.c @ nb] + list(q.E @ nb)
+        rows += [nb[i] for i in range(n) if np.isfinite(q.z_max[i])]
+        rows += [-nb[i] for i in range(n) if np.isfinite(q.z_min[i])]
+        a = np.array(rows)
+        rb = np.zeros(len(rows))
+        rb[0] = -1.0
+        ref = solve_qp_osqp(np.eye(p), np.zeros(p), a, rb, np.full(p, -np.inf),
+                            np.full(p, np.inf), eps_abs=1e-10, eps_rel=1e-10)
+        np.testing.assert_allclose(dz, nb @ ref.z, atol=1e-6 * max(1.0, np.abs(dz).max()))
+        assert q.c @ dz <= -1.0 + 1e-9 and np.all(q.E @ dz <= 1e-9)
+        assert np.linalg.norm(q.H @ dz) <= 1e-8 * np.abs(q.H).max() * np.abs(dz).max()
+    assert found == 30
+    for _ in range(20):          # semidefinite QPs with a solution: bounded, no direction
+        q = random_qp(rng, int(rng.integers(2, 20)), int(rng.integers(0, 30)), 100.0,
+                      'semidefinite')
+        assert not _recession(q)[0]

@@ -730,14 +730,12 @@ def test_backends_agree_phase_by_phase(step, monkeypatch):
 #: inexact answer, residuals that met tol 1e-9 with z 1e-4 from z* (180, 1205, 1895, 4040:
 #: cond(H) 2e4 to 5e5).  And QPs the polish's regularised retry of a singular KKT system
 #: solves: a semidefinite H with at most one row (2603: n = 36, m = 1; 5219: n = 26, box
-#: only), which ended at the cap before; and an unbounded QP whose certificate needs the
-#: extrapolation 2 z(r) - 3 z(2r) + z(4r) of the regularised minimisers (3228: n = 47,
-#: m = 3, cond 4e5).
+#: only), which ended at the cap before.  And unbounded QPs whose certificate is the
+#: minimum-norm direction of unbounded descent (``dual_active_set.recession``): 3228 (n = 47,
+#: m = 3, cond 4e5) and (1, 8479), QP 8479 of random_suite(10000, seed 1) (n = 26, m = 15,
+#: H of rank 10), which no earlier candidate certified.
 FINISHED_RANDOM = (714, 3147, 911, 1391, 2143, 4192, 87, 423, 338, 728, 180, 1205, 1895,
-                   4040, 2603, 5219, 3228)
-#: Still open (issue 13): an unbounded QP of random_suite(10000, seed 1) without a
-#: certificate (8479: n = 26, m = 15, cond 3e5).
-HARD_RANDOM = ((1, 8479),)
+                   4040, 2603, 5219, 3228, (1, 8479))
 
 
 def _random_failures(indices, backend):
@@ -768,14 +766,6 @@ def test_the_finisher_solves_or_certifies_where_the_network_stalls(backend):
     if backend == 'numba' and importlib.util.find_spec('numba') is None:
         pytest.fail('numba is pinned in requirements.txt and must be installed')
     assert not _random_failures(FINISHED_RANDOM, backend)
-
-
-@pytest.mark.skipif(importlib.util.find_spec('numba') is None, reason='numba missing')
-@pytest.mark.xfail(strict=False, reason='issue 13: open failures of the defaults (not strict: '
-                   'with other numpy / BLAS builds the rounding takes another path, and the '
-                   "robot stand-in's apt numpy certifies QP 8479)")
-def test_hard_random_qps_of_the_benchmark():
-    assert not _random_failures(HARD_RANDOM, 'numba')
 
 
 @pytest.mark.skipif(importlib.util.find_spec('numba') is None, reason='numba missing')

@@ -1,9 +1,11 @@
 """Dual active-set finisher of the PDNN (Goldfarb & Idnani), one function for both backends.
 
 The PDNN (:mod:`rmpc_controller.core.pdnn`, with polishing) hands a problem to this finisher
-when its network stalls (``step='switch'``: the first window of ``SWITCH_WINDOW`` iterations
+when its network stalls (``step='switch'``: the first window of ``FINISH_WINDOW`` iterations
 in which the best residual did not halve) or when an answer meets its tolerance without
-being an exact KKT point of an active set.  The finisher is the dual method of
+being an exact KKT point of an active set.  With H semidefinite the same routine also finds
+the minimum-norm direction of unbounded descent (:func:`recession`).  The finisher is the
+dual method of
 
     D. Goldfarb, A. Idnani, "A numerically stable dual method for solving strictly convex
     quadratic programs", Mathematical Programming 27 (1983) 1-33,
@@ -40,7 +42,7 @@ import numpy as np
 
 #: The functions (the kernel compiles them all, :func:`pdnn_kernel._compiled`).
 FUNCTIONS = ('ww_a', 'cholesky', 'forward', 'backward', 'constraint', '_most_violated',
-             '_direction', '_drop', 'dual_active_set')
+             '_direction', '_drop', 'dual_active_set', 'recession')
 #: Status codes of :func:`dual_active_set`.
 DAS_FAILED, DAS_SOLVED, DAS_INFEASIBLE = 0, 1, 2
 #: Relative pivot below which H (+ reg I) is not positive definite for the finisher.
@@ -275,3 +277,68 @@ def dual_active_set(h, c, es, b, lo, hi, n, m, reg, max_steps, z, y, cert):
         if act[i] < m:
             y[act[i]] = -lam[i]
     return DAS_SOLVED
+
+
+def recession(c, e, zmin, zmax, n, m, basis, p, max_steps, dz):
+    """Minimum-norm direction of unbounded descent of the QP in the span of basis[:, :p].
+
+    ``basis`` holds an orthonormal basis of the null space of H (p columns), so every d = N w
+    has H d = 0 and the QP is unbounded below exactly if some d has c^T d < 0, E d <= 0 and
+    d_i <= 0 / >= 0 where z_max_i / z_min_i is finite.  Solves, with
+    :func:`dual_active_set` (H = I: strictly convex),
+
+        minimize 1/2 |w|^2   subject to   c^T N w <= -1,  E N w <= 0,
+                                          (N w)_i <= 0 (z_max_i finite),
+                                          -(N w)_i <= 0 (z_min_i finite),
+
+    and writes dz = N w (unique: the minimum-norm point of a closed convex set).  Returns
+    True if found, False if there is none (the constraints are infeasible: the QP is
+    bounded below on its recession cone) or the routine failed.  The caller still checks
+    dz with its certificate test.
+    """
+    if p == 0:
+        return False
+    nr = 1 + m
+    for i in range(n):
+        if zmax[i] < math.inf:
+            nr += 1
+        if zmin[i] > -math.inf:
+            nr += 1
+    a = np.zeros((nr, p))
+    rb = np.zeros(nr)
+    for q in range(p):
+        s = 0.0
+        for i in range(n):
+            s += c[i] * basis[i, q]
+        a[0, q] = s
+    rb[0] = -1.0
+    for k in range(m):
+        for q in range(p):
+            s = 0.0
+            for i in range(n):
+                s += e[k, i] * basis[i, q]
+            a[1 + k, q] = s
+    r = 1 + m
+    for i in range(n):
+        if zmax[i] < math.inf:
+            for q in range(p):
+                a[r, q] = basis[i, q]
+            r += 1
+        if zmin[i] > -math.inf:
+            for q in range(p):
+                a[r, q] = -basis[i, q]
+            r += 1
+    eye = np.zeros((p, p))
+    for q in range(p):
+        eye[q, q] = 1.0
+    w, y, cert = np.zeros(p), np.zeros(nr), np.zeros(nr)
+    free_lo, free_hi = np.full(p, -math.inf), np.full(p, math.inf)
+    if dual_active_set(eye, np.zeros(p), a, rb, free_lo, free_hi, p, nr, 0.0, max_steps, w, y,
+                       cert) != DAS_SOLVED:
+        return False
+    for i in range(n):
+        s = 0.0
+        for q in range(p):
+            s += basis[i, q] * w[q]
+        dz[i] = s
+    return True

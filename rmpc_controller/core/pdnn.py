@@ -112,9 +112,11 @@ an answer meets ``tol`` but is no exact KKT point of an active set (residual abo
 the solution).  It runs once per solve on the scaled QP (the box bounds as rows), with
 H + ``FINISH_REG`` max|H| I if H is only semidefinite.  Its point is taken only if it (or
 its polish) meets the stopping test and, in case (ii), has a smaller residual; if the
-constraints are infeasible its Farkas multipliers, and if the regularised minimiser grows
-like 1 / reg the extrapolation 2 z(reg) - 3 z(2 reg) + z(4 reg) (which cancels its bounded
-part and its first-order term), must pass the certificate test of ``detect_phase`` before
+constraints are infeasible its Farkas multipliers, and if H is semidefinite and the
+regularised QP's minimiser is not the QP's solution the minimum-norm direction of unbounded
+descent (d = N w in the null space N of H, with c^T d <= -1, E d <= 0 and d in the recession
+cone of the box: a strictly convex QP in w, solved by the same routine;
+``dual_active_set.recession``), must pass the certificate test of ``detect_phase`` before
 ``QPResult.status`` says 'infeasible' / 'unbounded'.  Otherwise the network goes on.
 ``polish=False`` (the paper's network alone) never runs it.
 
@@ -858,8 +860,8 @@ def _finisher(prob, st, a, opts):
 
     On the scaled QP, with H + reg I (reg = FINISH_REG max|H|) if H is only semidefinite.
     code 1: a point that meets the stopping test (polished if needed); 2 / 3: the Farkas
-    multipliers / 2 z(r) - 3 z(2r) + z(4r) pass the infeasibility / unboundedness
-    certificate test; 0: neither.
+    multipliers / the minimum-norm direction of unbounded descent (``D.recession``) pass the
+    infeasibility / unboundedness certificate test; 0: neither.
     """
     st.finish[a] = 2
     n, m = prob.n, prob.m
@@ -885,22 +887,36 @@ def _finisher(prob, st, a, opts):
             return 1, zp, rp
         if used == 0.0:
             return 0, None, np.inf
-    # a certificate: the Farkas multipliers, or 2 z(reg) - 3 z(2 reg) + z(4 reg) of the
-    # regularised minimisers z(r) = a / r + b + c r + ...: 0.75 a / reg, a a direction of
-    # unbounded descent if there is one (the combination cancels b and c r)
+    # a certificate: the Farkas multipliers, or (H semidefinite, the regularised QP solved
+    # but its point not the QP's solution) the minimum-norm direction of unbounded descent
     if status == D.DAS_SOLVED:
-        z2, z4 = np.zeros(n + m), np.zeros(n + m)
-        if das(2.0 * used, eta[:n], z2) != D.DAS_SOLVED or \
-                das(4.0 * used, eta[:n], z4) != D.DAS_SOLVED:
+        h, c, e, _ = (x[a] for x in prob.raw)
+        basis, p = _null_basis(h)
+        dz = np.zeros(n + m)
+        if not D.recession(c, e, prob.lo_u[a][:n], prob.hi_u[a][:n], n, m, basis, p,
+                           C.FINISH_STEPS * (2 * m + 4 * n + 1) + 100, dz[:n]):
             return 0, None, np.inf
-        dz = np.concatenate([(2.0 * cand[:n] - 3.0 * z2[:n] + z4[:n]) * prob.xs[a][:n],
-                             np.zeros(m)])
     else:
         dz = np.concatenate([np.zeros(n), -cert * prob.xs[a][n:]])
     code = 3 if status == D.DAS_SOLVED else 2
     if _certificates(prob.take([a]), dz[None])[0] == code:
         return code, None, np.inf
     return 0, None, np.inf
+
+
+def _null_basis(h):
+    """Orthonormal basis of the null space of H (n, n; the first p columns) and p.
+
+    The eigenvectors with eigenvalue <= DETECT_TOL_H times the largest, as in the
+    certificate test (``pdnn_kernel.null_basis``).
+    """
+    n = h.shape[0]
+    lam, vec = np.linalg.eigh(h)
+    null = lam <= C.DETECT_TOL_H * max(lam[-1], 0.0)
+    basis = np.zeros((n, n))
+    p = int(null.sum())
+    basis[:, :p] = vec[:, null]
+    return basis, p
 
 
 def _finisher_point(prob, a, cand, opts):

@@ -116,12 +116,15 @@ inf = np.inf
 
 opts = dict(cache=True, nogil=True, error_model='numpy', fastmath=False)
 #: The dual active-set finisher, compiled from :mod:`.dual_active_set`.
-dual_active_set = _compiled(D, D.FUNCTIONS)['dual_active_set']
+_DAS = _compiled(D, D.FUNCTIONS)
+dual_active_set = _DAS['dual_active_set']
+#: The minimum-norm direction of unbounded descent (the same routine on the null space of H).
+recession = _DAS['recession']
 #: SHA-256 of dual_active_set.py.  Its compiled code is linked into this file's cached
 #: functions, and numba keys that cache on this file alone: a change of the finisher must
 #: change this line too, or the kernel would keep the old finisher (test_dual_active_set
 #: checks that it matches).
-DUAL_ACTIVE_SET_SHA256 = 'eb16359cddfbda74c63c8f4e9f080e906a0f001275672c3747fb7093556c714a'
+DUAL_ACTIVE_SET_SHA256 = 'da1a012ebb6520466f1ec8c02febe156703a1af916d1a8cb18cf6e85a850af97'
 
 
 @njit(**opts)
@@ -929,8 +932,8 @@ def finisher(raw, sp, vs, sc, ko, kc, ws, acts, nbasis):
 
     On the scaled QP, with H + reg I (reg = FINISH_REG max|H|) if H is only semidefinite.
     code 1: the point vs[V_CAND] meets the stopping test (polished if needed); 2 / 3: the
-    Farkas multipliers / 2 z(r) - 3 z(2r) + z(4r) pass the infeasibility / unboundedness
-    certificate test; 0: neither.
+    Farkas multipliers / the minimum-norm direction of unbounded descent (``recession``) pass
+    the infeasibility / unboundedness certificate test; 0: neither.
     """
     hs, gt, es, eta, lo, hi, lo_u, hi_u, xs, fs = sp
     h, c, e, b, zmin, zmax = raw
@@ -956,30 +959,25 @@ def finisher(raw, sp, vs, sc, ko, kc, ws, acts, nbasis):
             break
     if status == D.DAS_FAILED:
         return 0, inf
-    z1 = cand.copy()
     if status == D.DAS_SOLVED:
         rp = finisher_point(sp, vs, ws, acts, ko, kc)
         if rp <= ko[O_TOL]:
             return 1, rp
         if used == 0.0:
             return 0, inf
-    # a certificate: the Farkas multipliers, or 2 z(reg) - 3 z(2 reg) + z(4 reg) of the
-    # regularised minimisers z(r) = a / r + b + c r + ...: 0.75 a / reg, a a direction of
-    # unbounded descent if there is one (the combination cancels b and c r)
-    z2, z4 = np.zeros(k), np.zeros(k)
-    if status == D.DAS_SOLVED:
-        for zr, f in ((z2, 2.0), (z4, 4.0)):
-            if dual_active_set(hs, eta[:n], es, bs, lo[:n], hi[:n], n, m, f * used, steps,
-                               zr[:n], zr[n:], cert) != D.DAS_SOLVED:
-                return 0, inf
+    # a certificate: the Farkas multipliers, or (H semidefinite, the regularised QP solved
+    # but its point not the QP's solution) the minimum-norm direction of unbounded descent
+    npn = null_space(h, n, sc, kc, nbasis)
     for j in range(k):
-        rvec[j] = ((2.0 * z1[j] - 3.0 * z2[j] + z4[j]) * xs[j]
-                   if j < n and status == D.DAS_SOLVED else 0.0)
+        rvec[j] = 0.0
         if j >= n and status == D.DAS_INFEASIBLE:
             rvec[j] = -cert[j - n] * xs[j]
+    if status == D.DAS_SOLVED and not recession(
+            c, e, zmin, zmax, n, m, nbasis, npn,
+            int(kc[K_FIN_STEPS]) * (2 * m + 4 * n + 1) + 100, rvec[:n]):
+        return 0, inf
     code = 3 if status == D.DAS_SOLVED else 2
-    if certificate(h, c, e, b, zmin, zmax, n, m, rvec, kc, nbasis,
-                   null_space(h, n, sc, kc, nbasis)) == code:
+    if certificate(h, c, e, b, zmin, zmax, n, m, rvec, kc, nbasis, npn) == code:
         return code, inf
     return 0, inf
 
