@@ -104,10 +104,10 @@ def _recession(q, basis=None):
 
 def test_the_recession_direction_of_a_small_qp_is_the_analytic_one():
     """H = diag(1, 0), c = (0, -2): d = (0, 1/2); a row z1 <= 5 makes the QP bounded."""
-    from types import SimpleNamespace as NS
-    q = NS(H=np.diag([1.0, 0.0]), c=np.array([0.0, -2.0]), E=np.zeros((1, 2)),
-           b=np.array([1.0]), z_min=np.array([-1.0, -np.inf]), z_max=np.array([1.0, np.inf]),
-           n=2, m=1)
+    from types import SimpleNamespace
+    q = SimpleNamespace(H=np.diag([1.0, 0.0]), c=np.array([0.0, -2.0]), E=np.zeros((1, 2)),
+                        b=np.array([1.0]), z_min=np.array([-1.0, -np.inf]),
+                        z_max=np.array([1.0, np.inf]), n=2, m=1)
     ok, dz = _recession(q)
     assert ok
     np.testing.assert_allclose(dz, [0.0, 0.5], atol=1e-15)

@@ -858,27 +858,15 @@ def _refine(prob, st, a, opts, zp, rp):
 def _finisher(prob, st, a, opts):
     """Goldfarb-Idnani (:mod:`.dual_active_set`) on problem a: (code, scaled zeta, residual).
 
-    On the scaled QP, with H + reg I (reg = FINISH_REG max|H|) if H is only semidefinite.
-    code 1: a point that meets the stopping test (polished if needed); 2 / 3: the Farkas
-    multipliers / the minimum-norm direction of unbounded descent (``D.recession``) pass the
-    infeasibility / unboundedness certificate test; 0: neither.
+    On the scaled QP, else on the unscaled one (:func:`_finisher_das`), with H + reg I
+    (reg = FINISH_REG max|H|) if H is only semidefinite.  code 1: a point that meets the
+    stopping test (polished if needed); 2 / 3: the Farkas multipliers / the minimum-norm
+    direction of unbounded descent (``D.recession``) pass the infeasibility / unboundedness
+    certificate test; 0: neither.
     """
     st.finish[a] = 2
     n, m = prob.n, prob.m
-    hs, es, eta = prob.gt[a][:, :n], prob.es[a], prob.eta[a]
-    lo, hi = prob.lo[a][:n], prob.hi[a][:n]
-    cand, cert = np.zeros(n + m), np.zeros(m)
-    steps = C.FINISH_STEPS * (m + 2 * n) + 100
-
-    def das(reg, c, out):
-        return D.dual_active_set(hs, c, es, -eta[n:], lo, hi, n, m, reg, steps, out[:n],
-                                 out[n:], cert)
-    status, used = D.DAS_FAILED, 0.0
-    for reg in (0.0, C.FINISH_REG * max(np.max(np.abs(hs)), 1e-300)):
-        used = reg
-        status = das(reg, eta[:n], cand)
-        if status != D.DAS_FAILED:
-            break
+    status, used, cand, cert = _finisher_das(prob, a)
     if status == D.DAS_FAILED:
         return 0, None, np.inf
     if status == D.DAS_SOLVED:
@@ -897,11 +885,36 @@ def _finisher(prob, st, a, opts):
                            C.FINISH_STEPS * (2 * m + 4 * n + 1) + 100, dz[:n]):
             return 0, None, np.inf
     else:
-        dz = np.concatenate([np.zeros(n), -cert * prob.xs[a][n:]])
+        dz = np.concatenate([np.zeros(n), -cert])
     code = 3 if status == D.DAS_SOLVED else 2
     if _certificates(prob.take([a]), dz[None])[0] == code:
         return code, None, np.inf
     return 0, None, np.inf
+
+
+def _finisher_das(prob, a):
+    """Goldfarb-Idnani on the scaled QP of problem a, or on the unscaled QP where it fails.
+
+    Each with H, then (if H is not positive definite) H + FINISH_REG max|H| I.  The unscaled
+    QP is the second try because rounding can make the scaled active set look singular where
+    the unscaled is not (an infeasible QP at cond(H) 6e5).  Returns (status, reg used, the
+    point in scaled coordinates, the rows' Farkas multipliers unscaled (up to a factor)).
+    """
+    n, m = prob.n, prob.m
+    eta = prob.eta[a]
+    h, c, e, b = (x[a] for x in prob.raw)
+    steps = C.FINISH_STEPS * (m + 2 * n) + 100
+    cand, cert = np.zeros(n + m), np.zeros(m)
+    for raw, data in ((False, (prob.gt[a][:, :n], eta[:n], prob.es[a], -eta[n:],
+                               prob.lo[a][:n], prob.hi[a][:n])),
+                      (True, (h, c, e, b, prob.lo_u[a][:n], prob.hi_u[a][:n]))):
+        for reg in (0.0, C.FINISH_REG * max(np.max(np.abs(data[0])), 1e-300)):
+            status = D.dual_active_set(*data, n, m, reg, steps, cand[:n], cand[n:], cert)
+            if status != D.DAS_FAILED:
+                if raw:
+                    return status, reg, cand / prob.xs[a], cert
+                return status, reg, cand, cert * prob.xs[a][n:]
+    return D.DAS_FAILED, 0.0, cand, cert
 
 
 def _null_basis(h):

@@ -930,7 +930,8 @@ def refine(raw, sp, vs, sc, ko, kc, ws, acts, nbasis, zp, rp):
 def finisher(raw, sp, vs, sc, ko, kc, ws, acts, nbasis):
     """Goldfarb-Idnani (:mod:`.dual_active_set`) on the problem: (code, residual).
 
-    On the scaled QP, with H + reg I (reg = FINISH_REG max|H|) if H is only semidefinite.
+    On the scaled QP, else on the unscaled one (:func:`finisher_das`), with H + reg I
+    (reg = FINISH_REG max|H|) if H is only semidefinite.
     code 1: the point vs[V_CAND] meets the stopping test (polished if needed); 2 / 3: the
     Farkas multipliers / the minimum-norm direction of unbounded descent (``recession``) pass
     the infeasibility / unboundedness certificate test; 0: neither.
@@ -941,22 +942,8 @@ def finisher(raw, sp, vs, sc, ko, kc, ws, acts, nbasis):
     k = eta.shape[0]
     m = k - n
     cand, rvec = vs[V_CAND], vs[V_RVEC]
-    bs = np.empty(m)
-    for i in range(m):
-        bs[i] = -eta[n + i]
     cert = np.zeros(m)
-    steps = int(kc[K_FIN_STEPS]) * (m + 2 * n) + 100
-    hmax = 0.0
-    for i in range(n):
-        for j in range(n):
-            hmax = max(hmax, abs(hs[i, j]))
-    status, used = D.DAS_FAILED, 0.0
-    for reg in (0.0, kc[K_FIN_REG] * max(hmax, 1e-300)):
-        used = reg
-        status = dual_active_set(hs, eta[:n], es, bs, lo[:n], hi[:n], n, m, reg, steps,
-                                 cand[:n], cand[n:], cert)
-        if status != D.DAS_FAILED:
-            break
+    status, used = finisher_das(raw, sp, kc, cand, cert)
     if status == D.DAS_FAILED:
         return 0, inf
     if status == D.DAS_SOLVED:
@@ -971,7 +958,7 @@ def finisher(raw, sp, vs, sc, ko, kc, ws, acts, nbasis):
     for j in range(k):
         rvec[j] = 0.0
         if j >= n and status == D.DAS_INFEASIBLE:
-            rvec[j] = -cert[j - n] * xs[j]
+            rvec[j] = -cert[j - n]
     if status == D.DAS_SOLVED and not recession(
             c, e, zmin, zmax, n, m, nbasis, npn,
             int(kc[K_FIN_STEPS]) * (2 * m + 4 * n + 1) + 100, rvec[:n]):
@@ -980,6 +967,47 @@ def finisher(raw, sp, vs, sc, ko, kc, ws, acts, nbasis):
     if certificate(h, c, e, b, zmin, zmax, n, m, rvec, kc, nbasis, npn) == code:
         return code, inf
     return 0, inf
+
+
+@njit(**opts)
+def finisher_das(raw, sp, kc, cand, cert):
+    """Goldfarb-Idnani on the scaled QP, else on the unscaled QP (pdnn._finisher_das).
+
+    Each with H, then (if H is not positive definite) H + FINISH_REG max|H| I.  Writes the
+    point into cand (scaled coordinates) and the rows' Farkas multipliers into cert
+    (unscaled, up to a factor); returns (status, reg used).
+    """
+    hs, gt, es, eta, lo, hi, lo_u, hi_u, xs, fs = sp
+    h, c, e, b, zmin, zmax = raw
+    n = hs.shape[0]
+    k = eta.shape[0]
+    m = k - n
+    bs = np.empty(m)
+    for i in range(m):
+        bs[i] = -eta[n + i]
+    steps = int(kc[K_FIN_STEPS]) * (m + 2 * n) + 100
+    for attempt in range(2):
+        hh = hs if attempt == 0 else h
+        hmax = 0.0
+        for i in range(n):
+            for j in range(n):
+                hmax = max(hmax, abs(hh[i, j]))
+        for reg in (0.0, kc[K_FIN_REG] * max(hmax, 1e-300)):
+            if attempt == 0:
+                status = dual_active_set(hs, eta[:n], es, bs, lo[:n], hi[:n], n, m, reg,
+                                         steps, cand[:n], cand[n:], cert)
+            else:
+                status = dual_active_set(h, c, e, b, zmin, zmax, n, m, reg, steps, cand[:n],
+                                         cand[n:], cert)
+            if status == D.DAS_FAILED:
+                continue
+            for j in range(k):
+                if attempt == 1:
+                    cand[j] /= xs[j]
+                elif j >= n:
+                    cert[j - n] *= xs[j]
+            return status, reg
+    return D.DAS_FAILED, 0.0
 
 
 @njit(**opts)
