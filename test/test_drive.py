@@ -373,7 +373,10 @@ def test_position_counter_wraparound(rig):
 
 
 def test_shutdown_sequence(rig):
-    base = rig.make()
+    # faster than real time like the 10 s odometry test: supervision relaxed (own tests; a
+    # stall of the loaded CI machine latched a heartbeat fault before the shutdown once)
+    base = rig.make(consumer_heartbeat_time=2.0, drive_heartbeat_timeout=2.0,
+                    cmd_vel_timeout=2.0)
     rig.enable()
     base.set_command(0.3, 0.0)
     base.run_until(lambda: False, 0.1, realtime=False)

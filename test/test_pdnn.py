@@ -1,6 +1,7 @@
 """Tests of the PDNN QP solver, with OSQP as the reference for every PDNN solve."""
 
 import dataclasses
+import functools
 import importlib.util
 import os
 import subprocess
@@ -740,11 +741,17 @@ FINISHED_RANDOM = (714, 3147, 911, 1391, 2143, 4192, 87, 423, 338, 728, 180, 120
                    4040, 2603, 5219, 3228, 9256, (1, 8479))
 
 
+@functools.lru_cache(maxsize=4)
+def _suite(count, seed):
+    """random_suite(count, seed), made once per test session (QP 9256 needs all before it)."""
+    from rmpc_controller.core.qp_generators import random_suite
+    return tuple(random_suite(count, seed))
+
+
 def _random_failures(indices, backend):
     """Failures among the QPs ``indices`` (of seed 0, or (seed, index) pairs)."""
-    from rmpc_controller.core.qp_generators import random_suite
     pairs = [i if isinstance(i, tuple) else (0, i) for i in indices]
-    suites = {s: random_suite(max(i for t, i in pairs if t == s) + 1, s) for s, _ in pairs}
+    suites = {s: _suite(max(i for t, i in pairs if t == s) + 1, s) for s, _ in pairs}
     bad = []
     for seed, i in pairs:
         q = suites[seed][i]
