@@ -342,8 +342,7 @@ def _certificates(prob, dzeta):
         code[infeas] = 2
     # the candidate direction, projected onto the null space of H (eigenvalues <=
     # C.DETECT_TOL_H * the largest): a strictly convex QP has none and is never unbounded
-    lam_h, vec = np.linalg.eigh(h)
-    null = lam_h <= C.DETECT_TOL_H * np.maximum(lam_h[:, -1:], 0.0)
+    null, vec = _null_space(h)
     vn = vec * null[:, None, :]
     dz = np.matmul(vn, np.matmul(np.swapaxes(vn, 1, 2), dz[:, :, None]))[:, :, 0]
     nz = np.max(np.abs(dz), axis=1)
@@ -917,16 +916,20 @@ def _finisher_das(prob, a):
     return D.DAS_FAILED, 0.0, cand, cert
 
 
-def _null_basis(h):
-    """Orthonormal basis of the null space of H (n, n; the first p columns) and p.
+def _null_space(h):
+    """(mask, eigenvectors) of the null space of H (batched or not; ``pdnn_kernel.null_basis``).
 
-    The eigenvectors with eigenvalue <= DETECT_TOL_H times the largest, as in the
-    certificate test (``pdnn_kernel.null_basis``).
+    The eigenvectors with eigenvalue <= DETECT_TOL_H times the largest; the certificate
+    test and the finisher's recession direction use the same ones.
     """
-    n = h.shape[0]
     lam, vec = np.linalg.eigh(h)
-    null = lam <= C.DETECT_TOL_H * max(lam[-1], 0.0)
-    basis = np.zeros((n, n))
+    return lam <= C.DETECT_TOL_H * np.maximum(lam[..., -1:], 0.0), vec
+
+
+def _null_basis(h):
+    """Orthonormal basis of the null space of H (n, n; the first p columns) and p."""
+    null, vec = _null_space(h)
+    basis = np.zeros(h.shape)
     p = int(null.sum())
     basis[:, :p] = vec[:, null]
     return basis, p
