@@ -817,3 +817,67 @@ def test_backends_agree_on_the_finish_phase(index):
     assert out.status[0] == int(info[4]) == want
     np.testing.assert_allclose(z_out, out.z[0], rtol=0, atol=1e-9)
     np.testing.assert_allclose(y_out, out.y[0], rtol=0, atol=1e-9)
+
+
+@pytest.mark.skipif(importlib.util.find_spec('numba') is None, reason='numba missing')
+@pytest.mark.parametrize('seed', [3, 4, 5])
+def test_backends_agree_on_the_warm_polish(seed):
+    """Phase 'warm polish': a warm start near the solution is solved unscaled, at once.
+
+    Both backends take the polished point (the same, and OSQP's) with 0 iterations; from
+    a far warm start (the first of 10 N(0, 1) draws whose polish chain numpy declines) the
+    kernel declines too and its polish sets are back at their start; with polish=False
+    the phase does nothing.
+    """
+    from rmpc_controller.core import pdnn
+    from rmpc_controller.core import pdnn_constants as C  # noqa: N812
+    from rmpc_controller.core import pdnn_kernel as K  # noqa: N812
+    qp = random_qp(10, 40, seed)
+    n, m, k = 10, 40, 50
+    ref = osqp_ref(qp)
+    rng = np.random.default_rng(seed)
+    near = ref.zeta + 1e-4 * rng.standard_normal(k)
+    kc = np.array(C.vector())
+    far = next(w for w in (10 * rng.standard_normal(k) for _ in range(20))
+               if not pdnn._warm_polish(validate_qp(*qp, w), C.PdnnOptions(),
+                                        pdnn._Outputs(1, n, m))[0])
+    for warm, polish, want in ((near, True, True), (far, True, False), (near, False, False)):
+        opts = C.PdnnOptions(polish=polish)
+        ko = np.array(opts.vector())
+        data = validate_qp(*qp, warm)
+        out = pdnn._Outputs(1, n, m)
+        solved = pdnn._warm_polish(data, opts, out)
+        h = K.symmetrise(data.H[0], n)
+        raw = (h, data.c[0], data.E[0], data.b[0], data.z_min[0], data.z_max[0])
+        ws, acts = np.empty((3, k)), np.zeros((3, k), np.int8)
+        acts[2, :] = 2
+        z_out, y_out, info = np.zeros(n), np.zeros(m), np.zeros(5)
+        got = K.warm_polish(raw, data.warm_start[0], True, ko, kc, ws, acts, z_out, y_out,
+                            info)
+        assert bool(solved[0]) is want and got is want
+        if want:
+            assert out.status[0] == int(info[4]) == 1 and out.it[0] == info[1] == 0
+            assert out.res[0] <= 1e-9 and info[2] <= 1e-9
+            np.testing.assert_allclose(z_out, out.z[0], rtol=0, atol=1e-10)
+            np.testing.assert_allclose(y_out, out.y[0], rtol=0, atol=1e-10)
+            assert np.max(np.abs(z_out - ref.z)) <= Z_TOL
+        else:
+            assert out.status[0] == 0 and not out.conv[0]
+            assert not acts[:2].any() and (acts[2] == 2).all()
+
+
+def test_a_declined_warm_polish_leaves_the_solve_as_without_it(monkeypatch):
+    """Where the warm polish declines, the numpy solve is bitwise the one without it."""
+    from rmpc_controller.core import pdnn
+    qp = random_qp(10, 40, 6)
+    rng = np.random.default_rng(6)
+    warm = next(w for w in (10 * rng.standard_normal(50) for _ in range(20))
+                if not pdnn._warm_polish(validate_qp(*qp, w), pdnn.PdnnOptions(),
+                                         pdnn._Outputs(1, 10, 40))[0])
+    with_phase = solve_qp(*qp, warm_start=warm, backend='numpy')
+    monkeypatch.setattr(pdnn, '_warm_polish',
+                        lambda data, opts, out: np.zeros(data.batch_size, dtype=bool))
+    without = solve_qp(*qp, warm_start=warm, backend='numpy')
+    assert with_phase.converged and with_phase.iterations > 0
+    for name in ('z', 'y', 'iterations', 'residual', 'network_time', 'status'):
+        np.testing.assert_array_equal(getattr(with_phase, name), getattr(without, name))

@@ -98,7 +98,12 @@ KKT system is singular, and the network then goes on from its own state, unchang
 first set already tried is not tried again.  With the controller's shifted warm starts the
 chain usually ends at the solution at iteration 0, so most solves take no Euler step at
 all; the network steps are the globalisation when it does not (the Newton chain alone
-can cycle).
+can cycle).  With a warm start the first chain runs on the unscaled QP, before the scaling
+(phase ``warm_polish``): where the warm start's active set is right the scaling is never
+computed.  Its point is taken only if it is an exact KKT point of its set (residual at most
+``FINISH_EXACT`` max(1, |zeta|)) as well as meeting the stopping test; otherwise the solve
+starts as it would without it (the residual of the stopping test is unscaled, so the test
+means the same on both).
 
 Finisher (with ``polish=True``)
 -------------------------------
@@ -123,13 +128,15 @@ cone of the box: a strictly convex QP in w, solved by the same routine;
 Phases and backends
 -------------------
 One solve is the same sequence of named phases in both backends
-(:data:`~rmpc_controller.core.pdnn_constants.PHASES`): ``scale``, ``initial_point``, then per
-iteration ``track_best`` (residual, best iterate), ``stopping_test`` (with the final polish),
-``polish_phase``, ``detect_phase`` (certificates), ``switch_phase`` (the step-rule switch),
-``finish_phase`` (the finisher at the first stall), ``euler_step``, ``beta_update``, and
-either ``plain_step`` (``accel='none'``) or ``anderson_record``, ``anderson_candidate``,
-``anderson_accept`` and ``beta_commit``.  The options of a solve are one frozen
-:class:`~rmpc_controller.core.pdnn_constants.PdnnOptions` passed down to both.
+(:data:`~rmpc_controller.core.pdnn_constants.PHASES`): ``warm_polish`` (with polishing and a warm
+start, the warm start's active set polished on the unscaled QP: a problem it solves ends there),
+``scale``, ``initial_point``, then per iteration ``track_best`` (residual, best iterate),
+``stopping_test`` (with the final polish), ``polish_phase``, ``detect_phase`` (certificates),
+``switch_phase`` (the step-rule switch), ``finish_phase`` (the finisher at the first stall),
+``euler_step``, ``beta_update``, and either ``plain_step`` (``accel='none'``) or
+``anderson_record``, ``anderson_candidate``, ``anderson_accept`` and ``beta_commit``. The options
+of a solve are one frozen :class:`~rmpc_controller.core.pdnn_constants.PdnnOptions` passed down to
+both.
 ``backend='numpy'`` is this module, the reference: the phases run on the whole active batch
 (``_State``; finished problems are compacted away).
 ``backend='numba'`` is the compiled kernel :mod:`rmpc_controller.core.pdnn_kernel`: the same
@@ -655,9 +662,11 @@ def _run(data, opts):
     ``pdnn_kernel.solve_one``, plus the compaction of the batch (numpy only).  Returns
     ``(z, y, converged, iterations, residual, network_time, status)``.
     """
+    out = _Outputs(data.batch_size, data.n, data.m)
+    solved = _warm_polish(data, opts, out)
     prob = _scale(data, opts.scaling)
     st = _initial_point(data, prob, opts)
-    out = _Outputs(data.batch_size, data.n, data.m)
+    st.done |= solved
     while True:
         _track_best(prob, st)
         last = _stopping_test(prob, st, opts, out)
@@ -680,6 +689,29 @@ def _run(data, opts):
         _anderson_accept(prob, st, attempt)
         _beta_commit(st)
     return out.arrays()
+
+
+def _warm_polish(data, opts, out):
+    """Phase 'warm polish': the warm start's active set, polished on the unscaled QP.
+
+    With polishing and a warm start, before any scaling: the polish chain from the warm
+    start projected onto Omega, on the unscaled problem (``_scale(data, 'none')``).  Its
+    point is taken if it meets the stopping test and is an exact KKT point of its active
+    set (the test of :func:`_refine`); the other problems go on as if this phase had not
+    run.  Returns the mask of the problems solved (0 iterations).
+    """
+    solved = np.zeros(data.batch_size, dtype=bool)
+    if not (opts.polish and data.warm_start is not None):
+        return solved
+    prob = _scale(data, 'none')
+    zeta = np.minimum(np.maximum(data.warm_start, prob.lo), prob.hi)
+    u = prob.mz(zeta) + prob.eta
+    for a in range(data.batch_size):
+        zp, rp = _polish_chain(prob, a, zeta[a], u[a], opts.tol, None)
+        if rp <= opts.tol and rp <= C.FINISH_EXACT * max(1.0, np.max(np.abs(zp))):
+            out.write(a, zp, True, rp, 0, 0.0, 1)
+            solved[a] = True
+    return solved
 
 
 def _initial_point(data, prob, opts):

@@ -117,11 +117,13 @@ STEP_FIXED, STEP_ADAPTIVE, STEP_SWITCH = 0, 1, 2
 STEP_CODES = {'fixed': STEP_FIXED, 'adaptive': STEP_ADAPTIVE, 'switch': STEP_SWITCH}
 #: The named phases of one solve, in the order the loop runs them; both backends define a
 #: function of each name (pdnn.py with a leading underscore) and call them in this order
-#: (test_pdnn checks it).  Before the loop: scale, initial_point; per iteration: the rest
-#: (plain_step without Anderson acceleration, the anderson_* phases and beta_commit with it).
-PHASES = ('scale', 'initial_point', 'track_best', 'stopping_test', 'polish_phase',
-          'detect_phase', 'switch_phase', 'finish_phase', 'euler_step', 'beta_update',
-          'plain_step', 'anderson_record', 'anderson_candidate', 'anderson_accept', 'beta_commit')
+#: (test_pdnn checks it).  Before the loop: warm_polish (with polishing and a warm start; a
+#: problem it solves ends there), scale, initial_point; per iteration: the rest (plain_step
+#: without Anderson acceleration, the anderson_* phases and beta_commit with it).
+PHASES = ('warm_polish', 'scale', 'initial_point', 'track_best', 'stopping_test',
+          'polish_phase', 'detect_phase', 'switch_phase', 'finish_phase', 'euler_step',
+          'beta_update', 'plain_step', 'anderson_record', 'anderson_candidate',
+          'anderson_accept', 'beta_commit')
 
 
 #: Positions of the options in :meth:`PdnnOptions.vector` (the kernel's option vector).

@@ -671,44 +671,41 @@ def symmetrise(h_in, n):
 
 @njit(**opts)
 def ruiz(h, e, n, m, kc):
-    """Ruiz equilibration of [[H, E^T], [E, 0]] (pdnn._ruiz): d (n,), r (m,)."""
+    """Ruiz equilibration of [[H, E^T], [E, 0]] (pdnn._ruiz): d (n,), r (m,).
+
+    Bitwise pdnn._ruiz, in one pass over [H; E] per iteration: the pass applies the
+    previous iteration's factors (H_ij dz_i dz_j, E_ij dr_i dz_j, the same products) and
+    takes the maxima the next factors come from; the last factors are applied to nothing.
+    """
     d = np.ones(n)
     r = np.ones(m)
     hsc = h.copy()
     esc = e.copy()
     cn = np.empty(n)
-    dr = np.empty(m)
-    dz = np.empty(n)
-    for _ in range(int(kc[K_RUIZ])):
-        # column maxima of [H; E] and row maxima of E in one row-major pass (a max is
-        # exact, so the order of the loops does not change the result)
+    dr = np.ones(m)
+    dz = np.ones(n)
+    for it in range(int(kc[K_RUIZ])):
+        first = it == 0
         for j in range(n):
             cn[j] = 0.0
         for i in range(n):
             for j in range(n):
-                a = abs(hsc[i, j])
-                if a > cn[j]:
-                    cn[j] = a
+                if not first:
+                    hsc[i, j] *= dz[i] * dz[j]
+                cn[j] = max(cn[j], abs(hsc[i, j]))
         for i in range(m):
             v = 0.0
             for j in range(n):
+                if not first:
+                    esc[i, j] *= dr[i] * dz[j]
                 a = abs(esc[i, j])
-                if a > cn[j]:
-                    cn[j] = a
-                if a > v:
-                    v = a
+                cn[j] = max(cn[j], a)
+                v = max(v, a)
             dr[i] = 1.0 / math.sqrt(limit(v, kc))
+            r[i] *= dr[i]
         for j in range(n):
             dz[j] = 1.0 / math.sqrt(limit(cn[j], kc))
             d[j] *= dz[j]
-        for i in range(n):
-            for j in range(n):
-                hsc[i, j] *= dz[i] * dz[j]
-        if m:
-            for i in range(m):
-                r[i] *= dr[i]
-                for j in range(n):
-                    esc[i, j] *= dr[i] * dz[j]
     return d, r
 
 
@@ -779,6 +776,70 @@ def scale(h, c, e, b, zmin, zmax, ko, kc):
         xs[n + i] = r[i] / cs
         fs[n + i] = r[i]
     return hs, gt, es, eta, lo, hi, lo_u, hi_u, xs, fs
+
+
+@njit(**opts)
+def unscaled(h, c, e, b, zmin, zmax):
+    """Make the problem tuple of :func:`scale` without scaling (d = r = cs = 1), h, e shared."""
+    n = c.shape[0]
+    m = b.shape[0]
+    k = n + m
+    gt = np.empty((n, k))
+    for i in range(n):
+        for j in range(n):
+            gt[i, j] = h[i, j]
+    for i in range(m):
+        for j in range(n):
+            gt[j, n + i] = e[i, j]
+    eta = np.empty(k)
+    lo = np.empty(k)
+    hi = np.empty(k)
+    for j in range(n):
+        eta[j] = c[j]
+        lo[j] = zmin[j]
+        hi[j] = zmax[j]
+    for i in range(m):
+        eta[n + i] = -b[i]
+        lo[n + i] = -inf
+        hi[n + i] = 0.0
+    one = np.ones(k)
+    return h, gt, e, eta, lo, hi, lo, hi, one, one
+
+
+@njit(**opts)
+def warm_polish(raw, warm, has_warm, ko, kc, ws, acts, z_out, y_out, info):
+    """Phase 'warm polish' (pdnn._warm_polish): the warm start's active set, unscaled.
+
+    With polishing and a warm start, before any scaling: the polish chain from the warm
+    start projected onto Omega, on the unscaled QP.  Its point is taken if it meets the
+    stopping test and is an exact KKT point of its active set (the test of
+    :func:`refine`); otherwise the polish sets are reset and the solve goes on as if this
+    phase had not run.  True when solved (0 iterations).
+    """
+    if not (has_warm and ko[O_POLISH] > 0.5):
+        return False
+    h, c, e, b, zmin, zmax = raw
+    n = c.shape[0]
+    k = n + b.shape[0]
+    sp = unscaled(h, c, e, b, zmin, zmax)
+    lo, hi = sp[4], sp[5]
+    zeta = np.empty(k)
+    u = np.empty(k)
+    for j in range(k):
+        zeta[j] = min(max(warm[j], lo[j]), hi[j])
+    mz(sp[1], e, n, k - n, zeta, sp[3], u)
+    tol = ko[O_TOL]
+    rp = polish_chain(sp, zeta, u, ws, acts, False, tol, kc)
+    zp = ws[0]
+    zmax_ = 1.0
+    for j in range(k):
+        zmax_ = max(zmax_, abs(zp[j]))
+    if rp <= tol and rp <= kc[K_FIN_EXACT] * zmax_:
+        finish(zp, sp[8], n, k - n, z_out, y_out, info, 1, 0.0, rp, 0.0)
+        return True
+    acts[:, :] = 0
+    acts[2, :] = 2
+    return False
 
 
 @njit(**opts)
@@ -1268,6 +1329,13 @@ def solve_one(h_in, c, e, b, zmin, zmax, warm, has_warm, ko, kc, z_out, y_out, i
     k = n + m
     h = symmetrise(h_in, n)
     raw = (h, c, e, b, zmin, zmax)
+    # polish workspace: the polished point, its M zp + eta and a copy; the sets act, act_n
+    # and last_act (the first set tried at the previous attempt)
+    ws = np.empty((3, k)) if ko[O_POLISH] > 0.5 else np.empty((3, 0))
+    acts = np.zeros((3, k), np.int8)
+    acts[2, :] = 2
+    if warm_polish(raw, warm, has_warm, ko, kc, ws, acts, z_out, y_out, info):
+        return
     sp = scale(h, c, e, b, zmin, zmax, ko, kc)
     vs = np.empty((NV, k))
     sc = np.zeros(NS)
@@ -1277,11 +1345,6 @@ def solve_one(h_in, c, e, b, zmin, zmax, warm, has_warm, ko, kc, z_out, y_out, i
     mem = memory if accel else 1
     aa = (np.zeros((mem, k)), np.zeros((mem, k)), np.zeros((mem, mem)), np.zeros((mem, mem)),
           np.zeros(mem))
-    # polish workspace: the polished point, its M zp + eta and a copy; the sets act, act_n
-    # and last_act (the first set tried at the previous attempt)
-    ws = np.empty((3, k)) if ko[O_POLISH] > 0.5 else np.empty((3, 0))
-    acts = np.zeros((3, k), np.int8)
-    acts[2, :] = 2
     nbasis = np.zeros((n, n))
     while True:
         track_best(sp, vs, sc)
