@@ -599,11 +599,15 @@ def _make_result(data, z, y, converged, iterations, residual, network_time, stat
 
 
 _STATUS_ARRAY = np.array(STATUS_NAMES)
+#: the status array of a batch of one, per status code (copied for each result: 2x faster
+#: than ``take``)
+_STATUS_ONE = tuple(np.array([name]) for name in STATUS_NAMES)
 
 
 def _batched_result(z, y, converged, iterations, residual, network_time, status):
-    return solver_result(z, y, converged, iterations, residual, 'pdnn', network_time,
-                         _STATUS_ARRAY.take(status))
+    names = _STATUS_ONE[status[0]].copy() if status.shape[0] == 1 else \
+        _STATUS_ARRAY.take(status)
+    return solver_result(z, y, converged, iterations, residual, 'pdnn', network_time, names)
 
 
 # ----------------------------------------------------------------------------------------

@@ -115,9 +115,15 @@ def solver_result(z, y, converged, iterations, residual, solver, network_time, s
     PDNN solve; this costs ~0.5 µs).
     """
     out = _NEW(QPResult)
-    out.__dict__.update(z=z, y=y, converged=converged, iterations=iterations,
-                        residual=residual, solver=solver, network_time=network_time,
-                        status=status)
+    d = out.__dict__
+    d['z'] = z
+    d['y'] = y
+    d['converged'] = converged
+    d['iterations'] = iterations
+    d['residual'] = residual
+    d['solver'] = solver
+    d['network_time'] = network_time
+    d['status'] = status
     return out
 
 
