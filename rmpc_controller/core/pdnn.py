@@ -712,7 +712,7 @@ def _warm_polish(data, opts, out):
     u = prob.mz(zeta) + prob.eta
     for a in range(data.batch_size):
         zp, rp = _polish_chain(prob, a, zeta[a], u[a], opts.tol, None)
-        if rp <= opts.tol and rp <= C.FINISH_EXACT * max(1.0, np.max(np.abs(zp))):
+        if rp <= opts.tol and _exact(zp, rp):
             out.write(a, zp, True, rp, 0, 0.0, 1)
             solved[a] = True
     return solved
@@ -876,6 +876,11 @@ def _finish_phase(prob, st, opts, out):
     st.finish[st.finish == 1] = 2
 
 
+def _exact(zu, rp):
+    """Tell whether rp is the residual of an exact KKT point: <= FINISH_EXACT max(1, |zu|)."""
+    return rp <= C.FINISH_EXACT * max(1.0, np.max(np.abs(zu)))
+
+
 def _refine(prob, st, a, opts, zp, rp):
     """(zeta, residual) of a solved problem, refined by the finisher if zp is not exact.
 
@@ -883,8 +888,7 @@ def _refine(prob, st, a, opts, zp, rp):
     active set; with an ill-conditioned H it may then lie far from the solution although
     its residual meets tol, so the finisher (once per solve) is tried and kept if better.
     """
-    if not (opts.polish and st.finish[a] < 2 and
-            rp > C.FINISH_EXACT * max(1.0, np.max(np.abs(zp * prob.xs[a])))):
+    if not (opts.polish and st.finish[a] < 2 and not _exact(zp * prob.xs[a], rp)):
         return zp, rp
     code, zq, rq = _finisher(prob, st, a, opts)
     return (zq, rq) if code == 1 and rq < rp else (zp, rp)

@@ -831,10 +831,7 @@ def warm_polish(raw, warm, has_warm, ko, kc, ws, acts, z_out, y_out, info):
     tol = ko[O_TOL]
     rp = polish_chain(sp, zeta, u, ws, acts, False, tol, kc)
     zp = ws[0]
-    zmax_ = 1.0
-    for j in range(k):
-        zmax_ = max(zmax_, abs(zp[j]))
-    if rp <= tol and rp <= kc[K_FIN_EXACT] * zmax_:
+    if rp <= tol and exact(zp, sp[8], rp, kc):
         finish(zp, sp[8], n, k - n, z_out, y_out, info, 1, 0.0, rp, 0.0)
         return True
     acts[:, :] = 0
@@ -963,6 +960,15 @@ def finish_phase(raw, sp, vs, sc, ko, kc, ws, acts, nbasis, z_out, y_out, info):
 
 
 @njit(**opts)
+def exact(zp, xs, rp, kc):
+    """Tell whether rp is the residual of an exact KKT point: <= FINISH_EXACT max(1, |xs zp|)."""
+    zmax_ = 1.0
+    for j in range(xs.shape[0]):
+        zmax_ = max(zmax_, abs(zp[j] * xs[j]))
+    return rp <= kc[K_FIN_EXACT] * zmax_
+
+
+@njit(**opts)
 def refine(raw, sp, vs, sc, ko, kc, ws, acts, nbasis, zp, rp):
     """Residual of the solved point zp, refined in place by the finisher if zp is not exact.
 
@@ -973,10 +979,7 @@ def refine(raw, sp, vs, sc, ko, kc, ws, acts, nbasis, zp, rp):
     if ko[O_POLISH] < 0.5 or sc[S_FINISH] > 1.5:
         return rp
     xs = sp[8]
-    zmax_ = 1.0
-    for j in range(xs.shape[0]):
-        zmax_ = max(zmax_, abs(zp[j] * xs[j]))
-    if rp <= kc[K_FIN_EXACT] * zmax_:
+    if exact(zp, xs, rp, kc):
         return rp
     sc[S_FINISH] = 2.0
     keep = zp.copy()              # zp may be the polish's buffer, which the finisher uses
