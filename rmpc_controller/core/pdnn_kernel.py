@@ -1390,8 +1390,9 @@ def _solve_into(p, h, c, e, b, zmin, zmax, warm, has_warm, ko, kc, z_out, y_out,
 def _drive_parallel(h, c, e, b, zmin, zmax, warm, has_warm, ko, kc, z_out, y_out, conv, iters,
                     res, ntime, status):
     for p in prange(c.shape[0]):
-        _solve_into(p, h, c, e, b, zmin, zmax, warm, has_warm, ko, kc, z_out, y_out, conv,
-                    iters, res, ntime, status)
+        # prange counts in uint64: int64 keeps the one _solve_into of the serial driver
+        _solve_into(np.int64(p), h, c, e, b, zmin, zmax, warm, has_warm, ko, kc, z_out, y_out,
+                    conv, iters, res, ntime, status)
 
 
 @njit(**opts)
@@ -1400,6 +1401,46 @@ def _drive_serial(h, c, e, b, zmin, zmax, warm, has_warm, ko, kc, z_out, y_out, 
     for p in range(c.shape[0]):
         _solve_into(p, h, c, e, b, zmin, zmax, warm, has_warm, ko, kc, z_out, y_out, conv,
                     iters, res, ntime, status)
+
+
+def signature():
+    """Return the one type signature the drivers are compiled for.
+
+    The inputs are read-only arrays of any layout (``'A'``), so that C, Fortran, strided and
+    broadcast arrays, writable or not, all run the same machine code: numba would otherwise
+    compile the whole kernel again (minutes on a small machine) for each combination of
+    layouts and write flags it meets.  The outputs are the C arrays :func:`trusted_runner`
+    allocates.
+    """
+    t = numba.types
+
+    def data(nd):
+        return t.Array(t.float64, nd, 'A', readonly=True)
+
+    def out(nd, dtype=t.float64):
+        return t.Array(dtype, nd, 'C')
+
+    return (data(3), data(2), data(3), data(2), data(2), data(2), data(2), t.boolean,
+            data(1), data(1), out(2), out(2), out(1, t.boolean), out(1, t.int64), out(1),
+            out(1), out(1, t.int8))
+
+
+def _driver(parallel):
+    """Return the serial or threaded driver, compiled for :func:`signature` on first use.
+
+    Compiled or loaded from numba's cache; compiling for any other types is then disabled.
+    """
+    slot, drive = (_PARALLEL, _drive_parallel) if parallel else (_SERIAL, _drive_serial)
+    if slot[0] is None:
+        drive.compile(signature())
+        drive.disable_compile()
+        slot[0] = drive
+    return slot[0]
+
+
+#: The drivers once :func:`_driver` has compiled them (a list: set in place).
+_SERIAL = [None]
+_PARALLEL = [None]
 
 
 def trusted_runner(options):
@@ -1419,7 +1460,9 @@ def trusted_runner(options):
             warm = np.zeros((nb, n + m))
         out = (np.empty((nb, n)), np.empty((nb, m)), np.empty(nb, np.bool_),
                np.empty(nb, np.int64), np.empty(nb), np.empty(nb), np.empty(nb, np.int8))
-        drive = _drive_serial if nb < PARALLEL_FROM else _drive_parallel
+        drive = _SERIAL[0] if nb < PARALLEL_FROM else _PARALLEL[0]
+        if drive is None:
+            drive = _driver(nb >= PARALLEL_FROM)
         drive(h, c, e, b, zmin, zmax, warm, has_warm, ko, CONSTANTS, *out)
         return out
     return run
