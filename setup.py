@@ -24,6 +24,7 @@ console_scripts = [
     'rmpc_plot = rmpc_controller.tools.plot:main',
     'rmpc_demo = rmpc_controller.tools.demo:main',
     'rmpc_faults = rmpc_controller.tools.faults:main',
+    'rmpc_compile = rmpc_controller.tools.compile_kernel:main',
 ]
 
 setup(

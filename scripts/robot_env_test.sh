@@ -206,6 +206,8 @@ for name in "${scripts[@]}"; do
 done
 # `ros2 run` executes these files: from a shell with the venv not active they still run with
 # the venv's python and find its packages (osqp, canopen, rosbags).
+# README "Running on a robot": the PDNN kernel compiled once after the build (minutes)
+"$prefix/lib/rmpc_controller/rmpc_compile" >&2 || die "rmpc_compile of the install failed"
 (deactivate && "$prefix/lib/rmpc_controller/rmpc_sim" --scenario fig6 --duration 2 --json \
   > "$work/rmpc_sim.json") || die "rmpc_sim of the install failed without the venv active"
 say "apt's numpy/scipy/matplotlib/yaml/can and /opt/ros rclpy in use; colcon installed the" \
@@ -216,6 +218,9 @@ quiet_pip pip install "${pip_opts[@]}" -r src/rmpc_controller/requirements-robot
 # the process tests start the console scripts from PATH (README's test step)
 export PATH="$prefix/lib/rmpc_controller:$PATH"
 cd src/rmpc_controller
+# the tests import this source tree (its own numba cache): compiled before they run, as
+# scripts/setup.sh does for the development suite
+python -m rmpc_controller.tools.compile_kernel >&2 || die "compiling the kernel of src/ failed"
 set +e
 python -m pytest -q -p no:cacheprovider "$@"
 code=$?

@@ -73,3 +73,10 @@ if [[ ! -f "$stamp" || "$(cat "$stamp")" != "$want" || ! -x "$venv/bin/rmpc_sim"
   fi
   echo "$want" > "$stamp"
 fi
+
+# The PDNN's numba kernel: compiled now (minutes on a 2-core machine, the first time after
+# a change of the kernel) rather than on the first solve of a test or a run; a cached one is
+# only loaded (seconds).
+start=$SECONDS
+msg="$("$venv/bin/rmpc_compile")"
+(( SECONDS - start < 10 )) || echo "setup.sh: $msg" >&2

@@ -881,3 +881,60 @@ def test_a_declined_warm_polish_leaves_the_solve_as_without_it(monkeypatch):
     assert with_phase.converged and with_phase.iterations > 0
     for name in ('z', 'y', 'iterations', 'residual', 'network_time', 'status'):
         np.testing.assert_array_equal(getattr(with_phase, name), getattr(without, name))
+
+
+@pytest.mark.skipif(importlib.util.find_spec('numba') is None, reason='numba missing')
+def test_every_layout_and_write_flag_runs_the_one_compiled_driver():
+    """C, Fortran, strided, broadcast and read-only batches run the drivers' one signature.
+
+    The drivers are compiled for read-only arrays of any layout and then closed to new
+    signatures, so a mix numba had not seen would raise TypeError instead of compiling the
+    kernel again; the results are bitwise those of plain C arrays (serial and threaded).
+    """
+    from rmpc_controller.core import pdnn_constants as C  # noqa: N812
+    from rmpc_controller.core import pdnn_kernel as K  # noqa: N812
+    for nb in (3, K.PARALLEL_FROM):
+        qps = [random_qp(6, 15, 900 + i) for i in range(nb)]
+        plain = [np.ascontiguousarray(np.stack([q[j] for q in qps])) for j in range(6)]
+        run = K.trusted_runner(C.PdnnOptions())
+        want = run(*plain, None)
+        fortran = [np.asfortranarray(a) for a in plain]
+        strided = [np.repeat(a, 2, axis=-1)[..., ::2] for a in plain]
+        frozen = [a.copy() for a in plain]
+        for a in frozen:
+            a.flags.writeable = False
+        box = [np.broadcast_to(plain[j][:1], plain[j].shape) for j in (4, 5)]
+        same = plain[:4] + box                       # stride-0 bounds, as one box for all
+        want_box = run(*plain[:4], *[np.ascontiguousarray(b) for b in box], None)
+        for data, ref in ((fortran, want), (strided, want), (frozen, want), (same, want_box)):
+            assert not all(a.flags.c_contiguous and a.flags.writeable for a in data)
+            got = run(*data, None)
+            for g, w in zip(got, ref):
+                np.testing.assert_array_equal(g, w)
+        assert ref[2].all()
+    for drive in (K._driver(False), K._driver(True)):
+        assert drive.signatures == [K.signature()]
+    with pytest.raises(TypeError):       # a float32 batch is not compiled for
+        run(*[a.astype(np.float32) for a in plain], None)
+
+
+def test_rmpc_compile_readies_both_drivers(tmp_path):
+    """``rmpc_compile --json`` (the install step) compiles or loads the drivers, exit 0."""
+    pytest.importorskip('numba')
+    exe = os.path.join(os.path.dirname(sys.executable), 'rmpc_compile')
+    cmd = [exe] if os.path.exists(exe) else [sys.executable, '-m',
+                                             'rmpc_controller.tools.compile_kernel']
+    proc = subprocess.run(cmd + ['--json'], capture_output=True, text=True, timeout=900,
+                          cwd=tmp_path)
+    assert proc.returncode == 0, proc.stderr
+    import json
+    out = json.loads(proc.stdout)
+    assert set(out['seconds']) == {'serial', 'parallel'}
+    assert all(s >= 0 for s in out['seconds'].values())
+    assert os.path.isdir(out['cache_dir'])
+    assert any(f.startswith('pdnn_kernel._drive_serial') and f.endswith('.nbi')
+               for f in os.listdir(out['cache_dir']))
+    proc = subprocess.run(cmd + ['--serial-only'], capture_output=True, text=True,
+                          timeout=900, cwd=tmp_path)
+    assert proc.returncode == 0 and 'serial driver' in proc.stdout
+    assert 'parallel' not in proc.stdout

@@ -24,11 +24,13 @@ different points that both meet the stopping test: on the test QPs they agree to
 This module imports numba (which also imports scipy) at import time; :mod:`.pdnn`
 imports it lazily, on the first solve, so that ``import rmpc_controller.core`` stays
 numpy-only.  Compiled code is cached on disk (``cache=True``, numba's cache directory
-rules); the first solve on a fresh install compiles (about 10 s, 20 s with the threaded
-driver).
+rules).  The drivers are compiled for one signature (:func:`signature`); the first solve on
+a fresh install compiles them, about 3 min for the serial and 1 min more for the threaded
+driver on a 2-core VM, unless ``rmpc_compile`` (:func:`compile_drivers`) did it at install.
 """
 
 import math
+import time
 import types
 
 import numba
@@ -79,7 +81,8 @@ from .pdnn_constants import (  # noqa: F401
     STEP_SWITCH,
 )
 
-__all__ = ['run', 'run_trusted', 'trusted_runner', 'VERSION', 'PARALLEL_FROM']
+__all__ = ['run', 'run_trusted', 'trusted_runner', 'compile_drivers', 'cache_dir', 'VERSION',
+           'PARALLEL_FROM']
 
 #: numba version that compiled the kernel.
 VERSION = numba.__version__
@@ -1441,6 +1444,27 @@ def _driver(parallel):
 #: The drivers once :func:`_driver` has compiled them (a list: set in place).
 _SERIAL = [None]
 _PARALLEL = [None]
+
+
+def compile_drivers(parallel=True):
+    """Compile (or load from numba's cache) the serial and the threaded driver now.
+
+    Returns ``{'serial': seconds, 'parallel': seconds}`` (``parallel`` left out with
+    ``parallel=False``).  For an install step (``rmpc_compile``): the first solve then
+    finds them ready.
+    """
+    out = {}
+    for name, par in (('serial', False), ('parallel', True))[:2 if parallel else 1]:
+        t0 = time.perf_counter()
+        _driver(par)
+        out[name] = time.perf_counter() - t0
+    return out
+
+
+def cache_dir():
+    """Return the directory numba caches this module's machine code in (None: no cache)."""
+    cache = getattr(_drive_serial, '_cache', None)
+    return getattr(cache, '_cache_path', None)
 
 
 def trusted_runner(options):

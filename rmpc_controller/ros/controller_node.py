@@ -105,8 +105,9 @@ class RmpcNode(Node):
     def _warm_up(self) -> None:
         """Run one throw-away tick so that the first real one is not slow.
 
-        The compiled PDNN kernel is loaded (or, on a fresh install, compiled: seconds) on
-        its first solve; doing that here keeps the first tick of a goal within the period.
+        The compiled PDNN kernel is loaded (or, if ``rmpc_compile`` was not run after the
+        install, compiled: minutes on a small computer) on its first solve; doing that here
+        keeps the first tick of a goal within the period.
         """
         t0 = time.perf_counter()
         try:
