@@ -783,7 +783,12 @@ def scale(h, c, e, b, zmin, zmax, ko, kc):
 
 @njit(**opts)
 def unscaled(h, c, e, b, zmin, zmax):
-    """Make the problem tuple of :func:`scale` without scaling (d = r = cs = 1), h, e shared."""
+    """Make the problem tuple of :func:`scale` without scaling (d = r = cs = 1), h shared.
+
+    E is copied into a C array: the tuple then has the types of the scaled one, so the polish
+    chain is compiled once for both (E arrives as a read-only array of any layout).
+    """
+    e = np.ascontiguousarray(e)
     n = c.shape[0]
     m = b.shape[0]
     k = n + m
@@ -830,7 +835,7 @@ def warm_polish(raw, warm, has_warm, ko, kc, ws, acts, z_out, y_out, info):
     u = np.empty(k)
     for j in range(k):
         zeta[j] = min(max(warm[j], lo[j]), hi[j])
-    mz(sp[1], e, n, k - n, zeta, sp[3], u)
+    mz(sp[1], sp[2], n, k - n, zeta, sp[3], u)
     tol = ko[O_TOL]
     rp = polish_chain(sp, zeta, u, ws, acts, False, tol, kc)
     zp = ws[0]
