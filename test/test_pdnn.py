@@ -502,6 +502,14 @@ def test_trusted_solver_equals_solve_qp_and_checks_its_options_once():
             assert got.converged.dtype == bool and got.iterations.dtype == np.int64
         got = solve(h[0], c[0], e[0], bb[0], lo[0], hi[0])      # unbatched: checked path
         assert got.z.shape == (n,)
+        # data the kernel does not take as they are: converted first, as solve_qp does
+        for odd in ((h.astype(np.float32), c, e, bb, lo, hi), (h, c.tolist(), e, bb, lo, hi),
+                    (h, c, e.astype('>f8'), bb, lo, hi),
+                    (h, c, e, bb, np.ma.masked_array(lo), hi)):
+            ref = solve_qp(*odd, tol=1e-8, polish=True, backend=backend, check=False)
+            got = solve(*odd)
+            np.testing.assert_array_equal(ref.z, got.z)
+            assert got.converged.all()
     with pytest.raises(QPError, match='tol'):
         trusted_solver(tol=-1.0)
 
@@ -888,8 +896,9 @@ def test_every_layout_and_write_flag_runs_the_one_compiled_driver():
     """C, Fortran, strided, broadcast and read-only batches run the drivers' one signature.
 
     The drivers are compiled for read-only arrays of any layout and then closed to new
-    signatures, so a mix numba had not seen would raise TypeError instead of compiling the
-    kernel again; the results are bitwise those of plain C arrays (serial and threaded).
+    signatures, so a mix numba had not seen would be refused (the runner returns None)
+    instead of compiling the kernel again; the results are bitwise those of plain C arrays
+    (serial and threaded).
     """
     from rmpc_controller.core import pdnn_constants as C  # noqa: N812
     from rmpc_controller.core import pdnn_kernel as K  # noqa: N812
@@ -914,8 +923,9 @@ def test_every_layout_and_write_flag_runs_the_one_compiled_driver():
         assert ref[2].all()
     for drive in (K._driver(False), K._driver(True)):
         assert drive.signatures == [K.signature()]
-    with pytest.raises(TypeError):       # a float32 batch is not compiled for
-        run(*[a.astype(np.float32) for a in plain], None)
+    # a float32 batch is not compiled for: numba refuses it and the runner runs nothing
+    assert run(*[a.astype(np.float32) for a in plain], None) is None
+    assert K._driver(False).signatures == [K.signature()]
 
 
 def test_rmpc_compile_readies_both_drivers(tmp_path):

@@ -495,9 +495,12 @@ def solve_qp(H, c, E, b, z_min, z_max, *, warm_start=None, theta=0.1, step='swit
 
 def _solve(qp, warm_start, options, kernel, check):
     """Solve ``qp`` = (H, c, E, b, z_min, z_max) with ``options`` on ``kernel`` (None: numpy)."""
-    if not check and kernel is not None and _kernel_ready(*qp, warm_start):
+    if not check and kernel is not None:
         # the controller's path: data valid by construction, straight into the kernel
-        return _batched_result(*kernel.run_trusted(*qp, warm_start, options))
+        # (None: not batched float64 arrays as the kernel takes them)
+        out = kernel.run_trusted(*qp, warm_start, options)
+        if out is not None:
+            return _batched_result(*out)
     if check or np.ndim(qp[1]) != 2:     # unbatched data is outside trusted_qp's contract
         data = validate_qp(*qp, warm_start)
     else:
@@ -526,39 +529,12 @@ def trusted_solver(*, theta=0.1, step='switch', tol=1e-9, max_iter=20000, scalin
     run = None if kernel is None else kernel.trusted_runner(options)
 
     def solve(H, c, E, b, z_min, z_max, warm_start=None):  # noqa: N803
-        if run is None or not _kernel_ready(H, c, E, b, z_min, z_max, warm_start):
-            return _solve((H, c, E, b, z_min, z_max), warm_start, options, kernel, False)
-        return _batched_result(*run(H, c, E, b, z_min, z_max, warm_start))
+        if run is not None:
+            out = run(H, c, E, b, z_min, z_max, warm_start)
+            if out is not None:
+                return _batched_result(*out)
+        return _solve((H, c, E, b, z_min, z_max), warm_start, options, kernel, False)
     return solve
-
-
-def _kernel_ready(h, c, e, b, z_min, z_max, warm):
-    """Tell whether trusted data can go to the kernel as they are.
-
-    True for batched float64 arrays with a warm start of shape (B, n + m) or None; otherwise
-    ``trusted_qp`` converts them first.  (Written out, not looped: it runs on every
-    controller solve.)
-    """
-    nd = np.ndarray
-    if not (type(h) is nd and type(c) is nd and type(e) is nd and type(b) is nd and
-            type(z_min) is nd and type(z_max) is nd):
-        return False
-    if not (h.ndim == 3 and c.ndim == 2 and e.ndim == 3 and b.ndim == 2 and z_min.ndim == 2
-            and z_max.ndim == 2):
-        return False
-    f = _F64
-    if not (h.dtype is f and c.dtype is f and e.dtype is f and b.dtype is f and
-            z_min.dtype is f and z_max.dtype is f):
-        # an unpickled dtype is equal to float64 but not the same object
-        if not all(a.dtype == f for a in (h, c, e, b, z_min, z_max)):
-            return False
-    if warm is None:
-        return True
-    return (type(warm) is nd and (warm.dtype is f or warm.dtype == f) and
-            warm.shape == (c.shape[0], c.shape[1] + b.shape[1]))
-
-
-_F64 = np.dtype(np.float64)
 
 
 def _backend(name):

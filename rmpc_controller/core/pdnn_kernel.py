@@ -1478,21 +1478,34 @@ def trusted_runner(options):
     ``options`` is a :class:`~rmpc_controller.core.pdnn_constants.PdnnOptions` (validated
     at construction).  The function is :func:`run_trusted` without the per-call conversion
     of the options, for a caller that solves one QP after the other with the same options
-    (the controller).
+    (the controller).  It returns None, having run nothing, for data the kernel does not
+    take as they are: arrays that are not float64 of the ndims of :func:`signature` (numba's
+    dispatch tells, before any code runs), or a warm start not of shape (B, n + m).
     """
     ko = np.array(options.vector(), dtype=np.float64)
 
     def run(h, c, e, b, zmin, zmax, warm):
-        nb, n, m = c.shape[0], c.shape[1], b.shape[1]
-        has_warm = warm is not None
-        if not has_warm:
-            warm = np.zeros((nb, n + m))
+        try:
+            nb, n, m = c.shape[0], c.shape[1], b.shape[1]
+            has_warm = warm is not None
+            if not has_warm:
+                warm = np.zeros((nb, n + m))
+            elif warm.shape != (nb, n + m):
+                return None
+        except (AttributeError, IndexError, TypeError):
+            return None
         out = (np.empty((nb, n)), np.empty((nb, m)), np.empty(nb, np.bool_),
                np.empty(nb, np.int64), np.empty(nb), np.empty(nb), np.empty(nb, np.int8))
         drive = _SERIAL[0] if nb < PARALLEL_FROM else _PARALLEL[0]
         if drive is None:
             drive = _driver(nb >= PARALLEL_FROM)
-        drive(h, c, e, b, zmin, zmax, warm, has_warm, ko, CONSTANTS, *out)
+        try:
+            drive(h, c, e, b, zmin, zmax, warm, has_warm, ko, CONSTANTS, *out)
+        except (TypeError, ValueError, numba.core.errors.NumbaError):
+            # numba's dispatch (before any code runs): not float64 arrays of the ndims of
+            # signature() (a list, a 2-D H, float32, a non-native byte order, a masked
+            # array, ...)
+            return None
         return out
     return run
 
@@ -1504,8 +1517,9 @@ def run_trusted(h, c, e, b, zmin, zmax, warm, options):
     H is symmetrised and the warm start projected onto Omega inside the kernel, exactly as
     ``trusted_qp`` does, so the results are bitwise those of ``run(trusted_qp(...))``.
     Returns ``(z, y, converged, iterations, residual, network_time, status)``, as
-    ``pdnn._run``.  The outputs are allocated in Python and filled in place (returning
-    arrays from compiled code costs ~0.4 µs each).
+    ``pdnn._run``, or None for data the kernel does not take as they are
+    (:func:`trusted_runner`).  The outputs are allocated in Python and filled in place
+    (returning arrays from compiled code costs ~0.4 µs each).
     """
     return trusted_runner(options)(h, c, e, b, zmin, zmax, warm)
 
