@@ -501,6 +501,11 @@ def _solve(qp, warm_start, options, kernel, check):
         out = kernel.run_trusted(*qp, warm_start, options)
         if out is not None:
             return _batched_result(*out)
+    return _convert_and_solve(qp, warm_start, options, kernel, check)
+
+
+def _convert_and_solve(qp, warm_start, options, kernel, check):
+    """:func:`_solve` after the data are checked (``check``) or converted (``trusted_qp``)."""
     if check or np.ndim(qp[1]) != 2:     # unbatched data is outside trusted_qp's contract
         data = validate_qp(*qp, warm_start)
     else:
@@ -533,7 +538,9 @@ def trusted_solver(*, theta=0.1, step='switch', tol=1e-9, max_iter=20000, scalin
             out = run(H, c, E, b, z_min, z_max, warm_start)
             if out is not None:
                 return _batched_result(*out)
-        return _solve((H, c, E, b, z_min, z_max), warm_start, options, kernel, False)
+        # the numpy backend, or data the kernel refused as they are: converted first
+        return _convert_and_solve((H, c, E, b, z_min, z_max), warm_start, options, kernel,
+                                  False)
     return solve
 
 
