@@ -1459,9 +1459,9 @@ def compile_drivers(parallel=True):
     finds them ready.
     """
     out = {}
-    for name, par in (('serial', False), ('parallel', True))[:2 if parallel else 1]:
+    for name in ('serial', 'parallel') if parallel else ('serial',):
         t0 = time.perf_counter()
-        _driver(par)
+        _driver(name == 'parallel')
         out[name] = time.perf_counter() - t0
     return out
 
