@@ -576,6 +576,39 @@ def test_polish_releases_a_box_bound_just_beyond_an_active_row(backend):
     assert ref.z[0] > d['z_min'][0] + 1e-5
 
 
+def test_independent_rows_take_the_active_rows_in_the_stable_order_of_w():
+    """The kernel sorts only the active rows; the rows it keeps are numpy's.
+
+    numpy's reference takes the rows in ``np.argsort(w, kind='stable')`` order; the kernel
+    insertion-sorts the active rows alone.  Duplicated (dependent) rows, ties in w, NaN
+    (sorted last) and more active rows than free variables make the kept set depend on
+    that order.
+    """
+    from rmpc_controller.core import pdnn
+    from rmpc_controller.core import pdnn_constants as C  # noqa: N812
+    from rmpc_controller.core import pdnn_kernel as K  # noqa: N812
+    rng = np.random.default_rng(3)
+    dropped = nan_kept = 0
+    for _ in range(400):
+        n, m = int(rng.integers(2, 9)), int(rng.integers(1, 60))
+        es = rng.standard_normal((m, n))
+        es[rng.random(m) < 0.2] = es[0]                   # dependent rows
+        w = np.round(rng.standard_normal(m), 1)           # ties
+        w[rng.random(m) < 0.15] = np.nan
+        act = np.zeros(n + m, np.int8)
+        act[:n] = rng.choice([-1, 0, 0, 1], n)
+        act[n:] = rng.random(m) < 0.4
+        zeta = np.concatenate([np.zeros(n), w])
+        ref = act.copy()
+        pdnn._independent_rows(es, ref, zeta, n)
+        got = act.copy()
+        K.independent_rows(es, got, zeta, np.zeros(n + m), n, m, C.POLISH_INDEPENDENT)
+        np.testing.assert_array_equal(got, ref)
+        dropped += int((ref != act).any())
+        nan_kept += int((ref[n:] & np.isnan(w)).any())
+    assert dropped > 100 and nan_kept > 10, (dropped, nan_kept)
+
+
 def _functions(name):
     import ast
     tree = ast.parse(open(os.path.join(REPO, 'rmpc_controller', 'core', name)).read())

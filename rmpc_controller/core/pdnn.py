@@ -531,17 +531,14 @@ def trusted_solver(*, theta=0.1, step='switch', tol=1e-9, max_iter=20000, scalin
     """
     options = PdnnOptions(theta, step, tol, max_iter, scaling, accel, memory, polish)
     kernel = _backend(backend_in_use(backend))
-    run = None if kernel is None else kernel.trusted_runner(options)
 
-    def solve(H, c, E, b, z_min, z_max, warm_start=None):  # noqa: N803
-        if run is not None:
-            out = run(H, c, E, b, z_min, z_max, warm_start)
-            if out is not None:
-                return _batched_result(*out)
+    def convert_and_solve(H, c, E, b, z_min, z_max, warm_start=None):  # noqa: N803
         # the numpy backend, or data the kernel refused as they are: converted first
         return _convert_and_solve((H, c, E, b, z_min, z_max), warm_start, options, kernel,
                                   False)
-    return solve
+    if kernel is None:
+        return convert_and_solve
+    return kernel.trusted_runner(options, finish=_batched_result, refused=convert_and_solve)
 
 
 def _backend(name):

@@ -385,23 +385,35 @@ def release_bounds(es, eta, lo, hi, act, n, m, tol):
 
 
 @njit(**opts)
+def _after(a, b):
+    """Tell whether a sorts after b in numpy's order of floats (NaN last)."""
+    return a > b or (a != a and b == b)
+
+
+@njit(**opts)
 def independent_rows(es, act, zeta, u, n, m, tol):
     """Keep an independent subset of the predicted active rows (pdnn._independent_rows)."""
+    # the active rows in the stable order of w = y - (E z - b): an insertion sort of the
+    # few active rows, the order np.argsort(w, kind='stable') gives them (NaN last), without
+    # sorting all m rows (which cost the small QPs' polish a third of its time)
+    order = np.empty(m, np.int64)
     na = 0
     for i in range(m):
-        na += act[n + i] != 0
+        if act[n + i] == 0:
+            continue
+        wi = zeta[n + i] - u[n + i]
+        j = na
+        while j > 0 and _after(zeta[n + order[j - 1]] - u[n + order[j - 1]], wi):
+            order[j] = order[j - 1]
+            j -= 1
+        order[j] = i
+        na += 1
     if na == 0:
         return
-    w = np.empty(m)
-    for i in range(m):
-        w[i] = zeta[n + i] - u[n + i]
-    order = np.argsort(w, kind='mergesort')
     basis = np.empty((min(n, m), n))
     nb = 0
     v = np.empty(n)
-    for i in order:
-        if act[n + i] == 0:
-            continue
+    for i in order[:na]:
         nv = 0.0
         for j in range(n):
             v[j] = es[i, j] if act[j] == 0 else 0.0
@@ -1472,41 +1484,54 @@ def cache_dir():
     return getattr(cache, '_cache_path', None)
 
 
-def trusted_runner(options):
-    """Return ``run(h, c, e, b, zmin, zmax, warm)`` with these options bound.
+def trusted_runner(options, finish=None, refused=None):
+    """Return ``run(H, c, E, b, z_min, z_max, warm_start=None)`` with these options bound.
 
     ``options`` is a :class:`~rmpc_controller.core.pdnn_constants.PdnnOptions` (validated
     at construction).  The function is :func:`run_trusted` without the per-call conversion
     of the options, for a caller that solves one QP after the other with the same options
-    (the controller).  It returns None, having run nothing, for data the kernel does not
-    take as they are: arrays that are not float64 of the ndims of :func:`signature` (numba's
-    dispatch tells, before any code runs), or a warm start not of shape (B, n + m).
+    (the controller).
+
+    ``run`` returns ``finish(z, y, converged, iterations, residual, network_time, status)``
+    (default: that tuple).  Data the kernel does not take as they are, with nothing run,
+    give ``refused(H, c, E, b, z_min, z_max, warm_start)`` (default: None): arrays that are not
+    float64 of the ndims of :func:`signature` (numba's dispatch tells, before any code
+    runs), or a warm start not of shape (B, n + m).  The callbacks save the caller a frame
+    and a tuple per solve.
     """
     ko = np.array(options.vector(), dtype=np.float64)
 
-    def run(h, c, e, b, zmin, zmax, warm):
+    def run(H, c, E, b, z_min, z_max, warm_start=None):  # noqa: N803 (solve_qp's names)
         try:
-            nb, n, m = c.shape[0], c.shape[1], b.shape[1]
-            has_warm = warm is not None
-            if not has_warm:
-                warm = np.zeros((nb, n + m))
-            elif warm.shape != (nb, n + m):
-                return None
-        except (AttributeError, IndexError, TypeError):
-            return None
-        out = (np.empty((nb, n)), np.empty((nb, m)), np.empty(nb, np.bool_),
-               np.empty(nb, np.int64), np.empty(nb), np.empty(nb), np.empty(nb, np.int8))
+            nb, n = c.shape
+            m = b.shape[1]
+            if warm_start is None:
+                has_warm = False
+                start = np.zeros((nb, n + m))
+            elif warm_start.shape == (nb, n + m):
+                has_warm = True
+                start = warm_start
+            else:
+                raise ValueError('warm start shape')
+        except (AttributeError, IndexError, TypeError, ValueError):
+            return None if refused is None else refused(H, c, E, b, z_min, z_max, warm_start)
+        z, y = np.empty((nb, n)), np.empty((nb, m))
+        conv, iters = np.empty(nb, np.bool_), np.empty(nb, np.int64)
+        res, ntime, status = np.empty(nb), np.empty(nb), np.empty(nb, np.int8)
         drive = _SERIAL[0] if nb < PARALLEL_FROM else _PARALLEL[0]
         if drive is None:
             drive = _driver(nb >= PARALLEL_FROM)
         try:
-            drive(h, c, e, b, zmin, zmax, warm, has_warm, ko, CONSTANTS, *out)
+            drive(H, c, E, b, z_min, z_max, start, has_warm, ko, CONSTANTS, z, y, conv, iters,
+                  res, ntime, status)
         except (TypeError, ValueError, numba.core.errors.NumbaError):
             # numba's dispatch (before any code runs): not float64 arrays of the ndims of
             # signature() (a list, a 2-D H, float32, a non-native byte order, a masked
             # array, ...)
-            return None
-        return out
+            return None if refused is None else refused(H, c, E, b, z_min, z_max, warm_start)
+        if finish is None:
+            return z, y, conv, iters, res, ntime, status
+        return finish(z, y, conv, iters, res, ntime, status)
     return run
 
 
