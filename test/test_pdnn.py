@@ -514,6 +514,53 @@ def test_trusted_solver_equals_solve_qp_and_checks_its_options_once():
         trusted_solver(tol=-1.0)
 
 
+def _batched(*arrays):
+    return [np.asarray(a, np.float64)[None] for a in arrays]
+
+
+@pytest.mark.parametrize('backend', ['numba', 'numpy'])
+def test_trusted_solver_with_reuse_overwrites_one_result_equal_to_fresh_ones(backend):
+    """reuse=True: one QPResult, overwritten by each solve of its sizes; else as reuse=False.
+
+    A sequence of one size, warm-started as the controller does (from a copy), with an
+    infeasible QP between solved ones (the status names are rewritten in full, not cut to
+    the first name's length), a batch of two, a QP of another size and data the kernel
+    refuses (float32): every result equals a fresh solver's, bitwise.
+    """
+    from rmpc_controller.core.pdnn import trusted_solver
+    if backend == 'numba' and importlib.util.find_spec('numba') is None:
+        pytest.fail('numba is pinned in requirements.txt and must be installed')
+    kept = trusted_solver(tol=1e-8, backend=backend, reuse=True)
+    fresh = trusted_solver(tol=1e-8, backend=backend)
+    bad = (np.eye(2), np.array([1.0, -1.0]), np.array([[1.0, 0.0], [-1.0, 0.0]]),
+           np.array([-1.0, -1.0]), np.full(2, -5.0), np.full(2, 5.0))
+    qps = [random_qp(2, 2, s) for s in range(3)] + [bad] + [random_qp(2, 2, s) for s in (4, 5)]
+    first, warm, statuses = None, None, []
+    for qp in qps:
+        got = kept(*_batched(*qp), warm)
+        ref = fresh(*_batched(*qp), warm)
+        for f in ('z', 'y', 'converged', 'iterations', 'residual', 'status'):
+            np.testing.assert_array_equal(getattr(got, f), getattr(ref, f), err_msg=f)
+        statuses.append(str(got.status[0]))
+        if backend == 'numba':
+            first = first or got
+            assert got is first and got.z is first.z
+        warm = None if got.status[0] != 'solved' else \
+            np.concatenate([got.z, got.y], axis=1)              # a copy, as RMPC keeps it
+    assert statuses == ['solved'] * 3 + ['infeasible'] + ['solved'] * 2
+    # a batch of two, another size, refused data: new results (the kept one is replaced)
+    pair = [np.concatenate([a, b]) for a, b in zip(_batched(*qps[0]), _batched(*bad))]
+    for data in (pair, pair, _batched(*random_qp(5, 12, 1)),
+                 [a.astype(np.float32) for a in _batched(*qps[1])]):
+        got = kept(*data)
+        ref = fresh(*data)
+        for f in ('z', 'y', 'iterations', 'status'):
+            np.testing.assert_array_equal(getattr(got, f), getattr(ref, f), err_msg=f)
+    assert kept(*pair).status.tolist() == ['solved', 'infeasible']
+    with pytest.raises(QPError, match='reuse'):
+        trusted_solver(reuse='yes')
+
+
 def test_pdnn_backends_share_constants_and_do_not_import_each_other():
     """The two backends share pdnn_constants and do not import each other's module.
 

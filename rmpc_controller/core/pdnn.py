@@ -519,7 +519,7 @@ def _convert_and_solve(qp, warm_start, options, kernel, check):
 
 
 def trusted_solver(*, theta=0.1, step='switch', tol=1e-9, max_iter=20000, scaling='ruiz',
-                   accel='anderson', memory=10, polish=True, backend=None):
+                   accel='anderson', memory=10, polish=True, backend=None, reuse=False):
     """Return ``solve(H, c, E, b, z_min, z_max, warm_start=None) -> QPResult`` (options bound).
 
     The same as ``solve_qp(..., check=False)`` with these options, which are checked once,
@@ -528,8 +528,18 @@ def trusted_solver(*, theta=0.1, step='switch', tol=1e-9, max_iter=20000, scalin
     construction one after the other (the controller).  Batched float64 arrays with a warm
     start None or (B, n + m) go straight into the compiled kernel; any other data take
     ``solve_qp(..., check=False)``.  Results are bitwise those of ``solve_qp``.
+
+    With ``reuse=True`` the solver keeps its result and overwrites it at each solve of the
+    sizes (B, n, m) of the one before: the same :class:`QPResult` and arrays come back, and
+    nothing is allocated per solve but the warm start's zeros when there is none (like a
+    solver's workspace in C).  A result is then valid until the next solve: copy what you
+    keep (the controller copies everything it keeps), and do not pass the result's own
+    arrays as the warm start.  Data the kernel refuses, and the numpy backend, give new
+    results as without ``reuse``.
     """
     options = PdnnOptions(theta, step, tol, max_iter, scaling, accel, memory, polish)
+    if not isinstance(reuse, bool):
+        raise QPError(f'reuse must be True or False, got {reuse!r}')
     kernel = _backend(backend_in_use(backend))
 
     def convert_and_solve(H, c, E, b, z_min, z_max, warm_start=None):  # noqa: N803
@@ -538,7 +548,8 @@ def trusted_solver(*, theta=0.1, step='switch', tol=1e-9, max_iter=20000, scalin
                                   False)
     if kernel is None:
         return convert_and_solve
-    return kernel.trusted_runner(options, finish=_batched_result, refused=convert_and_solve)
+    return kernel.trusted_runner(options, finish=_batched_result, refused=convert_and_solve,
+                                 refresh=_refresh_result if reuse else None)
 
 
 def _backend(name):
@@ -581,13 +592,22 @@ def _make_result(data, z, y, converged, iterations, residual, network_time, stat
 _STATUS_ARRAY = np.array(STATUS_NAMES)
 #: the status array of a batch of one, per status code (copied for each result: 2x faster
 #: than ``take``)
-_STATUS_ONE = tuple(np.array([name]) for name in STATUS_NAMES)
+_STATUS_ONE = tuple(np.array([name], _STATUS_ARRAY.dtype) for name in STATUS_NAMES)
 
 
 def _batched_result(z, y, converged, iterations, residual, network_time, status):
     names = _STATUS_ONE[status[0]].copy() if status.shape[0] == 1 else \
         _STATUS_ARRAY.take(status)
     return solver_result(z, y, converged, iterations, residual, 'pdnn', network_time, names)
+
+
+def _refresh_result(result, status):
+    """Write the names of ``status`` into the kept ``result`` (trusted_solver, reuse=True)."""
+    if status.shape[0] == 1:
+        result.status[0] = STATUS_NAMES[status[0]]
+    else:
+        _STATUS_ARRAY.take(status, out=result.status)
+    return result
 
 
 # ----------------------------------------------------------------------------------------

@@ -457,6 +457,12 @@ def predict_active(es, eta, lo, hi, zeta, u, n, m, act, indep):
 @njit(**opts)
 def assemble_kkt(hs, es, eta, act, n, m, out, kkt, rhs, sz):
     """Reduced KKT system on the set act: free z, then active y (out holds the fixed z)."""
+    rows = np.empty(m, np.int64)       # the active rows, listed once (not m tests per z)
+    na = 0
+    for ll in range(m):
+        if act[n + ll] != 0:
+            rows[na] = ll
+            na += 1
     r = 0
     for i in range(n):
         if act[i] != 0:
@@ -470,15 +476,13 @@ def assemble_kkt(hs, es, eta, act, n, m, out, kkt, rhs, sz):
                 col += 1
             else:
                 s -= hs[i, j] * out[j]
-        for ll in range(m):
-            if act[n + ll] != 0:
-                kkt[r, col] = -es[ll, i]
-                col += 1
+        for q in range(na):
+            kkt[r, col] = -es[rows[q], i]
+            col += 1
         rhs[r] = s
         r += 1
-    for ll in range(m):
-        if act[n + ll] == 0:
-            continue
+    for q in range(na):
+        ll = rows[q]
         # row: sum_{j free} E_lj z_j = b_l - sum_fixed E_lj z_j   (eta_y = -b)
         s = -eta[n + ll]
         col = 0
@@ -1484,7 +1488,7 @@ def cache_dir():
     return getattr(cache, '_cache_path', None)
 
 
-def trusted_runner(options, finish=None, refused=None):
+def trusted_runner(options, finish=None, refused=None, refresh=None):
     """Return ``run(H, c, E, b, z_min, z_max, warm_start=None)`` with these options bound.
 
     ``options`` is a :class:`~rmpc_controller.core.pdnn_constants.PdnnOptions` (validated
@@ -1494,16 +1498,24 @@ def trusted_runner(options, finish=None, refused=None):
 
     ``run`` returns ``finish(z, y, converged, iterations, residual, network_time, status)``
     (default: that tuple).  Data the kernel does not take as they are, with nothing run,
-    give ``refused(H, c, E, b, z_min, z_max, warm_start)`` (default: None): arrays that are not
-    float64 of the ndims of :func:`signature` (numba's dispatch tells, before any code
+    give ``refused(H, c, E, b, z_min, z_max, warm_start)`` (default: None): arrays that are
+    not float64 of the ndims of :func:`signature` (numba's dispatch tells, before any code
     runs), or a warm start not of shape (B, n + m).  The callbacks save the caller a frame
     and a tuple per solve.
+
+    With ``refresh``, the runner keeps its outputs: a solve of the sizes (B, n, m) of the
+    one before writes into the same arrays and returns ``refresh(result, status)``,
+    ``result`` being what ``finish`` made of them the first time.  A loop over QPs of one
+    size then allocates nothing per solve; each result is valid until the next solve, and
+    a warm start must not share memory with it.
     """
     ko = np.array(options.vector(), dtype=np.float64)
+    kept = [None, 0, None, None]      # c.shape and m of the kept outputs, them, the result
 
     def run(H, c, E, b, z_min, z_max, warm_start=None):  # noqa: N803 (solve_qp's names)
         try:
-            nb, n = c.shape
+            shape = c.shape
+            nb, n = shape
             m = b.shape[1]
             if warm_start is None:
                 has_warm = False
@@ -1515,23 +1527,26 @@ def trusted_runner(options, finish=None, refused=None):
                 raise ValueError('warm start shape')
         except (AttributeError, IndexError, TypeError, ValueError):
             return None if refused is None else refused(H, c, E, b, z_min, z_max, warm_start)
-        z, y = np.empty((nb, n)), np.empty((nb, m))
-        conv, iters = np.empty(nb, np.bool_), np.empty(nb, np.int64)
-        res, ntime, status = np.empty(nb), np.empty(nb), np.empty(nb, np.int8)
+        again = kept[0] == shape and kept[1] == m
+        out = kept[2] if again else (
+            np.empty((nb, n)), np.empty((nb, m)), np.empty(nb, np.bool_),
+            np.empty(nb, np.int64), np.empty(nb), np.empty(nb), np.empty(nb, np.int8))
         drive = _SERIAL[0] if nb < PARALLEL_FROM else _PARALLEL[0]
         if drive is None:
             drive = _driver(nb >= PARALLEL_FROM)
         try:
-            drive(H, c, E, b, z_min, z_max, start, has_warm, ko, CONSTANTS, z, y, conv, iters,
-                  res, ntime, status)
+            drive(H, c, E, b, z_min, z_max, start, has_warm, ko, CONSTANTS, *out)
         except (TypeError, ValueError, numba.core.errors.NumbaError):
             # numba's dispatch (before any code runs): not float64 arrays of the ndims of
             # signature() (a list, a 2-D H, float32, a non-native byte order, a masked
             # array, ...)
             return None if refused is None else refused(H, c, E, b, z_min, z_max, warm_start)
-        if finish is None:
-            return z, y, conv, iters, res, ntime, status
-        return finish(z, y, conv, iters, res, ntime, status)
+        if again:
+            return refresh(kept[3], out[6])
+        result = out if finish is None else finish(*out)
+        if refresh is not None:
+            kept[:] = shape, m, out, result
+        return result
     return run
 
 

@@ -326,8 +326,10 @@ class RMPC:
             self._backend = backend_in_use()
         opts = (cfg.pdnn_theta, cfg.pdnn_tol, cfg.pdnn_max_iter, cfg.pdnn_polish)
         if self._pdnn is None or self._pdnn[0] != opts:
+            # reuse: _solve copies all it keeps of a result before the next solve
             self._pdnn = (opts, trusted_solver(theta=opts[0], tol=opts[1], max_iter=opts[2],
-                                               polish=opts[3], backend=self._backend))
+                                               polish=opts[3], backend=self._backend,
+                                               reuse=True))
         return self._pdnn[1]
 
     @staticmethod

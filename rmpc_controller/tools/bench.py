@@ -117,20 +117,21 @@ def run_pdnn(seq, sub, cfg, *, polish=False, backend=None, limit=None):
     """PDNN over a sequence as the controller runs it; (times, iterations, zs).
 
     ``trusted_solver`` with the config's options (checked and the backend chosen once, as
-    ``RMPC`` does), batched float64 data with the checks skipped, warm-started with the
-    shifted previous primal-dual solution (``next_warm``).
+    ``RMPC`` does, and its result reused), batched float64 data with the checks skipped,
+    warm-started with the shifted previous primal-dual solution (``next_warm``).
     """
     times, its, zs = [], [], []
     warm = None
     solve = pdnn.trusted_solver(theta=cfg.pdnn_theta, tol=cfg.pdnn_tol,
-                                max_iter=cfg.pdnn_max_iter, polish=polish, backend=backend)
+                                max_iter=cfg.pdnn_max_iter, polish=polish, backend=backend,
+                                reuse=True)
     for qp in seq[:limit]:
         args = [np.asarray(a, np.float64)[None] for a in qp[:6]]
         w = None if warm is None else np.asarray(warm, np.float64)[None]
         t0 = time.perf_counter()
         r = solve(*args, w)
         times.append(time.perf_counter() - t0)
-        z, y = r.z[0], r.y[0]
+        z, y = r.z[0].copy(), r.y[0]     # the result is overwritten by the next solve
         its.append(int(r.iterations[0]))
         zs.append(z)
         warm = next_warm(z, y, qp[6], sub)
