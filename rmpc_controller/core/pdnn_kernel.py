@@ -395,8 +395,13 @@ def independent_rows(es, act, zeta, u, n, m, tol):
     """Keep an independent subset of the predicted active rows (pdnn._independent_rows)."""
     # the active rows in the stable order of w = y - (E z - b): an insertion sort of the
     # few active rows, the order np.argsort(w, kind='stable') gives them (NaN last), without
-    # sorting all m rows (which cost the small QPs' polish a third of its time)
-    order = np.empty(m, np.int64)
+    # sorting all m rows (1.2 µs for the 92 rows of subsystem 2 here, against 0.08 µs)
+    na = 0
+    for i in range(m):
+        na += act[n + i] != 0
+    if na == 0:
+        return
+    order = np.empty(na, np.int64)
     na = 0
     for i in range(m):
         if act[n + i] == 0:
@@ -408,12 +413,10 @@ def independent_rows(es, act, zeta, u, n, m, tol):
             j -= 1
         order[j] = i
         na += 1
-    if na == 0:
-        return
     basis = np.empty((min(n, m), n))
     nb = 0
     v = np.empty(n)
-    for i in order[:na]:
+    for i in order:
         nv = 0.0
         for j in range(n):
             v[j] = es[i, j] if act[j] == 0 else 0.0
@@ -801,8 +804,10 @@ def scale(h, c, e, b, zmin, zmax, ko, kc):
 def unscaled(h, c, e, b, zmin, zmax):
     """Make the problem tuple of :func:`scale` without scaling (d = r = cs = 1), h shared.
 
-    E is copied into a C array: the tuple then has the types of the scaled one, so the polish
-    chain is compiled once for both (E arrives as a read-only array of any layout).
+    E is made a C array (a copy only if it is not one): the tuple then has the types of the
+    scaled one, so the polish chain is compiled once for both (E arrives as a read-only
+    array of any layout).  gt is written row by row and the vectors share one block: this
+    is the warm polish's set-up on every solve (half the time of a column-wise gt).
     """
     e = np.ascontiguousarray(e)
     n = c.shape[0]
@@ -812,12 +817,10 @@ def unscaled(h, c, e, b, zmin, zmax):
     for i in range(n):
         for j in range(n):
             gt[i, j] = h[i, j]
-    for i in range(m):
-        for j in range(n):
-            gt[j, n + i] = e[i, j]
-    eta = np.empty(k)
-    lo = np.empty(k)
-    hi = np.empty(k)
+        for ll in range(m):
+            gt[i, n + ll] = e[ll, i]
+    vec = np.empty((4, k))
+    eta, lo, hi, one = vec[0], vec[1], vec[2], vec[3]
     for j in range(n):
         eta[j] = c[j]
         lo[j] = zmin[j]
@@ -826,7 +829,8 @@ def unscaled(h, c, e, b, zmin, zmax):
         eta[n + i] = -b[i]
         lo[n + i] = -inf
         hi[n + i] = 0.0
-    one = np.ones(k)
+    for j in range(k):
+        one[j] = 1.0
     return h, gt, e, eta, lo, hi, lo, hi, one, one
 
 
@@ -847,8 +851,8 @@ def warm_polish(raw, warm, has_warm, ko, kc, ws, acts, z_out, y_out, info):
     k = n + b.shape[0]
     sp = unscaled(h, c, e, b, zmin, zmax)
     lo, hi = sp[4], sp[5]
-    zeta = np.empty(k)
-    u = np.empty(k)
+    zu = np.empty((2, k))
+    zeta, u = zu[0], zu[1]
     for j in range(k):
         zeta[j] = min(max(warm[j], lo[j]), hi[j])
     mz(sp[1], sp[2], n, k - n, zeta, sp[3], u)
@@ -1510,7 +1514,8 @@ def trusted_runner(options, finish=None, refused=None, refresh=None):
     a warm start must not share memory with it.
     """
     ko = np.array(options.vector(), dtype=np.float64)
-    kept = [None, 0, None, None]      # c.shape and m of the kept outputs, them, the result
+    # c.shape and m of the kept outputs, them, the result, its status code (a batch of one)
+    kept = [None, 0, None, None, None]
 
     def run(H, c, E, b, z_min, z_max, warm_start=None):  # noqa: N803 (solve_qp's names)
         try:
@@ -1542,10 +1547,15 @@ def trusted_runner(options, finish=None, refused=None, refresh=None):
             # array, ...)
             return None if refused is None else refused(H, c, E, b, z_min, z_max, warm_start)
         if again:
+            if nb == 1:          # the status names need writing only when the status changed
+                code = out[6][0]
+                if code == kept[4]:
+                    return kept[3]
+                kept[4] = code
             return refresh(kept[3], out[6])
         result = out if finish is None else finish(*out)
         if refresh is not None:
-            kept[:] = shape, m, out, result
+            kept[:] = shape, m, out, result, out[6][0] if nb == 1 else None
         return result
     return run
 
