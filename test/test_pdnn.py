@@ -656,43 +656,6 @@ def test_independent_rows_take_the_active_rows_in_the_stable_order_of_w():
     assert dropped > 100 and nan_kept > 10, (dropped, nan_kept)
 
 
-def test_schur_solve_equals_a_dense_solve_and_declines_singular_sets():
-    """The kernel's Schur-complement KKT solve against numpy's LU (np.linalg.solve).
-
-    [[H, -A^T], [A, 0]] with H positive definite and A of full row rank: the same solution
-    to rounding.  H semidefinite on the free variables, or dependent rows: False, with the
-    system untouched, so that the kernel's LU (and its regularised retry) decides.
-    """
-    from rmpc_controller.core import pdnn_constants as C  # noqa: N812
-    from rmpc_controller.core import pdnn_kernel as K  # noqa: N812
-    rng = np.random.default_rng(11)
-
-    def system(nf, na, rank_h=None, dependent=False):
-        g = rng.standard_normal((nf, rank_h or nf))
-        h = g @ g.T + (0.0 if rank_h else 0.1) * np.eye(nf)
-        a = rng.standard_normal((na, nf))
-        if dependent and na > 1:
-            a[-1] = a[0] * 2.0
-        sz = nf + na
-        kkt = np.zeros((sz + 3, sz + 3))             # the kernel's buffer is larger
-        kkt[:nf, :nf], kkt[:nf, nf:sz], kkt[nf:sz, :nf] = h, -a.T, a
-        return kkt, rng.standard_normal(sz + 3), sz
-
-    for nf, na in [(1, 0), (5, 0), (5, 3), (8, 8), (12, 5), (38, 20)]:
-        kkt, rhs, sz = system(nf, na)
-        want = np.linalg.solve(kkt[:sz, :sz], rhs[:sz])
-        got = rhs.copy()
-        assert K.schur_solve(kkt, got, nf, na, C.POLISH_PIVOT)
-        np.testing.assert_allclose(got[:sz], want, rtol=1e-9, atol=1e-9 * np.abs(want).max())
-        np.testing.assert_array_equal(got[sz:], rhs[sz:])
-    for nf, na, rank, dep in [(5, 2, 3, False), (6, 4, None, True)]:
-        kkt, rhs, sz = system(nf, na, rank, dep)
-        k0, r0 = kkt.copy(), rhs.copy()
-        assert not K.schur_solve(kkt, rhs, nf, na, C.POLISH_PIVOT)
-        np.testing.assert_array_equal(kkt, k0)
-        np.testing.assert_array_equal(rhs, r0)
-
-
 def _functions(name):
     import ast
     tree = ast.parse(open(os.path.join(REPO, 'rmpc_controller', 'core', name)).read())

@@ -360,102 +360,6 @@ def lu_solve(a, rhs, sz, piv_tol):
 
 
 @njit(**opts)
-def cholesky(a, sz, piv_tol):
-    """Lower Cholesky factor of a[:sz, :sz] in place (lower triangle); ok flag.
-
-    False where a pivot is not above piv_tol times the largest diagonal entry (a then holds
-    part of the factor).
-    """
-    dmax = 0.0
-    for i in range(sz):
-        dmax = max(dmax, a[i, i])
-    for j in range(sz):
-        s = a[j, j]
-        for p in range(j):
-            s -= a[j, p] * a[j, p]
-        if not s > piv_tol * dmax:
-            return False
-        d = math.sqrt(s)
-        a[j, j] = d
-        for i in range(j + 1, sz):
-            s = a[i, j]
-            for p in range(j):
-                s -= a[i, p] * a[j, p]
-            a[i, j] = s / d
-    return True
-
-
-@njit(**opts)
-def schur_solve(kkt, rhs, nf, na, piv_tol):
-    """Solve the reduced KKT system through its Schur complement; ok flag.
-
-    [[H, -A^T], [A, 0]] (z; y) = (r1; r2), H = kkt[:nf, :nf] (symmetric), A =
-    kkt[nf:, :nf]: H = L L^T, W = L^-1 A^T, S = W^T W = A H^-1 A^T, S y = r2 - W^T t with
-    t = L^-1 r1, z = L^-T (t + W y).  A third of the LU's work on subsystem 2's sets; False,
-    with kkt and rhs untouched, where H is not positive definite or the rows are dependent
-    (a Cholesky pivot not above piv_tol times the largest diagonal): the LU decides then.
-    """
-    lf = np.empty((nf, nf))
-    for i in range(nf):
-        for j in range(i + 1):
-            lf[i, j] = kkt[i, j]
-    if not cholesky(lf, nf, piv_tol):
-        return False
-    w = np.empty((nf, na))               # W = L^-1 A^T (column q: row q of A)
-    for q in range(na):
-        for i in range(nf):
-            s = kkt[nf + q, i]
-            for p in range(i):
-                s -= lf[i, p] * w[p, q]
-            w[i, q] = s / lf[i, i]
-    t = np.empty(nf)
-    for i in range(nf):
-        s = rhs[i]
-        for p in range(i):
-            s -= lf[i, p] * t[p]
-        t[i] = s / lf[i, i]
-    sm = np.empty((na, na))              # S = W^T W, then its factor; y = r2 - W^T t first
-    y = np.empty(na)
-    for a in range(na):
-        for c2 in range(a + 1):
-            s = 0.0
-            for i in range(nf):
-                s += w[i, a] * w[i, c2]
-            sm[a, c2] = s
-        s = rhs[nf + a]
-        for i in range(nf):
-            s -= w[i, a] * t[i]
-        y[a] = s
-    if not cholesky(sm, na, piv_tol):
-        return False
-    for i in range(na):
-        s = y[i]
-        for p in range(i):
-            s -= sm[i, p] * y[p]
-        y[i] = s / sm[i, i]
-    for i in range(na - 1, -1, -1):
-        s = y[i]
-        for p in range(i + 1, na):
-            s -= sm[p, i] * y[p]
-        y[i] = s / sm[i, i]
-    for i in range(nf):
-        s = t[i]
-        for q in range(na):
-            s += w[i, q] * y[q]
-        t[i] = s
-    for i in range(nf - 1, -1, -1):
-        s = t[i]
-        for p in range(i + 1, nf):
-            s -= lf[p, i] * t[p]
-        t[i] = s / lf[i, i]
-    for i in range(nf):
-        rhs[i] = t[i]
-    for q in range(na):
-        rhs[nf + q] = y[q]
-    return True
-
-
-@njit(**opts)
 def release_bounds(es, eta, lo, hi, act, n, m, tol):
     """Free the fixed variables of a predicted active row they violate (pdnn._release_bounds)."""
     for i in range(m):
@@ -629,7 +533,7 @@ def polish(hs, es, eta, lo, hi, zeta, u, n, m, out, kkt, rhs, act, piv_tol, inde
     if sz == 0:
         return True
     assemble_kkt(hs, es, eta, act, n, m, out, kkt, rhs, sz)
-    if not schur_solve(kkt, rhs, nf, na, piv_tol) and not lu_solve(kkt, rhs, sz, piv_tol):
+    if not lu_solve(kkt, rhs, sz, piv_tol):
         # singular: with H semidefinite on the free variables, the minimiser of
         # 1/2 z^T (H + reg I) z + c^T z on the set (its point is taken only if it passes)
         assemble_kkt(hs, es, eta, act, n, m, out, kkt, rhs, sz)
