@@ -824,9 +824,11 @@ def test_backends_agree_phase_by_phase(step, monkeypatch):
 #: m = 3, cond 4e5) and (1, 8479), QP 8479 of random_suite(10000, seed 1) (n = 26, m = 15,
 #: H of rank 10), which no earlier candidate certified.  And an infeasible QP whose scaled
 #: active set looks singular to the finisher, so that it certifies it on the unscaled QP
-#: (9256: n = 14, m = 36, cond 6e5; the network alone needs the cap or more).
+#: (9256: n = 14, m = 36, cond 6e5; the network alone needs the cap or more).  And a QP
+#: that needs the polish's KKT solve as accurate as the LU (111: n = 38, m = 24, cond 8e5;
+#: a Schur-complement solve, tried in issue 13's fifth round, left it at the cap).
 FINISHED_RANDOM = (714, 3147, 911, 1391, 2143, 4192, 87, 423, 338, 728, 180, 1205, 1895,
-                   4040, 2603, 5219, 3228, 9256, (1, 8479))
+                   4040, 2603, 5219, 3228, 9256, (1, 8479), 111)
 
 
 @functools.lru_cache(maxsize=4)
