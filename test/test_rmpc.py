@@ -212,3 +212,29 @@ def test_an_osqp_controller_ignores_the_pdnn_backend_variable(monkeypatch):
     assert np.isfinite(rec.v).all()
     with pytest.raises(QPError, match='backend must be one of'):
         RMPC(ControllerConfig(solver='pdnn')).step(np.array([[1.0, 1.0, 0.0]]))
+
+
+def test_each_subsystem_keeps_its_own_reused_pdnn_result():
+    """RMPC solves each subsystem with its own solver, whose one result is reused per tick.
+
+    The results are overwritten in place (trusted_solver(reuse=True)); the controller's
+    tick-by-tick agreement with OSQP (above) shows it copies all it keeps before that.
+    """
+    r = RMPC(ControllerConfig(solver='pdnn'))
+    seen = {1: [], 2: []}
+    real = r._pdnn_solver
+
+    def spy(sub):
+        solve = real(sub)
+
+        def wrapped(*args):
+            seen[sub].append(solve(*args))
+            return seen[sub][-1]
+        return wrapped
+    r._pdnn_solver = spy
+    for _ in range(4):
+        r.step(np.array([[3.0, 2.0, 0.0]]))
+    assert len(seen[1]) == len(seen[2]) == 4
+    assert all(res is seen[1][0] for res in seen[1])
+    assert all(res is seen[2][0] for res in seen[2])
+    assert seen[1][0] is not seen[2][0]

@@ -51,7 +51,7 @@ class RMPC:
             raise ValueError(f'batch (={batch}) must be an integer >= 1')
         self.config = config
         self.batch = int(batch)
-        self._pdnn: tuple | None = None     # (options, solver), made at the first PDNN solve
+        self._pdnn: tuple | None = None     # (options, solvers), made at the first PDNN solve
         self._backend: str | None = None    # PDNN backend, chosen at the first PDNN solve
         self.los = LineOfSight(config, self.batch)   # error-driven references
         self.reset()
@@ -287,7 +287,9 @@ class RMPC:
         if warm is not None and warm.shape[1] == qp.H.shape[1] + qp.E.shape[1]:
             warm_z = warm
         if cfg.solver == 'pdnn':
-            res = self._pdnn_solver()(qp.H, qp.c, qp.E, qp.b, qp.z_min, qp.z_max, warm_z)
+            # state_dim is the subsystem: 1 (xi1) or 2 (xi2, xi3)
+            res = self._pdnn_solver(state_dim)(qp.H, qp.c, qp.E, qp.b, qp.z_min, qp.z_max,
+                                               warm_z)
         else:
             res = solve_qp_osqp(qp.H, qp.c, qp.E, qp.b, qp.z_min, qp.z_max, warm_start=warm_z)
         elapsed = time.perf_counter() - t0
@@ -315,22 +317,23 @@ class RMPC:
                                  next_warm=next_warm)
 
 
-    def _pdnn_solver(self):
-        """Return the PDNN solver of the config's options.
+    def _pdnn_solver(self, sub: int):
+        """Return the PDNN solver of the config's options for subsystem ``sub`` (1 or 2).
 
+        One solver per subsystem, each keeping its result for its own QP size (``reuse``:
+        :meth:`_solve` copies all it keeps of a result before the next solve).
         ``$RMPC_PDNN_BACKEND`` is read at the first PDNN solve and kept for the controller's
-        life; the solver is made again if the options change.
+        life; the solvers are made again if the options change.
         """
         cfg = self.config
         if self._backend is None:
             self._backend = backend_in_use()
         opts = (cfg.pdnn_theta, cfg.pdnn_tol, cfg.pdnn_max_iter, cfg.pdnn_polish)
         if self._pdnn is None or self._pdnn[0] != opts:
-            # reuse: _solve copies all it keeps of a result before the next solve
-            self._pdnn = (opts, trusted_solver(theta=opts[0], tol=opts[1], max_iter=opts[2],
-                                               polish=opts[3], backend=self._backend,
-                                               reuse=True))
-        return self._pdnn[1]
+            self._pdnn = (opts, tuple(
+                trusted_solver(theta=opts[0], tol=opts[1], max_iter=opts[2], polish=opts[3],
+                               backend=self._backend, reuse=True) for _ in range(2)))
+        return self._pdnn[1][sub - 1]
 
     @staticmethod
     def _fallback_osqp(one: QPData, zeta: np.ndarray, i: int, same: bool) -> np.ndarray | None:
