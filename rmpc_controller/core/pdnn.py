@@ -602,11 +602,12 @@ def _batched_result(z, y, converged, iterations, residual, network_time, status)
 
 
 def _refresh_result(result, status):
-    """Write the names of ``status`` into the kept ``result`` (trusted_solver, reuse=True)."""
-    if status.shape[0] == 1:
-        result.status[0] = STATUS_NAMES[status[0]]
-    else:
-        _STATUS_ARRAY.take(status, out=result.status)
+    """Write the names of ``status`` into the kept ``result`` (trusted_solver, reuse=True).
+
+    Called only when the status may have changed (the runner skips a batch of one whose
+    status code is the last one's), so one ``take`` serves every batch size.
+    """
+    _STATUS_ARRAY.take(status, out=result.status)
     return result
 
 
