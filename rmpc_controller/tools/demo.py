@@ -96,6 +96,9 @@ class _Spinner:
         th.start()
 
     def shutdown(self) -> None:
+        """Stop every executor (once; a second call does nothing)."""
+        if self.stop.is_set():
+            return
         self.stop.set()
         for th in self.threads:
             th.join(timeout=5.0)
@@ -237,7 +240,13 @@ class _Stack:
         return publish_goal(self.demo, self.goal_pub, self.ctrl.p.odom_frame_id, goal_odom)
 
     def final_state(self, goal_odom: np.ndarray) -> dict[str, Any]:
-        """Return what the summary needs from the running nodes, read at the end of the run."""
+        """Stop the executors and return what the summary needs from the nodes.
+
+        Nothing spins once this is read, so the bridge's counters (CAN cycles) and the bag's
+        message counts are of the same run: no CAN cycle's odometry can reach the recorder
+        after the counters are taken.
+        """
+        self.spinner.shutdown()
         p50, p99 = self.ctrl.tick_time_percentiles()
         status = self.bridge.status()
         drives = {name: {k: d[k] for k in ('tpdo1_rx', 'heartbeats_rx', 'emcy_rx',
