@@ -656,6 +656,68 @@ def test_independent_rows_take_the_active_rows_in_the_stable_order_of_w():
     assert dropped > 100 and nan_kept > 10, (dropped, nan_kept)
 
 
+def _arrowhead(rng, nd, ns):
+    """SPD H of the paper's robust mode's pattern: ns variables coupled to the nd first only."""
+    n = nd + ns
+    h = np.zeros((n, n))
+    a = rng.standard_normal((nd, nd))
+    h[:nd, :nd] = a @ a.T + nd * np.eye(nd)
+    for i in range(nd, n):
+        cols = rng.choice(nd, int(rng.integers(1, nd + 1)), replace=False)
+        h[i, cols] = h[cols, i] = 0.3 * rng.standard_normal(cols.size)
+        h[i, i] = 1.0 + rng.random()
+    return h + np.abs(h).sum(1).max() * np.eye(n)     # diagonally dominant: SPD
+
+
+def test_polish_without_active_rows_is_the_cholesky_solution_of_h_ff():
+    """A set without active rows: H_ff z_f = -c_f - H_fx z_x by Cholesky.
+
+    In a minimum-degree order; it equals LAPACK's solution, and an H_ff that is not
+    positive definite is refused (the LU then takes it).
+    """
+    from rmpc_controller.core import pdnn_kernel as K  # noqa: N812
+    rng = np.random.default_rng(11)
+    for trial in range(60):
+        h = _arrowhead(rng, int(rng.integers(1, 9)), int(rng.integers(0, 31))) \
+            if trial % 2 else _spd(rng, int(rng.integers(1, 30)))
+        n = h.shape[0]
+        perm = rng.permutation(n)                    # the sparse variables anywhere
+        h = np.ascontiguousarray(h[np.ix_(perm, perm)])
+        eta = rng.standard_normal(n)
+        act = np.where(rng.random(n) < 0.2, rng.choice([-1, 1], n), 0).astype(np.int8)
+        free = act == 0
+        nf = int(free.sum())
+        out = np.where(act < 0, -0.5, np.where(act > 0, 0.7, 0.0))
+        kkt, rhs = np.empty((n, n)), np.empty(n)
+        assert K.polish_free(h, eta, act, n, out, kkt, rhs, nf, 1e-13)
+        ref = np.linalg.solve(h[np.ix_(free, free)], -eta[free] - h[np.ix_(free, ~free)]
+                              @ out[~free])
+        np.testing.assert_allclose(out[free], ref, rtol=1e-10, atol=1e-12)
+        assert np.all(out[act < 0] == -0.5) and np.all(out[act > 0] == 0.7)
+    # indefinite or semidefinite H_ff: refused, nothing taken
+    for h in (np.diag([1.0, -1.0, 2.0]), np.array([[1.0, 1.0], [1.0, 1.0]])):
+        n = h.shape[0]
+        out = np.zeros(n)
+        assert not K.polish_free(h, np.ones(n), np.zeros(n, np.int8), n, out,
+                                 np.empty((n, n)), np.empty(n), n, 1e-13)
+    # the degree order keeps the arrowhead's factor free of fill
+    h = _arrowhead(rng, 8, 30)                       # the dense variables first
+    a, r = np.triu(h).copy(), np.ones(h.shape[0])
+    assert K.cholesky_solve(a, r, h.shape[0], 1e-13, np.abs(h).max())
+    dense = np.count_nonzero(np.triu(a))
+    kkt = np.zeros_like(h)
+    out = np.zeros(h.shape[0])
+    K.polish_free(h, np.ones(h.shape[0]), np.zeros(h.shape[0], np.int8), h.shape[0], out,
+                  kkt, np.empty(h.shape[0]), h.shape[0], 1e-13)
+    assert np.count_nonzero(np.triu(kkt)) <= np.count_nonzero(np.triu(h))
+    assert dense > 2 * np.count_nonzero(np.triu(h))
+
+
+def _spd(rng, n):
+    a = rng.standard_normal((n, n))
+    return a @ a.T + 0.1 * np.eye(n)
+
+
 def _functions(name):
     import ast
     tree = ast.parse(open(os.path.join(REPO, 'rmpc_controller', 'core', name)).read())

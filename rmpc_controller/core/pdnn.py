@@ -1183,6 +1183,24 @@ def _independent_rows(es, act, w, n):
             act[n + i] = 0
 
 
+def _kkt_solve(kkt, rhs, cholesky):
+    """Solve the reduced KKT system: by Cholesky when it is H_ff alone, else by LU.
+
+    As the kernel's ``polish``: without active rows (``cholesky``, the system not
+    regularised) a positive definite H_ff takes the Cholesky factor, half the LU's flops
+    (the kernel orders the variables by degree so that a sparse H_ff keeps its zeros;
+    LAPACK's dense factor has no use for the order), one that is not the LU.
+    """
+    if cholesky:
+        try:
+            low = np.linalg.cholesky(kkt)
+        except np.linalg.LinAlgError:
+            pass
+        else:
+            return np.linalg.solve(low.T, np.linalg.solve(low, rhs))
+    return np.linalg.solve(kkt, rhs)
+
+
 def _polish_one(prob, a, zeta, u):
     """Exact KKT point of problem ``a`` on the active set predicted by P(zeta - u).
 
@@ -1216,14 +1234,16 @@ def _polish_one(prob, a, zeta, u):
     kkt[nf:, :nf] = es[np.ix_(rows, free)]
     rhs = np.concatenate([-eta[:n][free] - hs[free] @ zfix, -eta[n:][rows] - es[rows] @ zfix])
     piv = np.abs(np.linalg.qr(kkt, mode='r').diagonal()) if nf + na else np.ones(0)
+    cholesky = na == 0
     if not np.all(piv > C.POLISH_PIVOT * np.max(np.abs(kkt))):
+        cholesky = False
         # singular: with H semidefinite on the free variables, the minimiser of
         # 1/2 z^T (H + reg I) z + c^T z on the set (its point is taken only if it passes)
         kkt[:nf, :nf] += C.POLISH_REG * np.max(np.abs(kkt)) * np.eye(nf)
         piv = np.abs(np.linalg.qr(kkt, mode='r').diagonal())
         if not np.all(piv > C.POLISH_PIVOT * np.max(np.abs(kkt))):
             return None, act
-    sol = np.linalg.solve(kkt, rhs)
+    sol = _kkt_solve(kkt, rhs, cholesky)
     if not np.all(np.isfinite(sol)):
         return None, act
     out[:n][free] = sol[:nf]

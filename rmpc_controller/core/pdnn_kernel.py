@@ -140,18 +140,24 @@ def limit(x, kc):
 
 @njit(**opts)
 def mz(gt, es, n, m, zeta, eta, out):
-    """Set out = M zeta + eta (scaled)."""
+    """Set out = M zeta + eta (scaled).
+
+    A zero entry of zeta skips its row of gt or es (the duals of inactive rows, variables
+    at 0): adding 0 * a changes nothing but the sign of a zero sum.
+    """
     k = n + m
     for j in range(k):
         out[j] = 0.0
     for i in range(n):
         zi = zeta[i]
-        for j in range(k):
-            out[j] += zi * gt[i, j]
+        if zi != 0.0:
+            for j in range(k):
+                out[j] += zi * gt[i, j]
     for i in range(m):
         yi = zeta[n + i]
-        for j in range(n):
-            out[j] -= yi * es[i, j]
+        if yi != 0.0:
+            for j in range(n):
+                out[j] -= yi * es[i, j]
     for j in range(k):
         out[j] += eta[j]
 
@@ -164,12 +170,14 @@ def mtz(gt, es, n, m, e, out):
         out[j] = 0.0
     for i in range(n):
         ei = e[i]
-        for j in range(k):
-            out[j] += ei * gt[i, j]
+        if ei != 0.0:
+            for j in range(k):
+                out[j] += ei * gt[i, j]
     for i in range(m):
         yi = e[n + i]
-        for j in range(n):
-            out[j] += yi * es[i, j]
+        if yi != 0.0:
+            for j in range(n):
+                out[j] += yi * es[i, j]
     for j in range(n, k):
         out[j] = -out[j]
 
@@ -360,6 +368,45 @@ def lu_solve(a, rhs, sz, piv_tol):
 
 
 @njit(**opts)
+def cholesky_solve(a, rhs, sz, piv_tol, amax):
+    """Solve a x = rhs in place for a symmetric positive definite a (its upper triangle).
+
+    a = U^T U by rows of U (the updates are contiguous row operations, indexed in two
+    dimensions: a row view costs a reference count per row; a zero entry of U skips its
+    row, so a sparse a keeps its zeros when its sparse variables come first);
+    False, with nothing solved, when a pivot is not above ``piv_tol * max|a|`` (not
+    positive definite enough: the caller takes the LU).  ``amax``: max |a| (its upper
+    triangle), known to the caller that assembled a.
+    """
+    for j in range(sz):
+        d = a[j, j]
+        if not (d > piv_tol * amax):
+            return False
+        d = math.sqrt(d)
+        a[j, j] = d
+        inv = 1.0 / d
+        for q in range(j + 1, sz):
+            a[j, q] *= inv
+        for i in range(j + 1, sz):
+            f = a[j, i]
+            if f != 0.0:
+                for q in range(i, sz):
+                    a[i, q] -= f * a[j, q]
+    for j in range(sz):          # U^T w = rhs, by rows of U
+        rhs[j] /= a[j, j]
+        wj = rhs[j]
+        if wj != 0.0:
+            for i in range(j + 1, sz):
+                rhs[i] -= a[j, i] * wj
+    for i in range(sz - 1, -1, -1):   # U x = w
+        s = rhs[i]
+        for q in range(i + 1, sz):
+            s -= a[i, q] * rhs[q]
+        rhs[i] = s / a[i, i]
+    return True
+
+
+@njit(**opts)
 def release_bounds(es, eta, lo, hi, act, n, m, tol):
     """Free the fixed variables of a predicted active row they violate (pdnn._release_bounds)."""
     for i in range(m):
@@ -502,6 +549,57 @@ def assemble_kkt(hs, es, eta, act, n, m, out, kkt, rhs, sz):
 
 
 @njit(**opts)
+def polish_free(hs, eta, act, n, out, kkt, rhs, nf, piv_tol):
+    """Solve the polish without active rows, H_ff z_f = -c_f - H_fx z_x, by Cholesky; ok.
+
+    The free variables are taken in the order of their number of nonzeros in H_ff (the
+    fewest first, ties by index): a static minimum-degree order, so that the Cholesky
+    factor of a sparse H keeps its zeros (the paper's robust mode: each of the 30
+    disturbance variables of subsystem 2 couples only to some of the 8 inputs, an
+    arrowhead whose factor has no fill).  A symmetric permutation leaves the Cholesky
+    factorisation stable.  False when H_ff is not positive definite enough (the caller
+    then solves by LU, as with active rows).
+    """
+    order = np.empty(n + nf, np.int64)
+    free, deg, fixed = order[:nf], order[nf:2 * nf], order[2 * nf:]   # fixed: n - nf
+    r = 0
+    nx = 0
+    for i in range(n):
+        if act[i] != 0:
+            fixed[nx] = i
+            nx += 1
+            continue
+        d = 0
+        for j in range(n):
+            if act[j] == 0 and hs[i, j] != 0.0:
+                d += 1
+        q = r
+        while q > 0 and deg[q - 1] > d:
+            free[q] = free[q - 1]
+            deg[q] = deg[q - 1]
+            q -= 1
+        free[q] = i
+        deg[q] = d
+        r += 1
+    amax = 0.0
+    for r in range(nf):
+        i = free[r]
+        s = -eta[i]
+        for q in range(nx):
+            s -= hs[i, fixed[q]] * out[fixed[q]]
+        rhs[r] = s
+        for q in range(r, nf):
+            v = hs[i, free[q]]
+            kkt[r, q] = v
+            amax = max(amax, abs(v))
+    if not cholesky_solve(kkt, rhs, nf, piv_tol, amax):
+        return False
+    for r in range(nf):
+        out[free[r]] = rhs[r]
+    return True
+
+
+@njit(**opts)
 def polish(hs, es, eta, lo, hi, zeta, u, n, m, out, kkt, rhs, act, piv_tol, indep, reg):
     """Exact KKT solution on the active set predicted by P(zeta - u); ok flag.
 
@@ -531,6 +629,11 @@ def polish(hs, es, eta, lo, hi, zeta, u, n, m, out, kkt, rhs, act, piv_tol, inde
     for i in range(m):
         out[n + i] = 0.0
     if sz == 0:
+        return True
+    if na == 0 and polish_free(hs, eta, act, n, out, kkt, rhs, nf, piv_tol):
+        for i in range(n):
+            if out[i] != out[i]:
+                return False
         return True
     assemble_kkt(hs, es, eta, act, n, m, out, kkt, rhs, sz)
     if not lu_solve(kkt, rhs, sz, piv_tol):
