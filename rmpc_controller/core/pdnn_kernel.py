@@ -1517,9 +1517,25 @@ def _solve_into(p, h, c, e, b, zmin, zmax, warm, has_warm, ko, kc, z_out, y_out,
     status[p] = np.int8(info[4])
 
 
+@njit(**opts)
+def _outputs(buf, nb, n, m):
+    """Return the typed views of the output block (the layout of :func:`output_block`)."""
+    o1 = 8 * nb * n
+    o2 = o1 + 8 * nb * m
+    o3 = o2 + 8 * nb
+    o4 = o3 + 8 * nb
+    o5 = o4 + 8 * nb
+    o6 = o5 + nb
+    return (buf[:o1].view(np.float64).reshape((nb, n)),
+            buf[o1:o2].view(np.float64).reshape((nb, m)), buf[o5:o6].view(np.bool_),
+            buf[o2:o3].view(np.int64), buf[o3:o4].view(np.float64),
+            buf[o4:o5].view(np.float64), buf[o6:o6 + nb].view(np.int8))
+
+
 @njit(parallel=True, **opts)
-def _drive_parallel(h, c, e, b, zmin, zmax, warm, has_warm, ko, kc, z_out, y_out, conv, iters,
-                    res, ntime, status):
+def _drive_parallel(h, c, e, b, zmin, zmax, warm, has_warm, ko, kc, buf):
+    z_out, y_out, conv, iters, res, ntime, status = _outputs(buf, c.shape[0], c.shape[1],
+                                                             b.shape[1])
     for p in prange(c.shape[0]):
         # prange counts in uint64: int64 keeps the one _solve_into of the serial driver
         _solve_into(np.int64(p), h, c, e, b, zmin, zmax, warm, has_warm, ko, kc, z_out, y_out,
@@ -1527,11 +1543,32 @@ def _drive_parallel(h, c, e, b, zmin, zmax, warm, has_warm, ko, kc, z_out, y_out
 
 
 @njit(**opts)
-def _drive_serial(h, c, e, b, zmin, zmax, warm, has_warm, ko, kc, z_out, y_out, conv, iters,
-                  res, ntime, status):
+def _drive_serial(h, c, e, b, zmin, zmax, warm, has_warm, ko, kc, buf):
+    z_out, y_out, conv, iters, res, ntime, status = _outputs(buf, c.shape[0], c.shape[1],
+                                                             b.shape[1])
     for p in range(c.shape[0]):
         _solve_into(p, h, c, e, b, zmin, zmax, warm, has_warm, ko, kc, z_out, y_out, conv,
                     iters, res, ntime, status)
+
+
+def output_block(nb, n, m):
+    """Return one uint8 block for the outputs of a solve of B = nb problems, and its views.
+
+    The views are ``(z (B, n), y (B, m), converged (B,) bool, iterations (B,) int64,
+    residual (B,), network_time (B,), status (B,) int8)``, laid out as :func:`_outputs`
+    reads them: the drivers take one output argument instead of seven (numba's dispatch
+    costs ~0.15 µs per argument, a tenth of a small QP's solve).
+    """
+    f8 = 8 * nb
+    o1 = f8 * n
+    o2 = o1 + f8 * m
+    o3, o4, o5 = o2 + f8, o2 + 2 * f8, o2 + 3 * f8
+    o6 = o5 + nb
+    buf = np.empty(o6 + nb, np.uint8)
+    return buf, (buf[:o1].view(np.float64).reshape(nb, n),
+                 buf[o1:o2].view(np.float64).reshape(nb, m), buf[o5:o6].view(np.bool_),
+                 buf[o2:o3].view(np.int64), buf[o3:o4].view(np.float64),
+                 buf[o4:o5].view(np.float64), buf[o6:].view(np.int8))
 
 
 def signature():
@@ -1540,8 +1577,8 @@ def signature():
     The inputs are read-only arrays of any layout (``'A'``), so that C, Fortran, strided and
     broadcast arrays, writable or not, all run the same machine code: numba would otherwise
     compile the whole kernel again (minutes on a small machine) for each combination of
-    layouts and write flags it meets.  The outputs are the C arrays :func:`trusted_runner`
-    allocates.
+    layouts and write flags it meets.  The outputs are one block (:func:`output_block`)
+    that :func:`trusted_runner` allocates.
     """
     t = numba.types
 
@@ -1552,8 +1589,7 @@ def signature():
         return t.Array(dtype, nd, 'C')
 
     return (data(3), data(2), data(3), data(2), data(2), data(2), data(2), t.boolean,
-            data(1), data(1), out(2), out(2), out(1, t.boolean), out(1, t.int64), out(1),
-            out(1), out(1, t.int8))
+            data(1), data(1), out(1, t.uint8))
 
 
 def _driver(parallel):
@@ -1636,14 +1672,12 @@ def trusted_runner(options, finish=None, refused=None, refresh=None):
         except (AttributeError, IndexError, TypeError, ValueError):
             return None if refused is None else refused(H, c, E, b, z_min, z_max, warm_start)
         again = kept[0] == shape and kept[1] == m
-        out = kept[2] if again else (
-            np.empty((nb, n)), np.empty((nb, m)), np.empty(nb, np.bool_),
-            np.empty(nb, np.int64), np.empty(nb), np.empty(nb), np.empty(nb, np.int8))
+        buf, out = kept[2] if again else output_block(nb, n, m)
         drive = _SERIAL[0] if nb < PARALLEL_FROM else _PARALLEL[0]
         if drive is None:
             drive = _driver(nb >= PARALLEL_FROM)
         try:
-            drive(H, c, E, b, z_min, z_max, start, has_warm, ko, CONSTANTS, *out)
+            drive(H, c, E, b, z_min, z_max, start, has_warm, ko, CONSTANTS, buf)
         except (TypeError, ValueError, numba.core.errors.NumbaError):
             # numba's dispatch (before any code runs): not float64 arrays of the ndims of
             # signature() (a list, a 2-D H, float32, a non-native byte order, a masked
@@ -1658,7 +1692,7 @@ def trusted_runner(options, finish=None, refused=None, refresh=None):
             return refresh(kept[3], out[6])
         result = out if finish is None else finish(*out)
         if refresh is not None:
-            kept[:] = shape, m, out, result, out[6][0] if nb == 1 else None
+            kept[:] = shape, m, (buf, out), result, out[6][0] if nb == 1 else None
         return result
     return run
 
