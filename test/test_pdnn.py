@@ -713,6 +713,48 @@ def test_polish_without_active_rows_is_the_cholesky_solution_of_h_ff():
     assert dense > 2 * np.count_nonzero(np.triu(h))
 
 
+def test_polish_at_a_vertex_solves_with_the_active_rows_alone():
+    """As many active rows as free variables: B z_f = b_a - E_ax z_x, B^T y = H z + c.
+
+    The kernel's two solves with one LU of B give the KKT system's solution (LAPACK on the
+    whole system), and the numpy backend's ``_kkt_solve`` too; a singular B is refused.
+    """
+    from rmpc_controller.core import pdnn
+    from rmpc_controller.core import pdnn_kernel as K  # noqa: N812
+    rng = np.random.default_rng(5)
+    for _ in range(80):
+        n, m = int(rng.integers(1, 12)), int(rng.integers(1, 40))
+        nf = int(rng.integers(1, min(n, m) + 1))
+        h = _spd(rng, n)
+        es = rng.standard_normal((m, n))
+        eta = rng.standard_normal(n + m)
+        act = np.zeros(n + m, np.int8)
+        act[rng.choice(n, n - nf, replace=False)] = rng.choice([-1, 1], n - nf)
+        act[n + rng.choice(m, nf, replace=False)] = 1
+        free, rows = act[:n] == 0, act[n:] != 0
+        out = np.zeros(n + m)
+        out[:n] = np.where(act[:n] < 0, -0.3, np.where(act[:n] > 0, 0.4, 0.0))
+        zfix = np.where(free, 0.0, out[:n])
+        kkt = np.block([[h[np.ix_(free, free)], -es[np.ix_(rows, free)].T],
+                        [es[np.ix_(rows, free)], np.zeros((nf, nf))]])
+        rhs = np.concatenate([-eta[:n][free] - h[free] @ zfix,
+                              -eta[n:][rows] - es[rows] @ zfix])
+        ref = np.linalg.solve(kkt, rhs)
+        scale = max(1.0, np.abs(ref).max()) * np.linalg.cond(kkt)
+        got = out.copy()
+        assert K.polish_vertex(h, es, eta, act, n, m, got, np.empty((n, n)), np.empty(n + m),
+                               nf, 1e-13)
+        np.testing.assert_allclose(np.concatenate([got[:n][free], got[n:][rows]]), ref,
+                                   rtol=0, atol=1e-13 * scale)
+        assert np.all(got[:n][~free] == out[:n][~free]) and np.all(got[n:][~rows] == 0.0)
+        np.testing.assert_allclose(pdnn._kkt_solve(kkt, rhs, nf, nf, False), ref, rtol=0,
+                                   atol=1e-13 * scale)
+    es = np.array([[1.0, 2.0], [2.0, 4.0]])          # dependent rows: B singular
+    act = np.array([0, 0, 1, 1], np.int8)
+    assert not K.polish_vertex(np.eye(2), es, np.ones(4), act, 2, 2, np.zeros(4),
+                               np.empty((2, 2)), np.empty(4), 2, 1e-13)
+
+
 def _spd(rng, n):
     a = rng.standard_normal((n, n))
     return a @ a.T + 0.1 * np.eye(n)

@@ -1183,21 +1183,31 @@ def _independent_rows(es, act, w, n):
             act[n + i] = 0
 
 
-def _kkt_solve(kkt, rhs, cholesky):
-    """Solve the reduced KKT system: by Cholesky when it is H_ff alone, else by LU.
+def _kkt_solve(kkt, rhs, nf, na, regularised):
+    """Solve the reduced KKT system [[H_ff, -B^T], [B, 0]] (B: the active rows on z_f).
 
-    As the kernel's ``polish``: without active rows (``cholesky``, the system not
-    regularised) a positive definite H_ff takes the Cholesky factor, half the LU's flops
-    (the kernel orders the variables by degree so that a sparse H_ff keeps its zeros;
-    LAPACK's dense factor has no use for the order), one that is not the LU.
+    As the kernel's ``polish``: without active rows a positive definite H_ff takes the
+    Cholesky factor, half the LU's flops (the kernel orders the variables by degree so
+    that a sparse H_ff keeps its zeros; LAPACK's dense factor has no use for the order); at
+    a vertex (as many active rows as free variables) B z_f = rhs_y fixes z_f and
+    B^T y = H_ff z_f - rhs_z gives y, two solves with B instead of one with the whole
+    system.  Otherwise (and when the Cholesky factor or B fails, or the system was
+    regularised) the LU of the whole system.
     """
-    if cholesky:
+    if not regularised and na == 0:
         try:
             low = np.linalg.cholesky(kkt)
         except np.linalg.LinAlgError:
             pass
         else:
             return np.linalg.solve(low.T, np.linalg.solve(low, rhs))
+    if not regularised and na == nf:
+        bm = kkt[nf:, :nf]
+        try:
+            zf = np.linalg.solve(bm, rhs[nf:])
+            return np.concatenate([zf, np.linalg.solve(bm.T, kkt[:nf, :nf] @ zf - rhs[:nf])])
+        except np.linalg.LinAlgError:
+            pass
     return np.linalg.solve(kkt, rhs)
 
 
@@ -1234,16 +1244,16 @@ def _polish_one(prob, a, zeta, u):
     kkt[nf:, :nf] = es[np.ix_(rows, free)]
     rhs = np.concatenate([-eta[:n][free] - hs[free] @ zfix, -eta[n:][rows] - es[rows] @ zfix])
     piv = np.abs(np.linalg.qr(kkt, mode='r').diagonal()) if nf + na else np.ones(0)
-    cholesky = na == 0
+    regularised = False
     if not np.all(piv > C.POLISH_PIVOT * np.max(np.abs(kkt))):
-        cholesky = False
+        regularised = True
         # singular: with H semidefinite on the free variables, the minimiser of
         # 1/2 z^T (H + reg I) z + c^T z on the set (its point is taken only if it passes)
         kkt[:nf, :nf] += C.POLISH_REG * np.max(np.abs(kkt)) * np.eye(nf)
         piv = np.abs(np.linalg.qr(kkt, mode='r').diagonal())
         if not np.all(piv > C.POLISH_PIVOT * np.max(np.abs(kkt))):
             return None, act
-    sol = _kkt_solve(kkt, rhs, cholesky)
+    sol = _kkt_solve(kkt, rhs, nf, na, regularised)
     if not np.all(np.isfinite(sol)):
         return None, act
     out[:n][free] = sol[:nf]

@@ -600,6 +600,129 @@ def polish_free(hs, eta, act, n, out, kkt, rhs, nf, piv_tol):
 
 
 @njit(**opts)
+def lu_factor(a, sz, piv_tol, piv):
+    """P a = L U in place (partial pivoting, whole rows swapped, L unit below the diagonal).
+
+    The row swapped into position ``col`` is ``piv[col]``; False when a pivot is not above
+    ``piv_tol * max|a|`` (singular).
+    """
+    amax = 0.0
+    for i in range(sz):
+        for j in range(sz):
+            amax = max(amax, abs(a[i, j]))
+    for col in range(sz):
+        p = col
+        best = abs(a[col, col])
+        for i in range(col + 1, sz):
+            if abs(a[i, col]) > best:
+                best = abs(a[i, col])
+                p = i
+        if not (best > piv_tol * amax):
+            return False
+        piv[col] = p
+        if p != col:
+            for j in range(sz):
+                t = a[col, j]
+                a[col, j] = a[p, j]
+                a[p, j] = t
+        inv = 1.0 / a[col, col]
+        for i in range(col + 1, sz):
+            f = a[i, col] * inv
+            a[i, col] = f
+            if f != 0.0:
+                for j in range(col + 1, sz):
+                    a[i, j] -= f * a[col, j]
+    return True
+
+
+@njit(**opts)
+def lu_apply(a, sz, piv, x, transposed):
+    """Solve with the factors of :func:`lu_factor`: a x = rhs, or a^T x = rhs; x in place."""
+    if not transposed:
+        for col in range(sz):            # P rhs (the swaps moved L's rows too)
+            p = piv[col]
+            if p != col:
+                t = x[col]
+                x[col] = x[p]
+                x[p] = t
+        for col in range(sz):            # L w = P rhs
+            for i in range(col + 1, sz):
+                x[i] -= a[i, col] * x[col]
+        for i in range(sz - 1, -1, -1):
+            s = x[i]
+            for j in range(i + 1, sz):
+                s -= a[i, j] * x[j]
+            x[i] = s / a[i, i]
+        return
+    for i in range(sz):                  # U^T w = rhs
+        s = x[i]
+        for j in range(i):
+            s -= a[j, i] * x[j]
+        x[i] = s / a[i, i]
+    for i in range(sz - 1, -1, -1):      # L^T v = w
+        s = x[i]
+        for j in range(i + 1, sz):
+            s -= a[j, i] * x[j]
+        x[i] = s
+    for col in range(sz - 1, -1, -1):    # x = P^T v
+        p = piv[col]
+        if p != col:
+            t = x[col]
+            x[col] = x[p]
+            x[p] = t
+
+
+@njit(**opts)
+def polish_vertex(hs, es, eta, act, n, m, out, kkt, rhs, nf, piv_tol):
+    """Solve the polish of a vertex, as many independent active rows as free variables; ok.
+
+    The active rows fix z_f alone: B z_f = b_a - E_ax z_x with B = E_af square, then
+    B^T y_a = H_f. z + c_f (the stationarity rows); one LU of B (nf^3 / 3 flops) instead
+    of the LU of the whole KKT system (8 nf^3 / 3).  False when B is singular (the caller
+    then solves the KKT system by LU).
+    """
+    idx = np.empty(3 * nf, np.int64)
+    free, rows, piv = idx[:nf], idx[nf:2 * nf], idx[2 * nf:]
+    r = 0
+    for i in range(n):
+        if act[i] == 0:
+            free[r] = i
+            r += 1
+    r = 0
+    for ll in range(m):
+        if act[n + ll] != 0:
+            rows[r] = ll
+            r += 1
+    for q in range(nf):
+        ll = rows[q]
+        # row: sum_{j free} E_lj z_j = b_l - sum_fixed E_lj z_j   (eta_y = -b)
+        s = -eta[n + ll]
+        col = 0
+        for j in range(n):
+            if act[j] == 0:
+                kkt[q, col] = es[ll, j]
+                col += 1
+            else:
+                s -= es[ll, j] * out[j]
+        rhs[q] = s
+    if not lu_factor(kkt, nf, piv_tol, piv):
+        return False
+    lu_apply(kkt, nf, piv, rhs, False)
+    for r in range(nf):
+        out[free[r]] = rhs[r]
+    for r in range(nf):                  # H_f. z + c_f = E_af^T y_a
+        i = free[r]
+        s = eta[i]
+        for j in range(n):
+            s += hs[i, j] * out[j]
+        rhs[r] = s
+    lu_apply(kkt, nf, piv, rhs, True)
+    for q in range(nf):
+        out[n + rows[q]] = rhs[q]
+    return True
+
+
+@njit(**opts)
 def polish(hs, es, eta, lo, hi, zeta, u, n, m, out, kkt, rhs, act, piv_tol, indep, reg):
     """Exact KKT solution on the active set predicted by P(zeta - u); ok flag.
 
@@ -630,8 +753,9 @@ def polish(hs, es, eta, lo, hi, zeta, u, n, m, out, kkt, rhs, act, piv_tol, inde
         out[n + i] = 0.0
     if sz == 0:
         return True
-    if na == 0 and polish_free(hs, eta, act, n, out, kkt, rhs, nf, piv_tol):
-        for i in range(n):
+    if (na == 0 and polish_free(hs, eta, act, n, out, kkt, rhs, nf, piv_tol)) or (
+            na == nf and polish_vertex(hs, es, eta, act, n, m, out, kkt, rhs, nf, piv_tol)):
+        for i in range(k):
             if out[i] != out[i]:
                 return False
         return True
