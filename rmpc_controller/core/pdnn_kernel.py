@@ -13,8 +13,9 @@ stops as soon as it meets the stopping test (no compaction is needed).  Batches 
 ``PARALLEL_FROM`` problems or more are spread over the cores (numba ``prange``).
 
 Agreement with the numpy backend: the operations are the same but the summation order
-differs (plain loops instead of BLAS) and the small linear systems use an own LU and
-the Lanczos eigenvalue a Sturm bisection instead of LAPACK.  Without Anderson
+differs (plain loops instead of BLAS) and the small linear systems use an own LU (and,
+for the polish, an own Cholesky in a minimum-degree order) and the Lanczos eigenvalue a
+Sturm bisection instead of LAPACK.  Without Anderson
 acceleration (``accel='none'``) the iterates agree to ~1e-12.  With it, the safeguard's
 accept / restart decisions can flip on rounding-level differences, so the two backends
 take slightly different paths (iteration counts differ by a few percent) and end at
