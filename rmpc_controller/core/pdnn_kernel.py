@@ -331,40 +331,14 @@ def ritz_max(diag, off, steps):
 
 @njit(**opts)
 def lu_solve(a, rhs, sz, piv_tol):
-    """Solve a x = rhs in place (Gaussian elimination, partial pivoting); ok flag."""
-    amax = 0.0
-    for i in range(sz):
-        for j in range(sz):
-            amax = max(amax, abs(a[i, j]))
-    for col in range(sz):
-        p = col
-        best = abs(a[col, col])
-        for i in range(col + 1, sz):
-            if abs(a[i, col]) > best:
-                best = abs(a[i, col])
-                p = i
-        if not (best > piv_tol * amax):
-            return False
-        if p != col:
-            for j in range(sz):
-                t = a[col, j]
-                a[col, j] = a[p, j]
-                a[p, j] = t
-            t = rhs[col]
-            rhs[col] = rhs[p]
-            rhs[p] = t
-        inv = 1.0 / a[col, col]
-        for i in range(col + 1, sz):
-            f = a[i, col] * inv
-            if f != 0.0:
-                for j in range(col + 1, sz):
-                    a[i, j] -= f * a[col, j]
-                rhs[i] -= f * rhs[col]
-    for i in range(sz - 1, -1, -1):
-        s = rhs[i]
-        for j in range(i + 1, sz):
-            s -= a[i, j] * rhs[j]
-        rhs[i] = s / a[i, i]
+    """Solve a x = rhs in place (:func:`lu_factor`, then :func:`lu_apply`); ok flag.
+
+    False when a pivot is not above ``piv_tol * max|a|``; rhs is then left as it was.
+    """
+    piv = np.empty(sz, np.int64)
+    if not lu_factor(a, sz, piv_tol, piv):
+        return False
+    lu_apply(a, sz, piv, rhs, False)
     return True
 
 
@@ -646,9 +620,11 @@ def lu_apply(a, sz, piv, x, transposed):
                 t = x[col]
                 x[col] = x[p]
                 x[p] = t
-        for col in range(sz):            # L w = P rhs
+        for col in range(sz):            # L w = P rhs (a zero multiplier skipped)
             for i in range(col + 1, sz):
-                x[i] -= a[i, col] * x[col]
+                f = a[i, col]
+                if f != 0.0:
+                    x[i] -= f * x[col]
         for i in range(sz - 1, -1, -1):
             s = x[i]
             for j in range(i + 1, sz):
