@@ -703,7 +703,8 @@ def test_polish_without_active_rows_is_the_cholesky_solution_of_h_ff():
     # the degree order keeps the arrowhead's factor free of fill
     h = _arrowhead(rng, 8, 30)                       # the dense variables first
     a, r = np.triu(h).copy(), np.ones(h.shape[0])
-    assert K.cholesky_solve(a, r, h.shape[0], 1e-13, np.abs(h).max())
+    assert K.cholesky_solve(a, r, h.shape[0], 1e-13, np.abs(h).max(),
+                            K.upper_envelope(a, h.shape[0]))
     dense = np.count_nonzero(np.triu(a))
     kkt = np.zeros_like(h)
     out = np.zeros(h.shape[0])

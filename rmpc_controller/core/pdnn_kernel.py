@@ -70,6 +70,7 @@ from .pdnn_constants import (  # noqa: F401
     K_SMIN,
     K_SW_PROGRESS,
     K_SW_WINDOW,
+    N_OPTIONS,
     O_ACCEL,
     O_MAX_ITER,
     O_MEMORY,
@@ -343,15 +344,20 @@ def lu_solve(a, rhs, sz, piv_tol):
 
 
 @njit(**opts)
-def cholesky_solve(a, rhs, sz, piv_tol, amax):
+def cholesky_solve(a, rhs, sz, piv_tol, amax, first):
     """Solve a x = rhs in place for a symmetric positive definite a (its upper triangle).
 
-    a = U^T U by rows of U (the updates are contiguous row operations, indexed in two
-    dimensions: a row view costs a reference count per row; a zero entry of U skips its
-    row, so a sparse a keeps its zeros when its sparse variables come first);
-    False, with nothing solved, when a pivot is not above ``piv_tol * max|a|`` (not
-    positive definite enough: the caller takes the LU).  ``amax``: max |a| (its upper
-    triangle), known to the caller that assembled a.
+    a = U^T U by rows of U over each row's envelope: ``first[i]`` is the first column
+    q > i where row i of a is nonzero (sz if none), every entry between the diagonal and
+    it being 0; a row updated by an earlier one gets its envelope from the diagonal on
+    (``first`` is updated in place).  The loops stay contiguous, and a sparse a whose
+    sparse variables come first (the paper's robust mode's arrowhead in the minimum-degree
+    order of :func:`polish_free`) costs its envelope instead of sz^3 / 3: half the time on
+    subsystem 2.  A profile (envelope) Cholesky, as in George & Liu, "Computer Solution of
+    Large Sparse Positive Definite Systems" (1981), ch. 4.  Indexed in two dimensions (a
+    row view costs a reference count per row).  False, with nothing solved, when a pivot is
+    not above ``piv_tol * max|a|`` (not positive definite enough: the caller takes the
+    LU).  ``amax``: max |a| (its upper triangle), known to the caller that assembled a.
     """
     for j in range(sz):
         d = a[j, j]
@@ -360,25 +366,41 @@ def cholesky_solve(a, rhs, sz, piv_tol, amax):
         d = math.sqrt(d)
         a[j, j] = d
         inv = 1.0 / d
-        for q in range(j + 1, sz):
+        f0 = first[j]
+        for q in range(f0, sz):
             a[j, q] *= inv
-        for i in range(j + 1, sz):
+        for i in range(f0, sz):
             f = a[j, i]
             if f != 0.0:
                 for q in range(i, sz):
                     a[i, q] -= f * a[j, q]
+                if first[i] > i + 1:
+                    first[i] = i + 1
     for j in range(sz):          # U^T w = rhs, by rows of U
         rhs[j] /= a[j, j]
         wj = rhs[j]
         if wj != 0.0:
-            for i in range(j + 1, sz):
+            for i in range(first[j], sz):
                 rhs[i] -= a[j, i] * wj
     for i in range(sz - 1, -1, -1):   # U x = w
         s = rhs[i]
-        for q in range(i + 1, sz):
+        for q in range(first[i], sz):
             s -= a[i, q] * rhs[q]
         rhs[i] = s / a[i, i]
     return True
+
+
+@njit(**opts)
+def upper_envelope(a, sz):
+    """Return ``first`` of a's upper triangle for :func:`cholesky_solve`."""
+    first = np.empty(sz, np.int64)
+    for i in range(sz):
+        first[i] = sz
+        for q in range(i + 1, sz):
+            if a[i, q] != 0.0:
+                first[i] = q
+                break
+    return first
 
 
 @njit(**opts)
@@ -480,6 +502,24 @@ def predict_active(es, eta, lo, hi, zeta, u, n, m, act, indep):
 
 
 @njit(**opts)
+def active_row(es, eta, act, n, ll, out, kkt, r):
+    """Write active row ll of E on the free variables into kkt[r, :nf]; return its rhs.
+
+    The row  sum_{j free} E_lj z_j = b_l - sum_fixed E_lj z_j  (eta_y = -b; out holds the
+    fixed z) of the polish's KKT system and of a vertex's system B z_f = b_a - E_ax z_x.
+    """
+    s = -eta[n + ll]
+    col = 0
+    for j in range(n):
+        if act[j] == 0:
+            kkt[r, col] = es[ll, j]
+            col += 1
+        else:
+            s -= es[ll, j] * out[j]
+    return s
+
+
+@njit(**opts)
 def assemble_kkt(hs, es, eta, act, n, m, out, kkt, rhs, sz):
     """Reduced KKT system on the set act: free z, then active y (out holds the fixed z)."""
     rows = np.empty(m, np.int64)       # the active rows, listed once (not m tests per z)
@@ -507,19 +547,9 @@ def assemble_kkt(hs, es, eta, act, n, m, out, kkt, rhs, sz):
         rhs[r] = s
         r += 1
     for q in range(na):
-        ll = rows[q]
-        # row: sum_{j free} E_lj z_j = b_l - sum_fixed E_lj z_j   (eta_y = -b)
-        s = -eta[n + ll]
-        col = 0
-        for j in range(n):
-            if act[j] == 0:
-                kkt[r, col] = es[ll, j]
-                col += 1
-            else:
-                s -= es[ll, j] * out[j]
-        for c2 in range(col, sz):
+        rhs[r] = active_row(es, eta, act, n, rows[q], out, kkt, r)
+        for c2 in range(sz - na, sz):
             kkt[r, c2] = 0.0
-        rhs[r] = s
         r += 1
 
 
@@ -531,23 +561,30 @@ def polish_free(hs, eta, act, n, out, kkt, rhs, nf, piv_tol):
     fewest first, ties by index): a static minimum-degree order, so that the Cholesky
     factor of a sparse H keeps its zeros (the paper's robust mode: each of the 30
     disturbance variables of subsystem 2 couples only to some of the 8 inputs, an
-    arrowhead whose factor has no fill).  A symmetric permutation leaves the Cholesky
+    arrowhead whose factor has no fill), and the factorisation runs over each row's
+    envelope, found as H_ff is gathered.  A symmetric permutation leaves the Cholesky
     factorisation stable.  False when H_ff is not positive definite enough (the caller
     then solves by LU, as with active rows).
     """
     order = np.empty(n + nf, np.int64)
     free, deg, fixed = order[:nf], order[nf:2 * nf], order[2 * nf:]   # fixed: n - nf
-    r = 0
     nx = 0
-    for i in range(n):
+    r = 0
+    for i in range(n):           # the free variables in index order first
         if act[i] != 0:
             fixed[nx] = i
             nx += 1
-            continue
+        else:
+            free[r] = i
+            r += 1
+    for r in range(nf):
+        i = free[r]
         d = 0
-        for j in range(n):
-            if act[j] == 0 and hs[i, j] != 0.0:
-                d += 1
+        for j in range(n):       # contiguous and without branches
+            d += (act[j] == 0) & (hs[i, j] != 0.0)
+        deg[r] = d
+    for r in range(1, nf):       # stable insertion sort by degree
+        i, d = free[r], deg[r]
         q = r
         while q > 0 and deg[q - 1] > d:
             free[q] = free[q - 1]
@@ -555,7 +592,7 @@ def polish_free(hs, eta, act, n, out, kkt, rhs, nf, piv_tol):
             q -= 1
         free[q] = i
         deg[q] = d
-        r += 1
+    first = deg                  # reused: the envelope of each row
     amax = 0.0
     for r in range(nf):
         i = free[r]
@@ -563,11 +600,14 @@ def polish_free(hs, eta, act, n, out, kkt, rhs, nf, piv_tol):
         for q in range(nx):
             s -= hs[i, fixed[q]] * out[fixed[q]]
         rhs[r] = s
+        first[r] = nf
         for q in range(r, nf):
             v = hs[i, free[q]]
             kkt[r, q] = v
             amax = max(amax, abs(v))
-    if not cholesky_solve(kkt, rhs, nf, piv_tol, amax):
+            if v != 0.0 and q > r and first[r] == nf:
+                first[r] = q
+    if not cholesky_solve(kkt, rhs, nf, piv_tol, amax, first):
         return False
     for r in range(nf):
         out[free[r]] = rhs[r]
@@ -671,17 +711,7 @@ def polish_vertex(hs, es, eta, act, n, m, out, kkt, rhs, nf, piv_tol):
             rows[r] = ll
             r += 1
     for q in range(nf):
-        ll = rows[q]
-        # row: sum_{j free} E_lj z_j = b_l - sum_fixed E_lj z_j   (eta_y = -b)
-        s = -eta[n + ll]
-        col = 0
-        for j in range(n):
-            if act[j] == 0:
-                kkt[q, col] = es[ll, j]
-                col += 1
-            else:
-                s -= es[ll, j] * out[j]
-        rhs[q] = s
+        rhs[q] = active_row(es, eta, act, n, rows[q], out, kkt, q)
     if not lu_factor(kkt, nf, piv_tol, piv):
         return False
     lu_apply(kkt, nf, piv, rhs, False)
@@ -887,11 +917,23 @@ NV = 16
 
 @njit(**opts)
 def symmetrise(h_in, n):
-    """0.5 (H + H^T), as validate_qp / trusted_qp do (a no-op, bitwise, for a symmetric H)."""
+    """0.5 (H + H^T), as validate_qp / trusted_qp do (a no-op, bitwise, for a symmetric H).
+
+    H is copied by rows first, then symmetrised in the copy: a new QP's H is not in the
+    cache yet, and contiguous reads let the hardware prefetcher stream it, where reading
+    its columns waits for each line (with the by-rows E of :func:`unscaled`, the warm
+    polish's set-up on the robust mode's subsystem 2 went from 10.4 to 5.9 µs on data not
+    in the cache).
+    """
     h = np.empty((n, n))
     for i in range(n):
         for j in range(n):
-            h[i, j] = 0.5 * (h_in[i, j] + h_in[j, i])
+            h[i, j] = h_in[i, j]
+    for i in range(n):
+        for j in range(i + 1, n):
+            v = 0.5 * (h[i, j] + h[j, i])
+            h[i, j] = v
+            h[j, i] = v
     return h
 
 
@@ -1010,8 +1052,11 @@ def unscaled(h, c, e, b, zmin, zmax):
 
     E is made a C array (a copy only if it is not one): the tuple then has the types of the
     scaled one, so the polish chain is compiled once for both (E arrives as a read-only
-    array of any layout).  gt is written row by row and the vectors share one block: this
-    is the warm polish's set-up on every solve (half the time of a column-wise gt).
+    array of any layout).  This is the warm polish's set-up on every solve: E, not in the
+    cache yet at a new QP, is read by rows, which the hardware prefetcher streams (reading
+    it by columns, as the transposed copy's rows would, waits for each line: 1.7x the
+    time there, though it is faster on data already in the cache); the vectors share one
+    block.
     """
     e = np.ascontiguousarray(e)
     n = c.shape[0]
@@ -1021,7 +1066,8 @@ def unscaled(h, c, e, b, zmin, zmax):
     for i in range(n):
         for j in range(n):
             gt[i, j] = h[i, j]
-        for ll in range(m):
+    for ll in range(m):
+        for i in range(n):
             gt[i, n + ll] = e[ll, i]
     vec = np.empty((4, k))
     eta, lo, hi, one = vec[0], vec[1], vec[2], vec[3]
@@ -1633,10 +1679,17 @@ def _outputs(buf, nb, n, m):
             buf[o4:o5].view(np.float64), buf[o6:o6 + nb].view(np.int8))
 
 
+@njit(**opts)
+def _params(params):
+    """Split the drivers' parameter vector (:func:`parameters`): ko, has_warm, kc."""
+    return params[:N_OPTIONS], params[N_OPTIONS] > 0.5, params[N_OPTIONS + 1:]
+
+
 @njit(parallel=True, **opts)
-def _drive_parallel(h, c, e, b, zmin, zmax, warm, has_warm, ko, kc, buf):
+def _drive_parallel(h, c, e, b, zmin, zmax, warm, params, buf):
     z_out, y_out, conv, iters, res, ntime, status = _outputs(buf, c.shape[0], c.shape[1],
                                                              b.shape[1])
+    ko, has_warm, kc = _params(params)
     for p in prange(c.shape[0]):
         # prange counts in uint64: int64 keeps the one _solve_into of the serial driver
         _solve_into(np.int64(p), h, c, e, b, zmin, zmax, warm, has_warm, ko, kc, z_out, y_out,
@@ -1644,12 +1697,25 @@ def _drive_parallel(h, c, e, b, zmin, zmax, warm, has_warm, ko, kc, buf):
 
 
 @njit(**opts)
-def _drive_serial(h, c, e, b, zmin, zmax, warm, has_warm, ko, kc, buf):
+def _drive_serial(h, c, e, b, zmin, zmax, warm, params, buf):
     z_out, y_out, conv, iters, res, ntime, status = _outputs(buf, c.shape[0], c.shape[1],
                                                              b.shape[1])
+    ko, has_warm, kc = _params(params)
     for p in range(c.shape[0]):
         _solve_into(p, h, c, e, b, zmin, zmax, warm, has_warm, ko, kc, z_out, y_out, conv,
                     iters, res, ntime, status)
+
+
+def parameters(options_vector, has_warm, constants_vector):
+    """Return the drivers' one parameter vector: the options, the warm-start flag, constants.
+
+    ``options_vector`` is ``PdnnOptions.vector()`` (N_OPTIONS entries, positions ``O_*``),
+    ``constants_vector`` :data:`CONSTANTS` (positions ``K_*``).  One argument instead of
+    three: numba's dispatch costs ~0.1 µs per argument.
+    """
+    return np.concatenate([np.asarray(options_vector, np.float64),
+                           [1.0 if has_warm else 0.0],
+                           np.asarray(constants_vector, np.float64)])
 
 
 def output_block(nb, n, m):
@@ -1689,8 +1755,8 @@ def signature():
     def out(nd, dtype=t.float64):
         return t.Array(dtype, nd, 'C')
 
-    return (data(3), data(2), data(3), data(2), data(2), data(2), data(2), t.boolean,
-            data(1), data(1), out(1, t.uint8))
+    return (data(3), data(2), data(3), data(2), data(2), data(2), data(2), data(1),
+            out(1, t.uint8))
 
 
 def _driver(parallel):
@@ -1753,7 +1819,9 @@ def trusted_runner(options, finish=None, refused=None, refresh=None):
     size then allocates nothing per solve; each result is valid until the next solve, and
     a warm start must not share memory with it.
     """
-    ko = np.array(options.vector(), dtype=np.float64)
+    ko = options.vector()
+    # the drivers' parameter vector without and with a warm start (constants read now)
+    pcold, pwarm = parameters(ko, False, CONSTANTS), parameters(ko, True, CONSTANTS)
     # c.shape and m of the kept outputs, them, the result, its status code (a batch of one)
     kept = [None, 0, None, None, None]
 
@@ -1763,10 +1831,10 @@ def trusted_runner(options, finish=None, refused=None, refresh=None):
             nb, n = shape
             m = b.shape[1]
             if warm_start is None:
-                has_warm = False
+                params = pcold
                 start = np.zeros((nb, n + m))
             elif warm_start.shape == (nb, n + m):
-                has_warm = True
+                params = pwarm
                 start = warm_start
             else:
                 raise ValueError('warm start shape')
@@ -1778,7 +1846,7 @@ def trusted_runner(options, finish=None, refused=None, refresh=None):
         if drive is None:
             drive = _driver(nb >= PARALLEL_FROM)
         try:
-            drive(H, c, E, b, z_min, z_max, start, has_warm, ko, CONSTANTS, buf)
+            drive(H, c, E, b, z_min, z_max, start, params, buf)
         except (TypeError, ValueError, numba.core.errors.NumbaError):
             # numba's dispatch (before any code runs): not float64 arrays of the ndims of
             # signature() (a list, a 2-D H, float32, a non-native byte order, a masked
