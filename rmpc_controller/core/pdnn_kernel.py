@@ -1651,32 +1651,32 @@ def solve_one(h_in, c, e, b, zmin, zmax, warm, has_warm, ko, kc, z_out, y_out, i
 
 
 @njit(**opts)
-def _solve_into(p, h, c, e, b, zmin, zmax, warm, has_warm, ko, kc, z_out, y_out, conv, iters,
-                res, ntime, status):
-    """Solve problem p of the batch into row p of the outputs."""
+def _solve_into(p, h, c, e, b, zmin, zmax, warm, has_warm, ko, kc, buf, f, it):
+    """Solve problem p of the batch into its entries of the output block (:func:`_outputs`)."""
+    nb, n = c.shape
+    m = b.shape[1]
     info = np.empty(5)
-    solve_one(h[p], c[p], e[p], b[p], zmin[p], zmax[p], warm[p], has_warm, ko, kc, z_out[p],
-              y_out[p], info)
-    conv[p] = info[0] > 0.5
-    iters[p] = np.int64(info[1])
-    res[p] = info[2]
-    ntime[p] = info[3]
-    status[p] = np.int8(info[4])
+    zy = nb * n
+    solve_one(h[p], c[p], e[p], b[p], zmin[p], zmax[p], warm[p], has_warm, ko, kc,
+              f[p * n:(p + 1) * n], f[zy + p * m:zy + (p + 1) * m], info)
+    r0 = zy + nb * m
+    f[r0 + p] = info[2]
+    f[r0 + nb + p] = info[3]
+    it[p] = np.int64(info[1])
+    flags = 8 * (r0 + 3 * nb)
+    buf[flags + p] = 1 if info[0] > 0.5 else 0
+    buf[flags + nb + p] = np.uint8(np.int64(info[4]) & 255)     # the int8 status
 
 
 @njit(**opts)
 def _outputs(buf, nb, n, m):
-    """Return the typed views of the output block (the layout of :func:`output_block`)."""
-    o1 = 8 * nb * n
-    o2 = o1 + 8 * nb * m
-    o3 = o2 + 8 * nb
-    o4 = o3 + 8 * nb
-    o5 = o4 + 8 * nb
-    o6 = o5 + nb
-    return (buf[:o1].view(np.float64).reshape((nb, n)),
-            buf[o1:o2].view(np.float64).reshape((nb, m)), buf[o5:o6].view(np.bool_),
-            buf[o2:o3].view(np.int64), buf[o3:o4].view(np.float64),
-            buf[o4:o5].view(np.float64), buf[o6:o6 + nb].view(np.int8))
+    """Return the float64 and int64 views of the output block (:func:`output_block`).
+
+    Two views instead of one per output: each costs numba a new array structure per call.
+    The flags (converged, status) are bytes of ``buf`` itself.
+    """
+    nf = nb * (n + m + 2)
+    return buf[:8 * nf].view(np.float64), buf[8 * nf:8 * (nf + nb)].view(np.int64)
 
 
 @njit(**opts)
@@ -1687,23 +1687,19 @@ def _params(params):
 
 @njit(parallel=True, **opts)
 def _drive_parallel(h, c, e, b, zmin, zmax, warm, params, buf):
-    z_out, y_out, conv, iters, res, ntime, status = _outputs(buf, c.shape[0], c.shape[1],
-                                                             b.shape[1])
+    f, it = _outputs(buf, c.shape[0], c.shape[1], b.shape[1])
     ko, has_warm, kc = _params(params)
     for p in prange(c.shape[0]):
         # prange counts in uint64: int64 keeps the one _solve_into of the serial driver
-        _solve_into(np.int64(p), h, c, e, b, zmin, zmax, warm, has_warm, ko, kc, z_out, y_out,
-                    conv, iters, res, ntime, status)
+        _solve_into(np.int64(p), h, c, e, b, zmin, zmax, warm, has_warm, ko, kc, buf, f, it)
 
 
 @njit(**opts)
 def _drive_serial(h, c, e, b, zmin, zmax, warm, params, buf):
-    z_out, y_out, conv, iters, res, ntime, status = _outputs(buf, c.shape[0], c.shape[1],
-                                                             b.shape[1])
+    f, it = _outputs(buf, c.shape[0], c.shape[1], b.shape[1])
     ko, has_warm, kc = _params(params)
     for p in range(c.shape[0]):
-        _solve_into(p, h, c, e, b, zmin, zmax, warm, has_warm, ko, kc, z_out, y_out, conv,
-                    iters, res, ntime, status)
+        _solve_into(p, h, c, e, b, zmin, zmax, warm, has_warm, ko, kc, buf, f, it)
 
 
 def parameters(options_vector, has_warm, constants_vector):
@@ -1722,20 +1718,23 @@ def output_block(nb, n, m):
     """Return one uint8 block for the outputs of a solve of B = nb problems, and its views.
 
     The views are ``(z (B, n), y (B, m), converged (B,) bool, iterations (B,) int64,
-    residual (B,), network_time (B,), status (B,) int8)``, laid out as :func:`_outputs`
-    reads them: the drivers take one output argument instead of seven (numba's dispatch
-    costs ~0.15 µs per argument, a tenth of a small QP's solve).
+    residual (B,), network_time (B,), status (B,) int8)``.  In the block: z, y, residual
+    and network_time (float64), iterations, then converged and status (a byte each), as
+    :func:`_outputs` and :func:`_solve_into` write them: the drivers take one output
+    argument instead of seven (numba's dispatch costs ~0.15 µs per argument, a tenth of a
+    small QP's solve).
     """
     f8 = 8 * nb
-    o1 = f8 * n
-    o2 = o1 + f8 * m
-    o3, o4, o5 = o2 + f8, o2 + 2 * f8, o2 + 3 * f8
-    o6 = o5 + nb
-    buf = np.empty(o6 + nb, np.uint8)
-    return buf, (buf[:o1].view(np.float64).reshape(nb, n),
-                 buf[o1:o2].view(np.float64).reshape(nb, m), buf[o5:o6].view(np.bool_),
-                 buf[o2:o3].view(np.int64), buf[o3:o4].view(np.float64),
-                 buf[o4:o5].view(np.float64), buf[o6:].view(np.int8))
+    oz = f8 * n
+    oy = oz + f8 * m
+    ores, ont, oit = oy, oy + f8, oy + 2 * f8
+    oconv = oit + f8
+    buf = np.empty(oconv + 2 * nb, np.uint8)
+    return buf, (buf[:oz].view(np.float64).reshape(nb, n),
+                 buf[oz:oy].view(np.float64).reshape(nb, m),
+                 buf[oconv:oconv + nb].view(np.bool_), buf[oit:oconv].view(np.int64),
+                 buf[ores:ont].view(np.float64), buf[ont:oit].view(np.float64),
+                 buf[oconv + nb:].view(np.int8))
 
 
 def signature():
@@ -1822,10 +1821,13 @@ def trusted_runner(options, finish=None, refused=None, refresh=None):
     ko = options.vector()
     # the drivers' parameter vector without and with a warm start (constants read now)
     pcold, pwarm = parameters(ko, False, CONSTANTS), parameters(ko, True, CONSTANTS)
-    # c.shape and m of the kept outputs, them, the result, its status code (a batch of one)
-    kept = [None, 0, None, None, None]
+    # the kept outputs: c.shape and m, the block, its views, the block as a memoryview (its
+    # last byte is the status of a batch of one, read as a Python int), the result, the
+    # status byte (closure cells: faster than a list's items)
+    k_shape, k_m, k_buf, k_out, k_bytes, k_result, k_code = None, -1, None, None, None, None, -1
 
     def run(H, c, E, b, z_min, z_max, warm_start=None):  # noqa: N803 (solve_qp's names)
+        nonlocal k_shape, k_m, k_buf, k_out, k_bytes, k_result, k_code
         try:
             shape = c.shape
             nb, n = shape
@@ -1840,8 +1842,11 @@ def trusted_runner(options, finish=None, refused=None, refresh=None):
                 raise ValueError('warm start shape')
         except (AttributeError, IndexError, TypeError, ValueError):
             return None if refused is None else refused(H, c, E, b, z_min, z_max, warm_start)
-        again = kept[0] == shape and kept[1] == m
-        buf, out = kept[2] if again else output_block(nb, n, m)
+        again = shape == k_shape and m == k_m
+        if again:
+            buf = k_buf
+        else:
+            buf, out = output_block(nb, n, m)
         drive = _SERIAL[0] if nb < PARALLEL_FROM else _PARALLEL[0]
         if drive is None:
             drive = _driver(nb >= PARALLEL_FROM)
@@ -1854,14 +1859,16 @@ def trusted_runner(options, finish=None, refused=None, refresh=None):
             return None if refused is None else refused(H, c, E, b, z_min, z_max, warm_start)
         if again:
             if nb == 1:          # the status names need writing only when the status changed
-                code = out[6][0]
-                if code == kept[4]:
-                    return kept[3]
-                kept[4] = code
-            return refresh(kept[3], out[6])
+                code = k_bytes[-1]
+                if code == k_code:
+                    return k_result
+                k_code = code
+            return refresh(k_result, k_out[6])
         result = out if finish is None else finish(*out)
         if refresh is not None:
-            kept[:] = shape, m, (buf, out), result, out[6][0] if nb == 1 else None
+            k_shape, k_m, k_buf, k_out, k_result = shape, m, buf, out, result
+            k_bytes = memoryview(buf)
+            k_code = k_bytes[-1] if nb == 1 else -1
         return result
     return run
 
