@@ -705,6 +705,9 @@ def test_polish_without_active_rows_is_the_cholesky_solution_of_h_ff():
     a, r = np.triu(h).copy(), np.ones(h.shape[0])
     assert K.cholesky_solve(a, r, h.shape[0], 1e-13, np.abs(h).max(),
                             K.upper_envelope(a, h.shape[0]))
+    # (the fill moves each row's envelope to the diagonal: still the solution)
+    np.testing.assert_allclose(r, np.linalg.solve(h, np.ones(h.shape[0])), rtol=1e-10,
+                               atol=1e-12)
     dense = np.count_nonzero(np.triu(a))
     kkt = np.zeros_like(h)
     out = np.zeros(h.shape[0])
@@ -712,6 +715,16 @@ def test_polish_without_active_rows_is_the_cholesky_solution_of_h_ff():
                   kkt, np.empty(h.shape[0]), h.shape[0], 1e-13)
     assert np.count_nonzero(np.triu(kkt)) <= np.count_nonzero(np.triu(h))
     assert dense > 2 * np.count_nonzero(np.triu(h))
+    # an envelope that starts past zeros inside a row and gets filled from an earlier row
+    # (row 1 has no entry past its diagonal; row 0 fills it at column 3)
+    g = np.array([[4.0, 1.0, 0.0, 1.0], [1.0, 5.0, 0.0, 0.0], [0.0, 0.0, 6.0, 1.0],
+                  [1.0, 0.0, 1.0, 7.0]])
+    a, r = np.triu(g).copy(), np.arange(1.0, 5.0)
+    first = K.upper_envelope(a, 4)
+    assert list(first) == [1, 4, 3, 4]
+    assert K.cholesky_solve(a, r, 4, 1e-13, 7.0, first)
+    np.testing.assert_allclose(r, np.linalg.solve(g, np.arange(1.0, 5.0)), rtol=1e-12)
+    np.testing.assert_allclose(np.triu(a).T @ np.triu(a), g, rtol=1e-12, atol=1e-12)
 
 
 def test_polish_at_a_vertex_solves_with_the_active_rows_alone():
@@ -1002,8 +1015,7 @@ def test_backends_agree_on_the_finish_phase(index):
     K.initial_point(sp, np.zeros(k), False, ko, vs, sc)
     K.track_best(sp, vs, sc)
     sc[K.S_FINISH] = 1.0
-    ws, acts = np.empty((3, k)), np.zeros((3, k), np.int8)
-    acts[2, :] = 2
+    ws, acts = K.polish_workspace(k, True)
     z_out, y_out, info = np.zeros(q.n), np.zeros(q.m), np.zeros(5)
     assert K.finish_phase(raw, sp, vs, sc, ko, kc, ws, acts, np.zeros((q.n, q.n)), z_out,
                           y_out, info)
@@ -1044,8 +1056,7 @@ def test_backends_agree_on_the_warm_polish(seed):
         solved = pdnn._warm_polish(data, opts, out)
         h = K.symmetrise(data.H[0], n)
         raw = (h, data.c[0], data.E[0], data.b[0], data.z_min[0], data.z_max[0])
-        ws, acts = np.empty((3, k)), np.zeros((3, k), np.int8)
-        acts[2, :] = 2
+        ws, acts = K.polish_workspace(k, True)
         z_out, y_out, info = np.zeros(n), np.zeros(m), np.zeros(5)
         got = K.warm_polish(raw, data.warm_start[0], True, ko, kc, ws, acts, z_out, y_out,
                             info)

@@ -457,9 +457,10 @@ def independent_rows(es, act, zeta, u, n, m, tol):
             j -= 1
         order[j] = i
         na += 1
-    basis = np.empty((min(n, m), n))
+    blk = np.empty((min(n, m) + 1, n))      # the basis and, in its last row, v
+    basis = blk
     nb = 0
-    v = np.empty(n)
+    v = blk[min(n, m)]
     for i in order:
         nv = 0.0
         for j in range(n):
@@ -825,7 +826,7 @@ def polish_chain(sp, zeta, u, ws, acts, skip_repeat, tol, kc):
     m = k - n
     zp, up, zc = ws[0], ws[1], ws[2]
     kkt = np.empty((min(2 * n, k), min(2 * n, k)))
-    prhs = np.empty(k)
+    prhs = ws[3]
     if not polish(hs, es, eta, lo, hi, zeta, u, n, m, zp, kkt, prhs, act, pivot, indep, reg):
         return inf
     same = True
@@ -1101,8 +1102,7 @@ def warm_polish(raw, warm, has_warm, ko, kc, ws, acts, z_out, y_out, info):
     k = n + b.shape[0]
     sp = unscaled(h, c, e, b, zmin, zmax)
     lo, hi = sp[4], sp[5]
-    zu = np.empty((2, k))
-    zeta, u = zu[0], zu[1]
+    zeta, u = ws[4], ws[5]
     for j in range(k):
         zeta[j] = min(max(warm[j], lo[j]), hi[j])
     mz(sp[1], sp[2], n, k - n, zeta, sp[3], u)
@@ -1599,6 +1599,20 @@ def beta_commit(sc):
 
 
 @njit(**opts)
+def polish_workspace(k, polish):
+    """Return the polish's workspace ``ws`` and sets ``acts`` for a problem of k = n + m.
+
+    ws (rows): the polished point, its M zp + eta, a copy, the polish's right-hand side,
+    the warm polish's zeta and u (no columns without polishing); acts: the sets act, act_n
+    and last_act (the first set tried at the previous attempt; 2: none yet).
+    """
+    ws = np.empty((6, k)) if polish else np.empty((6, 0))
+    acts = np.zeros((3, k), np.int8)
+    acts[2, :] = 2
+    return ws, acts
+
+
+@njit(**opts)
 def solve_one(h_in, c, e, b, zmin, zmax, warm, has_warm, ko, kc, z_out, y_out, info):
     """Solve one QP with options ``ko`` (PdnnOptions.vector) and constants ``kc``.
 
@@ -1610,11 +1624,7 @@ def solve_one(h_in, c, e, b, zmin, zmax, warm, has_warm, ko, kc, z_out, y_out, i
     k = n + m
     h = symmetrise(h_in, n)
     raw = (h, c, e, b, zmin, zmax)
-    # polish workspace: the polished point, its M zp + eta and a copy; the sets act, act_n
-    # and last_act (the first set tried at the previous attempt)
-    ws = np.empty((3, k)) if ko[O_POLISH] > 0.5 else np.empty((3, 0))
-    acts = np.zeros((3, k), np.int8)
-    acts[2, :] = 2
+    ws, acts = polish_workspace(k, ko[O_POLISH] > 0.5)
     if warm_polish(raw, warm, has_warm, ko, kc, ws, acts, z_out, y_out, info):
         return
     sp = scale(h, c, e, b, zmin, zmax, ko, kc)
@@ -1823,11 +1833,13 @@ def trusted_runner(options, finish=None, refused=None, refresh=None):
     pcold, pwarm = parameters(ko, False, CONSTANTS), parameters(ko, True, CONSTANTS)
     # the kept outputs: c.shape and m, the block, its views, the block as a memoryview (its
     # last byte is the status of a batch of one, read as a Python int), the result, the
-    # status byte (closure cells: faster than a list's items)
+    # status byte, and the driver that wrote them (closure cells: faster than a list's
+    # items)
     k_shape, k_m, k_buf, k_out, k_bytes, k_result, k_code = None, -1, None, None, None, None, -1
+    k_drive = None
 
     def run(H, c, E, b, z_min, z_max, warm_start=None):  # noqa: N803 (solve_qp's names)
-        nonlocal k_shape, k_m, k_buf, k_out, k_bytes, k_result, k_code
+        nonlocal k_shape, k_m, k_buf, k_out, k_bytes, k_result, k_code, k_drive
         try:
             shape = c.shape
             nb, n = shape
@@ -1844,12 +1856,12 @@ def trusted_runner(options, finish=None, refused=None, refresh=None):
             return None if refused is None else refused(H, c, E, b, z_min, z_max, warm_start)
         again = shape == k_shape and m == k_m
         if again:
-            buf = k_buf
+            buf, drive = k_buf, k_drive
         else:
             buf, out = output_block(nb, n, m)
-        drive = _SERIAL[0] if nb < PARALLEL_FROM else _PARALLEL[0]
-        if drive is None:
-            drive = _driver(nb >= PARALLEL_FROM)
+            drive = _SERIAL[0] if nb < PARALLEL_FROM else _PARALLEL[0]
+            if drive is None:
+                drive = _driver(nb >= PARALLEL_FROM)
         try:
             drive(H, c, E, b, z_min, z_max, start, params, buf)
         except (TypeError, ValueError, numba.core.errors.NumbaError):
@@ -1866,7 +1878,7 @@ def trusted_runner(options, finish=None, refused=None, refresh=None):
             return refresh(k_result, k_out[6])
         result = out if finish is None else finish(*out)
         if refresh is not None:
-            k_shape, k_m, k_buf, k_out, k_result = shape, m, buf, out, result
+            k_shape, k_m, k_buf, k_out, k_result, k_drive = shape, m, buf, out, result, drive
             k_bytes = memoryview(buf)
             k_code = k_bytes[-1] if nb == 1 else -1
         return result
