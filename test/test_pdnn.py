@@ -944,9 +944,12 @@ def test_backends_agree_phase_by_phase(step, monkeypatch):
 #: active set looks singular to the finisher, so that it certifies it on the unscaled QP
 #: (9256: n = 14, m = 36, cond 6e5; the network alone needs the cap or more).  And a QP
 #: that needs the polish's KKT solve as accurate as the LU (111: n = 38, m = 24, cond 8e5;
-#: a Schur-complement solve, tried in issue 13's fifth round, left it at the cap).
+#: a Schur-complement solve, tried in issue 13's fifth round, left it at the cap).  And a
+#: QP where the refinement's point must be taken although its residual is not smaller
+#: ((1, 2222): n = 6, m = 133, eigenvalues of H 1e-7 to 0.1; the polished point, 1e-4 from
+#: z*, and the finisher's, 5e-10 from it, both at residual ~1.1e-11, the floor of rounding).
 FINISHED_RANDOM = (714, 3147, 911, 1391, 2143, 4192, 87, 423, 338, 728, 180, 1205, 1895,
-                   4040, 2603, 5219, 3228, 9256, (1, 8479), 111)
+                   4040, 2603, 5219, 3228, 9256, (1, 8479), 111, (1, 2222))
 
 
 @functools.lru_cache(maxsize=4)

@@ -887,12 +887,17 @@ def _refine(prob, st, a, opts, zp, rp):
 
     A residual above FINISH_EXACT max(1, |zeta|) means that zp is no exact KKT point of an
     active set; with an ill-conditioned H it may then lie far from the solution although
-    its residual meets tol, so the finisher (once per solve) is tried and kept if better.
+    its residual meets tol, so the finisher (once per solve) is tried.  Its point (the dual
+    active-set solution, an exact method) is taken whenever it meets the stopping test, not
+    only when its residual is smaller: at such a point both residuals can sit at the floor
+    that rounding sets.  QP 2222 of ``random_suite(10000, 1)`` (n = 6, eigenvalues of H
+    1e-7 to 0.1): zp 1.0e-4 from z* at residual 1.14e-11, the finisher's point 4.9e-10 from
+    z* at 1.15e-11.
     """
     if not (opts.polish and st.finish[a] < 2 and not _exact(zp * prob.xs[a], rp)):
         return zp, rp
     code, zq, rq = _finisher(prob, st, a, opts)
-    return (zq, rq) if code == 1 and rq < rp else (zp, rp)
+    return (zq, rq) if code == 1 else (zp, rp)
 
 
 def _finisher(prob, st, a, opts):

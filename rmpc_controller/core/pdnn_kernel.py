@@ -1252,7 +1252,8 @@ def refine(raw, sp, vs, sc, ko, kc, ws, acts, nbasis, zp, rp):
 
     A residual above FINISH_EXACT max(1, |zeta|) means that zp is no exact KKT point of an
     active set; with an ill-conditioned H it may then lie far from the solution although
-    its residual meets tol, so the finisher (once per solve) is tried and kept if better.
+    its residual meets tol, so the finisher (once per solve) is tried, and its point taken
+    when it meets the stopping test (pdnn._refine).
     """
     if ko[O_POLISH] < 0.5 or sc[S_FINISH] > 1.5:
         return rp
@@ -1262,7 +1263,7 @@ def refine(raw, sp, vs, sc, ko, kc, ws, acts, nbasis, zp, rp):
     sc[S_FINISH] = 2.0
     keep = zp.copy()              # zp may be the polish's buffer, which the finisher uses
     code, rq = finisher(raw, sp, vs, sc, ko, kc, ws, acts, nbasis)
-    better = code == 1 and rq < rp
+    better = code == 1
     for j in range(xs.shape[0]):
         zp[j] = vs[V_CAND, j] if better else keep[j]
     return rq if better else rp
