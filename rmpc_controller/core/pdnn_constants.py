@@ -129,7 +129,7 @@ PHASES = ('warm_polish', 'scale', 'initial_point', 'track_best', 'stopping_test'
 #: Positions of the options in :meth:`PdnnOptions.vector` (the kernel's option vector).
 (O_THETA, O_STEP, O_TOL, O_MAX_ITER, O_RUIZ, O_ACCEL, O_MEMORY, O_POLISH) = range(8)
 #: Length of PdnnOptions.vector().
-N_OPTIONS = 8
+N_OPTIONS = O_POLISH + 1
 
 
 def _error(msg):
