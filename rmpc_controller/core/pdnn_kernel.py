@@ -503,20 +503,21 @@ def predict_active(es, eta, lo, hi, zeta, u, n, m, act, indep):
 
 
 @njit(**opts)
-def active_row(es, eta, act, n, ll, out, kkt, r):
-    """Write active row ll of E on the free variables into kkt[r, :nf]; return its rhs.
+def free_row(a, i, eta_i, act, n, out, kkt, r):
+    """Write row i of a on the free variables into kkt[r, :nf]; return its rhs.
 
-    The row  sum_{j free} E_lj z_j = b_l - sum_fixed E_lj z_j  (eta_y = -b; out holds the
-    fixed z) of the polish's KKT system and of a vertex's system B z_f = b_a - E_ax z_x.
+    The row  sum_{j free} a_ij z_j = -eta_i - sum_fixed a_ij z_j  (out holds the fixed z):
+    with a = H a stationarity row of the polish's KKT system (eta_i = c_i), with a = E an
+    active row of it or of a vertex's system B z_f = b_a - E_ax z_x (eta_y = -b).
     """
-    s = -eta[n + ll]
+    s = -eta_i
     col = 0
     for j in range(n):
         if act[j] == 0:
-            kkt[r, col] = es[ll, j]
+            kkt[r, col] = a[i, j]
             col += 1
         else:
-            s -= es[ll, j] * out[j]
+            s -= a[i, j] * out[j]
     return s
 
 
@@ -534,21 +535,12 @@ def assemble_kkt(hs, es, eta, act, n, m, out, kkt, rhs, sz):
         if act[i] != 0:
             continue
         # row: sum_{j free} H_ij z_j - sum_{l active} E_li y_l = -c_i - sum_fixed H_ij z_j
-        s = -eta[i]
-        col = 0
-        for j in range(n):
-            if act[j] == 0:
-                kkt[r, col] = hs[i, j]
-                col += 1
-            else:
-                s -= hs[i, j] * out[j]
+        rhs[r] = free_row(hs, i, eta[i], act, n, out, kkt, r)
         for q in range(na):
-            kkt[r, col] = -es[rows[q], i]
-            col += 1
-        rhs[r] = s
+            kkt[r, sz - na + q] = -es[rows[q], i]
         r += 1
     for q in range(na):
-        rhs[r] = active_row(es, eta, act, n, rows[q], out, kkt, r)
+        rhs[r] = free_row(es, rows[q], eta[n + rows[q]], act, n, out, kkt, r)
         for c2 in range(sz - na, sz):
             kkt[r, c2] = 0.0
         r += 1
@@ -712,7 +704,7 @@ def polish_vertex(hs, es, eta, act, n, m, out, kkt, rhs, nf, piv_tol):
             rows[r] = ll
             r += 1
     for q in range(nf):
-        rhs[q] = active_row(es, eta, act, n, rows[q], out, kkt, q)
+        rhs[q] = free_row(es, rows[q], eta[n + rows[q]], act, n, out, kkt, q)
     if not lu_factor(kkt, nf, piv_tol, piv):
         return False
     lu_apply(kkt, nf, piv, rhs, False)
