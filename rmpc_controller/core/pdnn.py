@@ -158,6 +158,7 @@ import numpy as np
 
 from . import dual_active_set as D  # noqa: N812
 from . import pdnn_constants as C  # noqa: N812
+from . import pdnn_eliminate
 from .pdnn_constants import ACCELERATIONS, SCALINGS, STATUS_NAMES, STEP_RULES, PdnnOptions
 from .qp_result import QPError, solver_result, trusted_qp, validate_qp
 
@@ -407,16 +408,17 @@ def _lanczos_norm_sq(prob, beta):
 # ----------------------------------------------------------------------------------------
 
 
-def _options(theta, step, tol, max_iter, scaling, accel, memory, polish):
+def _options(theta, step, tol, max_iter, scaling, accel, memory, polish, eliminate):
     """Return the PdnnOptions of these values (validated; 64 distinct ones are cached)."""
     key = (type(theta), theta, type(step), step, type(tol), tol, type(max_iter), max_iter,
            type(scaling), scaling, type(accel), accel, type(memory), memory, type(polish),
-           polish)
+           polish, type(eliminate), eliminate)
     try:
         return _OPTIONS[key]
     except (KeyError, TypeError):   # new, or an unhashable value (rejected below)
         pass
-    options = PdnnOptions(theta, step, tol, max_iter, scaling, accel, memory, polish)
+    options = PdnnOptions(theta, step, tol, max_iter, scaling, accel, memory, polish,
+                          eliminate)
     if len(_OPTIONS) < 64:
         _OPTIONS[key] = options
     return options
@@ -427,7 +429,7 @@ _OPTIONS: dict = {}   # option tuples that passed validation -> their PdnnOption
 
 def solve_qp(H, c, E, b, z_min, z_max, *, warm_start=None, theta=0.1, step='switch',  # noqa: N803
              tol=1e-9, max_iter=20000, scaling='ruiz', accel='anderson', memory=10,
-             polish=True, backend=None, check=True):
+             polish=True, eliminate='auto', backend=None, check=True):
     """Solve a convex QP (or a batch of them) with the LVI primal-dual neural network.
 
     Minimises ``1/2 z^T H z + c^T z`` subject to ``E z <= b`` and ``z_min <= z <= z_max``
@@ -462,6 +464,10 @@ def solve_qp(H, c, E, b, z_min, z_max, *, warm_start=None, theta=0.1, step='swit
         P_Omega(zeta - (M zeta + eta)) is taken, the equality-constrained KKT system on
         it is solved exactly and the point is returned if it meets the stopping test;
         else up to ``C.POLISH_NEWTON`` further sets are tried (see "Polishing" above).
+    eliminate : {'auto', 'on', 'off'}, default 'auto'
+        Separable variables (in no row of E, H coupling them to none of the others of
+        their kind) minimised exactly around the network, which then runs on the rest
+        (:mod:`~rmpc_controller.core.pdnn_eliminate`; 'auto': without ``polish``).
     backend : {'auto', 'numba', 'numpy'} or None, default None
         ``'numpy'``: this module (the reference); ``'numba'``: the compiled kernel of
         :mod:`rmpc_controller.core.pdnn_kernel` (same algorithm, results equal to
@@ -489,13 +495,13 @@ def solve_qp(H, c, E, b, z_min, z_max, *, warm_start=None, theta=0.1, step='swit
     TypeError
         Unknown keyword arguments.
     """
-    options = _options(theta, step, tol, max_iter, scaling, accel, memory, polish)
+    options = _options(theta, step, tol, max_iter, scaling, accel, memory, polish, eliminate)
     return _solve((H, c, E, b, z_min, z_max), warm_start, options, _backend(backend), check)
 
 
 def _solve(qp, warm_start, options, kernel, check):
     """Solve ``qp`` = (H, c, E, b, z_min, z_max) with ``options`` on ``kernel`` (None: numpy)."""
-    if not check and kernel is not None:
+    if not check and kernel is not None and not options.eliminates:
         # the controller's path: data valid by construction, straight into the kernel
         # (None: not batched float64 arrays as the kernel takes them)
         out = kernel.run_trusted(*qp, warm_start, options)
@@ -510,16 +516,24 @@ def _convert_and_solve(qp, warm_start, options, kernel, check):
         data = validate_qp(*qp, warm_start)
     else:
         data = trusted_qp(*qp, warm_start)
-    if kernel is not None:
-        out = kernel.run(data, options)
+    network = _run_numpy if kernel is None else kernel.run
+    if options.eliminates:
+        ops = pdnn_eliminate if kernel is None else kernel.ELIMINATE
+        out = pdnn_eliminate.solve(data, options, network, ops)
     else:
-        with np.errstate(all='ignore'):
-            out = _run(data, options)
+        out = network(data, options)
     return _make_result(data, *out)
 
 
+def _run_numpy(data, options):
+    """Run the numpy backend's network (:func:`_run`) with floating-point warnings off."""
+    with np.errstate(all='ignore'):
+        return _run(data, options)
+
+
 def trusted_solver(*, theta=0.1, step='switch', tol=1e-9, max_iter=20000, scaling='ruiz',
-                   accel='anderson', memory=10, polish=True, backend=None, reuse=False):
+                   accel='anderson', memory=10, polish=True, eliminate='auto', backend=None,
+                   reuse=False):
     """Return ``solve(H, c, E, b, z_min, z_max, warm_start=None) -> QPResult`` (options bound).
 
     The same as ``solve_qp(..., check=False)`` with these options, which are checked once,
@@ -534,10 +548,12 @@ def trusted_solver(*, theta=0.1, step='switch', tol=1e-9, max_iter=20000, scalin
     nothing is allocated per solve but the warm start's zeros when there is none (like a
     solver's workspace in C).  A result is then valid until the next solve: copy what you
     keep (the controller copies everything it keeps), and do not pass the result's own
-    arrays as the warm start.  Data the kernel refuses, and the numpy backend, give new
-    results as without ``reuse``.
+    arrays as the warm start.  Data the kernel refuses, the numpy backend and the
+    elimination of separable variables (``eliminate``) give new results as without
+    ``reuse``.
     """
-    options = PdnnOptions(theta, step, tol, max_iter, scaling, accel, memory, polish)
+    options = PdnnOptions(theta, step, tol, max_iter, scaling, accel, memory, polish,
+                          eliminate)
     if not isinstance(reuse, bool):
         raise QPError(f'reuse must be True or False, got {reuse!r}')
     kernel = _backend(backend_in_use(backend))
@@ -546,7 +562,7 @@ def trusted_solver(*, theta=0.1, step='switch', tol=1e-9, max_iter=20000, scalin
         # the numpy backend, or data the kernel refused as they are: converted first
         return _convert_and_solve((H, c, E, b, z_min, z_max), warm_start, options, kernel,
                                   False)
-    if kernel is None:
+    if kernel is None or options.eliminates:
         return convert_and_solve
     return kernel.trusted_runner(options, finish=_batched_result, refused=convert_and_solve,
                                  refresh=_refresh_result if reuse else None)

@@ -20,6 +20,7 @@ import numbers
 STEP_RULES = ('switch', 'fixed', 'adaptive')
 ACCELERATIONS = ('anderson', 'none')
 SCALINGS = ('ruiz', 'none')
+ELIMINATIONS = ('auto', 'on', 'off')
 
 #: Step factor gamma in (0, 2) of both step rules.
 GAMMA = 1.9
@@ -99,6 +100,16 @@ STATUS_NAMES = ('max_iter', 'solved', 'infeasible', 'unbounded')
 #: keeps this relative norm after removing the rows kept before (see _independent_rows).
 POLISH_INDEPENDENT = 1e-8
 
+#: Elimination of separable variables (:mod:`.pdnn_eliminate`): changes of the saturation
+#: pattern allowed per problem before the network takes the full problem (on the
+#: controller's paper QPs from the warm start's pattern: at most 5), and the iterations of
+#: a pattern QP's network solve until its pattern is confirmed: at the end of the window the
+#: pattern of the point reached is taken; a new one starts a new round, the same one goes on
+#: with all the iterations left (a wrong pattern may be ill-conditioned and would otherwise
+#: take them all; a restart every window would lose the network's acceleration history).
+ELIMINATE_ROUNDS = 10
+ELIMINATE_WINDOW = 1000
+
 #: Names of the constants the compiled kernel takes, in the order of :func:`vector`.
 KERNEL_NAMES = ('GAMMA', 'DUAL_SCALE', 'RUIZ_ITERATIONS', 'SCALE_MIN', 'SCALE_MAX',
                 'LANCZOS_STEPS', 'LANCZOS_MARGIN', 'BETA_LOW', 'BETA_HIGH', 'BETA_FACTOR',
@@ -165,6 +176,12 @@ class PdnnOptions:
         Anderson memory.
     polish : bool, default True
         Active-set polishing.
+    eliminate : {'auto', 'on', 'off'}, default 'auto'
+        Separable variables (in no row of E, a diagonal block of H) minimised exactly
+        around the network (:mod:`~rmpc_controller.core.pdnn_eliminate`); 'auto': when
+        ``polish`` is off (with it, the polish solves the controller's QPs at the warm
+        start and the elimination would only add its cost).  Both backends: it runs
+        around them, not inside.
     """
 
     theta: float = 0.1
@@ -175,6 +192,7 @@ class PdnnOptions:
     accel: str = 'anderson'
     memory: int = 10
     polish: bool = True
+    eliminate: str = 'auto'
 
     def __post_init__(self):
         if not _positive_finite(self.theta):
@@ -191,6 +209,8 @@ class PdnnOptions:
             raise _error(f'accel must be one of {ACCELERATIONS}, got {self.accel!r}')
         if not _count(self.memory, 1):
             raise _error(f'memory must be an integer >= 1, got {self.memory!r}')
+        if not isinstance(self.eliminate, str) or self.eliminate not in ELIMINATIONS:
+            raise _error(f'eliminate must be one of {ELIMINATIONS}, got {self.eliminate!r}')
         # canonical Python types (numpy scalars in, the same floats out)
         for name, kind in (('theta', float), ('tol', float), ('max_iter', int),
                            ('memory', int), ('polish', bool)):
@@ -200,6 +220,11 @@ class PdnnOptions:
     def anderson(self) -> bool:
         """True with Anderson acceleration."""
         return self.accel == 'anderson'
+
+    @property
+    def eliminates(self) -> bool:
+        """True when separable variables are eliminated around the network."""
+        return self.eliminate == 'on' or (self.eliminate == 'auto' and not self.polish)
 
     @property
     def ruiz(self) -> bool:

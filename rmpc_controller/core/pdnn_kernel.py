@@ -40,6 +40,7 @@ import numpy as np
 
 from . import dual_active_set as D  # noqa: N812
 from . import pdnn_constants as C  # noqa: N812
+from . import pdnn_eliminate
 from .pdnn_constants import (  # noqa: F401
     K_AA_REG,
     K_AA_SAFE,
@@ -84,7 +85,7 @@ from .pdnn_constants import (  # noqa: F401
 )
 
 __all__ = ['run', 'run_trusted', 'trusted_runner', 'compile_drivers', 'cache_dir', 'VERSION',
-           'PARALLEL_FROM']
+           'PARALLEL_FROM', 'ELIMINATE']
 
 #: numba version that compiled the kernel.
 VERSION = numba.__version__
@@ -130,6 +131,45 @@ recession = _DAS['recession']
 #: change this line too, or the kernel would keep the old finisher (test_dual_active_set
 #: checks that it matches).
 DUAL_ACTIVE_SET_SHA256 = 'da1a012ebb6520466f1ec8c02febe156703a1af916d1a8cb18cf6e85a850af97'
+
+
+def _eliminate_signature(name):
+    """Return the numba signature of :data:`pdnn_eliminate.SIGNATURES` ``[name]``."""
+    t = numba.types
+    kinds = {'f': t.float64, 'i': t.int64, 's': t.int8, 'b': t.boolean}
+
+    def one(code):
+        if code is None:
+            return t.void
+        kind, nd = kinds[code[0].lower()], int(code[1])
+        return kind if nd == 0 else t.Array(kind, nd, 'A', readonly=code[0].islower())
+    ret, *args = pdnn_eliminate.SIGNATURES[name]
+    return one(ret)(*[one(a) for a in args])
+
+
+def _compiled_eliminate():
+    """Compile the loop functions of :mod:`.pdnn_eliminate` for their signatures (now).
+
+    The helpers first (compiled when a caller is), then :data:`pdnn_eliminate.FUNCTIONS`
+    with :data:`pdnn_eliminate.SIGNATURES` (any layout, so that no call compiles again).
+    They are cached on disk like the kernel; numba keys that cache on pdnn_eliminate.py,
+    and nothing in this file calls them from compiled code.
+    """
+    space = dict(vars(pdnn_eliminate))
+
+    def copy(name):
+        f = getattr(pdnn_eliminate, name)
+        return types.FunctionType(f.__code__, space, name, f.__defaults__)
+    for name in pdnn_eliminate.HELPERS:
+        space[name] = njit(**opts)(copy(name))
+    for name in pdnn_eliminate.FUNCTIONS:
+        space[name] = njit(_eliminate_signature(name), **opts)(copy(name))
+        space[name].disable_compile()
+    return types.SimpleNamespace(**{name: space[name] for name in pdnn_eliminate.FUNCTIONS})
+
+
+#: The elimination's loop functions, compiled (``pdnn_eliminate.solve(..., ops=ELIMINATE)``).
+ELIMINATE = _compiled_eliminate()
 
 
 @njit(**opts)
@@ -1894,5 +1934,25 @@ def run_trusted(h, c, e, b, zmin, zmax, warm, options):
 
 def run(data, options):
     """Solve the validated (batched) QP data with ``options``; same outputs as ``pdnn._run``."""
-    return run_trusted(data.H, data.c, data.E, data.b, data.z_min, data.z_max,
-                       data.warm_start, options)
+    return _runner(options)(data.H, data.c, data.E, data.b, data.z_min, data.z_max,
+                            data.warm_start)
+
+
+def _runner(options):
+    """Return the :func:`trusted_runner` of ``options`` (new outputs per solve), kept.
+
+    Kept per options and per :data:`CONSTANTS` object (a runner reads the constants when it
+    is made; tests replace them), at most 64.
+    """
+    key = (options, id(CONSTANTS))
+    kept = _RUNNERS.get(key)
+    if kept is not None and kept[0] is CONSTANTS:
+        return kept[1]
+    runner = trusted_runner(options)
+    if len(_RUNNERS) >= 64:
+        _RUNNERS.clear()
+    _RUNNERS[key] = (CONSTANTS, runner)
+    return runner
+
+
+_RUNNERS: dict = {}   # (options, id(CONSTANTS)) -> (CONSTANTS, runner)

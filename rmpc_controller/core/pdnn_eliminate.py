@@ -1,0 +1,322 @@
+"""Exact elimination of separable variables around the LVI-PDNN (``PdnnOptions.eliminate``).
+
+A variable j of the QP  minimize 1/2 z'Hz + c'z  s.t.  E z <= b,  z_min <= z <= z_max  is
+*separable* when no row of E contains it (column j of E is zero), H_jj > 0, and H couples it
+to no other separable variable.  Write z = [x, d] with d the separable variables.  For a
+given x, each d_j is then found by itself:
+
+    d_j(x) = clip(-(c_j + H_jx x) / H_jj, z_min_j, z_max_j),
+
+which is the equilibrium of the network's d neurons for that x (their projection equation
+with the step 1 / H_jj).  Eliminating them is the network's singular-perturbation limit:
+the d neurons are taken as infinitely fast, and the network runs on x and the duals only.
+
+The problem left in x is convex and piecewise quadratic.  On a saturation pattern (which
+d_j sit at which bound, which are free: S and U) it is the QP
+
+    H_r = H_xx - H_xU diag(1 / H_UU) H_Ux,   c_r = c_x + H_xS d_S - H_xU (c_U / H_UU),
+
+with the rows E_x, b and the box of x unchanged.  H_r is the Schur complement of the free
+d's in the PSD H, so it is PSD.  The pattern is settled as a primal-dual active-set method
+settles its active set (Hintermüller, Ito & Kunisch 2002, SIAM J. Optim. 13(3)):
+
+1. start from the pattern of the warm start's d (without one: of d(x) at x = 0 in its box);
+2. solve the pattern's QP with the network, warm-started at the point so far;
+3. take the pattern of d(x) at its solution, and go on at 2 while it changes.
+
+A problem ends when the full problem's residual (eq. 50) meets the stopping test.  That
+residual is the pattern QP's when the pattern is the solution's, because the d part is
+then exactly 0.  The rows E_x are the same on every pattern and the box of d is not empty,
+so an infeasible pattern QP means an infeasible QP, and the network's verdict stands.  A
+problem whose network stops for another reason ('max_iter', 'unbounded'), whose pattern
+stops changing without passing the test, or that is not settled in ``ELIMINATE_ROUNDS``
+rounds is solved by the network on the full problem from where it got to, within what is
+left of ``max_iter``.  Every network solve counts against ``max_iter``.
+
+Why (docs/benchmarks.md, "eighth round"): in the controller's paper mode (z = [du, d], the
+cost ||f + G du + d||_Q^2 + ||du||_R^2, d boxed), cond(H) is 2.6e5 on subsystem 2 and an
+explicit network's rate is bound by it.  On the pattern QPs, H_r is 2R where every d is
+free and 2(R + G_S' Q_S G_S) where the d's of S sit at their bounds: conditioned like the
+``none`` mode's Hessian (at most 4.7e3 on the recorded QPs).
+
+The functions of :data:`FUNCTIONS` are written in loops over plain numpy arrays, like
+:mod:`.dual_active_set`: the numpy backend runs them as they are, and
+:mod:`.pdnn_kernel` compiles the same source (one algorithm, the orchestration in
+:func:`solve` shared).  Only numpy is imported; the network is passed in.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+
+import numpy as np
+
+from .pdnn_constants import ELIMINATE_ROUNDS, ELIMINATE_WINDOW, STATUS_NAMES
+from .qp_result import ValidatedQP
+
+#: The loop functions :mod:`.pdnn_kernel` compiles (with the signatures of :data:`SIGNATURES`),
+#: and the helpers they call.
+FUNCTIONS = ('separable_mask', 'start', 'pattern_qp', 'settle')
+HELPERS = ('_free_d', '_side')
+#: Their argument types, for :mod:`.pdnn_kernel` to compile them with (numba-free codes): a
+#: letter for the type (f float64, i int64, s int8, b bool), upper case for an array the
+#: function writes, then the number of dimensions (0: a scalar).  Arrays are of any layout
+#: and, when only read, read-only, so that no call compiles them again.
+SIGNATURES = {
+    'separable_mask': ('i0', 'f3', 'f3', 'B1'),
+    'start': (None, 'f3', 'f2', 'f2', 'f2', 'f2', 'b0', 'i1', 'i1', 'F2', 'F2', 'S2'),
+    'pattern_qp': (None, 'f3', 'f2', 'f3', 'f2', 'f2', 'f2', 'i1', 'i1', 's2', 'i1', 'f2',
+                   'f2', 'F3', 'F2', 'F3', 'F2', 'F2', 'F2', 'F2'),
+    'settle': (None, 'f3', 'f2', 'f3', 'f2', 'f2', 'f2', 'i1', 'i1', 'i1', 'f2', 'f2', 'S2',
+               'F2', 'F2', 'F2', 'F1', 'B1'),
+}
+"""Return type first (None: none), then the arguments."""
+
+SOLVED = STATUS_NAMES.index('solved')
+INFEASIBLE = STATUS_NAMES.index('infeasible')
+MAX_ITER = STATUS_NAMES.index('max_iter')
+
+
+def separable_mask(h, e, keep):
+    """Mark the separable variables of a batch (those of all its problems) in ``keep``.
+
+    j is kept when E[:, j] = 0 and H_jj > 0 in every problem and H couples it to no
+    variable kept before it (index order).  Returns the number kept.
+    """
+    bsz, m, n = e.shape
+    count = 0
+    for j in range(n):
+        ok = True
+        for b in range(bsz):
+            if not h[b, j, j] > 0.0:
+                ok = False
+            for i in range(m):
+                if e[b, i, j] != 0.0:
+                    ok = False
+            for k in range(j):
+                if keep[k] and (h[b, j, k] != 0.0 or h[b, k, j] != 0.0):
+                    ok = False
+            if not ok:
+                break
+        keep[j] = ok
+        if ok:
+            count += 1
+    return count
+
+
+def _free_d(h, c, xi, b, j, x):
+    """-(c_j + H_jx x) / H_jj of problem ``b`` at ``x`` (values of the x variables ``xi``)."""
+    s = c[b, j]
+    for r in range(xi.size):
+        s += h[b, j, xi[r]] * x[r]
+    return -s / h[b, j, j]
+
+
+def _side(d, lo, hi):
+    """Pattern of a value: +1 above ``hi``, -1 below ``lo``, else 0."""
+    if d > hi:
+        return 1
+    if d < lo:
+        return -1
+    return 0
+
+
+def start(h, c, lo, hi, warm, has_warm, xi, ji, x, y, p):
+    """Write the starting x, y (B, m) and pattern p (B, k) of every problem.
+
+    With ``has_warm``: x and y of ``warm`` (B, n + m), projected as for the network, and
+    the pattern of the warm d (the bounds it sits at).  Else x = 0 in its box, y = 0 and the
+    pattern of d(x).
+    """
+    bsz, nx, k = x.shape[0], xi.size, ji.size
+    n = nx + k
+    for b in range(bsz):
+        for r in range(nx):
+            v = warm[b, xi[r]] if has_warm else 0.0
+            x[b, r] = min(max(v, lo[b, xi[r]]), hi[b, xi[r]])
+        for i in range(y.shape[1]):
+            y[b, i] = min(warm[b, n + i], 0.0) if has_warm else 0.0
+        for q in range(k):
+            j = ji[q]
+            if has_warm:
+                d = warm[b, j]
+                p[b, q] = 1 if d >= hi[b, j] else (-1 if d <= lo[b, j] else 0)
+            else:
+                p[b, q] = _side(_free_d(h, c, xi, b, j, x[b]), lo[b, j], hi[b, j])
+
+
+def pattern_qp(h, c, e, rhs, lo, hi, xi, ji, p, active, x, y, hr, cr, ex, bx, lox, hix, wx):
+    """Write the pattern QPs of the problems ``active`` (module docstring) and their starts.
+
+    Row a of the outputs is problem ``active[a]``: H_r (hr, exactly symmetric), c_r (cr),
+    E_x (ex), b (bx), the box of x (lox, hix) and the warm start [x, y] (wx).
+    """
+    nx, k, m = xi.size, ji.size, e.shape[1]
+    for a in range(active.size):
+        b = active[a]
+        for r in range(nx):
+            xr = xi[r]
+            s = c[b, xr]
+            for q in range(k):
+                j = ji[q]
+                if p[b, q] > 0:
+                    s += h[b, xr, j] * hi[b, j]
+                elif p[b, q] < 0:
+                    s += h[b, xr, j] * lo[b, j]
+                else:
+                    s -= h[b, xr, j] * (c[b, j] / h[b, j, j])
+            cr[a, r] = s
+            for t in range(r, nx):
+                v = h[b, xr, xi[t]]
+                for q in range(k):
+                    if p[b, q] == 0:
+                        j = ji[q]
+                        v -= h[b, xr, j] * (h[b, j, xi[t]] / h[b, j, j])
+                hr[a, r, t] = v
+                hr[a, t, r] = v
+            lox[a, r], hix[a, r] = lo[b, xr], hi[b, xr]
+            wx[a, r] = x[b, r]
+        for i in range(m):
+            bx[a, i] = rhs[b, i]
+            wx[a, nx + i] = y[b, i]
+            for r in range(nx):
+                ex[a, i, r] = e[b, i, xi[r]]
+
+
+def settle(h, c, e, rhs, lo, hi, xi, ji, active, xa, ya, p, x, y, z, res, changed):
+    """Take the network's points ``xa``, ``ya`` of the problems ``active`` (rows a).
+
+    Writes x, y, the full z = [x, d(x)] (d clipped to its box), the full problem's residual
+    of eq. (50) (``res``), the pattern of d(x) (p) and whether it changed (``changed``).
+    """
+    nx, k, m, n = xi.size, ji.size, e.shape[1], z.shape[1]
+    for a in range(active.size):
+        b = active[a]
+        for r in range(nx):
+            x[b, r] = xa[a, r]
+            z[b, xi[r]] = xa[a, r]
+        for i in range(m):
+            y[b, i] = ya[a, i]
+        moved = False
+        for q in range(k):
+            j = ji[q]
+            d = _free_d(h, c, xi, b, j, xa[a])
+            side = _side(d, lo[b, j], hi[b, j])
+            moved = moved or side != p[b, q]
+            p[b, q] = side
+            z[b, j] = min(max(d, lo[b, j]), hi[b, j])
+        changed[a] = moved
+        worst = 0.0
+        for i in range(n):          # H z + c - E'y, projected: clip(-F, lo - z, hi - z)
+            f = c[b, i]
+            for t in range(n):
+                f += h[b, i, t] * z[b, t]
+            for r in range(m):
+                f -= e[b, r, i] * y[b, r]
+            worst = max(worst, abs(min(max(-f, lo[b, i] - z[b, i]), hi[b, i] - z[b, i])))
+        for r in range(m):          # E z - b: min(-F, -y)
+            f = -rhs[b, r]
+            for t in range(n):
+                f += e[b, r, t] * z[b, t]
+            worst = max(worst, abs(min(-f, -y[b, r])))
+        res[a] = worst
+
+
+@functools.lru_cache(maxsize=64)
+def _inner(options, max_iter):
+    """``options`` for one network solve: no elimination, at most ``max_iter`` iterations."""
+    return dataclasses.replace(options, eliminate='off', max_iter=max_iter)
+
+
+class _Rounds:
+    """The state of one elimination: the split, the points so far and the outputs."""
+
+    def __init__(self, data, keep, ops):
+        self.data, self.ops = data, ops
+        bsz, n, m = data.batch_size, data.n, data.m
+        self.ji, self.xi = np.flatnonzero(keep), np.flatnonzero(~keep)
+        nx, k = self.xi.size, self.ji.size
+        self.x, self.y = np.empty((bsz, nx)), np.empty((bsz, m))
+        self.p = np.empty((bsz, k), np.int8)
+        has_warm = data.warm_start is not None
+        warm = data.warm_start if has_warm else np.empty((bsz, n + m))
+        ops.start(data.H, data.c, data.z_min, data.z_max, warm, has_warm, self.xi, self.ji,
+                  self.x, self.y, self.p)
+        self.out = (np.zeros((bsz, n)), np.zeros((bsz, m)), np.zeros(bsz, bool),
+                    np.zeros(bsz, np.int64), np.full(bsz, np.inf), np.zeros(bsz),
+                    np.zeros(bsz, np.int8))
+
+    def pattern_qp(self, active):
+        """Return the pattern QPs of the problems ``active``, warm-started at their points."""
+        d, na, nx, m = self.data, active.size, self.xi.size, self.data.m
+        hr, cr, ex = np.empty((na, nx, nx)), np.empty((na, nx)), np.empty((na, m, nx))
+        bx, lox, hix, wx = (np.empty((na, m)), np.empty((na, nx)), np.empty((na, nx)),
+                            np.empty((na, nx + m)))
+        self.ops.pattern_qp(d.H, d.c, d.E, d.b, d.z_min, d.z_max, self.xi, self.ji, self.p,
+                            active, self.x, self.y, hr, cr, ex, bx, lox, hix, wx)
+        return ValidatedQP(hr, cr, ex, bx, lox, hix, wx, True)
+
+    def settle(self, active, r):
+        """Take the network's results ``r`` on ``active``; return (residuals, pattern changed)."""
+        d, na = self.data, active.size
+        z, y, _, its, res, ntime, _ = self.out
+        resid, changed = np.empty(na), np.empty(na, bool)
+        self.ops.settle(d.H, d.c, d.E, d.b, d.z_min, d.z_max, self.xi, self.ji, active, r[0],
+                        r[1], self.p, self.x, y, z, resid, changed)
+        its[active] += r[3]
+        ntime[active] += r[5]
+        res[active] = resid
+        return resid, changed
+
+    def full(self, idx, options, network):
+        """Run the network on the full problems ``idx`` from their points, iterations left."""
+        z, y, conv, its, res, ntime, status = self.out
+        d = self.data
+        budget = max(options.max_iter - int(its[idx].max()), 0)
+        warm = np.concatenate([z[idx], y[idx]], axis=1)
+        r = network(ValidatedQP(d.H[idx], d.c[idx], d.E[idx], d.b[idx], d.z_min[idx],
+                                d.z_max[idx], warm, True), _inner(options, budget))
+        z[idx], y[idx], conv[idx] = r[0], r[1], r[2]
+        its[idx] += r[3]
+        res[idx], status[idx] = r[4], r[6]
+        ntime[idx] += r[5]
+
+
+def solve(data: ValidatedQP, options, network, ops):
+    """Solve ``data`` by eliminating its separable variables around ``network`` (module doc).
+
+    ``network(data, options)`` returns ``(z, y, converged, iterations, residual,
+    network_time, status)`` as ``pdnn._run`` does, and so does this function.  ``ops`` has
+    the functions of :data:`FUNCTIONS` (this module, or their compiled copies).  Without
+    separable variables, or when all are, it is the network on the whole problem.
+    """
+    keep = np.zeros(data.n, bool)
+    count = ops.separable_mask(data.H, data.E, keep)
+    if count == 0 or count == data.n:
+        return network(data, options)
+    st = _Rounds(data, keep, ops)
+    _, _, conv, its, _, _, status = st.out
+    active = np.arange(data.batch_size)
+    changes = np.zeros(data.batch_size, np.int64)
+    kept = np.zeros(data.batch_size, bool)   # a window ran out on a pattern that stayed
+    while active.size:
+        left = max(options.max_iter - int(its[active].max()), 0)
+        window = left if kept[active].all() else min(left, ELIMINATE_WINDOW)
+        r = network(st.pattern_qp(active), _inner(options, window))
+        resid, changed = st.settle(active, r)
+        ok = resid <= options.tol
+        infeasible = ~ok & (r[6] == INFEASIBLE)
+        status[active[ok]], conv[active[ok]] = SOLVED, True
+        status[active[infeasible]] = INFEASIBLE
+        changes[active] += changed
+        kept[active] |= (r[6] == MAX_ITER) & ~changed
+        # on: a new pattern, or the window ran out on this one with iterations left
+        go_on = ~ok & ~infeasible & (((r[6] == SOLVED) & changed) | (
+            (r[6] == MAX_ITER) & (its[active] < options.max_iter)))
+        go_on &= changes[active] <= ELIMINATE_ROUNDS
+        stuck = ~ok & ~infeasible & ~go_on
+        if stuck.any():
+            st.full(active[stuck], options, network)
+        active = active[go_on]
+    return st.out
