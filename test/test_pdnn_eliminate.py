@@ -110,7 +110,8 @@ def test_pattern_qp_is_the_schur_complement_of_the_free_ds_with_the_fixed_ones_m
     nx, k = 6, 12
     keep = _mask(PE, data.H, data.E)
     assert keep.tolist() == [False] * nx + [True] * k
-    st = PE._Rounds(data, keep, PE)
+    st = PE._Rounds(data, keep, PE, 1e-9)
+    st.w[0] = True
     p = np.array([0, 1, -1] * 4, np.int8)
     st.p[0] = p
     st.x[0] = np.linspace(-1, 1, nx)
@@ -148,7 +149,8 @@ def test_settle_writes_the_clipped_minimisers_and_the_full_residual():
     qp = separable_qp(3)
     data = validate_qp(*qp)
     keep = _mask(PE, data.H, data.E)
-    st = PE._Rounds(data, keep, PE)
+    st = PE._Rounds(data, keep, PE, 1e-9)
+    st.w[0] = True
     rng = np.random.default_rng(1)
     xa, ya = rng.uniform(-1, 1, (1, 6)), -rng.uniform(0, 1, (1, 16))
     resid, changed = st.settle(np.arange(1), (xa, ya, None, np.zeros(1, int), None,
@@ -169,14 +171,14 @@ def test_compiled_and_numpy_elimination_functions_agree():
     out = []
     for ops in (PE, pdnn_kernel.ELIMINATE):
         keep = _mask(ops, data.H, data.E)
-        st = PE._Rounds(data, keep, ops)
+        st = PE._Rounds(data, keep, ops, 1e-9)
         active = np.array([0, 2])
         qp = st.pattern_qp(active)
         xa = qp.warm_start[:, :6] * 0.5
         ya = np.minimum(qp.warm_start[:, 6:], 0.0)
         resid, changed = st.settle(active, (xa, ya, None, np.zeros(2, int), None,
                                             np.zeros(2), None))
-        out.append((keep, st.x.copy(), st.y.copy(), st.p.copy(), qp, resid, changed,
+        out.append((keep, st.x.copy(), st.y.copy(), st.p.copy(), st.w.copy(), qp, resid, changed,
                     st.out[0].copy()))
     numpy, compiled = out
     for a, b in zip(numpy, compiled):
@@ -198,8 +200,9 @@ def test_elimination_matches_osqp_on_paper_like_qps(backend):
         res = solve_qp(*qp, polish=False, backend=backend)
         assert res.converged and res.status == 'solved', seed
         data = validate_qp(*qp)
-        assert kkt_residual(data, res.z[None], res.y[None])[0] <= 1e-9
         assert res.residual <= 1e-9
+        # recomputed in numpy's summation order (the fallback's network evaluates its own)
+        assert kkt_residual(data, res.z[None], res.y[None])[0] <= 2e-9
         worst = max(worst, _dist(res.z, ref.z))
     assert worst <= Z_TOL
 

@@ -65,11 +65,12 @@ HELPERS = ('_free_d', '_side')
 #: and, when only read, read-only, so that no call compiles them again.
 SIGNATURES = {
     'separable_mask': ('i0', 'f3', 'f3', 'B1'),
-    'start': (None, 'f3', 'f2', 'f2', 'f2', 'f2', 'b0', 'i1', 'i1', 'F2', 'F2', 'S2'),
-    'pattern_qp': (None, 'f3', 'f2', 'f3', 'f2', 'f2', 'f2', 'i1', 'i1', 's2', 'i1', 'f2',
-                   'f2', 'F3', 'F2', 'F3', 'F2', 'F2', 'F2', 'F2'),
+    'start': (None, 'f3', 'f2', 'f3', 'f2', 'f2', 'f2', 'f2', 'b0', 'f0', 'i1', 'i1', 'F2',
+              'F2', 'S2', 'B2'),
+    'pattern_qp': (None, 'f3', 'f2', 'f3', 'f2', 'f2', 'f2', 'i1', 'i1', 's2', 'b2', 'i1',
+                   'f2', 'f2', 'F3', 'F2', 'F3', 'F2', 'F2', 'F2', 'F2'),
     'settle': (None, 'f3', 'f2', 'f3', 'f2', 'f2', 'f2', 'i1', 'i1', 'i1', 'f2', 'f2', 'S2',
-               'F2', 'F2', 'F2', 'F1', 'B1'),
+               'B2', 'F2', 'F2', 'F2', 'F1', 'B1'),
 }
 """Return type first (None: none), then the arguments."""
 
@@ -122,21 +123,28 @@ def _side(d, lo, hi):
     return 0
 
 
-def start(h, c, lo, hi, warm, has_warm, xi, ji, x, y, p):
-    """Write the starting x, y (B, m) and pattern p (B, k) of every problem.
+def start(h, c, e, rhs, lo, hi, warm, has_warm, tol, xi, ji, x, y, p, w):
+    """Write the starting x, y (B, m), pattern p (B, k) and working rows w (B, m).
 
     With ``has_warm``: x and y of ``warm`` (B, n + m), projected as for the network, and
     the pattern of the warm d (the bounds it sits at).  Else x = 0 in its box, y = 0 and the
-    pattern of d(x).
+    pattern of d(x).  A row is worked on when its y is below -tol or when it is violated,
+    or within tol of it, at the start (z = [x, d]; E has no d columns).
     """
-    bsz, nx, k = x.shape[0], xi.size, ji.size
+    bsz, nx, k, m = x.shape[0], xi.size, ji.size, y.shape[1]
     n = nx + k
     for b in range(bsz):
         for r in range(nx):
             v = warm[b, xi[r]] if has_warm else 0.0
             x[b, r] = min(max(v, lo[b, xi[r]]), hi[b, xi[r]])
-        for i in range(y.shape[1]):
+        for i in range(m):
             y[b, i] = min(warm[b, n + i], 0.0) if has_warm else 0.0
+            s = -rhs[b, i]
+            for r in range(nx):
+                s += e[b, i, xi[r]] * x[b, r]
+            w[b, i] = y[b, i] < -tol or s > -tol
+            if not w[b, i]:
+                y[b, i] = 0.0
         for q in range(k):
             j = ji[q]
             if has_warm:
@@ -146,11 +154,13 @@ def start(h, c, lo, hi, warm, has_warm, xi, ji, x, y, p):
                 p[b, q] = _side(_free_d(h, c, xi, b, j, x[b]), lo[b, j], hi[b, j])
 
 
-def pattern_qp(h, c, e, rhs, lo, hi, xi, ji, p, active, x, y, hr, cr, ex, bx, lox, hix, wx):
+def pattern_qp(h, c, e, rhs, lo, hi, xi, ji, p, w, active, x, y, hr, cr, ex, bx, lox, hix,
+               wx):
     """Write the pattern QPs of the problems ``active`` (module docstring) and their starts.
 
     Row a of the outputs is problem ``active[a]``: H_r (hr, exactly symmetric), c_r (cr),
-    E_x (ex), b (bx), the box of x (lox, hix) and the warm start [x, y] (wx).
+    E_x (ex), b (bx), the box of x (lox, hix) and the warm start [x, y] (wx).  A row not
+    worked on (w false) is written 0 <= 1, which leaves its neuron at y = 0.
     """
     nx, k, m = xi.size, ji.size, e.shape[1]
     for a in range(active.size):
@@ -178,17 +188,19 @@ def pattern_qp(h, c, e, rhs, lo, hi, xi, ji, p, active, x, y, hr, cr, ex, bx, lo
             lox[a, r], hix[a, r] = lo[b, xr], hi[b, xr]
             wx[a, r] = x[b, r]
         for i in range(m):
-            bx[a, i] = rhs[b, i]
-            wx[a, nx + i] = y[b, i]
+            on = w[b, i]
+            bx[a, i] = rhs[b, i] if on else 1.0
+            wx[a, nx + i] = y[b, i] if on else 0.0
             for r in range(nx):
-                ex[a, i, r] = e[b, i, xi[r]]
+                ex[a, i, r] = e[b, i, xi[r]] if on else 0.0
 
 
-def settle(h, c, e, rhs, lo, hi, xi, ji, active, xa, ya, p, x, y, z, res, changed):
+def settle(h, c, e, rhs, lo, hi, xi, ji, active, xa, ya, p, w, x, y, z, res, changed):
     """Take the network's points ``xa``, ``ya`` of the problems ``active`` (rows a).
 
-    Writes x, y, the full z = [x, d(x)] (d clipped to its box), the full problem's residual
-    of eq. (50) (``res``), the pattern of d(x) (p) and whether it changed (``changed``).
+    Writes x, y (0 on the rows not worked on), the full z = [x, d(x)] (d clipped to its
+    box), the full problem's residual of eq. (50) (``res``), the pattern of d(x) (p), adds
+    the rows z violates to the working rows (w), and tells whether either changed.
     """
     nx, k, m, n = xi.size, ji.size, e.shape[1], z.shape[1]
     for a in range(active.size):
@@ -197,7 +209,7 @@ def settle(h, c, e, rhs, lo, hi, xi, ji, active, xa, ya, p, x, y, z, res, change
             x[b, r] = xa[a, r]
             z[b, xi[r]] = xa[a, r]
         for i in range(m):
-            y[b, i] = ya[a, i]
+            y[b, i] = ya[a, i] if w[b, i] else 0.0
         moved = False
         for q in range(k):
             j = ji[q]
@@ -206,7 +218,6 @@ def settle(h, c, e, rhs, lo, hi, xi, ji, active, xa, ya, p, x, y, z, res, change
             moved = moved or side != p[b, q]
             p[b, q] = side
             z[b, j] = min(max(d, lo[b, j]), hi[b, j])
-        changed[a] = moved
         worst = 0.0
         for i in range(n):          # H z + c - E'y, projected: clip(-F, lo - z, hi - z)
             f = c[b, i]
@@ -220,6 +231,10 @@ def settle(h, c, e, rhs, lo, hi, xi, ji, active, xa, ya, p, x, y, z, res, change
             for t in range(n):
                 f += e[b, r, t] * z[b, t]
             worst = max(worst, abs(min(-f, -y[b, r])))
+            if f > 0.0 and not w[b, r]:
+                w[b, r] = True
+                moved = True
+        changed[a] = moved
         res[a] = worst
 
 
@@ -232,18 +247,20 @@ def _inner(options, max_iter):
 class _Rounds:
     """The state of one elimination: the split, the points so far and the outputs."""
 
-    def __init__(self, data, keep, ops):
+    def __init__(self, data, keep, ops, tol):
         self.data, self.ops = data, ops
         bsz, n, m = data.batch_size, data.n, data.m
         self.ji, self.xi = np.flatnonzero(keep), np.flatnonzero(~keep)
         nx, k = self.xi.size, self.ji.size
         self.x, self.y = np.empty((bsz, nx)), np.empty((bsz, m))
         self.p = np.empty((bsz, k), np.int8)
+        self.w = np.empty((bsz, m), bool)
         has_warm = data.warm_start is not None
         warm = data.warm_start if has_warm else np.empty((bsz, n + m))
-        ops.start(data.H, data.c, data.z_min, data.z_max, warm, has_warm, self.xi, self.ji,
-                  self.x, self.y, self.p)
-        self.out = (np.zeros((bsz, n)), np.zeros((bsz, m)), np.zeros(bsz, bool),
+        ops.start(data.H, data.c, data.E, data.b, data.z_min, data.z_max, warm, has_warm, tol,
+                  self.xi, self.ji, self.x, self.y, self.p, self.w)
+        # y is the state and the output (each round's network writes it, the next reads it)
+        self.out = (np.zeros((bsz, n)), self.y, np.zeros(bsz, bool),
                     np.zeros(bsz, np.int64), np.full(bsz, np.inf), np.zeros(bsz),
                     np.zeros(bsz, np.int8))
 
@@ -254,7 +271,7 @@ class _Rounds:
         bx, lox, hix, wx = (np.empty((na, m)), np.empty((na, nx)), np.empty((na, nx)),
                             np.empty((na, nx + m)))
         self.ops.pattern_qp(d.H, d.c, d.E, d.b, d.z_min, d.z_max, self.xi, self.ji, self.p,
-                            active, self.x, self.y, hr, cr, ex, bx, lox, hix, wx)
+                            self.w, active, self.x, self.y, hr, cr, ex, bx, lox, hix, wx)
         return ValidatedQP(hr, cr, ex, bx, lox, hix, wx, True)
 
     def settle(self, active, r):
@@ -263,7 +280,7 @@ class _Rounds:
         z, y, _, its, res, ntime, _ = self.out
         resid, changed = np.empty(na), np.empty(na, bool)
         self.ops.settle(d.H, d.c, d.E, d.b, d.z_min, d.z_max, self.xi, self.ji, active, r[0],
-                        r[1], self.p, self.x, y, z, resid, changed)
+                        r[1], self.p, self.w, self.x, y, z, resid, changed)
         its[active] += r[3]
         ntime[active] += r[5]
         res[active] = resid
@@ -295,7 +312,7 @@ def solve(data: ValidatedQP, options, network, ops):
     count = ops.separable_mask(data.H, data.E, keep)
     if count == 0 or count == data.n:
         return network(data, options)
-    st = _Rounds(data, keep, ops)
+    st = _Rounds(data, keep, ops, options.tol)
     _, _, conv, its, _, _, status = st.out
     active = np.arange(data.batch_size)
     changes = np.zeros(data.batch_size, np.int64)
