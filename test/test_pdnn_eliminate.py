@@ -145,7 +145,17 @@ def test_pattern_qp_is_the_schur_complement_of_the_free_ds_with_the_fixed_ones_m
         pytest.approx(const, rel=1e-9, abs=1e-6 * abs(full))
 
 
-def test_settle_writes_the_clipped_minimisers_and_the_full_residual():
+class _Options:
+    tol, max_iter = 1e-9, 100
+
+
+def _network_result(xa, ya, status, its):
+    na = xa.shape[0]
+    return (xa, ya, None, np.full(na, its, np.int64), None, np.full(na, 0.5),
+            np.full(na, status, np.int8))
+
+
+def test_settle_writes_the_clipped_minimisers_the_full_residual_and_what_next():
     qp = separable_qp(3)
     data = validate_qp(*qp)
     keep = _mask(PE, data.H, data.E)
@@ -153,13 +163,32 @@ def test_settle_writes_the_clipped_minimisers_and_the_full_residual():
     st.w[0] = True
     rng = np.random.default_rng(1)
     xa, ya = rng.uniform(-1, 1, (1, 6)), -rng.uniform(0, 1, (1, 16))
-    resid, changed = st.settle(np.arange(1), (xa, ya, None, np.zeros(1, int), None,
-                                             np.zeros(1), None))
+    st.pattern_qp(np.arange(1))            # every row worked on: slot s is row s
+    p_before = st.p.copy()
+    budget = st.settle(np.arange(1), _network_result(xa, ya, PE.SOLVED, 7), _Options)
     h, c, e, b, lo, hi = qp
-    d = np.clip(-(c[6:] + h[6:, :6] @ xa[0]) / np.diag(h)[6:], lo[6:], hi[6:])
-    z = st.out[0][0]
-    np.testing.assert_allclose(z, np.concatenate([xa[0], d]), rtol=1e-13, atol=1e-13)
-    assert resid[0] == pytest.approx(kkt_residual(data, z[None], ya)[0], rel=1e-12)
+    d_free = -(c[6:] + h[6:, :6] @ xa[0]) / np.diag(h)[6:]
+    d = np.clip(d_free, lo[6:], hi[6:])
+    z, _, conv, its, res, ntime, status = st.out
+    np.testing.assert_allclose(z[0], np.concatenate([xa[0], d]), rtol=1e-13, atol=1e-13)
+    assert res[0] == pytest.approx(kkt_residual(data, z[:1], ya)[0], rel=1e-12)
+    assert its[0] == 7 and ntime[0] == 0.5
+    assert st.p[0].tolist() == np.where(d_free > hi[6:], 1, np.where(d_free < lo[6:], -1, 0)
+                                        ).tolist()
+    moved = (st.p != p_before).any()
+    # a random point is no solution: another round if the pattern moved, else the full QP
+    assert res[0] > 1e-9 and not conv[0]
+    assert st.code[0] == (1 if moved else 2)
+    assert budget == (_Options.max_iter - 7 if moved else -1)
+    # at the solution it is done
+    ref = osqp_ref(qp)
+    st2 = PE._Rounds(data, keep, PE, 1e-9)
+    st2.w[0] = True
+    st2.pattern_qp(np.arange(1))
+    st2.settle(np.arange(1), _network_result(ref.z[None, :6], ref.y[None], PE.SOLVED, 3),
+               _Options)
+    assert st2.code[0] == 0 and st2.out[2][0] and st2.out[6][0] == PE.SOLVED
+    assert st2.out[4][0] <= 1e-7
 
 
 @pytest.mark.skipif(not HAS_NUMBA, reason='numba missing')
@@ -172,22 +201,17 @@ def test_compiled_and_numpy_elimination_functions_agree():
     for ops in (PE, pdnn_kernel.ELIMINATE):
         keep = _mask(ops, data.H, data.E)
         st = PE._Rounds(data, keep, ops, 1e-9)
+        start = (st.x.copy(), st.y.copy(), st.p.copy(), st.w.copy())
         active = np.array([0, 2])
         qp = st.pattern_qp(active)
         xa = qp.warm_start[:, :6] * 0.5
         ya = np.minimum(qp.warm_start[:, 6:], 0.0)
-        resid, changed = st.settle(active, (xa, ya, None, np.zeros(2, int), None,
-                                            np.zeros(2), None))
-        out.append((keep, st.x.copy(), st.y.copy(), st.p.copy(), st.w.copy(), qp, resid, changed,
-                    st.out[0].copy()))
-    numpy, compiled = out
-    for a, b in zip(numpy, compiled):
-        if isinstance(a, tuple):
-            for u, v in zip(a, b):
-                if isinstance(u, np.ndarray):
-                    np.testing.assert_allclose(u, v, rtol=1e-13, atol=1e-12)
-        else:
-            np.testing.assert_allclose(a, b, rtol=1e-13, atol=1e-12)
+        budget = st.settle(active, _network_result(xa, ya, PE.MAX_ITER, 4), _Options)
+        out.append((keep, *start, *(a[:2].copy() for a in qp[:7]), budget, st.code[:2].copy(),
+                    *(a.copy() for a in st.out), st.p.copy(), st.w.copy(), st.changes.copy(),
+                    st.kept.copy()))
+    for a, b in zip(*out):
+        np.testing.assert_allclose(a, b, rtol=1e-13, atol=1e-12)
 
 
 # ------------------------------------------------------------------ solves
@@ -237,15 +261,17 @@ def test_elimination_warm_started_from_the_solution_takes_one_round(backend, mon
 
 
 @pytest.mark.parametrize('backend', BACKENDS)
-def test_batched_elimination_equals_single(backend):
+def test_batched_elimination_agrees_with_single_solves(backend):
+    # the problems of a batch share its rounds (rows 0 <= 1 pad the ones with fewer working
+    # rows, the window is the batch's), so the paths differ: the points agree to tolerance
     qps = [separable_qp(300 + s) for s in range(5)]
     batch = solve_qp(*(np.stack(a) for a in zip(*qps)), polish=False, backend=backend)
+    assert batch.converged.all() and (batch.status == 'solved').all()
     for i, qp in enumerate(qps):
         single = solve_qp(*qp, polish=False, backend=backend)
-        assert batch.converged[i] and single.converged
-        assert batch.iterations[i] == single.iterations
-        np.testing.assert_allclose(batch.z[i], single.z, rtol=0, atol=1e-12)
-        np.testing.assert_allclose(batch.y[i], single.y, rtol=0, atol=1e-12)
+        assert single.converged
+        assert _dist(batch.z[i], single.z) <= 1e-7
+        assert batch.residual[i] <= 1e-9
 
 
 @pytest.mark.parametrize('backend', BACKENDS)

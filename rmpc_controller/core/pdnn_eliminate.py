@@ -58,7 +58,7 @@ from .qp_result import ValidatedQP
 #: The loop functions :mod:`.pdnn_kernel` compiles (with the signatures of :data:`SIGNATURES`),
 #: and the helpers they call.
 FUNCTIONS = ('separable_mask', 'start', 'pattern_qp', 'settle')
-HELPERS = ('_free_d', '_side')
+HELPERS = ('_free_d', '_side', '_decide')
 #: Their argument types, for :mod:`.pdnn_kernel` to compile them with (numba-free codes): a
 #: letter for the type (f float64, i int64, s int8, b bool), upper case for an array the
 #: function writes, then the number of dimensions (0: a scalar).  Arrays are of any layout
@@ -67,10 +67,11 @@ SIGNATURES = {
     'separable_mask': ('i0', 'f3', 'f3', 'B1'),
     'start': (None, 'f3', 'f2', 'f3', 'f2', 'f2', 'f2', 'f2', 'b0', 'f0', 'i1', 'i1', 'F2',
               'F2', 'S2', 'B2'),
-    'pattern_qp': (None, 'f3', 'f2', 'f3', 'f2', 'f2', 'f2', 'i1', 'i1', 's2', 'b2', 'i1',
-                   'f2', 'f2', 'F3', 'F2', 'F3', 'F2', 'F2', 'F2', 'F2'),
-    'settle': (None, 'f3', 'f2', 'f3', 'f2', 'f2', 'f2', 'i1', 'i1', 'i1', 'f2', 'f2', 'S2',
-               'B2', 'F2', 'F2', 'F2', 'F1', 'B1'),
+    'pattern_qp': ('i0', 'f3', 'f2', 'f3', 'f2', 'f2', 'f2', 'i1', 'i1', 's2', 'b2', 'i1',
+                   'f2', 'f2', 'I2', 'F3', 'F2', 'F3', 'F2', 'F2', 'F2', 'F2'),
+    'settle': ('i0', 'f3', 'f2', 'f3', 'f2', 'f2', 'f2', 'i1', 'i1', 'i1', 'f2', 'f2', 's1',
+               'i1', 'f1', 'f0', 'i0', 'i0', 'i0', 'i2', 'S2', 'B2', 'F2', 'F2', 'F2', 'F1',
+               'I1', 'F1', 'S1', 'B1', 'I1', 'B1', 'S1'),
 }
 """Return type first (None: none), then the arguments."""
 
@@ -154,15 +155,29 @@ def start(h, c, e, rhs, lo, hi, warm, has_warm, tol, xi, ji, x, y, p, w):
                 p[b, q] = _side(_free_d(h, c, xi, b, j, x[b]), lo[b, j], hi[b, j])
 
 
-def pattern_qp(h, c, e, rhs, lo, hi, xi, ji, p, w, active, x, y, hr, cr, ex, bx, lox, hix,
-               wx):
+def pattern_qp(h, c, e, rhs, lo, hi, xi, ji, p, w, active, x, y, slot, hr, cr, ex, bx, lox,
+               hix, wx):
     """Write the pattern QPs of the problems ``active`` (module docstring) and their starts.
 
     Row a of the outputs is problem ``active[a]``: H_r (hr, exactly symmetric), c_r (cr),
-    E_x (ex), b (bx), the box of x (lox, hix) and the warm start [x, y] (wx).  A row not
-    worked on (w false) is written 0 <= 1, which leaves its neuron at y = 0.
+    E_x (ex), b (bx), the box of x (lox, hix) and the warm start [x, y] (wx).  Only the rows
+    worked on (w) are written, in their order, the first mw of ``ex`` and ``bx`` (mw: the
+    most any problem has), and a problem with fewer gets rows 0 <= 1 after its own, which
+    leave their neurons at y = 0.  ``slot[b, s]`` is the row of slot s (-1: such a row).
+    Returns mw; wx holds [x, y of the slots] in its first nx + mw columns.
     """
     nx, k, m = xi.size, ji.size, e.shape[1]
+    mw = 0
+    for a in range(active.size):
+        b = active[a]
+        count = 0
+        for i in range(m):
+            if w[b, i]:
+                slot[b, count] = i
+                count += 1
+        mw = max(mw, count)
+        for s in range(count, m):
+            slot[b, s] = -1
     for a in range(active.size):
         b = active[a]
         for r in range(nx):
@@ -187,29 +202,41 @@ def pattern_qp(h, c, e, rhs, lo, hi, xi, ji, p, w, active, x, y, hr, cr, ex, bx,
                 hr[a, t, r] = v
             lox[a, r], hix[a, r] = lo[b, xr], hi[b, xr]
             wx[a, r] = x[b, r]
-        for i in range(m):
-            on = w[b, i]
-            bx[a, i] = rhs[b, i] if on else 1.0
-            wx[a, nx + i] = y[b, i] if on else 0.0
+        for s in range(mw):
+            i = slot[b, s]
+            bx[a, s] = rhs[b, i] if i >= 0 else 1.0
+            wx[a, nx + s] = y[b, i] if i >= 0 else 0.0
             for r in range(nx):
-                ex[a, i, r] = e[b, i, xi[r]] if on else 0.0
+                ex[a, s, r] = e[b, i, xi[r]] if i >= 0 else 0.0
+    return mw
 
 
-def settle(h, c, e, rhs, lo, hi, xi, ji, active, xa, ya, p, w, x, y, z, res, changed):
-    """Take the network's points ``xa``, ``ya`` of the problems ``active`` (rows a).
+def settle(h, c, e, rhs, lo, hi, xi, ji, active, xa, ya, net_status, net_its, net_time, tol,
+           max_iter, rounds, window_cap, slot, p, w, x, y, z, res, its, ntime, status, conv,
+           changes, kept, code):
+    """Take the network's results on the problems ``active`` (rows a) and decide what next.
 
-    Writes x, y (0 on the rows not worked on), the full z = [x, d(x)] (d clipped to its
-    box), the full problem's residual of eq. (50) (``res``), the pattern of d(x) (p), adds
-    the rows z violates to the working rows (w), and tells whether either changed.
+    ``xa``, ``ya``, ``net_status``, ``net_its``, ``net_time``: the network's outputs on the
+    pattern QPs (ya on the slots of ``pattern_qp``).  Writes, for problem b = active[a]:
+    x, y (0 on the rows not worked on), the full z = [x, d(x)] (d clipped to its box), the
+    full problem's residual of eq. (50) (``res``), its iterations and network time so far,
+    the pattern of d(x) (p), the rows z violates added to the working rows (w), and
+    ``code[a]``: 0 done (solved, or infeasible as the network found), 1 another round (a new
+    pattern or new rows, or the window ran out with iterations left), 2 the network on the
+    full problem.  Returns the iteration budget of the next round (-1: no problem goes on).
     """
     nx, k, m, n = xi.size, ji.size, e.shape[1], z.shape[1]
+    most, all_kept, any_on = 0, True, False
     for a in range(active.size):
         b = active[a]
         for r in range(nx):
             x[b, r] = xa[a, r]
             z[b, xi[r]] = xa[a, r]
         for i in range(m):
-            y[b, i] = ya[a, i] if w[b, i] else 0.0
+            y[b, i] = 0.0
+        for s in range(ya.shape[1]):
+            if slot[b, s] >= 0:
+                y[b, slot[b, s]] = ya[a, s]
         moved = False
         for q in range(k):
             j = ji[q]
@@ -234,8 +261,35 @@ def settle(h, c, e, rhs, lo, hi, xi, ji, active, xa, ya, p, w, x, y, z, res, cha
             if f > 0.0 and not w[b, r]:
                 w[b, r] = True
                 moved = True
-        changed[a] = moved
-        res[a] = worst
+        res[b] = worst
+        its[b] += net_its[a]
+        ntime[b] += net_time[a]
+        code[a] = _decide(b, worst, tol, net_status[a], moved, max_iter, rounds, its, status,
+                          conv, changes, kept)
+        if code[a] == 1:
+            any_on = True
+            most = max(most, its[b])
+            all_kept = all_kept and kept[b]
+    if not any_on:
+        return -1
+    left = max(max_iter - most, 0)
+    return left if all_kept else min(left, window_cap)
+
+
+def _decide(b, worst, tol, net, moved, max_iter, rounds, its, status, conv, changes, kept):
+    """Return what next for problem b (``settle``'s ``code``); write its status when done."""
+    if worst <= tol:
+        status[b], conv[b] = SOLVED, True
+        return 0
+    if net == INFEASIBLE:
+        status[b] = INFEASIBLE
+        return 0
+    if moved:
+        changes[b] += 1
+    elif net == MAX_ITER:
+        kept[b] = True
+    on = (net == SOLVED and moved) or (net == MAX_ITER and its[b] < max_iter)
+    return 1 if on and changes[b] <= rounds else 2
 
 
 @functools.lru_cache(maxsize=64)
@@ -263,28 +317,37 @@ class _Rounds:
         self.out = (np.zeros((bsz, n)), self.y, np.zeros(bsz, bool),
                     np.zeros(bsz, np.int64), np.full(bsz, np.inf), np.zeros(bsz),
                     np.zeros(bsz, np.int8))
+        self.changes = np.zeros(bsz, np.int64)   # pattern or row changes so far
+        self.kept = np.zeros(bsz, bool)          # a window ran out on a pattern that stayed
+        self.code = np.empty(bsz, np.int8)       # what next, per active problem
+        self.slot = np.empty((bsz, m), np.int64)  # rows of the pattern QP's slots
+        # the pattern QPs' arrays (rows 0 .. active.size - 1 used)
+        self.qp_arrays = (np.empty((bsz, nx, nx)), np.empty((bsz, nx)), np.empty((bsz, m, nx)),
+                          np.empty((bsz, m)), np.empty((bsz, nx)), np.empty((bsz, nx)),
+                          np.empty((bsz, nx + m)))
 
     def pattern_qp(self, active):
         """Return the pattern QPs of the problems ``active``, warm-started at their points."""
-        d, na, nx, m = self.data, active.size, self.xi.size, self.data.m
-        hr, cr, ex = np.empty((na, nx, nx)), np.empty((na, nx)), np.empty((na, m, nx))
-        bx, lox, hix, wx = (np.empty((na, m)), np.empty((na, nx)), np.empty((na, nx)),
-                            np.empty((na, nx + m)))
-        self.ops.pattern_qp(d.H, d.c, d.E, d.b, d.z_min, d.z_max, self.xi, self.ji, self.p,
-                            self.w, active, self.x, self.y, hr, cr, ex, bx, lox, hix, wx)
-        return ValidatedQP(hr, cr, ex, bx, lox, hix, wx, True)
-
-    def settle(self, active, r):
-        """Take the network's results ``r`` on ``active``; return (residuals, pattern changed)."""
         d, na = self.data, active.size
-        z, y, _, its, res, ntime, _ = self.out
-        resid, changed = np.empty(na), np.empty(na, bool)
-        self.ops.settle(d.H, d.c, d.E, d.b, d.z_min, d.z_max, self.xi, self.ji, active, r[0],
-                        r[1], self.p, self.w, self.x, y, z, resid, changed)
-        its[active] += r[3]
-        ntime[active] += r[5]
-        res[active] = resid
-        return resid, changed
+        hr, cr, ex, bx, lox, hix, wx = (a[:na] for a in self.qp_arrays)
+        mw = self.ops.pattern_qp(d.H, d.c, d.E, d.b, d.z_min, d.z_max, self.xi, self.ji,
+                                 self.p, self.w, active, self.x, self.y, self.slot, hr, cr,
+                                 ex, bx, lox, hix, wx)
+        return ValidatedQP(hr, cr, ex[:, :mw], bx[:, :mw], lox, hix,
+                           wx[:, :self.xi.size + mw], True)
+
+    def settle(self, active, r, options):
+        """Take the network's results ``r`` on ``active``; return the next round's budget.
+
+        ``self.code[:active.size]`` tells what next (``settle`` of :data:`FUNCTIONS`).
+        """
+        d = self.data
+        z, y, conv, its, res, ntime, status = self.out
+        return self.ops.settle(d.H, d.c, d.E, d.b, d.z_min, d.z_max, self.xi, self.ji, active,
+                               r[0], r[1], r[6], r[3], r[5], options.tol, options.max_iter,
+                               ELIMINATE_ROUNDS, ELIMINATE_WINDOW, self.slot, self.p, self.w,
+                               self.x, y, z, res, its, ntime, status, conv, self.changes,
+                               self.kept, self.code)
 
     def full(self, idx, options, network):
         """Run the network on the full problems ``idx`` from their points, iterations left."""
@@ -313,27 +376,20 @@ def solve(data: ValidatedQP, options, network, ops):
     if count == 0 or count == data.n:
         return network(data, options)
     st = _Rounds(data, keep, ops, options.tol)
-    _, _, conv, its, _, _, status = st.out
     active = np.arange(data.batch_size)
-    changes = np.zeros(data.batch_size, np.int64)
-    kept = np.zeros(data.batch_size, bool)   # a window ran out on a pattern that stayed
-    while active.size:
-        left = max(options.max_iter - int(its[active].max()), 0)
-        window = left if kept[active].all() else min(left, ELIMINATE_WINDOW)
-        r = network(st.pattern_qp(active), _inner(options, window))
-        resid, changed = st.settle(active, r)
-        ok = resid <= options.tol
-        infeasible = ~ok & (r[6] == INFEASIBLE)
-        status[active[ok]], conv[active[ok]] = SOLVED, True
-        status[active[infeasible]] = INFEASIBLE
-        changes[active] += changed
-        kept[active] |= (r[6] == MAX_ITER) & ~changed
-        # on: a new pattern, or the window ran out on this one with iterations left
-        go_on = ~ok & ~infeasible & (((r[6] == SOLVED) & changed) | (
-            (r[6] == MAX_ITER) & (its[active] < options.max_iter)))
-        go_on &= changes[active] <= ELIMINATE_ROUNDS
-        stuck = ~ok & ~infeasible & ~go_on
-        if stuck.any():
-            st.full(active[stuck], options, network)
-        active = active[go_on]
-    return st.out
+    budget = min(options.max_iter, ELIMINATE_WINDOW)
+    while True:
+        r = network(st.pattern_qp(active), _inner(options, budget))
+        budget = st.settle(active, r, options)
+        code = st.code[:active.size]
+        if active.size == 1:                 # the controller's case, without index arrays
+            if code[0] == 2:
+                st.full(active, options, network)
+            if code[0] != 1:
+                return st.out
+            continue
+        if (code == 2).any():
+            st.full(active[code == 2], options, network)
+        if budget < 0:
+            return st.out
+        active = active[code == 1]
