@@ -232,6 +232,30 @@ def test_elimination_matches_osqp_on_paper_like_qps(backend):
 
 
 @pytest.mark.parametrize('backend', BACKENDS)
+def test_rows_are_worked_on_only_when_needed(backend, monkeypatch):
+    h, c, e, b, lo, hi = separable_qp(11)
+    rows = []
+    real = PE._Rounds.pattern_qp
+
+    def counted(self, active):
+        qp = real(self, active)
+        rows.append(qp.E.shape[1])
+        return qp
+    monkeypatch.setattr(PE._Rounds, 'pattern_qp', counted)
+    loose = solve_qp(h, c, e, b + 100.0, lo, hi, polish=False, backend=backend)
+    assert loose.converged and set(rows) == {0}   # no row active: the network without rows
+    assert np.all(loose.y == 0.0)
+    assert _dist(loose.z, osqp_ref((h, c, e, b + 100.0, lo, hi)).z) <= Z_TOL
+    rows.clear()
+    tight = solve_qp(h, c, e, b, lo, hi, polish=False, backend=backend)
+    ref = osqp_ref((h, c, e, b, lo, hi))
+    active = int(np.sum(ref.y < -1e-8))
+    assert tight.converged and active > 0
+    assert rows[0] < e.shape[0] and active <= rows[-1] < e.shape[0]   # added when violated
+    assert _dist(tight.z, ref.z) <= Z_TOL
+
+
+@pytest.mark.parametrize('backend', BACKENDS)
 def test_elimination_on_and_off_and_polished_agree(backend):
     for seed in range(4):
         qp = separable_qp(200 + seed, q_over_r=30.0)
@@ -329,3 +353,23 @@ def test_eliminate_option_is_validated():
         solve_qp(*qp, eliminate='yes')
     with pytest.raises(QPError, match='eliminate'):
         trusted_solver(eliminate=True)
+
+
+@pytest.mark.skipif(not HAS_NUMBA, reason='numba missing')
+def test_qps_without_separable_variables_go_straight_into_the_kernel():
+    # the network's runner (reuse: one result overwritten) for them, new results otherwise
+    solve = trusted_solver(polish=False, backend='numba', reuse=True)
+    rng = np.random.default_rng(3)
+    dense = []
+    for _ in range(2):
+        h, c, e, b, lo, hi = separable_qp(int(rng.integers(1000)))
+        e = e + 0.1                                   # every column in a row
+        dense.append([np.asarray(a, float)[None] for a in (h, c, e, b, lo, hi)])
+    first = solve(*dense[0])
+    z_first = first.z.copy()
+    second = solve(*dense[1])
+    assert second is first and not np.array_equal(second.z, z_first)
+    np.testing.assert_array_equal(
+        second.z[0], solve_qp(*(a[0] for a in dense[1]), polish=False, backend='numba').z)
+    sep = [np.asarray(a, float)[None] for a in separable_qp(12)]
+    assert solve(*sep) is not solve(*sep)

@@ -501,13 +501,29 @@ def solve_qp(H, c, E, b, z_min, z_max, *, warm_start=None, theta=0.1, step='swit
 
 def _solve(qp, warm_start, options, kernel, check):
     """Solve ``qp`` = (H, c, E, b, z_min, z_max) with ``options`` on ``kernel`` (None: numpy)."""
-    if not check and kernel is not None and not options.eliminates:
+    if not check and kernel is not None and not _eliminates(kernel, options, qp[0], qp[2]):
         # the controller's path: data valid by construction, straight into the kernel
         # (None: not batched float64 arrays as the kernel takes them)
         out = kernel.run_trusted(*qp, warm_start, options)
         if out is not None:
             return _batched_result(*out)
     return _convert_and_solve(qp, warm_start, options, kernel, check)
+
+
+def _eliminates(kernel, options, h, e):
+    """Tell whether the elimination runs on (H, E) as given (else the network on the QP).
+
+    With ``options.eliminates``, the compiled test of :mod:`.pdnn_eliminate` on the data as
+    passed (True, i.e. the checked path, for data it does not take as they are).
+    """
+    if not options.eliminates:
+        return False
+    try:
+        keep = np.zeros(h.shape[-1], bool)
+        count = kernel.ELIMINATE.separable_mask(h, e, keep)
+    except (AttributeError, IndexError, TypeError, ValueError):
+        return True
+    return 0 < count < keep.size
 
 
 def _convert_and_solve(qp, warm_start, options, kernel, check):
@@ -548,9 +564,9 @@ def trusted_solver(*, theta=0.1, step='switch', tol=1e-9, max_iter=20000, scalin
     nothing is allocated per solve but the warm start's zeros when there is none (like a
     solver's workspace in C).  A result is then valid until the next solve: copy what you
     keep (the controller copies everything it keeps), and do not pass the result's own
-    arrays as the warm start.  Data the kernel refuses, the numpy backend and the
-    elimination of separable variables (``eliminate``) give new results as without
-    ``reuse``.
+    arrays as the warm start.  Data the kernel refuses, the numpy backend and QPs whose
+    separable variables are eliminated (``eliminate``; the others go straight into the
+    kernel as without it) give new results as without ``reuse``.
     """
     options = PdnnOptions(theta, step, tol, max_iter, scaling, accel, memory, polish,
                           eliminate)
@@ -562,10 +578,19 @@ def trusted_solver(*, theta=0.1, step='switch', tol=1e-9, max_iter=20000, scalin
         # the numpy backend, or data the kernel refused as they are: converted first
         return _convert_and_solve((H, c, E, b, z_min, z_max), warm_start, options, kernel,
                                   False)
-    if kernel is None or options.eliminates:
+    if kernel is None:
         return convert_and_solve
-    return kernel.trusted_runner(options, finish=_batched_result, refused=convert_and_solve,
-                                 refresh=_refresh_result if reuse else None)
+    runner = kernel.trusted_runner(options, finish=_batched_result, refused=convert_and_solve,
+                                   refresh=_refresh_result if reuse else None)
+    if not options.eliminates:
+        return runner
+
+    def solve(H, c, E, b, z_min, z_max, warm_start=None):  # noqa: N803
+        # the kernel's runner unless there are separable variables to eliminate
+        if _eliminates(kernel, options, H, E):
+            return convert_and_solve(H, c, E, b, z_min, z_max, warm_start)
+        return runner(H, c, E, b, z_min, z_max, warm_start)
+    return solve
 
 
 def _backend(name):
