@@ -373,3 +373,19 @@ def test_qps_without_separable_variables_go_straight_into_the_kernel():
         second.z[0], solve_qp(*(a[0] for a in dense[1]), polish=False, backend='numba').z)
     sep = [np.asarray(a, float)[None] for a in separable_qp(12)]
     assert solve(*sep) is not solve(*sep)
+
+
+@pytest.mark.skipif(not HAS_NUMBA, reason='numba missing')
+def test_trusted_elimination_reads_h_as_passed_and_equals_the_checked_path():
+    # H off its symmetry by rounding and a z-only warm start: the trusted path reads
+    # 0.5 (H + H') where it needs it, the checked path symmetrises first; the same numbers
+    h, c, e, b, lo, hi = separable_qp(13)
+    rng = np.random.default_rng(4)
+    skew = h + 1e-12 * np.abs(h).max() * np.triu(rng.standard_normal(h.shape), 1)
+    warm = rng.uniform(-0.5, 0.5, h.shape[0])
+    args = [np.asarray(a, float)[None] for a in (skew, c, e, b, lo, hi)]
+    fast = trusted_solver(polish=False, backend='numba')(*args, warm[None])
+    checked = solve_qp(skew, c, e, b, lo, hi, polish=False, backend='numba', warm_start=warm)
+    np.testing.assert_array_equal(fast.z[0], checked.z)
+    np.testing.assert_array_equal(fast.y[0], checked.y)
+    assert fast.iterations[0] == checked.iterations and checked.converged

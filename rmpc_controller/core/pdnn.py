@@ -160,7 +160,7 @@ from . import dual_active_set as D  # noqa: N812
 from . import pdnn_constants as C  # noqa: N812
 from . import pdnn_eliminate
 from .pdnn_constants import ACCELERATIONS, SCALINGS, STATUS_NAMES, STEP_RULES, PdnnOptions
-from .qp_result import QPError, solver_result, trusted_qp, validate_qp
+from .qp_result import QPError, ValidatedQP, solver_result, trusted_qp, validate_qp
 
 __all__ = ['solve_qp', 'trusted_solver', 'get_solver', 'backend_in_use', 'PdnnOptions',
            'STEP_RULES', 'ACCELERATIONS', 'SCALINGS', 'BACKENDS']
@@ -501,29 +501,52 @@ def solve_qp(H, c, E, b, z_min, z_max, *, warm_start=None, theta=0.1, step='swit
 
 def _solve(qp, warm_start, options, kernel, check):
     """Solve ``qp`` = (H, c, E, b, z_min, z_max) with ``options`` on ``kernel`` (None: numpy)."""
-    if not check and kernel is not None and not _eliminates(kernel, options, qp[0], qp[2]):
-        # the controller's path: data valid by construction, straight into the kernel
-        # (None: not batched float64 arrays as the kernel takes them)
-        out = kernel.run_trusted(*qp, warm_start, options)
+    if not check and kernel is not None:
+        keep = _separable(kernel, options, qp[0], qp[2])
+        if keep is None:
+            # the controller's path: data valid by construction, straight into the kernel
+            # (None: not batched float64 arrays as the kernel takes them)
+            out = kernel.run_trusted(*qp, warm_start, options)
+        else:
+            out = _eliminate_trusted(qp, warm_start, options, kernel, keep)
         if out is not None:
             return _batched_result(*out)
     return _convert_and_solve(qp, warm_start, options, kernel, check)
 
 
-def _eliminates(kernel, options, h, e):
-    """Tell whether the elimination runs on (H, E) as given (else the network on the QP).
+def _separable(kernel, options, h, e):
+    """Return the mask of separable variables to eliminate in (H, E) as given, or None.
 
-    With ``options.eliminates``, the compiled test of :mod:`.pdnn_eliminate` on the data as
-    passed (True, i.e. the checked path, for data it does not take as they are).
+    None without ``options.eliminates``, without any such variable, when all are (the
+    network then solves the whole QP) and for data the compiled test does not take as they
+    are (they go the checked way, which finds them again).
     """
     if not options.eliminates:
-        return False
+        return None
     try:
         keep = np.zeros(h.shape[-1], bool)
         count = kernel.ELIMINATE.separable_mask(h, e, keep)
     except (AttributeError, IndexError, TypeError, ValueError):
-        return True
-    return 0 < count < keep.size
+        return None
+    return keep if 0 < count < keep.size else None
+
+
+def _eliminate_trusted(qp, warm_start, options, kernel, keep):
+    """Run the elimination on data valid by construction, as passed (no copy of H).
+
+    None for arrays other than float64 ndarrays and for a warm start of another shape than
+    None, (B, n) or (B, n + m): the caller converts them.
+    """
+    h, c, e, b, z_min, z_max = qp
+    for a in (*qp, np.empty(0) if warm_start is None else warm_start):
+        if not isinstance(a, np.ndarray) or a.dtype != np.float64:
+            return None
+    if warm_start is not None and warm_start.shape != (c.shape[0], c.shape[1] + b.shape[1]):
+        if warm_start.shape != c.shape:
+            return None
+        warm_start = np.concatenate([warm_start, np.zeros(b.shape)], axis=1)
+    data = ValidatedQP(h, c, e, b, z_min, z_max, warm_start, True)
+    return pdnn_eliminate.solve(data, options, kernel.run, kernel.ELIMINATE, keep)
 
 
 def _convert_and_solve(qp, warm_start, options, kernel, check):
@@ -587,7 +610,12 @@ def trusted_solver(*, theta=0.1, step='switch', tol=1e-9, max_iter=20000, scalin
 
     def solve(H, c, E, b, z_min, z_max, warm_start=None):  # noqa: N803
         # the kernel's runner unless there are separable variables to eliminate
-        if _eliminates(kernel, options, H, E):
+        keep = _separable(kernel, options, H, E)
+        if keep is not None:
+            out = _eliminate_trusted((H, c, E, b, z_min, z_max), warm_start, options, kernel,
+                                     keep)
+            if out is not None:
+                return _batched_result(*out)
             return convert_and_solve(H, c, E, b, z_min, z_max, warm_start)
         return runner(H, c, E, b, z_min, z_max, warm_start)
     return solve

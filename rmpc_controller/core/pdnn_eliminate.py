@@ -58,7 +58,7 @@ from .qp_result import ValidatedQP
 #: The loop functions :mod:`.pdnn_kernel` compiles (with the signatures of :data:`SIGNATURES`),
 #: and the helpers they call.
 FUNCTIONS = ('separable_mask', 'start', 'pattern_qp', 'settle')
-HELPERS = ('_free_d', '_side', '_decide')
+HELPERS = ('_h', '_free_d', '_side', '_decide')
 #: Their argument types, for :mod:`.pdnn_kernel` to compile them with (numba-free codes): a
 #: letter for the type (f float64, i int64, s int8, b bool), upper case for an array the
 #: function writes, then the number of dimensions (0: a scalar).  Arrays are of any layout
@@ -107,11 +107,20 @@ def separable_mask(h, e, keep):
     return count
 
 
+def _h(h, b, i, j):
+    """Entry (i, j) of 0.5 (H + H') of problem b: H as passed, symmetrised where it is read.
+
+    Exactly H_ij for a symmetric H, so data symmetrised before (``validate_qp``) and data
+    passed as they are (``trusted_solver``) give the same numbers, without a copy of H.
+    """
+    return 0.5 * (h[b, i, j] + h[b, j, i])
+
+
 def _free_d(h, c, xi, b, j, x):
     """-(c_j + H_jx x) / H_jj of problem ``b`` at ``x`` (values of the x variables ``xi``)."""
     s = c[b, j]
     for r in range(xi.size):
-        s += h[b, j, xi[r]] * x[r]
+        s += _h(h, b, j, xi[r]) * x[r]
     return -s / h[b, j, j]
 
 
@@ -186,18 +195,18 @@ def pattern_qp(h, c, e, rhs, lo, hi, xi, ji, p, w, active, x, y, slot, hr, cr, e
             for q in range(k):
                 j = ji[q]
                 if p[b, q] > 0:
-                    s += h[b, xr, j] * hi[b, j]
+                    s += _h(h, b, xr, j) * hi[b, j]
                 elif p[b, q] < 0:
-                    s += h[b, xr, j] * lo[b, j]
+                    s += _h(h, b, xr, j) * lo[b, j]
                 else:
-                    s -= h[b, xr, j] * (c[b, j] / h[b, j, j])
+                    s -= _h(h, b, xr, j) * (c[b, j] / h[b, j, j])
             cr[a, r] = s
             for t in range(r, nx):
-                v = h[b, xr, xi[t]]
+                v = _h(h, b, xr, xi[t])
                 for q in range(k):
                     if p[b, q] == 0:
                         j = ji[q]
-                        v -= h[b, xr, j] * (h[b, j, xi[t]] / h[b, j, j])
+                        v -= _h(h, b, xr, j) * (_h(h, b, j, xi[t]) / h[b, j, j])
                 hr[a, r, t] = v
                 hr[a, t, r] = v
             lox[a, r], hix[a, r] = lo[b, xr], hi[b, xr]
@@ -249,7 +258,7 @@ def settle(h, c, e, rhs, lo, hi, xi, ji, active, xa, ya, net_status, net_its, ne
         for i in range(n):          # H z + c - E'y, projected: clip(-F, lo - z, hi - z)
             f = c[b, i]
             for t in range(n):
-                f += h[b, i, t] * z[b, t]
+                f += _h(h, b, i, t) * z[b, t]
             for r in range(m):
                 f -= e[b, r, i] * y[b, r]
             worst = max(worst, abs(min(max(-f, lo[b, i] - z[b, i]), hi[b, i] - z[b, i])))
@@ -363,16 +372,21 @@ class _Rounds:
         ntime[idx] += r[5]
 
 
-def solve(data: ValidatedQP, options, network, ops):
+def solve(data: ValidatedQP, options, network, ops, keep=None):
     """Solve ``data`` by eliminating its separable variables around ``network`` (module doc).
 
     ``network(data, options)`` returns ``(z, y, converged, iterations, residual,
     network_time, status)`` as ``pdnn._run`` does, and so does this function.  ``ops`` has
     the functions of :data:`FUNCTIONS` (this module, or their compiled copies).  Without
-    separable variables, or when all are, it is the network on the whole problem.
+    separable variables, or when all are, it is the network on the whole problem.  ``keep``:
+    the mask of ``separable_mask``, when the caller has it.  H may be passed unsymmetrised
+    (the functions read 0.5 (H + H'), the kernel's network symmetrises it), the warm start
+    must be None or (B, n + m).
     """
-    keep = np.zeros(data.n, bool)
-    count = ops.separable_mask(data.H, data.E, keep)
+    if keep is None:
+        keep = np.zeros(data.n, bool)
+        ops.separable_mask(data.H, data.E, keep)
+    count = int(keep.sum())
     if count == 0 or count == data.n:
         return network(data, options)
     st = _Rounds(data, keep, ops, options.tol)
