@@ -124,7 +124,9 @@ class ControllerConfig(Config):
                            'solution on the active set the network predicts is taken if it '
                            'passes the same residual test, else the set predicted at that '
                            'solution, up to 10 times (a primal-dual active-set method); '
-                           'false = the pure network')
+                           'false = the pure network (in paper mode on what is left once '
+                           'the disturbance variables are minimised exactly: Differences, '
+                           'item 12)')
 
     KIND: ClassVar[str] = 'controller'
 
