@@ -84,6 +84,18 @@ each with its own step, beta and Anderson history; a problem that meets the stop
 test is recorded and leaves the active batch (the arrays are compacted), so each result
 is the one the problem would give alone.
 
+Elimination
+-----------
+``eliminate='auto'`` (the default; on when ``polish`` is off) runs the network on what is
+left once the *separable* variables (in no row of E, H_jj > 0, coupled in H to no other
+such variable: paper mode's disturbances) are minimised exactly, each a clip, and the rows
+inactive at the start are left out: :mod:`~rmpc_controller.core.pdnn_eliminate`.  The
+network then solves one QP per saturation pattern of those variables (the Schur complement
+of the free ones), and a solve ends on the full problem's stopping test.  Both backends run
+it (the same loops, compiled by the kernel); QPs without such variables go to the network
+as they are.  In a batch the problems share the rounds, so a batched solve agrees with
+single ones to the tolerance rather than bitwise.
+
 Polishing
 ---------
 ``polish=True`` (the default) adds an active-set finishing step: every
