@@ -396,12 +396,6 @@ def solve(data: ValidatedQP, options, network, ops, keep=None):
         r = network(st.pattern_qp(active), _inner(options, budget))
         budget = st.settle(active, r, options)
         code = st.code[:active.size]
-        if active.size == 1:                 # the controller's case, without index arrays
-            if code[0] == 2:
-                st.full(active, options, network)
-            if code[0] != 1:
-                return st.out
-            continue
         if (code == 2).any():
             st.full(active[code == 2], options, network)
         if budget < 0:
