@@ -1,9 +1,11 @@
 # ROS 2 parameters of Rob1: ros2 launch rmpc_controller rmpc.launch.py robot:=rob1, or
 # ros2 run rmpc_controller <node> --ros-args --params-file config/rob1.yaml.
-# Each node reads its own section (rmpc_can_bridge, rmpc_node, rmpc_record). The launch file
+# Each node reads its own section (rmpc_can_bridge, rmpc_node, rmpc_record), keyed
+# '/**/<node>' so that it applies under any namespace (ros2 run ... -r __ns:=/rob1, or the
+# launch file's namespace argument), as Nav2's parameter files are. The launch file
 # gives can_interface, can_channel and use_stamped_cmd_vel on top of this file; its defaults
 # are the values here.
-rmpc_can_bridge:
+/**/rmpc_can_bridge:
   ros__parameters:
     # bus: socketcan on can0 (Kvaser USB via SocketCAN); or can_interface: kvaser, can_channel: '0'
     can_interface: socketcan
@@ -58,7 +60,7 @@ rmpc_can_bridge:
 
 # The controller. Control parameters are the same on both robots (Sec. VI of the paper);
 # defaults and ranges: rmpc_controller/core/config.py and the README's parameter table.
-rmpc_node:
+/**/rmpc_node:
   ros__parameters:
     period: 0.1
     # SCHED_FIFO priority of the MPC tick; 0: the normal scheduler (at FIFO, rmpc_node's exit
@@ -122,10 +124,11 @@ rmpc_node:
     debug_topics: true
 
 # The recorder (ros2 launch ... record:=true): the topics of the robot.
-rmpc_record:
+/**/rmpc_record:
   ros__parameters:
-    topics: [/goal_pose, /odom, /cmd_vel, /rmpc_node/debug, /rmpc_node/predicted_path,
-             /joint_states, /diagnostics]
+    # relative names: under a namespace they are the robot's own (/rob1/odom, ...)
+    topics: [goal_pose, odom, cmd_vel, rmpc_node/debug, rmpc_node/predicted_path,
+             joint_states, /diagnostics, /tf]
     output: ''                    # empty: rmpc_<date>_<time>/ in the working directory
     flush_period: 0.5
     discovery_period: 0.2

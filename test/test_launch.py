@@ -1,7 +1,8 @@
 """launch/rmpc.launch.py, read with ast (the launch packages are not on the package index).
 
 What can be checked without ``launch``/``launch_ros``: the file is valid Python; it declares
-the arguments of issue 15 and uses every one; each executable it starts is a console script
+the robot's arguments and Nav2 bringup's (namespace, params_file, use_sim_time, log_level)
+and uses every one; each executable it starts is a console script
 of setup.py, named as its section of the robot files; the parameter file it names exists for
 every robot it accepts and is installed by setup.py; the values it gives on top of the file
 are parameters of that node, of the node's type, defaulting to the robot files' values; the
@@ -26,8 +27,11 @@ from rmpc_controller.ros.recorder_node import RecorderConfig
 REPO = Path(__file__).resolve().parents[1]
 LAUNCH = REPO / 'launch' / 'rmpc.launch.py'
 PKG = 'rmpc_controller'
-#: issue 15's arguments
-ARGUMENTS = {'robot', 'can_interface', 'can_channel', 'record', 'use_stamped_cmd_vel'}
+#: the launch arguments: the robot's, and those of Nav2's bringup
+ARGUMENTS = {'robot', 'can_interface', 'can_channel', 'record', 'use_stamped_cmd_vel',
+             'namespace', 'params_file', 'use_sim_time', 'log_level'}
+#: parameters every node has (rclpy declares them), given on top of the file
+COMMON = {'use_sim_time'}
 #: executable -> the configurations of its parameters
 NODE_CONFIGS = {
     'rmpc_can_bridge': (BridgeConfig,),
@@ -170,7 +174,10 @@ def installed_to(relative_path):
 
 
 def robot_file(robot):
-    return yaml.safe_load((REPO / 'config' / f'{robot}.yaml').read_text())
+    """Sections of config/<robot>.yaml by node name; every key must be '/**/<node>'."""
+    data = yaml.safe_load((REPO / 'config' / f'{robot}.yaml').read_text())
+    assert all(k.startswith('/**/') for k in data), f'{robot}.yaml: keys {list(data)}'
+    return {k[len('/**/'):]: v for k, v in data.items()}
 
 
 @pytest.fixture(scope='module')
@@ -183,7 +190,7 @@ def test_launch_file_is_valid_python_and_installed():
     assert installed_to('launch/rmpc.launch.py') == [f'share/{PKG}/launch']
 
 
-def test_declares_the_issues_arguments_and_uses_every_one(launch):
+def test_declares_the_robots_and_nav2s_arguments_and_uses_every_one(launch):
     declared = launch.arguments()
     assert set(declared) == ARGUMENTS
     used = {launch.configuration(c) for c in launch.calls
@@ -194,7 +201,7 @@ def test_declares_the_issues_arguments_and_uses_every_one(launch):
         assert keyword(call, 'description') is not None, name
         assert keyword(call, 'default_value') is not None, name
     assert launch.value(keyword(declared['robot'], 'choices')) == launch.constants['ROBOTS']
-    for flag in ('record', 'use_stamped_cmd_vel'):
+    for flag in ('record', 'use_stamped_cmd_vel', 'use_sim_time'):
         assert launch.value(keyword(declared[flag], 'choices')) == ['true', 'false']
 
 
@@ -218,10 +225,14 @@ def test_starts_the_bridge_the_controller_and_on_record_the_recorder(launch):
 def test_every_parameter_file_exists_for_every_robot_and_is_installed(launch):
     robots = launch.constants['ROBOTS']
     assert robots == ['rob1', 'rob2']
+    declared = launch.arguments()
     for executable, call in launch.nodes().items():
         files, _ = launch.parameters(call)
         assert len(files) == 1, executable
-        template = launch.file_template(files[0])
+        # the file is the params_file argument, whose default is the robot's file
+        assert launch.configuration(files[0]) == 'params_file', executable
+        assert launch.configuration(keyword(call, 'namespace')) == 'namespace', executable
+        template = launch.file_template(keyword(declared['params_file'], 'default_value'))
         assert template == 'config/{robot}.yaml', template
         for robot in robots:
             path = template.format(robot=robot)
@@ -237,6 +248,8 @@ def test_values_given_on_top_are_the_nodes_parameters_and_the_files_defaults(lau
             schema.update(config.schema())
         _, overrides = launch.parameters(call)
         for name, expr in overrides.items():
+            if name in COMMON:
+                continue
             assert name in schema, f'{executable} has no parameter {name}'
             expr = launch.resolve(expr)
             # ParameterValue(LaunchConfiguration(<same name>), value_type=<the parameter's>)
@@ -250,8 +263,8 @@ def test_values_given_on_top_are_the_nodes_parameters_and_the_files_defaults(lau
                 assert yaml.safe_load(default) == in_file, (robot, executable, name)
     bridge = set(launch.parameters(launch.nodes()['rmpc_can_bridge'])[1])
     controller = set(launch.parameters(launch.nodes()['rmpc_node'])[1])
-    assert bridge == {'can_interface', 'can_channel', 'use_stamped_cmd_vel'}
-    assert controller == {'use_stamped_cmd_vel'}
+    assert bridge == {'can_interface', 'can_channel', 'use_stamped_cmd_vel', *COMMON}
+    assert controller == {'use_stamped_cmd_vel', *COMMON}
 
 
 @pytest.mark.parametrize('robot', ['rob1', 'rob2'])
@@ -275,8 +288,10 @@ def test_readme_robot_section_matches_the_launch_file(launch):
     assert 'ros2 launch rmpc_controller rmpc.launch.py' in section
     declared = launch.arguments()
     for name, call in declared.items():
-        default = launch.value(keyword(call, 'default_value'))
         assert f'{name}:=' in section, f'README robot section lacks the argument {name}'
+        if name == 'params_file':   # a substitution: config/<robot>.yaml of the share dir
+            continue
+        default = launch.value(keyword(call, 'default_value'))
         assert f'{name}:={default}' in section or f'default {default}' in section, name
     for robot in launch.constants['ROBOTS']:
         assert f'config/{robot}.yaml' in section, robot

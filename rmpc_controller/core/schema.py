@@ -17,7 +17,8 @@ import math
 import numbers
 from typing import Any, ClassVar, Mapping, TypeVar
 
-__all__ = ['Config', 'ConfigError', 'Param', 'param', 'schema_of']
+__all__ = ['Config', 'ConfigError', 'Param', 'autostart_param', 'enable_odom_tf_param', 'param',
+           'schema_of', 'tf_frame_prefix_enable_param', 'tf_frame_prefix_param']
 
 
 class ConfigError(ValueError):
@@ -167,6 +168,30 @@ def param(default: Any, doc: str, **kwargs: Any) -> Any:
     """Dataclass field of a :class:`Config` with its :class:`Param` (arguments as Param's)."""
     p = Param(default, doc, **kwargs)
     return dataclasses.field(default=p.default, metadata={'param': p})
+
+
+def tf_frame_prefix_enable_param() -> Any:
+    """``tf_frame_prefix_enable``, as diff_drive_controller's (one definition for every node)."""
+    return param(True, 'prefix the frame ids (odometry, TF, frame checks) with '
+                 '`tf_frame_prefix`')
+
+
+def tf_frame_prefix_param() -> Any:
+    """``tf_frame_prefix``, as diff_drive_controller's."""
+    return param('', "prefix of the frame ids; empty: the node's namespace (under /rob1 "
+                 "'odom' is 'rob1/odom')")
+
+
+def enable_odom_tf_param() -> Any:
+    """``enable_odom_tf``, as diff_drive_controller's."""
+    return param(True, 'publish odom -> base_link on /tf (tf2_msgs/TFMessage); off where '
+                 'robot_localization publishes it')
+
+
+def autostart_param() -> Any:
+    """``autostart`` of a managed node, as Nav2's lifecycle manager's."""
+    return param(True, 'configure and activate the managed node at start (else through '
+                 '~/change_state)')
 
 
 C = TypeVar('C', bound='Config')

@@ -102,6 +102,8 @@ class CycleCounters:
     bus_errors: int = 0
     rejected_commands: int = 0
     late_cycles: int = 0  # cycles that started more than half a period late
+    e_stops: int = 0  # times the emergency stop was engaged
+    e_stop_rejected: int = 0  # commands rejected while the emergency stop was latched
 
 
 def mps_to_counts(speed: float, sign: int, config: BridgeConfig) -> int:
@@ -166,6 +168,11 @@ class DiffDriveBase:
         self.faults: list[str] = []
         self.fault_time: float | None = None
         self.want_enabled = False
+        # emergency stop (set_e_stop): engaged while the e-stop input says so; latched until
+        # enable() after its release (commands in between are rejected and counted)
+        self.e_stop_engaged = False
+        self.e_stop_latched = False
+        self.e_stop_reason = ''
         self.started = False
         self._started_time = clock()
         self._disable_time = clock()
@@ -220,20 +227,56 @@ class DiffDriveBase:
     # -- commands ----------------------------------------------------------------------------
 
     def set_command(self, v: float, omega: float) -> bool:
-        """Store a twist [m/s, rad/s] for the next cycles; reject (and count) NaN / inf."""
+        """Store a twist [m/s, rad/s] for the next cycles; reject (and count) NaN / inf.
+
+        While the e-stop is latched every command is rejected and counted
+        (``e_stop_rejected``).
+        """
         if not (math.isfinite(v) and math.isfinite(omega)):
             self.counters.rejected_commands += 1
             return False
         with self._lock:
+            if self.e_stop_latched:
+                self.counters.e_stop_rejected += 1
+                return False
             self._cmd = (float(v), float(omega))
             self._cmd_time = self._clock()
         return True
 
+    def set_e_stop(self, engaged: bool, reason: str = 'e_stop') -> None:
+        """Engage (quick stop of both drives, latched) or release the emergency stop.
+
+        Engaged: the wheels are commanded to zero at once, both drives are taken through
+        QUICK STOP ACTIVE (``quick_stop_deceleration``) to SWITCH ON DISABLED, and commands are
+        rejected. Released: the drives stay stopped until :meth:`enable`.
+        """
+        with self._lock:
+            if engaged:
+                if not self.e_stop_engaged:
+                    self.counters.e_stops += 1
+                    LOG.error('emergency stop engaged (%s): quick stop of both drives', reason)
+                self.e_stop_engaged = self.e_stop_latched = True
+                self.e_stop_reason = reason
+                self.want_enabled = False
+                self._cmd = None
+                self._wheel_cmd[:] = 0.0
+                for drive in self.drives:
+                    drive.set_target(Target.QUICK_STOP)
+            elif self.e_stop_engaged:
+                self.e_stop_engaged = False
+                LOG.warning('emergency stop released; the drives stay stopped until enable')
+
     def enable(self) -> tuple[bool, str]:
-        """Pursue OPERATION ENABLED on both drives (refused while a fault is latched)."""
+        """Pursue OPERATION ENABLED on both drives (refused while a fault or the e-stop is on).
+
+        A released e-stop is reset here (its latch cleared).
+        """
         with self._lock:
             if self.faults:
                 return False, 'faults latched, call reset_faults first: ' + '; '.join(self.faults)
+            if self.e_stop_engaged:
+                return False, f'emergency stop engaged ({self.e_stop_reason}): release it first'
+            self.e_stop_latched = False
             self.want_enabled = True
             self._wheel_cmd[:] = 0.0
             for drive in self.drives:
@@ -338,8 +381,12 @@ class DiffDriveBase:
                 if standstill or waited > cfg.stop_timeout:
                     drive.set_target(Target.DISABLED)
 
-    def cycle(self) -> None:
-        """One CAN cycle: checks, wheel commands, RPDOs, SYNC, TPDO wait, odometry."""
+    def cycle(self) -> bool:
+        """One CAN cycle: checks, wheel commands, RPDOs, SYNC, TPDO wait, odometry; True.
+
+        (True: a new state to publish, as :meth:`CanProcess.cycle
+        <rmpc_controller.drive.can_process.CanProcess.cycle>` says.)
+        """
         with self._lock:
             now = self._clock()
             self.counters.cycles += 1
@@ -378,6 +425,7 @@ class DiffDriveBase:
                 self.counters.missed_tpdo += 1
                 self.counters.consecutive_missed += 1
             self._update_odometry(self._clock())
+        return True
 
     def _update_odometry(self, now: float) -> None:
         cfg = self.config
@@ -446,6 +494,14 @@ class DiffDriveBase:
                 delay = next_time - self._clock()
                 if delay > 0:
                     time.sleep(delay)
+
+    def wait_until(self, predicate: Callable[[], bool], timeout: float) -> bool:
+        """Run real-time cycles until ``predicate()`` holds or ``timeout`` [s] passes."""
+        return self.run_until(predicate, timeout)
+
+    def drive_states(self) -> dict[str, str]:
+        """CiA 402 state of each drive by name ('unknown' before its first TPDO)."""
+        return {d.name: d.state.value if d.state else 'unknown' for d in self.drives}
 
     # -- shutdown ----------------------------------------------------------------------------
 
@@ -541,11 +597,15 @@ class DiffDriveBase:
             'faults': list(self.faults),
             'enabled': self.enabled,
             'want_enabled': self.want_enabled,
+            'e_stop': ('engaged' if self.e_stop_engaged else
+                       'released, waiting for enable' if self.e_stop_latched else 'off'),
+            'e_stop_reason': self.e_stop_reason,
             'counters': {
                 'cycles': c.cycles, 'sync_tx': c.sync_tx, 'rpdo_tx': c.rpdo_tx,
                 'missed_tpdo': c.missed_tpdo, 'bus_errors': c.bus_errors,
                 'error_frames': self.monitor.error_frames, 'rx_frames': self.monitor.rx_frames,
                 'rejected_commands': c.rejected_commands, 'late_cycles': c.late_cycles,
+                'e_stops': c.e_stops, 'e_stop_rejected': c.e_stop_rejected,
             },
             'sync_period_ms': self.period_stats(),
             'targets': list(self.targets),

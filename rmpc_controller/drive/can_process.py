@@ -13,7 +13,8 @@ safety checks, wheel commands, odometry) in a child process (multiprocessing ``s
 rclpy in it) and talks to it through two queues:
 
 * node -> loop: ``('cmd', v, omega)``, ``('config', BridgeConfig)``,
-  ``('call', id, name)`` for enable / disable / reset_faults / shutdown;
+  ``('e_stop', engaged, reason)``, ``('call', id, name)`` for enable / disable /
+  reset_faults / shutdown;
 * loop -> node: ``('state', ...)`` after every cycle (odometry, wheel angles and rates,
   targets, enabled, faults), ``('status', dict)`` every ``diagnostics_period``,
   ``('reply', id, result)``, ``('started',)`` or ``('error', kind, message)`` at start-up.
@@ -105,8 +106,9 @@ class CanProcess:
     (raises :class:`DriveStartupError` with the loop's message otherwise). ``cycle()`` takes
     the states the loop sent since the last call (True if there was one); ``odometry``,
     ``faults``, ``enabled``, ``targets``, ``wheel_angles()``, ``wheel_rates()`` and
-    ``status()`` are the latest of them. ``set_command``, ``enable``, ``disable``,
-    ``reset_faults``, ``shutdown`` and assigning ``config`` are forwarded.
+    ``status()`` are the latest of them. ``set_command``, ``set_e_stop``, ``enable``,
+    ``disable``, ``reset_faults``, ``shutdown`` and assigning ``config`` are forwarded;
+    ``wait_until`` and ``drive_states`` are as :class:`DiffDriveBase`'s.
     """
 
     def __init__(self, config: BridgeConfig) -> None:
@@ -122,6 +124,7 @@ class CanProcess:
         self._angles = (0.0, 0.0)
         self._rates = (0.0, 0.0)
         self._status: dict = {}
+        self._drive_states: dict[str, str] = {}
         self._dead = False
         self.priority_note = ''   # the loop's SCHED_FIFO outcome ('' at priority 0)
 
@@ -170,6 +173,24 @@ class CanProcess:
 
     def reset_faults(self) -> tuple[bool, str]:
         return self._call('reset_faults')
+
+    def set_e_stop(self, engaged: bool, reason: str = 'e_stop') -> None:
+        """Forward the emergency stop (:meth:`DiffDriveBase.set_e_stop`)."""
+        self._send(('e_stop', bool(engaged), str(reason)))
+
+    def wait_until(self, predicate, timeout: float) -> bool:
+        """Take the loop's states until ``predicate()`` holds or ``timeout`` [s] passes."""
+        deadline = time.monotonic() + timeout
+        while not predicate():
+            if time.monotonic() > deadline or self._dead:
+                return False
+            self._drain(block=0.01)
+            self.cycle()
+        return True
+
+    def drive_states(self) -> dict[str, str]:
+        """CiA 402 state of each drive by name, from the loop's latest state."""
+        return dict(self._drive_states)
 
     def shutdown(self) -> list[str]:
         """Safe CAN shutdown in the loop (zero, quick stop, disable, NMT stop); its report."""
@@ -234,12 +255,14 @@ class CanProcess:
             block = 0.0
             kind = msg[0]
             if kind == 'state':
-                _, pose, v, omega, t, updates, angles, rates, targets, enabled, faults = msg
+                state = msg[1]
                 odo = self.odometry
-                odo.pose, odo.v, odo.omega, odo.time, odo.updates = \
-                    np.array(pose), v, omega, t, updates
-                self._angles, self._rates, self.targets = angles, rates, targets
-                self.enabled, self.faults = enabled, faults
+                odo.pose, odo.v, odo.omega, odo.time, odo.updates = (
+                    np.array(state['pose']), state['v'], state['omega'], state['time'],
+                    state['updates'])
+                self._angles, self._rates = state['angles'], state['rates']
+                self.targets, self.enabled = state['targets'], state['enabled']
+                self.faults, self._drive_states = state['faults'], state['drives']
                 fresh = True
             elif kind == 'status':
                 self._status = msg[1]
@@ -272,10 +295,12 @@ def set_fifo_priority(priority: int, what: str = 'CAN loop') -> str:
 
 def _state(base) -> tuple:
     odo = base.odometry
-    return ('state', tuple(float(x) for x in odo.pose), float(odo.v), float(odo.omega),
-            float(odo.time), int(odo.updates), tuple(base.wheel_angles()),
-            tuple(base.wheel_rates()), tuple(base.targets), bool(base.enabled),
-            list(base.faults))
+    return ('state', {
+        'pose': tuple(float(x) for x in odo.pose), 'v': float(odo.v),
+        'omega': float(odo.omega), 'time': float(odo.time), 'updates': int(odo.updates),
+        'angles': tuple(base.wheel_angles()), 'rates': tuple(base.wheel_rates()),
+        'targets': tuple(base.targets), 'enabled': bool(base.enabled),
+        'faults': list(base.faults), 'drives': base.drive_states()})
 
 
 def _serve(base, msg: tuple, out) -> bool:
@@ -285,6 +310,8 @@ def _serve(base, msg: tuple, out) -> bool:
         base.set_command(msg[1], msg[2])
     elif kind == 'config':
         base.config = msg[1]
+    elif kind == 'e_stop':
+        base.set_e_stop(msg[1], msg[2])
     elif kind == 'call' and msg[2] in CALLS:
         result = getattr(base, msg[2])()
         out.put(('reply', msg[1], result))

@@ -15,7 +15,9 @@ from dataclasses import dataclass
 from typing import ClassVar
 
 from rmpc_controller.core.kinematics import counts_per_metre, counts_per_radian
-from rmpc_controller.core.schema import Config, ConfigError, Param, param, schema_of
+from rmpc_controller.core.schema import (autostart_param, Config, ConfigError,
+                                         enable_odom_tf_param, Param, param, schema_of,
+                                         tf_frame_prefix_enable_param, tf_frame_prefix_param)
 
 _COV6 = (1e-3, 1e-3, 1e6, 1e6, 1e6, 1e-2)
 _f = param
@@ -84,11 +86,17 @@ class BridgeConfig(Config):
                              lo=0.0, hi=30.0)
     zero_speed_threshold: float = _f(0.005, 'wheel speed regarded as standstill [m/s]',
                                      lo=0.0, hi=1.0)
-    auto_enable: bool = _f(True, 'enable the drives after start-up (else call ~/enable)')
+    auto_enable: bool = _f(True, 'activate enables the drives (else call ~/enable)')
+    autostart: bool = autostart_param()
+    e_stop_timeout: float = _f(0.0, 'e_stop silent this long counts as engaged [s] (as a '
+                               'twist_mux lock); 0: off', lo=0.0, hi=60.0)
     # ROS side (not used by the drive layer)
     use_stamped_cmd_vel: bool = _f(False, 'subscribe geometry_msgs/TwistStamped on cmd_vel')
     odom_frame_id: str = _f('odom', 'frame of the odometry')
     base_frame_id: str = _f('base_link', 'child frame of the odometry')
+    enable_odom_tf: bool = enable_odom_tf_param()
+    tf_frame_prefix_enable: bool = tf_frame_prefix_enable_param()
+    tf_frame_prefix: str = tf_frame_prefix_param()
     left_wheel_joint: str = _f('left_wheel_joint', 'joint name of the left wheel')
     right_wheel_joint: str = _f('right_wheel_joint', 'joint name of the right wheel')
     pose_covariance_diagonal: tuple[float, ...] = _f(

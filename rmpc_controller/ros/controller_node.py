@@ -22,8 +22,9 @@ from nav_msgs.msg import Odometry, Path
 import numpy as np
 from rcl_interfaces.msg import SetParametersResult
 from rclpy.duration import Duration
-from rclpy.node import Node
+from rclpy.lifecycle import LifecycleNode, LifecycleState, TransitionCallbackReturn
 from rclpy.qos import QoSProfile
+from rclpy.qos_overriding_options import QoSOverridingOptions
 from std_msgs.msg import Float64MultiArray
 from std_srvs.srv import Trigger
 
@@ -34,6 +35,7 @@ from rmpc_controller.core.record import DEBUG_LABELS, TickRecord
 from rmpc_controller.core.rmpc import RMPC
 from rmpc_controller.ros import conversions as conv
 from rmpc_controller.ros.entry import run_node
+from rmpc_controller.ros.names import frame_prefix, hardware_id
 from rmpc_controller.ros.params import NODE_PARAMS, READ_ONLY, build, declare_all
 
 #: ``~/debug`` labels (``layout.dim[0].label``), from ``core.record.DEBUG_COLUMNS``
@@ -52,23 +54,38 @@ class NodeState(str, Enum):
     CANCELLED = 'cancelled'         # goal dropped by ~/cancel
     GOAL_REACHED = 'goal reached'   # goal dropped on arrival
     STALLED = 'stalled'             # goal dropped: the wheels did not follow the commands
+    INACTIVE = 'inactive'           # lifecycle: not active, zero command sent, no goal
 
     def __str__(self) -> str:
         return self.value
 
 
-class RmpcNode(Node):
-    """The controller node (see the module docstring and the README's topic table)."""
+class RmpcNode(LifecycleNode):
+    """The controller node (see the module docstring and the README's topic table).
+
+    A managed node: ``configure`` builds the controller and warms its solver up,
+    ``activate`` starts control, ``deactivate`` sends a zero Twist, drops the goal and holds,
+    ``cleanup`` frees the controller, ``shutdown`` sends a zero Twist. With ``autostart``
+    (default) the constructor configures and activates.
+    """
 
     def __init__(self, **kwargs: Any) -> None:
         super().__init__('rmpc_node', **kwargs)
-        declare_all(self)
+        declare_all(self, cli_args=kwargs.get('cli_args'))
         names = [*self._schema_names()]
         self.cfg, self.p = build({n: self.get_parameter(n).value for n in names})
-        self.add_on_set_parameters_callback(self._on_set_parameters)
+        prefix = frame_prefix(self.p.tf_frame_prefix_enable, self.p.tf_frame_prefix,
+                              self.get_namespace())
+        self.odom_frame_id = prefix + self.p.odom_frame_id
+        self.base_frame_id = prefix + self.p.base_frame_id
+        self.hardware_id = hardware_id(self.get_fully_qualified_name(), 'rmpc_controller')
         qos = QoSProfile(depth=self.p.qos_depth)
-        self.create_subscription(Odometry, 'odom', self._on_odom, qos)
-        self.create_subscription(PoseStamped, 'goal_pose', self._on_goal, qos)
+        overridable = QoSOverridingOptions.with_default_policies()
+        self.create_subscription(Odometry, 'odom', self._on_odom, qos,
+                                 qos_overriding_options=overridable)
+        self.create_subscription(PoseStamped, 'goal_pose', self._on_goal, qos,
+                                 qos_overriding_options=overridable)
+        self.add_on_set_parameters_callback(self._on_set_parameters)
         self.cmd_pub = self.create_publisher(
             TwistStamped if self.p.use_stamped_cmd_vel else Twist, 'cmd_vel', qos)
         self.path_pub = self.create_publisher(Path, '~/predicted_path', qos)
@@ -76,8 +93,8 @@ class RmpcNode(Node):
         self.diag_pub = self.create_publisher(DiagnosticArray, '/diagnostics', qos)
         self.create_service(Trigger, '~/cancel', self._on_cancel)
         self.thread_priority = self.p.thread_priority  # applied by the entry point
-        self.rmpc = RMPC(self.cfg)
-        self._warm_up()
+        self.rmpc: RMPC | None = None
+        self.active = False
         self.goal: np.ndarray | None = None
         self.goal_time = None
         self.goal_fresh = False
@@ -99,8 +116,49 @@ class RmpcNode(Node):
         # odometry watchdog between ticks: a stale odometry stops the robot within
         # odom_timeout + ODOM_WATCHDOG, not + one MPC period
         self.create_timer(ODOM_WATCHDOG, self._watch_odometry)
-        self.get_logger().info(f'rmpc_node ready: period {self.cfg.period} s, solver '
-                               f'{self.cfg.solver}, robust {self.cfg.robust}')
+        if self.p.autostart:
+            self.trigger_configure()
+            self.trigger_activate()
+
+    # ----------------------------------------------------------------- lifecycle
+    def on_configure(self, state: LifecycleState) -> TransitionCallbackReturn:
+        """Build the controller and warm its solver up."""
+        self.rmpc = RMPC(self.cfg)
+        self._warm_up()
+        self.state = NodeState.IDLE
+        self.get_logger().info(f'rmpc_node configured: period {self.cfg.period} s, solver '
+                               f'{self.cfg.solver}, robust {self.cfg.robust}, odometry frame '
+                               f"'{self.odom_frame_id}'")
+        return TransitionCallbackReturn.SUCCESS
+
+    def on_activate(self, state: LifecycleState) -> TransitionCallbackReturn:
+        """Start control: goals are taken and the MPC ticks."""
+        self.active = True
+        return TransitionCallbackReturn.SUCCESS
+
+    def on_deactivate(self, state: LifecycleState) -> TransitionCallbackReturn:
+        """Zero Twist, goal dropped; the robot holds until activated and given a goal."""
+        self._drop_goal(NodeState.INACTIVE)
+        self.active = False
+        return TransitionCallbackReturn.SUCCESS
+
+    def on_cleanup(self, state: LifecycleState) -> TransitionCallbackReturn:
+        """Free the controller."""
+        self.rmpc = None
+        self.state = NodeState.INACTIVE
+        return TransitionCallbackReturn.SUCCESS
+
+    def on_shutdown(self, state: LifecycleState) -> TransitionCallbackReturn:
+        """A zero Twist, from any state."""
+        if self.active or self.goal is not None:
+            self._drop_goal(NodeState.INACTIVE)
+        self.active = False
+        return TransitionCallbackReturn.SUCCESS
+
+    @property
+    def lifecycle_state(self) -> str:
+        """The lifecycle state's label ('unconfigured', 'inactive', 'active', 'finalized')."""
+        return self._state_machine.current_state[1]
 
     def _warm_up(self) -> None:
         """Run one throw-away tick so that the first real one is not slow.
@@ -125,6 +183,9 @@ class RmpcNode(Node):
     # ----------------------------------------------------------------- parameters
     def _on_set_parameters(self, params) -> SetParametersResult:
         values = {n: self.get_parameter(n).value for n in self._schema_names()}
+        params = [prm for prm in params if prm.name in values]
+        if not params:
+            return SetParametersResult(successful=True)
         for prm in params:
             if prm.name in READ_ONLY:
                 return SetParametersResult(successful=False,
@@ -135,7 +196,8 @@ class RmpcNode(Node):
         except ConfigError as e:
             return SetParametersResult(successful=False, reason=str(e))
         self.cfg, self.p = cfg, node
-        self.rmpc = RMPC(cfg)
+        if self.rmpc is not None:
+            self.rmpc = RMPC(cfg)
         self.goal_fresh = True   # restart the goal's excitation with the new parameters
         return SetParametersResult(successful=True)
 
@@ -146,9 +208,9 @@ class RmpcNode(Node):
             twist = conv.twist_to_vw(msg.twist.twist)
             if not all(map(math.isfinite, twist)):
                 raise ValueError(f'odometry twist (v, omega) = {twist} is not finite')
-            if msg.header.frame_id and msg.header.frame_id != self.p.odom_frame_id:
+            if msg.header.frame_id and msg.header.frame_id != self.odom_frame_id:
                 raise ValueError(f"odometry frame '{msg.header.frame_id}' is not "
-                                 f"odom_frame_id '{self.p.odom_frame_id}'")
+                                 f"the odometry frame '{self.odom_frame_id}'")
         except ValueError as e:
             self.counters['rejected_odom'] += 1
             self.get_logger().warn(f'odometry rejected: {e}', throttle_duration_sec=1.0)
@@ -160,9 +222,11 @@ class RmpcNode(Node):
 
     def _on_goal(self, msg: PoseStamped) -> None:
         try:
-            if msg.header.frame_id != self.p.odom_frame_id:
+            if not self.active:
+                raise ValueError(f'the controller is {self.lifecycle_state}, not active')
+            if msg.header.frame_id != self.odom_frame_id:
                 raise ValueError(f"goal frame '{msg.header.frame_id}' is not the odometry "
-                                 f"frame '{self.p.odom_frame_id}' (no tf2 transform is done)")
+                                 f"frame '{self.odom_frame_id}' (no tf2 transform is done)")
             goal = conv.pose_from_msg(msg.pose)
             self._check_goal_bounds(goal)
         except ValueError as e:
@@ -235,7 +299,7 @@ class RmpcNode(Node):
         self._publish_cmd(0.0, 0.0)
 
     def _tick(self) -> None:
-        if self.goal is None:
+        if self.goal is None or not self.active:
             return
         now = self.get_clock().now()
         if self._odometry_stale(now):
@@ -279,7 +343,7 @@ class RmpcNode(Node):
             if debug:
                 self.debug_pub.publish(conv.debug_array(tick))
             if path:
-                self.path_pub.publish(conv.predicted_path(tick, self.goal, self.p.odom_frame_id,
+                self.path_pub.publish(conv.predicted_path(tick, self.goal, self.odom_frame_id,
                                                           now.to_msg(), self.cfg.period))
 
     def _stalled(self, now, stopped: bool) -> bool:
@@ -323,7 +387,7 @@ class RmpcNode(Node):
         if self.p.use_stamped_cmd_vel:
             msg = TwistStamped()
             msg.header.stamp = self.get_clock().now().to_msg()
-            msg.header.frame_id = self.p.base_frame_id
+            msg.header.frame_id = self.base_frame_id
             msg.twist = twist
             self.cmd_pub.publish(msg)
         else:
@@ -346,8 +410,8 @@ class RmpcNode(Node):
 
     def _publish_diagnostics(self) -> None:
         st = DiagnosticStatus()
-        st.name = f'{self.get_name()}: RMPC controller'
-        st.hardware_id = 'rmpc_controller'
+        st.name = f'{self.get_fully_qualified_name()}: RMPC controller'
+        st.hardware_id = self.hardware_id
         rec = self.last_record
         if self.state in (NodeState.STALE, NodeState.ERROR, NodeState.STALLED):
             st.level = DiagnosticStatus.ERROR
@@ -363,7 +427,8 @@ class RmpcNode(Node):
             st.level = DiagnosticStatus.OK
             st.message = self.state.value
         p50, p99 = self.tick_time_percentiles()
-        values = {'state': self.state.value, 'tick_time_ms_p50': f'{p50 * 1e3:.3f}',
+        values = {'state': self.state.value, 'lifecycle': self.lifecycle_state,
+                  'tick_time_ms_p50': f'{p50 * 1e3:.3f}',
                   'tick_time_ms_p99': f'{p99 * 1e3:.3f}', 'solver': self.cfg.solver,
                   **{f'tick_period_ms_{k}': f'{v * 1e3:.3f}' for k, v in
                      zip(('p50', 'p99', 'max'), self.tick_period_stats())},

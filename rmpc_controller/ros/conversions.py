@@ -107,8 +107,11 @@ def bridge_diagnostics(prefix: str, hardware_id: str, status: dict) -> list[Diag
     out = []
     faults = status['faults']
     counters = status['counters']
+    e_stop = status.get('e_stop', 'off')
     if faults:
         level, message = ERROR, 'FAULT: ' + '; '.join(faults)
+    elif e_stop != 'off':
+        level, message = WARN, f"EMERGENCY STOP {e_stop} ({status.get('e_stop_reason', '')})"
     elif not status['enabled']:
         level, message = WARN, 'drives not enabled'
     else:
@@ -118,6 +121,7 @@ def bridge_diagnostics(prefix: str, hardware_id: str, status: dict) -> list[Diag
     bridge.values = [_kv(k, v) for k, v in counters.items()]
     bridge.values += [_kv('enabled', status['enabled']),
                       _kv('want_enabled', status['want_enabled']),
+                      _kv('e_stop', e_stop), _kv('lifecycle', status.get('lifecycle', '')),
                       _kv('target_left', status['targets'][0]),
                       _kv('target_right', status['targets'][1])]
     bridge.values += [_kv(f'sync_period_ms_{k}', f'{v:.3f}')

@@ -18,10 +18,12 @@ import numpy as np
 from rcl_interfaces.msg import SetParametersResult
 from rclpy.node import Node
 
-from rmpc_controller.core.schema import Config, ConfigError, param
+from rmpc_controller.core.schema import (Config, ConfigError, param, tf_frame_prefix_enable_param,
+                                         tf_frame_prefix_param)
 from rmpc_controller.drive.can_process import CanLoopError
 from rmpc_controller.ros import conversions
 from rmpc_controller.ros.entry import early_thread_priority, run_node
+from rmpc_controller.ros.names import frame_prefix, hardware_id
 from rmpc_controller.ros.params import declare_parameters
 from rmpc_controller.sim.plant import RoadConditions
 from rmpc_controller.sim.road import Road, RoadSpec
@@ -75,6 +77,8 @@ class DriveSimConfig(Config):
                              choices=('', 'emcy', 'mute'))
     rated_acceleration: float = param(0.0, "drives' peak acceleration [counts/s^2] "
                                       '(0: the drive model default)', lo=0.0, hi=1e9)
+    tf_frame_prefix_enable: bool = tf_frame_prefix_enable_param()
+    tf_frame_prefix: str = tf_frame_prefix_param()
 
     def road(self) -> Road:
         """Return the road of the ``road_*`` parameters."""
@@ -108,9 +112,14 @@ class DriveSimNode(Node):
                  own_process: bool = False, **kwargs: Any) -> None:
         super().__init__('rmpc_drive_sim', **kwargs)
         values = declare_parameters(self, DriveSimConfig.schema(),
-                                    read_only=set(DriveSimConfig.schema()) - set(FAULT_PARAMS))
+                                    read_only=set(DriveSimConfig.schema()) - set(FAULT_PARAMS),
+                                    cli_args=kwargs.get('cli_args'))
         cfg = DriveSimConfig.from_dict(values)
         p = cfg.to_dict()
+        prefix = frame_prefix(cfg.tf_frame_prefix_enable, cfg.tf_frame_prefix,
+                              self.get_namespace())
+        self.frames = (prefix + 'odom', prefix + 'base_link')
+        self.hardware_id = hardware_id(self.get_fully_qualified_name(), 'simulation')
         if conditions is None:
             try:
                 conditions = cfg.road()
@@ -182,8 +191,9 @@ class DriveSimNode(Node):
                   for name, codes in self.emcy_sent().items()}
         stats = (self.sim_process and self.sim_process.road_stats) or road_stats(self.road)
         values.update({k: v if isinstance(v, str) else f'{v:.6g}' for k, v in stats.items()})
-        st = DiagnosticStatus(level=DiagnosticStatus.OK, name=f'{self.get_name()}: simulated '
-                              'drives', message='simulating', hardware_id='simulation')
+        st = DiagnosticStatus(level=DiagnosticStatus.OK, name=f'{self.get_fully_qualified_name()}: '
+                              'simulated drives', message='simulating',
+                              hardware_id=self.hardware_id)
         st.values = conversions.key_values(values)
         msg = DiagnosticArray()
         msg.header.stamp = self.get_clock().now().to_msg()
@@ -201,7 +211,7 @@ class DriveSimNode(Node):
         else:
             plant = self.sim.plant
         self.truth_pub.publish(conversions.odometry_msg(
-            self.get_clock().now().to_msg(), 'odom', 'base_link', plant.pose, plant.v,
+            self.get_clock().now().to_msg(), *self.frames, plant.pose, plant.v,
             plant.omega, [0.0] * 6, [0.0] * 6))
 
     def destroy_node(self) -> None:

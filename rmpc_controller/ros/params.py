@@ -24,13 +24,16 @@ Descriptor rule (ROS ranges are closed and need both bounds):
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Any, ClassVar, Collection, Mapping
+from typing import Any, ClassVar, Collection, Mapping, Sequence
 
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
 from rclpy.exceptions import InvalidParameterTypeException, InvalidParameterValueException
 
 from rmpc_controller.core.config import ControllerConfig, controller_schema
-from rmpc_controller.core.schema import Config, ConfigError, Param, param, schema_of
+from rmpc_controller.core.schema import (autostart_param, Config, ConfigError, Param, param,
+                                         schema_of, tf_frame_prefix_enable_param,
+                                         tf_frame_prefix_param)
+from rmpc_controller.ros.names import warn_unused_params_files
 
 
 def descriptor(name: str, p: Param, *, read_only: bool = False) -> ParameterDescriptor:
@@ -54,7 +57,8 @@ def descriptor(name: str, p: Param, *, read_only: bool = False) -> ParameterDesc
 
 
 def declare_parameters(node, schema: Mapping[str, Param], *,
-                       read_only: bool | Collection[str] = ()) -> dict[str, Any]:
+                       read_only: bool | Collection[str] = (),
+                       cli_args: Sequence[str] | None = None) -> dict[str, Any]:
     """Declare every parameter of ``schema`` on ``node``; return name -> checked value.
 
     Parameters
@@ -65,6 +69,10 @@ def declare_parameters(node, schema: Mapping[str, Param], *,
         The parameters, e.g. ``BridgeConfig.schema()``.
     read_only : bool or collection of str
         ``True``: all read-only; else the names of the read-only ones.
+    cli_args : sequence of str, optional
+        The node's own command-line arguments: with the process's, their ``--params-file``
+        files are checked to give the node at least one parameter (else a warning names the
+        file and the node, :func:`~rmpc_controller.ros.names.warn_unused_params_files`).
 
     Raises
     ------
@@ -84,6 +92,7 @@ def declare_parameters(node, schema: Mapping[str, Param], *,
             raise ConfigError(f'{name} (={value!r}) must be of the type of {default!r}: '
                               f'{e}') from None
         values[name] = p.check(name, node.get_parameter(name).value)
+    warn_unused_params_files(node, schema, cli_args)
     return values
 
 
@@ -114,6 +123,9 @@ class NodeParams(Config):
     base_frame_id: str = param('base_link', 'frame_id of a stamped cmd_vel', nonempty=True)
     odom_frame_id: str = param('odom', 'frame of the odometry; goals must be in this frame',
                                nonempty=True)
+    tf_frame_prefix_enable: bool = tf_frame_prefix_enable_param()
+    tf_frame_prefix: str = tf_frame_prefix_param()
+    autostart: bool = autostart_param()
     qos_depth: int = param(10, 'history depth of all topics', lo=1, hi=1000)
     debug_topics: bool = param(True, 'publish ~/predicted_path and ~/debug (each built only '
                                'while it has a subscriber)')
@@ -123,12 +135,14 @@ class NodeParams(Config):
 
 NODE_PARAMS: dict[str, Param] = schema_of(NodeParams)
 READ_ONLY = frozenset({'qos_depth', 'use_stamped_cmd_vel', 'debug_topics', 'period',
-                       'thread_priority'})
+                       'thread_priority', 'tf_frame_prefix_enable', 'tf_frame_prefix',
+                       'autostart'})
 
 
-def declare_all(node) -> None:
+def declare_all(node, cli_args: Sequence[str] | None = None) -> None:
     """Declare every controller and node parameter on ``node`` (:func:`declare_parameters`)."""
-    declare_parameters(node, {**controller_schema(), **NODE_PARAMS}, read_only=READ_ONLY)
+    declare_parameters(node, {**controller_schema(), **NODE_PARAMS}, read_only=READ_ONLY,
+                       cli_args=cli_args)
 
 
 def build(values: Mapping[str, Any]) -> tuple[ControllerConfig, NodeParams]:

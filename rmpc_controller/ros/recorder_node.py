@@ -29,10 +29,10 @@ from rmpc_controller.io.bagio import CrashSafeBagWriter
 from rmpc_controller.ros.entry import run_node
 from rmpc_controller.ros.params import declare_parameters
 
-#: the topics of a run (controller, bridge, simulated drives)
-DEFAULT_TOPICS = ('/goal_pose', '/odom', '/cmd_vel', '/rmpc_node/debug',
-                  '/rmpc_node/predicted_path', '/joint_states', '/diagnostics',
-                  '/rmpc_drive_sim/ground_truth')
+#: the topics of a run (controller, bridge, simulated drives); relative, so that under a
+#: namespace they are the robot's own (``/diagnostics`` and ``/tf`` are shared by every robot)
+DEFAULT_TOPICS = ('goal_pose', 'odom', 'cmd_vel', 'rmpc_node/debug', 'rmpc_node/predicted_path',
+                  'joint_states', '/diagnostics', '/tf', 'rmpc_drive_sim/ground_truth')
 
 
 @dataclass(frozen=True)
@@ -68,7 +68,8 @@ class RecorderNode(Node):
     def __init__(self, **kwargs: Any) -> None:
         super().__init__('rmpc_record', **kwargs)
         cfg = RecorderConfig.from_dict(
-            declare_parameters(self, RecorderConfig.schema(), read_only=True))
+            declare_parameters(self, RecorderConfig.schema(), read_only=True,
+                               cli_args=kwargs.get('cli_args')))
         self.topics = [self.resolve_topic_name(t) for t in cfg.topics if t]
         if not self.topics:
             raise ValueError('topics (=[]) must name at least one topic')

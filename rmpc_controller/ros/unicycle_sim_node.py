@@ -2,7 +2,8 @@
 
 Subscribes ``cmd_vel`` (Twist, or TwistStamped with ``use_stamped_cmd_vel``), integrates the
 exact unicycle with the latest command (saturated curvature-preserving at v_max, omega_max)
-on a timer and publishes ``odom`` (nav_msgs/Odometry, ``odom`` -> ``base_link``).  A command
+on a timer and publishes ``odom`` (nav_msgs/Odometry, ``odom`` -> ``base_link`` with the frame
+prefix) and the same transform on ``/tf`` (``enable_odom_tf``).  A command
 older than ``cmd_vel_timeout`` counts as zero.  No CAN, no drives: for the full stack use
 the CAN bridge with the simulated Elmo drives.
 """
@@ -18,11 +19,15 @@ from geometry_msgs.msg import Twist, TwistStamped
 from nav_msgs.msg import Odometry
 import numpy as np
 from rclpy.node import Node
+from rclpy.qos_overriding_options import QoSOverridingOptions
 
 from rmpc_controller.core.kinematics import integrate_unicycle, saturate_curvature
-from rmpc_controller.core.schema import Config, ConfigError, param
+from rmpc_controller.core.schema import (Config, ConfigError, enable_odom_tf_param, param,
+                                         tf_frame_prefix_enable_param, tf_frame_prefix_param)
 from rmpc_controller.ros import conversions as conv
 from rmpc_controller.ros.entry import run_node
+from rmpc_controller.ros.names import frame_prefix
+from rmpc_controller.ros.odom_tf import create_tf_publisher, odom_tf_message
 from rmpc_controller.ros.params import declare_parameters
 
 
@@ -40,12 +45,18 @@ class UnicycleSimConfig(Config):
     cmd_vel_timeout: float = param(0.5, 'a command older than this counts as zero [s]',
                                    lo=0.01, hi=60.0)
     use_stamped_cmd_vel: bool = param(False, 'subscribe geometry_msgs/TwistStamped on cmd_vel')
+    odom_frame_id: str = param('odom', 'frame of the odometry', nonempty=True)
+    base_frame_id: str = param('base_link', 'child frame of the odometry', nonempty=True)
+    enable_odom_tf: bool = enable_odom_tf_param()
+    tf_frame_prefix_enable: bool = tf_frame_prefix_enable_param()
+    tf_frame_prefix: str = tf_frame_prefix_param()
 
     KIND: ClassVar[str] = 'unicycle simulator'
 
 
 #: read only at start-up
-READ_ONLY = frozenset({'rate', 'start', 'use_stamped_cmd_vel'})
+READ_ONLY = frozenset({'rate', 'start', 'use_stamped_cmd_vel', 'odom_frame_id', 'base_frame_id',
+                       'enable_odom_tf', 'tf_frame_prefix_enable', 'tf_frame_prefix'})
 
 
 class UnicycleSim(Node):
@@ -54,8 +65,14 @@ class UnicycleSim(Node):
     def __init__(self, **kwargs: Any) -> None:
         super().__init__('rmpc_unicycle_sim', **kwargs)
         cfg = UnicycleSimConfig.from_dict(
-            declare_parameters(self, UnicycleSimConfig.schema(), read_only=READ_ONLY))
+            declare_parameters(self, UnicycleSimConfig.schema(), read_only=READ_ONLY,
+                               cli_args=kwargs.get('cli_args')))
         rate = cfg.rate
+        prefix = frame_prefix(cfg.tf_frame_prefix_enable, cfg.tf_frame_prefix,
+                              self.get_namespace())
+        self.odom_frame_id = prefix + cfg.odom_frame_id
+        self.base_frame_id = prefix + cfg.base_frame_id
+        self.tf_pub = create_tf_publisher(self) if cfg.enable_odom_tf else None
         self.pose = np.array(cfg.start, float)
         self.steps = 0
         self.commands = 0     # commands received
@@ -63,7 +80,8 @@ class UnicycleSim(Node):
         self.cmd_time = None
         self.twist = (0.0, 0.0)   # (v, omega) of the last step
         self.create_subscription(TwistStamped if cfg.use_stamped_cmd_vel else Twist, 'cmd_vel',
-                                 self._on_cmd, 10)
+                                 self._on_cmd, 10,
+                                 qos_overriding_options=QoSOverridingOptions.with_default_policies())
         self.odom_pub = self.create_publisher(Odometry, 'odom', 10)
         if rate > 0.0:
             self.create_timer(1.0 / rate, lambda: self.step(1.0 / rate))
@@ -88,14 +106,18 @@ class UnicycleSim(Node):
         self.twist = (float(v), float(w))
         self.steps += 1
         if publish:
-            self.odom_pub.publish(self.odometry())
+            msg = self.odometry()
+            self.odom_pub.publish(msg)
+            if self.tf_pub is not None:
+                self.tf_pub.publish(odom_tf_message(msg.header.stamp, self.odom_frame_id,
+                                                    self.base_frame_id, self.pose))
 
     def odometry(self, v: float | None = None, w: float | None = None) -> Odometry:
         """Odometry message of the current pose and (default) the last step's twist."""
         v = self.twist[0] if v is None else v
         w = self.twist[1] if w is None else w
-        return conv.odometry_msg(self.get_clock().now().to_msg(), 'odom', 'base_link',
-                                 self.pose, v, w, [1e-4] * 6, [1e-4] * 6)
+        return conv.odometry_msg(self.get_clock().now().to_msg(), self.odom_frame_id,
+                                 self.base_frame_id, self.pose, v, w, [1e-4] * 6, [1e-4] * 6)
 
 
 def main(args: list[str] | None = None) -> int:

@@ -84,12 +84,18 @@ def _check_keys(where: str, keys, allowed: set[str]) -> None:
 
 
 def robot_params(robot: str) -> dict[str, dict[str, Any]]:
-    """Node name -> ROS parameters of config/<robot>.yaml (config/rob1.yaml if it is absent)."""
+    """Node name -> ROS parameters of config/<robot>.yaml (config/rob1.yaml if it is absent).
+
+    The file's sections are keyed ``/**/<node>`` so that they apply under any namespace;
+    the keys returned are the bare node names.
+    """
     path = config_dir() / f'{robot}.yaml'
     if not path.is_file():
         path = config_dir() / 'rob1.yaml'
     data = yaml.safe_load(path.read_text()) or {}
-    return {node: dict((sec or {}).get('ros__parameters', {})) for node, sec in data.items()}
+    # sections keyed '/**/<node>' (any namespace) are returned under the node's name
+    return {node.rsplit('/', 1)[-1]: dict((sec or {}).get('ros__parameters', {}))
+            for node, sec in data.items()}
 
 
 def controller_params(robot: str) -> dict[str, Any]:
