@@ -15,9 +15,17 @@ from dataclasses import dataclass
 from typing import ClassVar
 
 from rmpc_controller.core.kinematics import counts_per_metre, counts_per_radian
-from rmpc_controller.core.schema import (autostart_param, Config, ConfigError,
-                                         enable_odom_tf_param, Param, param, schema_of,
-                                         tf_frame_prefix_enable_param, tf_frame_prefix_param)
+from rmpc_controller.core.schema import (
+    Config,
+    ConfigError,
+    Param,
+    autostart_param,
+    enable_odom_tf_param,
+    param,
+    schema_of,
+    tf_frame_prefix_enable_param,
+    tf_frame_prefix_param,
+)
 
 _COV6 = (1e-3, 1e-3, 1e6, 1e6, 1e6, 1e-2)
 _f = param

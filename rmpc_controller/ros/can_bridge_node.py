@@ -221,7 +221,7 @@ class CanBridgeNode(LifecycleNode):
         return TransitionCallbackReturn.SUCCESS
 
     def on_error(self, state: LifecycleState) -> TransitionCallbackReturn:
-        """A transition raised: stop the drives, back to unconfigured."""
+        """Stop the drives after a transition raised; back to unconfigured."""
         self.active = False
         self._stop_base()
         return TransitionCallbackReturn.SUCCESS

@@ -149,7 +149,7 @@ class RmpcNode(LifecycleNode):
         return TransitionCallbackReturn.SUCCESS
 
     def on_shutdown(self, state: LifecycleState) -> TransitionCallbackReturn:
-        """A zero Twist, from any state."""
+        """Send a zero Twist, from any state."""
         if self.active or self.goal is not None:
             self._drop_goal(NodeState.INACTIVE)
         self.active = False

@@ -18,8 +18,13 @@ import numpy as np
 from rcl_interfaces.msg import SetParametersResult
 from rclpy.node import Node
 
-from rmpc_controller.core.schema import (Config, ConfigError, param, tf_frame_prefix_enable_param,
-                                         tf_frame_prefix_param)
+from rmpc_controller.core.schema import (
+    Config,
+    ConfigError,
+    param,
+    tf_frame_prefix_enable_param,
+    tf_frame_prefix_param,
+)
 from rmpc_controller.drive.can_process import CanLoopError
 from rmpc_controller.ros import conversions
 from rmpc_controller.ros.entry import early_thread_priority, run_node
@@ -191,8 +196,8 @@ class DriveSimNode(Node):
                   for name, codes in self.emcy_sent().items()}
         stats = (self.sim_process and self.sim_process.road_stats) or road_stats(self.road)
         values.update({k: v if isinstance(v, str) else f'{v:.6g}' for k, v in stats.items()})
-        st = DiagnosticStatus(level=DiagnosticStatus.OK, name=f'{self.get_fully_qualified_name()}: '
-                              'simulated drives', message='simulating',
+        st = DiagnosticStatus(level=DiagnosticStatus.OK, message='simulating',
+                              name=f'{self.get_fully_qualified_name()}: simulated drives',
                               hardware_id=self.hardware_id)
         st.values = conversions.key_values(values)
         msg = DiagnosticArray()

@@ -17,7 +17,7 @@ import yaml
 
 
 def frame_prefix(enable: bool, prefix: str, namespace: str) -> str:
-    """The prefix of the node's frame ids, diff_drive_controller's rule.
+    """Return the prefix of the node's frame ids (diff_drive_controller's rule).
 
     Off (``enable`` false): ``''``. On: ``prefix``, or the node's ``namespace`` when
     ``prefix`` is empty; without a leading ``/`` and with a trailing one, so that under
@@ -31,7 +31,7 @@ def frame_prefix(enable: bool, prefix: str, namespace: str) -> str:
 
 
 def section_matches(key: str, fully_qualified_name: str) -> bool:
-    """True when the parameter-file section ``key`` applies to the node (rcl's rule)."""
+    """Return whether the parameter-file section ``key`` applies to the node (rcl's rule)."""
     if key == '/**':
         return True
     want = [s for s in key.strip('/').split('/') if s]
@@ -47,7 +47,7 @@ def section_matches(key: str, fully_qualified_name: str) -> bool:
 
 
 def params_files(argv: Iterable[str] | None) -> list[str]:
-    """The ``--params-file`` arguments of a command line's ``--ros-args`` part."""
+    """Return the ``--params-file`` arguments of a command line's ``--ros-args`` part."""
     out, ros, args = [], False, list(argv or ())
     for i, arg in enumerate(args):
         if arg == '--ros-args':
@@ -60,7 +60,7 @@ def params_files(argv: Iterable[str] | None) -> list[str]:
 
 
 def names_in_file(path: str, fully_qualified_name: str) -> set[str]:
-    """Parameter names that the file gives the node (empty if it cannot be read)."""
+    """Return the parameter names that the file gives the node (empty if unreadable)."""
     try:
         data = yaml.safe_load(Path(path).read_text()) or {}
     except (OSError, yaml.YAMLError):
@@ -87,7 +87,7 @@ def _flatten(params: dict, prefix: str = '') -> set[str]:
 
 def unused_params_files(argv: Sequence[str] | None, fully_qualified_name: str,
                         declared: Iterable[str]) -> list[str]:
-    """The ``--params-file`` files of ``argv`` that give none of the ``declared`` parameters."""
+    """Return the ``--params-file`` files of ``argv`` giving none of ``declared``."""
     declared = set(declared)
     return [f for f in params_files(argv)
             if not names_in_file(f, fully_qualified_name) & declared]
@@ -114,7 +114,7 @@ def warn_unused_params_files(node, declared: Iterable[str],
 
 
 def hardware_id(fully_qualified_name: str, device: str) -> str:
-    """A diagnostics hardware_id unique per robot: the node's namespace, then the device."""
+    """Return a diagnostics hardware_id unique per robot: the namespace, then the device."""
     namespace = fully_qualified_name.rsplit('/', 1)[0].strip('/')
     return f'{namespace}/{device}' if namespace else device
 

@@ -29,18 +29,18 @@ def tf_message_class():
     except ImportError as e:
         raise ConfigError(
             f'enable_odom_tf (=true) needs tf2_msgs, which cannot be imported ({e}): install '
-            "it (apt: ros-jazzy-tf2-msgs; development: scripts/setup.sh builds it) or set "
+            'it (apt: ros-jazzy-tf2-msgs; development: scripts/setup.sh builds it) or set '
             'enable_odom_tf false') from None
     return TFMessage
 
 
 def create_tf_publisher(node):
-    """The node's publisher on ``/tf`` (ConfigError when tf2_msgs is missing)."""
+    """Return the node's publisher on ``/tf`` (ConfigError when tf2_msgs is missing)."""
     return node.create_publisher(tf_message_class(), TF_TOPIC, TF_QOS)
 
 
 def odom_tf_message(stamp: Time, frame_id: str, child_frame_id: str, pose: Sequence[float]):
-    """TFMessage of one transform ``frame_id`` -> ``child_frame_id`` at the planar ``pose``."""
+    """Return the TFMessage of the transform ``frame_id`` -> ``child_frame_id`` at ``pose``."""
     t = TransformStamped()
     t.header.stamp = stamp
     t.header.frame_id = frame_id

@@ -30,9 +30,16 @@ from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescri
 from rclpy.exceptions import InvalidParameterTypeException, InvalidParameterValueException
 
 from rmpc_controller.core.config import ControllerConfig, controller_schema
-from rmpc_controller.core.schema import (autostart_param, Config, ConfigError, Param, param,
-                                         schema_of, tf_frame_prefix_enable_param,
-                                         tf_frame_prefix_param)
+from rmpc_controller.core.schema import (
+    Config,
+    ConfigError,
+    Param,
+    autostart_param,
+    param,
+    schema_of,
+    tf_frame_prefix_enable_param,
+    tf_frame_prefix_param,
+)
 from rmpc_controller.ros.names import warn_unused_params_files
 
 

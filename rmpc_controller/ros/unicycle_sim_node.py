@@ -22,8 +22,14 @@ from rclpy.node import Node
 from rclpy.qos_overriding_options import QoSOverridingOptions
 
 from rmpc_controller.core.kinematics import integrate_unicycle, saturate_curvature
-from rmpc_controller.core.schema import (Config, ConfigError, enable_odom_tf_param, param,
-                                         tf_frame_prefix_enable_param, tf_frame_prefix_param)
+from rmpc_controller.core.schema import (
+    Config,
+    ConfigError,
+    enable_odom_tf_param,
+    param,
+    tf_frame_prefix_enable_param,
+    tf_frame_prefix_param,
+)
 from rmpc_controller.ros import conversions as conv
 from rmpc_controller.ros.entry import run_node
 from rmpc_controller.ros.names import frame_prefix
