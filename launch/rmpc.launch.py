@@ -59,7 +59,7 @@ def generate_launch_description():
             description='parameter file of all nodes (sections keyed /**/<node>)'),
         DeclareLaunchArgument(
             'use_sim_time', default_value='false', choices=['true', 'false'],
-            description='use /clock (a simulator or a bag) as every node\'s time'),
+            description="use /clock (a simulator or a bag) as every node's time"),
         DeclareLaunchArgument(
             'log_level', default_value='info',
             choices=['debug', 'info', 'warn', 'error', 'fatal'],
