@@ -3,7 +3,9 @@
 #   - creates .venv with python3.11 (or python3 if it is 3.10-3.12),
 #   - installs the pip pinned in requirements.txt, then all of requirements.txt
 #     (the one place versions are pinned),
-#   - installs this package editable, so .venv/bin/rmpc_sim & co. exist.
+#   - installs this package editable, so .venv/bin/rmpc_sim & co. exist,
+#   - builds the ROS 2 interface packages that have no wheel (tf2_msgs) into .venv/ and makes
+#     them importable from .venv/bin/python (scripts/build_interfaces.sh).
 # Quiet when all is well; pip's errors are shown. A second run only lets pip
 # confirm the pins (about a second) and skips the editable install if
 # setup.py/setup.cfg/package.xml did not change.
@@ -80,3 +82,8 @@ fi
 start=$SECONDS
 msg="$("$venv/bin/rmpc_compile")"
 (( SECONDS - start < 10 )) || echo "setup.sh: $msg" >&2
+
+# ROS 2 interface packages with no wheel on the index (tf2_msgs, for the odom TF on /tf): built
+# from source with the rosidl toolchain pinned in requirements.txt (about 10 s); skipped while
+# the build is current. On a robot they come from apt.
+"$repo/scripts/build_interfaces.sh"
