@@ -109,7 +109,7 @@ def test_the_fault_matrix_has_the_issue_rows():
                  'odometry_nan', 'odometry_inf', 'cmd_vel_nan', 'cmd_vel_inf',
                  'goal_wrong_frame', 'goal_outside_state_bounds', 'infeasible_qp',
                  'pdnn_iteration_cap', 'invalid_parameter_at_run_time',
-                 'cpu_load_2_burners_per_core'):
+                 'cpu_load_2_burners_per_core', 'e_stop_mid_drive', 'e_stop_topic_silent'):
         assert need in names
 
 

@@ -129,12 +129,13 @@ class _Plan:
     drive_kwargs: dict[str, Any]
     seed: int
     excitation: dict[str, Any]   # 'excitation' of the controller; 'lambda', 'alpha' if clock
+    namespace: str = ''          # of every node, topic and service of the robot ('' or '/rob1')
 
 
 def _plan(scenario: str, robot: str | None, start: Sequence[float] | None,
           goal: Sequence[float], out: str | Path | None, seed: int,
           config: str | Path | None, domain_id: int | None,
-          excitation: str | None = None) -> _Plan:
+          excitation: str | None = None, namespace: str = '') -> _Plan:
     """Check the arguments against scenarios.yaml and work out frames, paths and parameters."""
     from rmpc_controller.sim.plant import Road, motor_acceleration
 
@@ -186,7 +187,7 @@ def _plan(scenario: str, robot: str | None, start: Sequence[float] | None,
         domain_id = int(np.random.default_rng().integers(1, 101))
     return _Plan(scenario, sc, rob, mass, start_w, goal_w, pose_error(goal_w, start_w), road,
                  peak_acc, out, bag, channel, domain_id, sim, bridge, ctrl,
-                 {'rated_acceleration': peak_acc * cpm}, seed, exc)
+                 {'rated_acceleration': peak_acc * cpm}, seed, exc, namespace)
 
 
 class _Stack:
@@ -214,17 +215,20 @@ class _Stack:
         from rmpc_controller.ros.controller_node import RmpcNode
         from rmpc_controller.ros.drive_sim_node import DriveSimNode
         from rmpc_controller.ros.recorder_node import RecorderNode
-        ctx, nodes = self.context, self.nodes
+        ctx, nodes, ns = self.context, self.nodes, plan.namespace
         self.sim = nodes['sim'] = DriveSimNode(
             self.buses[1], conditions=plan.road, drive_kwargs=plan.drive_kwargs, context=ctx,
-            parameter_overrides=_parameters(plan.sim_params))
-        self.record = nodes['record'] = RecorderNode(context=ctx, parameter_overrides=_parameters(
-            {'output': str(plan.bag), 'flush_period': 0.5}))
+            namespace=ns, parameter_overrides=_parameters(plan.sim_params))
+        self.record = nodes['record'] = RecorderNode(
+            context=ctx, namespace=ns,
+            parameter_overrides=_parameters({'output': str(plan.bag), 'flush_period': 0.5}))
         self.bridge = nodes['bridge'] = CanBridgeNode(
-            self.buses[0], context=ctx, parameter_overrides=_parameters(plan.bridge_params))
-        self.ctrl = nodes['ctrl'] = RmpcNode(context=ctx,
+            self.buses[0], context=ctx, namespace=ns,
+            parameter_overrides=_parameters(plan.bridge_params))
+        self.ctrl = nodes['ctrl'] = RmpcNode(context=ctx, namespace=ns,
                                              parameter_overrides=_parameters(plan.ctrl_params))
-        self.demo = nodes['demo'] = rclpy.create_node('rmpc_demo', context=ctx)
+        self.demo = self.node = nodes['demo'] = rclpy.create_node('rmpc_demo', context=ctx,
+                                                                   namespace=ns)
         self.goal_pub = self.demo.create_publisher(PoseStamped, 'goal_pose', 10)
         for node in nodes.values():
             self.spinner.add(node)
@@ -237,7 +241,7 @@ class _Stack:
 
     def send_goal(self, goal_odom: np.ndarray) -> float:
         """Publish the goal (odom frame); return the time it was sent (``time.monotonic``)."""
-        return publish_goal(self.demo, self.goal_pub, self.ctrl.p.odom_frame_id, goal_odom)
+        return publish_goal(self.demo, self.goal_pub, self.ctrl.odom_frame_id, goal_odom)
 
     def final_state(self, goal_odom: np.ndarray) -> dict[str, Any]:
         """Stop the executors and return what the summary needs from the nodes.
@@ -382,6 +386,120 @@ def run(scenario: str = 'fig6', robot: str | None = None,
     return _summarise(plan, status, reached_at, final, time.monotonic() - t_wall0)
 
 
+#: topics that every robot of a domain shares (told apart by the frame prefix, the node names)
+SHARED_TOPICS = frozenset({'/tf', '/tf_static', '/diagnostics', '/parameter_events', '/rosout'})
+
+
+def graph_isolation(node, namespaces: Sequence[str]) -> dict[str, dict[str, Any]]:
+    """Per namespace: its nodes, and every topic they use outside it and outside the shared set.
+
+    Read from the ROS graph as ``node`` (any node of the domain) sees it: each node's
+    publishers and subscriptions. A robot isolated from the others has no foreign topic.
+    """
+    out = {}
+    graph = node.get_node_names_and_namespaces()
+    for ns in namespaces:
+        nodes = sorted(name for name, n_ns in graph if n_ns == ns)
+        foreign = set()
+        for name in nodes:
+            for get in (node.get_publisher_names_and_types_by_node,
+                        node.get_subscriber_names_and_types_by_node):
+                for topic, _ in get(name, ns):
+                    if not topic.startswith(ns + '/') and topic not in SHARED_TOPICS:
+                        foreign.add(topic)
+        out[ns] = {'nodes': nodes, 'foreign_topics': sorted(foreign)}
+    return out
+
+
+def mirrored(pose: Sequence[float]) -> np.ndarray:
+    """Return the second robot's start pose: the first one's mirrored in the x axis."""
+    return np.array([pose[0], -pose[1], -pose[2]], float)
+
+
+def run_robots(n: int, scenario: str = 'fig6', start: Sequence[float] | None = None,
+               goal: Sequence[float] = (0.0, 0.0, 0.0), duration: float = 90.0,
+               out: str | Path | None = None, seed: int = 0, progress: bool = True,
+               config: str | Path | None = None, hold_time: float = HOLD_TIME,
+               domain_id: int | None = None, excitation: str | None = None,
+               processes: bool = False) -> dict[str, Any]:
+    """Run ``n`` complete robots (rob1, rob2) at once in one DDS domain, each in its namespace.
+
+    Robot k has the namespace ``/rob<k>``, its own robot file (``config/rob<k>.yaml``), its
+    own CAN bus, frames ``rob<k>/odom`` and ``rob<k>/base_link``, its own bag in
+    ``out/rob<k>/``, and its own goal: ``goal`` in its odometry frame from the scenario's
+    start (rob2: the start mirrored in the x axis). Returns ``{'robots': {name: summary},
+    'isolation': graph_isolation(...)}`` (also in ``out/summary.json``).
+    """
+    if not 1 <= n <= 2:
+        raise ConfigError(f'--robots (={n}) must be 1 or 2 (the robot files rob1, rob2)')
+    out = Path(out) if out else \
+        Path('runs') / f'{scenario}_robots_{time.strftime("%Y%m%d_%H%M%S")}'
+    if domain_id is None:
+        domain_id = int(np.random.default_rng().integers(1, 101))
+    data = scen.load(config)
+    if scenario not in data['scenarios']:
+        raise ConfigError(f'--scenario (={scenario!r}) must be one of '
+                          f"{sorted(data['scenarios'])}")
+    first = np.array(start if start is not None else data['scenarios'][scenario].start, float)
+    plans = [_plan(scenario, f'rob{k + 1}', first if k == 0 else mirrored(first), goal,
+                   out / f'rob{k + 1}', seed + k, config, domain_id, excitation,
+                   namespace=f'/rob{k + 1}') for k in range(n)]
+    if processes:
+        from rmpc_controller.tools.proc_demo import ProcStack
+        stacks = [ProcStack(plan) for plan in plans]
+    else:
+        stacks = [_Stack(plan) for plan in plans]
+    t_wall0 = time.monotonic()
+    results: list[Any] = [None] * n
+    try:
+        for stack, plan in zip(stacks, plans):
+            stack.build(plan)
+        isolation = graph_isolation(stacks[0].node, [plan.namespace for plan in plans])
+        t_goals = [stack.send_goal(plan.goal_odom) for stack, plan in zip(stacks, plans)]
+        if progress:
+            print(f'rmpc_demo: {n} robots in ROS_DOMAIN_ID={domain_id}: ' + '; '.join(
+                f'{p.namespace} start {p.start_w.round(3).tolist()} goal '
+                f'{p.goal_w.round(3).tolist()}' for p in plans), file=sys.stderr)
+
+        def drive(k: int) -> None:
+            results[k] = _drive(stacks[k], plans[k], t_goals[k], duration, hold_time, False)
+        threads = [threading.Thread(target=drive, args=(k,)) for k in range(n)]
+        for th in threads:
+            th.start()
+        for th in threads:
+            th.join()
+        finals = [stack.final_state(plan.goal_odom) for stack, plan in zip(stacks, plans)]
+    finally:
+        for stack in stacks:
+            stack.close()
+    wall = time.monotonic() - t_wall0
+    summaries = {}
+    for stack, plan, (status, reached_at), final in zip(stacks, plans, results, finals):
+        if processes:
+            from rmpc_controller.tools.proc_demo import tracebacks
+            final['processes'] = {'exit_codes': {stack.procs[k].script: c
+                                                 for k, c in stack.exit_codes.items()},
+                                  'tracebacks': tracebacks(stack), 'logs': str(stack.logs),
+                                  'startup_fault_resets': stack.startup_fault_resets,
+                                  'startup_faults': stack.startup_faults}
+        summary = _summarise(plan, status, reached_at, final, wall)
+        summary['namespace'] = plan.namespace
+        summaries[plan.robot.name] = summary
+    result = {'robots': summaries, 'isolation': isolation, 'ros_domain_id': domain_id,
+              'wall_time_s': wall}
+    (out / 'summary.json').write_text(json.dumps(result, indent=2) + '\n')
+    return result
+
+
+def _ok(summary: dict[str, Any]) -> bool:
+    """Return the run's pass: the true pose within 0.1 m / 0.1 rad, processes clean."""
+    ok = (summary['final_position_error_m'] <= 0.1 and summary['final_heading_error_rad'] <= 0.1)
+    if 'processes' in summary:
+        procs = summary['processes']
+        ok = ok and not procs['tracebacks'] and all(c == 0 for c in procs['exit_codes'].values())
+    return ok
+
+
 def _summarise(plan: _Plan, status: str, reached_at: float | None, final: dict[str, Any],
                wall: float) -> dict[str, Any]:
     """Summary of a run from its bag and the nodes' final state; writes the png and json."""
@@ -477,6 +595,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     p.add_argument('--processes', action='store_true',
                    help='every node its own OS process (console scripts, python-can-remote '
                         'bus on 127.0.0.1), as on the robot')
+    p.add_argument('--robots', type=int, default=1, choices=(1, 2),
+                   help='2: rob1 and rob2 at once, each in its namespace (/rob1, /rob2) with its '
+                        'own robot file, CAN bus, frames, bag and goal, in one DDS domain')
     p.add_argument('--excitation', choices=('clock', 'paper'),
                    help="default: the robot file's controller as shipped; 'clock': its clock "
                         "excitation (its lambda, alpha); 'paper': the clock excitation with the "
@@ -488,25 +609,35 @@ def main(argv: Sequence[str] | None = None) -> int:
         p.error(f'--duration (={a.duration}) must be in (0, 3600] s')
     from rmpc_controller.tools.procstack import interrupt_on_sigterm
     interrupt_on_sigterm()
+    if a.robots > 1 and a.robot:
+        p.error('--robot is for one robot; --robots 2 runs rob1 and rob2')
     try:
-        summary = run(a.scenario, a.robot, a.start, a.goal, a.duration, a.out, a.seed,
-                      not a.quiet, a.config, domain_id=a.domain_id, excitation=a.excitation,
-                      processes=a.processes)
+        if a.robots > 1:
+            result = run_robots(a.robots, a.scenario, a.start, a.goal, a.duration, a.out,
+                                a.seed, not a.quiet, a.config, domain_id=a.domain_id,
+                                excitation=a.excitation, processes=a.processes)
+            summaries = list(result['robots'].values())
+        else:
+            result = run(a.scenario, a.robot, a.start, a.goal, a.duration, a.out, a.seed,
+                         not a.quiet, a.config, domain_id=a.domain_id, excitation=a.excitation,
+                         processes=a.processes)
+            summaries = [result]
     except (ConfigError, FileExistsError, TimeoutError, RuntimeError) as e:
         print(f'rmpc_demo: error: {e}', file=sys.stderr)
         return 2
     except KeyboardInterrupt:
         print('rmpc_demo: interrupted; the nodes were stopped', file=sys.stderr)
         return 130
-    print(json.dumps(summary, indent=2))
-    ok = (summary['final_position_error_m'] <= 0.1 and summary['final_heading_error_rad'] <= 0.1)
-    if 'processes' in summary:
-        procs = summary['processes']
-        ok = ok and not procs['tracebacks'] and all(c == 0 for c in procs['exit_codes'].values())
-    print(f"rmpc_demo: {summary['status']}; true final error "
-          f"{summary['final_position_error_m']:.3f} m, "
-          f"{summary['final_heading_error_rad']:.3f} rad; wrote {summary['png']}, "
-          f"{Path(summary['png']).parent / 'summary.json'}, {summary['bag']}", file=sys.stderr)
+    print(json.dumps(result, indent=2))
+    ok = all(_ok(summary) for summary in summaries)
+    if 'isolation' in result:
+        ok = ok and not any(r['foreign_topics'] for r in result['isolation'].values())
+    for summary in summaries:
+        print(f"rmpc_demo: {summary.get('namespace', '')} {summary['status']}; true final error "
+              f"{summary['final_position_error_m']:.3f} m, "
+              f"{summary['final_heading_error_rad']:.3f} rad; wrote {summary['png']}, "
+              f"{Path(summary['png']).parent / 'summary.json'}, {summary['bag']}",
+              file=sys.stderr)
     return 0 if ok else 1
 
 

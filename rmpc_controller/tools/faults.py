@@ -49,6 +49,7 @@ DDS_HOP = 0.01
 STANDSTILL_V = 0.005    # [m/s]
 STANDSTILL_W = 0.01     # [rad/s]
 STEP_LIMIT = 0.2        # [s] a fault that is not a timeout: zero command within this
+E_STOP_TIMEOUT = 0.5    # [s] the bridge's e_stop_timeout in the silent e-stop row
 
 
 @dataclass
@@ -66,6 +67,7 @@ class Fault:
     burners: int = 0               # CPU burner processes for the whole run
     killed: tuple[str, ...] = ()   # processes killed on purpose
     setup: Callable[['Run'], None] | None = None    # before the stack starts
+    started: Callable[['Run'], None] | None = None  # after it started, before the goal
     run_for: float = 0.0           # [s] after the goal: keep running (and checking) this long
 
 
@@ -306,6 +308,95 @@ def _rejected_param(run: Run) -> str:
         f'invalid parameter not rejected with its name: {res}'
 
 
+class EStopBeat:
+    """Publishes ``e_stop`` false at 10 Hz from the watcher (an operator's e-stop box)."""
+
+    def __init__(self, run: Run) -> None:
+        from std_msgs.msg import Bool
+        self.pub, self.msg = run.stack.publisher(Bool, 'e_stop'), Bool(data=False)
+        self.on = threading.Event()
+        self.on.set()
+        self._stop = threading.Event()
+        self._th = threading.Thread(target=self._beat, daemon=True, name='e_stop beat')
+        self._th.start()
+
+    def _beat(self) -> None:
+        while not self._stop.wait(0.1):
+            if self.on.is_set():
+                self.pub.publish(self.msg)
+
+    def close(self) -> None:
+        self._stop.set()
+        self._th.join(1.0)
+
+
+def _e_stop(engaged: bool) -> Callable[[Run], None]:
+    """Publish ``e_stop`` (true: engage; false: release, then check the wheels stayed still)."""
+    def f(run: Run) -> None:
+        from std_msgs.msg import Bool
+        pub = run.extra.get('_e_stop_pub') or run.stack.publisher(Bool, 'e_stop')
+        run.extra['_e_stop_pub'] = pub
+        if engaged:
+            time.sleep(0.3)   # matched before the fault's time is taken
+            run.t_fault = time.time()
+        for _ in range(5):
+            pub.publish(Bool(data=engaged))
+            time.sleep(0.02)
+        if not engaged:
+            time.sleep(0.5)   # released, not yet enabled: must stay still
+            _still_until_now(run)
+    return f
+
+
+def _still_until_now(run: Run) -> None:
+    """Record whether the wheels moved between the e-stop's standstill and now."""
+    now = time.time()
+    ts = standstill_time(run.stack.watch.truths, run.t_fault)
+    if ts is None:
+        run.extra['e_stop_motion_before_reset'] = 'never stood still'
+        return
+    moving = [(t, v, w) for t, v, w in run.stack.watch.truths
+              if run.t_fault + ts <= t <= now
+              and (abs(v) >= STANDSTILL_V or abs(w) >= STANDSTILL_W)]
+    commanded = [(t, v) for series in run.sniff.rpdo.values() for t, v in series
+                 if run.t_fault + ts <= t <= now and v != 0]
+    run.extra['e_stop_motion_before_reset'] = (
+        f'{len(moving)} moving samples, {len(commanded)} nonzero wheel commands'
+        if moving or commanded else '')
+
+
+def _e_stop_held(run: Run) -> str:
+    """'' when the wheels stayed still until the reset and commands were rejected."""
+    why = run.extra.get('e_stop_motion_before_reset', 'not measured')
+    if why:
+        return f'wheels moved before the reset: {why}'
+    return _counter('e_stop_rejected', 'bridge')(run)
+
+
+def _beat_stop(stop: bool) -> Callable[[Run], None]:
+    def f(run: Run) -> None:
+        beat = run.extra['_e_stop_beat']
+        if stop:
+            beat.on.clear()
+            run.t_fault = time.time()   # the last beat was at most 0.1 s before
+        else:
+            beat.on.set()
+            time.sleep(0.5)
+            _still_until_now(run)
+    return f
+
+
+def _e_stop_setup(timeout: float) -> Callable[[Run], None]:
+    def f(run: Run) -> None:
+        run.plan.bridge_params['e_stop_timeout'] = timeout
+    return f
+
+
+def _e_stop_started(run: Run) -> None:
+    run.extra['_e_stop_beat'] = EStopBeat(run)
+    time.sleep(0.5)
+
+
 def rows() -> list[Fault]:
     """Return the fault matrix (see the module docstring)."""
     hb = lambda r: _cfg(r, 'drive_heartbeat_timeout') + _cfg(r, 'sync_period')  # noqa: E731
@@ -350,6 +441,12 @@ def rows() -> list[Fault]:
               stops=False, recover='none', check=_counter('not_converged')),
         Fault('invalid_parameter_at_run_time', _set_ctrl({'n1': 0}, expect_ok=False), None,
               stops=False, recover='none', check=_rejected_param),
+        # the e-stop: a quick stop of both drives, held until e_stop is false and ~/enable
+        Fault('e_stop_mid_drive', _e_stop(True), _e_stop(False), check=_e_stop_held),
+        Fault('e_stop_topic_silent', _beat_stop(True), _beat_stop(False),
+              limit=lambda r: E_STOP_TIMEOUT + 0.02 + _cfg(r, 'sync_period') + DDS_HOP,
+              setup=_e_stop_setup(E_STOP_TIMEOUT), started=_e_stop_started,
+              check=_e_stop_held),
         Fault('cpu_load_2_burners_per_core', lambda r: None, None, stops=False,
               recover='none', burners=2 * (os.cpu_count() or 1), run_for=60.0),
     ]
@@ -415,10 +512,10 @@ def _recover(run: Run, how: str) -> None:
     stack = run.stack
     if how == 'reset':
         time.sleep(0.5)
-        stack.trigger('/rmpc_can_bridge/reset_faults')
+        stack.trigger('rmpc_can_bridge/reset_faults')
         stack._wait(lambda: not stack.bridge.faults, 10.0, 'the faults cleared')
         time.sleep(0.3)
-        stack.trigger('/rmpc_can_bridge/enable')
+        stack.trigger('rmpc_can_bridge/enable')
         stack._wait(lambda: stack.bridge.enabled, 15.0, 'the drives enabled again')
     if how in ('reset', 'goal'):
         stack.send_goal(run.plan.goal_odom)
@@ -509,6 +606,8 @@ def run_fault(f: Fault, out: Path, at: float = 3.0, duration: float = 60.0,
         if f.setup:
             f.setup(run)
         stack.build(plan)
+        if f.started:
+            f.started(run)
         run.sniff = Sniffer(stack.server, (int(plan.bridge_params['left_node_id']),
                                            int(plan.bridge_params['right_node_id'])),
                             int(plan.bridge_params.get('master_node_id', 127)))
@@ -531,6 +630,8 @@ def run_fault(f: Fault, out: Path, at: float = 3.0, duration: float = 60.0,
     finally:
         if run.sniff is not None:
             run.sniff.close()
+        if '_e_stop_beat' in run.extra:
+            run.extra['_e_stop_beat'].close()
         stack.close()
         for b in burners:
             b.kill()
@@ -557,7 +658,7 @@ def run_fault(f: Fault, out: Path, at: float = 3.0, duration: float = 60.0,
             'tick_period_ms': dict(zip(('p50', 'p99', 'max'), (v * 1e3 for v in period))),
             'startup_fault_resets': stack.startup_fault_resets,
             'startup_faults': stack.startup_faults, **{k: v for k, v in run.extra.items()
-                                             if k != 'killed_bag'}}
+                                             if k != 'killed_bag' and not k.startswith('_')}}
 
 
 def _ms(v: Any) -> str:

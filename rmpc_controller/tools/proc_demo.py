@@ -22,6 +22,7 @@ from typing import Any
 import numpy as np
 
 from rmpc_controller.core.chained import pose_error
+from rmpc_controller.ros.names import frame_prefix
 from rmpc_controller.tools import scenarios as scen
 from rmpc_controller.tools.procstack import CanServer, NodeProcess, write_params
 
@@ -74,7 +75,7 @@ class _Watch:
 class _CtrlView:
     def __init__(self, w: _Watch, odom_frame_id: str) -> None:
         self.w = w
-        self.p = type('P', (), {'odom_frame_id': odom_frame_id})()
+        self.odom_frame_id = odom_frame_id   # with the frame prefix, as the controller's
 
     @property
     def counters(self) -> dict[str, int]:
@@ -216,7 +217,10 @@ class ProcStack:
         self.context = rclpy.Context()
         rclpy.init(context=self.context, domain_id=plan.domain_id)
         self._stop = threading.Event()
-        self.ctrl = _CtrlView(self.watch, plan.ctrl_params.get('odom_frame_id', 'odom'))
+        ctrl = plan.ctrl_params
+        prefix = frame_prefix(ctrl.get('tf_frame_prefix_enable', True),
+                              ctrl.get('tf_frame_prefix', ''), plan.namespace)
+        self.ctrl = _CtrlView(self.watch, prefix + ctrl.get('odom_frame_id', 'odom'))
         self.bridge = _BridgeView(self.watch)
         self.sim = _SimView(self.watch)
         self.road = _RoadView(self.watch)
@@ -254,8 +258,10 @@ class ProcStack:
         n = sum(1 for k in self.exit_codes if k == key)
         log = self.logs / (f'{SCRIPTS[key]}.log' if key not in self.procs else
                            f'{SCRIPTS[key]}.{n + 1}.log')
-        p = NodeProcess(SCRIPTS[key], files, log, self.plan.domain_id,
-                        remaps=self.remaps.get(key))
+        remaps = dict(self.remaps.get(key) or {})
+        if self.plan.namespace:   # as ros2 run ... --ros-args -r __ns:=/rob1
+            remaps['__ns'] = self.plan.namespace
+        p = NodeProcess(SCRIPTS[key], files, log, self.plan.domain_id, remaps=remaps)
         self.procs[key] = p
         return p
 
@@ -280,7 +286,7 @@ class ProcStack:
             self.watch.ctrl = {}
             self._wait(lambda: 'state' in self.watch.ctrl, timeout, 'controller diagnostics')
         elif key == 'record':
-            self._wait(lambda: node.count_subscribers('/goal_pose') >= 2, timeout,
+            self._wait(lambda: node.count_subscribers(self.topic('goal_pose')) >= 2, timeout,
                        'the recorder subscribed')
             time.sleep(1.0)
 
@@ -303,9 +309,9 @@ class ProcStack:
             if key == 'sim':
                 time.sleep(0.5)   # drives up before the bridge looks for them
         self._enable_at_startup()
-        self._wait(lambda: node.count_subscribers('/goal_pose') >= 2, 20.0,
+        self._wait(lambda: node.count_subscribers(self.topic('goal_pose')) >= 2, 20.0,
                    'goal_pose subscribed by the controller and the recorder')
-        self._wait(lambda: node.count_subscribers('/rmpc_node/debug') >= 1, 20.0,
+        self._wait(lambda: node.count_subscribers(self.topic('rmpc_node/debug')) >= 1, 20.0,
                    'the recorder subscribed to the controller')
         self._wait(lambda: 'state' in self.watch.ctrl, STARTUP, 'controller diagnostics')
         self._wait(lambda: self.watch.truth is not None and self.watch.odom is not None, 10.0,
@@ -330,11 +336,11 @@ class ProcStack:
             self.startup_faults.extend(self.bridge.faults)
             self.startup_fault_resets += 1
             time.sleep(0.5)
-            self.trigger('/rmpc_can_bridge/reset_faults')
+            self.trigger('rmpc_can_bridge/reset_faults')
             self.watch.bridge = {}
             self._wait(lambda: self.watch.bridge and not self.bridge.faults, 10.0,
                        'the start-up fault cleared')
-            self.trigger('/rmpc_can_bridge/enable')
+            self.trigger('rmpc_can_bridge/enable')
 
     def _wait(self, pred, timeout: float, what: str) -> None:
         deadline = time.monotonic() + timeout
@@ -356,7 +362,8 @@ class ProcStack:
         from rclpy.executors import SingleThreadedExecutor
 
         from rmpc_controller.ros.conversions import quaternion_to_yaw
-        self.node = node = rclpy.create_node('rmpc_demo', context=self.context)
+        self.node = node = rclpy.create_node('rmpc_demo', context=self.context,
+                                             namespace=self.plan.namespace)
         w = self.watch
 
         def pose(msg) -> np.ndarray:
@@ -379,6 +386,9 @@ class ProcStack:
             now = time.time()
             for st in msg.status:
                 name = st.name
+                owner = name.split(': ', 1)[0]   # the node's fully qualified name
+                if owner.rsplit('/', 1)[0] != self.plan.namespace:
+                    continue   # another robot's
                 seen = (_level(st), st.message)
                 if w._diag_last.get(name) != seen:
                     w._diag_last[name] = seen
@@ -387,12 +397,12 @@ class ProcStack:
                     w.ctrl, w.ctrl_level = _values(st), _level(st)
                 elif name.endswith(': bridge'):
                     w.bridge, w.bridge_message = _values(st), st.message
-                elif name.endswith(' drive') and 'rmpc_can_bridge' in name:
+                elif name.endswith(' drive') and owner.endswith('/rmpc_can_bridge'):
                     w.drives[name.rsplit(': ', 1)[1].split()[0]] = _values(st)
-                elif 'rmpc_drive_sim' in name:
+                elif owner.endswith('/rmpc_drive_sim'):
                     w.sim = _values(st)
 
-        node.create_subscription(Odometry, '/rmpc_drive_sim/ground_truth', on_truth, 50)
+        node.create_subscription(Odometry, 'rmpc_drive_sim/ground_truth', on_truth, 50)
         node.create_subscription(Odometry, 'odom', on_odom, 50)
         if self._relay:
             relay_pub = node.create_publisher(Odometry, 'odom', 10)
@@ -421,7 +431,7 @@ class ProcStack:
         """Publish the goal (odom frame); return the time it was sent (``time.monotonic``)."""
         from rmpc_controller.ros.conversions import pose_stamped_msg
         self.goal_pub.publish(pose_stamped_msg(self.node.get_clock().now().to_msg(),
-                                               self.ctrl.p.odom_frame_id, goal_odom))
+                                               self.ctrl.odom_frame_id, goal_odom))
         return time.monotonic()
 
     def set_parameters(self, node: str, values: dict[str, Any],
@@ -429,10 +439,10 @@ class ProcStack:
         """Set parameters of ``node`` (e.g. ``rmpc_node``) over its parameter service."""
         from rcl_interfaces.srv import SetParameters
         from rclpy.parameter import Parameter
-        cli = self.node.create_client(SetParameters, f'/{node}/set_parameters')
+        cli = self.node.create_client(SetParameters, f'{node}/set_parameters')
         try:
             if not cli.wait_for_service(timeout_sec=timeout):
-                return False, f'/{node}/set_parameters not available'
+                return False, f'{node}/set_parameters not available'
             req = SetParameters.Request()
             req.parameters = [Parameter(k, value=v).to_parameter_msg() for k, v in values.items()]
             res = _call(cli, req, timeout)
@@ -454,6 +464,10 @@ class ProcStack:
             return (False, 'no answer') if res is None else (res.success, res.message)
         finally:
             self.node.destroy_client(cli)
+
+    def topic(self, name: str) -> str:
+        """Return a topic's full name in the robot's namespace (``/rob1/goal_pose``)."""
+        return self.node.resolve_topic_name(name)
 
     def publisher(self, msg_type, topic: str):
         """Return a publisher of the watcher node (for injecting messages)."""

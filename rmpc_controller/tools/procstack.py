@@ -73,9 +73,13 @@ def ros_env(domain_id: int, extra: Mapping[str, str] | None = None) -> dict[str,
 
 
 def write_params(path: Path, node: str, values: Mapping[str, Any]) -> Path:
-    """Write a ROS 2 parameter file ``{node: {ros__parameters: values}}``."""
+    """Write a ROS 2 parameter file ``{/**/node: {ros__parameters: values}}``.
+
+    The section applies to the node under any namespace (as the robot files' do).
+    """
     path.parent.mkdir(parents=True, exist_ok=True)
-    path.write_text(yaml.safe_dump({node: {'ros__parameters': dict(values)}}, sort_keys=True))
+    path.write_text(yaml.safe_dump({f'/**/{node}': {'ros__parameters': dict(values)}},
+                                   sort_keys=True))
     return path
 
 
