@@ -116,7 +116,10 @@ def test_bridge_drives_and_publishes_odometry(h):
     h.spin(0.1)
     odom = h.inbox['odom'][-1]
     truth = h.sim.plant.pose
-    assert odom.header.frame_id == 'odom' and odom.child_frame_id == 'base_link'
+    # the frames carry the namespace's prefix (tf_frame_prefix_enable, as diff_drive_controller)
+    prefix = h.ns.strip('/') + '/'
+    assert odom.header.frame_id == prefix + 'odom'
+    assert odom.child_frame_id == prefix + 'base_link'
     assert truth[0] > 0.2
     err = math.hypot(odom.pose.pose.position.x - truth[0], odom.pose.pose.position.y - truth[1])
     assert err < 0.01

@@ -387,6 +387,7 @@ def run(scenario: str = 'fig6', robot: str | None = None,
 
 
 #: topics that every robot of a domain shares (told apart by the frame prefix, the node names)
+ROBOT_NODES = ('rmpc_node', 'rmpc_can_bridge', 'rmpc_drive_sim', 'rmpc_record', 'rmpc_demo')
 SHARED_TOPICS = frozenset({'/tf', '/tf_static', '/diagnostics', '/parameter_events', '/rosout'})
 
 
@@ -454,7 +455,6 @@ def run_robots(n: int, scenario: str = 'fig6', start: Sequence[float] | None = N
     try:
         for stack, plan in zip(stacks, plans):
             stack.build(plan)
-        isolation = graph_isolation(stacks[0].node, [plan.namespace for plan in plans])
         t_goals = [stack.send_goal(plan.goal_odom) for stack, plan in zip(stacks, plans)]
         if progress:
             print(f'rmpc_demo: {n} robots in ROS_DOMAIN_ID={domain_id}: ' + '; '.join(
@@ -468,6 +468,10 @@ def run_robots(n: int, scenario: str = 'fig6', start: Sequence[float] | None = N
             th.start()
         for th in threads:
             th.join()
+        namespaces = [plan.namespace for plan in plans]
+        _wait(lambda: all(len(r['nodes']) >= len(ROBOT_NODES) for r in graph_isolation(
+            stacks[0].node, namespaces).values()), 10.0, 'every node in the ROS graph')
+        isolation = graph_isolation(stacks[0].node, namespaces)
         finals = [stack.final_state(plan.goal_odom) for stack, plan in zip(stacks, plans)]
     finally:
         for stack in stacks:
