@@ -186,7 +186,6 @@ class CanBridgeNode(LifecycleNode):
 
     def on_activate(self, state: LifecycleState) -> TransitionCallbackReturn:
         """Enable the drives (``auto_enable``) and start taking ``cmd_vel``."""
-        self._e_stop_since = self.get_clock().now()
         if self.config.auto_enable:
             ok, why = self.base.enable()
             if not ok or not self.base.wait_until(lambda: self.base.enabled, ENABLE_TIMEOUT):
@@ -195,6 +194,8 @@ class CanBridgeNode(LifecycleNode):
                 self.base.disable()
                 return TransitionCallbackReturn.FAILURE
         self.active = True
+        # a silent e_stop counts from here (the e-stop source has e_stop_timeout to be heard)
+        self._e_stop_since = self.get_clock().now()
         self.get_logger().info(f'active: drives {self.base.drive_states()}')
         return TransitionCallbackReturn.SUCCESS
 

@@ -49,7 +49,7 @@ DDS_HOP = 0.01
 STANDSTILL_V = 0.005    # [m/s]
 STANDSTILL_W = 0.01     # [rad/s]
 STEP_LIMIT = 0.2        # [s] a fault that is not a timeout: zero command within this
-E_STOP_TIMEOUT = 0.5    # [s] the bridge's e_stop_timeout in the silent e-stop row
+E_STOP_TIMEOUT = 1.0    # [s] the bridge's e_stop_timeout in the silent e-stop row
 
 
 @dataclass
@@ -67,7 +67,6 @@ class Fault:
     burners: int = 0               # CPU burner processes for the whole run
     killed: tuple[str, ...] = ()   # processes killed on purpose
     setup: Callable[['Run'], None] | None = None    # before the stack starts
-    started: Callable[['Run'], None] | None = None  # after it started, before the goal
     run_for: float = 0.0           # [s] after the goal: keep running (and checking) this long
 
 
@@ -309,11 +308,19 @@ def _rejected_param(run: Run) -> str:
 
 
 class EStopBeat:
-    """Publishes ``e_stop`` false at 10 Hz from the watcher (an operator's e-stop box)."""
+    """An operator's e-stop box: ``e_stop`` false at 10 Hz, from a node of its own.
 
-    def __init__(self, run: Run) -> None:
+    Started before the stack (a bridge with ``e_stop_timeout`` counts a silent e-stop as
+    engaged from its activation on); ``on`` cleared makes it silent.
+    """
+
+    def __init__(self, domain_id: int, namespace: str) -> None:
+        import rclpy
         from std_msgs.msg import Bool
-        self.pub, self.msg = run.stack.publisher(Bool, 'e_stop'), Bool(data=False)
+        self.context = rclpy.Context()
+        rclpy.init(context=self.context, domain_id=domain_id)
+        self.node = rclpy.create_node('e_stop_box', context=self.context, namespace=namespace)
+        self.pub, self.msg = self.node.create_publisher(Bool, 'e_stop', 10), Bool(data=False)
         self.on = threading.Event()
         self.on.set()
         self._stop = threading.Event()
@@ -326,8 +333,11 @@ class EStopBeat:
                 self.pub.publish(self.msg)
 
     def close(self) -> None:
+        import rclpy
         self._stop.set()
         self._th.join(1.0)
+        self.node.destroy_node()
+        rclpy.try_shutdown(context=self.context)
 
 
 def _e_stop(engaged: bool) -> Callable[[Run], None]:
@@ -366,10 +376,18 @@ def _still_until_now(run: Run) -> None:
 
 
 def _e_stop_held(run: Run) -> str:
-    """'' when the wheels stayed still until the reset and commands were rejected."""
+    """'' when the robot drove until the e-stop, stayed still until the reset, one e-stop."""
+    before = [abs(v) for t, v, _ in run.stack.watch.truths if run.t_fault - 0.3 <= t
+              <= run.t_fault]
+    if not before or max(before) < 0.05:
+        return 'the robot was not driving when the e-stop came'
     why = run.extra.get('e_stop_motion_before_reset', 'not measured')
     if why:
         return f'wheels moved before the reset: {why}'
+    engaged = int(run.stack.watch.bridge.get('e_stops', '0'))
+    run.extra['e_stops'] = engaged
+    if engaged != 1:
+        return f'the e-stop engaged {engaged} times, not once'
     return _counter('e_stop_rejected', 'bridge')(run)
 
 
@@ -389,12 +407,8 @@ def _beat_stop(stop: bool) -> Callable[[Run], None]:
 def _e_stop_setup(timeout: float) -> Callable[[Run], None]:
     def f(run: Run) -> None:
         run.plan.bridge_params['e_stop_timeout'] = timeout
+        run.extra['_e_stop_beat'] = EStopBeat(run.plan.domain_id, run.plan.namespace)
     return f
-
-
-def _e_stop_started(run: Run) -> None:
-    run.extra['_e_stop_beat'] = EStopBeat(run)
-    time.sleep(0.5)
 
 
 def rows() -> list[Fault]:
@@ -445,8 +459,7 @@ def rows() -> list[Fault]:
         Fault('e_stop_mid_drive', _e_stop(True), _e_stop(False), check=_e_stop_held),
         Fault('e_stop_topic_silent', _beat_stop(True), _beat_stop(False),
               limit=lambda r: E_STOP_TIMEOUT + 0.02 + _cfg(r, 'sync_period') + DDS_HOP,
-              setup=_e_stop_setup(E_STOP_TIMEOUT), started=_e_stop_started,
-              check=_e_stop_held),
+              setup=_e_stop_setup(E_STOP_TIMEOUT), check=_e_stop_held),
         Fault('cpu_load_2_burners_per_core', lambda r: None, None, stops=False,
               recover='none', burners=2 * (os.cpu_count() or 1), run_for=60.0),
     ]
@@ -606,8 +619,6 @@ def run_fault(f: Fault, out: Path, at: float = 3.0, duration: float = 60.0,
         if f.setup:
             f.setup(run)
         stack.build(plan)
-        if f.started:
-            f.started(run)
         run.sniff = Sniffer(stack.server, (int(plan.bridge_params['left_node_id']),
                                            int(plan.bridge_params['right_node_id'])),
                             int(plan.bridge_params.get('master_node_id', 127)))
