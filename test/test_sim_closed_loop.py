@@ -149,7 +149,7 @@ def setup_of(*args):
 def test_default_controller_is_the_robot_files_rmpc_node_section(args, robot):
     import yaml
     path = scenarios.config_dir() / f'{robot}.yaml'
-    section = yaml.safe_load(path.read_text())['rmpc_node']['ros__parameters']
+    section = yaml.safe_load(path.read_text())['/**/rmpc_node']['ros__parameters']
     cfg = setup_of(*args).config.to_dict()
     shared = set(section) & set(cfg)
     assert {'excitation', 'excitation_lambda', 'n1', 'd2_max', 'solver'} <= shared

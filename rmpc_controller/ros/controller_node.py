@@ -5,6 +5,11 @@ timer with the MPC period runs one RMPC tick on the latest odometry and publishe
 ``cmd_vel`` (Twist, or TwistStamped with ``use_stamped_cmd_vel``), ``~/predicted_path``
 (nav_msgs/Path), ``~/debug`` (std_msgs/Float64MultiArray, layout :data:`DEBUG_FIELDS`) and
 ``/diagnostics``.  ``~/cancel`` (std_srvs/Trigger) stops and drops the goal.
+
+A managed node (``~/change_state``; ``autostart`` configures and activates at start): goals
+are taken and the MPC ticks only while it is active. The odometry and goal frames carry the
+frame prefix (``tf_frame_prefix_enable``, ``tf_frame_prefix``: under ``/rob1`` they are
+``rob1/odom``); ``odom`` and ``goal_pose`` take rclpy's QoS overrides (a best-effort source).
 """
 
 from __future__ import annotations
