@@ -202,3 +202,21 @@ def test_no_odom_tf_when_switched_off(h):
     assert h.inbox['odom'][-1].header.frame_id == 'odom'
     assert not [t for m in tfs for t in m.transforms if t.child_frame_id.endswith('base_link')
                 and t.header.frame_id.startswith(h.ns.strip('/'))]
+
+
+def test_an_e_stop_while_unconfigured_holds_the_drives_through_configure_and_activate(h):
+    bridge = h.start_bridge(autostart=False)
+    stop = h.probe.create_publisher(Bool, f'{h.ns}/e_stop', 10)
+    assert h.spin(3.0, until=lambda: stop.get_subscription_count() >= 1)
+    stop.publish(Bool(data=True))
+    assert h.spin(1.0, until=lambda: bridge.e_stop_engaged)
+    assert transition(h, 'configure') and transition(h, 'activate')
+    assert state(h) == 'active'
+    h.spin(0.5)
+    assert drive_states(h) == [State.SWITCH_ON_DISABLED] * 2   # not enabled
+    stop.publish(Bool(data=False))
+    assert h.spin(1.0, until=lambda: not bridge.e_stop_engaged)
+    h.spin(0.3)
+    assert drive_states(h) == [State.SWITCH_ON_DISABLED] * 2   # released, not reset
+    assert call(h, Trigger, 'enable', Trigger.Request()).success
+    assert h.spin(3.0, until=lambda: bridge.base.enabled)

@@ -118,7 +118,8 @@ class CanBridgeNode(LifecycleNode):
         self._startup_error: BaseException | None = None
         self.rejected_commands = 0
         self.e_stop_messages = 0
-        self.e_stop_engaged = False
+        self.e_stop_engaged = False   # as the e_stop input says (the drives' latch: base)
+        self._e_stop_reason = ''
         self._e_stop_since = None   # ROS time of the last e_stop message, or of activation
         self.tf_pub = create_tf_publisher(self) if cfg.enable_odom_tf else None
         msg_type = TwistStamped if cfg.use_stamped_cmd_vel else Twist
@@ -169,6 +170,8 @@ class CanBridgeNode(LifecycleNode):
             self._close_bus()
             return self._configure_failed(e)
         self.base = base
+        if self.e_stop_engaged:   # an e-stop that came while unconfigured holds the drives
+            base.set_e_stop(True, self._e_stop_reason)
         note = getattr(base, 'priority_note', '')
         if note:
             (self.get_logger().warning if note.startswith('could not') else
@@ -185,14 +188,19 @@ class CanBridgeNode(LifecycleNode):
         return TransitionCallbackReturn.FAILURE
 
     def on_activate(self, state: LifecycleState) -> TransitionCallbackReturn:
-        """Enable the drives (``auto_enable``) and start taking ``cmd_vel``."""
+        """Start taking ``cmd_vel``; enable the drives (``auto_enable``).
+
+        Waits up to :data:`ENABLE_TIMEOUT` for OPERATION ENABLED. Drives that do not get
+        there (a latched fault, an engaged e-stop) are reported and the node is active all
+        the same, so that the documented recovery (``~/reset_faults``, ``~/enable``) works
+        without another transition; the drives take no command until they are enabled.
+        """
         if self.config.auto_enable:
             ok, why = self.base.enable()
             if not ok or not self.base.wait_until(lambda: self.base.enabled, ENABLE_TIMEOUT):
-                self.get_logger().error(f'activate: drives not enabled ({why}): '
-                                        f'{self.base.drive_states()}')
-                self.base.disable()
-                return TransitionCallbackReturn.FAILURE
+                self.get_logger().error(
+                    f'activate: drives not enabled ({why if not ok else "timeout"}): '
+                    f'{self.base.drive_states()}; see ~/reset_faults, ~/enable')
         self.active = True
         # a silent e_stop counts from here (the e-stop source has e_stop_timeout to be heard)
         self._e_stop_since = self.get_clock().now()
@@ -310,11 +318,10 @@ class CanBridgeNode(LifecycleNode):
             self._set_e_stop(True, f'e_stop silent for more than {self.config.e_stop_timeout:g} s')
 
     def _set_e_stop(self, engaged: bool, reason: str) -> None:
-        if self.base is None:
-            return
         was = self.e_stop_engaged
-        self.base.set_e_stop(engaged, reason)
-        self.e_stop_engaged = engaged
+        self.e_stop_engaged, self._e_stop_reason = engaged, reason
+        if self.base is not None:
+            self.base.set_e_stop(engaged, reason)
         if engaged and not was:
             self.get_logger().error(f'EMERGENCY STOP ({reason}): drives quick-stopped; release '
                                     'e_stop, then call ~/enable')
