@@ -28,3 +28,23 @@ def _no_leaked_can_bus():
             del virtual.channels[ch]
     if leaked:
         pytest.fail(f'test leaked python-can virtual bus(es): {leaked}')
+
+
+@pytest.fixture
+def relaxed_heartbeats(monkeypatch):
+    """Give the robot files 2 s heartbeat timeouts, for stacks whose nodes share a process.
+
+    There one stall of a loaded CI machine beyond the shipped timeouts (0.35 s) latched a
+    heartbeat fault mid-run; supervision has its own tests (test_drive, test_processes_stack,
+    rmpc_faults).
+    """
+    from rmpc_controller.tools import scenarios as scen
+    shipped = scen.robot_params
+
+    def relaxed(robot):
+        params = shipped(robot)
+        params['rmpc_can_bridge'] = {**params['rmpc_can_bridge'],
+                                     'consumer_heartbeat_time': 2.0,
+                                     'drive_heartbeat_timeout': 2.0}
+        return params
+    monkeypatch.setattr(scen, 'robot_params', relaxed)

@@ -19,19 +19,7 @@ EXPECTED_TOPICS = {'/goal_pose', '/odom', '/cmd_vel', '/rmpc_node/debug',
 
 
 def test_short_full_stack_run_reaches_the_goal_and_leaves_bag_png_summary(tmp_path,
-                                                                          monkeypatch):
-    # All nodes share one process here, so one stall of the loaded CI machine beyond the
-    # heartbeat timeouts (0.35 s) latched a heartbeat fault mid-run; supervision has its own
-    # tests (test_drive, test_processes_stack, rmpc_faults), so it is relaxed here.
-    shipped = scen.robot_params
-
-    def relaxed(robot):
-        params = shipped(robot)
-        params['rmpc_can_bridge'] = {**params['rmpc_can_bridge'],
-                                     'consumer_heartbeat_time': 2.0,
-                                     'drive_heartbeat_timeout': 2.0}
-        return params
-    monkeypatch.setattr(scen, 'robot_params', relaxed)
+                                                                          relaxed_heartbeats):
     out = tmp_path / 'run'
     s = demo.run('fig7', start=(1.0, 0.5, 0.3), goal=(0.2, -0.1, 0.1), duration=25.0,
                  out=out, progress=False, hold_time=0.5)

@@ -28,19 +28,8 @@ from rmpc_controller.tools.procstack import NodeProcess
 REPO = Path(__file__).resolve().parents[1]
 
 
-def test_two_robots_reach_their_own_goals_and_never_touch_each_others_topics(tmp_path,
-                                                                             monkeypatch):
-    # every node of both robots shares this process: one stall of a loaded CI machine beyond
-    # the heartbeat timeouts (0.35 s) must not latch a fault (as in test_demo)
-    shipped = scen.robot_params
-
-    def relaxed(robot):
-        params = shipped(robot)
-        params['rmpc_can_bridge'] = {**params['rmpc_can_bridge'],
-                                     'consumer_heartbeat_time': 2.0,
-                                     'drive_heartbeat_timeout': 2.0}
-        return params
-    monkeypatch.setattr(scen, 'robot_params', relaxed)
+def test_two_robots_reach_their_own_goals_and_never_touch_each_others_topics(
+        tmp_path, relaxed_heartbeats):
     result = demo.run_robots(2, 'fig7', start=(1.0, 0.5, 0.3), goal=(0.2, -0.1, 0.1),
                              duration=30.0, out=tmp_path, progress=False, hold_time=0.5)
     assert set(result['robots']) == {'rob1', 'rob2'}

@@ -377,17 +377,14 @@ def run(scenario: str = 'fig6', robot: str | None = None,
     finally:
         stack.close()
     if processes:
-        from rmpc_controller.tools.proc_demo import tracebacks
-        final['processes'] = {'exit_codes': {stack.procs[k].script: c
-                                             for k, c in stack.exit_codes.items()},
-                              'tracebacks': tracebacks(stack), 'logs': str(stack.logs),
-                              'startup_fault_resets': stack.startup_fault_resets,
-                              'startup_faults': stack.startup_faults}
+        from rmpc_controller.tools.proc_demo import process_report
+        final['processes'] = process_report(stack)
     return _summarise(plan, status, reached_at, final, time.monotonic() - t_wall0)
 
 
-#: topics that every robot of a domain shares (told apart by the frame prefix, the node names)
+#: the nodes of one robot of ``rmpc_demo`` (in its namespace)
 ROBOT_NODES = ('rmpc_node', 'rmpc_can_bridge', 'rmpc_drive_sim', 'rmpc_record', 'rmpc_demo')
+#: topics that every robot of a domain shares (told apart by the frame prefix, the node names)
 SHARED_TOPICS = frozenset({'/tf', '/tf_static', '/diagnostics', '/parameter_events', '/rosout'})
 
 
@@ -480,12 +477,8 @@ def run_robots(n: int, scenario: str = 'fig6', start: Sequence[float] | None = N
     summaries = {}
     for stack, plan, (status, reached_at), final in zip(stacks, plans, results, finals):
         if processes:
-            from rmpc_controller.tools.proc_demo import tracebacks
-            final['processes'] = {'exit_codes': {stack.procs[k].script: c
-                                                 for k, c in stack.exit_codes.items()},
-                                  'tracebacks': tracebacks(stack), 'logs': str(stack.logs),
-                                  'startup_fault_resets': stack.startup_fault_resets,
-                                  'startup_faults': stack.startup_faults}
+            from rmpc_controller.tools.proc_demo import process_report
+            final['processes'] = process_report(stack)
         summary = _summarise(plan, status, reached_at, final, wall)
         summary['namespace'] = plan.namespace
         summaries[plan.robot.name] = summary

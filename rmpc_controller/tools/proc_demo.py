@@ -542,6 +542,14 @@ def tracebacks(stack: ProcStack) -> dict[str, str]:
     return out
 
 
+def process_report(stack: ProcStack) -> dict[str, Any]:
+    """Return the summary's ``processes``: exit codes, tracebacks, logs, start-up resets."""
+    return {'exit_codes': {stack.procs[k].script: c for k, c in stack.exit_codes.items()},
+            'tracebacks': tracebacks(stack), 'logs': str(stack.logs),
+            'startup_fault_resets': stack.startup_fault_resets,
+            'startup_faults': stack.startup_faults}
+
+
 def distance(pose: np.ndarray, goal: np.ndarray) -> float:
     e = pose_error(pose, goal)
     return math.hypot(e[0], e[1])
