@@ -266,6 +266,12 @@ class DiffDriveBase:
                 self.e_stop_engaged = False
                 LOG.warning('emergency stop released; the drives stay stopped until enable')
 
+    def e_stop_state(self) -> str:
+        """Return the e-stop's state: engaged, released (waiting for enable) or off."""
+        if self.e_stop_engaged:
+            return 'engaged'
+        return 'released, waiting for enable' if self.e_stop_latched else 'off'
+
     def enable(self) -> tuple[bool, str]:
         """Pursue OPERATION ENABLED on both drives (refused while a fault or the e-stop is on).
 
@@ -597,9 +603,7 @@ class DiffDriveBase:
             'faults': list(self.faults),
             'enabled': self.enabled,
             'want_enabled': self.want_enabled,
-            'e_stop': ('engaged' if self.e_stop_engaged else
-                       'released, waiting for enable' if self.e_stop_latched else 'off'),
-            'e_stop_reason': self.e_stop_reason,
+            'e_stop': self.e_stop_state(), 'e_stop_reason': self.e_stop_reason,
             'counters': {
                 'cycles': c.cycles, 'sync_tx': c.sync_tx, 'rpdo_tx': c.rpdo_tx,
                 'missed_tpdo': c.missed_tpdo, 'bus_errors': c.bus_errors,

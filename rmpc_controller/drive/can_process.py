@@ -125,6 +125,7 @@ class CanProcess:
         self._rates = (0.0, 0.0)
         self._status: dict = {}
         self._drive_states: dict[str, str] = {}
+        self._e_stop = ('off', '')   # (state, reason), as DiffDriveBase.e_stop_state()
         self._dead = False
         self.priority_note = ''   # the loop's SCHED_FIFO outcome ('' at priority 0)
 
@@ -220,10 +221,14 @@ class CanProcess:
         return self._rates
 
     def status(self) -> dict:
-        """Return the loop's latest status (sent every ``diagnostics_period``), faults now."""
+        """Return the loop's latest status; faults, enabled and e-stop as of the last cycle.
+
+        (The status is sent every ``diagnostics_period``, the rest with every cycle's state.)
+        """
         out = dict(self._status)
         out['faults'] = list(self.faults)
         out['enabled'] = self.enabled
+        out['e_stop'], out['e_stop_reason'] = self._e_stop
         out['loop_pid'] = self._proc.pid
         return out
 
@@ -263,6 +268,7 @@ class CanProcess:
                 self._angles, self._rates = state['angles'], state['rates']
                 self.targets, self.enabled = state['targets'], state['enabled']
                 self.faults, self._drive_states = state['faults'], state['drives']
+                self._e_stop = (state['e_stop'], state['e_stop_reason'])
                 fresh = True
             elif kind == 'status':
                 self._status = msg[1]
@@ -300,7 +306,8 @@ def _state(base) -> tuple:
         'omega': float(odo.omega), 'time': float(odo.time), 'updates': int(odo.updates),
         'angles': tuple(base.wheel_angles()), 'rates': tuple(base.wheel_rates()),
         'targets': tuple(base.targets), 'enabled': bool(base.enabled),
-        'faults': list(base.faults), 'drives': base.drive_states()})
+        'faults': list(base.faults), 'drives': base.drive_states(),
+        'e_stop': base.e_stop_state(), 'e_stop_reason': base.e_stop_reason})
 
 
 def _serve(base, msg: tuple, out) -> bool:
