@@ -142,6 +142,13 @@ def test_a_silent_e_stop_with_a_timeout_stops_the_robot(h):
     pub = h.probe.create_publisher(Twist, f'{h.ns}/cmd_vel', 10)
     stop = h.probe.create_publisher(Bool, f'{h.ns}/e_stop', 10)
     assert h.spin(3.0, until=lambda: stop.get_subscription_count() >= 1)
+    # not heard yet: commands refused (as a twist_mux lock before its first message), but no
+    # quick stop and nothing latched
+    drive(h, pub, 0.8)
+    assert bridge.base.targets == (0, 0) and bridge.e_stop_unheard_rejected > 0
+    assert not bridge.e_stop_engaged and bridge.base.enabled
+    assert any(kv.key == 'e_stop' and kv.value == 'not heard yet'
+               for batch in h.inbox['diag'] for s in batch for kv in s.values)
     twist = Twist()
     twist.linear.x = 0.3
     end = time.monotonic() + 1.0

@@ -11,7 +11,8 @@ robots apart).
 
 Emergency stop: ``e_stop`` true quick-stops both drives; they stay stopped until ``e_stop``
 is false again and ``~/enable`` is called (commands in between are rejected and counted).
-With ``e_stop_timeout`` > 0 a silent ``e_stop`` counts as engaged (a twist_mux lock).
+With ``e_stop_timeout`` > 0 a silent ``e_stop`` counts as engaged (a twist_mux lock); until
+its first message, commands are refused (not latched: the first message releases them).
 Parameters: :data:`rmpc_controller.drive.config.BRIDGE_SCHEMA` (declared with ranges; values
 outside them are rejected with the name and the range). The CAN work is in
 :class:`rmpc_controller.drive.base.DiffDriveBase`; this node only converts and publishes.
@@ -121,6 +122,8 @@ class CanBridgeNode(LifecycleNode):
         self.e_stop_engaged = False   # as the e_stop input says (the drives' latch: base)
         self._e_stop_reason = ''
         self._e_stop_since = None   # ROS time of the last e_stop message, or of activation
+        self._e_stop_heard = False   # an e_stop message came (arms the e_stop_timeout watch)
+        self.e_stop_unheard_rejected = 0   # commands refused before the e_stop was heard
         self.tf_pub = create_tf_publisher(self) if cfg.enable_odom_tf else None
         msg_type = TwistStamped if cfg.use_stamped_cmd_vel else Twist
         qos = QoSOverridingOptions.with_default_policies()
@@ -302,16 +305,23 @@ class CanBridgeNode(LifecycleNode):
             self.get_logger().warning(
                 f'cmd_vel rejected (non-finite v={v}, omega={omega}); '
                 f'{self.rejected_commands} rejected so far', throttle_duration_sec=1.0)
+        elif self.active and self._waiting_for_e_stop():
+            self.e_stop_unheard_rejected += 1   # as twist_mux: locked until the lock is heard
         elif self.active:
             self.base.set_command(v, omega)   # rejected and counted while the e-stop is latched
 
+    def _waiting_for_e_stop(self) -> bool:
+        """With ``e_stop_timeout`` set, True until the first e_stop message came."""
+        return self.config.e_stop_timeout > 0.0 and not self._e_stop_heard
+
     def _on_e_stop(self, msg: Bool) -> None:
         self.e_stop_messages += 1
+        self._e_stop_heard = True
         self._e_stop_since = self.get_clock().now()
         self._set_e_stop(bool(msg.data), 'e_stop topic')
 
     def _watch_e_stop(self) -> None:
-        if not self.active or self._e_stop_since is None:
+        if not self.active or not self._e_stop_heard:
             return
         silent = (self.get_clock().now() - self._e_stop_since).nanoseconds * 1e-9
         if silent > self.config.e_stop_timeout and not self.e_stop_engaged:
@@ -369,7 +379,11 @@ class CanBridgeNode(LifecycleNode):
         status = self.base.status()
         status['lifecycle'] = self.lifecycle_state
         status['counters'] = {**status.get('counters', {}),
-                              'e_stop_messages': self.e_stop_messages}
+                              'e_stop_messages': self.e_stop_messages,
+                              'e_stop_unheard_rejected': self.e_stop_unheard_rejected}
+        if self._waiting_for_e_stop() and status.get('e_stop', 'off') == 'off':
+            status['e_stop'] = 'not heard yet'
+            status['e_stop_reason'] = 'commands refused until the first e_stop message'
         msg.status = conversions.bridge_diagnostics(name, self.hardware_id, status)
         return msg
 
