@@ -88,9 +88,12 @@ def _flatten(params: dict, prefix: str = '') -> set[str]:
 def unused_params_files(argv: Sequence[str] | None, fully_qualified_name: str,
                         declared: Iterable[str]) -> list[str]:
     """Return the ``--params-file`` files of ``argv`` giving none of ``declared``."""
-    declared = set(declared)
+    declared = set(declared) | {'use_sim_time'}   # rclpy's own parameter
+
+    def gives(name: str) -> bool:
+        return name in declared or name.startswith('qos_overrides.')
     return [f for f in params_files(argv)
-            if not names_in_file(f, fully_qualified_name) & declared]
+            if not any(gives(n) for n in names_in_file(f, fully_qualified_name))]
 
 
 def warn_unused_params_files(node, declared: Iterable[str],
