@@ -11,8 +11,7 @@ import math
 import time
 
 from geometry_msgs.msg import Twist
-from lifecycle_msgs.msg import Transition
-from lifecycle_msgs.srv import ChangeState, GetState
+import lifecycle_calls
 import pytest
 from std_msgs.msg import Bool
 from std_srvs.srv import Trigger
@@ -30,21 +29,17 @@ def h(request):
 
 
 def call(h, srv_type, name, request):
-    client = h.probe.create_client(srv_type, f'{h.ns}/rmpc_can_bridge/{name}')
-    assert client.wait_for_service(timeout_sec=5.0)
-    future = client.call_async(request)
-    assert h.spin(15.0, until=future.done)
-    h.probe.destroy_client(client)
-    return future.result()
+    return lifecycle_calls.call(h.probe, h.spin, f'{h.ns}/rmpc_can_bridge/{name}', srv_type,
+                                request, timeout=15.0)
 
 
 def transition(h, label: str) -> bool:
-    return call(h, ChangeState, 'change_state',
-                ChangeState.Request(transition=Transition(label=label))).success
+    return lifecycle_calls.change_state(h.probe, h.spin, f'{h.ns}/rmpc_can_bridge', label,
+                                        timeout=15.0)
 
 
 def state(h) -> str:
-    return call(h, GetState, 'get_state', GetState.Request()).current_state.label
+    return lifecycle_calls.get_state(h.probe, h.spin, f'{h.ns}/rmpc_can_bridge')
 
 
 def drive_states(h):

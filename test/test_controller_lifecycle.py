@@ -12,8 +12,7 @@ import time
 import uuid
 
 from geometry_msgs.msg import PoseStamped, Twist
-from lifecycle_msgs.msg import Transition
-from lifecycle_msgs.srv import ChangeState, GetState
+import lifecycle_calls
 from nav_msgs.msg import Odometry
 import pytest
 import rclpy
@@ -57,20 +56,11 @@ class Rig:
                 return True
         return until() if until is not None else True
 
-    def call(self, srv, name, req):
-        cli = self.probe.create_client(srv, f'{self.ns}/rmpc_node/{name}')
-        assert cli.wait_for_service(timeout_sec=5.0)
-        fut = cli.call_async(req)
-        assert self.spin(30.0, until=fut.done)
-        self.probe.destroy_client(cli)
-        return fut.result()
-
     def transition(self, label: str) -> bool:
-        return self.call(ChangeState, 'change_state',
-                         ChangeState.Request(transition=Transition(label=label))).success
+        return lifecycle_calls.change_state(self.probe, self.spin, f'{self.ns}/rmpc_node', label)
 
     def state(self) -> str:
-        return self.call(GetState, 'get_state', GetState.Request()).current_state.label
+        return lifecycle_calls.get_state(self.probe, self.spin, f'{self.ns}/rmpc_node')
 
     def goal(self) -> None:
         msg = PoseStamped()

@@ -227,9 +227,9 @@ class _Stack:
             parameter_overrides=_parameters(plan.bridge_params))
         self.ctrl = nodes['ctrl'] = RmpcNode(context=ctx, namespace=ns,
                                              parameter_overrides=_parameters(plan.ctrl_params))
-        self.demo = self.node = nodes['demo'] = rclpy.create_node('rmpc_demo', context=ctx,
-                                                                   namespace=ns)
-        self.goal_pub = self.demo.create_publisher(PoseStamped, 'goal_pose', 10)
+        # the goal publisher (and the node any one may read the ROS graph with, as ProcStack's)
+        self.node = nodes['demo'] = rclpy.create_node('rmpc_demo', context=ctx, namespace=ns)
+        self.goal_pub = self.node.create_publisher(PoseStamped, 'goal_pose', 10)
         for node in nodes.values():
             self.spinner.add(node)
         _wait(lambda: self.bridge.enabled, 10.0, 'drives enabled')
@@ -241,7 +241,7 @@ class _Stack:
 
     def send_goal(self, goal_odom: np.ndarray) -> float:
         """Publish the goal (odom frame); return the time it was sent (``time.monotonic``)."""
-        return publish_goal(self.demo, self.goal_pub, self.ctrl.odom_frame_id, goal_odom)
+        return publish_goal(self.node, self.goal_pub, self.ctrl.odom_frame_id, goal_odom)
 
     def final_state(self, goal_odom: np.ndarray) -> dict[str, Any]:
         """Stop the executors and return what the summary needs from the nodes.
