@@ -7,8 +7,8 @@ import sys
 import numpy as np
 import pytest
 
-from rmpc_controller.core import pdnn, pdnn_constants
 from rmpc_controller.core.config import ControllerConfig
+from rmpc_controller.core.solver import pdnn, tuning
 from rmpc_controller.tools import bench
 
 sys.path.insert(0, str(__import__('pathlib').Path(__file__).resolve().parent))
@@ -152,20 +152,20 @@ def test_polish_newton_chain_solves_from_a_wrong_active_set(monkeypatch):
     From a cold start the first predicted set is wrong: one set alone needs network steps,
     the chain reaches OSQP's solution at iteration 0; both backends take the same path.
     """
-    from rmpc_controller.core.osqp_backend import solve_qp_osqp
+    from rmpc_controller.core.solver.osqp_reference import solve_qp_osqp
     for n, m, seed in ((10, 40, 21), (8, 30, 5), (20, 60, 7)):
         qp = random_qp(n, m, seed)
         ref = solve_qp_osqp(*qp, eps_abs=1e-10, eps_rel=1e-10)
         chain = pdnn.solve_qp(*qp, polish=True, backend='numpy')
         assert chain.converged and chain.iterations == 0
         assert np.max(np.abs(chain.z - ref.z)) <= 1e-7
-        monkeypatch.setattr(pdnn_constants, 'POLISH_NEWTON', 0)
+        monkeypatch.setattr(tuning, 'POLISH_NEWTON', 0)
         single = pdnn.solve_qp(*qp, polish=True, backend='numpy')
         assert single.converged and single.iterations > 0
         assert np.max(np.abs(single.z - ref.z)) <= 1e-7
         if HAS_NUMBA:
-            from rmpc_controller.core import pdnn_kernel
-            monkeypatch.setattr(pdnn_kernel, 'CONSTANTS', pdnn_kernel.constants())
+            from rmpc_controller.core.solver import numba_kernel
+            monkeypatch.setattr(numba_kernel, 'CONSTANTS', numba_kernel.constants())
             fast_single = pdnn.solve_qp(*qp, polish=True, backend='numba')
             assert fast_single.iterations == single.iterations
             monkeypatch.undo()
@@ -191,11 +191,11 @@ def test_kernel_takes_the_constants_at_run_time(monkeypatch):
     # numba keys its on-disk cache on the kernel file only: a constant of pdnn.py frozen
     # into the compiled code would survive a change of pdnn.py.  The kernel gets them as
     # an argument instead, so a changed constant takes effect without recompiling.
-    from rmpc_controller.core import pdnn_kernel
+    from rmpc_controller.core.solver import numba_kernel
     qp = random_qp(5, 40, 1)
     base = pdnn.solve_qp(*qp, backend='numba', accel='none', polish=False)
-    monkeypatch.setattr(pdnn_constants, 'RUIZ_ITERATIONS', 1)
-    monkeypatch.setattr(pdnn_kernel, 'CONSTANTS', pdnn_kernel.constants())
+    monkeypatch.setattr(tuning, 'RUIZ_ITERATIONS', 1)
+    monkeypatch.setattr(numba_kernel, 'CONSTANTS', numba_kernel.constants())
     ref = pdnn.solve_qp(*qp, backend='numpy', accel='none', polish=False)
     fast = pdnn.solve_qp(*qp, backend='numba', accel='none', polish=False)
     assert fast.iterations == ref.iterations != base.iterations
@@ -209,8 +209,8 @@ def test_random_judge_takes_z_star_where_osqp_stops_short():
     generator's solution z* (its residual test is met), the PDNN's polished point is z* to
     1e-11.
     """
-    from rmpc_controller.core.osqp_backend import solve_qp_osqp
-    from rmpc_controller.core.qp_generators import random_suite
+    from rmpc_controller.core.solver.osqp_reference import solve_qp_osqp
+    from rmpc_controller.core.solver.random_qps import random_suite
     q = random_suite(85, 0)[84]
     ref = bench._quiet(solve_qp_osqp, *q.args, eps_abs=1e-10, eps_rel=1e-10)
     assert ref.converged and bench._rel(np.asarray(ref.z), q.z_star) > 1e-5

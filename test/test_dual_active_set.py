@@ -3,9 +3,9 @@
 import numpy as np
 import pytest
 
-from rmpc_controller.core import dual_active_set as D  # noqa: N812
-from rmpc_controller.core.osqp_backend import solve_qp_osqp
-from rmpc_controller.core.qp_generators import random_qp
+from rmpc_controller.core.solver import dual_active_set as D  # noqa: N812
+from rmpc_controller.core.solver.osqp_reference import solve_qp_osqp
+from rmpc_controller.core.solver.random_qps import random_qp
 
 
 def _run(q, reg=0.0):
@@ -64,13 +64,13 @@ def test_a_semidefinite_hessian_is_refused_without_regularisation():
 
 def test_the_kernel_compiles_the_same_functions():
     numba = pytest.importorskip('numba')
-    from rmpc_controller.core import pdnn_kernel as K  # noqa: N812
-    assert isinstance(K.dual_active_set, numba.core.registry.CPUDispatcher)
+    from rmpc_controller.core.solver import numba_kernel
+    assert isinstance(numba_kernel.dual_active_set, numba.core.registry.CPUDispatcher)
     rng = np.random.default_rng(3)
     q = random_qp(rng, 9, 25, 1e3, 'solved')
     n, m = q.n, q.m
     out = [np.zeros(n), np.zeros(m), np.zeros(m)]
-    st = K.dual_active_set(q.H, q.c, q.E, q.b, q.z_min, q.z_max, n, m, 0.0, 500, *out)
+    st = numba_kernel.dual_active_set(q.H, q.c, q.E, q.b, q.z_min, q.z_max, n, m, 0.0, 500, *out)
     ref = _run(q)
     assert st == ref[0] == D.DAS_SOLVED
     np.testing.assert_allclose(out[0], ref[1], rtol=0, atol=1e-12)
@@ -78,13 +78,13 @@ def test_the_kernel_compiles_the_same_functions():
 
 
 def test_the_kernel_names_the_finisher_it_was_compiled_with():
-    """A change of dual_active_set.py must also change pdnn_kernel.py (numba's cache key)."""
+    """A change of dual_active_set.py must also change numba_kernel.py (numba's cache key)."""
     import hashlib
     import os
     pytest.importorskip('numba')
-    from rmpc_controller.core import pdnn_kernel as K  # noqa: N812
+    from rmpc_controller.core.solver import numba_kernel
     with open(os.path.join(os.path.dirname(D.__file__), 'dual_active_set.py'), 'rb') as f:
-        assert hashlib.sha256(f.read()).hexdigest() == K.DUAL_ACTIVE_SET_SHA256
+        assert hashlib.sha256(f.read()).hexdigest() == numba_kernel.DUAL_ACTIVE_SET_SHA256
 
 
 def _null(h):

@@ -20,7 +20,7 @@ import sys
 import numpy as np
 import pytest
 
-from rmpc_controller.core.pdnn import BACKEND_ENV
+from rmpc_controller.core.solver.pdnn import BACKEND_ENV
 from rmpc_controller.tools import sim_cli
 
 DATA = Path(__file__).resolve().parent / 'data'

@@ -10,9 +10,9 @@ import sys
 import numpy as np
 import pytest
 
-from rmpc_controller.core.osqp_backend import OsqpSolver, solve_qp_osqp
-from rmpc_controller.core.pdnn import get_solver, solve_qp
-from rmpc_controller.core.qp_result import QPError, QPResult, kkt_residual, validate_qp
+from rmpc_controller.core.solver.osqp_reference import OsqpSolver, solve_qp_osqp
+from rmpc_controller.core.solver.pdnn import get_solver, solve_qp
+from rmpc_controller.core.solver.result import QPError, QPResult, kkt_residual, validate_qp
 
 REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 Z_TOL = 1e-6          # required agreement of z with OSQP (infinity norm)
@@ -315,8 +315,8 @@ def test_get_solver():
 
 
 def test_core_imports_numpy_only():
-    code = ('import sys, rmpc_controller.core.pdnn, rmpc_controller.core.qp_result, '
-            'rmpc_controller.core.osqp_backend\n'
+    code = ('import sys, rmpc_controller.core.solver.pdnn, rmpc_controller.core.solver.result, '
+            'rmpc_controller.core.solver.osqp_reference\n'
             'bad = [m for m in ("osqp", "scipy", "rclpy", "can", "canopen", "matplotlib") '
             'if m in sys.modules]\n'
             'assert not bad, bad\n')
@@ -481,7 +481,7 @@ def test_unchecked_path_gives_the_same_results_as_the_checked_one():
 
 
 def test_trusted_solver_equals_solve_qp_and_checks_its_options_once():
-    from rmpc_controller.core.pdnn import trusted_solver
+    from rmpc_controller.core.solver.pdnn import trusted_solver
     rng = np.random.default_rng(7)
     b_, n, m = 3, 6, 15
     a = rng.normal(size=(b_, n, n))
@@ -527,7 +527,7 @@ def test_trusted_solver_with_reuse_overwrites_one_result_equal_to_fresh_ones(bac
     the first name's length), a batch of two, a QP of another size and data the kernel
     refuses (float32): every result equals a fresh solver's, bitwise.
     """
-    from rmpc_controller.core.pdnn import trusted_solver
+    from rmpc_controller.core.solver.pdnn import trusted_solver
     if backend == 'numba' and importlib.util.find_spec('numba') is None:
         pytest.fail('numba is pinned in requirements.txt and must be installed')
     kept = trusted_solver(tol=1e-8, backend=backend, reuse=True)
@@ -562,12 +562,12 @@ def test_trusted_solver_with_reuse_overwrites_one_result_equal_to_fresh_ones(bac
 
 
 def test_pdnn_backends_share_constants_and_do_not_import_each_other():
-    """The two backends share pdnn_constants and do not import each other's module.
+    """The two backends share tuning and do not import each other's module.
 
     The kernel never imports pdnn; pdnn imports the kernel only lazily (in ``_backend``).
     """
     import ast
-    core = os.path.join(REPO, 'rmpc_controller', 'core')
+    core = os.path.join(REPO, 'rmpc_controller', 'core', 'solver')
 
     def imported(name):
         tree = ast.parse(open(os.path.join(core, name)).read())
@@ -578,11 +578,11 @@ def test_pdnn_backends_share_constants_and_do_not_import_each_other():
             elif isinstance(node, ast.Import):
                 out += [a.name for a in node.names]
         return out
-    kernel = imported('pdnn_kernel.py')
+    kernel = imported('numba_kernel.py')
     assert not [i for i in kernel if i in (':pdnn',) or i.startswith('pdnn:')
-                or 'core.pdnn:' in i or i.endswith('core.pdnn')], kernel
-    assert any(i.startswith('pdnn_constants') or i == ':pdnn_constants' for i in kernel)
-    assert any(i == ':pdnn_constants' for i in imported('pdnn.py'))
+                or 'core.solver.pdnn:' in i or i.endswith('core.solver.pdnn')], kernel
+    assert any(i.startswith('tuning') or i == ':tuning' for i in kernel)
+    assert any(i == ':tuning' for i in imported('pdnn.py'))
 
 
 @pytest.mark.skipif(importlib.util.find_spec('numba') is None, reason='numba missing')
@@ -631,9 +631,8 @@ def test_independent_rows_take_the_active_rows_in_the_stable_order_of_w():
     (sorted last) and more active rows than free variables make the kept set depend on
     that order.
     """
-    from rmpc_controller.core import pdnn
-    from rmpc_controller.core import pdnn_constants as C  # noqa: N812
-    from rmpc_controller.core import pdnn_kernel as K  # noqa: N812
+    from rmpc_controller.core.solver import numba_kernel as kernel
+    from rmpc_controller.core.solver import pdnn, tuning
     rng = np.random.default_rng(3)
     dropped = nan_kept = 0
     for _ in range(400):
@@ -649,7 +648,7 @@ def test_independent_rows_take_the_active_rows_in_the_stable_order_of_w():
         ref = act.copy()
         pdnn._independent_rows(es, ref, zeta, n)
         got = act.copy()
-        K.independent_rows(es, got, zeta, np.zeros(n + m), n, m, C.POLISH_INDEPENDENT)
+        kernel.independent_rows(es, got, zeta, np.zeros(n + m), n, m, tuning.POLISH_INDEPENDENT)
         np.testing.assert_array_equal(got, ref)
         dropped += int((ref != act).any())
         nan_kept += int((ref[n:] & np.isnan(w)).any())
@@ -675,7 +674,7 @@ def test_polish_without_active_rows_is_the_cholesky_solution_of_h_ff():
     In a minimum-degree order; it equals LAPACK's solution, and an H_ff that is not
     positive definite is refused (the LU then takes it).
     """
-    from rmpc_controller.core import pdnn_kernel as K  # noqa: N812
+    from rmpc_controller.core.solver import numba_kernel as kernel
     rng = np.random.default_rng(11)
     for trial in range(60):
         h = _arrowhead(rng, int(rng.integers(1, 9)), int(rng.integers(0, 31))) \
@@ -689,7 +688,7 @@ def test_polish_without_active_rows_is_the_cholesky_solution_of_h_ff():
         nf = int(free.sum())
         out = np.where(act < 0, -0.5, np.where(act > 0, 0.7, 0.0))
         kkt, rhs = np.empty((n, n)), np.empty(n)
-        assert K.polish_free(h, eta, act, n, out, kkt, rhs, nf, 1e-13)
+        assert kernel.polish_free(h, eta, act, n, out, kkt, rhs, nf, 1e-13)
         ref = np.linalg.solve(h[np.ix_(free, free)], -eta[free] - h[np.ix_(free, ~free)]
                               @ out[~free])
         np.testing.assert_allclose(out[free], ref, rtol=1e-10, atol=1e-12)
@@ -698,20 +697,20 @@ def test_polish_without_active_rows_is_the_cholesky_solution_of_h_ff():
     for h in (np.diag([1.0, -1.0, 2.0]), np.array([[1.0, 1.0], [1.0, 1.0]])):
         n = h.shape[0]
         out = np.zeros(n)
-        assert not K.polish_free(h, np.ones(n), np.zeros(n, np.int8), n, out,
+        assert not kernel.polish_free(h, np.ones(n), np.zeros(n, np.int8), n, out,
                                  np.empty((n, n)), np.empty(n), n, 1e-13)
     # the degree order keeps the arrowhead's factor free of fill
     h = _arrowhead(rng, 8, 30)                       # the dense variables first
     a, r = np.triu(h).copy(), np.ones(h.shape[0])
-    assert K.cholesky_solve(a, r, h.shape[0], 1e-13, np.abs(h).max(),
-                            K.upper_envelope(a, h.shape[0]))
+    assert kernel.cholesky_solve(a, r, h.shape[0], 1e-13, np.abs(h).max(),
+                            kernel.upper_envelope(a, h.shape[0]))
     # (the fill moves each row's envelope to the diagonal: still the solution)
     np.testing.assert_allclose(r, np.linalg.solve(h, np.ones(h.shape[0])), rtol=1e-10,
                                atol=1e-12)
     dense = np.count_nonzero(np.triu(a))
     kkt = np.zeros_like(h)
     out = np.zeros(h.shape[0])
-    K.polish_free(h, np.ones(h.shape[0]), np.zeros(h.shape[0], np.int8), h.shape[0], out,
+    kernel.polish_free(h, np.ones(h.shape[0]), np.zeros(h.shape[0], np.int8), h.shape[0], out,
                   kkt, np.empty(h.shape[0]), h.shape[0], 1e-13)
     assert np.count_nonzero(np.triu(kkt)) <= np.count_nonzero(np.triu(h))
     assert dense > 2 * np.count_nonzero(np.triu(h))
@@ -720,9 +719,9 @@ def test_polish_without_active_rows_is_the_cholesky_solution_of_h_ff():
     g = np.array([[4.0, 1.0, 0.0, 1.0], [1.0, 5.0, 0.0, 0.0], [0.0, 0.0, 6.0, 1.0],
                   [1.0, 0.0, 1.0, 7.0]])
     a, r = np.triu(g).copy(), np.arange(1.0, 5.0)
-    first = K.upper_envelope(a, 4)
+    first = kernel.upper_envelope(a, 4)
     assert list(first) == [1, 4, 3, 4]
-    assert K.cholesky_solve(a, r, 4, 1e-13, 7.0, first)
+    assert kernel.cholesky_solve(a, r, 4, 1e-13, 7.0, first)
     np.testing.assert_allclose(r, np.linalg.solve(g, np.arange(1.0, 5.0)), rtol=1e-12)
     np.testing.assert_allclose(np.triu(a).T @ np.triu(a), g, rtol=1e-12, atol=1e-12)
 
@@ -733,8 +732,8 @@ def test_polish_at_a_vertex_solves_with_the_active_rows_alone():
     The kernel's two solves with one LU of B give the KKT system's solution (LAPACK on the
     whole system), and the numpy backend's ``_kkt_solve`` too; a singular B is refused.
     """
-    from rmpc_controller.core import pdnn
-    from rmpc_controller.core import pdnn_kernel as K  # noqa: N812
+    from rmpc_controller.core.solver import numba_kernel as kernel
+    from rmpc_controller.core.solver import pdnn
     rng = np.random.default_rng(5)
     for _ in range(80):
         n, m = int(rng.integers(1, 12)), int(rng.integers(1, 40))
@@ -756,7 +755,7 @@ def test_polish_at_a_vertex_solves_with_the_active_rows_alone():
         ref = np.linalg.solve(kkt, rhs)
         scale = max(1.0, np.abs(ref).max()) * np.linalg.cond(kkt)
         got = out.copy()
-        assert K.polish_vertex(h, es, eta, act, n, m, got, np.empty((n, n)), np.empty(n + m),
+        assert kernel.polish_vertex(h, es, eta, act, n, m, got, np.empty((n, n)), np.empty(n + m),
                                nf, 1e-13)
         np.testing.assert_allclose(np.concatenate([got[:n][free], got[n:][rows]]), ref,
                                    rtol=0, atol=1e-13 * scale)
@@ -765,7 +764,7 @@ def test_polish_at_a_vertex_solves_with_the_active_rows_alone():
                                    atol=1e-13 * scale)
     es = np.array([[1.0, 2.0], [2.0, 4.0]])          # dependent rows: B singular
     act = np.array([0, 0, 1, 1], np.int8)
-    assert not K.polish_vertex(np.eye(2), es, np.ones(4), act, 2, 2, np.zeros(4),
+    assert not kernel.polish_vertex(np.eye(2), es, np.ones(4), act, 2, 2, np.zeros(4),
                                np.empty((2, 2)), np.empty(4), 2, 1e-13)
 
 
@@ -776,7 +775,7 @@ def _spd(rng, n):
 
 def _functions(name):
     import ast
-    tree = ast.parse(open(os.path.join(REPO, 'rmpc_controller', 'core', name)).read())
+    tree = ast.parse(open(os.path.join(REPO, 'rmpc_controller', 'core', 'solver', name)).read())
     return {node.name: node for node in ast.walk(tree) if isinstance(node, ast.FunctionDef)}
 
 
@@ -790,18 +789,18 @@ def _body_lines(node):
     return body[-1].end_lineno - body[0].lineno + 1 if body else 0
 
 
-@pytest.mark.parametrize('name', ['pdnn.py', 'pdnn_kernel.py'])
+@pytest.mark.parametrize('name', ['pdnn.py', 'numba_kernel.py'])
 def test_no_function_of_the_backends_is_longer_than_80_lines(name):
     long = {f: n for f, node in _functions(name).items() if (n := _body_lines(node)) > 80}
     assert not long, long
 
 
 def test_backends_define_and_run_the_same_phases_in_the_same_order():
-    """Both loops call the phases of pdnn_constants.PHASES, in that order."""
+    """Both loops call the phases of tuning.PHASES, in that order."""
     import ast
 
-    from rmpc_controller.core.pdnn_constants import PHASES
-    ref, ker = _functions('pdnn.py'), _functions('pdnn_kernel.py')
+    from rmpc_controller.core.solver.tuning import PHASES
+    ref, ker = _functions('pdnn.py'), _functions('numba_kernel.py')
     for phase in PHASES:
         assert '_' + phase in ref and phase in ker, phase
 
@@ -826,43 +825,42 @@ def test_backends_agree_phase_by_phase(step, monkeypatch):
     window where every check is a stall, the switch, adaptive beta, Anderson and restart
     (plain network) branches all run.
     """
-    from rmpc_controller.core import pdnn
-    from rmpc_controller.core import pdnn_constants as C  # noqa: N812
-    from rmpc_controller.core import pdnn_kernel as K  # noqa: N812
-    monkeypatch.setattr(C, 'SWITCH_WINDOW', 7)
-    monkeypatch.setattr(C, 'SWITCH_PROGRESS', 1e-12)   # every check is a stall
-    kc = np.array(C.vector())
+    from rmpc_controller.core.solver import numba_kernel as kernel
+    from rmpc_controller.core.solver import pdnn, tuning
+    monkeypatch.setattr(tuning, 'SWITCH_WINDOW', 7)
+    monkeypatch.setattr(tuning, 'SWITCH_PROGRESS', 1e-12)   # every check is a stall
+    kc = np.array(tuning.vector())
     qp = random_qp(6, 15, 78)
-    opts = C.PdnnOptions(step=step, polish=False)
+    opts = tuning.PdnnOptions(step=step, polish=False)
     ko = np.array(opts.vector())
     data = validate_qp(*qp, None)
     prob = pdnn._scale(data, opts.scaling)
-    sp = K.scale(data.H[0], data.c[0], data.E[0], data.b[0], data.z_min[0], data.z_max[0],
+    sp = kernel.scale(data.H[0], data.c[0], data.E[0], data.b[0], data.z_min[0], data.z_max[0],
                  ko, kc)
     for name, a in zip(('gt', 'es', 'eta', 'lo', 'hi', 'lo_u', 'hi_u', 'xs', 'fs'), sp[1:]):
         np.testing.assert_allclose(a, getattr(prob, name)[0], rtol=1e-14, err_msg=name)
     st = pdnn._initial_point(data, prob, opts)
     k = data.n + data.m
-    vs, sc = np.zeros((K.NV, k)), np.zeros(K.NS)
-    K.initial_point(sp, np.zeros(k), False, ko, vs, sc)
+    vs, sc = np.zeros((kernel.NV, k)), np.zeros(kernel.NS)
+    kernel.initial_point(sp, np.zeros(k), False, ko, vs, sc)
     memory = opts.memory
     aa = tuple(np.zeros(s) for s in ((memory, k), (memory, k), (memory, memory),
                                      (memory, memory), (memory,)))
-    vec = [n for n in dir(K) if n.startswith('V_')]
-    sca = [n for n in dir(K) if n.startswith('S_')]
+    vec = [n for n in dir(kernel) if n.startswith('V_')]
+    sca = [n for n in dir(kernel) if n.startswith('S_')]
 
     def sync():       # numpy state -> kernel state
         for v in vec:
             x = getattr(st, v[2:].lower(), None)
             if isinstance(x, np.ndarray):
-                vs[getattr(K, v)] = x[0]
+                vs[getattr(kernel, v)] = x[0]
         for s in sca:
             x = getattr(st, s[2:].lower(), None)
             if isinstance(x, np.ndarray):
-                sc[getattr(K, s)] = x[0]
-        sc[K.S_IT] = st.it
-        sc[K.S_ALPHA_FIX] = 0.0 if st.alpha_fix is None else st.alpha_fix[0]
-        sc[K.S_NEW_BETA] = st.beta[0] if getattr(st, 'new_beta', None) is None \
+                sc[getattr(kernel, s)] = x[0]
+        sc[kernel.S_IT] = st.it
+        sc[kernel.S_ALPHA_FIX] = 0.0 if st.alpha_fix is None else st.alpha_fix[0]
+        sc[kernel.S_NEW_BETA] = st.beta[0] if getattr(st, 'new_beta', None) is None \
             else st.new_beta[0]
         for a, b in zip(aa, (st.s_hist, st.f_hist, st.gram)):
             a[...] = b[0]
@@ -873,51 +871,51 @@ def test_backends_agree_phase_by_phase(step, monkeypatch):
         for v in vec:
             x = getattr(st, v[2:].lower(), None)
             if isinstance(x, np.ndarray) and v not in skip:
-                np.testing.assert_allclose(vs[getattr(K, v)], x[0], rtol=1e-11, atol=1e-13,
+                np.testing.assert_allclose(vs[getattr(kernel, v)], x[0], rtol=1e-11, atol=1e-13,
                                            err_msg=f'{phase}: {v}')
         for s in sca:
             x = getattr(st, s[2:].lower(), None)
             if isinstance(x, np.ndarray):
-                np.testing.assert_allclose(sc[getattr(K, s)], float(x[0]), rtol=1e-11,
+                np.testing.assert_allclose(sc[getattr(kernel, s)], float(x[0]), rtol=1e-11,
                                            atol=1e-13, err_msg=f'{phase}: {s}')
     compare('initial_point')
     seen = set()
     for _ in range(40):
         sync()
         pdnn._track_best(prob, st)
-        K.track_best(sp, vs, sc)
+        kernel.track_best(sp, vs, sc)
         compare('track_best')
         sync()
         pdnn._switch_phase(prob, st, opts)
-        K.switch_phase(sp, vs, sc, ko, kc)
+        kernel.switch_phase(sp, vs, sc, ko, kc)
         compare('switch_phase')
         st.it += 1
         sync()
         pdnn._euler_step(prob, st, opts)
-        K.euler_step(sp, vs, sc, ko, kc)
+        kernel.euler_step(sp, vs, sc, ko, kc)
         compare('euler_step')
         sync()
         pdnn._beta_update(st)
-        K.beta_update(vs, sc, kc)
+        kernel.beta_update(vs, sc, kc)
         if st.new_beta is not None:
-            assert sc[K.S_NEW_BETA] == pytest.approx(st.new_beta[0], rel=1e-12)
+            assert sc[kernel.S_NEW_BETA] == pytest.approx(st.new_beta[0], rel=1e-12)
             seen.add('beta')
         sync()
         pdnn._anderson_record(st, 2 * memory)
-        K.anderson_record(vs, sc, aa, 2 * memory)
+        kernel.anderson_record(vs, sc, aa, 2 * memory)
         compare('anderson_record')
         sync()
         attempt = pdnn._anderson_candidate(prob, st)
-        assert K.anderson_candidate(sp, vs, sc, aa, kc) == bool(attempt[0])
+        assert kernel.anderson_candidate(sp, vs, sc, aa, kc) == bool(attempt[0])
         compare('anderson_candidate')
         seen.add('attempt' if attempt[0] else 'no attempt')
         sync()
         pdnn._anderson_accept(prob, st, attempt)
-        K.anderson_accept(sp, vs, sc, kc, bool(attempt[0]))
+        kernel.anderson_accept(sp, vs, sc, kc, bool(attempt[0]))
         compare('anderson_accept')
         sync()
         pdnn._beta_commit(st)
-        K.beta_commit(sc)
+        kernel.beta_commit(sc)
         compare('beta_commit')
         if st.adp[0]:
             seen.add('adaptive')
@@ -955,7 +953,7 @@ FINISHED_RANDOM = (714, 3147, 911, 1391, 2143, 4192, 87, 423, 338, 728, 180, 120
 @functools.lru_cache(maxsize=4)
 def _suite(count, seed):
     """random_suite(count, seed), made once per test session (QP 9256 needs all before it)."""
-    from rmpc_controller.core.qp_generators import random_suite
+    from rmpc_controller.core.solver.random_qps import random_suite
     return tuple(random_suite(count, seed))
 
 
@@ -996,13 +994,12 @@ def test_backends_agree_on_the_finish_phase(index):
     QP 714 of random_suite(seed 0) is solvable, 87 infeasible, 338 unbounded; the finisher
     solves from scratch, so the state is the initial point with the finisher due.
     """
-    from rmpc_controller.core import pdnn
-    from rmpc_controller.core import pdnn_constants as C  # noqa: N812
-    from rmpc_controller.core import pdnn_kernel as K  # noqa: N812
-    from rmpc_controller.core.qp_generators import random_suite
+    from rmpc_controller.core.solver import numba_kernel as kernel
+    from rmpc_controller.core.solver import pdnn, tuning
+    from rmpc_controller.core.solver.random_qps import random_suite
     q = random_suite(index + 1, 0)[index]
-    opts = C.PdnnOptions()
-    ko, kc = np.array(opts.vector()), np.array(C.vector())
+    opts = tuning.PdnnOptions()
+    ko, kc = np.array(opts.vector()), np.array(tuning.vector())
     data = validate_qp(*q.args, None)
     prob = pdnn._scale(data, opts.scaling)
     st = pdnn._initial_point(data, prob, opts)
@@ -1010,19 +1007,19 @@ def test_backends_agree_on_the_finish_phase(index):
     st.finish[:] = 1
     out = pdnn._Outputs(1, q.n, q.m)
     pdnn._finish_phase(prob, st, opts, out)
-    h = K.symmetrise(data.H[0], q.n)
+    h = kernel.symmetrise(data.H[0], q.n)
     raw = (h, data.c[0], data.E[0], data.b[0], data.z_min[0], data.z_max[0])
-    sp = K.scale(*raw, ko, kc)
+    sp = kernel.scale(*raw, ko, kc)
     k = q.n + q.m
-    vs, sc = np.zeros((K.NV, k)), np.zeros(K.NS)
-    K.initial_point(sp, np.zeros(k), False, ko, vs, sc)
-    K.track_best(sp, vs, sc)
-    sc[K.S_FINISH] = 1.0
-    ws, acts = K.polish_workspace(k, True)
+    vs, sc = np.zeros((kernel.NV, k)), np.zeros(kernel.NS)
+    kernel.initial_point(sp, np.zeros(k), False, ko, vs, sc)
+    kernel.track_best(sp, vs, sc)
+    sc[kernel.S_FINISH] = 1.0
+    ws, acts = kernel.polish_workspace(k, True)
     z_out, y_out, info = np.zeros(q.n), np.zeros(q.m), np.zeros(5)
-    assert K.finish_phase(raw, sp, vs, sc, ko, kc, ws, acts, np.zeros((q.n, q.n)), z_out,
+    assert kernel.finish_phase(raw, sp, vs, sc, ko, kc, ws, acts, np.zeros((q.n, q.n)), z_out,
                           y_out, info)
-    assert st.done[0] and sc[K.S_FINISH] == 2.0 and st.finish[0] == 2
+    assert st.done[0] and sc[kernel.S_FINISH] == 2.0 and st.finish[0] == 2
     want = {'solved': 1, 'infeasible': 2, 'unbounded': 3}[q.status]
     assert out.status[0] == int(info[4]) == want
     np.testing.assert_allclose(z_out, out.z[0], rtol=0, atol=1e-9)
@@ -1039,29 +1036,28 @@ def test_backends_agree_on_the_warm_polish(seed):
     kernel declines too and its polish sets are back at their start; with polish=False
     the phase does nothing.
     """
-    from rmpc_controller.core import pdnn
-    from rmpc_controller.core import pdnn_constants as C  # noqa: N812
-    from rmpc_controller.core import pdnn_kernel as K  # noqa: N812
+    from rmpc_controller.core.solver import numba_kernel as kernel
+    from rmpc_controller.core.solver import pdnn, tuning
     qp = random_qp(10, 40, seed)
     n, m, k = 10, 40, 50
     ref = osqp_ref(qp)
     rng = np.random.default_rng(seed)
     near = ref.zeta + 1e-4 * rng.standard_normal(k)
-    kc = np.array(C.vector())
+    kc = np.array(tuning.vector())
     far = next(w for w in (10 * rng.standard_normal(k) for _ in range(20))
-               if not pdnn._warm_polish(validate_qp(*qp, w), C.PdnnOptions(),
+               if not pdnn._warm_polish(validate_qp(*qp, w), tuning.PdnnOptions(),
                                         pdnn._Outputs(1, n, m))[0])
     for warm, polish, want in ((near, True, True), (far, True, False), (near, False, False)):
-        opts = C.PdnnOptions(polish=polish)
+        opts = tuning.PdnnOptions(polish=polish)
         ko = np.array(opts.vector())
         data = validate_qp(*qp, warm)
         out = pdnn._Outputs(1, n, m)
         solved = pdnn._warm_polish(data, opts, out)
-        h = K.symmetrise(data.H[0], n)
+        h = kernel.symmetrise(data.H[0], n)
         raw = (h, data.c[0], data.E[0], data.b[0], data.z_min[0], data.z_max[0])
-        ws, acts = K.polish_workspace(k, True)
+        ws, acts = kernel.polish_workspace(k, True)
         z_out, y_out, info = np.zeros(n), np.zeros(m), np.zeros(5)
-        got = K.warm_polish(raw, data.warm_start[0], True, ko, kc, ws, acts, z_out, y_out,
+        got = kernel.warm_polish(raw, data.warm_start[0], True, ko, kc, ws, acts, z_out, y_out,
                             info)
         assert bool(solved[0]) is want and got is want
         if want:
@@ -1077,7 +1073,7 @@ def test_backends_agree_on_the_warm_polish(seed):
 
 def test_a_declined_warm_polish_leaves_the_solve_as_without_it(monkeypatch):
     """Where the warm polish declines, the numpy solve is bitwise the one without it."""
-    from rmpc_controller.core import pdnn
+    from rmpc_controller.core.solver import pdnn
     qp = random_qp(10, 40, 6)
     rng = np.random.default_rng(6)
     warm = next(w for w in (10 * rng.standard_normal(50) for _ in range(20))
@@ -1101,12 +1097,12 @@ def test_every_layout_and_write_flag_runs_the_one_compiled_driver():
     instead of compiling the kernel again; the results are bitwise those of plain C arrays
     (serial and threaded).
     """
-    from rmpc_controller.core import pdnn_constants as C  # noqa: N812
-    from rmpc_controller.core import pdnn_kernel as K  # noqa: N812
-    for nb in (3, K.PARALLEL_FROM):
+    from rmpc_controller.core.solver import numba_kernel as kernel
+    from rmpc_controller.core.solver import tuning
+    for nb in (3, kernel.PARALLEL_FROM):
         qps = [random_qp(6, 15, 900 + i) for i in range(nb)]
         plain = [np.ascontiguousarray(np.stack([q[j] for q in qps])) for j in range(6)]
-        run = K.trusted_runner(C.PdnnOptions())
+        run = kernel.trusted_runner(tuning.PdnnOptions())
         want = run(*plain, None)
         fortran = [np.asfortranarray(a) for a in plain]
         strided = [np.repeat(a, 2, axis=-1)[..., ::2] for a in plain]
@@ -1122,11 +1118,11 @@ def test_every_layout_and_write_flag_runs_the_one_compiled_driver():
             for g, w in zip(got, ref):
                 np.testing.assert_array_equal(g, w)
         assert ref[2].all()
-    for drive in (K._driver(False), K._driver(True)):
-        assert drive.signatures == [K.signature()]
+    for drive in (kernel._driver(False), kernel._driver(True)):
+        assert drive.signatures == [kernel.signature()]
     # a float32 batch is not compiled for: numba refuses it and the runner runs nothing
     assert run(*[a.astype(np.float32) for a in plain], None) is None
-    assert K._driver(False).signatures == [K.signature()]
+    assert kernel._driver(False).signatures == [kernel.signature()]
 
 
 def test_rmpc_compile_readies_both_drivers(tmp_path):
@@ -1143,7 +1139,7 @@ def test_rmpc_compile_readies_both_drivers(tmp_path):
     assert set(out['seconds']) == {'serial', 'parallel'}
     assert all(s >= 0 for s in out['seconds'].values())
     assert os.path.isdir(out['cache_dir'])
-    assert any(f.startswith('pdnn_kernel._drive_serial') and f.endswith('.nbi')
+    assert any(f.startswith('numba_kernel._drive_serial') and f.endswith('.nbi')
                for f in os.listdir(out['cache_dir']))
     proc = subprocess.run(cmd + ['--serial-only'], capture_output=True, text=True,
                           timeout=900, cwd=tmp_path)

@@ -1,14 +1,14 @@
-"""Elimination of separable variables around the PDNN (rmpc_controller.core.pdnn_eliminate)."""
+"""Elimination of separable variables around the PDNN (rmpc_controller.core.solver.elimination)."""
 
 import importlib.util
 
 import numpy as np
 import pytest
 
-from rmpc_controller.core import pdnn_eliminate as PE  # noqa: N812
-from rmpc_controller.core.osqp_backend import solve_qp_osqp
-from rmpc_controller.core.pdnn import solve_qp, trusted_solver
-from rmpc_controller.core.qp_result import QPError, kkt_residual, validate_qp
+from rmpc_controller.core.solver import elimination
+from rmpc_controller.core.solver.osqp_reference import solve_qp_osqp
+from rmpc_controller.core.solver.pdnn import solve_qp, trusted_solver
+from rmpc_controller.core.solver.result import QPError, kkt_residual, validate_qp
 
 HAS_NUMBA = importlib.util.find_spec('numba') is not None
 BACKENDS = ['numpy', 'numba'] if HAS_NUMBA else ['numpy']
@@ -63,14 +63,15 @@ def _mask(ops, h, e):
 
 
 def _ops():
-    out = [PE]
+    out = [elimination]
     if HAS_NUMBA:
-        from rmpc_controller.core import pdnn_kernel
-        out.append(pdnn_kernel.ELIMINATE)
+        from rmpc_controller.core.solver import numba_kernel
+        out.append(numba_kernel.ELIMINATE)
     return out
 
 
-@pytest.mark.parametrize('ops', _ops(), ids=lambda o: 'compiled' if o is not PE else 'numpy')
+@pytest.mark.parametrize('ops', _ops(),
+                         ids=lambda o: 'compiled' if o is not elimination else 'numpy')
 def test_separable_variables_are_those_in_no_row_with_an_uncoupled_diagonal(ops):
     h = np.diag([1.0, 2.0, 3.0, 0.0, 5.0, 6.0])
     h[0, 1] = h[1, 0] = 0.5        # 0 and 1 coupled: only the first kept
@@ -98,9 +99,10 @@ def test_no_separable_variable_or_only_such_leave_the_network_on_the_whole_probl
         return 'network'
     qp = separable_qp(1)
     dense = validate_qp(qp[0], qp[1], np.ones_like(qp[2]), *qp[3:])
-    assert PE.solve(dense, None, network, PE) == 'network' and calls == [18]
+    assert elimination.solve(dense, None, network, elimination) == 'network' and calls == [18]
     box_only = validate_qp(np.eye(3), np.ones(3), None, None, -1.0, 1.0)
-    assert PE.solve(box_only, None, network, PE) == 'network' and calls == [18, 3]
+    assert elimination.solve(box_only, None, network, elimination) == 'network'
+    assert calls == [18, 3]
 
 
 # ------------------------------------------------------------------ the pattern QP
@@ -108,9 +110,9 @@ def test_pattern_qp_is_the_schur_complement_of_the_free_ds_with_the_fixed_ones_m
     h, c, e, b, lo, hi = separable_qp(2, infinite=0.0)
     data = validate_qp(h, c, e, b, lo, hi)
     nx, k = 6, 12
-    keep = _mask(PE, data.H, data.E)
+    keep = _mask(elimination, data.H, data.E)
     assert keep.tolist() == [False] * nx + [True] * k
-    st = PE._Rounds(data, keep, PE, 1e-9)
+    st = elimination._Rounds(data, keep, elimination, 1e-9)
     st.w[0] = True
     p = np.array([0, 1, -1] * 4, np.int8)
     st.p[0] = p
@@ -158,14 +160,14 @@ def _network_result(xa, ya, status, its):
 def test_settle_writes_the_clipped_minimisers_the_full_residual_and_what_next():
     qp = separable_qp(3)
     data = validate_qp(*qp)
-    keep = _mask(PE, data.H, data.E)
-    st = PE._Rounds(data, keep, PE, 1e-9)
+    keep = _mask(elimination, data.H, data.E)
+    st = elimination._Rounds(data, keep, elimination, 1e-9)
     st.w[0] = True
     rng = np.random.default_rng(1)
     xa, ya = rng.uniform(-1, 1, (1, 6)), -rng.uniform(0, 1, (1, 16))
     st.pattern_qp(np.arange(1))            # every row worked on: slot s is row s
     p_before = st.p.copy()
-    budget = st.settle(np.arange(1), _network_result(xa, ya, PE.SOLVED, 7), _Options)
+    budget = st.settle(np.arange(1), _network_result(xa, ya, elimination.SOLVED, 7), _Options)
     h, c, e, b, lo, hi = qp
     d_free = -(c[6:] + h[6:, :6] @ xa[0]) / np.diag(h)[6:]
     d = np.clip(d_free, lo[6:], hi[6:])
@@ -182,31 +184,31 @@ def test_settle_writes_the_clipped_minimisers_the_full_residual_and_what_next():
     assert budget == (_Options.max_iter - 7 if moved else -1)
     # at the solution it is done
     ref = osqp_ref(qp)
-    st2 = PE._Rounds(data, keep, PE, 1e-9)
+    st2 = elimination._Rounds(data, keep, elimination, 1e-9)
     st2.w[0] = True
     st2.pattern_qp(np.arange(1))
-    st2.settle(np.arange(1), _network_result(ref.z[None, :6], ref.y[None], PE.SOLVED, 3),
+    st2.settle(np.arange(1), _network_result(ref.z[None, :6], ref.y[None], elimination.SOLVED, 3),
                _Options)
-    assert st2.code[0] == 0 and st2.out[2][0] and st2.out[6][0] == PE.SOLVED
+    assert st2.code[0] == 0 and st2.out[2][0] and st2.out[6][0] == elimination.SOLVED
     assert st2.out[4][0] <= 1e-7
 
 
 @pytest.mark.skipif(not HAS_NUMBA, reason='numba missing')
 def test_compiled_and_numpy_elimination_functions_agree():
-    from rmpc_controller.core import pdnn_kernel
+    from rmpc_controller.core.solver import numba_kernel
     qps = [separable_qp(10 + s) for s in range(3)]
     data = validate_qp(*(np.stack(a) for a in zip(*qps)),
                        warm_start=np.random.default_rng(2).uniform(-1, 1, (3, 18 + 16)))
     out = []
-    for ops in (PE, pdnn_kernel.ELIMINATE):
+    for ops in (elimination, numba_kernel.ELIMINATE):
         keep = _mask(ops, data.H, data.E)
-        st = PE._Rounds(data, keep, ops, 1e-9)
+        st = elimination._Rounds(data, keep, ops, 1e-9)
         start = (st.x.copy(), st.y.copy(), st.p.copy(), st.w.copy())
         active = np.array([0, 2])
         qp = st.pattern_qp(active)
         xa = qp.warm_start[:, :6] * 0.5
         ya = np.minimum(qp.warm_start[:, 6:], 0.0)
-        budget = st.settle(active, _network_result(xa, ya, PE.MAX_ITER, 4), _Options)
+        budget = st.settle(active, _network_result(xa, ya, elimination.MAX_ITER, 4), _Options)
         out.append((keep, *start, *(a[:2].copy() for a in qp[:7]), budget, st.code[:2].copy(),
                     *(a.copy() for a in st.out), st.p.copy(), st.w.copy(), st.changes.copy(),
                     st.kept.copy()))
@@ -235,13 +237,13 @@ def test_elimination_matches_osqp_on_paper_like_qps(backend):
 def test_rows_are_worked_on_only_when_needed(backend, monkeypatch):
     h, c, e, b, lo, hi = separable_qp(11)
     rows = []
-    real = PE._Rounds.pattern_qp
+    real = elimination._Rounds.pattern_qp
 
     def counted(self, active):
         qp = real(self, active)
         rows.append(qp.E.shape[1])
         return qp
-    monkeypatch.setattr(PE._Rounds, 'pattern_qp', counted)
+    monkeypatch.setattr(elimination._Rounds, 'pattern_qp', counted)
     loose = solve_qp(h, c, e, b + 100.0, lo, hi, polish=False, backend=backend)
     assert loose.converged and set(rows) == {0}   # no row active: the network without rows
     assert np.all(loose.y == 0.0)
@@ -273,12 +275,12 @@ def test_elimination_warm_started_from_the_solution_takes_one_round(backend, mon
     qp = separable_qp(7)
     first = solve_qp(*qp, polish=False, backend=backend)
     rounds = []
-    real = PE._Rounds.pattern_qp
+    real = elimination._Rounds.pattern_qp
 
     def counted(self, active):
         rounds.append(active.size)
         return real(self, active)
-    monkeypatch.setattr(PE._Rounds, 'pattern_qp', counted)
+    monkeypatch.setattr(elimination._Rounds, 'pattern_qp', counted)
     again = solve_qp(*qp, polish=False, backend=backend, warm_start=first.zeta)
     assert again.converged and len(rounds) == 1
     assert _dist(again.z, first.z) <= 1e-8

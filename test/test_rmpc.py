@@ -8,8 +8,8 @@ import pytest
 from rmpc_controller.core.chained import wrap_angle
 from rmpc_controller.core.config import ControllerConfig, paper_config
 from rmpc_controller.core.kinematics import integrate_unicycle
-from rmpc_controller.core.osqp_backend import solve_qp_osqp
 from rmpc_controller.core.rmpc import RMPC, excitation_sign
+from rmpc_controller.core.solver.osqp_reference import solve_qp_osqp
 
 
 def closed_loop(cfg, starts, ticks):
@@ -206,7 +206,7 @@ def test_fallback_keeps_the_velocity_rows_when_it_drops_the_state_rows():
 def test_an_osqp_controller_ignores_the_pdnn_backend_variable(monkeypatch):
     # the PDNN backend is resolved at the first PDNN solve, so an OSQP controller neither
     # needs numba nor fails on a bad $RMPC_PDNN_BACKEND; a PDNN controller names it
-    from rmpc_controller.core.qp_result import QPError
+    from rmpc_controller.core.solver.result import QPError
     monkeypatch.setenv('RMPC_PDNN_BACKEND', 'fortran')
     rec = RMPC(ControllerConfig(solver='osqp')).step(np.array([[1.0, 1.0, 0.0]]))
     assert np.isfinite(rec.v).all()

@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 
 from rmpc_controller.core.config import ControllerConfig, paper_config
-from rmpc_controller.core.osqp_backend import solve_qp_osqp
-from rmpc_controller.core.pdnn import solve_qp
+from rmpc_controller.core.solver.osqp_reference import solve_qp_osqp
+from rmpc_controller.core.solver.pdnn import solve_qp
 from rmpc_controller.tools import scenarios, sim_cli
 
 SCEN = scenarios.load()['scenarios']

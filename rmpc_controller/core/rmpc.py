@@ -25,12 +25,11 @@ import numpy as np
 
 from .chained import to_chained, wrap_finite
 from .config import ControllerConfig
-from .osqp_backend import solve_qp_osqp
-from .pdnn import backend_in_use, trusted_solver
 from .prediction import hold_matrix, predict_subsystem1, predict_subsystem2
 from .qp import QPData, build_qp
 from .record import SubsystemSolution, TickRecord
 from .reference import LineOfSight
+from .solver import backend_in_use, solve_qp_osqp, trusted_solver
 
 PLAN_TOL = 1e-6
 
@@ -309,7 +308,7 @@ class RMPC:
                 zi = np.clip(prev, qp.z_min[i], qp.z_max[i])
             z[i] = zi
         next_warm = zeta.copy()
-        _shift(z, qp.nu, state_dim, out=next_warm[:, :n])
+        shift_plan(z, qp.nu, state_dim, out=next_warm[:, :n])
         return SubsystemSolution(qp=qp, z=z, iterations=np.atleast_1d(res.iterations).copy(),
                                  residual=np.atleast_1d(res.residual).astype(float),
                                  converged=conv, fallback=fallback,
@@ -357,7 +356,7 @@ class RMPC:
         return None
 
 
-def _shift(z: np.ndarray, nu: int, m: int, out: np.ndarray | None = None) -> np.ndarray:
+def shift_plan(z: np.ndarray, nu: int, m: int, out: np.ndarray | None = None) -> np.ndarray:
     """Shift a plan [du (nu), d (N blocks of m)] by one step (into ``out`` if given).
 
     The increments move one step earlier and a zero increment is appended; the

@@ -5,7 +5,7 @@
 2. Times, in one run and on identical QPs, for each QP type (mode, subsystem):
 
    ``pdnn``          the PDNN exactly as the controller calls it (``RMPC._solve``:
-                     :func:`~rmpc_controller.core.pdnn.trusted_solver` with the config's
+                     :func:`~rmpc_controller.core.solver.pdnn.trusted_solver` with the config's
                      options, polishing on, the compiled backend), warm-started with the
                      shifted previous primal-dual solution (``next_warm``);
    ``pdnn_network``  the plain network exactly as the controller calls it with
@@ -46,10 +46,10 @@ from typing import Any, Sequence
 
 import numpy as np
 
-from rmpc_controller.core import pdnn
 from rmpc_controller.core.config import ControllerConfig
-from rmpc_controller.core.osqp_backend import _bounds, _pattern, _values
-from rmpc_controller.core.rmpc import _shift
+from rmpc_controller.core.rmpc import shift_plan
+from rmpc_controller.core.solver import pdnn
+from rmpc_controller.core.solver.osqp_reference import csc_pattern, csc_values, osqp_bounds
 from rmpc_controller.tools import scenarios as scen
 from rmpc_controller.tools.sim_cli import simulate
 
@@ -99,13 +99,13 @@ def record(duration: float, modes: Sequence[str] = MODES) -> dict[tuple, list]:
 
 def next_warm(z: np.ndarray, y: np.ndarray, nu: int, sub: int) -> np.ndarray:
     """Warm start of the next tick exactly as ``RMPC._solve`` forms it: [shift(z), y]."""
-    return np.concatenate([_shift(z[None], nu, sub)[0], y])
+    return np.concatenate([shift_plan(z[None], nu, sub)[0], y])
 
 
 # ----------------------------------------------------------------------------- solvers
 def reference(seq: list) -> list[np.ndarray]:
     """High-accuracy z of every QP: OSQP at eps 1e-10 with polishing."""
-    from rmpc_controller.core.osqp_backend import solve_qp_osqp
+    from rmpc_controller.core.solver.osqp_reference import solve_qp_osqp
     out = []
     for qp in seq:
         r = solve_qp_osqp(*qp[:6], eps_abs=1e-10, eps_rel=1e-10)
@@ -140,15 +140,15 @@ def run_pdnn(seq, sub, cfg, *, polish=False, backend=None, limit=None):
 
 def _osqp_arrays(qp, pattern):
     h, c, e, b, lo, hi, _ = qp
-    px, ax = _values(h, e, pattern)
-    lo_all, hi_all = _bounds(b, lo, hi)
+    px, ax = csc_values(h, e, pattern)
+    lo_all, hi_all = osqp_bounds(b, lo, hi)
     return px, ax, c, lo_all, hi_all
 
 
 def run_osqp(seq, eps, polish):
     """OSQP set up once on the first QP, then update + warm start (previous x, y) + solve.
 
-    OSQP's own API (dense CSC patterns of :mod:`~rmpc_controller.core.osqp_backend`), so
+    OSQP's own API (dense CSC patterns of :mod:`~rmpc_controller.core.solver.osqp_reference`), so
     the times are OSQP's, without the project wrapper's validation.
     """
     import osqp
@@ -156,7 +156,7 @@ def run_osqp(seq, eps, polish):
 
     h, _, e, _, _, _, _ = seq[0]
     n, m = h.shape[0], e.shape[0]
-    pattern = _pattern(n, m)
+    pattern = csc_pattern(n, m)
     p_indptr, p_rows, _, a_indptr, a_rows = pattern
     pre = [_osqp_arrays(q, pattern) for q in seq]
     px, ax, q0, l0, u0 = pre[0]
@@ -452,15 +452,15 @@ def _random_stats(rows):
 
 def bench_random(count: int, seed: int = 0, *, numpy_count: int | None = None,
                  batch: int = 100, shapes=RANDOM_BATCH_SHAPES) -> dict[str, Any]:
-    """Run the PDNN with its defaults on ``count`` random QPs (``core.qp_generators``).
+    """Run the PDNN with its defaults on ``count`` random QPs (``core.solver.random_qps``).
 
     Per backend (numba, numpy: the first ``numpy_count`` QPs), every QP solved alone with
     ``solve_qp``'s defaults and judged against OSQP at eps 1e-10 (``_judge``); OSQP at eps
     1e-5 is timed on the same QP (one-shot API calls both).  ``batched``: ``batch`` QPs of
     each shape of RANDOM_BATCH_SHAPES in one ``solve_qp`` call per backend.
     """
-    from rmpc_controller.core.osqp_backend import solve_qp_osqp
-    from rmpc_controller.core.qp_generators import random_qp, random_suite
+    from rmpc_controller.core.solver.osqp_reference import solve_qp_osqp
+    from rmpc_controller.core.solver.random_qps import random_qp, random_suite
     qps = random_suite(count, seed)
     refs, osqp_t = [], []
     for q in qps:
@@ -692,7 +692,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     p.add_argument('--node', action='store_true',
                    help="only rmpc_node's timer callback (ROS, lockstep with the simulator)")
     p.add_argument('--random-qps', type=int, metavar='N', default=0,
-                   help='only the random-QP benchmark on N QPs (core.qp_generators)')
+                   help='only the random-QP benchmark on N QPs (core.solver.random_qps)')
     p.add_argument('--numpy-qps', type=int, metavar='N', default=None,
                    help='with --random-qps: the numpy backend on the first N only')
     p.add_argument('--seed', type=int, default=0, help='with --random-qps: the seed')

@@ -1,6 +1,6 @@
 """rmpc_compile: compile the PDNN's numba kernel once, at install, so that no run waits for it.
 
-The compiled backend of the PDNN (:mod:`rmpc_controller.core.pdnn_kernel`) is machine code
+The compiled backend of the PDNN (:mod:`rmpc_controller.core.solver.numba_kernel`) is machine code
 that numba builds on first use and caches on disk, next to the installed package (or in
 numba's user cache directory when that is not writable; ``NUMBA_CACHE_DIR`` overrides
 both).  Building it takes minutes on a small computer (on a 2-core VM: about 3 min for the
@@ -31,19 +31,19 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument('--json', action='store_true', help='print the result as JSON')
     args = parser.parse_args(argv)
     try:
-        from rmpc_controller.core import pdnn_kernel
+        from rmpc_controller.core.solver import numba_kernel
     except ImportError as exc:
         print(f'rmpc_compile: numba is not importable ({exc}); the PDNN runs on its numpy '
               'backend, nothing to compile', file=sys.stderr)
         return 1
-    seconds = pdnn_kernel.compile_drivers(parallel=not args.serial_only)
-    where = pdnn_kernel.cache_dir()
+    seconds = numba_kernel.compile_drivers(parallel=not args.serial_only)
+    where = numba_kernel.cache_dir()
     if args.json:
-        print(json.dumps({'numba': pdnn_kernel.VERSION, 'cache_dir': where,
+        print(json.dumps({'numba': numba_kernel.VERSION, 'cache_dir': where,
                           'seconds': seconds}))
     else:
         done = ', '.join(f'{name} driver {s:.1f} s' for name, s in seconds.items())
-        print(f'rmpc_compile: PDNN kernel ready ({done}; numba {pdnn_kernel.VERSION}, '
+        print(f'rmpc_compile: PDNN kernel ready ({done}; numba {numba_kernel.VERSION}, '
               f'cache {where})')
     return 0
 

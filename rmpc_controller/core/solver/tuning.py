@@ -1,16 +1,16 @@
 """Tuning constants of the LVI-PDNN solver, shared by both backends.
 
-:mod:`rmpc_controller.core.pdnn` (numpy reference) and
-:mod:`rmpc_controller.core.pdnn_kernel` (numba) both read their constants here, and
+:mod:`rmpc_controller.core.solver.pdnn` (numpy reference) and
+:mod:`rmpc_controller.core.solver.numba_kernel` (numba) both read their constants here, and
 neither imports the other.  The kernel gets them at run time as one vector
 (:func:`vector`, positions ``K_*``), never as compiled-in globals, since numba keys its
 on-disk cache on the kernel file only.  The sources of every constant's rule are named in
-:mod:`rmpc_controller.core.pdnn`'s docstring.
+:mod:`rmpc_controller.core.solver.pdnn`'s docstring.
 
 The solver options of one solve are one frozen :class:`PdnnOptions`, validated when it is
 made and passed down to both backends (the kernel takes :meth:`PdnnOptions.vector`,
 positions ``O_*``).  Only the standard library is imported (and, for the error type,
-:mod:`.qp_result`, lazily).
+:mod:`.result`, lazily).
 """
 
 from dataclasses import dataclass
@@ -100,7 +100,7 @@ STATUS_NAMES = ('max_iter', 'solved', 'infeasible', 'unbounded')
 #: keeps this relative norm after removing the rows kept before (see _independent_rows).
 POLISH_INDEPENDENT = 1e-8
 
-#: Elimination of separable variables (:mod:`.pdnn_eliminate`): changes of the saturation
+#: Elimination of separable variables (:mod:`.elimination`): changes of the saturation
 #: pattern allowed per problem before the network takes the full problem (on the
 #: controller's paper QPs from the warm start's pattern: at most 5), and the iterations of
 #: a pattern QP's network solve until its pattern is confirmed: at the end of the window the
@@ -144,7 +144,7 @@ N_OPTIONS = O_POLISH + 1
 
 
 def _error(msg):
-    from .qp_result import QPError
+    from .result import QPError
     return QPError(msg)
 
 
@@ -178,7 +178,7 @@ class PdnnOptions:
         Active-set polishing.
     eliminate : {'auto', 'on', 'off'}, default 'auto'
         Separable variables (in no row of E, a diagonal block of H) minimised exactly
-        around the network (:mod:`~rmpc_controller.core.pdnn_eliminate`); 'auto': when
+        around the network (:mod:`~rmpc_controller.core.solver.elimination`); 'auto': when
         ``polish`` is off (with it, the polish solves the controller's QPs at the warm
         start and the elimination would only add its cost).  Both backends: it runs
         around them, not inside.

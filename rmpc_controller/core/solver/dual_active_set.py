@@ -1,6 +1,6 @@
 """Dual active-set finisher of the PDNN (Goldfarb & Idnani), one function for both backends.
 
-The PDNN (:mod:`rmpc_controller.core.pdnn`, with polishing) hands a problem to this finisher
+The PDNN (:mod:`rmpc_controller.core.solver.pdnn`, with polishing) hands a problem to this finisher
 when its network stalls (``step='switch'``: the first window of ``FINISH_WINDOW`` iterations
 in which the best residual did not halve) or when an answer meets its tolerance without
 being an exact KKT point of an active set.  With H semidefinite the same routine also finds
@@ -32,7 +32,8 @@ PDNN's certificate test, so rounding in the finisher can cost a stall more, neve
 answer.
 
 The module imports numpy only and its functions use only what numba compiles:
-:mod:`rmpc_controller.core.pdnn` calls them as they are, :mod:`rmpc_controller.core.pdnn_kernel`
+:mod:`~rmpc_controller.core.solver.pdnn` calls them as they are,
+:mod:`~rmpc_controller.core.solver.numba_kernel`
 compiles the same functions (there is one implementation).
 """
 
@@ -40,7 +41,7 @@ import math
 
 import numpy as np
 
-#: The functions (the kernel compiles them all, :func:`pdnn_kernel._compiled`).
+#: The functions (the kernel compiles them all, :func:`numba_kernel._compiled`).
 FUNCTIONS = ('ww_a', 'cholesky', 'forward', 'backward', 'constraint', '_most_violated',
              '_direction', '_drop', 'dual_active_set', 'recession')
 #: Status codes of :func:`dual_active_set`.

@@ -1,10 +1,10 @@
-"""Compiled (numba) backend of the LVI-PDNN solver of :mod:`rmpc_controller.core.pdnn`.
+"""Compiled (numba) backend of the LVI-PDNN solver of :mod:`rmpc_controller.core.solver.pdnn`.
 
-The same algorithm as the numpy reference in :mod:`~rmpc_controller.core.pdnn` (Ruiz
+The same algorithm as the numpy reference in :mod:`~rmpc_controller.core.solver.pdnn` (Ruiz
 scaling, Lanczos estimate of the fixed step, forward-Euler steps of eq. (51), safeguarded
 Anderson extrapolation, optional active-set polishing), written as one loop per problem and
 compiled with numba.  :func:`solve_one` runs the phases of
-:data:`~rmpc_controller.core.pdnn_constants.PHASES` (functions of the same names as
+:data:`~rmpc_controller.core.solver.tuning.PHASES` (functions of the same names as
 ``pdnn``'s, without the underscore) on a state held in ``sc[S_*]`` (scalars) and
 ``vs[V_*]`` (vectors), named as ``pdnn._State``'s attributes; the options come as
 ``PdnnOptions.vector()`` (positions ``O_*``).  Every problem of a batch runs the
@@ -38,10 +38,10 @@ import numba
 from numba import njit, prange
 import numpy as np
 
-from . import dual_active_set as D  # noqa: N812
-from . import pdnn_constants as C  # noqa: N812
-from . import pdnn_eliminate
-from .pdnn_constants import (  # noqa: F401
+from . import dual_active_set as finisher_source
+from . import elimination, tuning
+from .dual_active_set import DAS_FAILED, DAS_INFEASIBLE, DAS_SOLVED
+from .tuning import (  # noqa: F401
     K_AA_REG,
     K_AA_SAFE,
     K_AA_STEP,
@@ -92,15 +92,15 @@ VERSION = numba.__version__
 #: Batch size from which the threaded driver is used.
 PARALLEL_FROM = 64
 
-# The tuning constants of :mod:`.pdnn_constants` reach the compiled code as an argument
+# The tuning constants of :mod:`.tuning` reach the compiled code as an argument
 # (this vector), never as globals: numba freezes globals into its on-disk cache, which is
 # keyed on this file's content only, so a changed constant would otherwise keep running with
-# its old value.  The positions K_* are defined in pdnn_constants.
+# its old value.  The positions K_* are defined in tuning.
 
 
 def constants() -> np.ndarray:
-    """Return the vector of :mod:`.pdnn_constants` in the kernel order (read now)."""
-    return np.array(C.vector(), dtype=np.float64)
+    """Return the vector of :mod:`.tuning` in the kernel order (read now)."""
+    return np.array(tuning.vector(), dtype=np.float64)
 
 
 def _compiled(module, names):
@@ -122,7 +122,7 @@ inf = np.inf
 
 opts = dict(cache=True, nogil=True, error_model='numpy', fastmath=False)
 #: The dual active-set finisher, compiled from :mod:`.dual_active_set`.
-_DAS = _compiled(D, D.FUNCTIONS)
+_DAS = _compiled(finisher_source, finisher_source.FUNCTIONS)
 dual_active_set = _DAS['dual_active_set']
 #: The minimum-norm direction of unbounded descent (the same routine on the null space of H).
 recession = _DAS['recession']
@@ -130,11 +130,11 @@ recession = _DAS['recession']
 #: functions, and numba keys that cache on this file alone: a change of the finisher must
 #: change this line too, or the kernel would keep the old finisher (test_dual_active_set
 #: checks that it matches).
-DUAL_ACTIVE_SET_SHA256 = 'da1a012ebb6520466f1ec8c02febe156703a1af916d1a8cb18cf6e85a850af97'
+DUAL_ACTIVE_SET_SHA256 = 'd380b052d5b40f892843ef7342b1a1fee8a5f498366e0b830e629d8808472c48'
 
 
 def _eliminate_signature(name):
-    """Return the numba signature of :data:`pdnn_eliminate.SIGNATURES` ``[name]``."""
+    """Return the numba signature of :data:`elimination.SIGNATURES` ``[name]``."""
     t = numba.types
     kinds = {'f': t.float64, 'i': t.int64, 's': t.int8, 'b': t.boolean}
 
@@ -143,32 +143,32 @@ def _eliminate_signature(name):
             return t.void
         kind, nd = kinds[code[0].lower()], int(code[1])
         return kind if nd == 0 else t.Array(kind, nd, 'A', readonly=code[0].islower())
-    ret, *args = pdnn_eliminate.SIGNATURES[name]
+    ret, *args = elimination.SIGNATURES[name]
     return one(ret)(*[one(a) for a in args])
 
 
 def _compiled_eliminate():
-    """Compile the loop functions of :mod:`.pdnn_eliminate` for their signatures (now).
+    """Compile the loop functions of :mod:`.elimination` for their signatures (now).
 
-    The helpers first (compiled when a caller is), then :data:`pdnn_eliminate.FUNCTIONS`
-    with :data:`pdnn_eliminate.SIGNATURES` (any layout, so that no call compiles again).
-    They are cached on disk like the kernel; numba keys that cache on pdnn_eliminate.py,
+    The helpers first (compiled when a caller is), then :data:`elimination.FUNCTIONS`
+    with :data:`elimination.SIGNATURES` (any layout, so that no call compiles again).
+    They are cached on disk like the kernel; numba keys that cache on elimination.py,
     and nothing in this file calls them from compiled code.
     """
-    space = dict(vars(pdnn_eliminate))
+    space = dict(vars(elimination))
 
     def copy(name):
-        f = getattr(pdnn_eliminate, name)
+        f = getattr(elimination, name)
         return types.FunctionType(f.__code__, space, name, f.__defaults__)
-    for name in pdnn_eliminate.HELPERS:
+    for name in elimination.HELPERS:
         space[name] = njit(**opts)(copy(name))
-    for name in pdnn_eliminate.FUNCTIONS:
+    for name in elimination.FUNCTIONS:
         space[name] = njit(_eliminate_signature(name), **opts)(copy(name))
         space[name].disable_compile()
-    return types.SimpleNamespace(**{name: space[name] for name in pdnn_eliminate.FUNCTIONS})
+    return types.SimpleNamespace(**{name: space[name] for name in elimination.FUNCTIONS})
 
 
-#: The elimination's loop functions, compiled (``pdnn_eliminate.solve(..., ops=ELIMINATE)``).
+#: The elimination's loop functions, compiled (``elimination.solve(..., ops=ELIMINATE)``).
 ELIMINATE = _compiled_eliminate()
 
 
@@ -935,7 +935,7 @@ def lanczos_alpha(gt, es, n, m, w1, w2, kc):
 
 
 # ----------------------------------------------------------------------------------------
-# Phases of one solve (the same names and order as pdnn._run; see pdnn_constants.PHASES)
+# Phases of one solve (the same names and order as pdnn._run; see tuning.PHASES)
 # ----------------------------------------------------------------------------------------
 # The state of the one problem: scalars sc[S_*] and vectors vs[V_*] (length k); pdnn._State
 # holds the same quantities, batched, as attributes of the same names (lower case).
@@ -1319,9 +1319,9 @@ def finisher(raw, sp, vs, sc, ko, kc, ws, acts, nbasis):
     cand, rvec = vs[V_CAND], vs[V_RVEC]
     cert = np.zeros(m)
     status, used = finisher_das(raw, sp, kc, cand, cert)
-    if status == D.DAS_FAILED:
+    if status == DAS_FAILED:
         return 0, inf
-    if status == D.DAS_SOLVED:
+    if status == DAS_SOLVED:
         rp = finisher_point(sp, vs, ws, acts, ko, kc)
         if rp <= ko[O_TOL]:
             return 1, rp
@@ -1332,13 +1332,13 @@ def finisher(raw, sp, vs, sc, ko, kc, ws, acts, nbasis):
     npn = null_space(h, n, sc, kc, nbasis)
     for j in range(k):
         rvec[j] = 0.0
-        if j >= n and status == D.DAS_INFEASIBLE:
+        if j >= n and status == DAS_INFEASIBLE:
             rvec[j] = -cert[j - n]
-    if status == D.DAS_SOLVED and not recession(
+    if status == DAS_SOLVED and not recession(
             c, e, zmin, zmax, n, m, nbasis, npn,
             int(kc[K_FIN_STEPS]) * (2 * m + 4 * n + 1) + 100, rvec[:n]):
         return 0, inf
-    code = 3 if status == D.DAS_SOLVED else 2
+    code = 3 if status == DAS_SOLVED else 2
     if certificate(h, c, e, b, zmin, zmax, n, m, rvec, kc, nbasis, npn) == code:
         return code, inf
     return 0, inf
@@ -1374,7 +1374,7 @@ def finisher_das(raw, sp, kc, cand, cert):
             else:
                 status = dual_active_set(h, c, e, b, zmin, zmax, n, m, reg, steps, cand[:n],
                                          cand[n:], cert)
-            if status == D.DAS_FAILED:
+            if status == DAS_FAILED:
                 continue
             for j in range(k):
                 if attempt == 1:
@@ -1382,7 +1382,7 @@ def finisher_das(raw, sp, kc, cand, cert):
                 elif j >= n:
                     cert[j - n] *= xs[j]
             return status, reg
-    return D.DAS_FAILED, 0.0
+    return DAS_FAILED, 0.0
 
 
 @njit(**opts)
@@ -1649,7 +1649,7 @@ def polish_workspace(k, polish):
 def solve_one(h_in, c, e, b, zmin, zmax, warm, has_warm, ko, kc, z_out, y_out, info):
     """Solve one QP with options ``ko`` (PdnnOptions.vector) and constants ``kc``.
 
-    The phases of pdnn_constants.PHASES, in the order of pdnn._run; writes the unscaled
+    The phases of tuning.PHASES, in the order of pdnn._run; writes the unscaled
     z, y and info = (converged, iterations, residual, network time, status).
     """
     n = c.shape[0]
@@ -1843,7 +1843,7 @@ def cache_dir():
 def trusted_runner(options, finish=None, refused=None, refresh=None):
     """Return ``run(H, c, E, b, z_min, z_max, warm_start=None)`` with these options bound.
 
-    ``options`` is a :class:`~rmpc_controller.core.pdnn_constants.PdnnOptions` (validated
+    ``options`` is a :class:`~rmpc_controller.core.solver.tuning.PdnnOptions` (validated
     at construction).  The function is :func:`run_trusted` without the per-call conversion
     of the options, for a caller that solves one QP after the other with the same options
     (the controller).
@@ -1919,7 +1919,7 @@ def trusted_runner(options, finish=None, refused=None, refresh=None):
 
 
 def run_trusted(h, c, e, b, zmin, zmax, warm, options):
-    """``run`` for data valid by construction (see ``qp_result.trusted_qp``), fewer copies.
+    """``run`` for data valid by construction (see ``result.trusted_qp``), fewer copies.
 
     The arrays must be batched float64 of consistent shapes, ``warm`` None or (B, n + m).
     H is symmetrised and the warm start projected onto Omega inside the kernel, exactly as

@@ -7,7 +7,7 @@ OSQP as
 
 OSQP's multipliers satisfy ``P x + q + A^T y_osqp = 0`` with ``y_osqp >= 0`` on active
 upper bounds, so the multipliers of ``E z <= b`` in the PDNN convention of
-:mod:`rmpc_controller.core.qp_result` (``H z + c - E^T y = w``, ``y <= 0``) are
+:mod:`rmpc_controller.core.solver.result` (``H z + c - E^T y = w``, ``y <= 0``) are
 ``y = -y_osqp[:m]``.
 
 ``osqp`` and ``scipy.sparse`` are imported lazily, inside the functions of this module,
@@ -16,12 +16,12 @@ so that importing :mod:`rmpc_controller.core` needs numpy only.
 
 import numpy as np
 
-from .qp_result import QPError, QPResult, kkt_residual, validate_qp
+from .result import QPError, QPResult, kkt_residual, validate_qp
 
-__all__ = ['solve_qp_osqp', 'OsqpSolver']
+__all__ = ['OsqpSolver', 'csc_pattern', 'csc_values', 'osqp_bounds', 'solve_qp_osqp']
 
 
-def _pattern(n, m):
+def csc_pattern(n, m):
     """Dense CSC patterns of triu(H) (n x n) and [E; I] ((m + n) x n)."""
     p_indptr = np.concatenate([[0], np.cumsum(np.arange(1, n + 1))])
     p_rows = np.concatenate([np.arange(j + 1) for j in range(n)])
@@ -31,7 +31,7 @@ def _pattern(n, m):
     return p_indptr, p_rows, p_cols, a_indptr, a_rows
 
 
-def _values(h, e, pattern):
+def csc_values(h, e, pattern):
     """Px and Ax (data arrays of the CSC patterns) for one problem."""
     _, p_rows, p_cols, _, _ = pattern
     n = h.shape[0]
@@ -40,7 +40,8 @@ def _values(h, e, pattern):
     return px, ax
 
 
-def _bounds(b, z_min, z_max):
+def osqp_bounds(b, z_min, z_max):
+    """OSQP's l and u of the rows [E; I]: (-inf, z_min) and (b, z_max)."""
     m = b.shape[0]
     lo = np.concatenate([np.full(m, -np.inf), z_min])
     hi = np.concatenate([b, z_max])
@@ -93,12 +94,12 @@ class OsqpSolver:
         self._data = data
         self._polish = bool(polish)
         n, m = data.n, data.m
-        self._pattern = _pattern(n, m)
+        self._pattern = csc_pattern(n, m)
         p_indptr, p_rows, _, a_indptr, a_rows = self._pattern
-        px, ax = _values(data.H[0], data.E[0], self._pattern)
+        px, ax = csc_values(data.H[0], data.E[0], self._pattern)
         p_mat = sp.csc_matrix((px, p_rows, p_indptr), shape=(n, n))
         a_mat = sp.csc_matrix((ax, a_rows, a_indptr), shape=(m + n, n))
-        lo, hi = _bounds(data.b[0], data.z_min[0], data.z_max[0])
+        lo, hi = osqp_bounds(data.b[0], data.z_min[0], data.z_max[0])
         self._solver = osqp.OSQP()
         self._solver.setup(p_mat, data.c[0].copy(), a_mat, lo, hi, eps_abs=float(eps_abs),
                            eps_rel=float(eps_rel), max_iter=int(max_iter), polishing=False,
@@ -142,9 +143,9 @@ class OsqpSolver:
         if c is not None:
             kwargs['q'] = new.c[0].copy()
         if b is not None or z_min is not None or z_max is not None:
-            kwargs['l'], kwargs['u'] = _bounds(new.b[0], new.z_min[0], new.z_max[0])
+            kwargs['l'], kwargs['u'] = osqp_bounds(new.b[0], new.z_min[0], new.z_max[0])
         if H is not None or E is not None:
-            kwargs['Px'], kwargs['Ax'] = _values(new.H[0], new.E[0], self._pattern)
+            kwargs['Px'], kwargs['Ax'] = csc_values(new.H[0], new.E[0], self._pattern)
         if kwargs:
             self._solver.update(**kwargs)
 
@@ -182,7 +183,7 @@ class OsqpSolver:
         if self._polish and solved:
             # OSQP prints a note when polishing finds no active constraint: only polish
             # when its active-set test would find one.
-            lo, hi = _bounds(data.b[0], data.z_min[0], data.z_max[0])
+            lo, hi = osqp_bounds(data.b[0], data.z_min[0], data.z_max[0])
             if _any_active(data.E[0], res.x, res.y, lo, hi):
                 self._solver.update_settings(polishing=True)
                 try:

@@ -17,7 +17,7 @@ eq. (51),
 
 The box bounds of z are part of Omega (they are never rows of E).  The multiplier
 sign convention (y <= 0, H z + c - E^T y in the normal cone of the box) is described in
-:mod:`rmpc_controller.core.qp_result`.
+:mod:`rmpc_controller.core.solver.result`.
 
 Discretisation (forward Euler)
 ------------------------------
@@ -89,7 +89,7 @@ Elimination
 ``eliminate='auto'`` (the default; on when ``polish`` is off) runs the network on what is
 left once the *separable* variables (in no row of E, H_jj > 0, coupled in H to no other
 such variable: paper mode's disturbances) are minimised exactly, each a clip, and the rows
-inactive at the start are left out: :mod:`~rmpc_controller.core.pdnn_eliminate`.  The
+inactive at the start are left out: :mod:`~rmpc_controller.core.solver.elimination`.  The
 network then solves one QP per saturation pattern of those variables (the Schur complement
 of the free ones), and a solve ends on the full problem's stopping test.  Both backends run
 it (the same loops, compiled by the kernel); QPs without such variables go to the network
@@ -120,7 +120,7 @@ means the same on both).
 Finisher (with ``polish=True``)
 -------------------------------
 The dual active-set method of Goldfarb & Idnani (Math. Programming 27, 1983;
-:mod:`rmpc_controller.core.dual_active_set`, one implementation that the kernel compiles)
+:mod:`rmpc_controller.core.solver.dual_active_set`, one implementation that the kernel compiles)
 is the safeguard of the network where its own safeguards are slow: (i) at the first stall
 with ``step='switch'`` (the best residual has not halved in ``FINISH_WINDOW`` = 200 steps; the
 step-rule switch has its own, longer window) and (ii) when
@@ -140,24 +140,24 @@ cone of the box: a strictly convex QP in w, solved by the same routine;
 Phases and backends
 -------------------
 One solve is the same sequence of named phases in both backends
-(:data:`~rmpc_controller.core.pdnn_constants.PHASES`): ``warm_polish`` (with polishing and a warm
+(:data:`~rmpc_controller.core.solver.tuning.PHASES`): ``warm_polish`` (with polishing and a warm
 start, the warm start's active set polished on the unscaled QP: a problem it solves ends there),
 ``scale``, ``initial_point``, then per iteration ``track_best`` (residual, best iterate),
 ``stopping_test`` (with the final polish), ``polish_phase``, ``detect_phase`` (certificates),
 ``switch_phase`` (the step-rule switch), ``finish_phase`` (the finisher at the first stall),
 ``euler_step``, ``beta_update``, and either ``plain_step`` (``accel='none'``) or
 ``anderson_record``, ``anderson_candidate``, ``anderson_accept`` and ``beta_commit``. The options
-of a solve are one frozen :class:`~rmpc_controller.core.pdnn_constants.PdnnOptions` passed down to
+of a solve are one frozen :class:`~rmpc_controller.core.solver.tuning.PdnnOptions` passed down to
 both.
 ``backend='numpy'`` is this module, the reference: the phases run on the whole active batch
 (``_State``; finished problems are compacted away).
-``backend='numba'`` is the compiled kernel :mod:`rmpc_controller.core.pdnn_kernel`: the same
+``backend='numba'`` is the compiled kernel :mod:`~.numba_kernel`: the same
 phases (same names, without the leading underscore) on one problem at a time, its state in
 vectors whose positions have the same names (``S_BEST_RES``, ``V_ZETA``, ...), threads for
 batches of 64 or more.  test_pdnn feeds both the same state phase by phase.  The default
 ``'auto'`` (or ``$RMPC_PDNN_BACKEND``) takes the kernel when numba is importable.  The
-constants live in :mod:`~rmpc_controller.core.pdnn_constants`; the kernel gets them as an
-argument (``pdnn_kernel.CONSTANTS``), so its on-disk cache, which numba keys on the kernel
+constants live in :mod:`~rmpc_controller.core.solver.tuning`; the kernel gets them as an
+argument (``numba_kernel.CONSTANTS``), so its on-disk cache, which numba keys on the kernel
 file's content, never holds a stale value of one.  This module imports the kernel only
 lazily, by name, and the kernel never imports this module.
 
@@ -168,11 +168,11 @@ import os
 
 import numpy as np
 
-from . import dual_active_set as D  # noqa: N812
-from . import pdnn_constants as C  # noqa: N812
-from . import pdnn_eliminate
-from .pdnn_constants import ACCELERATIONS, SCALINGS, STATUS_NAMES, STEP_RULES, PdnnOptions
-from .qp_result import QPError, ValidatedQP, solver_result, trusted_qp, validate_qp
+from . import dual_active_set as finisher
+from . import elimination, tuning
+from .dual_active_set import DAS_FAILED, DAS_SOLVED
+from .result import QPError, ValidatedQP, solver_result, trusted_qp, validate_qp
+from .tuning import ACCELERATIONS, SCALINGS, STATUS_NAMES, STEP_RULES, PdnnOptions
 
 __all__ = ['solve_qp', 'trusted_solver', 'get_solver', 'backend_in_use', 'PdnnOptions',
            'STEP_RULES', 'ACCELERATIONS', 'SCALINGS', 'BACKENDS']
@@ -190,7 +190,7 @@ def get_solver(name):
     ----------
     name : str
         ``'pdnn'`` (:func:`solve_qp`) or ``'osqp'``
-        (:func:`rmpc_controller.core.osqp_backend.solve_qp_osqp`).
+        (:func:`rmpc_controller.core.solver.osqp_reference.solve_qp_osqp`).
 
     Returns
     -------
@@ -205,7 +205,7 @@ def get_solver(name):
     if name == 'pdnn':
         return solve_qp
     if name == 'osqp':
-        from .osqp_backend import solve_qp_osqp
+        from .osqp_reference import solve_qp_osqp
         return solve_qp_osqp
     raise ValueError(f"unknown QP solver {name!r}: allowed values are 'pdnn', 'osqp'")
 
@@ -267,7 +267,7 @@ class _Problem:
 
 
 def _limit(x):
-    return np.clip(np.where(x < C.SCALE_MIN, 1.0, x), C.SCALE_MIN, C.SCALE_MAX)
+    return np.clip(np.where(x < tuning.SCALE_MIN, 1.0, x), tuning.SCALE_MIN, tuning.SCALE_MAX)
 
 
 def _ruiz(h, e, iterations):
@@ -300,13 +300,13 @@ def _scale(data, scaling):
     h, c, e, b = data.H, data.c, data.E, data.b
     nb, n, m = data.batch_size, data.n, data.m
     if scaling == 'ruiz':
-        d, r = _ruiz(h, e, C.RUIZ_ITERATIONS)
+        d, r = _ruiz(h, e, tuning.RUIZ_ITERATIONS)
         hd = h * d[:, :, None] * d[:, None, :]
         cd = c * d
         hn = np.mean(np.max(np.abs(hd), axis=1), axis=1)
         cn = np.max(np.abs(cd), axis=1)
         cs = 1.0 / _limit(np.maximum(hn, cn))
-        r = r * C.DUAL_SCALE
+        r = r * tuning.DUAL_SCALE
     else:
         d = np.ones((nb, n))
         r = np.ones((nb, m))
@@ -334,9 +334,9 @@ def _certificates(prob, dzeta):
     Returns (A,) int8: 0 none, 2 primal infeasible, 3 unbounded (dual infeasible).  With
     lam = max(-dy, 0) (dy: change of the multipliers, unscaled), the rows are infeasible on
     the box if min over the box of lam^T (E z - b) > 0 (Farkas), to the relative tolerance
-    ``C.DETECT_TOL``; with dz the change of z, the QP is unbounded if H dz = 0,
+    ``tuning.DETECT_TOL``; with dz the change of z, the QP is unbounded if H dz = 0,
     c^T dz < 0, E dz <= 0 and dz is a recession direction of the box (H to
-    ``C.DETECT_TOL_H``).  Diverging iterates of the network point along such certificates
+    ``tuning.DETECT_TOL_H``).  Diverging iterates of the network point along such certificates
     (Pazy's theorem for nonexpansive maps; Banjac et al., "Infeasibility detection in the
     alternating direction method of multipliers for convex optimization", JOTA 2019).
     """
@@ -351,22 +351,22 @@ def _certificates(prob, dzeta):
         lam = np.maximum(-dy, 0.0)
         nl = np.max(lam, axis=1)
         g = np.matmul(lam[:, None, :], e)[:, 0, :]
-        tg = C.DETECT_TOL * nl * np.max(np.abs(e), axis=(1, 2))
+        tg = tuning.DETECT_TOL * nl * np.max(np.abs(e), axis=(1, 2))
         big = np.abs(g) > tg[:, None]
         needed = np.where(g > 0, flo, fhi)
         term = np.where(g > 0, g * np.where(flo, lo, 0.0), g * np.where(fhi, hi, 0.0))
         term = np.where(big | needed, term, 0.0)
         gap = term.sum(axis=1) - np.einsum('bi,bi->b', lam, b)
         scale = nl * np.maximum(1.0, np.max(np.abs(b), axis=1))
-        infeas = (nl > 0) & np.all(~big | needed, axis=1) & (gap > C.DETECT_TOL * scale)
+        infeas = (nl > 0) & np.all(~big | needed, axis=1) & (gap > tuning.DETECT_TOL * scale)
         code[infeas] = 2
     # the candidate direction, projected onto the null space of H (eigenvalues <=
-    # C.DETECT_TOL_H * the largest): a strictly convex QP has none and is never unbounded
+    # tuning.DETECT_TOL_H * the largest): a strictly convex QP has none and is never unbounded
     null, vec = _null_space(h)
     vn = vec * null[:, None, :]
     dz = np.matmul(vn, np.matmul(np.swapaxes(vn, 1, 2), dz[:, :, None]))[:, :, 0]
     nz = np.max(np.abs(dz), axis=1)
-    tz = C.DETECT_TOL * nz
+    tz = tuning.DETECT_TOL * nz
     ok = np.any(null, axis=1)
     ok &= np.einsum('bi,bi->b', c, dz) < -tz * np.max(np.abs(c), axis=1)
     if prob.m:
@@ -385,12 +385,12 @@ def _norm_sq(x):
 def _lanczos_norm_sq(prob, beta):
     """Estimate of L = ||I + beta M^T||_2^2 per problem, shape (A,).
 
-    ``C.LANCZOS_STEPS`` Lanczos steps on the symmetric matrix (I + beta M^T)(I + beta M)
+    ``tuning.LANCZOS_STEPS`` Lanczos steps on the symmetric matrix (I + beta M^T)(I + beta M)
     from a fixed start vector; the largest Ritz value (a lower bound of L, accurate to
-    ~1e-6 relative on the test QPs) is multiplied by ``1 + C.LANCZOS_MARGIN``.
+    ~1e-6 relative on the test QPs) is multiplied by ``1 + tuning.LANCZOS_MARGIN``.
     """
     na, k = prob.eta.shape
-    steps = min(C.LANCZOS_STEPS, k)
+    steps = min(tuning.LANCZOS_STEPS, k)
     q = np.broadcast_to(1.0 + 0.5 * np.sin(1.0 + 7.0 * np.arange(k)), (na, k)).copy()
     q /= np.sqrt(_norm_sq(q))[:, None]
     q_prev = np.zeros((na, k))
@@ -412,7 +412,7 @@ def _lanczos_norm_sq(prob, beta):
         b_prev = np.where(alive, bj, 0.0)
         q = np.where(alive[:, None], w / np.where(alive, bj, 1.0)[:, None], 0.0)
     ritz = np.linalg.eigvalsh(tri)[:, -1]
-    return np.maximum(ritz, 1.0) * (1.0 + C.LANCZOS_MARGIN)
+    return np.maximum(ritz, 1.0) * (1.0 + tuning.LANCZOS_MARGIN)
 
 
 # ----------------------------------------------------------------------------------------
@@ -465,31 +465,31 @@ def solve_qp(H, c, E, b, z_min, z_max, *, warm_start=None, theta=0.1, step='swit
         ``QPResult.zeta``, shifted by the caller); it is projected onto Omega.  Default:
         zeta = 0 projected onto Omega.
     theta, step, tol, max_iter, scaling, accel, memory, polish
-        The fields of :class:`~rmpc_controller.core.pdnn_constants.PdnnOptions` (its
+        The fields of :class:`~rmpc_controller.core.solver.tuning.PdnnOptions` (its
         docstring; validated there): network gain (only ``QPResult.network_time``
         depends on it), step rule ('switch': the fixed step, then the adaptive rule,
         then the plain network at a stall), stopping tolerance on the unscaled residual
         of eq. (50), iteration cap (problems that hit it return their best iterate with
         ``converged=False``, status 'max_iter'), scaling, Anderson acceleration and its
-        memory, and active-set polishing: every ``C.POLISH_EVERY`` iterations (from
+        memory, and active-set polishing: every ``tuning.POLISH_EVERY`` iterations (from
         iteration 0, i.e. at the warm start) the active set predicted by
         P_Omega(zeta - (M zeta + eta)) is taken, the equality-constrained KKT system on
         it is solved exactly and the point is returned if it meets the stopping test;
-        else up to ``C.POLISH_NEWTON`` further sets are tried (see "Polishing" above).
+        else up to ``tuning.POLISH_NEWTON`` further sets are tried (see "Polishing" above).
     eliminate : {'auto', 'on', 'off'}, default 'auto'
         Separable variables (in no row of E, H coupling them to none of the others of
         their kind) minimised exactly around the network, which then runs on the rest
-        (:mod:`~rmpc_controller.core.pdnn_eliminate`; 'auto': without ``polish``).
+        (:mod:`~rmpc_controller.core.solver.elimination`; 'auto': without ``polish``).
     backend : {'auto', 'numba', 'numpy'} or None, default None
         ``'numpy'``: this module (the reference); ``'numba'``: the compiled kernel of
-        :mod:`rmpc_controller.core.pdnn_kernel` (same algorithm, results equal to
+        :mod:`rmpc_controller.core.solver.numba_kernel` (same algorithm, results equal to
         rounding; a ``QPError`` if numba is not importable); ``'auto'``: the kernel when
         numba is importable, else numpy.  None: ``$RMPC_PDNN_BACKEND`` or ``'auto'``.
     check : bool, default True
-        Validate the data (:func:`~rmpc_controller.core.qp_result.validate_qp`).  False
+        Validate the data (:func:`~rmpc_controller.core.solver.result.validate_qp`).  False
         is for callers whose QPs are valid by construction and already batched float64
         (the controller): the checks are skipped, the results are the same
-        (:func:`~rmpc_controller.core.qp_result.trusted_qp`); unbatched data (``c`` not 2-D)
+        (:func:`~rmpc_controller.core.solver.result.trusted_qp`); unbatched data (``c`` not 2-D)
         is checked all the same.
 
     Returns
@@ -558,7 +558,7 @@ def _eliminate_trusted(qp, warm_start, options, kernel, keep):
             return None
         warm_start = np.concatenate([warm_start, np.zeros(b.shape)], axis=1)
     data = ValidatedQP(h, c, e, b, z_min, z_max, warm_start, True)
-    return pdnn_eliminate.solve(data, options, kernel.run, kernel.ELIMINATE, keep)
+    return elimination.solve(data, options, kernel.run, kernel.ELIMINATE, keep)
 
 
 def _convert_and_solve(qp, warm_start, options, kernel, check):
@@ -569,8 +569,8 @@ def _convert_and_solve(qp, warm_start, options, kernel, check):
         data = trusted_qp(*qp, warm_start)
     network = _run_numpy if kernel is None else kernel.run
     if options.eliminates:
-        ops = pdnn_eliminate if kernel is None else kernel.ELIMINATE
-        out = pdnn_eliminate.solve(data, options, network, ops)
+        ops = elimination if kernel is None else kernel.ELIMINATE
+        out = elimination.solve(data, options, network, ops)
     else:
         out = network(data, options)
     return _make_result(data, *out)
@@ -588,7 +588,7 @@ def trusted_solver(*, theta=0.1, step='switch', tol=1e-9, max_iter=20000, scalin
     """Return ``solve(H, c, E, b, z_min, z_max, warm_start=None) -> QPResult`` (options bound).
 
     The same as ``solve_qp(..., check=False)`` with these options, which are checked once,
-    here (one :class:`~rmpc_controller.core.pdnn_constants.PdnnOptions`; the error is a
+    here (one :class:`~rmpc_controller.core.solver.tuning.PdnnOptions`; the error is a
     :class:`QPError`), and the backend chosen once: for a caller that solves QPs valid by
     construction one after the other (the controller).  Batched float64 arrays with a warm
     start None or (B, n + m) go straight into the compiled kernel; any other data take
@@ -644,8 +644,8 @@ def _backend(name):
     global _KERNEL, _KERNEL_ERROR
     if _KERNEL is None and _KERNEL_ERROR is None:
         try:
-            from . import pdnn_kernel
-            _KERNEL = pdnn_kernel
+            from . import numba_kernel
+            _KERNEL = numba_kernel
         except ImportError as exc:    # numba is optional
             _KERNEL_ERROR = exc
     if _KERNEL is None and name == 'numba':
@@ -693,15 +693,15 @@ def _refresh_result(result, status):
 
 
 # ----------------------------------------------------------------------------------------
-# Phases of one solve (the same names and order as pdnn_kernel.solve_one; see
-# pdnn_constants.PHASES).  The numpy backend runs the phases on the whole active batch.
+# Phases of one solve (the same names and order as numba_kernel.solve_one; see
+# tuning.PHASES).  The numpy backend runs the phases on the whole active batch.
 # ----------------------------------------------------------------------------------------
 
 
 class _State:
     """Iteration state of the active problems (leading axis: the active batch).
 
-    The kernel keeps the same quantities for its one problem (``pdnn_kernel``: scalars
+    The kernel keeps the same quantities for its one problem (``numba_kernel``: scalars
     ``S_*``, vectors ``V_*``, the same names in upper case).  ``BATCHED`` are compacted with
     the problems; the per-step values (``res``, ``ee``, ``v``, ``f``, ``g``, ``cand``,
     ``new_beta``) are recomputed before they are read.
@@ -744,8 +744,8 @@ class _Outputs:
 def _run(data, opts):
     """Solve the validated batch ``data`` with options ``opts`` (a PdnnOptions).
 
-    The phases of :data:`~rmpc_controller.core.pdnn_constants.PHASES` in the order of
-    ``pdnn_kernel.solve_one``, plus the compaction of the batch (numpy only).  Returns
+    The phases of :data:`~rmpc_controller.core.solver.tuning.PHASES` in the order of
+    ``numba_kernel.solve_one``, plus the compaction of the batch (numpy only).  Returns
     ``(z, y, converged, iterations, residual, network_time, status)``.
     """
     out = _Outputs(data.batch_size, data.n, data.m)
@@ -871,7 +871,7 @@ def _stopping_test(prob, st, opts, out):
 
 def _polish_phase(prob, st, opts, out):
     """Phase 'polish': every POLISH_EVERY iterations the active-set chain of each problem."""
-    if not (opts.polish and st.it % C.POLISH_EVERY == 0):
+    if not (opts.polish and st.it % tuning.POLISH_EVERY == 0):
         return
     for a in np.flatnonzero(~st.done):
         zp, rp = _polish_chain(prob, a, st.zeta[a], st.u[a], opts.tol, st.last_act)
@@ -883,7 +883,7 @@ def _polish_phase(prob, st, opts, out):
 
 def _detect_phase(prob, st, opts, out):
     """Phase 'detect': infeasibility / unboundedness certificates every DETECT_EVERY."""
-    if not (st.it and st.it % C.DETECT_EVERY == 0):
+    if not (st.it and st.it % tuning.DETECT_EVERY == 0):
         return
     live = np.flatnonzero(~st.done)
     one = prob.take(live)
@@ -900,7 +900,7 @@ def _detect_phase(prob, st, opts, out):
 def _compact(prob, st):
     """Drop the finished problems from the batch once COMPACT_FRACTION of it has finished."""
     ndone = int(np.count_nonzero(st.done))
-    if ndone and ndone >= max(1, C.COMPACT_FRACTION * st.done.size):
+    if ndone and ndone >= max(1, tuning.COMPACT_FRACTION * st.done.size):
         keep = np.flatnonzero(~st.done)
         st.take(keep)
         return prob.take(keep)
@@ -914,9 +914,9 @@ def _reset_history(st, mask):
 
 def _switch_phase(prob, st, opts):
     """Phase 'switch' (step='switch'): fixed -> adaptive -> plain network at a stall."""
-    if not (opts.step == 'switch' and st.it and st.it % C.SWITCH_WINDOW == 0):
+    if not (opts.step == 'switch' and st.it and st.it % tuning.SWITCH_WINDOW == 0):
         return
-    stall = st.best_res > C.SWITCH_PROGRESS * st.chk_res
+    stall = st.best_res > tuning.SWITCH_PROGRESS * st.chk_res
     st.chk_res = st.best_res.copy()
     restart = stall & st.adp & ~st.plain      # third phase: restart at the best iterate
     if restart.any():
@@ -941,9 +941,9 @@ def _finish_phase(prob, st, opts, out):
     check.  The finisher's point counts if it (or its polish) meets the stopping test, its
     certificate if it passes the certificate test (:func:`_finisher`).
     """
-    if opts.polish and opts.step == 'switch' and st.it and st.it % C.FINISH_WINDOW == 0:
+    if opts.polish and opts.step == 'switch' and st.it and st.it % tuning.FINISH_WINDOW == 0:
         fresh = st.finish == 0
-        stall = fresh & (st.best_res > C.SWITCH_PROGRESS * st.fin_chk)
+        stall = fresh & (st.best_res > tuning.SWITCH_PROGRESS * st.fin_chk)
         st.fin_chk = np.where(fresh, st.best_res, st.fin_chk)
         st.finish = np.where(stall, 1, st.finish)
     run = np.flatnonzero((st.finish == 1) & ~st.done) if opts.polish else ()
@@ -960,7 +960,7 @@ def _finish_phase(prob, st, opts, out):
 
 def _exact(zu, rp):
     """Tell whether rp is the residual of an exact KKT point: <= FINISH_EXACT max(1, |zu|)."""
-    return rp <= C.FINISH_EXACT * max(1.0, np.max(np.abs(zu)))
+    return rp <= tuning.FINISH_EXACT * max(1.0, np.max(np.abs(zu)))
 
 
 def _refine(prob, st, a, opts, zp, rp):
@@ -987,15 +987,15 @@ def _finisher(prob, st, a, opts):
     On the scaled QP, else on the unscaled one (:func:`_finisher_das`), with H + reg I
     (reg = FINISH_REG max|H|) if H is only semidefinite.  code 1: a point that meets the
     stopping test (polished if needed); 2 / 3: the Farkas multipliers / the minimum-norm
-    direction of unbounded descent (``D.recession``) pass the infeasibility / unboundedness
-    certificate test; 0: neither.
+    direction of unbounded descent (``dual_active_set.recession``) pass the infeasibility /
+    unboundedness certificate test; 0: neither.
     """
     st.finish[a] = 2
     n, m = prob.n, prob.m
     status, used, cand, cert = _finisher_das(prob, a)
-    if status == D.DAS_FAILED:
+    if status == DAS_FAILED:
         return 0, None, np.inf
-    if status == D.DAS_SOLVED:
+    if status == DAS_SOLVED:
         zp, rp = _finisher_point(prob, a, cand, opts)
         if rp <= opts.tol:
             return 1, zp, rp
@@ -1003,16 +1003,16 @@ def _finisher(prob, st, a, opts):
             return 0, None, np.inf
     # a certificate: the Farkas multipliers, or (H semidefinite, the regularised QP solved
     # but its point not the QP's solution) the minimum-norm direction of unbounded descent
-    if status == D.DAS_SOLVED:
+    if status == DAS_SOLVED:
         h, c, e, _ = (x[a] for x in prob.raw)
         basis, p = _null_basis(h)
         dz = np.zeros(n + m)
-        if not D.recession(c, e, prob.lo_u[a][:n], prob.hi_u[a][:n], n, m, basis, p,
-                           C.FINISH_STEPS * (2 * m + 4 * n + 1) + 100, dz[:n]):
+        if not finisher.recession(c, e, prob.lo_u[a][:n], prob.hi_u[a][:n], n, m, basis, p,
+                           tuning.FINISH_STEPS * (2 * m + 4 * n + 1) + 100, dz[:n]):
             return 0, None, np.inf
     else:
         dz = np.concatenate([np.zeros(n), -cert])
-    code = 3 if status == D.DAS_SOLVED else 2
+    code = 3 if status == DAS_SOLVED else 2
     if _certificates(prob.take([a]), dz[None])[0] == code:
         return code, None, np.inf
     return 0, None, np.inf
@@ -1029,28 +1029,28 @@ def _finisher_das(prob, a):
     n, m = prob.n, prob.m
     eta = prob.eta[a]
     h, c, e, b = (x[a] for x in prob.raw)
-    steps = C.FINISH_STEPS * (m + 2 * n) + 100
+    steps = tuning.FINISH_STEPS * (m + 2 * n) + 100
     cand, cert = np.zeros(n + m), np.zeros(m)
     for raw, data in ((False, (prob.gt[a][:, :n], eta[:n], prob.es[a], -eta[n:],
                                prob.lo[a][:n], prob.hi[a][:n])),
                       (True, (h, c, e, b, prob.lo_u[a][:n], prob.hi_u[a][:n]))):
-        for reg in (0.0, C.FINISH_REG * max(np.max(np.abs(data[0])), 1e-300)):
-            status = D.dual_active_set(*data, n, m, reg, steps, cand[:n], cand[n:], cert)
-            if status != D.DAS_FAILED:
+        for reg in (0.0, tuning.FINISH_REG * max(np.max(np.abs(data[0])), 1e-300)):
+            status = finisher.dual_active_set(*data, n, m, reg, steps, cand[:n], cand[n:], cert)
+            if status != DAS_FAILED:
                 if raw:
                     return status, reg, cand / prob.xs[a], cert
                 return status, reg, cand, cert * prob.xs[a][n:]
-    return D.DAS_FAILED, 0.0, cand, cert
+    return DAS_FAILED, 0.0, cand, cert
 
 
 def _null_space(h):
-    """(mask, eigenvectors) of the null space of H (batched or not; ``pdnn_kernel.null_basis``).
+    """(mask, eigenvectors) of the null space of H (batched or not; ``numba_kernel.null_basis``).
 
     The eigenvectors with eigenvalue <= DETECT_TOL_H times the largest; the certificate
     test and the finisher's recession direction use the same ones.
     """
     lam, vec = np.linalg.eigh(h)
-    return lam <= C.DETECT_TOL_H * np.maximum(lam[..., -1:], 0.0), vec
+    return lam <= tuning.DETECT_TOL_H * np.maximum(lam[..., -1:], 0.0), vec
 
 
 def _null_basis(h):
@@ -1077,7 +1077,7 @@ def _finisher_point(prob, a, cand, opts):
 def _euler_step(prob, st, opts):
     """Phase 'Euler step' of (51): e, d = (I + beta M^T) e, alpha, f = -alpha d, g = zeta + f."""
     if st.alpha_fix is None and opts.step != 'adaptive':
-        st.alpha_fix = C.GAMMA / _lanczos_norm_sq(prob, np.ones(st.zeta.shape[0]))
+        st.alpha_fix = tuning.GAMMA / _lanczos_norm_sq(prob, np.ones(st.zeta.shape[0]))
     minimum, maximum, where = np.minimum, np.maximum, np.where
     bcol = st.beta[:, None]
     e = minimum(maximum(bcol * st.u, st.zeta - prob.hi), st.zeta - prob.lo)
@@ -1086,7 +1086,7 @@ def _euler_step(prob, st, opts):
     d = e + bcol * st.v
     dd = _norm_sq(d)
     pos_d = dd > 0.0
-    pc = where(pos_d, C.GAMMA * st.ee / where(pos_d, dd, 1.0), 0.0)
+    pc = where(pos_d, tuning.GAMMA * st.ee / where(pos_d, dd, 1.0), 0.0)
     alpha = pc if st.alpha_fix is None else where(st.adp, pc, minimum(st.alpha_fix, pc))
     st.ntime += alpha
     st.f = -alpha[:, None] * d
@@ -1100,10 +1100,10 @@ def _beta_update(st):
         return
     beta, where = st.beta, np.where
     r = beta * np.sqrt(_norm_sq(st.v) / where(st.ee > 0.0, st.ee, 1.0))
-    new_beta = where(r < C.BETA_LOW, beta * C.BETA_FACTOR,
-                     where(r > C.BETA_HIGH, beta / C.BETA_FACTOR, beta))
+    new_beta = where(r < tuning.BETA_LOW, beta * tuning.BETA_FACTOR,
+                     where(r > tuning.BETA_HIGH, beta / tuning.BETA_FACTOR, beta))
     st.new_beta = where(st.adp & ~st.plain,
-                        np.minimum(np.maximum(new_beta, C.BETA_MIN), C.BETA_MAX), beta)
+                        np.minimum(np.maximum(new_beta, tuning.BETA_MIN), tuning.BETA_MAX), beta)
 
 
 def _plain_step(prob, st):
@@ -1152,7 +1152,7 @@ def _anderson_candidate(prob, st):
     memory = st.s_hist.shape[1]
     valid = np.arange(memory)[None, :] < st.cnt[:, None]
     gv = where(valid[:, :, None] & valid[:, None, :], st.gram, 0.0)
-    lam = C.AA_REGULARIZATION * np.trace(gv, axis1=1, axis2=2) + 1e-300
+    lam = tuning.AA_REGULARIZATION * np.trace(gv, axis1=1, axis2=2) + 1e-300
     gv += where(valid, lam[:, None], 1.0)[:, :, None] * np.eye(memory)
     rhs = where(valid, np.matmul(st.f_hist, st.f[:, :, None])[:, :, 0], 0.0)
     gam = np.linalg.solve(gv, rhs[:, :, None])
@@ -1170,8 +1170,8 @@ def _anderson_accept(prob, st, attempt):
     e_c = np.minimum(np.maximum(bcol * u_c, cand - prob.hi), cand - prob.lo)
     nc = np.sqrt(_norm_sq(e_c))                   # NaN if cand is not finite
     jump = np.max(np.abs(cand - zeta), axis=1)
-    accept = attempt & (nc <= C.AA_SAFEGUARD * st.e_best) & \
-        (jump <= C.AA_STEP_LIMIT * np.maximum(1.0, np.max(np.abs(zeta), axis=1)))
+    accept = attempt & (nc <= tuning.AA_SAFEGUARD * st.e_best) & \
+        (jump <= tuning.AA_STEP_LIMIT * np.maximum(1.0, np.max(np.abs(zeta), axis=1)))
     reject = attempt & ~accept
     st.zeta = cand
     st.u = u_c
@@ -1209,7 +1209,7 @@ def _polish_chain(prob, a, zeta, u, tol, last_act):
     one = prob.take([a])
     up = one.mz(zp[None])[0] + one.eta[0]
     rp = one.residual(zp[None], up[None])[0]
-    for _ in range(C.POLISH_NEWTON):   # active-set updates from the polished point
+    for _ in range(tuning.POLISH_NEWTON):   # active-set updates from the polished point
         if rp <= tol:
             break
         zn, act_n = _polish_one(prob, a, zp, up)
@@ -1225,14 +1225,14 @@ def _release_bounds(es, eta, lo, hi, act, n):
     """Free the bound-fixed variables of a predicted active row that they violate (in place).
 
     A row whose part on the free variables is zero (relative threshold
-    ``C.POLISH_INDEPENDENT``) cannot be made active by the free variables; if the bound
+    ``tuning.POLISH_INDEPENDENT``) cannot be made active by the free variables; if the bound
     values of its fixed variables violate it (E_i z > b_i), the predicted bounds contradict
     the predicted row, so the row is kept and its fixed variables are released.  This is
     the case of a box bound just beyond a row that ends at almost the same value: the
     network's iterate sits on the box while the solution lies on the row (rows are taken
     in index order; the sets are the same in both backends).
     """
-    tol = C.POLISH_INDEPENDENT
+    tol = tuning.POLISH_INDEPENDENT
     for i in np.flatnonzero(act[n:]):
         row = es[i]
         fixed = act[:n] != 0
@@ -1249,7 +1249,7 @@ def _independent_rows(es, act, w, n):
 
     The rows are taken in the order of w = y - (E z - b) (most strongly active first) and
     kept when their part on the free variables is independent of the rows kept before
-    (modified Gram-Schmidt, relative threshold ``C.POLISH_INDEPENDENT``): with more predicted
+    (modified Gram-Schmidt, relative threshold ``tuning.POLISH_INDEPENDENT``): with more predicted
     rows than free variables, or dependent ones (a degenerate vertex, LICQ fails), the
     reduced KKT system would be singular.
     """
@@ -1263,7 +1263,7 @@ def _independent_rows(es, act, w, n):
         for q in basis:
             v = v - (q @ v) * q
         nr = np.sqrt(v @ v)
-        if nr > C.POLISH_INDEPENDENT * nv and nr > 0.0:
+        if nr > tuning.POLISH_INDEPENDENT * nv and nr > 0.0:
             basis.append(v / nr)
         else:
             act[n + i] = 0
@@ -1331,13 +1331,13 @@ def _polish_one(prob, a, zeta, u):
     rhs = np.concatenate([-eta[:n][free] - hs[free] @ zfix, -eta[n:][rows] - es[rows] @ zfix])
     piv = np.abs(np.linalg.qr(kkt, mode='r').diagonal()) if nf + na else np.ones(0)
     regularised = False
-    if not np.all(piv > C.POLISH_PIVOT * np.max(np.abs(kkt))):
+    if not np.all(piv > tuning.POLISH_PIVOT * np.max(np.abs(kkt))):
         regularised = True
         # singular: with H semidefinite on the free variables, the minimiser of
         # 1/2 z^T (H + reg I) z + c^T z on the set (its point is taken only if it passes)
-        kkt[:nf, :nf] += C.POLISH_REG * np.max(np.abs(kkt)) * np.eye(nf)
+        kkt[:nf, :nf] += tuning.POLISH_REG * np.max(np.abs(kkt)) * np.eye(nf)
         piv = np.abs(np.linalg.qr(kkt, mode='r').diagonal())
-        if not np.all(piv > C.POLISH_PIVOT * np.max(np.abs(kkt))):
+        if not np.all(piv > tuning.POLISH_PIVOT * np.max(np.abs(kkt))):
             return None, act
     sol = _kkt_solve(kkt, rhs, nf, na, regularised)
     if not np.all(np.isfinite(sol)):

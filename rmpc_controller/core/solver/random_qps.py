@@ -5,7 +5,7 @@ Every generator returns a :class:`RandomQP`: the data of
     minimize    1/2 z^T H z + c^T z
     subject to  E z <= b,   z_min <= z <= z_max
 
-(the convention of :mod:`rmpc_controller.core.qp_result`), the expected status
+(the convention of :mod:`rmpc_controller.core.solver.result`), the expected status
 (``'solved'``, ``'infeasible'`` or ``'unbounded'``) and, for a solvable instance, a KKT point
 ``z_star`` built first: the solution is chosen, then an active set (rows of E and bounds,
 some of them *weakly* active, i.e. active with a zero multiplier: degenerate, no strict

@@ -41,7 +41,7 @@ free and 2(R + G_S' Q_S G_S) where the d's of S sit at their bounds: conditioned
 
 The functions of :data:`FUNCTIONS` are written in loops over plain numpy arrays, like
 :mod:`.dual_active_set`: the numpy backend runs them as they are, and
-:mod:`.pdnn_kernel` compiles the same source (one algorithm, the orchestration in
+:mod:`.numba_kernel` compiles the same source (one algorithm, the orchestration in
 :func:`solve` shared).  Only numpy is imported; the network is passed in.
 """
 
@@ -52,14 +52,14 @@ import functools
 
 import numpy as np
 
-from .pdnn_constants import ELIMINATE_ROUNDS, ELIMINATE_WINDOW, STATUS_NAMES
-from .qp_result import ValidatedQP
+from .result import ValidatedQP
+from .tuning import ELIMINATE_ROUNDS, ELIMINATE_WINDOW, STATUS_NAMES
 
-#: The loop functions :mod:`.pdnn_kernel` compiles (with the signatures of :data:`SIGNATURES`),
+#: The loop functions :mod:`.numba_kernel` compiles (with the signatures of :data:`SIGNATURES`),
 #: and the helpers they call.
 FUNCTIONS = ('separable_mask', 'start', 'pattern_qp', 'settle')
 HELPERS = ('_h', '_free_d', '_side', '_decide')
-#: Their argument types, for :mod:`.pdnn_kernel` to compile them with (numba-free codes): a
+#: Their argument types, for :mod:`.numba_kernel` to compile them with (numba-free codes): a
 #: letter for the type (f float64, i int64, s int8, b bool), upper case for an array the
 #: function writes, then the number of dimensions (0: a scalar).  Arrays are of any layout
 #: and, when only read, read-only, so that no call compiles them again.

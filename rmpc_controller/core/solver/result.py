@@ -1,7 +1,7 @@
 """Shared result type, error type and input validation of the QP solvers.
 
-Both solvers (:func:`rmpc_controller.core.pdnn.solve_qp` and
-:func:`rmpc_controller.core.osqp_backend.solve_qp_osqp`) solve
+Both solvers (:func:`rmpc_controller.core.solver.pdnn.solve_qp` and
+:func:`rmpc_controller.core.solver.osqp_reference.solve_qp_osqp`) solve
 
     minimize    1/2 z^T H z + c^T z
     subject to  E z <= b,   z_min <= z <= z_max
@@ -67,7 +67,7 @@ class QPResult:
         ``'pdnn'`` or ``'osqp'``.
     network_time : float or numpy.ndarray or None
         PDNN only: continuous network time covered by the forward-Euler steps,
-        ``sum_k (theta * h_k) / theta`` (see :func:`rmpc_controller.core.pdnn.solve_qp`);
+        ``sum_k (theta * h_k) / theta`` (see :func:`rmpc_controller.core.solver.pdnn.solve_qp`);
         ``None`` for OSQP.
     status : str or numpy.ndarray
         ``'solved'`` (``converged``), ``'infeasible'`` (a Farkas certificate of the
