@@ -96,13 +96,15 @@
     q_xi1: 0.1
     q_xi2: 1.0                    # the paper's Q = R = 0.1: --set q_xi2=0.1 --set r_u2=0.1
     r_u2: 0.01
-    u1_max: 0.5
+    # the robot's velocity box, as in the bridge's section (rmpc_demo and rmpc_sim refuse a
+    # larger one than the bridge's)
+    v_max: 0.5
+    omega_max: 0.5              # the bound of u1 = omega
     u2_max: 7.57
     du1_max: 0.833
     du2_max: 2.0
     x1_max: 10.0
     xi_max: 14.142135623731
-    v_max: 0.5
     d1_max: 0.05
     d2_max: 0.05
     robust: none

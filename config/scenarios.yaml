@@ -1,12 +1,12 @@
-# The paper's four experiments (Figs 6-9) and the robots (Sec. VI).
+# The paper's four experiments (Figs 6-9) and the robots' masses (Sec. VI).
 # The controller's parameters are those of config/<robot>.yaml (rmpc_node section), the same
 # for every goal; each scenario keeps the paper's clock excitation (lambda, alpha) runnable as
 # `paper` (rmpc_sim --excitation paper, --formulation paper).
+# The robots by name: config/<name>.yaml holds each one's wheels, limits and controller; here
+# only what the simulation adds, the mass of the simulated plant [kg].
 robots:
-  rob1: {mass: 85.0, wheel_radius: 0.195, wheel_separation: 0.45, gear_ratio: 85.33,
-         encoder_lines: 2048, v_max: 0.5, omega_max: 0.5, a_max: 5.0}
-  rob2: {mass: 121.0, wheel_radius: 0.195, wheel_separation: 0.45, gear_ratio: 85.33,
-         encoder_lines: 2048, v_max: 0.5, omega_max: 0.5, a_max: 5.0}
+  rob1: {mass: 85.0}
+  rob2: {mass: 121.0}
 # Plant of the simulated robot (rmpc_demo, rmpc_controller/sim/plant.py): the motors (the
 # paper's 72.1 mN m/A; the current limit is ours) and the road surfaces of Fig. 5. Defaults of
 # a road are ideal (no slip, no load); see RoadSpec for the meaning and range of each key.

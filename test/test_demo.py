@@ -8,10 +8,14 @@ import math
 
 import pytest
 
+from rmpc_controller.core import metrics
 from rmpc_controller.io.bagio import open_any
 from rmpc_controller.sim.plant import GRAVITY, MotorSpec, Road, RoadSpec, motor_acceleration
 from rmpc_controller.tools import demo
 from rmpc_controller.tools import scenarios as scen
+
+#: the wheel radius of the shipped robots
+R = scen.load()['robots']['rob1'].wheel_radius
 
 EXPECTED_TOPICS = {'/goal_pose', '/odom', '/cmd_vel', '/rmpc_node/debug',
                    '/rmpc_node/predicted_path', '/joint_states', '/diagnostics',
@@ -87,8 +91,8 @@ def test_settle_time_is_the_last_entry_into_the_box():
     import numpy as np
     t = np.arange(5.0)
     err = np.array([[1, 0, 0], [0.01, 0, 0], [0.2, 0, 0], [0.01, 0, 0.01], [0, 0, 0]], float)
-    assert demo.settle_time(t, err) == 3.0
-    assert demo.settle_time(t, err[::-1]) is None
+    assert metrics.settle_time(t, err) == 3.0
+    assert metrics.settle_time(t, err[::-1]) is None
 
 
 # ---------------------------------------------------------------- road and payload
@@ -112,12 +116,12 @@ def test_tile_slips_flat_hard_does_not():
     data = scen.load()
     roads = data['roads']
     assert {'ceramic_tile', 'flat_hard', 'rough_concrete', 'slope_10deg'} <= set(roads)
-    w, g = _drive_straight(Road(roads['flat_hard']), 5.0, 2.0)
+    w, g = _drive_straight(Road(roads['flat_hard'], wheel_radius=R), 5.0, 2.0)
     assert g == pytest.approx(w)
-    tile = Road(roads['ceramic_tile'])
+    tile = Road(roads['ceramic_tile'], wheel_radius=R)
     w, g = _drive_straight(tile, 5.0, 2.0)   # 5 m/s^2 > friction 0.2 g: slides
     assert g < w and tile.sliding_time > 0
-    gentle = Road(roads['ceramic_tile'])
+    gentle = Road(roads['ceramic_tile'], wheel_radius=R)
     w2, g2 = _drive_straight(gentle, 1.0, 2.0)   # below the friction limit: creep only
     assert gentle.sliding_time == 0 and w2 - g2 < w - g
 
@@ -125,7 +129,7 @@ def test_tile_slips_flat_hard_does_not():
 def test_slope_loads_the_motors_along_the_heading_and_payload_matters():
     import numpy as np
     data = scen.load()
-    slope = Road(data['roads']['slope_10deg'], uphill=0.0)
+    slope = Road(data['roads']['slope_10deg'], uphill=0.0, wheel_radius=R)
     g10 = GRAVITY * math.sin(math.radians(10.0))
     up = slope.load_acceleration('left', np.array([0, 0, 0.0]), 0.0)
     across = slope.load_acceleration('left', np.array([0, 0, math.pi / 2]), 0.0)

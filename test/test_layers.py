@@ -1,6 +1,7 @@
 """The package's layers: no module imports up the stack, and core stays free of ROS and CAN.
 
-Layers, bottom to top (README, Layout): ``core`` (numpy only) <- ``drive`` (CAN, CiA 402)
+Layers, bottom to top (README, Layout): ``runtime`` (child processes and real-time
+scheduling, standard library only) and ``core`` (numpy only) <- ``drive`` (CAN, CiA 402)
 <- ``sim`` (simulated drives and plant, built on the drive's protocol tables) <- ``ros`` (the
 nodes) <- ``tools`` (command-line tools, the demo); ``io`` (bags, rosbags only) stands on
 ``core`` alone and only ``ros`` and ``tools`` import it. Every import of every module
@@ -21,17 +22,19 @@ PKG = REPO / 'rmpc_controller'
 
 #: package -> the packages of rmpc_controller its modules may import (besides itself)
 MAY_IMPORT = {
+    'runtime': set(),
     'core': set(),
     'io': {'core'},
-    'drive': {'core'},
-    'sim': {'core', 'drive'},
-    'ros': {'core', 'io', 'drive', 'sim'},
-    'tools': {'core', 'io', 'drive', 'sim', 'ros'},
+    'drive': {'core', 'runtime'},
+    'sim': {'core', 'drive', 'runtime'},
+    'ros': {'core', 'io', 'drive', 'sim', 'runtime'},
+    'tools': {'core', 'io', 'drive', 'sim', 'ros', 'runtime'},
 }
 #: packages whose modules may import rclpy and ROS interface packages
 ROS_PACKAGES = {'ros', 'tools'}
 #: package -> third-party modules that importing any of its modules must not load
 NOT_LOADED = {
+    'runtime': ('rclpy', 'can', 'canopen', 'matplotlib', 'rosbags', 'numpy'),
     'core': ('rclpy', 'can', 'canopen', 'matplotlib', 'rosbags'),
     'io': ('rclpy', 'can', 'canopen', 'matplotlib'),
     'drive': ('rclpy', 'matplotlib', 'rosbags'),

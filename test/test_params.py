@@ -16,10 +16,10 @@ from rclpy.parameter import Parameter  # noqa: E402
 from rmpc_controller.core.config import controller_schema  # noqa: E402
 from rmpc_controller.core.schema import Config, ConfigError, Param, param  # noqa: E402
 from rmpc_controller.drive.config import BRIDGE_SCHEMA  # noqa: E402
-from rmpc_controller.ros.drive_sim_node import DriveSimConfig  # noqa: E402
 from rmpc_controller.ros.params import NODE_PARAMS, declare_parameters, descriptor  # noqa: E402
 from rmpc_controller.ros.recorder_node import RecorderConfig  # noqa: E402
 from rmpc_controller.ros.unicycle_sim_node import UnicycleSim, UnicycleSimConfig  # noqa: E402
+from rmpc_controller.sim.config import DriveSimConfig  # noqa: E402
 
 ALL_SCHEMAS = {'rmpc_node': {**controller_schema(), **NODE_PARAMS},
                'rmpc_can_bridge': BRIDGE_SCHEMA, 'rmpc_drive_sim': DriveSimConfig.schema(),

@@ -21,7 +21,7 @@ import pytest  # noqa: E402
 import rclpy  # noqa: E402
 from rclpy.executors import SingleThreadedExecutor  # noqa: E402
 
-from rmpc_controller.tools.procstack import NodeProcess  # noqa: E402
+from rmpc_controller.tools.stack.launch import NodeProcess  # noqa: E402
 
 REPO = Path(__file__).resolve().parents[1]
 ROB1 = REPO / 'config' / 'rob1.yaml'

@@ -18,7 +18,7 @@ import can  # noqa: E402
 
 from rmpc_controller.drive.bus import open_bus  # noqa: E402
 from rmpc_controller.tools.faults import rows, standstill_time, zero_command_time  # noqa: E402
-from rmpc_controller.tools.procstack import CanServer  # noqa: E402
+from rmpc_controller.tools.stack.launch import CanServer  # noqa: E402
 
 
 def _drain(bus, seconds):
@@ -257,11 +257,12 @@ def test_the_simulated_drives_go_on_while_the_simulator_node_holds_the_gil(tmp_p
     bridge sees no stale TPDOs and no missing heartbeat.
     """
     from rmpc_controller.drive.config import BridgeConfig
-    from rmpc_controller.ros.drive_sim_node import DriveSimConfig
+    from rmpc_controller.runtime.processes import fifo_process
+    from rmpc_controller.sim.config import DriveSimConfig
     from rmpc_controller.sim.sim_process import SimProcess
-    from rmpc_controller.tools.proc_demo import SIM_PRIORITY, _realtime
+    from rmpc_controller.tools.stack.processes import SIM_PRIORITY
     srv = CanServer(tmp_path / 'srv.log', channel='t')
-    _realtime(srv.proc.pid, SIM_PRIORITY)   # as rmpc_demo --processes (where the OS allows):
+    fifo_process(srv.proc.pid, SIM_PRIORITY)   # as rmpc_demo --processes (where the OS allows):
     sniff = open_bus('remote', srv.url, 0)  # a starved bus would be another test
     params = {**DriveSimConfig().to_dict(), 'can_interface': 'remote', 'can_channel': srv.url,
               'thread_priority': SIM_PRIORITY}

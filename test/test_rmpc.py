@@ -35,7 +35,7 @@ def test_excitation_and_inverse_input_map(solver):
         assert r.u1[0] == pytest.approx(r.u1_star[0] + e, abs=1e-12)
         assert r.omega[0] == r.u1[0]
         assert r.v[0] == pytest.approx(r.u2[0] + r.u1[0] * r.xi1[0], abs=1e-12)
-        assert abs(r.omega[0]) <= cfg.u1_max + 1e-6
+        assert abs(r.omega[0]) <= cfg.omega_max + 1e-6
         assert abs(r.v[0]) <= cfg.v_max + 1e-6
         assert r.sub1.converged[0] and r.sub2.converged[0]
 
@@ -124,7 +124,7 @@ def test_pdnn_at_its_cap_falls_back_and_stays_in_bounds():
     for r in recs:
         assert np.isfinite(r.v).all() and np.isfinite(r.omega).all()
         assert r.sub1.violation[0] <= 1e-6 and r.sub2.violation[0] <= 1e-6
-        assert abs(r.omega[0]) <= cfg.u1_max + 1e-6
+        assert abs(r.omega[0]) <= cfg.omega_max + 1e-6
     shift = ControllerConfig(solver='pdnn', pdnn_max_iter=1, pdnn_polish=False, fallback='shift')
     _, recs, _ = closed_loop(shift, [[3.0, 2.0, 0.0]], 3)
     assert all(np.isfinite(r.v).all() for r in recs)

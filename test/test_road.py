@@ -72,7 +72,7 @@ def _steepest(road: Road, side: str = 'left', within: float = 5.0) -> float:
 
 
 def test_the_bump_is_a_wheel_rolling_over_a_ridge_of_millimetres():
-    road = Road(ROUGH, seed=3)
+    road = Road(ROUGH, seed=3, wheel_radius=ROB2.wheel_radius)
     x = np.arange(0.0, 10.0, 0.001)
     y, slope, curv = np.array([road.bump('left', p) for p in x]).T
     h = ROUGH.bump_height
@@ -84,7 +84,7 @@ def test_the_bump_is_a_wheel_rolling_over_a_ridge_of_millimetres():
     # the rigid wheel on a short ridge gives the classic step-climbing ratio
     r = ROB2.wheel_radius
     step = Road(RoadSpec('step', bump_height=h, bump_length=0.002, bump_spacing=0.1,
-                         tyre_contact=0.0), seed=3)
+                         tyre_contact=0.0), seed=3, wheel_radius=r)
     s_step = max(step.bump('left', p)[1] for p in np.arange(0.0, 2.0, 0.0002))
     assert s_step == pytest.approx(math.sqrt(2 * r * h - h * h) / (r - h), rel=0.03)
     # the tyre smooths it; a standing Rob2 wheel can climb (with the rolling resistance)
@@ -106,7 +106,7 @@ def test_the_bump_is_a_wheel_rolling_over_a_ridge_of_millimetres():
 
 def test_rob2_wheel_at_turn_on_the_spot_speed_climbs_from_standing_on_the_steepest_point(
         drives):
-    road = Road(ROUGH, seed=1)
+    road = Road(ROUGH, seed=1, wheel_radius=ROB2.wheel_radius)
     wheel = drives(1)
     _hook(wheel, road, 'left')
     x0 = _steepest(road)
@@ -123,7 +123,7 @@ def test_rob2_wheel_at_turn_on_the_spot_speed_climbs_from_standing_on_the_steepe
 
 
 def test_rob2_wheel_at_the_slow_start_of_a_turn_creeps_over_the_bumps(drives):
-    road = Road(ROUGH, seed=2)
+    road = Road(ROUGH, seed=2, wheel_radius=ROB2.wheel_radius)
     wheel = drives(1)
     _hook(wheel, road, 'left')
     x0 = _steepest(road)
@@ -141,7 +141,7 @@ def test_rob2_wheel_at_the_slow_start_of_a_turn_creeps_over_the_bumps(drives):
 def test_a_bump_too_high_for_the_motor_stops_a_standing_wheel_and_a_rolling_one_dips(drives):
     high = RoadSpec('high', rolling_resistance=0.02, bump_height=0.008, bump_spacing=0.1,
                     bump_length=0.03, tyre_contact=0.02)
-    road = Road(high, seed=1)
+    road = Road(high, seed=1, wheel_radius=ROB2.wheel_radius)
     x0 = _steepest(road)
     assert GRAVITY * road.bump('left', x0)[1] > PEAK   # beyond the torque limit
     standing = drives(1)
@@ -159,7 +159,7 @@ def test_a_bump_too_high_for_the_motor_stops_a_standing_wheel_and_a_rolling_one_
 
 
 def test_rob2_turns_on_the_spot_on_rough_concrete(drives):
-    road = Road(ROUGH, seed=4)
+    road = Road(ROUGH, seed=4, wheel_radius=ROB2.wheel_radius)
     plant = UnicyclePlant(ROB2.wheel_separation, conditions=road)
     left, right = drives(1), drives(2)
     _hook(left, road, 'left')
@@ -183,6 +183,6 @@ def test_bump_length_must_fit_a_segment_and_wheel_radius_is_checked():
         RoadSpec('r', bump_height=0.1)
     with pytest.raises(ValueError, match=r'wheel_radius \(=0.0\)'):
         Road(ROUGH, wheel_radius=0.0)
-    flat = Road(DATA['roads']['flat_hard'])
+    flat = Road(DATA['roads']['flat_hard'], wheel_radius=ROB2.wheel_radius)
     assert flat.bump('left', 1.234) == (0.0, 0.0, 0.0)
     assert flat.load_acceleration('left', np.zeros(3), 0.3, 1.234) == 0.0

@@ -23,7 +23,7 @@ import yaml
 from rmpc_controller.io.bagio import open_any
 from rmpc_controller.tools import demo
 from rmpc_controller.tools import scenarios as scen
-from rmpc_controller.tools.procstack import NodeProcess
+from rmpc_controller.tools.stack.launch import NodeProcess
 
 REPO = Path(__file__).resolve().parents[1]
 

@@ -6,7 +6,8 @@ from typing import ClassVar
 
 import pytest
 
-from rmpc_controller.core.config import ControllerConfig, RobotConfig
+from rmpc_controller.core.config import ControllerConfig
+from rmpc_controller.core.robot import RobotConfig
 from rmpc_controller.core.schema import Config, ConfigError, Param, param, schema_of
 from rmpc_controller.drive.config import BRIDGE_SCHEMA, BridgeConfig
 

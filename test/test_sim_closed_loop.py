@@ -5,6 +5,7 @@ import json
 import numpy as np
 import pytest
 
+from rmpc_controller.core import metrics
 from rmpc_controller.core.config import ControllerConfig, paper_config
 from rmpc_controller.core.solver.osqp_reference import solve_qp_osqp
 from rmpc_controller.core.solver.pdnn import solve_qp
@@ -251,5 +252,5 @@ def test_hold_fractions_pool_the_last_half_of_the_ticks():
     # 4 ticks (5 poses), 2 runs: the last half are the poses after ticks 3 and 4
     dist = np.array([[9, 9], [9, 9], [9, 9], [0.05, 0.2], [0.1, 0.01]])
     yaw = np.array([[0, 0], [0, 0], [0, 0], [0.2, 0.0], [0.1, 0.05]])
-    assert sim_cli.hold_fractions(dist, yaw) == {'hold_fraction': 0.75,
+    assert metrics.hold_fractions(dist, yaw) == {'hold_fraction': 0.75,
                                                  'hold_pose_fraction': 0.5}

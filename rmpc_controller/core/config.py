@@ -1,4 +1,4 @@
-"""Validated, frozen configuration of the controller and the robot.
+"""Validated, frozen configuration of the controller.
 
 Every field is a :func:`~rmpc_controller.core.schema.param` (default, meaning, allowed
 values); construction rejects a value outside them with a :class:`ConfigError` that names the
@@ -13,21 +13,23 @@ from dataclasses import dataclass
 import math
 from typing import Any, ClassVar
 
-from rmpc_controller.core.schema import Config, ConfigError, Param, param, schema_of
+from rmpc_controller.core.robot import VelocityLimits
+from rmpc_controller.core.schema import ConfigError, Param, param, schema_of
 
-__all__ = ['ConfigError', 'ControllerConfig', 'RobotConfig', 'controller_schema',
-           'paper_config']
+__all__ = ['ConfigError', 'ControllerConfig', 'controller_schema', 'paper_config']
 
 _f = param
 _POS = dict(lo=0.0, lo_open=True)
 
 
 @dataclass(frozen=True)
-class ControllerConfig(Config):
+class ControllerConfig(VelocityLimits):
     """Parameters of the two-subsystem RMPC (defaults: Sec. VI of the paper plus our fixes).
 
     Units: seconds, radians, metres.  ``formulation='paper'`` with :func:`paper_config`
-    gives the paper's scheme as written (which does not converge).
+    gives the paper's scheme as written (which does not converge).  The bounds of u1 = omega
+    and of v are the robot's velocity box (:class:`~rmpc_controller.core.robot.VelocityLimits`:
+    ``omega_max``, ``v_max``, the names the bridge has too).
     """
 
     period: float = _f(0.1, 'MPC period T [s]', lo=0.001, hi=1.0)
@@ -37,7 +39,7 @@ class ControllerConfig(Config):
                          'excitation_* / heading_mode / scaling / rearm_* parameters below',
                          choices=('error', 'clock'))
     # error-driven excitation (excitation='error')
-    los_rate_fraction: float = _f(0.5, 'error: |v| <= this x u1_max x rho^2 / |xi1|, so the '
+    los_rate_fraction: float = _f(0.5, 'error: |v| <= this x omega_max x rho^2 / |xi1|, so the '
                                   'line of sight turns at most this fraction of the fastest '
                                   'turn (not while the robot faces the goal within '
                                   'backoff_angle or backs off)', lo=0.0, hi=10.0,
@@ -100,13 +102,11 @@ class ControllerConfig(Config):
     q_xi2: float = _f(0.1, 'weight Q of xi2', **_POS)
     r_u2: float = _f(0.1, 'weight R of delta u2', **_POS)
     # bounds (symmetric)
-    u1_max: float = _f(0.5, 'bound of u1 = omega [rad/s]', **_POS)
     u2_max: float = _f(7.57, 'bound of u2 [m/s]', **_POS)
     du1_max: float = _f(0.833, 'bound of delta u1 per period [rad/s]', **_POS)
     du2_max: float = _f(2.0, 'bound of delta u2 per period [m/s]', **_POS)
     x1_max: float = _f(10.0, 'bound of x1 = theta [rad]', **_POS)
     xi_max: float = _f(10.0 * math.sqrt(2.0), 'bound of xi1 and xi2 [m]', **_POS)
-    v_max: float = _f(0.5, 'bound of v used by the velocity constraint [m/s]', **_POS)
     d1_max: float = _f(0.05, 'disturbance bound of subsystem 1 per period', lo=0.0, hi=10.0)
     d2_max: float = _f(0.05, 'disturbance bound of subsystem 2 per period', lo=0.0, hi=10.0)
     robust: str = _f('none', "'none' eq. (28); 'paper' eqs. (43)-(46); 'tightened' state "
@@ -154,21 +154,3 @@ def paper_config(**overrides: Any) -> ControllerConfig:
 def controller_schema() -> dict[str, Param]:
     """Name -> :class:`Param` of every controller parameter (ROS declarations, README)."""
     return schema_of(ControllerConfig)
-
-
-@dataclass(frozen=True)
-class RobotConfig(Config):
-    """Physical data of one robot (Sec. VI of the paper)."""
-
-    name: str = _f('rob1', 'name of the robot', nonempty=True)
-    mass: float = _f(85.0, 'mass [kg]', **_POS)
-    wheel_radius: float = _f(0.195, 'wheel radius [m]', **_POS)
-    wheel_separation: float = _f(0.45, 'distance between the driving wheels [m]', **_POS)
-    gear_ratio: float = _f(85.33, 'motor turns per wheel turn', **_POS)
-    encoder_lines: int = _f(2048, 'encoder lines per motor turn (x4 counts)', lo=1,
-                            hi=1_000_000)
-    v_max: float = _f(0.5, 'linear velocity bound [m/s]', **_POS)
-    omega_max: float = _f(0.5, 'angular velocity bound [rad/s]', **_POS)
-    a_max: float = _f(5.0, 'wheel acceleration bound [m/s^2]', **_POS)
-
-    KIND: ClassVar[str] = 'robot'

@@ -13,10 +13,10 @@ vanishes only as the error does and comes back when the robot is pushed:
   x1 = wrap(theta - theta_r): the heading is never unwrapped against a fixed origin, so a
   heading that crosses +-pi is no jump.
 * **Excitation** u1 = u1* + e: e is the rate at which the line of sight turns, v xi1 / rho^2
-  (the feedforward of the moving reference; v of the previous tick), clipped to u1_max.  The
+  (the feedforward of the moving reference; v of the previous tick), clipped to omega_max.  The
   reference over the horizon moves with it, theta_r(k + j) = theta_r(k) + j T e, so x1 obeys
   x1+ = x1 + T u1* exactly, as with the paper's excitation in reference mode.
-* **Speed bound** of subsystem 2: |v| <= los_rate_fraction u1_max rho^2 / |xi1|, i.e. the
+* **Speed bound** of subsystem 2: |v| <= los_rate_fraction omega_max rho^2 / |xi1|, i.e. the
   line of sight may turn at most that fraction of the fastest turn, unless the robot faces
   the goal (|x1| <= ``backoff_angle``) or backs off (below).  A robot that is not facing
   the goal then turns before it drives fast; without it, a robot that drives while the goal
@@ -105,9 +105,9 @@ class LineOfSight:
         theta_r = np.where(self.aligning, 0.0, los)
         xi1, xi2 = xi[:, 0], xi[:, 1]
         rho2_safe = np.maximum(rho2, 1e-12)
-        rate = np.clip(v_prev * xi1 / rho2_safe, -cfg.u1_max, cfg.u1_max)
+        rate = np.clip(v_prev * xi1 / rho2_safe, -cfg.omega_max, cfg.omega_max)
         rate = np.where(self.aligning, 0.0, rate)
-        v_limit = cfg.los_rate_fraction * cfg.u1_max * rho2_safe / \
+        v_limit = cfg.los_rate_fraction * cfg.omega_max * rho2_safe / \
             np.maximum(np.abs(xi1), 1e-12)
         facing = np.abs(wrap_finite(theta - theta_r)) <= cfg.backoff_angle
         off_axis = (np.abs(xi1) > cfg.backoff_lateral) & ~facing & \

@@ -155,7 +155,7 @@ class RMPC:
         # ---- subsystem 1 -------------------------------------------------------------
         p1 = predict_subsystem1(np.atleast_1d(x1), self.u1_star, n1, nu1, tp)
         qp1 = build_qp(p1, np.full((bsz, n1), cfg.q_x1), cfg.r_u1, self.u1_star, u_off1,
-                       cfg.u1_max, cfg.du1_max, -cfg.x1_max - ref_pred, cfg.x1_max - ref_pred,
+                       cfg.omega_max, cfg.du1_max, -cfg.x1_max - ref_pred, cfg.x1_max - ref_pred,
                        cfg.robust, cfg.d1_max)
         s1 = self._solve(qp1, self._warm1, self._plan1, 1)
         du1 = s1.z[:, :nu1]

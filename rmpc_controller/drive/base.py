@@ -13,6 +13,8 @@ One :meth:`DiffDriveBase.cycle` is one CAN cycle:
    deltas (32-bit wraparound safe) by exact-arc diff-drive integration.
 
 The bus is injected (the caller owns and shuts it down); everything else is built here.
+:class:`WheelBase` is what the bridge node uses of a base: :class:`DiffDriveBase` here, or
+:class:`~rmpc_controller.drive.can_process.CanProcess`, the same in a child process.
 """
 
 from __future__ import annotations
@@ -23,7 +25,7 @@ import logging
 import math
 import threading
 import time
-from typing import Callable
+from typing import Callable, Protocol
 
 import can
 import canopen
@@ -114,6 +116,60 @@ def mps_to_counts(speed: float, sign: int, config: BridgeConfig) -> int:
 def counts_to_metres(counts: float, sign: int, config: BridgeConfig) -> float:
     """Drive counts (or counts/s) -> wheel travel [m] (or surface speed [m/s])."""
     return sign * counts / config.counts_per_metre
+
+
+class WheelBase(Protocol):
+    """What the bridge node uses of the base (:class:`DiffDriveBase` or ``CanProcess``)."""
+
+    config: BridgeConfig
+    odometry: Odometry
+    faults: list[str]      # the latched faults (empty: none)
+
+    @property
+    def enabled(self) -> bool:
+        """Whether both drives are in OPERATION ENABLED."""
+
+    def start(self) -> None:
+        """Boot, identify and configure both drives, NMT start (not enabled)."""
+
+    def cycle(self) -> bool:
+        """Run one cycle (or take the loop's); True if there is a new state to publish."""
+
+    def set_command(self, v: float, omega: float) -> bool:
+        """Set the twist to drive; False if it is not finite (rejected and counted)."""
+
+    def set_e_stop(self, engaged: bool, reason: str = 'e_stop') -> None:
+        """Engage (quick stop, latched) or release the emergency stop."""
+
+    def enable(self) -> tuple[bool, str]:
+        """Enable both drives; (success, message)."""
+
+    def disable(self) -> tuple[bool, str]:
+        """Disable both drives; (success, message)."""
+
+    def reset_faults(self) -> tuple[bool, str]:
+        """Clear the latched faults (drive fault reset); (success, message)."""
+
+    def wait_until(self, predicate: Callable[[], bool], timeout: float) -> bool:
+        """Cycle until ``predicate()`` holds or ``timeout`` [s] passes; whether it held."""
+
+    def drive_states(self) -> dict[str, str]:
+        """Return the CiA 402 state of each drive by name."""
+
+    def wheel_angles(self) -> tuple[float, float]:
+        """Return the left and right wheel angles [rad]."""
+
+    def wheel_rates(self) -> tuple[float, float]:
+        """Return the left and right wheel rates [rad/s]."""
+
+    def status(self) -> dict:
+        """Return counters, faults and per-drive state (for /diagnostics)."""
+
+    def shutdown(self) -> list[str]:
+        """Bring the wheels to zero, quick stop, disable, NMT stop; a report of each step."""
+
+    def close(self) -> None:
+        """Release the base's threads (not the bus)."""
 
 
 class DiffDriveBase:
@@ -616,5 +672,5 @@ class DiffDriveBase:
         }
 
 
-__all__ = ['DiffDriveBase', 'DriveStartupError', 'Odometry', 'counts_to_metres',
+__all__ = ['WheelBase', 'DiffDriveBase', 'DriveStartupError', 'Odometry', 'counts_to_metres',
            'mps_to_counts']

@@ -10,14 +10,17 @@ away from the publishers for the same reason (``realtime_tools::RealtimePublishe
 
 So the entry point of ``rmpc_can_bridge`` runs the CAN work (bus, notifier, SYNC, heartbeat,
 safety checks, wheel commands, odometry) in a child process (multiprocessing ``spawn``, no
-rclpy in it) and talks to it through two queues:
+rclpy in it) and talks to it through two queues of typed messages (NamedTuples):
 
-* node -> loop: ``('cmd', v, omega)``, ``('config', BridgeConfig)``,
-  ``('e_stop', engaged, reason)``, ``('call', id, name)`` for enable / disable /
-  reset_faults / shutdown;
-* loop -> node: ``('state', ...)`` after every cycle (odometry, wheel angles and rates,
-  targets, enabled, faults), ``('status', dict)`` every ``diagnostics_period``,
-  ``('reply', id, result)``, ``('started',)`` or ``('error', kind, message)`` at start-up.
+* node -> loop: :class:`Command`, :class:`NewConfig`, :class:`EStop` and :class:`Call` (enable /
+  disable / reset_faults / shutdown);
+* loop -> node: :class:`LoopState` after every cycle (odometry, wheel angles and rates, targets,
+  enabled, faults, drive and e-stop states), :class:`LoopStatus` every ``diagnostics_period``,
+  :class:`Reply`, and at start-up :class:`~rmpc_controller.runtime.processes.Started` or
+  :class:`~rmpc_controller.runtime.processes.StartFailed`.
+
+Both :class:`CanProcess` and the in-process :class:`~rmpc_controller.drive.base.DiffDriveBase`
+are a :class:`~rmpc_controller.drive.base.WheelBase`, the interface the bridge node uses.
 
 The loop runs its cycle on its own clock (``sync_period``, at ``thread_priority`` under
 SCHED_FIFO where the OS allows), whatever the node's process is doing. It dies with the node
@@ -28,75 +31,100 @@ brings the wheels to zero by itself when the node's commands stop (``cmd_vel_tim
 
 from __future__ import annotations
 
-import ctypes
 import itertools
 import math
-import multiprocessing as mp
-import os
 import queue
-import signal
 import time
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 
 from rmpc_controller.drive.base import Odometry
 from rmpc_controller.drive.config import BridgeConfig
 from rmpc_controller.drive.elmo import DriveStartupError
+from rmpc_controller.runtime.processes import (
+    ChildStartError,
+    Started,
+    StartFailed,
+    await_message,
+    die_with_parent,
+    fifo_calling_thread,
+    ignore_stop_signals,
+    spawn_child,
+    stop_child,
+)
 
 #: [s] how long a call (enable, reset_faults, ...) waits for the loop's reply
 CALL_TIMEOUT = 2.0
 #: [s] how long shutdown waits for the loop's safe CAN shutdown (zero, quick stop, disable)
 SHUTDOWN_TIMEOUT = 10.0
-#: [s] how long start-up waits for the drives to boot and be configured
+#: [s] how long start-up waits for the drives to be booted and configured
 START_TIMEOUT = 60.0
 CALLS = ('enable', 'disable', 'reset_faults', 'shutdown')
 
 
-class CanLoopError(RuntimeError):
+class CanLoopError(ChildStartError):
     """The CAN loop process failed to start (its message names the step) or died."""
 
 
-# -- a child process and its two queues (also the simulated drives', sim/sim_process.py) -----
-def spawn_child(target, args: tuple, name: str):
-    """Make (not start) a spawned child ``target(*args, requests, out, parent_pid)``.
+# -- the messages (node -> loop) -------------------------------------------------------------
+class Command(NamedTuple):
+    """A twist to drive [m/s, rad/s]."""
 
-    Returns (process, requests queue, out queue).
-    """
-    ctx = mp.get_context('spawn')
-    requests, out = ctx.Queue(), ctx.Queue()
-    proc = ctx.Process(target=target, args=(*args, requests, out, os.getpid()), name=name,
-                       daemon=True)
-    return proc, requests, out
+    v: float
+    omega: float
 
 
-def await_message(proc, out, kinds: tuple[str, ...], timeout: float, what: str) -> tuple:
-    """Wait for the child's first message whose kind is in ``kinds``; CanLoopError if none."""
-    deadline = time.monotonic() + timeout
-    while True:
-        try:
-            msg = out.get(timeout=0.1)
-        except queue.Empty:
-            if not proc.is_alive():
-                raise CanLoopError(f'{what} exited ({proc.exitcode}) during start-up') from None
-            if time.monotonic() > deadline:
-                raise CanLoopError(f'{what} did not start within {timeout:g} s') from None
-            continue
-        if msg[0] in kinds:
-            return msg
+class NewConfig(NamedTuple):
+    """Changed parameters."""
+
+    config: BridgeConfig
 
 
-def stop_child(proc, queues, request: tuple | None = None, wait: float = 3.0) -> None:
-    """Send ``request`` and wait ``wait`` s for the child to end, else kill it; close queues."""
-    if proc.is_alive() and request is not None:
-        queues[0].put(request)
-        proc.join(wait)
-    if proc.is_alive():
-        proc.kill()
-        proc.join(1.0)
-    for q in queues:
-        q.close()
-        q.cancel_join_thread()
+class EStop(NamedTuple):
+    """Engage or release the emergency stop."""
+
+    engaged: bool
+    reason: str
+
+
+class Call(NamedTuple):
+    """Call ``name`` (one of :data:`CALLS`); the loop answers with a :class:`Reply`."""
+
+    ident: int
+    name: str
+
+
+# -- the messages (loop -> node) -------------------------------------------------------------
+class LoopState(NamedTuple):
+    """The loop's state after one cycle."""
+
+    pose: tuple[float, float, float]
+    v: float
+    omega: float
+    time: float
+    updates: int
+    angles: tuple[float, float]
+    rates: tuple[float, float]
+    targets: tuple[int, int]
+    enabled: bool
+    faults: list[str]
+    drives: dict[str, str]
+    e_stop: str
+    e_stop_reason: str
+
+
+class LoopStatus(NamedTuple):
+    """The base's status (:meth:`DiffDriveBase.status`), every ``diagnostics_period``."""
+
+    status: dict
+
+
+class Reply(NamedTuple):
+    """The result of the :class:`Call` ``ident``."""
+
+    ident: int
+    result: Any
 
 
 class CanProcess:
@@ -134,11 +162,12 @@ class CanProcess:
         """Spawn the loop; wait until the drives are started (or raise its start-up error)."""
         self._proc.start()
         deadline = time.monotonic() + timeout
-        msg = await_message(self._proc, self._from_loop, ('started', 'error'), timeout,
-                            'the CAN loop process')
-        if msg[0] == 'error':
-            raise (DriveStartupError if msg[1] == 'DriveStartupError' else CanLoopError)(msg[2])
-        self.priority_note = msg[1]
+        msg = await_message(self._proc, self._from_loop, (Started, StartFailed), timeout,
+                            'the CAN loop process', CanLoopError)
+        if isinstance(msg, StartFailed):
+            raise (DriveStartupError if msg.kind == 'DriveStartupError' else CanLoopError)(
+                msg.message)
+        self.priority_note = msg.note
         while not self._status and self._proc.is_alive() and time.monotonic() < deadline:
             self._drain(block=0.05)   # and its first status (diagnostics need it)
 
@@ -159,11 +188,11 @@ class CanProcess:
     @config.setter
     def config(self, new: BridgeConfig) -> None:
         self._config = new
-        self._send(('config', new))
+        self._send(NewConfig(new))
 
     def set_command(self, v: float, omega: float) -> bool:
         """Forward a twist; False if it is not finite (the loop rejects and counts it)."""
-        self._send(('cmd', float(v), float(omega)))
+        self._send(Command(float(v), float(omega)))
         return math.isfinite(v) and math.isfinite(omega)
 
     def enable(self) -> tuple[bool, str]:
@@ -177,7 +206,7 @@ class CanProcess:
 
     def set_e_stop(self, engaged: bool, reason: str = 'e_stop') -> None:
         """Forward the emergency stop (:meth:`DiffDriveBase.set_e_stop`)."""
-        self._send(('e_stop', bool(engaged), str(reason)))
+        self._send(EStop(bool(engaged), str(reason)))
 
     def wait_until(self, predicate, timeout: float) -> bool:
         """Take the loop's states until ``predicate()`` holds or ``timeout`` [s] passes."""
@@ -233,7 +262,7 @@ class CanProcess:
         return out
 
     # -- plumbing ----------------------------------------------------------------------------
-    def _send(self, msg: tuple) -> None:
+    def _send(self, msg: Command | NewConfig | EStop) -> None:
         if not self._dead:
             self._to_loop.put(msg)
 
@@ -241,7 +270,7 @@ class CanProcess:
         if self._dead or not self._proc.is_alive():
             return False, 'the CAN loop process has exited'
         ident = next(self._ids)
-        self._to_loop.put(('call', ident, name))
+        self._to_loop.put(Call(ident, name))
         deadline = time.monotonic() + timeout
         while ident not in self._replies:
             if time.monotonic() > deadline or not self._proc.is_alive():
@@ -258,71 +287,43 @@ class CanProcess:
             except (queue.Empty, OSError, ValueError):
                 return fresh
             block = 0.0
-            kind = msg[0]
-            if kind == 'state':
-                state = msg[1]
+            if isinstance(msg, LoopState):
                 odo = self.odometry
                 odo.pose, odo.v, odo.omega, odo.time, odo.updates = (
-                    np.array(state['pose']), state['v'], state['omega'], state['time'],
-                    state['updates'])
-                self._angles, self._rates = state['angles'], state['rates']
-                self.targets, self.enabled = state['targets'], state['enabled']
-                self.faults, self._drive_states = state['faults'], state['drives']
-                self._e_stop = (state['e_stop'], state['e_stop_reason'])
+                    np.array(msg.pose), msg.v, msg.omega, msg.time, msg.updates)
+                self._angles, self._rates = msg.angles, msg.rates
+                self.targets, self.enabled = msg.targets, msg.enabled
+                self.faults, self._drive_states = msg.faults, msg.drives
+                self._e_stop = (msg.e_stop, msg.e_stop_reason)
                 fresh = True
-            elif kind == 'status':
-                self._status = msg[1]
-            elif kind == 'reply':
-                self._replies[msg[1]] = msg[2]
+            elif isinstance(msg, LoopStatus):
+                self._status = msg.status
+            elif isinstance(msg, Reply):
+                self._replies[msg.ident] = msg.result
 
 
 # -- the loop (child process) ----------------------------------------------------------------
-def die_with_parent(parent: int) -> None:
-    """SIGKILL this process when its parent dies (Linux prctl PR_SET_PDEATHSIG)."""
-    try:
-        libc = ctypes.CDLL(None, use_errno=True)
-        libc.prctl(1, signal.SIGKILL, 0, 0, 0)   # PR_SET_PDEATHSIG = 1
-    except (OSError, AttributeError):
-        pass
-    if os.getppid() != parent:   # the parent died before prctl took effect
-        os._exit(1)
-
-
-def set_fifo_priority(priority: int, what: str = 'CAN loop') -> str:
-    """Put the calling thread (and the threads it starts) under SCHED_FIFO; say how it went."""
-    if priority <= 0:
-        return ''
-    try:
-        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(int(priority)))
-        return f'{what} at SCHED_FIFO priority {priority}'
-    except (OSError, AttributeError) as exc:
-        return f'could not set SCHED_FIFO priority {priority} for the {what}: {exc}'
-
-
-def _state(base) -> tuple:
+def _state(base) -> LoopState:
     odo = base.odometry
-    return ('state', {
-        'pose': tuple(float(x) for x in odo.pose), 'v': float(odo.v),
-        'omega': float(odo.omega), 'time': float(odo.time), 'updates': int(odo.updates),
-        'angles': tuple(base.wheel_angles()), 'rates': tuple(base.wheel_rates()),
-        'targets': tuple(base.targets), 'enabled': bool(base.enabled),
-        'faults': list(base.faults), 'drives': base.drive_states(),
-        'e_stop': base.e_stop_state(), 'e_stop_reason': base.e_stop_reason})
+    return LoopState(
+        pose=tuple(float(x) for x in odo.pose), v=float(odo.v), omega=float(odo.omega),
+        time=float(odo.time), updates=int(odo.updates), angles=tuple(base.wheel_angles()),
+        rates=tuple(base.wheel_rates()), targets=tuple(base.targets),
+        enabled=bool(base.enabled), faults=list(base.faults), drives=base.drive_states(),
+        e_stop=base.e_stop_state(), e_stop_reason=base.e_stop_reason)
 
 
-def _serve(base, msg: tuple, out) -> bool:
+def _serve(base, msg: Command | NewConfig | EStop | Call, out) -> bool:
     """Carry out one request; False after shutdown (the loop ends)."""
-    kind = msg[0]
-    if kind == 'cmd':
-        base.set_command(msg[1], msg[2])
-    elif kind == 'config':
-        base.config = msg[1]
-    elif kind == 'e_stop':
-        base.set_e_stop(msg[1], msg[2])
-    elif kind == 'call' and msg[2] in CALLS:
-        result = getattr(base, msg[2])()
-        out.put(('reply', msg[1], result))
-        return msg[2] != 'shutdown'
+    if isinstance(msg, Command):
+        base.set_command(msg.v, msg.omega)
+    elif isinstance(msg, NewConfig):
+        base.config = msg.config
+    elif isinstance(msg, EStop):
+        base.set_e_stop(msg.engaged, msg.reason)
+    elif isinstance(msg, Call) and msg.name in CALLS:
+        out.put(Reply(msg.ident, getattr(base, msg.name)()))
+        return msg.name != 'shutdown'
     return True
 
 
@@ -333,25 +334,24 @@ def run_loop(config: BridgeConfig, requests, out, parent: int) -> None:
     from rmpc_controller.drive.base import DiffDriveBase
     from rmpc_controller.drive.bus import open_bus
 
-    signal.signal(signal.SIGINT, signal.SIG_IGN)    # the node shuts the loop down in order
-    signal.signal(signal.SIGTERM, signal.SIG_IGN)
+    ignore_stop_signals()    # the node shuts the loop down in order
     die_with_parent(parent)
     logging.basicConfig(format='[rmpc_can_loop] %(levelname)s %(message)s', level=logging.WARNING)
-    note = set_fifo_priority(config.thread_priority)   # before the CAN threads start
+    note = fifo_calling_thread(config.thread_priority, 'CAN loop')   # before its threads
     try:
         bus = open_bus(config.can_interface, config.can_channel, config.can_bitrate)
     except Exception as exc:  # noqa: BLE001 - reported to the node, which exits 1
-        out.put(('error', type(exc).__name__, f'could not open the CAN bus: {exc}'))
+        out.put(StartFailed(type(exc).__name__, f'could not open the CAN bus: {exc}'))
         return
     base = DiffDriveBase(bus, config)
     try:
         base.start()
     except Exception as exc:  # noqa: BLE001 - reported to the node, which exits 1
-        out.put(('error', type(exc).__name__, str(exc)))
+        out.put(StartFailed(type(exc).__name__, str(exc)))
         base.close()
         bus.shutdown()
         return
-    out.put(('started', note))
+    out.put(Started(note))
     try:
         _cycle_forever(base, requests, out)
     finally:
@@ -374,7 +374,7 @@ def _cycle_forever(base, requests, out) -> None:
         out.put(_state(base))
         now = time.monotonic()
         if now >= next_status:
-            out.put(('status', base.status()))
+            out.put(LoopStatus(base.status()))
             next_status = now + base.config.diagnostics_period
         period = base.config.sync_period
         next_t += period
@@ -383,5 +383,5 @@ def _cycle_forever(base, requests, out) -> None:
         time.sleep(max(0.0, next_t - time.monotonic()))
 
 
-__all__ = ['CanProcess', 'CanLoopError', 'await_message', 'die_with_parent', 'run_loop',
-           'set_fifo_priority', 'spawn_child', 'stop_child']
+__all__ = ['CALLS', 'Call', 'CanLoopError', 'CanProcess', 'Command', 'EStop', 'LoopState',
+           'LoopStatus', 'NewConfig', 'Reply', 'run_loop']

@@ -14,9 +14,8 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import ClassVar
 
-from rmpc_controller.core.kinematics import counts_per_metre, counts_per_radian
+from rmpc_controller.core.robot import DriveLimits, WheelGeometry
 from rmpc_controller.core.schema import (
-    Config,
     ConfigError,
     Param,
     autostart_param,
@@ -32,8 +31,13 @@ _f = param
 
 
 @dataclass(frozen=True)
-class BridgeConfig(Config):
-    """All bridge parameters (ROS parameter names are the same); :data:`BRIDGE_SCHEMA`."""
+class BridgeConfig(WheelGeometry, DriveLimits):
+    """All bridge parameters (ROS parameter names are the same); :data:`BRIDGE_SCHEMA`.
+
+    The wheel geometry and the limits are the robot description's
+    (:mod:`~rmpc_controller.core.robot`); ``counts_per_metre`` and ``counts_per_radian`` come
+    with it.
+    """
 
     # bus
     can_interface: str = _f('socketcan', 'python-can interface (socketcan, kvaser, virtual, ...)')
@@ -48,22 +52,7 @@ class BridgeConfig(Config):
                                  lo=0, hi=0xFFFFFFFF)
     expected_product_code: int = _f(0, 'expected 0x1018:2; a mismatch only warns; 0 = no check',
                                     lo=0, hi=0xFFFFFFFF)
-    # geometry and units
-    wheel_radius: float = _f(0.195, 'wheel radius [m]', lo=0.01, hi=2.0)
-    wheel_separation: float = _f(0.45, 'distance between the wheel contact points [m]',
-                                 lo=0.05, hi=5.0)
-    gear_ratio: float = _f(85.33, 'motor turns per wheel turn', lo=0.01, hi=10000.0)
-    encoder_lines: int = _f(2048, 'encoder lines per motor turn (counts = lines x 4)',
-                            lo=1, hi=1000000)
-    left_sign: int = _f(1, 'sign of the left drive: +1 if positive counts drive the robot '
-                        'forward, -1 if mounted mirrored', choices=(-1, 1))
-    right_sign: int = _f(-1, 'sign of the right drive', choices=(-1, 1))
-    # limits
-    v_max: float = _f(0.5, 'linear velocity bound of the saturation [m/s]', lo=0.01, hi=10.0)
-    omega_max: float = _f(0.5, 'angular velocity bound of the saturation [rad/s]',
-                          lo=0.01, hi=20.0)
-    a_max: float = _f(5.0, 'wheel acceleration bound [m/s^2] (ramp and 0x6083/0x6084)',
-                      lo=0.01, hi=100.0)
+    # geometry, signs and limits: WheelGeometry, DriveLimits (core/robot.py)
     quick_stop_deceleration: float = _f(10.0, 'wheel deceleration of a quick stop [m/s^2] '
                                         '(0x6085)', lo=0.01, hi=200.0)
     # timing
@@ -139,23 +128,6 @@ class BridgeConfig(Config):
             raise ConfigError(
                 f'drive_heartbeat_timeout (={self.drive_heartbeat_timeout}) must be > '
                 f'drive_heartbeat_period (={self.drive_heartbeat_period})')
-
-    # -- unit conversion ---------------------------------------------------------------------
-
-    @property
-    def counts_per_motor_turn(self) -> int:
-        """Encoder counts per motor turn (quadrature: lines x 4)."""
-        return 4 * self.encoder_lines
-
-    @property
-    def counts_per_radian(self) -> float:
-        """Encoder counts per radian of wheel rotation (without the side sign)."""
-        return counts_per_radian(self.encoder_lines, self.gear_ratio)
-
-    @property
-    def counts_per_metre(self) -> float:
-        """Encoder counts per metre of wheel travel (without the side sign)."""
-        return counts_per_metre(self.encoder_lines, self.gear_ratio, self.wheel_radius)
 
 
 #: name -> Param of every bridge parameter (the fields of :class:`BridgeConfig`).

@@ -42,7 +42,7 @@ from std_msgs.msg import Bool
 from std_srvs.srv import Trigger
 
 from rmpc_controller.core.schema import ConfigError
-from rmpc_controller.drive.base import DiffDriveBase
+from rmpc_controller.drive.base import DiffDriveBase, WheelBase
 from rmpc_controller.drive.can_process import CanProcess
 from rmpc_controller.drive.config import BRIDGE_SCHEMA, BridgeConfig
 from rmpc_controller.ros import conversions
@@ -113,7 +113,7 @@ class CanBridgeNode(LifecycleNode):
         self._own_process = own_process
         self._own_bus = None
         self.bus = bus
-        self.base: DiffDriveBase | CanProcess | None = None
+        self.base: WheelBase | None = None
         self.active = False
         self._destroyed = False
         self._startup_error: BaseException | None = None
@@ -149,7 +149,7 @@ class CanBridgeNode(LifecycleNode):
 
     # -- lifecycle ---------------------------------------------------------------------------
 
-    def _make_base(self) -> DiffDriveBase | CanProcess:
+    def _make_base(self) -> WheelBase:
         cfg = self.config
         if self._own_process:   # the CAN loop in a process of its own (drive/can_process.py)
             self.thread_priority_applied = True   # to the loop; this process needs none

@@ -35,6 +35,7 @@ from std_srvs.srv import Trigger
 
 from rmpc_controller.core.chained import pose_error, to_chained, wrap_angle
 from rmpc_controller.core.config import ConfigError
+from rmpc_controller.core.goal import GoalChecker, StallChecker, odometry_stale
 from rmpc_controller.core.kinematics import saturate_curvature
 from rmpc_controller.core.record import DEBUG_LABELS, TickRecord
 from rmpc_controller.core.rmpc import RMPC
@@ -111,7 +112,7 @@ class RmpcNode(LifecycleNode):
                                        'fallbacks', 'not_converged', 'ticks', 'goals_reached',
                                        'stale_ticks', 'odom_received', 'stalls'), 0)
         self._last_cmd = (0.0, 0.0)   # the last command published while driving
-        self._stall_since = None
+        self._stall = self._stall_checker()
         self.tick_times: deque[float] = deque(maxlen=1000)
         self.tick_periods: deque[float] = deque(maxlen=1000)   # wall time between ticks [s]
         self._last_tick_wall: float | None = None
@@ -201,6 +202,7 @@ class RmpcNode(LifecycleNode):
         except ConfigError as e:
             return SetParametersResult(successful=False, reason=str(e))
         self.cfg, self.p = cfg, node
+        self._stall = self._stall_checker()
         if self.rmpc is not None:
             self.rmpc = RMPC(cfg)
         self.goal_fresh = True   # restart the goal's excitation with the new parameters
@@ -287,8 +289,17 @@ class RmpcNode(LifecycleNode):
             self._publish_diagnostics()
 
     def _odometry_stale(self, now) -> bool:
-        return self.odom_pose is None or \
-            (now - self.odom_time).nanoseconds * 1e-9 > self.p.odom_timeout
+        last = None if self.odom_pose is None else self.odom_time.nanoseconds * 1e-9
+        return odometry_stale(last, now.nanoseconds * 1e-9, self.p.odom_timeout)
+
+    def _stall_checker(self) -> StallChecker:
+        p = self.p
+        return StallChecker(p.stall_timeout, p.trans_stopped_velocity, p.rot_stopped_velocity)
+
+    def _goal_checker(self) -> GoalChecker:
+        p = self.p
+        return GoalChecker(p.xy_goal_tolerance, p.yaw_goal_tolerance, p.trans_stopped_velocity,
+                           p.rot_stopped_velocity)
 
     def _watch_odometry(self) -> None:
         if self.goal is None or self.state is NodeState.STALE:
@@ -311,10 +322,10 @@ class RmpcNode(LifecycleNode):
             self._stop_stale()
             return
         err = pose_error(self.odom_pose, self.goal)
-        dist, yaw = math.hypot(err[0], err[1]), abs(float(wrap_angle(err[2])))
-        stopped = abs(self.odom_twist[0]) <= self.p.trans_stopped_velocity and \
-            abs(self.odom_twist[1]) <= self.p.rot_stopped_velocity
-        if dist <= self.p.xy_goal_tolerance and yaw <= self.p.yaw_goal_tolerance and stopped:
+        checker = self._goal_checker()
+        stopped = checker.stopped(*self.odom_twist)
+        if checker.reached(err, *self.odom_twist):
+            dist, yaw = checker.distances(err)
             self.counters['goals_reached'] += 1
             self.get_logger().info(f'goal reached: {dist:.3f} m, {yaw:.3f} rad')
             self._drop_goal(NodeState.GOAL_REACHED)
@@ -334,7 +345,7 @@ class RmpcNode(LifecycleNode):
         v, w = float(rec.v[0]), float(rec.omega[0])
         if not (math.isfinite(v) and math.isfinite(w)):
             raise FloatingPointError(f'non-finite command v={v} omega={w}')
-        v, w = saturate_curvature(v, w, self.cfg.v_max, self.cfg.u1_max)
+        v, w = saturate_curvature(v, w, self.cfg.v_max, self.cfg.omega_max)
         if self._stalled(now, stopped):
             return
         self._publish_cmd(float(v), float(w))
@@ -352,26 +363,15 @@ class RmpcNode(LifecycleNode):
                                                           now.to_msg(), self.cfg.period))
 
     def _stalled(self, now, stopped: bool) -> bool:
-        """Progress check: abort the goal when the wheels do not follow the commands.
+        """Abort the goal when the wheels do not follow the commands for ``stall_timeout``.
 
-        The last command asked for motion (|v| or |omega| above the stopped velocities) but
-        the odometry reports the robot stopped: a wheel blocked, an obstacle, a drive that
-        does not move. After ``stall_timeout`` of that the goal is aborted, the robot
-        stopped and the state is an error (as Nav2's progress checker fails a goal that
-        makes no progress); a new goal starts again.
+        The progress check of :class:`~rmpc_controller.core.goal.StallChecker`; a new goal
+        starts again.
         """
+        stalled_for = self._stall.update(now.nanoseconds * 1e-9, self._last_cmd, stopped)
+        if stalled_for is None:
+            return False
         v, w = self._last_cmd
-        moving_cmd = abs(v) > self.p.trans_stopped_velocity or \
-            abs(w) > self.p.rot_stopped_velocity
-        if not (moving_cmd and stopped) or self.p.stall_timeout <= 0.0:
-            self._stall_since = None
-            return False
-        if self._stall_since is None:
-            self._stall_since = now
-            return False
-        stalled_for = (now - self._stall_since).nanoseconds * 1e-9
-        if stalled_for < self.p.stall_timeout:
-            return False
         self.counters['stalls'] += 1
         self.get_logger().error(
             f'wheels do not follow the command (v={v:.3f} m/s, omega={w:.3f} rad/s, odometry '
@@ -384,7 +384,7 @@ class RmpcNode(LifecycleNode):
         self.state = why
         self._publish_cmd(0.0, 0.0)
         self._last_cmd = (0.0, 0.0)
-        self._stall_since = None
+        self._stall.reset()
 
     def _publish_cmd(self, v: float, w: float) -> None:
         twist = Twist()

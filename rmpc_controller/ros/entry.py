@@ -22,6 +22,8 @@ import sys
 import threading
 from typing import Any, Callable, Sequence
 
+from rmpc_controller.runtime.processes import fifo_python_threads
+
 #: longest time the loop waits in the executor before checking for a stop request [s]
 SLICE = 0.02
 
@@ -33,27 +35,10 @@ def set_thread_priority(priority: int) -> str:
     heartbeat threads, its CAN receive thread, its executor) then preempt ordinary processes
     of a busy robot computer. Needs CAP_SYS_NICE or an rtprio limit (``/etc/security/
     limits.conf``: ``@realtime - rtprio 99``); without it the normal scheduler stays and the
-    returned message says so. 0 does nothing. Returns a message for the log.
+    returned message says so. 0 does nothing. Returns a message for the log
+    (:func:`rmpc_controller.runtime.processes.fifo_python_threads`).
     """
-    if priority <= 0:
-        return ''
-    import os
-    try:
-        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(int(priority)))
-        # and the Python threads started before (CAN receive, SYNC and heartbeat tasks); the
-        # middleware's own threads stay with the normal scheduler (at FIFO, Fast DDS's
-        # shutdown can hang)
-        for th in threading.enumerate():
-            if th.native_id is not None and th is not threading.current_thread():
-                try:
-                    os.sched_setscheduler(th.native_id, os.SCHED_FIFO,
-                                          os.sched_param(int(priority)))
-                except OSError:
-                    pass
-    except (PermissionError, OSError, AttributeError) as e:
-        return (f'could not enable SCHED_FIFO priority {priority} ({e}); running with the '
-                'normal scheduler (see the README: real-time priority)')
-    return f'SCHED_FIFO priority {priority}'
+    return fifo_python_threads(priority, 'node')
 
 
 #: True in a process started by :func:`run_node` (a node's own process): only there may a

@@ -22,8 +22,8 @@ from rclpy.node import Node
 from rclpy.qos_overriding_options import QoSOverridingOptions
 
 from rmpc_controller.core.kinematics import integrate_unicycle, saturate_curvature
+from rmpc_controller.core.robot import VelocityLimits
 from rmpc_controller.core.schema import (
-    Config,
     ConfigError,
     enable_odom_tf_param,
     param,
@@ -38,16 +38,17 @@ from rmpc_controller.ros.params import declare_parameters
 
 
 @dataclass(frozen=True)
-class UnicycleSimConfig(Config):
-    """Parameters of ``rmpc_unicycle_sim`` (v_max, omega_max, cmd_vel_timeout may change)."""
+class UnicycleSimConfig(VelocityLimits):
+    """Parameters of ``rmpc_unicycle_sim`` (v_max, omega_max, cmd_vel_timeout may change).
+
+    The velocity box is the robot description's
+    (:class:`~rmpc_controller.core.robot.VelocityLimits`).
+    """
 
     rate: float = param(50.0, 'integration and odometry rate [Hz]; 0 = stepped by its owner',
                         lo=0.0, hi=1000.0)
     start: tuple[float, ...] = param((0.0, 0.0, 0.0), 'start pose x [m], y [m], theta [rad]',
                                      length=3)
-    v_max: float = param(0.5, 'linear velocity bound of the saturation [m/s]', lo=0.01, hi=10.0)
-    omega_max: float = param(0.5, 'angular velocity bound of the saturation [rad/s]',
-                             lo=0.01, hi=20.0)
     cmd_vel_timeout: float = param(0.5, 'a command older than this counts as zero [s]',
                                    lo=0.01, hi=60.0)
     use_stamped_cmd_vel: bool = param(False, 'subscribe geometry_msgs/TwistStamped on cmd_vel')

@@ -12,21 +12,23 @@ the same motors accelerate a heavier robot less, and a slope takes part of their
 :class:`SimulatedBase` puts two :class:`~rmpc_controller.sim.drive_sim.DriveSim` on one
 canopen network and steps both drives and the plant on each SYNC, *before* the drives send
 their TPDOs, so the plant pose is always consistent with the positions the master receives.
+It and :class:`~rmpc_controller.sim.sim_process.SimProcess` (the same in a child process) are
+both a :class:`SimulatedRobot`, the interface ``rmpc_drive_sim`` uses.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
 import logging
 import threading
 import time
-from typing import Callable
+from typing import Any, Callable, Protocol
 
 import can
 import canopen
 import numpy as np
 
-from rmpc_controller.core.kinematics import body_twist, counts_per_metre, integrate_unicycle
+from rmpc_controller.core.kinematics import body_twist, integrate_unicycle
+from rmpc_controller.core.robot import WheelGeometry
 from rmpc_controller.sim.drive_sim import SYNC_COB_ID, DriveSim
 from rmpc_controller.sim.road import (  # noqa: F401
     GRAVITY,
@@ -43,21 +45,26 @@ NOTIFIER_CYCLE = 0.1  # [s] receive timeout of the notifier thread
 
 
 
-@dataclass(frozen=True)
-class WheelGeometry:
-    """Geometry and encoder data shared by the simulated base and the bridge."""
+class SimulatedRobot(Protocol):
+    """What ``rmpc_drive_sim`` uses of a simulated robot (in this process or in a child)."""
 
-    wheel_radius: float = 0.195
-    wheel_separation: float = 0.45
-    gear_ratio: float = 85.33
-    encoder_lines: int = 2048
-    left_sign: int = 1
-    right_sign: int = -1
+    def poll(self) -> bool:
+        """Take the latest state; True if there is a new true state."""
 
-    @property
-    def counts_per_metre(self) -> float:
-        """Encoder counts per metre of wheel travel."""
-        return counts_per_metre(self.encoder_lines, self.gear_ratio, self.wheel_radius)
+    def truth(self) -> tuple[np.ndarray, float, float]:
+        """Return the plant's true pose (x, y, theta; a copy), v and omega."""
+
+    def emcy_sent(self) -> dict[str, list[int]]:
+        """Return the EMCY error codes each drive has sent, by drive name."""
+
+    def apply_fault(self, side: str, fault: str) -> None:
+        """Inject ('emcy', 'mute') or clear ('') a simulated fault on one drive."""
+
+    def road_stats(self) -> dict[str, Any]:
+        """Return the road's wheel statistics (zeros for the ideal road)."""
+
+    def close(self) -> None:
+        """Stop the drives and the plant."""
 
 
 class UnicyclePlant:
@@ -179,6 +186,28 @@ class SimulatedBase:
             except Exception:
                 LOG.exception('simulated base clock')
 
+    # -- SimulatedRobot --------------------------------------------------------------------
+    def poll(self) -> bool:
+        """Return True: the plant in this process is always current."""
+        return True
+
+    def truth(self) -> tuple[np.ndarray, float, float]:
+        """Return the plant's true pose (a copy), v and omega."""
+        plant = self.plant
+        return plant.pose.copy(), plant.v, plant.omega
+
+    def emcy_sent(self) -> dict[str, list[int]]:
+        """Return the EMCY error codes each drive has sent so far, by drive name."""
+        return {d.name: list(d.emcy_sent) for d in self.drives}
+
+    def apply_fault(self, side: str, fault: str) -> None:
+        """Inject ('emcy', 'mute') or clear ('') a simulated fault on one drive."""
+        apply_fault(self, side, fault)
+
+    def road_stats(self) -> dict[str, Any]:
+        """Return the road's wheel statistics (zeros for the ideal road)."""
+        return road_stats(self.plant.conditions)
+
     def close(self) -> None:
         """Stop the drives' threads and heartbeats and the network notifier (not the bus)."""
         self._stop.set()
@@ -193,6 +222,26 @@ class SimulatedBase:
 
     def __exit__(self, *exc) -> None:
         self.close()
+
+
+def apply_fault(sim: SimulatedBase, side: str, fault: str) -> None:
+    """Inject ('emcy', 'mute') or clear ('') a simulated fault on one drive of ``sim``."""
+    drive = sim.left if side == 'left' else sim.right
+    if fault == 'emcy':
+        drive.inject_fault(0x2310)
+    elif fault == 'mute':
+        drive.set_mute(True)
+    else:
+        drive.clear_fault_condition()
+        drive.set_mute(False)
+
+
+def road_stats(road) -> dict[str, Any]:
+    """Return the road's wheel statistics (zeros for the ideal road)."""
+    return {'road': getattr(getattr(road, 'spec', None), 'name', 'ideal'),
+            'max_wheel_acceleration': float(getattr(road, 'max_wheel_acceleration', 0.0)),
+            'sliding_time_s': float(getattr(road, 'sliding_time', 0.0)),
+            'max_slip_speed': float(getattr(road, 'max_slip_speed', 0.0))}
 
 
 def wait_until(predicate: Callable[[], bool], timeout: float, poll: float = 0.002) -> bool:

@@ -170,11 +170,11 @@ class Road(RoadConditions):
     seed : int
         Seed of the bumps and of the radius variation.
     wheel_radius : float
-        Radius of the wheels that roll over the bumps [m] (Rob1 and Rob2: 0.195).
+        Radius of the wheels that roll over the bumps [m] (the robot's ``wheel_radius``).
     """
 
-    def __init__(self, spec: RoadSpec, uphill: float = 0.0, seed: int = 0,
-                 wheel_radius: float = 0.195) -> None:
+    def __init__(self, spec: RoadSpec, uphill: float = 0.0, seed: int = 0, *,
+                 wheel_radius: float) -> None:
         if not (math.isfinite(wheel_radius) and wheel_radius > 0.0):
             raise ValueError(f'wheel_radius (={wheel_radius!r}) must be a finite number > 0')
         self.spec = spec

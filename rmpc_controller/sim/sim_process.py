@@ -7,31 +7,65 @@ drives answered no SYNC and sent no heartbeat (the bridge saw stale TPDOs and bo
 heartbeats missing). So, as the bridge's CAN loop (:mod:`rmpc_controller.drive.can_process`),
 :class:`SimProcess` runs :class:`~rmpc_controller.sim.plant.SimulatedBase` in a child process
 (multiprocessing ``spawn``, no rclpy) that dies with its parent and ignores SIGINT/SIGTERM;
-the node sends fault injections and receives the plant's true state (every
-``publish_period``) and the EMCY codes and road statistics (every second) through two
-queues.
+the node sends fault injections (:class:`Fault`) and receives the plant's true state
+(:class:`Truth`, every ``publish_period``) and the EMCY codes and road statistics
+(:class:`SimDiagnostics`, every second) through two queues of typed messages.
+
+:class:`SimProcess` and the in-process :class:`~rmpc_controller.sim.plant.SimulatedBase` are
+both a :class:`~rmpc_controller.sim.plant.SimulatedRobot`, the interface ``rmpc_drive_sim``
+uses.
 """
 
 from __future__ import annotations
 
 import queue
-import signal
 import time
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 
-from rmpc_controller.drive.can_process import (
+from rmpc_controller.core.robot import WheelGeometry
+from rmpc_controller.drive.can_process import CanLoopError
+from rmpc_controller.runtime.processes import (
+    Started,
+    StartFailed,
     await_message,
     die_with_parent,
-    set_fifo_priority,
+    fifo_calling_thread,
+    ignore_stop_signals,
     spawn_child,
     stop_child,
 )
-from rmpc_controller.sim.plant import SimulatedBase, WheelGeometry
+from rmpc_controller.sim.plant import SimulatedBase, apply_fault, road_stats
 
 #: [s] how long start-up waits for the simulated drives to be on the bus
 START_TIMEOUT = 30.0
+
+
+class Fault(NamedTuple):
+    """node -> simulation: ``fault`` ('' / 'emcy' / 'mute') on the ``side`` drive."""
+
+    side: str
+    fault: str
+
+
+class Stop(NamedTuple):
+    """node -> simulation: end."""
+
+
+class Truth(NamedTuple):
+    """simulation -> node: the plant's true pose and velocities."""
+
+    pose: tuple[float, float, float]
+    v: float
+    omega: float
+
+
+class SimDiagnostics(NamedTuple):
+    """simulation -> node: EMCY codes sent by drive name, the road's wheel statistics."""
+
+    emcy: dict[str, list[int]]
+    road: dict[str, Any]
 
 
 class SimProcess:
@@ -52,22 +86,22 @@ class SimProcess:
         self.pose = np.zeros(3)
         self.v = 0.0
         self.omega = 0.0
-        self.emcy: dict[str, list[int]] = {'left': [], 'right': []}
-        self.road_stats: dict[str, Any] = {}
+        self._emcy: dict[str, list[int]] = {'left': [], 'right': []}
+        self._road: dict[str, Any] = {}
         self.priority_note = ''
 
     def start(self, timeout: float = START_TIMEOUT) -> None:
         """Spawn the simulation; return once its drives are on the bus (or raise)."""
         self._proc.start()
-        msg = await_message(self._proc, self._from_sim, ('started', 'error'), timeout,
-                            'the simulated drives')
-        if msg[0] == 'error':
-            raise OSError(msg[1])
-        self.priority_note = msg[1]
+        msg = await_message(self._proc, self._from_sim, (Started, StartFailed), timeout,
+                            'the simulated drives', CanLoopError)
+        if isinstance(msg, StartFailed):
+            raise OSError(msg.message)
+        self.priority_note = msg.note
 
     def apply_fault(self, side: str, fault: str) -> None:
         """``fault`` '' / 'emcy' / 'mute' on the ``side`` drive (as DriveSimNode._apply_fault)."""
-        self._to_sim.put(('fault', side, fault))
+        self._to_sim.put(Fault(side, fault))
 
     def poll(self) -> bool:
         """Take what the simulation sent; True if a new true state came."""
@@ -77,11 +111,23 @@ class SimProcess:
                 msg = self._from_sim.get_nowait()
             except (queue.Empty, OSError, ValueError):
                 return fresh
-            if msg[0] == 'truth':
-                self.pose, self.v, self.omega = np.array(msg[1]), msg[2], msg[3]
+            if isinstance(msg, Truth):
+                self.pose, self.v, self.omega = np.array(msg.pose), msg.v, msg.omega
                 fresh = True
-            elif msg[0] == 'diag':
-                self.emcy, self.road_stats = msg[1], msg[2]
+            elif isinstance(msg, SimDiagnostics):
+                self._emcy, self._road = msg.emcy, msg.road
+
+    def truth(self) -> tuple[np.ndarray, float, float]:
+        """Return the latest true pose (a copy), v and omega the simulation sent."""
+        return self.pose.copy(), self.v, self.omega
+
+    def emcy_sent(self) -> dict[str, list[int]]:
+        """Return the EMCY codes each drive had sent, as of the latest diagnostics."""
+        return {name: list(codes) for name, codes in self._emcy.items()}
+
+    def road_stats(self) -> dict[str, Any]:
+        """Return the road's wheel statistics, as of the latest diagnostics."""
+        return dict(self._road)
 
     @property
     def alive(self) -> bool:
@@ -89,39 +135,18 @@ class SimProcess:
 
     def close(self) -> None:
         """Stop the simulation (its bus is closed by the child)."""
-        stop_child(self._proc, (self._to_sim, self._from_sim), ('stop',))
+        stop_child(self._proc, (self._to_sim, self._from_sim), Stop())
 
 
 def build_sim(bus, params: dict[str, Any], conditions, drive_kwargs: dict | None):
     """Build the simulated base of ``rmpc_drive_sim``'s parameters on ``bus``, faults applied."""
     p = params
-    geometry = WheelGeometry(p['wheel_radius'], p['wheel_separation'], p['gear_ratio'],
-                             p['encoder_lines'], p['left_sign'], p['right_sign'])
+    geometry = WheelGeometry(**{name: p[name] for name in WheelGeometry.schema()})
     sim = SimulatedBase(bus, p['left_node_id'], p['right_node_id'], geometry=geometry,
                         conditions=conditions, drive_kwargs=drive_kwargs)
     for side in ('left', 'right'):
         apply_fault(sim, side, p.get(f'{side}_fault', ''))
     return sim
-
-
-def apply_fault(sim, side: str, fault: str) -> None:
-    """Inject ('emcy', 'mute') or clear ('') a simulated fault on one drive of ``sim``."""
-    drive = sim.left if side == 'left' else sim.right
-    if fault == 'emcy':
-        drive.inject_fault(0x2310)
-    elif fault == 'mute':
-        drive.set_mute(True)
-    else:
-        drive.clear_fault_condition()
-        drive.set_mute(False)
-
-
-def road_stats(road) -> dict[str, Any]:
-    """Return the road's wheel statistics (zeros for the ideal road)."""
-    return {'road': getattr(getattr(road, 'spec', None), 'name', 'ideal'),
-            'max_wheel_acceleration': float(getattr(road, 'max_wheel_acceleration', 0.0)),
-            'sliding_time_s': float(getattr(road, 'sliding_time', 0.0)),
-            'max_slip_speed': float(getattr(road, 'max_slip_speed', 0.0))}
 
 
 def run_sim(params, conditions, drive_kwargs, requests, out, parent: int) -> None:
@@ -130,20 +155,19 @@ def run_sim(params, conditions, drive_kwargs, requests, out, parent: int) -> Non
 
     from rmpc_controller.drive.bus import open_bus
 
-    signal.signal(signal.SIGINT, signal.SIG_IGN)
-    signal.signal(signal.SIGTERM, signal.SIG_IGN)
+    ignore_stop_signals()
     die_with_parent(parent)
     logging.basicConfig(format='[rmpc_drive_sim] %(message)s', level=logging.WARNING)
-    note = set_fifo_priority(int(params.get('thread_priority', 0)), 'simulated drives')
+    note = fifo_calling_thread(int(params.get('thread_priority', 0)), 'simulated drives')
     p = params
     try:
         bus = open_bus(p['can_interface'], p['can_channel'], p['can_bitrate'])
     except Exception as exc:  # noqa: BLE001 - reported to the node
-        out.put(('error', f'could not open the CAN bus: {exc}'))
+        out.put(StartFailed(type(exc).__name__, f'could not open the CAN bus: {exc}'))
         return
     sim = build_sim(bus, p, conditions, drive_kwargs)
     try:
-        out.put(('started', note))
+        out.put(Started(note))
         _serve(sim, conditions, float(p['publish_period']), requests, out)
     finally:
         sim.close()
@@ -156,20 +180,19 @@ def _serve(sim, road, period: float, requests, out) -> None:
         try:
             while True:
                 msg = requests.get_nowait()
-                if msg[0] == 'stop':
+                if isinstance(msg, Stop):
                     return
-                if msg[0] == 'fault':
-                    apply_fault(sim, msg[1], msg[2])
+                if isinstance(msg, Fault):
+                    apply_fault(sim, msg.side, msg.fault)
         except queue.Empty:
             pass
         plant = sim.plant
-        out.put(('truth', tuple(float(x) for x in plant.pose), float(plant.v),
-                 float(plant.omega)))
+        out.put(Truth(tuple(float(x) for x in plant.pose), float(plant.v), float(plant.omega)))
         now = time.monotonic()
         if now >= next_diag:
-            out.put(('diag', {d.name: list(d.emcy_sent) for d in sim.drives}, road_stats(road)))
+            out.put(SimDiagnostics(sim.emcy_sent(), road_stats(road)))
             next_diag = now + 1.0
         time.sleep(period)
 
 
-__all__ = ['SimProcess', 'apply_fault', 'build_sim', 'road_stats', 'run_sim']
+__all__ = ['Fault', 'SimDiagnostics', 'SimProcess', 'Stop', 'Truth', 'build_sim', 'run_sim']

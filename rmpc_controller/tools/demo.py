@@ -18,7 +18,6 @@ frame. Writes into ``--out``: ``bag/`` (rosbag2, mcap), ``<scenario>.png`` and
 from __future__ import annotations
 
 import argparse
-from dataclasses import dataclass
 import json
 import math
 import os
@@ -27,260 +26,26 @@ import sys
 import threading
 import time
 from typing import Any, Sequence
-import uuid
 
 import numpy as np
 
 from rmpc_controller.core.chained import pose_error
-from rmpc_controller.core.config import ConfigError, RobotConfig
-from rmpc_controller.core.kinematics import counts_per_metre
+from rmpc_controller.core.config import ConfigError
+from rmpc_controller.core.metrics import HOLD_BOX, SETTLE_BOX, settle_time
 from rmpc_controller.tools import scenarios as scen
+from rmpc_controller.tools.stack.interface import Stack
+from rmpc_controller.tools.stack.plan import RunPlan, make_plan
+from rmpc_controller.tools.stack.threads import ThreadStack, wait_for
 
 os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
 
-POS_TOL = 0.05  # [m], as the controller's xy_goal_tolerance and rmpc_sim's settle box
-YAW_TOL = 0.05  # [rad]
 HOLD_TIME = 2.0  # [s] the goal must stay reached before the run ends
 #: settle box of the true pose [m, rad]: the required final accuracy (the true pose cannot get
-#: closer than the odometry's drift; the odometry is held to POS_TOL / YAW_TOL)
-TRUE_BOX = (0.1, 0.1)
+#: closer than the odometry's drift; the odometry is held to the controller's SETTLE_BOX)
+TRUE_BOX = HOLD_BOX
 
 
-def settle_time(t: np.ndarray, err: np.ndarray, pos_tol: float = POS_TOL,
-                yaw_tol: float = YAW_TOL) -> float | None:
-    """First time [s] after which ``err`` (N, 3; goal frame) stays inside the box, or None."""
-    if not len(t):
-        return None
-    inside = (np.hypot(err[:, 0], err[:, 1]) <= pos_tol) & (np.abs(err[:, 2]) <= yaw_tol)
-    if not inside[-1]:
-        return None
-    outside = np.flatnonzero(~inside)
-    return float(t[0] if outside.size == 0 else t[outside[-1] + 1])
-
-
-def publish_goal(node, pub, frame_id: str, goal_odom: np.ndarray) -> float:
-    """Publish ``goal_odom`` (x, y, theta in ``frame_id``); return ``time.monotonic()``."""
-    from rmpc_controller.ros.conversions import pose_stamped_msg
-    pub.publish(pose_stamped_msg(node.get_clock().now().to_msg(), frame_id, goal_odom))
-    return time.monotonic()
-
-
-def _parameters(values: dict[str, Any]):
-    from rclpy.parameter import Parameter
-    return [Parameter(k, value=v) for k, v in values.items()]
-
-
-class _Spinner:
-    """One executor per node, each in a thread (like separate processes)."""
-
-    def __init__(self, context) -> None:
-        self.context = context
-        self.stop = threading.Event()
-        self.threads: list[threading.Thread] = []
-        self.executors = []
-
-    def add(self, node) -> None:
-        from rclpy.executors import SingleThreadedExecutor
-        ex = SingleThreadedExecutor(context=self.context)
-        ex.add_node(node)
-        self.executors.append(ex)
-
-        def spin() -> None:
-            while not self.stop.is_set():
-                try:
-                    ex.spin_once(timeout_sec=0.05)
-                except Exception as e:  # noqa: BLE001 - log and keep the others running
-                    print(f'rmpc_demo: executor of {node.get_name()}: {e!r}', file=sys.stderr)
-        th = threading.Thread(target=spin, name=f'spin-{node.get_name()}', daemon=True)
-        self.threads.append(th)
-        th.start()
-
-    def shutdown(self) -> None:
-        """Stop every executor (once; a second call does nothing)."""
-        if self.stop.is_set():
-            return
-        self.stop.set()
-        for th in self.threads:
-            th.join(timeout=5.0)
-        for ex in self.executors:
-            ex.shutdown(timeout_sec=1.0)
-
-
-@dataclass(frozen=True)
-class _Plan:
-    """Everything a run needs that is decided before ROS starts (scenario, frames, params)."""
-
-    scenario: str
-    sc: scen.Scenario
-    robot: RobotConfig
-    mass: float                  # robot + payload [kg]
-    start_w: np.ndarray          # (3,) start pose, world frame
-    goal_w: np.ndarray           # (3,) goal pose, world frame
-    goal_odom: np.ndarray        # (3,) the goal in odom (the frame of the start pose)
-    road: Any                    # sim.plant.Road (collects wheel acceleration, slip)
-    peak_acc: float              # motor peak wheel acceleration [m/s^2]
-    out: Path
-    bag: Path
-    channel: str                 # python-can virtual channel of this run
-    domain_id: int
-    sim_params: dict[str, Any]
-    bridge_params: dict[str, Any]
-    ctrl_params: dict[str, Any]
-    drive_kwargs: dict[str, Any]
-    seed: int
-    excitation: dict[str, Any]   # 'excitation' of the controller; 'lambda', 'alpha' if clock
-    namespace: str = ''          # of every node, topic and service of the robot ('' or '/rob1')
-
-
-def _plan(scenario: str, robot: str | None, start: Sequence[float] | None,
-          goal: Sequence[float], out: str | Path | None, seed: int,
-          config: str | Path | None, domain_id: int | None,
-          excitation: str | None = None, namespace: str = '') -> _Plan:
-    """Check the arguments against scenarios.yaml and work out frames, paths and parameters."""
-    from rmpc_controller.sim.plant import Road, motor_acceleration
-
-    data = scen.load(config)
-    if scenario not in data['scenarios']:
-        raise ConfigError(f'--scenario (={scenario!r}) must be one of '
-                          f"{sorted(data['scenarios'])}")
-    sc = data['scenarios'][scenario]
-    rob = data['robots'][robot] if robot else sc.robot
-    if robot and robot not in data['robots']:
-        raise ConfigError(f'--robot (={robot!r}) must be one of {sorted(data["robots"])}')
-    mass = rob.mass + sc.payload
-    start_w = np.array(start if start is not None else sc.start, float)
-    goal_w = np.array(goal, float)
-    if start_w.shape != (3,) or goal_w.shape != (3,) or not (
-            np.all(np.isfinite(start_w)) and np.all(np.isfinite(goal_w))):
-        raise ConfigError(f'start (={start_w.tolist()}) and goal (={goal_w.tolist()}) must be '
-                          'three finite numbers each')
-    road_spec = data['roads'][sc.road]
-    road = Road(road_spec, uphill=math.radians(road_spec.uphill_deg) - start_w[2], seed=seed)
-    out = Path(out) if out else Path('runs') / f'{scenario}_{time.strftime("%Y%m%d_%H%M%S")}'
-    out.mkdir(parents=True, exist_ok=True)
-    bag = out / 'bag'
-    if bag.exists():
-        raise FileExistsError(f'{bag} exists already; choose another --out')
-    geometry = dict(wheel_radius=rob.wheel_radius, wheel_separation=rob.wheel_separation,
-                    gear_ratio=rob.gear_ratio, encoder_lines=rob.encoder_lines)
-    cpm = counts_per_metre(rob.encoder_lines, rob.gear_ratio, rob.wheel_radius)
-    peak_acc = motor_acceleration(data['motor'], mass, rob.gear_ratio, rob.wheel_radius)
-    params = scen.robot_params(rob.name)
-    channel = f'rmpc-demo-{uuid.uuid4().hex[:8]}'
-    bridge = dict(params['rmpc_can_bridge'])
-    bridge.update(can_interface='virtual', can_channel=channel, v_max=rob.v_max,
-                  omega_max=rob.omega_max, a_max=rob.a_max, **geometry)
-    ctrl = dict(params['rmpc_node'])
-    if excitation not in (None, 'clock', 'paper'):
-        raise ConfigError(f"excitation (={excitation!r}) must be None, 'clock' or 'paper'")
-    if excitation is not None:
-        ctrl['excitation'] = 'clock'
-    if excitation == 'paper':
-        ctrl.update(excitation_lambda=sc.paper['lambda'], excitation_alpha=sc.paper['alpha'])
-    exc = {'excitation': ctrl.get('excitation', 'error')}
-    if exc['excitation'] == 'clock':
-        exc.update({'lambda': ctrl.get('excitation_lambda'),
-                    'alpha': ctrl.get('excitation_alpha')})
-    sim = dict(geometry, **{k: bridge[k] for k in ('left_sign', 'right_sign', 'left_node_id',
-                                                   'right_node_id')})
-    if domain_id is None:
-        domain_id = int(np.random.default_rng().integers(1, 101))
-    return _Plan(scenario, sc, rob, mass, start_w, goal_w, pose_error(goal_w, start_w), road,
-                 peak_acc, out, bag, channel, domain_id, sim, bridge, ctrl,
-                 {'rated_acceleration': peak_acc * cpm}, seed, exc, namespace)
-
-
-class _Stack:
-    """The run's nodes (controller, bridge, drive simulator, recorder, goal publisher).
-
-    Each node is spun by its own executor thread, all in one rclpy context of the run's DDS
-    domain, the bridge and the simulated drives on one python-can virtual channel.
-    """
-
-    def __init__(self, plan: _Plan) -> None:
-        import can
-        import rclpy
-        self.context = rclpy.Context()
-        rclpy.init(context=self.context, domain_id=plan.domain_id)
-        self.buses = [can.Bus(interface='virtual', channel=plan.channel) for _ in range(2)]
-        self.nodes: dict[str, Any] = {}
-        self.spinner = _Spinner(self.context)
-
-    def build(self, plan: _Plan) -> None:
-        """Create the nodes, start spinning them, and wait until the graph is connected."""
-        from geometry_msgs.msg import PoseStamped
-        import rclpy
-
-        from rmpc_controller.ros.can_bridge_node import CanBridgeNode
-        from rmpc_controller.ros.controller_node import RmpcNode
-        from rmpc_controller.ros.drive_sim_node import DriveSimNode
-        from rmpc_controller.ros.recorder_node import RecorderNode
-        ctx, nodes, ns = self.context, self.nodes, plan.namespace
-        self.sim = nodes['sim'] = DriveSimNode(
-            self.buses[1], conditions=plan.road, drive_kwargs=plan.drive_kwargs, context=ctx,
-            namespace=ns, parameter_overrides=_parameters(plan.sim_params))
-        self.record = nodes['record'] = RecorderNode(
-            context=ctx, namespace=ns,
-            parameter_overrides=_parameters({'output': str(plan.bag), 'flush_period': 0.5}))
-        self.bridge = nodes['bridge'] = CanBridgeNode(
-            self.buses[0], context=ctx, namespace=ns,
-            parameter_overrides=_parameters(plan.bridge_params))
-        self.ctrl = nodes['ctrl'] = RmpcNode(context=ctx, namespace=ns,
-                                             parameter_overrides=_parameters(plan.ctrl_params))
-        # the goal publisher (and the node any one may read the ROS graph with, as ProcStack's)
-        self.node = nodes['demo'] = rclpy.create_node('rmpc_demo', context=ctx, namespace=ns)
-        self.goal_pub = self.node.create_publisher(PoseStamped, 'goal_pose', 10)
-        for node in nodes.values():
-            self.spinner.add(node)
-        _wait(lambda: self.bridge.enabled, 10.0, 'drives enabled')
-        _wait(lambda: len([t for t, i in self.record.subscribed.items() if i]) >= 6, 10.0,
-              'recorder subscribed')
-        _wait(lambda: self.goal_pub.get_subscription_count() >= 2, 10.0, 'goal_pose matched')
-        _wait(lambda: self.ctrl.odom_pose is not None, 5.0, 'odometry at the controller')
-        time.sleep(0.3)  # let the recorder's subscriptions match their publishers
-
-    def send_goal(self, goal_odom: np.ndarray) -> float:
-        """Publish the goal (odom frame); return the time it was sent (``time.monotonic``)."""
-        return publish_goal(self.node, self.goal_pub, self.ctrl.odom_frame_id, goal_odom)
-
-    def final_state(self, goal_odom: np.ndarray) -> dict[str, Any]:
-        """Stop the executors and return what the summary needs from the nodes.
-
-        Nothing spins once this is read, so the bridge's counters (CAN cycles) and the bag's
-        message counts are of the same run: no CAN cycle's odometry can reach the recorder
-        after the counters are taken.
-        """
-        self.spinner.shutdown()
-        p50, p99 = self.ctrl.tick_time_percentiles()
-        status = self.bridge.status()
-        drives = {name: {k: d[k] for k in ('tpdo1_rx', 'heartbeats_rx', 'emcy_rx',
-                                           'last_emcy', 'state')}
-                  for name, d in status['drives'].items()}
-        return {
-            'tick_p50': p50, 'tick_p99': p99, 'bridge_status': status,
-            'counters': dict(self.ctrl.counters), 'drives': drives,
-            'sim_emcy': {name: [f'0x{c:04X}' for c in codes]
-                         for name, codes in self.sim.emcy_sent().items()},
-            'true_final': pose_error(self.sim.true_pose(), goal_odom),
-            'odom_final': pose_error(self.bridge.odometry_pose(), goal_odom),
-        }
-
-    def close(self) -> None:
-        """Stop the executors, destroy the nodes, shut the buses and the context down."""
-        import rclpy
-        self.spinner.shutdown()
-        for key in ('record', 'ctrl', 'bridge', 'demo', 'sim'):
-            if key in self.nodes:
-                try:
-                    self.nodes[key].destroy_node()
-                except Exception as e:  # noqa: BLE001 - keep shutting the rest down
-                    print(f'rmpc_demo: destroying {key}: {e!r}', file=sys.stderr)
-        for b in self.buses:
-            b.shutdown()
-        rclpy.try_shutdown(context=self.context)
-
-
-def _drive(stack: _Stack, plan: _Plan, t_goal: float, duration: float, hold_time: float,
+def _drive(stack: Stack, plan: RunPlan, t_goal: float, duration: float, hold_time: float,
            progress: bool) -> tuple[str, float | None]:
     """Wait for the goal to be reached and held, a fault or the end of ``duration``.
 
@@ -355,14 +120,14 @@ def run(scenario: str = 'fig6', robot: str | None = None,
         paper lambda, alpha.
     processes : bool
         Run every node as its own OS process from its console script, on python-can-remote's
-        bus (:mod:`rmpc_controller.tools.proc_demo`), instead of threads of this process.
+        bus (:mod:`rmpc_controller.tools.stack.processes`), instead of threads of this process.
     """
-    plan = _plan(scenario, robot, start, goal, out, seed, config, domain_id, excitation)
+    plan = make_plan(scenario, robot, start, goal, out, seed, config, domain_id, excitation)
     if processes:
-        from rmpc_controller.tools.proc_demo import ProcStack
+        from rmpc_controller.tools.stack.processes import ProcStack
         stack = ProcStack(plan)
     else:
-        stack = _Stack(plan)
+        stack = ThreadStack(plan)
     t_wall0 = time.monotonic()
     try:
         stack.build(plan)
@@ -377,7 +142,7 @@ def run(scenario: str = 'fig6', robot: str | None = None,
     finally:
         stack.close()
     if processes:
-        from rmpc_controller.tools.proc_demo import process_report
+        from rmpc_controller.tools.stack.processes import process_report
         final['processes'] = process_report(stack)
     return _summarise(plan, status, reached_at, final, time.monotonic() - t_wall0)
 
@@ -439,14 +204,14 @@ def run_robots(n: int, scenario: str = 'fig6', start: Sequence[float] | None = N
         raise ConfigError(f'--scenario (={scenario!r}) must be one of '
                           f"{sorted(data['scenarios'])}")
     first = np.array(start if start is not None else data['scenarios'][scenario].start, float)
-    plans = [_plan(scenario, f'rob{k + 1}', first if k == 0 else mirrored(first), goal,
+    plans = [make_plan(scenario, f'rob{k + 1}', first if k == 0 else mirrored(first), goal,
                    out / f'rob{k + 1}', seed + k, config, domain_id, excitation,
                    namespace=f'/rob{k + 1}') for k in range(n)]
     if processes:
-        from rmpc_controller.tools.proc_demo import ProcStack
+        from rmpc_controller.tools.stack.processes import ProcStack
         stacks = [ProcStack(plan) for plan in plans]
     else:
-        stacks = [_Stack(plan) for plan in plans]
+        stacks = [ThreadStack(plan) for plan in plans]
     t_wall0 = time.monotonic()
     results: list[Any] = [None] * n
     try:
@@ -466,7 +231,7 @@ def run_robots(n: int, scenario: str = 'fig6', start: Sequence[float] | None = N
         for th in threads:
             th.join()
         namespaces = [plan.namespace for plan in plans]
-        _wait(lambda: all(len(r['nodes']) >= len(ROBOT_NODES) for r in graph_isolation(
+        wait_for(lambda: all(len(r['nodes']) >= len(ROBOT_NODES) for r in graph_isolation(
             stacks[0].node, namespaces).values()), 10.0, 'every node in the ROS graph')
         isolation = graph_isolation(stacks[0].node, namespaces)
         finals = [stack.final_state(plan.goal_odom) for stack, plan in zip(stacks, plans)]
@@ -477,7 +242,7 @@ def run_robots(n: int, scenario: str = 'fig6', start: Sequence[float] | None = N
     summaries = {}
     for stack, plan, (status, reached_at), final in zip(stacks, plans, results, finals):
         if processes:
-            from rmpc_controller.tools.proc_demo import process_report
+            from rmpc_controller.tools.stack.processes import process_report
             final['processes'] = process_report(stack)
         summary = _summarise(plan, status, reached_at, final, wall)
         summary['namespace'] = plan.namespace
@@ -497,7 +262,7 @@ def _ok(summary: dict[str, Any]) -> bool:
     return ok
 
 
-def _summarise(plan: _Plan, status: str, reached_at: float | None, final: dict[str, Any],
+def _summarise(plan: RunPlan, status: str, reached_at: float | None, final: dict[str, Any],
                wall: float) -> dict[str, Any]:
     """Summary of a run from its bag and the nodes' final state; writes the png and json."""
     from rmpc_controller.tools.plot import load_run, plot_run
@@ -522,8 +287,8 @@ def _summarise(plan: _Plan, status: str, reached_at: float | None, final: dict[s
         'lambda': plan.excitation.get('lambda'), 'alpha': plan.excitation.get('alpha'),
         'status': status, 'seed': plan.seed, 'ros_domain_id': plan.domain_id,
         'goal_reached_time_s': reached_at,
-        'settle_time_s': settle_time(tr['t'][keep_t], e_true[keep_t], *TRUE_BOX),
-        'settle_box_true': list(TRUE_BOX), 'settle_box_odom': [POS_TOL, YAW_TOL],
+        'settle_time_s': settle_time(tr['t'][keep_t], e_true[keep_t], TRUE_BOX),
+        'settle_box_true': list(TRUE_BOX), 'settle_box_odom': list(SETTLE_BOX),
         'final_position_error_m': float(math.hypot(*true_final[:2])),
         'final_heading_error_rad': float(abs(true_final[2])),
         'settle_time_odom_s': settle_time(od['t'][keep_o], e_odom[keep_o]),
@@ -566,14 +331,6 @@ def _summarise(plan: _Plan, status: str, reached_at: float | None, final: dict[s
     return summary
 
 
-def _wait(pred, timeout: float, what: str) -> None:
-    deadline = time.monotonic() + timeout
-    while not pred():
-        if time.monotonic() > deadline:
-            raise TimeoutError(f'rmpc_demo: timed out waiting for {what}')
-        time.sleep(0.02)
-
-
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of ``rmpc_demo``."""
     p = argparse.ArgumentParser(prog='rmpc_demo', description=__doc__.splitlines()[0])
@@ -604,7 +361,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         p.error(f'--domain-id (={a.domain_id}) must be in [0, 232]')
     if not math.isfinite(a.duration) or not 0 < a.duration <= 3600:
         p.error(f'--duration (={a.duration}) must be in (0, 3600] s')
-    from rmpc_controller.tools.procstack import interrupt_on_sigterm
+    from rmpc_controller.tools.stack.launch import interrupt_on_sigterm
     interrupt_on_sigterm()
     if a.robots > 1 and a.robot:
         p.error('--robot is for one robot; --robots 2 runs rob1 and rob2')

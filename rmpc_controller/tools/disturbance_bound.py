@@ -53,10 +53,14 @@ from typing import Sequence
 
 import numpy as np
 
+from rmpc_controller.core.robot import VelocityLimits
 from rmpc_controller.tools.sim_cli import print_result
 
 __all__ = ['LongRunPolicy', 'best_end_probability', 'long_run_fraction', 'long_run_policy',
            'main']
+
+#: the robot's velocity box (defaults of the command line and of the functions)
+_BOX = VelocityLimits()
 
 FINAL_MEANING = ('best probability over all feedback policies (even ones that know when the '
                  'run ends) of being within radius_m of the goal after the last of `ticks` '
@@ -130,8 +134,8 @@ def _move(e2, e1, s: float, delta: float):
             math.sin(delta) * c2 + math.cos(delta) * c1)
 
 
-def best_end_probability(*, radius: float = 0.1, d_max: float = 0.05, v_max: float = 0.5,
-                         omega_max: float = 0.5, period: float = 0.1, ticks: int = 40,
+def best_end_probability(*, radius: float = 0.1, d_max: float = 0.05, v_max: float = _BOX.v_max,
+                         omega_max: float = _BOX.omega_max, period: float = 0.1, ticks: int = 40,
                          grid: float = 0.005, extent: float = 0.8, n_step: int = 11,
                          n_turn: int = 7) -> dict[str, float]:
     """Best probability of ending within ``radius`` (see the module docstring).
@@ -329,8 +333,8 @@ def _solve_long_run(*, radius: float, d_max: float, v_max: float, omega_max: flo
     return out, policy
 
 
-def long_run_fraction(*, radius: float = 0.1, d_max: float = 0.05, v_max: float = 0.5,
-                      omega_max: float = 0.5, period: float = 0.1, grid: float = 0.005,
+def long_run_fraction(*, radius: float = 0.1, d_max: float = 0.05, v_max: float = _BOX.v_max,
+                      omega_max: float = _BOX.omega_max, period: float = 0.1, grid: float = 0.005,
                       extent: float = 0.8, n_step: int = 11, n_turn: int = 7,
                       tol: float = 1e-4, max_iter: int = 2000) -> dict[str, float]:
     """Best long-run fraction of periods ending within ``radius`` (module docstring).
@@ -354,8 +358,8 @@ def long_run_fraction(*, radius: float = 0.1, d_max: float = 0.05, v_max: float 
                            n_turn=n_turn, tol=tol, max_iter=max_iter)[0]
 
 
-def long_run_policy(*, radius: float = 0.1, d_max: float = 0.05, v_max: float = 0.5,
-                    omega_max: float = 0.5, period: float = 0.1, grid: float = 0.005,
+def long_run_policy(*, radius: float = 0.1, d_max: float = 0.05, v_max: float = _BOX.v_max,
+                    omega_max: float = _BOX.omega_max, period: float = 0.1, grid: float = 0.005,
                     extent: float = 0.8, n_step: int = 11, n_turn: int = 7,
                     tol: float = 1e-4, max_iter: int = 2000) -> LongRunPolicy:
     """Solve as :func:`long_run_fraction` and return the optimal stationary policy.
@@ -374,8 +378,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     p.add_argument('--radius', type=float, default=0.1)
     p.add_argument('--d-max', type=float, default=0.05,
                    help='noise bound per period on xi1 and xi2 [m] (default 0.05)')
-    p.add_argument('--v-max', type=float, default=0.5)
-    p.add_argument('--omega-max', type=float, default=0.5)
+    p.add_argument('--v-max', type=float, default=_BOX.v_max)
+    p.add_argument('--omega-max', type=float, default=_BOX.omega_max)
     p.add_argument('--period', type=float, default=0.1)
     p.add_argument('--ticks', type=int, default=40)
     p.add_argument('--grid', type=float, default=0.005)

@@ -1,7 +1,7 @@
 """rmpc_faults: inject each fault into a full run of the stack as processes and measure it.
 
 Every row is one run of ``rmpc_demo --processes`` (fig6's start, the goal at the origin,
-:class:`~rmpc_controller.tools.proc_demo.ProcStack`): the goal is sent, the fault is
+:class:`~rmpc_controller.tools.stack.processes.ProcStack`): the goal is sent, the fault is
 injected ``--at`` seconds later while the robot drives, held, cleared, and the run goes on
 until the goal is reached and held (or ``--duration`` ends). A sniffer on the CAN bus
 records every RPDO (the wheel commands the drives get) and EMCY, timestamped by the bus
@@ -476,11 +476,9 @@ def _burners(n: int) -> list[subprocess.Popen]:
 #: host took its CPUs, "steal" time), not one of the stack's processes.
 STALL_MIN = 0.03   # [s]
 _STALL_CODE = f"""
-import os, sys, time
-try:
-    os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(90))
-except OSError:
-    pass
+import sys, time
+from rmpc_controller.runtime.processes import fifo_calling_thread
+fifo_calling_thread(90, 'stall monitor')
 while True:
     t = time.monotonic()
     time.sleep(0.002)
@@ -607,9 +605,9 @@ def _bags_readable(run: Run) -> bool:
 def run_fault(f: Fault, out: Path, at: float = 3.0, duration: float = 60.0,
               seed: int = 0) -> dict[str, Any]:
     """Run one row; return its result (the module docstring's fields and details)."""
-    from rmpc_controller.tools.demo import _plan
-    from rmpc_controller.tools.proc_demo import SCRIPTS, ProcStack, tracebacks
-    plan = _plan('fig6', None, None, (0.0, 0.0, 0.0), out / f.name, seed, None, None)
+    from rmpc_controller.tools.stack.plan import make_plan
+    from rmpc_controller.tools.stack.processes import SCRIPTS, ProcStack, tracebacks
+    plan = make_plan('fig6', None, None, (0.0, 0.0, 0.0), out / f.name, seed, None, None)
     monitor = StallMonitor()
     burners = _burners(f.burners)
     stack = ProcStack(plan)
@@ -729,7 +727,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         p.error(f'--load-runs (={a.load_runs}) must be in [1, 100]')
     if not (math.isfinite(a.duration) and 10.0 <= a.duration <= 600.0):
         p.error(f'--duration (={a.duration}) must be in [10, 600] s')
-    from rmpc_controller.tools.procstack import interrupt_on_sigterm
+    from rmpc_controller.tools.stack.launch import interrupt_on_sigterm
     interrupt_on_sigterm()
     out = Path(a.out or f'runs/faults_{time.strftime("%Y%m%d_%H%M%S")}')
     results = []

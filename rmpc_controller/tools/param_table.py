@@ -12,11 +12,11 @@ from rmpc_controller.core.config import controller_schema
 from rmpc_controller.core.schema import Param
 from rmpc_controller.drive.config import BRIDGE_SCHEMA
 from rmpc_controller.ros.can_bridge_node import DYNAMIC_PARAMETERS
-from rmpc_controller.ros.drive_sim_node import DriveSimConfig
 from rmpc_controller.ros.params import NODE_PARAMS, READ_ONLY
 from rmpc_controller.ros.recorder_node import RecorderConfig
 from rmpc_controller.ros.unicycle_sim_node import READ_ONLY as UNICYCLE_READ_ONLY
 from rmpc_controller.ros.unicycle_sim_node import UnicycleSimConfig
+from rmpc_controller.sim.config import DriveSimConfig
 
 
 def _fmt(value) -> str:

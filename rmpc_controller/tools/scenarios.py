@@ -1,8 +1,9 @@
 """Load config/scenarios.yaml and the robots' parameter files config/<robot>.yaml.
 
-scenarios.yaml holds the paper's experiments, the robots, the roads and the Monte-Carlo starts;
-config/<robot>.yaml is the one source of the controller's parameters (its rmpc_node section),
-for rmpc_node, rmpc_demo and rmpc_sim alike.
+scenarios.yaml holds the paper's experiments, the roads, the Monte-Carlo starts and, per robot,
+what only the simulation needs (the plant's mass).  config/<robot>.yaml is the one source of
+everything else: the wheel geometry and limits (its rmpc_can_bridge section) and the
+controller's parameters (its rmpc_node section), for rmpc_node, rmpc_demo and rmpc_sim alike.
 """
 
 from __future__ import annotations
@@ -16,7 +17,8 @@ from typing import Any
 
 import yaml
 
-from rmpc_controller.core.config import ConfigError, RobotConfig, controller_schema
+from rmpc_controller.core.config import ConfigError, controller_schema
+from rmpc_controller.core.robot import DriveLimits, RobotConfig, VelocityLimits, WheelGeometry
 from rmpc_controller.sim.road import MotorSpec, RoadSpec
 
 SCENARIO_KEYS = {'robot', 'road', 'start', 'paper', 'payload'}
@@ -98,6 +100,37 @@ def robot_params(robot: str) -> dict[str, dict[str, Any]]:
             for node, sec in data.items()}
 
 
+#: keys of a robot in scenarios.yaml (the rest of a robot is its parameter file)
+ROBOT_KEYS = {'mass'}
+
+
+def robot_config(name: str, sim: dict[str, Any] | None = None) -> RobotConfig:
+    """Return robot ``name``: geometry and limits of config/<name>.yaml, ``sim`` (its mass).
+
+    The wheel geometry and the limits are the rmpc_can_bridge section's (the defaults of
+    :mod:`~rmpc_controller.core.robot` for keys it leaves out).  The controller's velocity
+    box (rmpc_node's ``v_max``, ``omega_max``) may not exceed the bridge's, which would
+    saturate the plan: that is a ConfigError naming the file.
+    """
+    path = config_dir() / f'{name}.yaml'
+    if not path.is_file():
+        raise ConfigError(f'robot {name}: no parameter file {path}')
+    sim = dict(sim or {})
+    _check_keys(f'robot {name}', sim, ROBOT_KEYS)
+    params = robot_params(name)
+    bridge = params.get('rmpc_can_bridge', {})
+    parts = set(WheelGeometry.schema()) | set(DriveLimits.schema())
+    robot = RobotConfig.from_dict({'name': name, **sim,
+                                   **{k: v for k, v in bridge.items() if k in parts}})
+    ctrl = params.get('rmpc_node', {})
+    for key, limit in VelocityLimits.of(robot).to_dict().items():
+        value = ctrl.get(key, VelocityLimits.schema()[key].default)
+        if value > limit:
+            raise ConfigError(f"{path}: rmpc_node's {key} (={value!r}) must be in "
+                              f"(0, {limit!r}], the rmpc_can_bridge section's {key}")
+    return robot
+
+
 def controller_params(robot: str) -> dict[str, Any]:
     """Return the controller parameters of rmpc_node in config/<robot>.yaml (:func:`robot_params`).
 
@@ -114,8 +147,7 @@ def load(path: str | Path | None = None) -> dict[str, Any]:
     path = Path(path) if path else config_dir() / 'scenarios.yaml'
     data = yaml.safe_load(path.read_text())
     _check_keys(str(path), data, {'robots', 'scenarios', 'random_starts', 'roads', 'motor'})
-    robots = {name: RobotConfig.from_dict({'name': name, **(vals or {})})
-              for name, vals in data['robots'].items()}
+    robots = {name: robot_config(name, vals) for name, vals in data['robots'].items()}
     roads = _roads(data['roads']) if 'roads' in data else dict(DEFAULT_ROADS)
     motor = _motor(data.get('motor') or {})
     scenarios = {}

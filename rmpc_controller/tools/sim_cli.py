@@ -19,16 +19,13 @@ import numpy as np
 
 from rmpc_controller.core.baseline import polar_law
 from rmpc_controller.core.chained import from_chained, pose_error, to_chained, wrap_angle
-from rmpc_controller.core.config import ConfigError, ControllerConfig, RobotConfig, paper_config
+from rmpc_controller.core.config import ConfigError, ControllerConfig, paper_config
 from rmpc_controller.core.kinematics import integrate_unicycle, saturate_curvature
+from rmpc_controller.core.metrics import hold_fractions, settle_times
 from rmpc_controller.core.rmpc import PLAN_TOL, RMPC
+from rmpc_controller.core.robot import RobotConfig, VelocityLimits
 from rmpc_controller.tools import scenarios as scen
 
-POS_TOL = 0.05
-YAW_TOL = 0.05
-#: the goal region of the holding metrics (hold_fraction, hold_pose_fraction) [m, rad]
-HOLD_POS_TOL = 0.1
-HOLD_YAW_TOL = 0.1
 #: what ``--baseline`` may run instead of the RMPC (None: the RMPC)
 BASELINES = (None, 'polar')
 #: ``--excitation``: the robot file's (error), its clock excitation, the paper's lambda/alpha
@@ -36,7 +33,8 @@ EXCITATIONS = ('error', 'clock', 'paper')
 
 
 def simulate(config: ControllerConfig, starts: np.ndarray, *, duration: float = 60.0,
-             v_max: float = 0.5, omega_max: float = 0.5, disturbance: str = 'none',
+             v_max: float | None = None, omega_max: float | None = None,
+             disturbance: str = 'none',
              seed: int = 0, keep_history: bool = True, noise: float | None = None,
              baseline: str | None = None) -> dict[str, Any]:
     """Run ``len(starts)`` closed loops in lockstep (goal at the origin, heading 0).
@@ -49,8 +47,9 @@ def simulate(config: ControllerConfig, starts: np.ndarray, *, duration: float = 
         Start poses (x, y, theta) [m, m, rad].
     duration : float
         Simulated time [s].
-    v_max, omega_max : float
-        Saturation of the command [m/s, rad/s].
+    v_max, omega_max : float, optional
+        Saturation of the command [m/s, rad/s] (default: those of
+        :class:`~rmpc_controller.core.robot.VelocityLimits`).
     disturbance : {'none', 'uniform'}
         Additive disturbance on the chained coordinates (x1, xi1, xi2) each tick, uniform in
         [-D, D] independently per coordinate, run and tick.
@@ -75,6 +74,9 @@ def simulate(config: ControllerConfig, starts: np.ndarray, *, duration: float = 
     starts = np.asarray(starts, float).reshape(-1, 3)
     if not np.all(np.isfinite(starts)):
         raise ValueError(f'start poses must be finite, got {starts.tolist()}')
+    box = VelocityLimits()
+    v_max = box.v_max if v_max is None else v_max
+    omega_max = box.omega_max if omega_max is None else omega_max
     if disturbance not in ('none', 'uniform'):
         raise ValueError(f"disturbance (={disturbance!r}) must be 'none' or 'uniform'")
     if baseline not in BASELINES:
@@ -138,15 +140,8 @@ def simulate(config: ControllerConfig, starts: np.ndarray, *, duration: float = 
     err = pose_error(poses, goal)
     dist = np.hypot(err[..., 0], err[..., 1])
     yaw = np.abs(err[..., 2])
-    inside = (dist <= POS_TOL) & (yaw <= YAW_TOL)
-    settle = []
     times = config.period * np.arange(ticks + 1)
-    for i in range(k):
-        if not inside[-1, i]:
-            settle.append(None)
-            continue
-        outside = np.flatnonzero(~inside[:, i])
-        settle.append(0.0 if outside.size == 0 else float(times[outside[-1] + 1]))
+    settle = settle_times(times, dist, yaw)
     tt = np.array(tick_times)
     v_applied = np.array([a[0] for a in applied]).reshape(-1, k)
     omega_applied = np.array([a[1] for a in applied]).reshape(-1, k)
@@ -157,23 +152,6 @@ def simulate(config: ControllerConfig, starts: np.ndarray, *, duration: float = 
             'tick_time': tt, 'times': times, 'hold': hold_fractions(dist, yaw),
             'noise': dmax.tolist() if disturbance == 'uniform' else None,
             'controller': baseline or 'rmpc'}
-
-
-def hold_fractions(dist: np.ndarray, yaw: np.ndarray) -> dict[str, float]:
-    """How well the runs hold the goal: fractions of the last half of the ticks.
-
-    ``dist``, ``yaw`` (ticks+1, K) are the distance [m] and |heading error| [rad] of every
-    run at t = 0, T, ..., ticks T. The last half are the poses after the last ``ticks // 2``
-    ticks (the last 30 s of a 60 s run), pooled over all runs: 'hold_fraction' within
-    HOLD_POS_TOL (0.1 m), 'hold_pose_fraction' within 0.1 m and HOLD_YAW_TOL (0.1 rad).
-    """
-    n = (dist.shape[0] - 1) // 2
-    if n < 1:
-        return {'hold_fraction': None, 'hold_pose_fraction': None}
-    d, y = dist[-n:], yaw[-n:]
-    near = d <= HOLD_POS_TOL
-    return {'hold_fraction': float(np.mean(near)),
-            'hold_pose_fraction': float(np.mean(near & (y <= HOLD_YAW_TOL)))}
 
 
 def summary_one(res: dict[str, Any]) -> dict[str, Any]:

@@ -3,11 +3,12 @@
 The simulated drives (``rmpc_drive_sim``), the CAN bridge (``rmpc_can_bridge``), the controller
 (``rmpc_node``) and the recorder (``rmpc_record``) are started from their console scripts with
 ``config/<robot>.yaml`` and a parameter file of the run's overrides (the bus: python-can-remote's
-server on 127.0.0.1, :class:`~rmpc_controller.tools.procstack.CanServer`; the scenario's road
+server on 127.0.0.1, :class:`~.launch.CanServer`; the scenario's road
 for the simulator). The demo process only publishes the goal and watches: ``/diagnostics``
 (controller and bridge state, counters, faults), ``odom``, ``cmd_vel`` and the simulator's
-``~/ground_truth``. :class:`ProcStack` offers what :class:`rmpc_controller.tools.demo._Stack`
-offers, read from those topics, so the run, its end and the summary are the same code.
+``~/ground_truth``. :class:`ProcStack` is a :class:`~.interface.Stack` as
+:class:`~.threads.ThreadStack` is, read from those topics, so the run, its end and the summary
+are the same code.
 """
 
 from __future__ import annotations
@@ -23,8 +24,9 @@ import numpy as np
 
 from rmpc_controller.core.chained import pose_error
 from rmpc_controller.ros.names import frame_prefix
+from rmpc_controller.runtime.processes import fifo_calling_thread, fifo_process
 from rmpc_controller.tools import scenarios as scen
-from rmpc_controller.tools.procstack import CanServer, NodeProcess, write_params
+from rmpc_controller.tools.stack.launch import CanServer, NodeProcess, write_params
 
 #: processes in start order: the controller first, which compiles its solver (seconds of CPU)
 #: before the CAN loops start; then the recorder, the drives and the bridge
@@ -196,14 +198,14 @@ class _RoadView:
 
 
 class ProcStack:
-    """The run's nodes as processes (see the module docstring); the interface of ``_Stack``."""
+    """The run's nodes as processes (see the module docstring); a :class:`~.interface.Stack`."""
 
     def __init__(self, plan) -> None:
         import rclpy
         self.plan = plan
         self.logs = plan.out / 'logs'
         self.server = CanServer(self.logs / 'can_server.log', channel=plan.channel)
-        _realtime(self.server.proc.pid, SIM_PRIORITY)
+        fifo_process(self.server.proc.pid, SIM_PRIORITY)
         self.procs: dict[str, NodeProcess] = {}
         self.remaps: dict[str, dict[str, str]] = {}  # node key -> topic remaps
         self.extra_bags: list[Path] = []
@@ -420,7 +422,7 @@ class ProcStack:
 
         def spin() -> None:
             if self._relay:   # the relayed odometry must not be late because this is busy
-                _realtime_thread(RELAY_PRIORITY)
+                fifo_calling_thread(RELAY_PRIORITY, 'odometry relay')
             while not self._stop.is_set():
                 self.executor.spin_once(timeout_sec=0.02)
         self._thread = threading.Thread(target=spin, name='rmpc_demo-watch', daemon=True)
@@ -509,27 +511,6 @@ class ProcStack:
                 self.executor.shutdown(timeout_sec=1.0)
                 self.node.destroy_node()
             rclpy.try_shutdown(context=self.context)
-
-
-def _realtime_thread(priority: int) -> None:
-    """Put the calling thread (only) at SCHED_FIFO ``priority`` if the OS allows."""
-    import os
-    try:
-        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
-    except OSError:
-        pass
-
-
-def _realtime(pid: int, priority: int) -> bool:
-    """Put every thread of process ``pid`` at SCHED_FIFO ``priority`` (if the OS allows)."""
-    import os
-    ok = True
-    for tid in os.listdir(f'/proc/{pid}/task') if os.path.isdir(f'/proc/{pid}/task') else []:
-        try:
-            os.sched_setscheduler(int(tid), os.SCHED_FIFO, os.sched_param(priority))
-        except OSError:
-            ok = False
-    return ok
 
 
 def tracebacks(stack: ProcStack) -> dict[str, str]:

@@ -1,0 +1,1 @@
+"""Process and scheduling plumbing shared by the layers (standard library only)."""

@@ -1,0 +1,52 @@
+"""The goal, progress and staleness decisions of rmpc_node (core/goal.py), without ROS."""
+
+import math
+
+import numpy as np
+import pytest
+
+from rmpc_controller.core.goal import GoalChecker, StallChecker, odometry_stale
+
+#: rmpc_node's default tolerances and stopped velocities (Nav2's SimpleGoalChecker's 0.05 m,
+#: and its stopped velocities)
+CHECK = GoalChecker(xy_goal_tolerance=0.05, yaw_goal_tolerance=0.05,
+                    trans_stopped_velocity=0.05, rot_stopped_velocity=0.1)
+
+
+@pytest.mark.parametrize('error, v, omega, reached', [
+    ((0.0, 0.0, 0.0), 0.0, 0.0, True),
+    ((0.03, 0.03, 0.04), 0.04, 0.09, True),          # |xy| 0.042 <= 0.05, all within
+    ((0.04, 0.04, 0.0), 0.0, 0.0, False),            # |xy| 0.057 > 0.05
+    ((0.0, 0.0, 0.06), 0.0, 0.0, False),             # heading 0.06 > 0.05
+    ((0.0, 0.0, 2 * math.pi - 0.01), 0.0, 0.0, True),  # the heading error is wrapped
+    ((0.0, 0.0, 0.0), 0.06, 0.0, False),             # still driving
+    ((0.0, 0.0, 0.0), 0.0, -0.11, False),            # still turning
+])
+def test_goal_checker(error, v, omega, reached):
+    assert CHECK.reached(np.array(error), v, omega) is reached
+    dist, yaw = CHECK.distances(np.array(error))
+    assert dist == pytest.approx(math.hypot(error[0], error[1]))
+    assert yaw == pytest.approx(abs(math.remainder(error[2], 2 * math.pi)))
+
+
+def test_stall_checker_declares_a_stall_after_the_timeout_of_commanded_motion_without_motion():
+    stall = StallChecker(3.0, CHECK.trans_stopped_velocity, CHECK.rot_stopped_velocity)
+    assert stall.update(0.0, (0.3, 0.0), stopped=True) is None       # starts the clock
+    assert stall.update(2.9, (0.3, 0.0), stopped=True) is None
+    assert stall.update(3.0, (0.3, 0.0), stopped=True) == pytest.approx(3.0)
+    # motion, a zero command or a reset restarts the clock
+    for event in ((0.0, 0.0), True), ((0.3, 0.0), False):
+        stall.update(3.1, *event)
+        assert stall.since is None
+        assert stall.update(4.0, (0.0, 0.2), stopped=True) is None   # turning counts too
+        assert stall.update(6.9, (0.0, 0.2), stopped=True) is None
+        assert stall.update(7.0, (0.0, 0.2), stopped=True) == pytest.approx(3.0)
+    stall.reset()
+    assert stall.update(8.0, (0.3, 0.0), stopped=True) is None
+    assert StallChecker(0.0, 0.05, 0.1).update(100.0, (0.5, 0.5), True) is None   # off
+
+
+def test_odometry_staleness():
+    assert odometry_stale(None, 0.0, 0.5)            # never received
+    assert not odometry_stale(10.0, 10.5, 0.5)
+    assert odometry_stale(10.0, 10.51, 0.5)
