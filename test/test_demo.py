@@ -164,8 +164,8 @@ def test_road_spec_validation(bad, match):
     ('roads: {tile: {friction: -1}}\n', r'friction \(=-1\)'),
 ])
 def test_bad_roads_and_motor_in_scenarios_yaml(tmp_path, text, match):
-    base = ('robots: {r: {mass: 1}}\nscenarios: {}\nrandom_starts: '
-            '{robot: r, xy_max: 1}\n')
+    base = ('robots: {rob1: {mass: 1}}\nscenarios: {}\nrandom_starts: '
+            '{robot: rob1, xy_max: 1}\n')
     path = tmp_path / 'scenarios.yaml'
     path.write_text(base + text)
     with pytest.raises(scen.ConfigError, match=match):
@@ -173,8 +173,8 @@ def test_bad_roads_and_motor_in_scenarios_yaml(tmp_path, text, match):
 
 
 def test_scenario_road_must_exist_and_payload_adds_mass(tmp_path):
-    base = ('robots: {r: {mass: 80}}\nroads: {flat: {}}\nrandom_starts: '
-            '{robot: r, xy_max: 1}\nscenarios: {s: {robot: r, '
+    base = ('robots: {rob1: {mass: 80}}\nroads: {flat: {}}\nrandom_starts: '
+            '{robot: rob1, xy_max: 1}\nscenarios: {s: {robot: rob1, '
             'start: [0, 0, 0], paper: {lambda: 1, alpha: 1}, ')
     path = tmp_path / 'scenarios.yaml'
     path.write_text(base + 'road: ice}}\n')

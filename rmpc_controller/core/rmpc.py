@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import math
 import time
+from typing import Any, NamedTuple
 
 import numpy as np
 
@@ -32,6 +33,18 @@ from .reference import LineOfSight
 from .solver import backend_in_use, solve_qp_osqp, trusted_solver
 
 PLAN_TOL = 1e-6
+
+
+class _TickReference(NamedTuple):
+    """The references of one tick (:meth:`RMPC._references`)."""
+
+    tau: np.ndarray           # (B,) time of the excitation [s]
+    x1: np.ndarray            # (B,) state of subsystem 1 (heading error to its reference)
+    exc: np.ndarray           # (B, max(n1, n2)) excitation of u1 over the horizon
+    ref_pred: np.ndarray      # (B, n1) predicted heading offset (the bound is on theta)
+    u_off1: np.ndarray        # (B, nu1) u1's known term in QP 1
+    v_bound: Any              # bound of |v| in QP 2's velocity rows (scalar or (B, 1))
+    x_ref: np.ndarray | None  # (B, 2 n2) reference of xi in QP 2 (None: the origin)
 
 
 class RMPC:
@@ -128,63 +141,12 @@ class RMPC:
         t_start = time.perf_counter()
         chi = to_chained(err)
         theta, xi = chi[:, 0], chi[:, 1:]
-        n1, nu1, n2, nu2, tp = cfg.n1, cfg.nu1, cfg.n2, cfg.nu2, cfg.period
-        if cfg.excitation == 'error':
-            self._track_prediction(xi)
-            tau = np.full(bsz, t)
-            ref = self.los.update(err, xi, self.v)
-            # the increment bound is on the applied u1 = omega: u1* is re-based on it, so a
-            # change of the excitation from one tick to the next needs no increment
-            self.u1_star = self.omega - ref.rate
-            x1 = wrap_finite(theta - ref.theta_r)
-            exc = np.repeat(ref.rate[:, None], max(n1, n2), axis=1)
-            # predicted heading, unwrapped from the current one (the bound is on theta)
-            ref_pred = (theta - x1)[:, None] + \
-                (tp * np.arange(1, n1 + 1))[None, :] * ref.rate[:, None]
-            u_off1 = exc[:, :nu1]
-            v_bound = ref.v_limit[:, None]
-            x_ref = np.zeros((bsz, 2 * n2))
-            x_ref[:, 1::2] = ref.xi2_ref[:, None]
-        else:
-            self._maybe_rearm(err, xi, t)
-            tau = t - self.t_start                      # time since the excitation started
-            exc = self.excitation(tau, max(n1, n2))
-            x1, ref_pred, u_off1 = self._clock_heading(theta, tau, exc)
-            v_bound, x_ref = cfg.v_max, None
-
-        # ---- subsystem 1 -------------------------------------------------------------
-        p1 = predict_subsystem1(np.atleast_1d(x1), self.u1_star, n1, nu1, tp)
-        qp1 = build_qp(p1, np.full((bsz, n1), cfg.q_x1), cfg.r_u1, self.u1_star, u_off1,
-                       cfg.omega_max, cfg.du1_max, -cfg.x1_max - ref_pred, cfg.x1_max - ref_pred,
-                       cfg.robust, cfg.d1_max)
-        s1 = self._solve(qp1, self._warm1, self._plan1, 1)
+        ref = self._references(err, theta, xi, t)
+        p1, s1, u1_star_seq, u1_seq = self._subsystem1(ref)
+        nu1, nu2, n2 = cfg.nu1, cfg.nu2, cfg.n2
         du1 = s1.z[:, :nu1]
-        u1_star_seq = self.u1_star[:, None] + du1 @ hold_matrix(n2, nu1).T   # (B, n2)
-        u1_seq = u1_star_seq + exc[:, :n2]
         u1 = u1_seq[:, 0]
-
-        # ---- subsystem 2 -------------------------------------------------------------
-        if cfg.excitation == 'error':
-            # u2 re-based on the applied v: v = u2 + u1 xi1 continues from the last tick's v
-            # and |du2| bounds the change of v itself (u1 xi1 alone can jump by more than
-            # du2_max when |xi1| is large, which made the velocity rows infeasible)
-            self.u2 = np.clip(self.v, -cfg.v_max, cfg.v_max) - u1 * xi[:, 0]
-        p2 = predict_subsystem2(xi, self.u2, u1_seq, nu2, tp)
-        w = np.empty((bsz, 2 * n2))
-        w[:, 1::2] = cfg.q_xi2
-        if cfg.scaling == 'exp' and cfg.excitation == 'clock':
-            tj = tau[:, None] + tp * np.arange(1, n2 + 1)[None, :]
-            rho = np.maximum(np.exp(-cfg.excitation_alpha * tj), cfg.rho_min)
-            w[:, 0::2] = cfg.q_xi1 / rho ** 2
-        else:
-            w[:, 0::2] = cfg.q_xi1
-        rows = rhs = None
-        if cfg.velocity_constraint:
-            rows, rhs = velocity_rows(p2, xi[:, 0], self.u2, u1_seq, nu2, v_bound)
-        xlim = np.full((bsz, 2 * n2), cfg.xi_max)
-        qp2 = build_qp(p2, w, cfg.r_u2, self.u2, np.zeros((bsz, nu2)), cfg.u2_max,
-                       cfg.du2_max, -xlim, xlim, cfg.robust, cfg.d2_max, rows, rhs, x_ref)
-        s2 = self._solve(qp2, self._warm2, self._plan2, 2)
+        p2, s2 = self._subsystem2(ref, xi, u1_seq)
         du2 = s2.z[:, :nu2]
         u2 = self.u2 + du2[:, 0]
 
@@ -199,18 +161,86 @@ class RMPC:
         self._warm1, self._plan1 = s1.next_warm, s1.next_warm[:, :s1.z.shape[1]]
         self._warm2, self._plan2 = s2.next_warm, s2.next_warm[:, :s2.z.shape[1]]
         self.tick += 1
+        exc = ref.exc
         return TickRecord(
-            t=t, tau=tau.copy(),
+            t=t, tau=ref.tau.copy(),
             lam=self.lam.copy() if cfg.excitation == 'clock' else np.zeros(bsz),
             x1=theta.copy(),
-            xi1=xi[:, 0].copy(), xi2=xi[:, 1].copy(), x1_mpc=np.atleast_1d(x1).copy(),
+            xi1=xi[:, 0].copy(), xi2=xi[:, 1].copy(), x1_mpc=np.atleast_1d(ref.x1).copy(),
             u1=u1, u1_star=u1_star_seq[:, 0].copy(), excitation=exc[:, 0].copy(),
             u2=u2, du1=du1[:, 0].copy(), du2=du2[:, 0].copy(), v=v, omega=u1,
             d1=s1.z[:, nu1].copy() if s1.qp.n_dist else np.zeros(bsz),
             d2=s2.z[:, nu2:nu2 + 2].copy() if s2.qp.n_dist else np.zeros((bsz, 2)),
-            pred_x1=p1.f + np.einsum('bij,bj->bi', p1.G, du1) + ref_pred, pred_xi=pred_xi,
+            pred_x1=p1.f + np.einsum('bij,bj->bi', p1.G, du1) + ref.ref_pred, pred_xi=pred_xi,
             prediction_error=self.prediction_error.copy(), rearms=self.rearms.copy(),
             u1_seq=u1_seq, sub1=s1, sub2=s2, tick_time=time.perf_counter() - t_start)
+
+    def _references(self, err: np.ndarray, theta: np.ndarray, xi: np.ndarray,
+                    t: float) -> _TickReference:
+        """Return the tick's references and excitation, error-driven or by the clock."""
+        cfg, bsz = self.config, self.batch
+        n1, nu1, n2, tp = cfg.n1, cfg.nu1, cfg.n2, cfg.period
+        if cfg.excitation == 'error':
+            self._track_prediction(xi)
+            tau = np.full(bsz, t)
+            ref = self.los.update(err, xi, self.v)
+            # the increment bound is on the applied u1 = omega: u1* is re-based on it, so a
+            # change of the excitation from one tick to the next needs no increment
+            self.u1_star = self.omega - ref.rate
+            x1 = wrap_finite(theta - ref.theta_r)
+            exc = np.repeat(ref.rate[:, None], max(n1, n2), axis=1)
+            # predicted heading, unwrapped from the current one (the bound is on theta)
+            ref_pred = (theta - x1)[:, None] + \
+                (tp * np.arange(1, n1 + 1))[None, :] * ref.rate[:, None]
+            x_ref = np.zeros((bsz, 2 * n2))
+            x_ref[:, 1::2] = ref.xi2_ref[:, None]
+            return _TickReference(tau, x1, exc, ref_pred, exc[:, :nu1], ref.v_limit[:, None],
+                                  x_ref)
+        self._maybe_rearm(err, xi, t)
+        tau = t - self.t_start                      # time since the excitation started
+        exc = self.excitation(tau, max(n1, n2))
+        x1, ref_pred, u_off1 = self._clock_heading(theta, tau, exc)
+        return _TickReference(tau, x1, exc, ref_pred, u_off1, cfg.v_max, None)
+
+    def _subsystem1(self, ref: _TickReference):
+        """Solve QP 1 (the heading): (prediction, solution, u1* sequence, u1 sequence)."""
+        cfg, bsz = self.config, self.batch
+        n1, nu1, n2, tp = cfg.n1, cfg.nu1, cfg.n2, cfg.period
+        p1 = predict_subsystem1(np.atleast_1d(ref.x1), self.u1_star, n1, nu1, tp)
+        qp1 = build_qp(p1, np.full((bsz, n1), cfg.q_x1), cfg.r_u1, self.u1_star, ref.u_off1,
+                       cfg.omega_max, cfg.du1_max, -cfg.x1_max - ref.ref_pred,
+                       cfg.x1_max - ref.ref_pred, cfg.robust, cfg.d1_max)
+        s1 = self._solve(qp1, self._warm1, self._plan1, 1)
+        du1 = s1.z[:, :nu1]
+        u1_star_seq = self.u1_star[:, None] + du1 @ hold_matrix(n2, nu1).T   # (B, n2)
+        return p1, s1, u1_star_seq, u1_star_seq + ref.exc[:, :n2]
+
+    def _subsystem2(self, ref: _TickReference, xi: np.ndarray, u1_seq: np.ndarray):
+        """Solve QP 2 (the position, given u1's sequence): (prediction, solution)."""
+        cfg, bsz = self.config, self.batch
+        nu2, n2, tp = cfg.nu2, cfg.n2, cfg.period
+        u1 = u1_seq[:, 0]
+        if cfg.excitation == 'error':
+            # u2 re-based on the applied v: v = u2 + u1 xi1 continues from the last tick's v
+            # and |du2| bounds the change of v itself (u1 xi1 alone can jump by more than
+            # du2_max when |xi1| is large, which made the velocity rows infeasible)
+            self.u2 = np.clip(self.v, -cfg.v_max, cfg.v_max) - u1 * xi[:, 0]
+        p2 = predict_subsystem2(xi, self.u2, u1_seq, nu2, tp)
+        w = np.empty((bsz, 2 * n2))
+        w[:, 1::2] = cfg.q_xi2
+        if cfg.scaling == 'exp' and cfg.excitation == 'clock':
+            tj = ref.tau[:, None] + tp * np.arange(1, n2 + 1)[None, :]
+            rho = np.maximum(np.exp(-cfg.excitation_alpha * tj), cfg.rho_min)
+            w[:, 0::2] = cfg.q_xi1 / rho ** 2
+        else:
+            w[:, 0::2] = cfg.q_xi1
+        rows = rhs = None
+        if cfg.velocity_constraint:
+            rows, rhs = velocity_rows(p2, xi[:, 0], self.u2, u1_seq, nu2, ref.v_bound)
+        xlim = np.full((bsz, 2 * n2), cfg.xi_max)
+        qp2 = build_qp(p2, w, cfg.r_u2, self.u2, np.zeros((bsz, nu2)), cfg.u2_max,
+                       cfg.du2_max, -xlim, xlim, cfg.robust, cfg.d2_max, rows, rhs, ref.x_ref)
+        return p2, self._solve(qp2, self._warm2, self._plan2, 2)
 
     def _clock_heading(self, theta: np.ndarray, tau: np.ndarray,
                        exc: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

@@ -41,12 +41,14 @@ def _table(title: str, schema: Mapping[str, Param],
 def tables() -> str:
     """Return the README's parameter tables."""
     dynamic = ', '.join(f'`{n}`' for n in BRIDGE_SCHEMA if n in DYNAMIC_PARAMETERS)
-    out = _table('rmpc_node: control law (`rmpc_controller/core/config.py`)',
+    out = _table('rmpc_node: control law (`rmpc_controller/core/config.py`; the velocity box '
+                 '`core/robot.py`)',
                  controller_schema(), READ_ONLY)
     out += _table('rmpc_node: node (`rmpc_controller/ros/params.py`)', NODE_PARAMS, READ_ONLY)
-    out += _table('rmpc_can_bridge (`rmpc_controller/drive/config.py`)', BRIDGE_SCHEMA)
+    out += _table('rmpc_can_bridge (`rmpc_controller/drive/config.py`; the wheels and limits '
+                  '`core/robot.py`)', BRIDGE_SCHEMA)
     out += [f'Read-only except {dynamic}.', '']
-    out += _table('rmpc_drive_sim (`rmpc_controller/ros/drive_sim_node.py`, all read-only)',
+    out += _table('rmpc_drive_sim (`rmpc_controller/sim/config.py`, all read-only)',
                   DriveSimConfig.schema())
     out += _table('rmpc_record (`rmpc_controller/ros/recorder_node.py`, all read-only)',
                   RecorderConfig.schema())
