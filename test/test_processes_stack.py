@@ -148,7 +148,7 @@ def test_the_stall_monitor_sees_a_machine_that_stood_still():
     import signal
     import time
 
-    from rmpc_controller.tools.faults import StallMonitor
+    from rmpc_controller.tools.stack.probes import StallMonitor
     mon = StallMonitor()
     time.sleep(1.0)                     # the interpreter is up and looping
     os.kill(mon.proc.pid, signal.SIGSTOP)   # as a host that takes the CPUs for 0.3 s

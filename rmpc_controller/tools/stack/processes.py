@@ -283,12 +283,12 @@ class ProcStack:
         node = self.node
         if key == 'bridge':
             self.watch.bridge = {}
-            self._wait(lambda: self.bridge.enabled, timeout, 'the bridge enabled again')
+            self.wait(lambda: self.bridge.enabled, timeout, 'the bridge enabled again')
         elif key == 'ctrl':
             self.watch.ctrl = {}
-            self._wait(lambda: 'state' in self.watch.ctrl, timeout, 'controller diagnostics')
+            self.wait(lambda: 'state' in self.watch.ctrl, timeout, 'controller diagnostics')
         elif key == 'record':
-            self._wait(lambda: node.count_subscribers(self.topic('goal_pose')) >= 2, timeout,
+            self.wait(lambda: node.count_subscribers(self.topic('goal_pose')) >= 2, timeout,
                        'the recorder subscribed')
             time.sleep(1.0)
 
@@ -306,17 +306,17 @@ class ProcStack:
         for key in ORDER:
             self.start(key)
             if key == 'ctrl':
-                self._wait(lambda: 'state' in self.watch.ctrl, STARTUP,
+                self.wait(lambda: 'state' in self.watch.ctrl, STARTUP,
                            'controller diagnostics (its solver compiled)')
             if key == 'sim':
                 time.sleep(0.5)   # drives up before the bridge looks for them
         self._enable_at_startup()
-        self._wait(lambda: node.count_subscribers(self.topic('goal_pose')) >= 2, 20.0,
+        self.wait(lambda: node.count_subscribers(self.topic('goal_pose')) >= 2, 20.0,
                    'goal_pose subscribed by the controller and the recorder')
-        self._wait(lambda: node.count_subscribers(self.topic('rmpc_node/debug')) >= 1, 20.0,
+        self.wait(lambda: node.count_subscribers(self.topic('rmpc_node/debug')) >= 1, 20.0,
                    'the recorder subscribed to the controller')
-        self._wait(lambda: 'state' in self.watch.ctrl, STARTUP, 'controller diagnostics')
-        self._wait(lambda: self.watch.truth is not None and self.watch.odom is not None, 10.0,
+        self.wait(lambda: 'state' in self.watch.ctrl, STARTUP, 'controller diagnostics')
+        self.wait(lambda: self.watch.truth is not None and self.watch.odom is not None, 10.0,
                    'ground truth and odometry')
         time.sleep(1.0)   # let the recorder's subscriptions match their publishers
 
@@ -328,7 +328,7 @@ class ProcStack:
         reported, not hidden.
         """
         for i in range(attempts + 1):
-            self._wait(lambda: self.bridge.enabled or self.bridge.faults, STARTUP,
+            self.wait(lambda: self.bridge.enabled or self.bridge.faults, STARTUP,
                        'drives enabled (bridge diagnostics)')
             if self.bridge.enabled and not self.bridge.faults:
                 return
@@ -340,11 +340,12 @@ class ProcStack:
             time.sleep(0.5)
             self.trigger('rmpc_can_bridge/reset_faults')
             self.watch.bridge = {}
-            self._wait(lambda: self.watch.bridge and not self.bridge.faults, 10.0,
+            self.wait(lambda: self.watch.bridge and not self.bridge.faults, 10.0,
                        'the start-up fault cleared')
             self.trigger('rmpc_can_bridge/enable')
 
-    def _wait(self, pred, timeout: float, what: str) -> None:
+    def wait(self, pred, timeout: float, what: str) -> None:
+        """Wait until ``pred()`` holds: TimeoutError after ``timeout``, RuntimeError if a node died."""
         deadline = time.monotonic() + timeout
         while not pred():
             for key, p in self.procs.items():
