@@ -345,7 +345,7 @@ class ProcStack:
             self.trigger('rmpc_can_bridge/enable')
 
     def wait(self, pred, timeout: float, what: str) -> None:
-        """Wait until ``pred()`` holds: TimeoutError after ``timeout``, RuntimeError if a node died."""
+        """Wait until ``pred()`` holds (TimeoutError at ``timeout``; RuntimeError: a node died)."""
         deadline = time.monotonic() + timeout
         while not pred():
             for key, p in self.procs.items():
