@@ -16,6 +16,7 @@ from rmpc_controller.ros.names import (
     hardware_id,
     params_files,
     section_matches,
+    unknown_params,
     unused_params_files,
 )
 
@@ -70,3 +71,55 @@ def test_a_file_giving_only_rclpys_own_parameters_counts_as_used(tmp_path):
     path.write_text(yaml.safe_dump({'/**': {'ros__parameters': {'use_sim_time': True}}}))
     assert unused_params_files(['--ros-args', '--params-file', str(path)], '/rob1/rmpc_node',
                                {'v_max'}) == []
+
+
+def _file(tmp_path, data, name='p.yaml'):
+    path = tmp_path / name
+    path.write_text(data if isinstance(data, str) else yaml.safe_dump(data))
+    return ['--ros-args', '--params-file', str(path)]
+
+
+def test_a_misspelt_key_is_named_with_the_nearest_valid_name(tmp_path):
+    from rmpc_controller.core.config import controller_schema
+    argv = _file(tmp_path, {'/**/rmpc_node': {'ros__parameters': {'q_xi_2': 1.0, 'n1': 15}}})
+    (msg,) = unknown_params(argv, '/rob1/rmpc_node', controller_schema())
+    assert "section '/**/rmpc_node': 'q_xi_2' is not a parameter of /rob1/rmpc_node; " \
+           "did you mean 'q_xi2'?" in msg and 'p.yaml' in msg
+
+
+def test_wildcard_sections_refuse_only_what_no_node_has(tmp_path):
+    from rmpc_controller.core.config import controller_schema
+    from rmpc_controller.ros.params import all_parameter_names
+    every = all_parameter_names()
+    assert {'can_channel', 'q_xi2', 'output', 'road_seed'} <= every
+    argv = _file(tmp_path, {'/**': {'ros__parameters': {
+        'use_sim_time': True, 'can_channel': 'can1', 'qos_overrides': {'/odom': {
+            'subscription': {'reliability': 'best_effort'}}}, 'v_mx': 0.4}}})
+    (msg,) = unknown_params(argv, '/rmpc_node', controller_schema(), every)
+    assert "'v_mx' is not a parameter of /rmpc_node; did you mean 'v_max'?" in msg
+    # a section of another node, or of this node under another namespace, is not this node's
+    argv = _file(tmp_path, {'/**/nonexistent': {'ros__parameters': {'bogus': 1}},
+                            '/rob2/rmpc_node': {'ros__parameters': {'bogus': 1}}}, 'q.yaml')
+    assert unknown_params(argv, '/rob1/rmpc_node', controller_schema(), every) == []
+
+
+def test_a_file_that_is_not_yaml_is_named(tmp_path):
+    argv = _file(tmp_path, '/**/rmpc_node: {ros__parameters: [unclosed\n')
+    (msg,) = unknown_params(argv, '/rmpc_node', set())
+    assert msg.startswith(f'parameter file {tmp_path / "p.yaml"}: cannot be read as YAML')
+
+
+def test_the_shipped_robot_files_hold_only_declared_keys():
+    from rmpc_controller.core.config import controller_schema
+    from rmpc_controller.drive.config import BRIDGE_SCHEMA
+    from rmpc_controller.ros.params import NODE_PARAMS, all_parameter_names
+    from rmpc_controller.ros.recorder_node import RecorderConfig
+    from rmpc_controller.tools import scenarios as scen
+    schemas = {'rmpc_node': {**controller_schema(), **NODE_PARAMS},
+               'rmpc_can_bridge': BRIDGE_SCHEMA, 'rmpc_record': RecorderConfig.schema()}
+    for robot in ('rob1', 'rob2'):
+        argv = ['--ros-args', '--params-file', str(scen.config_dir() / f'{robot}.yaml')]
+        for node, schema in schemas.items():
+            for ns in ('', f'/{robot}'):
+                assert unknown_params(argv, f'{ns}/{node}', schema,
+                                      all_parameter_names()) == [], (robot, node)

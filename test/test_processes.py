@@ -123,6 +123,37 @@ def test_invalid_parameter_exits_2_with_the_name_and_range(tmp_path, domain_id):
     assert 'Traceback' not in out, out
 
 
+@pytest.mark.parametrize('script, section, typo, near', [
+    ('rmpc_node', '/**/rmpc_node', 'q_xi_2', 'q_xi2'),
+    ('rmpc_can_bridge', '/**/rmpc_can_bridge', 'sync_perod', 'sync_period'),
+    ('rmpc_record', '/**', 'flush_priod', 'flush_period')])
+def test_a_misspelt_key_in_a_parameter_file_stops_the_start(tmp_path, domain_id, script,
+                                                           section, typo, near):
+    """ROS drops an override of an undeclared parameter; the nodes refuse it by name."""
+    typo_file = tmp_path / 'typo.yaml'
+    typo_file.write_text(f'{section}:\n  ros__parameters:\n    {typo}: 1.0\n')
+    files = [ROB1, typo_file] if script != 'rmpc_record' else [typo_file]
+    p = NodeProcess(script, files, tmp_path / f'{script}.log', domain_id)
+    code = p.proc.wait(60.0)
+    p.stop()
+    out = p.output()
+    assert code == 2, out
+    assert f"invalid parameter: parameter file {typo_file}, section '{section}': '{typo}' is " \
+           f"not a parameter of /{script}; did you mean '{near}'?" in out, out
+    assert 'Traceback' not in out, out
+
+
+def test_a_parameter_file_that_is_not_yaml_stops_the_start(tmp_path, domain_id):
+    bad = tmp_path / 'bad.yaml'
+    bad.write_text('/**/rmpc_node: {ros__parameters: [unclosed\n')
+    p = NodeProcess('rmpc_node', [bad], tmp_path / 'ctrl.log', domain_id)
+    code = p.proc.wait(30.0)
+    p.stop()
+    out = p.output()
+    assert code == 2, out
+    assert 'rmpc_node: invalid arguments' in out and 'Traceback' not in out, out
+
+
 @pytest.mark.parametrize('script', ['rmpc_unicycle_sim', 'rmpc_record'])
 def test_other_nodes_exit_0_on_sigterm(tmp_path, domain_id, script):
     over = {'output': str(tmp_path / 'bag')} if script == 'rmpc_record' else {}

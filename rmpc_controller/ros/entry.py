@@ -111,7 +111,13 @@ def run_node(name: str, make_node: Callable[[], Any], args: Sequence[str] | None
     _OWN_PROCESS = True
     stop = StopRequest()
     previous = stop.install()
-    rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
+    try:
+        rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
+    except Exception as e:  # noqa: BLE001 - rcl's RCLError: e.g. a --params-file not YAML
+        print(f'{name}: invalid arguments: {e}', file=sys.stderr)
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
+        return 2
     node = None
     code = 0
     executor = SingleThreadedExecutor()

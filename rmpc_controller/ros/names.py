@@ -9,6 +9,7 @@ the node's fully qualified name. The rules here follow ros2_control's diff_drive
 
 from __future__ import annotations
 
+import difflib
 from fnmatch import fnmatchcase
 from pathlib import Path
 from typing import Iterable, Sequence
@@ -88,7 +89,7 @@ def _flatten(params: dict, prefix: str = '') -> set[str]:
 def unused_params_files(argv: Sequence[str] | None, fully_qualified_name: str,
                         declared: Iterable[str]) -> list[str]:
     """Return the ``--params-file`` files of ``argv`` giving none of ``declared``."""
-    declared = set(declared) | {'use_sim_time'}   # rclpy's own parameter
+    declared = set(declared) | ROS_OWN   # rclpy's own parameters
 
     def gives(name: str) -> bool:
         return name in declared or name.startswith('qos_overrides.')
@@ -116,11 +117,66 @@ def warn_unused_params_files(node, declared: Iterable[str],
     return unused
 
 
+#: parameters every node has that no schema of ours declares (rclpy's own)
+ROS_OWN = frozenset({'use_sim_time', 'start_type_description_service'})
+
+
+def _known(name: str, declared: set[str]) -> bool:
+    return name in declared or name in ROS_OWN or name.startswith('qos_overrides.')
+
+
+def _names_the_node(key: str, node_name: str) -> bool:
+    """Whether a section key names the node itself (its last part is not a wildcard)."""
+    last = key.strip('/').rsplit('/', 1)[-1]
+    return bool(last) and not any(c in last for c in '*?[') and last == node_name
+
+
+def unknown_params(argv: Sequence[str] | None, fully_qualified_name: str,
+                   declared: Iterable[str], known_anywhere: Iterable[str] = ()) -> list[str]:
+    """Return a message for each key of the node's parameter-file sections it does not declare.
+
+    A section that names the node (``/**/rmpc_node``, ``/rob1/rmpc_node``, ``rmpc_node``)
+    may hold only the node's parameters; a wildcard section (``/**``, ``/**/*``) applies to
+    every node, so a key in it is refused only when it is no node's (``known_anywhere``).
+    Each message names the file, the section, the key and the nearest declared name.
+    ``use_sim_time`` and ``qos_overrides.*`` are rclpy's and always allowed.  A file that
+    cannot be read or parsed is a message too.
+    """
+    declared = set(declared)
+    anywhere = declared | set(known_anywhere)
+    node_name = fully_qualified_name.rsplit('/', 1)[-1]
+    out = []
+    for path in params_files(argv):
+        try:
+            data = yaml.safe_load(Path(path).read_text()) or {}
+        except (OSError, yaml.YAMLError) as e:
+            out.append(f'parameter file {path}: cannot be read as YAML: '
+                       f'{str(e).splitlines()[0]}')
+            continue
+        if not isinstance(data, dict):
+            out.append(f'parameter file {path}: not a mapping of node sections')
+            continue
+        for key, section in data.items():
+            if not isinstance(section, dict) or not section_matches(str(key),
+                                                                    fully_qualified_name):
+                continue
+            own = _names_the_node(str(key), node_name)
+            for name in sorted(_flatten(section.get('ros__parameters') or {})):
+                if _known(name, declared if own else anywhere):
+                    continue
+                near = difflib.get_close_matches(name, sorted(declared), n=1, cutoff=0.6)
+                hint = f"; did you mean '{near[0]}'?" if near else ''
+                out.append(f"parameter file {path}, section '{key}': '{name}' is not a "
+                           f'parameter of {fully_qualified_name}{hint}')
+    return out
+
+
 def hardware_id(fully_qualified_name: str, device: str) -> str:
     """Return a diagnostics hardware_id unique per robot: the namespace, then the device."""
     namespace = fully_qualified_name.rsplit('/', 1)[0].strip('/')
     return f'{namespace}/{device}' if namespace else device
 
 
-__all__ = ['frame_prefix', 'hardware_id', 'names_in_file', 'params_files', 'section_matches',
-           'unused_params_files', 'warn_unused_params_files']
+__all__ = ['ROS_OWN', 'frame_prefix', 'hardware_id', 'names_in_file', 'params_files',
+           'section_matches', 'unknown_params', 'unused_params_files',
+           'warn_unused_params_files']

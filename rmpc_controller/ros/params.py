@@ -40,7 +40,7 @@ from rmpc_controller.core.schema import (
     tf_frame_prefix_enable_param,
     tf_frame_prefix_param,
 )
-from rmpc_controller.ros.names import warn_unused_params_files
+from rmpc_controller.ros.names import unknown_params, warn_unused_params_files
 
 
 def descriptor(name: str, p: Param, *, read_only: bool = False) -> ParameterDescriptor:
@@ -79,12 +79,14 @@ def declare_parameters(node, schema: Mapping[str, Param], *,
     cli_args : sequence of str, optional
         The node's own command-line arguments: with the process's, their ``--params-file``
         files are checked to give the node at least one parameter (else a warning names the
-        file and the node, :func:`~rmpc_controller.ros.names.warn_unused_params_files`).
+        file and the node, :func:`~rmpc_controller.ros.names.warn_unused_params_files`) and
+        no key it does not declare (:func:`reject_unknown_params`).
 
     Raises
     ------
     ConfigError
-        A value outside the schema (the schema's message) or of the wrong ROS type.
+        A value outside the schema (the schema's message) or of the wrong ROS type; a key of
+        a parameter file that the node does not declare.
     """
     values = {}
     for name, p in schema.items():
@@ -100,7 +102,34 @@ def declare_parameters(node, schema: Mapping[str, Param], *,
                               f'{e}') from None
         values[name] = p.check(name, node.get_parameter(name).value)
     warn_unused_params_files(node, schema, cli_args)
+    reject_unknown_params(node, schema, cli_args)
     return values
+
+
+def all_parameter_names() -> set[str]:
+    """Return the parameter names of every node of the package (for wildcard sections)."""
+    from rmpc_controller.drive.config import BRIDGE_SCHEMA
+    from rmpc_controller.ros.recorder_node import RecorderConfig
+    from rmpc_controller.ros.unicycle_sim_node import UnicycleSimConfig
+    from rmpc_controller.sim.config import DriveSimConfig
+    return {*controller_schema(), *NODE_PARAMS, *BRIDGE_SCHEMA, *DriveSimConfig.schema(),
+            *RecorderConfig.schema(), *UnicycleSimConfig.schema()}
+
+
+def reject_unknown_params(node, declared, cli_args: Sequence[str] | None = None) -> None:
+    """Raise ConfigError for a parameter-file key the node does not declare (a typo).
+
+    ROS itself drops such a key silently (the node would run with the default); here it
+    stops the start-up with the file, the section, the key and the nearest valid name
+    (:func:`~rmpc_controller.ros.names.unknown_params`). The files are the process's
+    ``--params-file`` arguments and the node's own ``cli_args``.
+    """
+    import sys
+    argv = [*sys.argv, *(cli_args or ())]
+    bad = unknown_params(argv, node.get_fully_qualified_name(), declared,
+                         all_parameter_names())
+    if bad:
+        raise ConfigError('; '.join(bad))
 
 
 # -- rmpc_node ------------------------------------------------------------------------------
