@@ -265,3 +265,78 @@ def test_a_goal_outside_the_state_bounds_is_rejected_with_the_bound(harness_fact
     h.send_goal(3.0, 0.0, 0.0)
     h.run(0.3)
     assert h.ctrl.goal is not None
+
+
+def _odom_at(h, pose, stamp):
+    """Odometry of ``pose`` stamped ``stamp`` [s], from the probe, delivered."""
+    msg = h.sim.odometry(0.0, 0.0)
+    msg.pose.pose.position.x, msg.pose.pose.position.y = float(pose[0]), float(pose[1])
+    msg.pose.pose.orientation = conv_mod.yaw_to_quaternion(pose[2])
+    msg.header.stamp.sec, msg.header.stamp.nanosec = int(stamp), int((stamp % 1.0) * 1e9)
+    got = h.ctrl.counters['odom_received'] + sum(
+        h.ctrl.counters[k] for k in ('rejected_odom_old', 'rejected_odom_future'))
+    h.odom_pub.publish(msg)
+    h._wait(lambda: h.ctrl.counters['odom_received'] + sum(
+        h.ctrl.counters[k] for k in ('rejected_odom_old', 'rejected_odom_future')) > got)
+
+
+def test_odometry_out_of_order_or_from_the_future_is_rejected_and_counted(harness_factory):
+    h = harness_factory(start=(1.0, 0.5, 0.0))
+    h.send_goal(0.0, 0.0, 0.0)
+    h.run(1.0)
+    pose = h.ctrl.odom_pose.copy()
+    _odom_at(h, pose, h.t - 0.5)            # older than the last one
+    assert h.ctrl.counters['rejected_odom_old'] == 1
+    _odom_at(h, pose, h.t + 2.0)            # 2 s ahead of the clock (odom_timeout 0.5 s)
+    assert h.ctrl.counters['rejected_odom_future'] == 1
+    assert h.ctrl.counters['odometry_jumps'] == 0 and h.ctrl.goal is not None
+    assert h.run(30.0, until=lambda: h.ctrl.counters['goals_reached'] == 1)
+
+
+def test_an_odometry_jump_stops_the_robot_and_drops_the_goal(harness_factory):
+    h = harness_factory(start=(2.0, 1.0, 0.0))
+    h.send_goal(0.0, 0.0, 0.0)
+    h.run(2.0)
+    assert any(abs(c.linear.x) > 0.05 for c in h.cmds)
+    teleported = h.ctrl.odom_pose + np.array([1.0, 0.0, 0.0])   # 1 m in 0 s
+    _odom_at(h, teleported, h.t)
+    h.spin(10)
+    assert h.ctrl.counters['odometry_jumps'] == 1
+    assert h.ctrl.state == 'odometry jump' and h.ctrl.goal is None
+    assert h.cmds[-1].linear.x == 0.0 and h.cmds[-1].angular.z == 0.0
+    n = len(h.cmds)
+    h.odom_enabled = False
+    h.run(1.0)
+    assert all(c.linear.x == 0.0 and c.angular.z == 0.0 for c in h.cmds[n - 1:])
+    statuses = [s for d in h.diags for s in d.status if s.name.endswith('RMPC controller')]
+    assert statuses[-1].level in (b'\x02', 2) and 'odometry_jump' in statuses[-1].message
+    # the true odometry again: a jump back from the teleported pose
+    h.odom_enabled = True
+    h.run(0.3)
+    assert h.ctrl.counters['odometry_jumps'] == 2
+    # a respawned bridge: its odometry starts again at the origin, wherever the robot is
+    h.send_goal(0.0, 0.0, 0.0)
+    h.run(0.5)
+    assert h.ctrl.goal is not None
+    h.sim.pose = np.zeros(3)
+    h.run(0.2)
+    assert h.ctrl.counters['odometry_jumps'] == 3 and h.ctrl.state == 'odometry jump'
+    # the goal sent again, in the new odometry frame, is driven to
+    h.send_goal(0.5, 0.3, 0.0)
+    assert h.run(30.0, until=lambda: h.ctrl.counters['goals_reached'] == 1)
+    assert h.ctrl.counters['odometry_jumps'] == 3
+
+
+def test_the_clock_going_back_stops_resets_and_takes_a_new_goal(harness_factory):
+    h = harness_factory(start=(1.5, -1.0, 0.5))
+    h.send_goal(0.0, 0.0, 0.0)
+    h.run(2.0)
+    h.t -= 2.0             # a bag replayed in a loop, a simulator reset
+    h.run(0.5)
+    assert h.ctrl.counters['clock_jumps'] == 1
+    assert h.ctrl.state == 'clock reset' and h.ctrl.goal is None
+    assert h.cmds[-1].linear.x == 0.0 and h.cmds[-1].angular.z == 0.0
+    assert h.ctrl.counters['rejected_odom_old'] == 0   # the odometry gate started afresh
+    h.send_goal(0.0, 0.0, 0.0)
+    assert h.run(40.0, until=lambda: h.ctrl.counters['goals_reached'] == 1)
+    assert h.ctrl.counters['clock_jumps'] == 1

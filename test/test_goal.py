@@ -50,3 +50,23 @@ def test_odometry_staleness():
     assert odometry_stale(None, 0.0, 0.5)            # never received
     assert not odometry_stale(10.0, 10.5, 0.5)
     assert odometry_stale(10.0, 10.51, 0.5)
+
+
+def test_odometry_gate_orders_stamps_and_bounds_the_motion():
+    from rmpc_controller.core.odometry_gate import OdometryGate
+    gate = OdometryGate(v_max=0.5, omega_max=0.5, timeout=0.5)
+    assert gate.check(10.0, np.array([0.0, 0.0, 0.0]), now=10.0) == 'ok'
+    # 0.1 s later the robot can be 1.5 * 0.5 * 0.1 + 0.05 = 0.125 m and 0.125 rad away
+    assert gate.check(10.1, np.array([0.12, 0.0, 0.12]), now=10.1) == 'ok'
+    assert gate.check(10.05, np.array([0.12, 0.0, 0.12]), now=10.2) == 'old'    # out of order
+    assert gate.check(10.8, np.array([0.12, 0.0, 0.12]), now=10.2) == 'future'  # > 0.5 s ahead
+    assert gate.check(10.2, np.array([0.26, 0.0, 0.12]), now=10.2) == 'jump'    # 0.14 m
+    assert gate.last_jump == pytest.approx((0.14, 0.0, 0.1))
+    # the jumped-to pose is the new reference; a reset to the origin is a jump too
+    assert gate.check(10.3, np.array([0.3, 0.0, 0.12]), now=10.3) == 'ok'
+    assert gate.check(10.4, np.array([0.0, 0.0, 0.0]), now=10.4) == 'jump'
+    assert gate.check(10.5, np.array([0.0, 0.0, 0.3]), now=10.5) == 'jump'     # a turn
+    # a long silence allows a long way; unstamped messages are taken at their receive time
+    assert gate.check(0.0, np.array([1.0, 0.0, 0.3]), now=12.0) == 'ok'
+    gate.reset()
+    assert gate.check(1.0, np.array([5.0, 5.0, 0.0]), now=1.0) == 'ok'         # clock reset

@@ -37,6 +37,7 @@ from rmpc_controller.core.chained import pose_error, to_chained, wrap_angle
 from rmpc_controller.core.config import ConfigError
 from rmpc_controller.core.goal import GoalChecker, StallChecker, odometry_stale
 from rmpc_controller.core.kinematics import saturate_curvature
+from rmpc_controller.core.odometry_gate import OdometryGate
 from rmpc_controller.core.record import DEBUG_LABELS, TickRecord
 from rmpc_controller.core.rmpc import RMPC
 from rmpc_controller.ros import conversions as conv
@@ -60,10 +61,23 @@ class NodeState(str, Enum):
     CANCELLED = 'cancelled'         # goal dropped by ~/cancel
     GOAL_REACHED = 'goal reached'   # goal dropped on arrival
     STALLED = 'stalled'             # goal dropped: the wheels did not follow the commands
+    ODOMETRY_JUMP = 'odometry jump'  # goal dropped: the odometry jumped (a reset, a respawn)
+    CLOCK_RESET = 'clock reset'     # goal dropped: the clock went backwards (bag loop, sim)
     INACTIVE = 'inactive'           # lifecycle: not active, zero command sent, no goal
 
     def __str__(self) -> str:
         return self.value
+
+
+#: the states that are errors, with their /diagnostics message
+ERROR_MESSAGES = {
+    NodeState.STALE: 'odometry stale, robot stopped',
+    NodeState.ERROR: 'tick failed, robot stopped',
+    NodeState.STALLED: 'wheels did not follow the commands: goal aborted, robot stopped',
+    NodeState.ODOMETRY_JUMP: 'odometry_jump: the odometry jumped (a restart, a reset): goal '
+                             'dropped, robot stopped',
+    NodeState.CLOCK_RESET: 'the clock went backwards: goal dropped, robot stopped',
+}
 
 
 class RmpcNode(LifecycleNode):
@@ -110,9 +124,13 @@ class RmpcNode(LifecycleNode):
         self.state = NodeState.IDLE
         self.counters = dict.fromkeys(('rejected_odom', 'rejected_goal', 'callback_errors',
                                        'fallbacks', 'not_converged', 'ticks', 'goals_reached',
-                                       'stale_ticks', 'odom_received', 'stalls'), 0)
+                                       'stale_ticks', 'odom_received', 'stalls',
+                                       'rejected_odom_old', 'rejected_odom_future',
+                                       'odometry_jumps', 'clock_jumps'), 0)
         self._last_cmd = (0.0, 0.0)   # the last command published while driving
         self._stall = self._stall_checker()
+        self.odom_gate = self._odometry_gate()
+        self._last_now = None   # the clock's last reading (a later one before it: a reset)
         self.tick_times: deque[float] = deque(maxlen=1000)
         self.tick_periods: deque[float] = deque(maxlen=1000)   # wall time between ticks [s]
         self._last_tick_wall: float | None = None
@@ -203,6 +221,7 @@ class RmpcNode(LifecycleNode):
             return SetParametersResult(successful=False, reason=str(e))
         self.cfg, self.p = cfg, node
         self._stall = self._stall_checker()
+        self.odom_gate = self._odometry_gate()
         if self.rmpc is not None:
             self.rmpc = RMPC(cfg)
         self.goal_fresh = True   # restart the goal's excitation with the new parameters
@@ -222,10 +241,36 @@ class RmpcNode(LifecycleNode):
             self.counters['rejected_odom'] += 1
             self.get_logger().warn(f'odometry rejected: {e}', throttle_duration_sec=1.0)
             return
+        now = self._now()
+        stamp = msg.header.stamp.sec + msg.header.stamp.nanosec * 1e-9
+        verdict = self.odom_gate.check(stamp, pose, now.nanoseconds * 1e-9)
+        if verdict in ('old', 'future'):
+            self.counters[f'rejected_odom_{verdict}'] += 1
+            self.get_logger().warn(
+                f'odometry rejected: stamped {stamp:.3f} s, '
+                + ('before the last one' if verdict == 'old' else
+                   f'more than odom_timeout (={self.p.odom_timeout:g} s) after now'),
+                throttle_duration_sec=1.0)
+            return
         self.odom_pose = pose
         self.odom_twist = twist
-        self.odom_time = self.get_clock().now()
+        self.odom_time = now
         self.counters['odom_received'] += 1
+        if verdict == 'jump':
+            self._odometry_jumped()
+
+    def _odometry_jumped(self) -> None:
+        """Stop and drop the goal: the odometry jumped farther than the robot can move."""
+        dist, turn, dt = self.odom_gate.last_jump
+        self.counters['odometry_jumps'] += 1
+        had = self.goal is not None
+        self.get_logger().error(
+            f'odometry_jump: the odometry moved {dist:.3f} m and turned {turn:.3f} rad in '
+            f'{dt:.3f} s, more than the robot can (a restarted bridge, a reset of odom)'
+            + (': robot stopped, goal dropped (it was in the old odometry frame); send it '
+               'again in the new one' if had else ''))
+        if had:
+            self._drop_goal(NodeState.ODOMETRY_JUMP)
 
     def _on_goal(self, msg: PoseStamped) -> None:
         try:
@@ -292,6 +337,30 @@ class RmpcNode(LifecycleNode):
         last = None if self.odom_pose is None else self.odom_time.nanoseconds * 1e-9
         return odometry_stale(last, now.nanoseconds * 1e-9, self.p.odom_timeout)
 
+    def _odometry_gate(self) -> OdometryGate:
+        return OdometryGate(self.cfg.v_max, self.cfg.omega_max, self.p.odom_timeout)
+
+    def _now(self):
+        """Return the clock's time; a time before the last one read is a clock reset."""
+        now = self.get_clock().now()
+        if self._last_now is not None and now < self._last_now:
+            self._clock_reset(now)
+        self._last_now = now
+        return now
+
+    def _clock_reset(self, now) -> None:
+        """Stop, drop the goal and start the controller afresh: the clock went backwards."""
+        back = (self._last_now - now).nanoseconds * 1e-9
+        self.counters['clock_jumps'] += 1
+        self.get_logger().error(f'the clock went back by {back:.3f} s (a bag replayed in a '
+                                'loop, a simulator reset): robot stopped, goal dropped, timers '
+                                'and warm start reset; send a new goal')
+        self.odom_gate.reset()
+        self.odom_pose = self.odom_time = None
+        if self.rmpc is not None:
+            self.rmpc = RMPC(self.cfg)
+        self._drop_goal(NodeState.CLOCK_RESET)
+
     def _stall_checker(self) -> StallChecker:
         p = self.p
         return StallChecker(p.stall_timeout, p.trans_stopped_velocity, p.rot_stopped_velocity)
@@ -302,9 +371,10 @@ class RmpcNode(LifecycleNode):
                            p.rot_stopped_velocity)
 
     def _watch_odometry(self) -> None:
+        now = self._now()
         if self.goal is None or self.state is NodeState.STALE:
             return
-        if self._odometry_stale(self.get_clock().now()):
+        if self._odometry_stale(now):
             self._stop_stale()
 
     def _stop_stale(self) -> None:
@@ -315,9 +385,9 @@ class RmpcNode(LifecycleNode):
         self._publish_cmd(0.0, 0.0)
 
     def _tick(self) -> None:
+        now = self._now()
         if self.goal is None or not self.active:
             return
-        now = self.get_clock().now()
         if self._odometry_stale(now):
             self._stop_stale()
             return
@@ -418,12 +488,9 @@ class RmpcNode(LifecycleNode):
         st.name = f'{self.get_fully_qualified_name()}: RMPC controller'
         st.hardware_id = self.hardware_id
         rec = self.last_record
-        if self.state in (NodeState.STALE, NodeState.ERROR, NodeState.STALLED):
+        if self.state in ERROR_MESSAGES:
             st.level = DiagnosticStatus.ERROR
-            st.message = {NodeState.STALE: 'odometry stale, robot stopped',
-                          NodeState.STALLED: 'wheels did not follow the commands: goal '
-                                             'aborted, robot stopped'}.get(
-                self.state, 'tick failed, robot stopped')
+            st.message = ERROR_MESSAGES[self.state]
         elif rec is not None and self.goal is not None and (
                 rec.sub1.fallback[0] or rec.sub2.fallback[0]):
             st.level = DiagnosticStatus.WARN
