@@ -496,3 +496,36 @@ def test_a_tpdo_after_the_wait_counts_for_the_next_cycle(rig):
         base.cycle()
         time.sleep(base.config.sync_period)
     assert not base.faults, base.faults
+
+
+def test_tpdos_of_the_wrong_length_are_counted_and_dropped_like_missing_ones(rig):
+    """A frame on a drive's TPDO COB-ID whose length is not the mapping's 6 bytes.
+
+    Shorter ones would not unpack, longer ones would unpack into garbage: both are dropped
+    and counted, and a drive whose every TPDO has the wrong length goes stale after the same
+    ``max_missed_tpdo`` cycles as a silent one.
+    """
+    base = rig.make()
+    rig.enable()
+    base.set_command(0.2, 0.0)
+    base.run_until(lambda: False, 0.1, realtime=True)
+    left = base.drives[0]
+    good = left.feedback.tpdo1_count
+    for dlc in (0, 3, 5, 7, 8):
+        for cob in (0x180 + left.node_id, 0x280 + left.node_id):
+            rig.sniffer.send(can.Message(arbitration_id=cob, data=bytes(range(1, dlc + 1)),
+                                         is_extended_id=False))
+    assert base.run_until(lambda: left.feedback.bad_length == 10, 1.0, realtime=True)
+    assert not base.faults and left.feedback.tpdo1_count > good   # the real ones still count
+    assert abs(left.feedback.position) < 2**24                   # no garbage taken
+    assert base.status()['drives']['left']['tpdo_bad_length'] == 10
+    # the drive's real TPDOs replaced by wrong-length ones: stale, as when they are missing
+    real = rig.sim.left.transmit_tpdos
+    rig.sim.left.transmit_tpdos = lambda: rig.sniffer.send(can.Message(
+        arbitration_id=0x180 + left.node_id, data=b'\x00' * 8, is_extended_id=False))
+    try:
+        assert base.run_until(lambda: bool(base.faults), 1.0, realtime=True)
+    finally:
+        rig.sim.left.transmit_tpdos = real
+    assert any('stale TPDO' in f for f in base.faults), base.faults
+    assert base.targets == (0, 0)

@@ -648,6 +648,7 @@ class DiffDriveBase:
                 'torque': fb.torque,
                 'tpdo1_rx': fb.tpdo1_count,
                 'tpdo2_rx': fb.tpdo2_count,
+                'tpdo_bad_length': fb.bad_length,
                 'heartbeats_rx': drive.heartbeat_count,
                 'emcy_rx': len(drive.emcy_log),
                 'last_emcy': (f'0x{last.code:04X} {last.description}' if last else ''),

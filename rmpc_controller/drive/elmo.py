@@ -40,6 +40,8 @@ NMT_START = 0x01
 NMT_STOP = 0x02
 PDO_INVALID = 0x80000000
 SYNC_TRANSMISSION = 1  # RPDO: apply at the next SYNC; TPDO: send on every SYNC
+TPDO1_LENGTH = 6       # statusword (2) + position actual (4) [bytes]
+TPDO2_LENGTH = 6       # velocity actual (4) + torque actual (2) [bytes]
 
 #: PDO layout: (kind, number, base COB-ID, ((index, subindex, bits), ...)).
 PDO_LAYOUT: tuple[tuple[str, int, int, tuple[tuple[int, int, int], ...]], ...] = (
@@ -146,6 +148,8 @@ class Feedback:
     time: float | None = None  # monotonic time of the last TPDO1
     tpdo1_count: int = 0
     tpdo2_count: int = 0
+    #: TPDOs with another length than their mapping's (dropped: a missing TPDO to the cycle)
+    bad_length: int = 0
 
 
 @dataclass(frozen=True)
@@ -275,7 +279,17 @@ class ElmoDrive:
         log('%s drive (node %d): EMCY 0x%04X (%s), error register 0x%02X', self.name,
             self.node_id, record.code, record.description, record.register)
 
+    def _wrong_length(self, pdo_map, want: int) -> bool:
+        """Count and drop a TPDO whose data length is not its mapping's ``want`` bytes."""
+        if len(pdo_map.data) == want:
+            return False
+        with self._lock:
+            self.feedback.bad_length += 1
+        return True
+
     def _on_tpdo1(self, pdo_map) -> None:
+        if self._wrong_length(pdo_map, TPDO1_LENGTH):
+            return
         statusword, position = struct.unpack_from('<Hl', bytes(pdo_map.data))
         with self._lock:
             self.feedback.statusword = statusword
@@ -286,6 +300,8 @@ class ElmoDrive:
             listener(self)
 
     def _on_tpdo2(self, pdo_map) -> None:
+        if self._wrong_length(pdo_map, TPDO2_LENGTH):
+            return
         velocity, torque = struct.unpack_from('<lh', bytes(pdo_map.data))
         with self._lock:
             self.feedback.velocity = velocity

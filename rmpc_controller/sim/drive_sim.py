@@ -329,6 +329,9 @@ class DriveSim:
             self._sync_counters[number] = count
             if count % trans:
                 continue
+            # the mapping's length, always: a frame of this COB-ID from elsewhere on the bus
+            # (canopen's map takes it as its data) must not change what this drive sends
+            pdo_map.data = bytearray(-(-pdo_map.length // 8))
             for var in pdo_map.map:
                 if var.length:
                     var.set_data(self.node.get_data(var.index, var.subindex))
