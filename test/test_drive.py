@@ -529,3 +529,44 @@ def test_tpdos_of_the_wrong_length_are_counted_and_dropped_like_missing_ones(rig
         rig.sim.left.transmit_tpdos = real
     assert any('stale TPDO' in f for f in base.faults), base.faults
     assert base.targets == (0, 0)
+
+
+def test_frames_of_other_devices_are_counted_and_another_master_is_a_fault(rig):
+    """Every unexpected frame is counted by kind; a second master's SYNC, NMT or RPDO stops."""
+    import random
+    base = rig.make()
+    rig.enable()
+    base.set_command(0.2, 0.0)
+    base.run_until(lambda: False, 0.1, realtime=True)
+
+    def send(cob, data=b''):
+        rig.sniffer.send(can.Message(arbitration_id=cob, data=data, is_extended_id=False))
+    # harmless: another node's EMCY, an SDO request to a drive (another tool), unknown ids
+    send(0x085, bytes(8))
+    send(0x601, b'\x40\x00\x10\x00\x00\x00\x00\x00')
+    rng = random.Random(7)
+    harmless = [c for c in range(0x001, 0x7FF) if base.monitor.kind(c) in (
+        'unknown_cob_id', 'emcy_other_node', 'sdo_request')]
+    burst = [rng.choice(harmless) for _ in range(10_000)]
+    for cob in burst:
+        send(cob, bytes(rng.randrange(256) for _ in range(rng.randrange(9))))
+    sent = {k: sum(base.monitor.kind(c) == k for c in burst) for k in
+            ('unknown_cob_id', 'emcy_other_node', 'sdo_request')}
+    sent['emcy_other_node'] += 1
+    sent['sdo_request'] += 1
+    unexpected = base.monitor.unexpected
+    assert base.run_until(lambda: all(unexpected[k] == n for k, n in sent.items()), 5.0,
+                          realtime=True), (unexpected, sent)
+    assert not base.faults and base.enabled
+    counters = base.status()['counters']
+    assert counters['unexpected_unknown_cob_id'] == sent['unknown_cob_id']
+    # another master: each of its frames latches a fault naming it; the wheels go to zero
+    for cob, data, words in ((0x080, b'', 'second SYNC producer'),
+                             (0x000, b'\x02\x01', 'NMT command from another master'),
+                             (0x201, bytes(6), 'RPDOs to the drives from another master')):
+        send(cob, data)
+        assert base.run_until(lambda: any(words in f for f in base.faults), 1.0,
+                              realtime=True), (words, base.faults)
+        base.cycle()
+        assert base.targets == (0, 0)
+    assert any('0x000 [0201]' in f for f in base.faults), base.faults

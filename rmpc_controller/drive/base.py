@@ -61,21 +61,61 @@ HEARTBEAT_OPERATIONAL = 0x05
 CAN_ERR_BUSOFF = 0x00000040
 
 
-class _BusMonitor(can.Listener):
-    """Counts received frames and error frames (and bus-off reports) on the master's bus."""
+#: kinds of unexpected frames the master counts (:class:`_BusMonitor`)
+UNEXPECTED = ('sync', 'nmt', 'rpdo', 'sdo_request', 'emcy_other_node', 'unknown_cob_id')
+#: the unexpected kinds that mean another master drives the bus: a fault (the robot stops)
+FOREIGN_MASTER = {'sync': 'a second SYNC producer on the bus (COB-ID 0x080 not from this '
+                          'master)',
+                  'nmt': 'an NMT command from another master',
+                  'rpdo': 'RPDOs to the drives from another master'}
 
-    def __init__(self) -> None:
+
+class _BusMonitor(can.Listener):
+    """Counts received frames, error frames (and bus-off reports) and unexpected frames.
+
+    The master's own frames do not come back to it, so a SYNC (0x080), an NMT command (0x000)
+    or an RPDO to a drive (0x200-0x500 + id) on the bus is another master's. The drives may
+    send EMCY, TPDOs, SDO responses and heartbeats; an EMCY of another node, an SDO request to
+    a drive and any other COB-ID are counted too.
+    """
+
+    def __init__(self, drive_ids: tuple[int, ...] = ()) -> None:
         self.rx_frames = 0
         self.error_frames = 0
         self.bus_off = 0
+        self.unexpected = dict.fromkeys(UNEXPECTED, 0)
+        self.last_unexpected: dict[str, str] = {}
+        ids = set(drive_ids)
+        self._expected = {base + n for n in ids
+                          for base in (0x080, 0x180, 0x280, 0x380, 0x480, 0x580, 0x700)}
+        self._rpdo = {base + n for n in ids for base in (0x200, 0x300, 0x400, 0x500)}
+        self._sdo_rx = {0x600 + n for n in ids}
+
+    def kind(self, cob: int) -> str | None:
+        """Return the unexpected kind of a frame's COB-ID (None: a drive's own frame)."""
+        if cob in self._expected:
+            return None
+        if cob == 0x080:
+            return 'sync'
+        if cob == 0x000:
+            return 'nmt'
+        if cob in self._rpdo:
+            return 'rpdo'
+        if cob in self._sdo_rx:
+            return 'sdo_request'
+        return 'emcy_other_node' if 0x081 <= cob <= 0x0FF else 'unknown_cob_id'
 
     def on_message_received(self, msg: can.Message) -> None:
         if msg.is_error_frame:
             self.error_frames += 1
             if msg.arbitration_id & CAN_ERR_BUSOFF:
                 self.bus_off += 1
-        else:
-            self.rx_frames += 1
+            return
+        self.rx_frames += 1
+        kind = self.kind(msg.arbitration_id)
+        if kind is not None:
+            self.unexpected[kind] += 1
+            self.last_unexpected[kind] = f'0x{msg.arbitration_id:03X} [{bytes(msg.data).hex()}]'
 
     def stop(self) -> None:
         """Nothing to release."""
@@ -195,7 +235,7 @@ class DiffDriveBase:
         self._clock = clock
         self.network = canopen.Network(bus)
         self.network.NOTIFIER_CYCLE = NOTIFIER_CYCLE  # bounds the time a shutdown waits
-        self.monitor = _BusMonitor()
+        self.monitor = _BusMonitor((config.left_node_id, config.right_node_id))
         self.network.listeners.append(self.monitor)
         if object_dictionary is None and config.eds_path:
             path = config.eds_path
@@ -218,6 +258,7 @@ class DiffDriveBase:
         self.counters = CycleCounters()
         self._last_cycle: float | None = None
         self._bus_off_seen = 0
+        self._foreign_seen = dict.fromkeys(FOREIGN_MASTER, 0)
         self._max_period = (0.0, 0.0)  # (longest cycle period [s], when [s after start])
         self.cycle_periods: deque[float] = deque(maxlen=PERIOD_WINDOW)  # [s], the latest
         self.odometry = Odometry()
@@ -409,8 +450,17 @@ class DiffDriveBase:
         if self.monitor.bus_off > self._bus_off_seen:
             self._bus_off_seen = self.monitor.bus_off
             self.latch_fault('CAN controller bus-off (error frame)')
+        self._foreign_master_check()
         if self.counters.consecutive_missed >= cfg.max_missed_tpdo:   # one entry, not one a cycle
             self.latch_fault(f'stale TPDOs: none for {cfg.max_missed_tpdo} cycles in a row')
+
+    def _foreign_master_check(self) -> None:
+        """Latch a fault when another master's SYNC, NMT command or RPDO was on the bus."""
+        for kind, what in FOREIGN_MASTER.items():
+            count = self.monitor.unexpected[kind]
+            if count > self._foreign_seen[kind]:
+                self._foreign_seen[kind] = count
+                self.latch_fault(f'{what}: {self.monitor.last_unexpected.get(kind, "")}')
 
     def _wheel_command(self, now: float) -> np.ndarray:
         cfg = self.config
@@ -667,6 +717,7 @@ class DiffDriveBase:
                 'error_frames': self.monitor.error_frames, 'rx_frames': self.monitor.rx_frames,
                 'rejected_commands': c.rejected_commands, 'late_cycles': c.late_cycles,
                 'e_stops': c.e_stops, 'e_stop_rejected': c.e_stop_rejected,
+                **{f'unexpected_{k}': v for k, v in self.monitor.unexpected.items()},
             },
             'sync_period_ms': self.period_stats(),
             'targets': list(self.targets),
