@@ -8,7 +8,7 @@ numpy reference agree only to rounding, so each has its own file).
 The stored trajectories are those of the current control law.  A change that is meant to
 alter the closed loop (a new excitation, reference, cost) regenerates them deliberately::
 
-    .venv/bin/python test/test_fig6_trajectory.py          # writes both files
+    .venv/bin/python test/core/test_fig6_trajectory.py          # writes both files
 
 and says so in its commit.  Floats may also differ on another CPU (BLAS kernels, numba's
 code for the host), so regenerate after moving the reference machine.
@@ -23,7 +23,7 @@ import pytest
 from rmpc_controller.core.solver.pdnn import BACKEND_ENV
 from rmpc_controller.tools import sim_cli
 
-DATA = Path(__file__).resolve().parent / 'data'
+DATA = Path(__file__).resolve().parents[1] / 'data'
 SCENARIO = 'fig6'
 #: simulated time per backend [s]: the full default of rmpc_sim with the kernel; the slower
 #: numpy reference up to well after settling (13.2 s)
@@ -67,7 +67,7 @@ def cpu_fingerprint() -> str:
 
 def pinned(name):
     """Version of ``name`` pinned in requirements.txt (the stored files are written in .venv)."""
-    for line in (Path(__file__).resolve().parents[1] / 'requirements.txt').read_text().split('\n'):
+    for line in (Path(__file__).resolve().parents[2] / 'requirements.txt').read_text().split('\n'):
         if line.startswith(f'{name}=='):
             return line.split('==')[1].split()[0]
     return None
@@ -114,7 +114,7 @@ def test_fig6_closed_loop_is_bitwise_the_stored_one(backend, monkeypatch):
         assert np.array_equal(got[key], ref, equal_nan=True), (
             f'{key} differs from the stored fig6 trajectory first at index {bad[0]} '
             f'({got[key].flat[bad[0]]!r} != {ref.flat[bad[0]]!r}); if the control law was '
-            'changed on purpose, regenerate: python test/test_fig6_trajectory.py')
+            'changed on purpose, regenerate: python test/core/test_fig6_trajectory.py')
 
 
 def write() -> None:

@@ -14,7 +14,7 @@ from rmpc_controller.core.solver.osqp_reference import OsqpSolver, solve_qp_osqp
 from rmpc_controller.core.solver.pdnn import get_solver, solve_qp
 from rmpc_controller.core.solver.result import QPError, QPResult, kkt_residual, validate_qp
 
-REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+REPO = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 Z_TOL = 1e-6          # required agreement of z with OSQP (infinity norm)
 
 

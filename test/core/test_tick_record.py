@@ -19,7 +19,7 @@ from rmpc_controller.core.record import (
 )
 from rmpc_controller.core.rmpc import RMPC
 
-README = Path(__file__).resolve().parents[1] / 'README.md'
+README = Path(__file__).resolve().parents[2] / 'README.md'
 #: the labels bags recorded so far carry (rmpc_plot reads them by name): change deliberately
 LABELS = ('t', 'x1', 'xi1', 'xi2', 'u1', 'u2', 'du1', 'du2', 'd1', 'd2_1', 'd2_2',
           'excitation', 'v', 'omega', 'iterations1', 'iterations2', 'residual1', 'residual2',

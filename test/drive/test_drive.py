@@ -23,7 +23,7 @@ from rmpc_controller.drive.elmo import DriveStartupError
 from rmpc_controller.drive.od import build_object_dictionary, load_object_dictionary
 from rmpc_controller.sim.plant import SimulatedBase, wait_until
 
-REPO = Path(__file__).resolve().parents[1]
+REPO = Path(__file__).resolve().parents[2]
 ELMO_EDS = REPO.parent / 'shared' / 'data' / 'elmo_gold.eds'
 
 FAST = dict(can_interface='virtual', sync_period=0.01, tpdo_timeout=0.009,

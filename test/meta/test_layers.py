@@ -16,7 +16,7 @@ import sys
 
 import pytest
 
-REPO = Path(__file__).resolve().parents[1]
+REPO = Path(__file__).resolve().parents[2]
 PKG = REPO / 'rmpc_controller'
 
 #: package -> the packages of rmpc_controller its modules may import (besides itself)

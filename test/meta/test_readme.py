@@ -5,7 +5,7 @@ import re
 
 from rmpc_controller.tools.param_table import tables
 
-README = Path(__file__).resolve().parents[1] / 'README.md'
+README = Path(__file__).resolve().parents[2] / 'README.md'
 
 
 def test_readme_parameter_tables_match_the_schemas():

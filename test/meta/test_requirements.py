@@ -11,7 +11,7 @@ from packaging.requirements import Requirement
 from packaging.utils import canonicalize_name
 import pytest
 
-REPO = Path(__file__).resolve().parents[1]
+REPO = Path(__file__).resolve().parents[2]
 #: Ubuntu 24.04's versions of the Python packages apt's ROS 2 Jazzy is built with
 UBUNTU_2404 = {'numpy': '1.26.4', 'scipy': '1.11.4', 'matplotlib': '3.6.3', 'pyyaml': '6.0.1'}
 #: requirements.txt's pins that are not run-time packages of the robot

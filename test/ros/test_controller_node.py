@@ -20,7 +20,7 @@ from rmpc_controller.ros import conversions as conv_mod  # noqa: E402
 from rmpc_controller.ros.controller_node import DEBUG_FIELDS, RmpcNode  # noqa: E402
 from rmpc_controller.ros.lockstep import Lockstep as Harness  # noqa: E402
 
-REPO = Path(__file__).resolve().parents[1]
+REPO = Path(__file__).resolve().parents[2]
 
 
 @pytest.fixture

@@ -16,7 +16,7 @@ import sys
 
 import pytest
 
-REPO = Path(__file__).resolve().parents[1]
+REPO = Path(__file__).resolve().parents[2]
 PKG = 'rmpc_controller'
 SKIP_DIRS = {'.git', '.venv', '__pycache__', '.pytest_cache', '.ruff_cache'}
 

@@ -7,7 +7,7 @@ of setup.py, named as its section of the robot files; the parameter file it name
 every robot it accepts and is installed by setup.py; the values it gives on top of the file
 are parameters of that node, of the node's type, defaulting to the robot files' values; the
 robot files' sections are valid for their nodes; the README's robot section says the same.
-``test/test_colcon_build.py`` checks that ``colcon build`` installs the launch file, the
+``test/system/test_colcon_build.py`` checks that ``colcon build`` installs the launch file, the
 parameter files and the executables.
 """
 
@@ -24,7 +24,7 @@ from rmpc_controller.drive.config import BridgeConfig
 from rmpc_controller.ros.params import NodeParams
 from rmpc_controller.ros.recorder_node import RecorderConfig
 
-REPO = Path(__file__).resolve().parents[1]
+REPO = Path(__file__).resolve().parents[2]
 LAUNCH = REPO / 'launch' / 'rmpc.launch.py'
 PKG = 'rmpc_controller'
 #: the launch arguments: the robot's, and those of Nav2's bringup

@@ -23,7 +23,7 @@ from rclpy.executors import SingleThreadedExecutor  # noqa: E402
 
 from rmpc_controller.tools.procstack import NodeProcess  # noqa: E402
 
-REPO = Path(__file__).resolve().parents[1]
+REPO = Path(__file__).resolve().parents[2]
 ROB1 = REPO / 'config' / 'rob1.yaml'
 
 

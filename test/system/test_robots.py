@@ -25,7 +25,7 @@ from rmpc_controller.tools import demo
 from rmpc_controller.tools import scenarios as scen
 from rmpc_controller.tools.procstack import NodeProcess
 
-REPO = Path(__file__).resolve().parents[1]
+REPO = Path(__file__).resolve().parents[2]
 
 
 def test_two_robots_reach_their_own_goals_and_never_touch_each_others_topics(
