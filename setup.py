@@ -35,7 +35,7 @@ setup(
         ('share/ament_index/resource_index/packages', ['resource/' + package_name]),
         ('share/' + package_name, ['package.xml']),
         ('share/' + package_name + '/config', sorted(glob('config/*.yaml'))),
-        # ros2 launch rmpc_controller rmpc.launch.py (test/test_launch.py)
+        # ros2 launch rmpc_controller rmpc.launch.py (test/system/test_launch.py)
         ('share/' + package_name + '/launch', sorted(glob('launch/*.launch.py'))),
     ],
     install_requires=['setuptools'],

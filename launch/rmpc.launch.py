@@ -9,7 +9,7 @@ Each node reads its section of ``params_file`` (default ``config/<robot>.yaml``,
 ``share/rmpc_controller/config``; its sections are keyed ``/**/<node>`` so that they apply
 under any ``namespace``, as Nav2's bringup does); the arguments below are given on top of the
 file and so replace its values of the same name. Their defaults are the values in both robot
-files (``test/test_launch.py`` keeps them equal). Under ``namespace:=rob1`` every topic and
+files (``test/system/test_launch.py`` keeps them equal). Under ``namespace:=rob1`` every topic and
 service is the robot's own (``/rob1/odom``, ...) and the frames are ``rob1/odom`` and
 ``rob1/base_link``. ``rmpc_record`` writes its bag to ``rmpc_<date>_<time>/`` in the
 directory ``ros2 launch`` was started from.

@@ -1,6 +1,6 @@
 """rmpc_node in closed loop with the unicycle simulator on simulated time, in one process.
 
-Used by the tests of the node (``test/test_controller_node.py``) and by ``rmpc_bench --node``
+Used by the tests of the node (``test/ros/test_controller_node.py``) and by ``rmpc_bench --node``
 (the node's timer-callback time).
 """
 

@@ -55,7 +55,7 @@ from rmpc_controller.tools.sim_cli import simulate
 
 MODES = ('none', 'paper', 'tightened')
 SOLVERS = ('pdnn', 'pdnn_network', 'pdnn_numpy', 'osqp_1e-5', 'osqp_high', 'daqp', 'slsqp')
-#: Agreement every solver must reach with the reference (test/test_bench.py checks it).
+#: Agreement every solver must reach with the reference (test/core/test_bench.py checks it).
 AGREEMENT = {'pdnn': 1e-5, 'pdnn_network': 1e-5, 'pdnn_numpy': 1e-5,
              'osqp_1e-5': 1e-2, 'osqp_high': 1e-5, 'daqp': 1e-5, 'slsqp': 1e-3}
 _INF = 1e30
