@@ -6,10 +6,20 @@
 #   - installs this package editable, so .venv/bin/rmpc_sim & co. exist,
 #   - builds the ROS 2 interface packages that have no wheel (tf2_msgs) into .venv/ and makes
 #     them importable from .venv/bin/python (scripts/build_interfaces.sh).
+# --quick (scripts/test.sh --quick): all of the above but the kernel compile below, which the
+# quick tests do not need (they run the PDNN on its numpy backend).
 # Quiet when all is well; pip's errors are shown. A second run only lets pip
 # confirm the pins (about a second) and skips the editable install if
 # setup.py/setup.cfg/package.xml did not change.
 set -euo pipefail
+
+quick=0
+for arg in "$@"; do
+  case "$arg" in
+    --quick) quick=1 ;;
+    *) echo "usage: scripts/setup.sh [--quick]" >&2; exit 2 ;;
+  esac
+done
 
 repo="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
 cd "$repo"
@@ -79,9 +89,11 @@ fi
 # The PDNN's numba kernel: compiled now (minutes on a 2-core machine, the first time after
 # a change of the kernel) rather than on the first solve of a test or a run; a cached one is
 # only loaded (seconds).
-start=$SECONDS
-msg="$("$venv/bin/rmpc_compile")"
-(( SECONDS - start < 10 )) || echo "setup.sh: $msg" >&2
+if (( ! quick )); then
+  start=$SECONDS
+  msg="$("$venv/bin/rmpc_compile")"
+  (( SECONDS - start < 10 )) || echo "setup.sh: $msg" >&2
+fi
 
 # ROS 2 interface packages with no wheel on the index (tf2_msgs, for the odom TF on /tf): built
 # from source with the rosidl toolchain pinned in requirements.txt (about 10 s); skipped while

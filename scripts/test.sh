@@ -1,12 +1,27 @@
 #!/usr/bin/env bash
 # Run the test suite: install everything into .venv first, then pytest.
+#   scripts/test.sh           the whole suite (the README's and CI's test command)
+#   scripts/test.sh --quick   only the tests marked neither slow, processes nor build
+#                             (pytest.ini), on the PDNN's numpy backend (--no-kernel: nothing
+#                             imports or compiles the numba kernel); under a minute, and the
+#                             set-up skips the kernel compile (scripts/setup.sh --quick)
 # Extra arguments go to pytest, e.g. scripts/test.sh -k chained -x
 # Exits with pytest's code (non-zero also when no test was collected: code 5).
 set -euo pipefail
 
 repo="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
 cd "$repo"
-scripts/setup.sh
+setup_args=()
+pytest_args=()
+for arg in "$@"; do
+  if [[ "$arg" == --quick ]]; then
+    setup_args=(--quick)
+    pytest_args+=(-m 'not slow and not processes and not build' --no-kernel)
+  else
+    pytest_args+=("$arg")
+  fi
+done
+scripts/setup.sh "${setup_args[@]}"
 # Tests that start ROS stay on this machine.
 export ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST
-exec .venv/bin/python -m pytest -q "$@"
+exec .venv/bin/python -m pytest -q "${pytest_args[@]}"

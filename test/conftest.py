@@ -1,6 +1,11 @@
-"""Shared test setup: DDS on loopback only, and no leaked python-can buses."""
+"""Shared test setup: DDS on loopback only, no leaked python-can buses, and --no-kernel.
+
+The markers (slow, processes, build, kernel) are registered in pytest.ini; scripts/test.sh
+--quick runs the tests marked none of them.
+"""
 
 import os
+import sys
 
 import pytest
 
@@ -48,3 +53,37 @@ def relaxed_heartbeats(monkeypatch):
                                      'drive_heartbeat_timeout': 2.0}
         return params
     monkeypatch.setattr(scen, 'robot_params', relaxed)
+
+
+def pytest_addoption(parser):
+    parser.addoption(
+        '--no-kernel', action='store_true',
+        help='run as if numba were not installed: the PDNN on its numpy backend, nothing '
+             'imports or compiles the numba kernel, and the tests marked kernel are deselected')
+
+
+def pytest_configure(config):
+    if config.getoption('--no-kernel'):
+        # Before any test module is imported: `import numba` fails and find_spec('numba') is
+        # None, so that no collection or solve compiles the kernel (minutes when not cached).
+        sys.modules['numba'] = None
+        from rmpc_controller.core.solver.pdnn import BACKEND_ENV
+        os.environ[BACKEND_ENV] = 'numpy'
+
+
+def pytest_collection_modifyitems(config, items):
+    """Mark kernel the cases of the compiled backend; deselect kernel on --no-kernel.
+
+    Those cases: a parameter ``backend='numba'``, or the id ``compiled`` (the kernel's
+    elimination functions in test_pdnn_eliminate).
+    """
+    for item in items:
+        callspec = getattr(item, 'callspec', None)
+        if callspec is not None and (callspec.params.get('backend') == 'numba'
+                                     or 'compiled' in callspec.id.split('-')):
+            item.add_marker(pytest.mark.kernel)
+    if config.getoption('--no-kernel'):
+        drop = [item for item in items if item.get_closest_marker('kernel') is not None]
+        if drop:
+            config.hook.pytest_deselected(items=drop)
+            items[:] = [item for item in items if item.get_closest_marker('kernel') is None]

@@ -36,6 +36,7 @@ def test_recorded_sequences_have_the_controller_sizes(seqs):
         assert len(seq) == 5
 
 
+@pytest.mark.slow
 def test_every_solver_agrees_with_the_reference(seqs):
     cfg = ControllerConfig()
     for (mode, name, sub), seq in seqs.items():
@@ -64,6 +65,7 @@ def test_warm_start_is_formed_as_in_the_controller():
     np.testing.assert_array_equal(w, np.r_[np.arange(1.0, 8.0), 0.0, y])
 
 
+@pytest.mark.slow
 @pytest.mark.skipif(not HAS_DAQP, reason='daqp (bench extra) not installed')
 def test_quick_json_structure(capsys):
     assert bench.main(['--json', '--quick']) == 0
@@ -94,6 +96,7 @@ def test_quick_json_structure(capsys):
 
 
 # ------------------------------------------------------------------------- PDNN backends
+@pytest.mark.kernel
 @needs_numba
 @pytest.mark.parametrize('kw', [dict(accel='none', max_iter=3000),
                                 dict(accel='none', step='adaptive', max_iter=3000)])
@@ -107,6 +110,7 @@ def test_backends_agree_to_rounding_without_anderson(kw):
         np.testing.assert_allclose(b.y, a.y, rtol=0, atol=1e-11)
 
 
+@pytest.mark.kernel
 @needs_numba
 @pytest.mark.parametrize('kw', [dict(), dict(step='adaptive'), dict(scaling='none'),
                                 dict(memory=3), dict(polish=True), dict(tol=1e-6)])
@@ -122,6 +126,7 @@ def test_backends_agree_within_the_documented_tolerance(kw):
         assert abs(a.iterations - b.iterations) <= max(3, 0.25 * a.iterations)
 
 
+@pytest.mark.kernel
 @needs_numba
 def test_compiled_batch_equals_single_bitwise_and_threaded_batch():
     qps = [random_qp(10, 40, 600 + s) for s in range(70)]   # >= PARALLEL_FROM: threaded
@@ -186,6 +191,7 @@ def test_backend_option_and_environment(monkeypatch):
     assert pdnn.solve_qp(*qp, backend='numpy').converged
 
 
+@pytest.mark.kernel
 @needs_numba
 def test_kernel_takes_the_constants_at_run_time(monkeypatch):
     # numba keys its on-disk cache on the kernel file only: a constant of pdnn.py frozen

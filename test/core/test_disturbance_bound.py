@@ -19,6 +19,7 @@ def test_a_robot_that_cannot_move_matches_the_monte_carlo_random_walk():
     assert out['p_best'] == pytest.approx(out['p_at_goal'], abs=1e-9)
 
 
+@pytest.mark.slow
 def test_small_noise_is_rejected_and_turning_helps():
     small = best_end_probability(d_max=0.01, ticks=20, grid=0.01)
     assert small['p_best'] > 0.99
@@ -87,6 +88,7 @@ def test_transition_is_rmpc_sims_plant_and_noise():
     assert noisy[:, 1:] == pytest.approx(after[:, 1:] + d[:, 1:], abs=1e-12)
 
 
+@pytest.mark.slow
 def test_long_run_gain_is_bracketed_grows_as_noise_shrinks_and_is_below_the_end_bound():
     from rmpc_controller.tools.disturbance_bound import long_run_fraction
 
@@ -123,6 +125,7 @@ def test_a_robot_that_cannot_move_gets_the_random_walks_stationary_fraction():
     assert best['long_run_fraction_lower'] > 10 * zero   # control helps, a lot
 
 
+@pytest.mark.slow
 def test_the_optimal_policy_achieves_the_gain_on_the_chain_and_in_simulation():
     import scipy.sparse as sp
 

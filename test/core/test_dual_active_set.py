@@ -62,6 +62,7 @@ def test_a_semidefinite_hessian_is_refused_without_regularisation():
     assert _run(q, reg=1e-6 * np.abs(q.H).max())[0] == D.DAS_SOLVED
 
 
+@pytest.mark.kernel
 def test_the_kernel_compiles_the_same_functions():
     numba = pytest.importorskip('numba')
     from rmpc_controller.core.solver import numba_kernel
@@ -77,6 +78,7 @@ def test_the_kernel_compiles_the_same_functions():
     np.testing.assert_allclose(out[1], ref[2], rtol=0, atol=1e-12)
 
 
+@pytest.mark.kernel
 def test_the_kernel_names_the_finisher_it_was_compiled_with():
     """A change of dual_active_set.py must also change numba_kernel.py (numba's cache key)."""
     import hashlib

@@ -87,6 +87,7 @@ def backends():
     return out
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize('backend', ['numba', 'numpy'])
 def test_fig6_closed_loop_is_bitwise_the_stored_one(backend, monkeypatch):
     if backend not in backends():

@@ -224,6 +224,7 @@ def test_batch_of_box_only_problems():
         assert np.max(np.abs(batch.z[i] - osqp_ref(qp).z)) <= Z_TOL
 
 
+@pytest.mark.kernel
 def test_infeasible_problem_is_reported_with_a_finite_best_iterate():
     # Rows z1 <= -1 and -z1 <= -1 contradict each other.
     h = np.eye(2)
@@ -314,6 +315,7 @@ def test_get_solver():
         get_solver('cvxpy')
 
 
+@pytest.mark.processes
 def test_core_imports_numpy_only():
     code = ('import sys, rmpc_controller.core.solver.pdnn, rmpc_controller.core.solver.result, '
             'rmpc_controller.core.solver.osqp_reference\n'
@@ -429,6 +431,7 @@ def test_accepts_none_and_scalar_bounds_and_empty_rows():
     assert solve_qp(h_sym, c, None, None, None, None).converged
 
 
+@pytest.mark.slow
 def test_unchecked_path_gives_the_same_results_as_the_checked_one():
     """check=False (the controller's trusted path) returns exactly the checked results."""
     rng = np.random.default_rng(42)
@@ -585,6 +588,7 @@ def test_pdnn_backends_share_constants_and_do_not_import_each_other():
     assert any(i == ':tuning' for i in imported('pdnn.py'))
 
 
+@pytest.mark.kernel
 @pytest.mark.skipif(importlib.util.find_spec('numba') is None, reason='numba missing')
 @pytest.mark.parametrize('step', ['fixed', 'adaptive', 'switch'])
 def test_backends_agree_step_by_step_without_anderson(step):
@@ -623,6 +627,7 @@ def test_polish_releases_a_box_bound_just_beyond_an_active_row(backend):
     assert ref.z[0] > d['z_min'][0] + 1e-5
 
 
+@pytest.mark.kernel
 def test_independent_rows_take_the_active_rows_in_the_stable_order_of_w():
     """The kernel sorts only the active rows; the rows it keeps are numpy's.
 
@@ -668,6 +673,7 @@ def _arrowhead(rng, nd, ns):
     return h + np.abs(h).sum(1).max() * np.eye(n)     # diagonally dominant: SPD
 
 
+@pytest.mark.kernel
 def test_polish_without_active_rows_is_the_cholesky_solution_of_h_ff():
     """A set without active rows: H_ff z_f = -c_f - H_fx z_x by Cholesky.
 
@@ -726,6 +732,7 @@ def test_polish_without_active_rows_is_the_cholesky_solution_of_h_ff():
     np.testing.assert_allclose(np.triu(a).T @ np.triu(a), g, rtol=1e-12, atol=1e-12)
 
 
+@pytest.mark.kernel
 def test_polish_at_a_vertex_solves_with_the_active_rows_alone():
     """As many active rows as free variables: B z_f = b_a - E_ax z_x, B^T y = H z + c.
 
@@ -814,6 +821,8 @@ def test_backends_define_and_run_the_same_phases_in_the_same_order():
     assert calls(ker['solve_one'], '') == list(PHASES)
 
 
+@pytest.mark.slow
+@pytest.mark.kernel
 @pytest.mark.skipif(importlib.util.find_spec('numba') is None, reason='numba missing')
 @pytest.mark.parametrize('step', ['switch', 'adaptive', 'fixed'])
 def test_backends_agree_phase_by_phase(step, monkeypatch):
@@ -979,6 +988,7 @@ def _random_failures(indices, backend):
     return bad
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize('backend', ['numpy', 'numba'])
 def test_the_finisher_solves_or_certifies_where_the_network_stalls(backend):
     if backend == 'numba' and importlib.util.find_spec('numba') is None:
@@ -986,6 +996,8 @@ def test_the_finisher_solves_or_certifies_where_the_network_stalls(backend):
     assert not _random_failures(FINISHED_RANDOM, backend)
 
 
+@pytest.mark.slow
+@pytest.mark.kernel
 @pytest.mark.skipif(importlib.util.find_spec('numba') is None, reason='numba missing')
 @pytest.mark.parametrize('index', [714, 87, 338])
 def test_backends_agree_on_the_finish_phase(index):
@@ -1026,6 +1038,8 @@ def test_backends_agree_on_the_finish_phase(index):
     np.testing.assert_allclose(y_out, out.y[0], rtol=0, atol=1e-9)
 
 
+@pytest.mark.slow
+@pytest.mark.kernel
 @pytest.mark.skipif(importlib.util.find_spec('numba') is None, reason='numba missing')
 @pytest.mark.parametrize('seed', [3, 4, 5])
 def test_backends_agree_on_the_warm_polish(seed):
@@ -1088,6 +1102,7 @@ def test_a_declined_warm_polish_leaves_the_solve_as_without_it(monkeypatch):
         np.testing.assert_array_equal(getattr(with_phase, name), getattr(without, name))
 
 
+@pytest.mark.kernel
 @pytest.mark.skipif(importlib.util.find_spec('numba') is None, reason='numba missing')
 def test_every_layout_and_write_flag_runs_the_one_compiled_driver():
     """C, Fortran, strided, broadcast and read-only batches run the drivers' one signature.
@@ -1125,6 +1140,10 @@ def test_every_layout_and_write_flag_runs_the_one_compiled_driver():
     assert kernel._driver(False).signatures == [kernel.signature()]
 
 
+@pytest.mark.slow
+@pytest.mark.processes
+@pytest.mark.build
+@pytest.mark.kernel
 def test_rmpc_compile_readies_both_drivers(tmp_path):
     """``rmpc_compile --json`` (the install step) compiles or loads the drivers, exit 0."""
     pytest.importorskip('numba')

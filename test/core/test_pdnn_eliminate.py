@@ -193,6 +193,7 @@ def test_settle_writes_the_clipped_minimisers_the_full_residual_and_what_next():
     assert st2.out[4][0] <= 1e-7
 
 
+@pytest.mark.kernel
 @pytest.mark.skipif(not HAS_NUMBA, reason='numba missing')
 def test_compiled_and_numpy_elimination_functions_agree():
     from rmpc_controller.core.solver import numba_kernel
@@ -217,6 +218,7 @@ def test_compiled_and_numpy_elimination_functions_agree():
 
 
 # ------------------------------------------------------------------ solves
+@pytest.mark.slow
 @pytest.mark.parametrize('backend', BACKENDS)
 def test_elimination_matches_osqp_on_paper_like_qps(backend):
     worst = 0.0
@@ -257,6 +259,7 @@ def test_rows_are_worked_on_only_when_needed(backend, monkeypatch):
     assert _dist(tight.z, ref.z) <= Z_TOL
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize('backend', BACKENDS)
 def test_elimination_on_and_off_and_polished_agree(backend):
     for seed in range(4):
@@ -286,6 +289,7 @@ def test_elimination_warm_started_from_the_solution_takes_one_round(backend, mon
     assert _dist(again.z, first.z) <= 1e-8
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize('backend', BACKENDS)
 def test_batched_elimination_agrees_with_single_solves(backend):
     # the problems of a batch share its rounds (rows 0 <= 1 pad the ones with fewer working
@@ -300,6 +304,7 @@ def test_batched_elimination_agrees_with_single_solves(backend):
         assert batch.residual[i] <= 1e-9
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize('backend', BACKENDS)
 def test_trusted_solver_with_elimination_equals_solve_qp(backend):
     qps = [separable_qp(400 + s) for s in range(3)]
@@ -357,6 +362,7 @@ def test_eliminate_option_is_validated():
         trusted_solver(eliminate=True)
 
 
+@pytest.mark.kernel
 @pytest.mark.skipif(not HAS_NUMBA, reason='numba missing')
 def test_qps_without_separable_variables_go_straight_into_the_kernel():
     # the network's runner (reuse: one result overwritten) for them, new results otherwise
@@ -377,6 +383,7 @@ def test_qps_without_separable_variables_go_straight_into_the_kernel():
     assert solve(*sep) is not solve(*sep)
 
 
+@pytest.mark.kernel
 @pytest.mark.skipif(not HAS_NUMBA, reason='numba missing')
 def test_trusted_elimination_reads_h_as_passed_and_equals_the_checked_path():
     # H off its symmetry by rounding and a z-only warm start: the trusted path reads

@@ -130,6 +130,7 @@ def test_pdnn_at_its_cap_falls_back_and_stays_in_bounds():
     assert all(np.isfinite(r.v).all() for r in recs)
 
 
+@pytest.mark.slow
 def test_rearm_restarts_the_excitation_after_a_push():
     cfg = ControllerConfig(solver='osqp', excitation='clock')
     ctrl, _, pose = closed_loop(cfg, [[1.0, -1.0, -1.5]], 200)
@@ -140,6 +141,7 @@ def test_rearm_restarts_the_excitation_after_a_push():
     assert abs(rec.lam[0]) == pytest.approx(0.75 * 0.4, rel=0.01)
 
 
+@pytest.mark.slow
 def test_disturbance_trigger_holds_a_robot_pushed_around_near_the_goal():
     # The sim's uniform disturbance (|d| <= 0.05 on x1, xi1, xi2 each tick), 24 robots in
     # lockstep from fig6's start, 40 s: with the prediction-error trigger on, the excitation
@@ -159,6 +161,7 @@ def test_disturbance_trigger_holds_a_robot_pushed_around_near_the_goal():
     assert np.median(final[0.01]) < 0.5 * np.median(final[0.0])
 
 
+@pytest.mark.slow
 def test_disturbance_trigger_leaves_an_undisturbed_approach_alone():
     on = ControllerConfig(solver='osqp', excitation='clock', rearm_prediction_error=0.01)
     ctrl, recs, pose = closed_loop(on, [[3.0, 2.0, 0.0]], 200)
@@ -214,6 +217,7 @@ def test_an_osqp_controller_ignores_the_pdnn_backend_variable(monkeypatch):
         RMPC(ControllerConfig(solver='pdnn')).step(np.array([[1.0, 1.0, 0.0]]))
 
 
+@pytest.mark.kernel
 def test_each_subsystem_keeps_its_own_reused_pdnn_result():
     """RMPC solves each subsystem with its own solver, whose one result is reused per tick.
 

@@ -35,6 +35,7 @@ def test_paper_experiments_settle_within_20_s(name):
     assert s['pdnn_not_converged'] == 0 and s['fallbacks'] == 0
 
 
+@pytest.mark.slow
 def test_the_papers_scheme_as_written_does_not_converge():
     """Fig. 6 with the paper's formulation parks the robot with a lateral offset."""
     sc = SCEN['fig6']
@@ -45,6 +46,7 @@ def test_the_papers_scheme_as_written_does_not_converge():
     assert res['dist'][0] > 0.5
 
 
+@pytest.mark.slow
 def test_pdnn_agrees_with_osqp_on_closed_loop_qps_of_all_modes():
     """PDNN vs OSQP on >= 1000 QPs recorded from closed loops in the three modes.
 
@@ -72,12 +74,14 @@ def test_pdnn_agrees_with_osqp_on_closed_loop_qps_of_all_modes():
     assert worst <= 1e-5
 
 
+@pytest.mark.slow
 def test_osqp_backend_gives_the_same_closed_loop():
     a = run('fig7', duration=15.0, solver='pdnn')
     b = run('fig7', duration=15.0, solver='osqp')
     assert np.abs(a['poses'] - b['poses']).max() < 1e-4
 
 
+@pytest.mark.slow
 def test_tightened_mode_under_uniform_disturbance_keeps_state_bounds():
     sc = SCEN['fig6']
     cfg = shipped('rob1', robust='tightened', solver='osqp')
@@ -87,6 +91,7 @@ def test_tightened_mode_under_uniform_disturbance_keeps_state_bounds():
     assert res['stats']['plan_violations'][0] == 0
 
 
+@pytest.mark.slow
 def test_cli_json_and_plot(tmp_path, capsys):
     png = tmp_path / 'fig9.png'
     assert sim_cli.main(['--scenario', 'fig9', '--duration', '15', '--solver', 'osqp',
@@ -100,6 +105,7 @@ def test_cli_json_and_plot(tmp_path, capsys):
     assert png.stat().st_size > 20000
 
 
+@pytest.mark.slow
 def test_cli_random_starts(capsys):
     assert sim_cli.main(['--random-starts', '4', '--seed', '2', '--duration', '50',
                          '--json']) == 0
@@ -108,6 +114,7 @@ def test_cli_random_starts(capsys):
     assert out['constraint_violations'] == 0
 
 
+@pytest.mark.slow
 def test_cli_runs_repeats_the_scenario_with_independent_disturbances(capsys):
     assert sim_cli.main(['--scenario', 'fig9', '--runs', '6', '--duration', '20',
                          '--disturbance', 'uniform', '--robust', 'tightened', '--solver',
@@ -215,6 +222,7 @@ def test_noise_sets_the_simulated_disturbance_not_the_controllers_bound(capsys):
     assert '--noise needs --disturbance uniform' in capsys.readouterr().err
 
 
+@pytest.mark.slow
 def test_polar_baseline_settles_fig6_with_the_same_fields(capsys):
     assert sim_cli.main(['--scenario', 'fig6', '--json']) == 0
     rmpc = json.loads(capsys.readouterr().out)
@@ -228,6 +236,7 @@ def test_polar_baseline_settles_fig6_with_the_same_fields(capsys):
     assert polar['solver'] is None and polar['constraint_violations'] == 0
 
 
+@pytest.mark.slow
 def test_hold_fractions_from_the_poses():
     cfg = shipped('rob1', solver='osqp')
     starts = np.repeat([[0.06, 0.03, 0.08]], 4, axis=0)

@@ -206,6 +206,7 @@ def test_nan_and_inf_twists_are_rejected_and_counted(rig):
     assert base._cmd == (0.1, 0.0)
 
 
+@pytest.mark.slow
 def test_10s_drive_odometry_matches_plant(rig):
     # The loop runs faster than real time, the heartbeat supervision on the wall clock: a
     # stall of the loaded CI machine beyond the FAST timeouts (0.2-0.3 s) made both drives

@@ -146,6 +146,7 @@ if loaded:
 """
 
 
+@pytest.mark.processes
 @pytest.mark.parametrize('module, forbidden', [
     (m, forbidden) for package, forbidden in NOT_LOADED.items() for m in _modules(package)])
 def test_module_loads_no_forbidden_third_party_module(module, forbidden):

@@ -4,9 +4,12 @@ from pathlib import Path
 import subprocess
 import sys
 
+import pytest
+
 REPO = Path(__file__).resolve().parents[2]
 
 
+@pytest.mark.processes
 def test_ruff_check_passes():
     proc = subprocess.run(
         [

@@ -55,6 +55,7 @@ def drive(h, pub, seconds, v=0.3, w=0.0):
         h.spin(0.02)
 
 
+@pytest.mark.slow
 def test_transitions_leave_the_drives_in_their_cia402_states(h):
     bridge = h.start_bridge(autostart=False)
     pub = h.probe.create_publisher(Twist, f'{h.ns}/cmd_vel', 10)
@@ -94,6 +95,7 @@ def test_transitions_leave_the_drives_in_their_cia402_states(h):
     assert [d.nmt_state for d in h.sim.drives] == ['STOPPED'] * 2
 
 
+@pytest.mark.slow
 def test_e_stop_quick_stops_and_holds_until_released_and_enabled(h):
     bridge = h.start_bridge()
     pub = h.probe.create_publisher(Twist, f'{h.ns}/cmd_vel', 10)
@@ -132,6 +134,7 @@ def test_e_stop_quick_stops_and_holds_until_released_and_enabled(h):
     print(f'\ne-stop: zero wheel command {t_zero * 1e3:.0f} ms after the message')
 
 
+@pytest.mark.slow
 def test_a_silent_e_stop_with_a_timeout_stops_the_robot(h):
     bridge = h.start_bridge(e_stop_timeout=0.3)
     pub = h.probe.create_publisher(Twist, f'{h.ns}/cmd_vel', 10)

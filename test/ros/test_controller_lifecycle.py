@@ -146,6 +146,8 @@ def test_unicycle_sim_publishes_its_prefixed_odom_tf():
         rclpy.try_shutdown(context=ctx)
 
 
+@pytest.mark.slow
+@pytest.mark.processes
 @pytest.mark.parametrize('tf', [True, False], ids=['tf_on', 'tf_off'])
 def test_without_tf2_msgs_a_node_with_the_tf_on_refuses_to_start(tmp_path, tf):
     code = ('import sys; sys.modules["tf2_msgs"] = None\n'   # import tf2_msgs now fails

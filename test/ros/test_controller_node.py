@@ -42,6 +42,7 @@ def pose_error(h, goal):
     return math.hypot(dx, dy), abs(dth)
 
 
+@pytest.mark.slow
 def test_reaches_the_fig6_goal_with_the_rob1_parameter_file(harness_factory):
     h = harness_factory(start=(3.0, 2.0, 0.0), params_file=REPO / 'config' / 'rob1.yaml')
     h.send_goal(0.0, 0.0, 0.0)
@@ -66,6 +67,7 @@ def test_reaches_the_fig6_goal_with_the_rob1_parameter_file(harness_factory):
     assert h.ctrl.get_parameter('xy_goal_tolerance').value == pytest.approx(0.05)
 
 
+@pytest.mark.slow
 def test_goal_away_from_the_origin_with_a_heading(harness_factory):
     h = harness_factory(start=(0.5, 0.2, 0.3))
     goal = (2.0, -1.0, 1.2)
@@ -75,6 +77,7 @@ def test_goal_away_from_the_origin_with_a_heading(harness_factory):
     assert dist <= 0.08 and yaw <= 0.08
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize('start, goal', [
     ((2.5, -2.0, -1.0), (0.5, 0.5, 1.5)),     # parked 0.9 m beside it with the clock law
     ((1.0, 1.0, 0.0), (-0.5, 1.0, 0.0)),      # straight behind the robot

@@ -19,6 +19,7 @@ from rclpy.qos import qos_profile_sensor_data
 from rmpc_controller.ros.controller_node import RmpcNode
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize('override', [False, True], ids=['reliable', 'best_effort'])
 def test_best_effort_odometry_needs_and_gets_the_override(override):
     ns = f'/q{uuid.uuid4().hex[:8]}'

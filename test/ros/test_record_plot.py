@@ -114,6 +114,7 @@ def ns():
     return f'/rec{uuid.uuid4().hex[:8]}'
 
 
+@pytest.mark.slow
 def test_recorder_writes_what_it_receives_and_rmpc_plot_renders_it(tmp_path, ns):
     pub = Publisher(ns)
     bag = tmp_path / 'bag'
@@ -147,6 +148,7 @@ def test_recorder_writes_what_it_receives_and_rmpc_plot_renders_it(tmp_path, ns)
     assert set(DEBUG_FIELDS) <= set(run['debug'])
 
 
+@pytest.mark.slow
 def test_rmpc_plot_reads_a_sqlite3_bag(tmp_path):
     ts = bagio.typestore()
     bag = tmp_path / 'sqlite_bag'
@@ -171,6 +173,8 @@ def test_rmpc_plot_reads_a_sqlite3_bag(tmp_path):
     assert len(run['cmd']['t']) == 50 and run['odom']['t'][0] == pytest.approx(0.0)
 
 
+@pytest.mark.slow
+@pytest.mark.processes
 def test_a_recorder_killed_mid_run_leaves_a_readable_bag(tmp_path, ns):
     bag = tmp_path / 'killed'
     topics = [f'{ns}/odom', f'{ns}/cmd_vel', f'{ns}/goal_pose', f'{ns}/rmpc_node/debug']

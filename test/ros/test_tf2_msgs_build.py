@@ -14,6 +14,7 @@ os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
 os.environ.setdefault('ROS_DOMAIN_ID', str(1 + os.getpid() % 100))
 
 from geometry_msgs.msg import TransformStamped  # noqa: E402
+import pytest  # noqa: E402
 import rclpy  # noqa: E402
 from rclpy.executors import SingleThreadedExecutor  # noqa: E402
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy  # noqa: E402
@@ -127,6 +128,7 @@ rclpy.shutdown()
 """
 
 
+@pytest.mark.processes
 def test_tfmessage_from_this_process_to_a_subprocess():
     """A subprocess with this environment imports tf2_msgs and receives the message."""
     import subprocess

@@ -19,6 +19,7 @@ import pytest
 REPO = Path(__file__).resolve().parents[2]
 PKG = 'rmpc_controller'
 SKIP_DIRS = {'.git', '.venv', '__pycache__', '.pytest_cache', '.ruff_cache'}
+pytestmark = [pytest.mark.build, pytest.mark.processes, pytest.mark.slow]
 
 
 def snapshot(root):

@@ -25,6 +25,7 @@ from rmpc_controller.tools.procstack import NodeProcess  # noqa: E402
 
 REPO = Path(__file__).resolve().parents[2]
 ROB1 = REPO / 'config' / 'rob1.yaml'
+pytestmark = pytest.mark.processes
 
 
 class Watcher:
@@ -81,6 +82,7 @@ def domain_id():
     return 101 + os.getpid() % 100
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize('sig', [signal.SIGINT, signal.SIGTERM], ids=['SIGINT', 'SIGTERM'])
 def test_signal_mid_drive_leaves_a_zero_twist_and_exits_0(tmp_path, domain_id, sig):
     sim = NodeProcess('rmpc_unicycle_sim', [], tmp_path / 'sim.log', domain_id,

@@ -15,6 +15,7 @@ import time
 os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
 
 import can  # noqa: E402
+import pytest  # noqa: E402
 
 from rmpc_controller.drive.bus import open_bus  # noqa: E402
 from rmpc_controller.tools.faults import rows, standstill_time, zero_command_time  # noqa: E402
@@ -31,6 +32,8 @@ def _drain(bus, seconds):
     return out
 
 
+@pytest.mark.slow
+@pytest.mark.processes
 def test_frames_cross_processes_and_the_server_loses_them_on_request(tmp_path):
     srv = CanServer(tmp_path / 'srv.log', channel='t')
     a, b = open_bus('remote', srv.url, 0), open_bus('remote', srv.url, 0)
@@ -56,6 +59,7 @@ def test_frames_cross_processes_and_the_server_loses_them_on_request(tmp_path):
         srv.close()
 
 
+@pytest.mark.processes
 def test_periodic_frames_stop_when_their_sender_process_dies(tmp_path):
     # python-can-remote would run periodic frames on the server; a killed bridge's
     # heartbeat would go on and the drives would never stop by their consumer heartbeat
@@ -113,6 +117,8 @@ def test_the_fault_matrix_has_the_issue_rows():
         assert need in names
 
 
+@pytest.mark.slow
+@pytest.mark.processes
 def test_fig6_with_every_node_its_own_process_reaches_the_goal(tmp_path):
     from rmpc_controller.tools.demo import run
     s = run('fig6', out=tmp_path / 'run', duration=60.0, progress=False, processes=True)
@@ -143,6 +149,7 @@ def test_the_readme_table_of_a_result():
     assert '1 of 1 passed.' in out
 
 
+@pytest.mark.processes
 def test_the_stall_monitor_sees_a_machine_that_stood_still():
     import os
     import signal
@@ -205,6 +212,8 @@ def _hold_the_gil(sniff, loop):
     return frames, t0, held
 
 
+@pytest.mark.slow
+@pytest.mark.processes
 def test_the_can_loop_keeps_sync_and_heartbeat_while_the_node_process_holds_the_gil(tmp_path):
     """The bridge's CAN loop is a process of its own (drive/can_process.py).
 
@@ -249,6 +258,8 @@ def test_the_can_loop_keeps_sync_and_heartbeat_while_the_node_process_holds_the_
         srv.close()
 
 
+@pytest.mark.slow
+@pytest.mark.processes
 def test_the_simulated_drives_go_on_while_the_simulator_node_holds_the_gil(tmp_path):
     """rmpc_drive_sim's drives and plant are a process of their own (sim/sim_process.py).
 

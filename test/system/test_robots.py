@@ -28,6 +28,7 @@ from rmpc_controller.tools.procstack import NodeProcess
 REPO = Path(__file__).resolve().parents[2]
 
 
+@pytest.mark.slow
 def test_two_robots_reach_their_own_goals_and_never_touch_each_others_topics(
         tmp_path, relaxed_heartbeats):
     result = demo.run_robots(2, 'fig7', start=(1.0, 0.5, 0.3), goal=(0.2, -0.1, 0.1),
@@ -88,6 +89,8 @@ def _same(a, b) -> bool:
     return a == b
 
 
+@pytest.mark.slow
+@pytest.mark.processes
 @pytest.mark.parametrize('robot', ['rob1', 'rob2'])
 def test_nodes_under_a_namespace_get_the_robot_files_parameters(tmp_path, robot):
     """As ``ros2 run rmpc_controller <node> --ros-args -r __ns:=/robN --params-file ...``."""
@@ -122,6 +125,7 @@ def test_nodes_under_a_namespace_get_the_robot_files_parameters(tmp_path, robot)
             proc.stop()
 
 
+@pytest.mark.processes
 def test_a_parameter_file_that_gives_the_node_nothing_is_named_in_a_warning(tmp_path):
     domain = 151 + os.getpid() % 80
     bare = tmp_path / 'bare.yaml'   # keyed by the bare node name: no match under /rob1
