@@ -17,7 +17,7 @@ import sys
 
 import pytest
 
-REPO = Path(__file__).resolve().parents[1]
+REPO = Path(__file__).resolve().parents[2]
 PKG = REPO / 'rmpc_controller'
 
 #: package -> the packages of rmpc_controller its modules may import (besides itself)
@@ -149,6 +149,7 @@ if loaded:
 """
 
 
+@pytest.mark.processes
 @pytest.mark.parametrize('module, forbidden', [
     (m, forbidden) for package, forbidden in NOT_LOADED.items() for m in _modules(package)])
 def test_module_loads_no_forbidden_third_party_module(module, forbidden):

@@ -23,7 +23,7 @@ from rmpc_controller.drive.elmo import DriveStartupError
 from rmpc_controller.drive.od import build_object_dictionary, load_object_dictionary
 from rmpc_controller.sim.plant import SimulatedBase, wait_until
 
-REPO = Path(__file__).resolve().parents[1]
+REPO = Path(__file__).resolve().parents[2]
 ELMO_EDS = REPO.parent / 'shared' / 'data' / 'elmo_gold.eds'
 
 FAST = dict(can_interface='virtual', sync_period=0.01, tpdo_timeout=0.009,
@@ -206,6 +206,7 @@ def test_nan_and_inf_twists_are_rejected_and_counted(rig):
     assert base._cmd == (0.1, 0.0)
 
 
+@pytest.mark.slow
 def test_10s_drive_odometry_matches_plant(rig):
     # The loop runs faster than real time, the heartbeat supervision on the wall clock: a
     # stall of the loaded CI machine beyond the FAST timeouts (0.2-0.3 s) made both drives
@@ -531,6 +532,7 @@ def test_tpdos_of_the_wrong_length_are_counted_and_dropped_like_missing_ones(rig
     assert base.targets == (0, 0)
 
 
+@pytest.mark.slow
 def test_frames_of_other_devices_are_counted_and_another_master_is_a_fault(rig):
     """Every unexpected frame is counted by kind; a second master's SYNC, NMT or RPDO stops."""
     import random

@@ -20,7 +20,7 @@ from rmpc_controller.ros import conversions as conv_mod  # noqa: E402
 from rmpc_controller.ros.controller_node import DEBUG_FIELDS, RmpcNode  # noqa: E402
 from rmpc_controller.ros.lockstep import Lockstep as Harness  # noqa: E402
 
-REPO = Path(__file__).resolve().parents[1]
+REPO = Path(__file__).resolve().parents[2]
 
 
 @pytest.fixture
@@ -42,6 +42,7 @@ def pose_error(h, goal):
     return math.hypot(dx, dy), abs(dth)
 
 
+@pytest.mark.slow
 def test_reaches_the_fig6_goal_with_the_rob1_parameter_file(harness_factory):
     h = harness_factory(start=(3.0, 2.0, 0.0), params_file=REPO / 'config' / 'rob1.yaml')
     h.send_goal(0.0, 0.0, 0.0)
@@ -66,6 +67,7 @@ def test_reaches_the_fig6_goal_with_the_rob1_parameter_file(harness_factory):
     assert h.ctrl.get_parameter('xy_goal_tolerance').value == pytest.approx(0.05)
 
 
+@pytest.mark.slow
 def test_goal_away_from_the_origin_with_a_heading(harness_factory):
     h = harness_factory(start=(0.5, 0.2, 0.3))
     goal = (2.0, -1.0, 1.2)
@@ -75,6 +77,7 @@ def test_goal_away_from_the_origin_with_a_heading(harness_factory):
     assert dist <= 0.08 and yaw <= 0.08
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize('start, goal', [
     ((2.5, -2.0, -1.0), (0.5, 0.5, 1.5)),     # parked 0.9 m beside it with the clock law
     ((1.0, 1.0, 0.0), (-0.5, 1.0, 0.0)),      # straight behind the robot
@@ -280,6 +283,7 @@ def _odom_at(h, pose, stamp):
         h.ctrl.counters[k] for k in ('rejected_odom_old', 'rejected_odom_future')) > got)
 
 
+@pytest.mark.slow
 def test_odometry_out_of_order_or_from_the_future_is_rejected_and_counted(harness_factory):
     h = harness_factory(start=(1.0, 0.5, 0.0))
     h.send_goal(0.0, 0.0, 0.0)
@@ -293,6 +297,7 @@ def test_odometry_out_of_order_or_from_the_future_is_rejected_and_counted(harnes
     assert h.run(30.0, until=lambda: h.ctrl.counters['goals_reached'] == 1)
 
 
+@pytest.mark.slow
 def test_an_odometry_jump_stops_the_robot_and_drops_the_goal(harness_factory):
     h = harness_factory(start=(2.0, 1.0, 0.0))
     h.send_goal(0.0, 0.0, 0.0)
@@ -327,6 +332,7 @@ def test_an_odometry_jump_stops_the_robot_and_drops_the_goal(harness_factory):
     assert h.ctrl.counters['odometry_jumps'] == 3
 
 
+@pytest.mark.slow
 def test_the_clock_going_back_stops_resets_and_takes_a_new_goal(harness_factory):
     h = harness_factory(start=(1.5, -1.0, 0.5))
     h.send_goal(0.0, 0.0, 0.0)
