@@ -162,6 +162,12 @@ def _restart(key: str) -> Callable[[Run], None]:
     def f(run: Run) -> None:
         if key == 'record':   # a new bag beside the killed one
             run.extra['killed_bag'] = run.plan.bag
+        if key == 'bridge':
+            # a respawned bridge's odometry starts again at the origin, where the robot now
+            # stands: the operator's goal is the same place, in that new odometry frame
+            from rmpc_controller.core.chained import pose_error
+            truth = run.stack.sim.true_pose()
+            run.extra['goal_odom'] = pose_error(run.plan.goal_odom, truth)
         run.stack.start(key, run.stack.restart_files(key))
         run.stack.wait_connected(key)
     return f
@@ -242,6 +248,20 @@ def _counter(name: str, node: str = 'ctrl') -> Callable[[Run], str]:
         run.extra[name] = n
         return '' if n > 0 else f'{name} is 0: the fault was not seen'
     return f
+
+
+#: [m] how far from the true goal a row may end (the odometry's drift is a few cm)
+TRUE_GOAL_TOL = 0.25
+
+
+def _jump_and_true_goal(run: Run) -> str:
+    """Check that the odometry jump was seen and the robot ended at the true goal."""
+    why = _counter('odometry_jumps')(run)
+    dist = run.extra.get('true_final', [math.inf])[0]
+    if dist > TRUE_GOAL_TOL:
+        why = (why + '; ' if why else '') + (f'the robot ended {dist:.2f} m from the true '
+                                             f'goal (> {TRUE_GOAL_TOL} m)')
+    return why
 
 
 def _rejected_param(run: Run) -> str:
@@ -334,8 +354,10 @@ def rows() -> list[Fault]:
         Fault('drive_fault_emcy_right', _sim_fault('right', 'emcy'), _sim_fault('right', '')),
         Fault('drive_heartbeat_loss_left', _sim_fault('left', 'mute'), _sim_fault('left', ''),
               limit=hb),
+        # the respawned bridge's odometry restarts at zero: rmpc_node drops the goal of the
+        # old frame (odometry_jump), the goal is sent again in the new one
         Fault('bridge_sigkill', _kill('bridge'), _restart('bridge'), limit=consumer,
-              killed=('bridge',)),
+              killed=('bridge',), check=_jump_and_true_goal),
         Fault('controller_sigkill', _kill('ctrl'), _restart('ctrl'), limit=cmd_to,
               recover='goal', killed=('ctrl',)),
         Fault('recorder_sigkill', _kill('record'), _restart('record'), stops=False,
@@ -392,7 +414,7 @@ def _recover(run: Run, how: str) -> None:
         stack.trigger('rmpc_can_bridge/enable')
         stack.wait(lambda: stack.bridge.enabled, 15.0, 'the drives enabled again')
     if how in ('reset', 'goal'):
-        stack.send_goal(run.plan.goal_odom)
+        stack.send_goal(run.extra.get('goal_odom', run.plan.goal_odom))
 
 
 def _wait_goal(stack, deadline: float, hold: float) -> bool:
@@ -429,6 +451,9 @@ def _drive_row(f: Fault, run: Run, at: float, duration: float) -> dict[str, Any]
     if stack.bridge.faults:
         reaction = '; '.join(stack.bridge.faults)
     time.sleep(0.3)
+    from rmpc_controller.core.chained import pose_error
+    err = pose_error(stack.sim.true_pose(), run.plan.goal_odom)   # the plant's own frame
+    run.extra['true_final'] = [round(math.hypot(err[0], err[1]), 3), round(abs(err[2]), 3)]
     return {'reaction': reaction, 'goal_reached': reached, 't_clear': t_clear,
             'faults_before': faults_before}
 
