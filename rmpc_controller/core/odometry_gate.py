@@ -9,8 +9,10 @@ last one it accepted:
 - ``'future'``: stamped more than ``timeout`` after the receiver's clock: rejected;
 - ``'jump'``: the pose moved farther, or turned more, than the robot can in the time between
   the stamps (``slack`` times ``v_max`` and ``omega_max``, plus ``margin_m`` and
-  ``margin_rad`` for the odometry's own noise): accepted as the new reference, and the
-  receiver is to stop and drop its goal;
+  ``margin_rad`` for the odometry's own noise), or it is back at the origin exactly from
+  farther than ``margin_m`` (a reset: a respawned bridge after a gap in which the bound alone
+  would allow it): accepted as the new reference, and the receiver is to stop and drop its
+  goal;
 - ``'ok'``.
 
 A message without a stamp (zero) is taken at its receive time.  Times are seconds.
@@ -59,7 +61,8 @@ class OdometryGate:
             dt = t - self.last_stamp
             dist = math.hypot(pose[0] - self.last_pose[0], pose[1] - self.last_pose[1])
             turn = abs(float(wrap_angle(pose[2] - self.last_pose[2])))
-            if dist > self.slack * self.v_max * dt + self.margin_m or \
+            reset = not np.any(pose) and np.any(np.abs(self.last_pose[:2]) > self.margin_m)
+            if reset or dist > self.slack * self.v_max * dt + self.margin_m or \
                     turn > self.slack * self.omega_max * dt + self.margin_rad:
                 verdict = 'jump'
                 self.last_jump = (dist, turn, dt)

@@ -68,5 +68,10 @@ def test_odometry_gate_orders_stamps_and_bounds_the_motion():
     assert gate.check(10.5, np.array([0.0, 0.0, 0.3]), now=10.5) == 'jump'     # a turn
     # a long silence allows a long way; unstamped messages are taken at their receive time
     assert gate.check(0.0, np.array([1.0, 0.0, 0.3]), now=12.0) == 'ok'
+    # ... but not a reset to the origin exactly (a respawned bridge after its restart)
+    assert gate.check(20.0, np.zeros(3), now=20.0) == 'jump'
+    assert gate.check(25.0, np.array([0.0, 0.0, 0.0]), now=25.0) == 'ok'   # and standing there
+    assert gate.check(30.0, np.array([0.03, 0.0, 0.0]), now=30.0) == 'ok'
+    assert gate.check(35.0, np.zeros(3), now=35.0) == 'ok'   # from within the margin: noise
     gate.reset()
     assert gate.check(1.0, np.array([5.0, 5.0, 0.0]), now=1.0) == 'ok'         # clock reset
