@@ -33,8 +33,9 @@
     sync_period: 0.01
     tpdo_timeout: 0.004
     max_missed_tpdo: 10
-    master_heartbeat_period: 0.1
-    drive_heartbeat_period: 0.1
+    # heartbeats at 20 Hz: the 0.35 s timeouts need 6 lost in a row (README, fault matrix)
+    master_heartbeat_period: 0.05
+    drive_heartbeat_period: 0.05
     drive_heartbeat_timeout: 0.35
     consumer_heartbeat_time: 0.35
     cmd_vel_timeout: 0.5

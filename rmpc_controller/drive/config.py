@@ -62,9 +62,11 @@ class BridgeConfig(WheelGeometry, DriveLimits):
                              lo=0.0005, hi=1.0)
     max_missed_tpdo: int = _f(10, 'consecutive cycles without TPDOs before a stale-TPDO fault',
                               lo=1, hi=1000)
-    master_heartbeat_period: float = _f(0.1, 'master heartbeat producer period [s]',
+    # heartbeats at 20 Hz: a timeout of 0.35 s then needs 6 lost in a row (a frame loss of
+    # 10 %: 1e-6 a heartbeat), not 3 (1e-3 a heartbeat at 10 Hz, a trip every ~15 s)
+    master_heartbeat_period: float = _f(0.05, 'master heartbeat producer period [s]',
                                         lo=0.01, hi=10.0)
-    drive_heartbeat_period: float = _f(0.1, 'drive heartbeat producer time 0x1017 [s]',
+    drive_heartbeat_period: float = _f(0.05, 'drive heartbeat producer time 0x1017 [s]',
                                        lo=0.01, hi=10.0)
     drive_heartbeat_timeout: float = _f(0.35, 'master declares a drive lost after this [s]',
                                         lo=0.02, hi=30.0)

@@ -6,6 +6,10 @@
 while a loss fraction is set, each frame a client sends is dropped with that probability
 (for all receivers, as a frame destroyed on the wire). The fraction is set by lines on the
 server's stdin: ``drop 0.1`` / ``drop 0``. ``rmpc_faults`` uses it for its lost-frames row.
+
+The losses are seeded per COB-ID: the n-th frame of an id is lost or not whatever the other
+ids do and however the senders' threads interleave (``--seed``, default 0), so a run's loss
+pattern on each stream (the SYNC, each heartbeat, each TPDO) is the same every time.
 """
 
 from __future__ import annotations
@@ -25,14 +29,19 @@ class LossyVirtualBus(VirtualBus):
 
     drop = 0.0
     dropped = 0
-    _rng = random.Random(0)
+    seed = 0
+    _streams: dict[int, random.Random] = {}
     _lock = threading.Lock()
 
     def send(self, msg: can.Message, timeout: float | None = None) -> None:
         cls = LossyVirtualBus
         if cls.drop > 0.0:
             with cls._lock:
-                lost = cls._rng.random() < cls.drop
+                cob = msg.arbitration_id
+                rng = cls._streams.get(cob)
+                if rng is None:
+                    rng = cls._streams[cob] = random.Random(cls.seed * 0x1000 + cob)
+                lost = rng.random() < cls.drop
                 cls.dropped += lost
             if lost:
                 return
@@ -75,9 +84,11 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument('--channel', default='rmpc')
     p.add_argument('--host', default='127.0.0.1')
     p.add_argument('--port', type=int, required=True)
+    p.add_argument('--seed', type=int, default=0, help='seed of the loss pattern (default 0)')
     a = p.parse_args(argv)
     logging.basicConfig(format='%(asctime)-15s %(message)s', level=logging.INFO)
     bus_class = register()
+    bus_class.seed = a.seed
     threading.Thread(target=_control, args=(bus_class,), daemon=True).start()
     server = RemoteServer(a.host, a.port, channel=a.channel, interface=INTERFACE)
     try:

@@ -444,6 +444,13 @@ def _drive_row(f: Fault, run: Run, at: float, duration: float) -> dict[str, Any]
         f.clear(run)
     reaction = '; '.join(stack.bridge.faults) or stack.ctrl.state
     _recover(run, f.recover)
+    if f.recover == 'none':   # not expected to need one; an operator would recover anyway
+        time.sleep(0.5)
+        how = 'reset' if stack.bridge.faults else \
+            'goal' if stack.ctrl.state in ('stalled', 'odometry jump', 'clock reset') else ''
+        if how:
+            run.notes.append(f'recovered ({how}) from: {reaction}')
+            _recover(run, how)
     reached = _wait_goal(stack, t_goal + max(duration, f.run_for), 2.0)
     while reached and time.monotonic() < t_goal + f.run_for:   # and it stays so
         reached = not stack.bridge.faults and stack.ctrl.state not in ('stale', 'error')
