@@ -449,7 +449,7 @@ def _drive_row(f: Fault, run: Run, at: float, duration: float) -> dict[str, Any]
         how = 'reset' if stack.bridge.faults else \
             'goal' if stack.ctrl.state in ('stalled', 'odometry jump', 'clock reset') else ''
         if how:
-            run.notes.append(f'recovered ({how}) from: {reaction}')
+            run.extra['operator_recovery'] = f'{how} after: {reaction}'
             _recover(run, how)
     reached = _wait_goal(stack, t_goal + max(duration, f.run_for), 2.0)
     while reached and time.monotonic() < t_goal + f.run_for:   # and it stays so
@@ -517,6 +517,9 @@ def run_fault(f: Fault, out: Path, at: float = 3.0, duration: float = 60.0,
                             int(plan.bridge_params.get('master_node_id', 127)))
         res = _drive_row(f, run, at, duration)
         check = f.check(run) if f.check else ''
+        if not f.stops and run.extra.get('operator_recovery'):   # it must not have stopped
+            check = (check + '; ' if check else '') + 'the robot was stopped (recovered: ' + \
+                run.extra['operator_recovery'] + ')'
         if check:
             run.notes.append(check)
         meas = _measure(f, run, res)
