@@ -611,6 +611,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     p.add_argument('--at', type=float, default=3.0, help='fault this long after the goal [s]')
     p.add_argument('--duration', type=float, default=60.0, help='longest run per row [s]')
     p.add_argument('--json', action='store_true', help='print the JSON result only')
+    p.add_argument('--seed', type=int, default=0,
+                   help="seed of the road and of the lossy bus's loss pattern (default 0)")
     p.add_argument('--load-runs', type=int, default=1, metavar='K',
                    help='run the CPU-load row K times (the README quotes K = 5)')
     p.add_argument('--table', metavar='JSON', help="print the README's table of a saved "
@@ -634,7 +636,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         if not a.only or f.name in a.only:
             todo += [f] * (a.load_runs if f.burners else 1)
     for i, f in enumerate(todo):
-        r = run_fault(f, out / f'{i:02d}', a.at, a.duration)
+        r = run_fault(f, out / f'{i:02d}', a.at, a.duration, a.seed)
         results.append(r)
         if not a.json:
             tz = r['time_to_zero_command_s']

@@ -87,7 +87,7 @@ class CanServer:
     """python-can-remote's server on 127.0.0.1 serving one ``virtual`` channel."""
 
     def __init__(self, log: Path, channel: str = 'rmpc', port: int | None = None,
-                 timeout: float = 10.0) -> None:
+                 timeout: float = 10.0, seed: int = 0) -> None:
         self.port = port or free_port()
         self.channel = channel
         self.url = f'ws://127.0.0.1:{self.port}/'
@@ -95,7 +95,7 @@ class CanServer:
         self._log = open(log, 'wb')
         self.proc = subprocess.Popen(
             [sys.executable, '-m', 'rmpc_controller.tools.can_server', '--channel', channel,
-             '--host', '127.0.0.1', '--port', str(self.port)],
+             '--host', '127.0.0.1', '--port', str(self.port), '--seed', str(seed)],
             stdin=subprocess.PIPE, stdout=self._log, stderr=subprocess.STDOUT,
             start_new_session=True)
         deadline = time.monotonic() + timeout

@@ -204,7 +204,8 @@ class ProcStack:
         import rclpy
         self.plan = plan
         self.logs = plan.out / 'logs'
-        self.server = CanServer(self.logs / 'can_server.log', channel=plan.channel)
+        self.server = CanServer(self.logs / 'can_server.log', channel=plan.channel,
+                                seed=plan.seed)
         fifo_process(self.server.proc.pid, SIM_PRIORITY)
         self.procs: dict[str, NodeProcess] = {}
         self.remaps: dict[str, dict[str, str]] = {}  # node key -> topic remaps
