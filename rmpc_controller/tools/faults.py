@@ -231,6 +231,70 @@ def _publish_bad(what: str) -> Callable[[Run], None]:
     return f
 
 
+#: flood rows: what is published, at what rate [Hz], for how long [s]
+FLOOD_SECONDS = 10.0
+#: the flood rows' pass figures: the controller's tick period and the CAN SYNC period [ms]
+TICK_P99_MS, SYNC_P99_MS = 120.0, 11.0
+
+
+def _flood(what: str, rate: float) -> Callable[[Run], None]:
+    """Publish ``goal_pose`` (random valid goals, the true one last) or ``cmd_vel`` at ``rate``.
+
+    From a thread of the harness, for FLOOD_SECONDS; the rate reached is recorded (a Python
+    publisher on this machine may not reach 10 kHz: the figure says so).
+    """
+    def f(run: Run) -> None:
+        import random
+
+        from geometry_msgs.msg import Twist
+
+        from rmpc_controller.ros.conversions import pose_stamped_msg
+        stack, rng = run.stack, random.Random(run.plan.seed)
+        if what == 'goal':
+            from geometry_msgs.msg import PoseStamped
+            pub = stack.publisher(PoseStamped, 'goal_pose')
+            frame = stack.ctrl.odom_frame_id
+
+            def msg():
+                goal = [rng.uniform(-1, 1), rng.uniform(-1, 1), rng.uniform(-3, 3)]
+                return pose_stamped_msg(stack.node.get_clock().now().to_msg(), frame, goal)
+        else:
+            pub = stack.publisher(Twist, 'cmd_vel')
+
+            def msg():
+                twist = Twist()
+                twist.linear.x, twist.angular.z = rng.uniform(0, 0.2), rng.uniform(-0.2, 0.2)
+                return twist
+        n, t0 = 0, time.monotonic()
+        next_t = t0
+        while time.monotonic() - t0 < FLOOD_SECONDS:
+            pub.publish(msg())
+            n += 1
+            next_t += 1.0 / rate
+            delay = next_t - time.monotonic()
+            if delay > 0:
+                time.sleep(delay)
+        run.extra['flood'] = {'what': what, 'rate_hz_asked': rate, 'messages': n,
+                              'rate_hz_reached': round(n / (time.monotonic() - t0), 1)}
+        if what == 'goal':   # the last valid goal wins: the true one
+            stack.send_goal(run.extra.get('goal_odom', run.plan.goal_odom))
+    return f
+
+
+def _flood_check(run: Run) -> str:
+    """Check the tick and SYNC periods during a flood (p99 over the row's run)."""
+    ctrl, bridge = run.stack.watch.ctrl, run.stack.watch.bridge
+    tick = float(ctrl.get('tick_period_ms_p99', 'nan'))
+    sync = float(bridge.get('sync_period_ms_p99', 'nan'))
+    run.extra['flood_periods_ms'] = {'tick_p99': tick, 'sync_p99': sync}
+    bad = []
+    if not tick <= TICK_P99_MS:
+        bad.append(f'tick period p99 {tick:.1f} ms > {TICK_P99_MS:g} ms')
+    if not sync <= SYNC_P99_MS:
+        bad.append(f'SYNC period p99 {sync:.2f} ms > {SYNC_P99_MS:g} ms')
+    return '; '.join(bad)
+
+
 def _set_ctrl(values: dict[str, Any], expect_ok: bool = True) -> Callable[[Run], None]:
     def f(run: Run) -> None:
         ok, why = run.stack.set_parameters('rmpc_node', values)
@@ -393,6 +457,11 @@ def rows() -> list[Fault]:
         Fault('e_stop_topic_silent', _beat_stop(True), _beat_stop(False),
               limit=lambda r: E_STOP_TIMEOUT + 0.02 + _cfg(r, 'sync_period') + DDS_HOP,
               setup=_e_stop_setup(E_STOP_TIMEOUT), check=_e_stop_held),
+        # floods: the last valid goal wins; the bridge keeps its SYNC, the controller its tick
+        Fault('goal_pose_flood_1khz_10s', _flood('goal', 1000.0), None, hold=0.0,
+              stops=False, recover='none', check=_flood_check),
+        Fault('cmd_vel_flood_10khz_10s', _flood('cmd', 10000.0), None, hold=0.0,
+              stops=False, recover='none', check=_flood_check),
         Fault('cpu_load_2_burners_per_core', lambda r: None, None, stops=False,
               recover='none', burners=2 * (os.cpu_count() or 1), run_for=60.0),
     ]
