@@ -9,6 +9,7 @@ import pytest
 
 from rmpc_controller.core.config import ControllerConfig
 from rmpc_controller.core.solver import pdnn, tuning
+from rmpc_controller.core.solver.tuning import PdnnOptions
 from rmpc_controller.tools import bench
 
 sys.path.insert(0, str(__import__('pathlib').Path(__file__).resolve().parent))
@@ -100,8 +101,8 @@ def test_quick_json_structure(capsys):
 def test_backends_agree_to_rounding_without_anderson(kw):
     for n, m, seed in ((5, 40, 1), (10, 20, 2), (30, 120, 3)):
         qp = random_qp(n, m, seed)
-        a = pdnn.solve_qp(*qp, backend='numpy', **kw)
-        b = pdnn.solve_qp(*qp, backend='numba', **kw)
+        a = pdnn.solve_qp(*qp, backend='numpy', options=PdnnOptions(**kw))
+        b = pdnn.solve_qp(*qp, backend='numba', options=PdnnOptions(**kw))
         assert a.iterations == b.iterations and a.converged == b.converged
         np.testing.assert_allclose(b.z, a.z, rtol=0, atol=1e-11)
         np.testing.assert_allclose(b.y, a.y, rtol=0, atol=1e-11)
@@ -114,8 +115,8 @@ def test_backends_agree_within_the_documented_tolerance(kw):
     tol = kw.get('tol', 1e-9)
     for n, m, seed in ((5, 40, 11), (10, 20, 12), (30, 120, 13), (8, 0, 14)):
         qp = random_qp(n, m, seed)
-        a = pdnn.solve_qp(*qp, backend='numpy', **kw)
-        b = pdnn.solve_qp(*qp, backend='numba', **kw)
+        a = pdnn.solve_qp(*qp, backend='numpy', options=PdnnOptions(**kw))
+        b = pdnn.solve_qp(*qp, backend='numba', options=PdnnOptions(**kw))
         assert a.converged and b.converged
         assert a.residual <= tol and b.residual <= tol
         assert np.max(np.abs(a.z - b.z)) <= 100 * tol
@@ -137,12 +138,13 @@ def test_polish_matches_plain_network_and_cuts_iterations():
     for backend in ('numpy',) + (('numba',) if HAS_NUMBA else ()):
         for n, m, seed in ((10, 40, 21), (30, 120, 22)):
             qp = random_qp(n, m, seed)
-            plain = pdnn.solve_qp(*qp, polish=False, backend=backend)
-            pol = pdnn.solve_qp(*qp, polish=True, backend=backend)
+            plain = pdnn.solve_qp(*qp, backend=backend, options=PdnnOptions(polish=False))
+            pol = pdnn.solve_qp(*qp, backend=backend, options=PdnnOptions(polish=True))
             assert pol.converged and pol.residual <= 1e-9
             assert np.max(np.abs(pol.z - plain.z)) <= 1e-7
             assert pol.iterations < plain.iterations
-            warm = pdnn.solve_qp(*qp, polish=True, warm_start=pol.zeta, backend=backend)
+            warm = pdnn.solve_qp(*qp, warm_start=pol.zeta, backend=backend,
+                                 options=PdnnOptions(polish=True))
             assert warm.iterations == 0
 
 
@@ -156,20 +158,20 @@ def test_polish_newton_chain_solves_from_a_wrong_active_set(monkeypatch):
     for n, m, seed in ((10, 40, 21), (8, 30, 5), (20, 60, 7)):
         qp = random_qp(n, m, seed)
         ref = solve_qp_osqp(*qp, eps_abs=1e-10, eps_rel=1e-10)
-        chain = pdnn.solve_qp(*qp, polish=True, backend='numpy')
+        chain = pdnn.solve_qp(*qp, backend='numpy', options=PdnnOptions(polish=True))
         assert chain.converged and chain.iterations == 0
         assert np.max(np.abs(chain.z - ref.z)) <= 1e-7
         monkeypatch.setattr(tuning, 'POLISH_NEWTON', 0)
-        single = pdnn.solve_qp(*qp, polish=True, backend='numpy')
+        single = pdnn.solve_qp(*qp, backend='numpy', options=PdnnOptions(polish=True))
         assert single.converged and single.iterations > 0
         assert np.max(np.abs(single.z - ref.z)) <= 1e-7
         if HAS_NUMBA:
             from rmpc_controller.core.solver import numba_kernel
             monkeypatch.setattr(numba_kernel, 'CONSTANTS', numba_kernel.constants())
-            fast_single = pdnn.solve_qp(*qp, polish=True, backend='numba')
+            fast_single = pdnn.solve_qp(*qp, backend='numba', options=PdnnOptions(polish=True))
             assert fast_single.iterations == single.iterations
             monkeypatch.undo()
-            fast = pdnn.solve_qp(*qp, polish=True, backend='numba')
+            fast = pdnn.solve_qp(*qp, backend='numba', options=PdnnOptions(polish=True))
             assert fast.iterations == 0
             np.testing.assert_allclose(fast.z, chain.z, rtol=0, atol=1e-12)
         monkeypatch.undo()
@@ -193,11 +195,11 @@ def test_kernel_takes_the_constants_at_run_time(monkeypatch):
     # an argument instead, so a changed constant takes effect without recompiling.
     from rmpc_controller.core.solver import numba_kernel
     qp = random_qp(5, 40, 1)
-    base = pdnn.solve_qp(*qp, backend='numba', accel='none', polish=False)
+    base = pdnn.solve_qp(*qp, backend='numba', options=PdnnOptions(accel='none', polish=False))
     monkeypatch.setattr(tuning, 'RUIZ_ITERATIONS', 1)
     monkeypatch.setattr(numba_kernel, 'CONSTANTS', numba_kernel.constants())
-    ref = pdnn.solve_qp(*qp, backend='numpy', accel='none', polish=False)
-    fast = pdnn.solve_qp(*qp, backend='numba', accel='none', polish=False)
+    ref = pdnn.solve_qp(*qp, backend='numpy', options=PdnnOptions(accel='none', polish=False))
+    fast = pdnn.solve_qp(*qp, backend='numba', options=PdnnOptions(accel='none', polish=False))
     assert fast.iterations == ref.iterations != base.iterations
     np.testing.assert_allclose(fast.z, ref.z, rtol=0, atol=1e-11)
 

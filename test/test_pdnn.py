@@ -13,6 +13,7 @@ import pytest
 from rmpc_controller.core.solver.osqp_reference import OsqpSolver, solve_qp_osqp
 from rmpc_controller.core.solver.pdnn import get_solver, solve_qp
 from rmpc_controller.core.solver.result import QPError, QPResult, kkt_residual, validate_qp
+from rmpc_controller.core.solver.tuning import PdnnOptions
 
 REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 Z_TOL = 1e-6          # required agreement of z with OSQP (infinity norm)
@@ -80,7 +81,7 @@ def test_other_step_rules_and_scalings_match_osqp():
     for kw in (dict(step='adaptive'), dict(accel='none'),
                dict(step='adaptive', accel='none'), dict(scaling='none'),
                dict(memory=3)):
-        res = solve_qp(*qp, **kw)
+        res = solve_qp(*qp, options=PdnnOptions(**kw))
         assert res.converged, kw
         assert np.max(np.abs(res.z - ref.z)) <= Z_TOL, kw
 
@@ -182,8 +183,8 @@ def assert_batch_equals_single(batch, singles):
                                      polish=False), dict()])
 def test_batched_equals_single(kw):
     qps = [random_qp(10, 40, 200 + s) for s in range(10)]
-    batch = solve_qp(*stack(qps), **kw)
-    singles = [solve_qp(*qp, **kw) for qp in qps]
+    batch = solve_qp(*stack(qps), options=PdnnOptions(**kw))
+    singles = [solve_qp(*qp, options=PdnnOptions(**kw)) for qp in qps]
     assert batch.z.shape == (10, 10) and batch.y.shape == (10, 40)
     assert batch.iterations.shape == (10,) and batch.converged.dtype == bool
     assert len(set(batch.iterations.tolist())) > 3 - ('polish' not in kw)   # different its
@@ -196,9 +197,10 @@ def test_batched_with_cap_warm_start_and_broadcasting():
     h, c, e, b, lo, hi = stack(qps)
     e = e[0]                                                # shared rows (broadcast)
     lo, hi = lo[0], hi[0]                                   # shared box
-    singles = [solve_qp(h[i], c[i], e, b[i], lo, hi, max_iter=40, polish=False)
+    singles = [solve_qp(h[i], c[i], e, b[i], lo, hi,
+                        options=PdnnOptions(max_iter=40, polish=False))
                for i in range(6)]
-    batch = solve_qp(h, c, e, b, lo, hi, max_iter=40, polish=False)
+    batch = solve_qp(h, c, e, b, lo, hi, options=PdnnOptions(max_iter=40, polish=False))
     assert_batch_equals_single(batch, singles)
     assert not np.all(batch.converged) and np.any(batch.converged)
     assert np.all(batch.iterations[~batch.converged] == 40)
@@ -233,16 +235,17 @@ def test_infeasible_problem_is_reported_with_a_finite_best_iterate():
     for kw in (dict(), dict(step='adaptive'), dict(accel='none'), dict(scaling='none'),
                dict(step='fixed', polish=True)):
         for backend in ('numpy', 'numba'):
-            res = solve_qp(h, c, e, b, -5.0, 5.0, max_iter=500, backend=backend, **kw)
+            res = solve_qp(h, c, e, b, -5.0, 5.0, backend=backend,
+                           options=PdnnOptions(max_iter=500, **kw))
             assert res.converged is False and res.status == 'infeasible', (kw, backend)
             assert res.iterations < 500
             assert np.all(np.isfinite(res.z)) and np.all(np.isfinite(res.y))
             assert np.isfinite(res.residual) and res.residual > 1e-3
-        capped = solve_qp(h, c, e, b, -5.0, 5.0, max_iter=50, **kw)
+        capped = solve_qp(h, c, e, b, -5.0, 5.0, options=PdnnOptions(max_iter=50, **kw))
         assert capped.status == 'max_iter' and capped.iterations == 50
     assert not solve_qp_osqp(h, c, e, b, -5.0, 5.0).converged
     batch = solve_qp(np.stack([h, h]), np.stack([c, c]), np.stack([e, np.eye(2)]),
-                     np.stack([b, [1.0, 1.0]]), -5.0, 5.0, max_iter=300)
+                     np.stack([b, [1.0, 1.0]]), -5.0, 5.0, options=PdnnOptions(max_iter=300))
     assert batch.converged.tolist() == [False, True]
     assert batch.status.tolist() == ['infeasible', 'solved']
     assert batch.iterations[0] < 300 and batch.iterations[1] < 300
@@ -250,10 +253,10 @@ def test_infeasible_problem_is_reported_with_a_finite_best_iterate():
 
 def test_iteration_cap_returns_best_iterate():
     qp = random_qp(30, 120, 21)
-    res = solve_qp(*qp, max_iter=5)
+    res = solve_qp(*qp, options=PdnnOptions(max_iter=5))
     assert res.converged is False and res.iterations == 5
     assert np.all(np.isfinite(res.z))
-    zero = solve_qp(*qp, max_iter=0)
+    zero = solve_qp(*qp, options=PdnnOptions(max_iter=0))
     assert zero.iterations == 0 and not zero.converged
     assert res.residual <= zero.residual
     np.testing.assert_allclose(zero.z, np.clip(0.0, qp[4], qp[5]))
@@ -269,8 +272,8 @@ def test_result_type_and_determinism():
     with pytest.raises(dataclasses.FrozenInstanceError):
         r1.z = None
     # theta only rescales the network time, not the iterates.
-    r1 = solve_qp(*qp, polish=False)
-    r3 = solve_qp(*qp, theta=0.2, polish=False)
+    r1 = solve_qp(*qp, options=PdnnOptions(polish=False))
+    r3 = solve_qp(*qp, options=PdnnOptions(theta=0.2, polish=False))
     assert np.array_equal(r1.z, r3.z)
     assert r3.network_time == pytest.approx(r1.network_time / 2)
     assert r1.network_time > 0
@@ -403,7 +406,7 @@ def test_validation_of_batches_and_warm_starts():
 ])
 def test_option_validation(kw, pattern):
     with pytest.raises(QPError, match=pattern):
-        solve_qp(*base(), **kw)
+        solve_qp(*base(), options=PdnnOptions(**kw))
 
 
 def test_unknown_keyword_and_error_type():
@@ -442,41 +445,44 @@ def test_unchecked_path_gives_the_same_results_as_the_checked_one():
     warm = rng.normal(size=(b_, n + m))
     h[:, 0, 1] += 1e-13          # symmetric only up to round-off, as the controller's H
     for polish in (False, True):
-        ref = solve_qp(h, c, e, bb, lo, hi, warm_start=warm, polish=polish)
-        fast = solve_qp(h, c, e, bb, lo, hi, warm_start=warm, polish=polish, check=False)
+        ref = solve_qp(h, c, e, bb, lo, hi, warm_start=warm, options=PdnnOptions(polish=polish))
+        fast = solve_qp(h, c, e, bb, lo, hi, warm_start=warm, check=False,
+                        options=PdnnOptions(polish=polish))
         np.testing.assert_array_equal(ref.z, fast.z)
         np.testing.assert_array_equal(ref.iterations, fast.iterations)
     # cold start, and a batch large enough for the threaded driver
     reps = 70 // b_ + 1
     big = [np.concatenate([x] * reps) for x in (h, c, e, bb, lo, hi)]
     for ws in (None, np.concatenate([warm] * reps)):
-        ref = solve_qp(*big, warm_start=ws, polish=True)
-        fast = solve_qp(*big, warm_start=ws, polish=True, check=False)
+        ref = solve_qp(*big, warm_start=ws, options=PdnnOptions(polish=True))
+        fast = solve_qp(*big, warm_start=ws, check=False, options=PdnnOptions(polish=True))
         np.testing.assert_array_equal(ref.z, fast.z)
         np.testing.assert_array_equal(ref.y, fast.y)
         np.testing.assert_array_equal(ref.residual, fast.residual)
     # outside the fast path's contract (float32, lists, a z-only warm start) the unchecked
     # path converts like trusted_qp and still matches
-    ref = solve_qp(h, c, e, bb, lo, hi, warm_start=warm[:, :n], polish=True)
-    fast = solve_qp(h, c, e, bb, lo, hi, warm_start=warm[:, :n], polish=True, check=False)
+    ref = solve_qp(h, c, e, bb, lo, hi, warm_start=warm[:, :n], options=PdnnOptions(polish=True))
+    fast = solve_qp(h, c, e, bb, lo, hi, warm_start=warm[:, :n], check=False,
+                    options=PdnnOptions(polish=True))
     np.testing.assert_array_equal(ref.z, fast.z)
     np.testing.assert_array_equal(ref.iterations, fast.iterations)
     f32 = [x.astype(np.float32).astype(np.float64) for x in (h, c, e, bb)]
-    ref = solve_qp(*f32, lo, hi, warm_start=warm, polish=True)
+    ref = solve_qp(*f32, lo, hi, warm_start=warm, options=PdnnOptions(polish=True))
     fast = solve_qp(*[x.astype(np.float32) for x in f32], lo.tolist(), hi.tolist(),
-                    warm_start=warm.tolist(), polish=True, check=False)
+                    warm_start=warm.tolist(), check=False, options=PdnnOptions(polish=True))
     np.testing.assert_array_equal(ref.z, fast.z)
     # unbatched data (no warm start) and an unpickled array (an equal, other dtype object)
     # are outside the fast path too, and still match
     import pickle
     one = [x[0] for x in (h, c, e, bb, lo, hi)]
-    ref = solve_qp(*one, polish=True)
-    fast = solve_qp(*one, polish=True, check=False)
+    ref = solve_qp(*one, options=PdnnOptions(polish=True))
+    fast = solve_qp(*one, check=False, options=PdnnOptions(polish=True))
     np.testing.assert_array_equal(ref.z, fast.z)
     assert fast.z.shape == (n,)
-    ref = solve_qp(h, c, e, bb, lo, hi, warm_start=warm, polish=True, check=False)
-    fast = solve_qp(pickle.loads(pickle.dumps(h)), c, e, bb, lo, hi, warm_start=warm,
-                    polish=True, check=False)
+    ref = solve_qp(h, c, e, bb, lo, hi, warm_start=warm, check=False,
+                   options=PdnnOptions(polish=True))
+    fast = solve_qp(pickle.loads(pickle.dumps(h)), c, e, bb, lo, hi, warm_start=warm, check=False,
+                    options=PdnnOptions(polish=True))
     np.testing.assert_array_equal(ref.z, fast.z)
 
 
@@ -491,10 +497,10 @@ def test_trusted_solver_equals_solve_qp_and_checks_its_options_once():
     lo, hi = np.full((b_, n), -0.5), np.full((b_, n), 0.5)
     warm = rng.normal(size=(b_, n + m))
     for backend in ('numpy', None):
-        solve = trusted_solver(tol=1e-8, polish=True, backend=backend)
+        solve = trusted_solver(backend=backend, options=PdnnOptions(tol=1e-8, polish=True))
         for w in (None, warm):
-            ref = solve_qp(h, c, e, bb, lo, hi, warm_start=w, tol=1e-8, polish=True,
-                           backend=backend)
+            ref = solve_qp(h, c, e, bb, lo, hi, warm_start=w,
+                           backend=backend, options=PdnnOptions(tol=1e-8, polish=True))
             got = solve(h, c, e, bb, lo, hi, w)
             np.testing.assert_array_equal(ref.z, got.z)
             np.testing.assert_array_equal(ref.y, got.y)
@@ -506,12 +512,13 @@ def test_trusted_solver_equals_solve_qp_and_checks_its_options_once():
         for odd in ((h.astype(np.float32), c, e, bb, lo, hi), (h, c.tolist(), e, bb, lo, hi),
                     (h, c, e.astype('>f8'), bb, lo, hi),
                     (h, c, e, bb, np.ma.masked_array(lo), hi)):
-            ref = solve_qp(*odd, tol=1e-8, polish=True, backend=backend, check=False)
+            ref = solve_qp(*odd, backend=backend, check=False,
+                           options=PdnnOptions(tol=1e-8, polish=True))
             got = solve(*odd)
             np.testing.assert_array_equal(ref.z, got.z)
             assert got.converged.all()
     with pytest.raises(QPError, match='tol'):
-        trusted_solver(tol=-1.0)
+        trusted_solver(options=PdnnOptions(tol=-1.0))
 
 
 def _batched(*arrays):
@@ -530,8 +537,8 @@ def test_trusted_solver_with_reuse_overwrites_one_result_equal_to_fresh_ones(bac
     from rmpc_controller.core.solver.pdnn import trusted_solver
     if backend == 'numba' and importlib.util.find_spec('numba') is None:
         pytest.fail('numba is pinned in requirements.txt and must be installed')
-    kept = trusted_solver(tol=1e-8, backend=backend, reuse=True)
-    fresh = trusted_solver(tol=1e-8, backend=backend)
+    kept = trusted_solver(backend=backend, reuse=True, options=PdnnOptions(tol=1e-8))
+    fresh = trusted_solver(backend=backend, options=PdnnOptions(tol=1e-8))
     bad = (np.eye(2), np.array([1.0, -1.0]), np.array([[1.0, 0.0], [-1.0, 0.0]]),
            np.array([-1.0, -1.0]), np.full(2, -5.0), np.full(2, 5.0))
     qps = [random_qp(2, 2, s) for s in range(3)] + [bad] + [random_qp(2, 2, s) for s in (4, 5)]
@@ -591,10 +598,12 @@ def test_backends_agree_step_by_step_without_anderson(step):
     """After every one of the first Euler steps the two backends hold the same iterate."""
     qp = random_qp(6, 15, 77)
     for k in list(range(0, 12)) + [50, 300]:
-        ref = solve_qp(*qp, step=step, accel='none', polish=False, max_iter=k,
-                       backend='numpy')
-        fast = solve_qp(*qp, step=step, accel='none', polish=False, max_iter=k,
-                        backend='numba')
+        ref = solve_qp(*qp,
+                       backend='numpy',
+                       options=PdnnOptions(step=step, accel='none', polish=False, max_iter=k))
+        fast = solve_qp(*qp,
+                        backend='numba',
+                        options=PdnnOptions(step=step, accel='none', polish=False, max_iter=k))
         assert fast.iterations == ref.iterations and fast.status == ref.status, k
         np.testing.assert_allclose(fast.zeta, ref.zeta, rtol=0, atol=1e-11, err_msg=str(k))
 

@@ -9,6 +9,7 @@ from rmpc_controller.core.solver import elimination
 from rmpc_controller.core.solver.osqp_reference import solve_qp_osqp
 from rmpc_controller.core.solver.pdnn import solve_qp, trusted_solver
 from rmpc_controller.core.solver.result import QPError, kkt_residual, validate_qp
+from rmpc_controller.core.solver.tuning import PdnnOptions
 
 HAS_NUMBA = importlib.util.find_spec('numba') is not None
 BACKENDS = ['numpy', 'numba'] if HAS_NUMBA else ['numpy']
@@ -223,7 +224,7 @@ def test_elimination_matches_osqp_on_paper_like_qps(backend):
     for seed in range(12):
         qp = separable_qp(100 + seed, q_over_r=10.0 ** (1 + seed % 4))
         ref = osqp_ref(qp)
-        res = solve_qp(*qp, polish=False, backend=backend)
+        res = solve_qp(*qp, backend=backend, options=PdnnOptions(polish=False))
         assert res.converged and res.status == 'solved', seed
         data = validate_qp(*qp)
         assert res.residual <= 1e-9
@@ -244,12 +245,13 @@ def test_rows_are_worked_on_only_when_needed(backend, monkeypatch):
         rows.append(qp.E.shape[1])
         return qp
     monkeypatch.setattr(elimination._Rounds, 'pattern_qp', counted)
-    loose = solve_qp(h, c, e, b + 100.0, lo, hi, polish=False, backend=backend)
+    loose = solve_qp(h, c, e, b + 100.0, lo, hi, backend=backend,
+                     options=PdnnOptions(polish=False))
     assert loose.converged and set(rows) == {0}   # no row active: the network without rows
     assert np.all(loose.y == 0.0)
     assert _dist(loose.z, osqp_ref((h, c, e, b + 100.0, lo, hi)).z) <= Z_TOL
     rows.clear()
-    tight = solve_qp(h, c, e, b, lo, hi, polish=False, backend=backend)
+    tight = solve_qp(h, c, e, b, lo, hi, backend=backend, options=PdnnOptions(polish=False))
     ref = osqp_ref((h, c, e, b, lo, hi))
     active = int(np.sum(ref.y < -1e-8))
     assert tight.converged and active > 0
@@ -261,9 +263,9 @@ def test_rows_are_worked_on_only_when_needed(backend, monkeypatch):
 def test_elimination_on_and_off_and_polished_agree(backend):
     for seed in range(4):
         qp = separable_qp(200 + seed, q_over_r=30.0)
-        on = solve_qp(*qp, polish=False, eliminate='on', backend=backend)
-        off = solve_qp(*qp, polish=False, eliminate='off', backend=backend)
-        polished = solve_qp(*qp, eliminate='on', backend=backend)
+        on = solve_qp(*qp, backend=backend, options=PdnnOptions(polish=False, eliminate='on'))
+        off = solve_qp(*qp, backend=backend, options=PdnnOptions(polish=False, eliminate='off'))
+        polished = solve_qp(*qp, backend=backend, options=PdnnOptions(eliminate='on'))
         for res in (on, off, polished):
             assert res.converged
         assert _dist(on.z, off.z) <= Z_TOL and _dist(polished.z, off.z) <= Z_TOL
@@ -273,7 +275,7 @@ def test_elimination_on_and_off_and_polished_agree(backend):
 @pytest.mark.parametrize('backend', BACKENDS)
 def test_elimination_warm_started_from_the_solution_takes_one_round(backend, monkeypatch):
     qp = separable_qp(7)
-    first = solve_qp(*qp, polish=False, backend=backend)
+    first = solve_qp(*qp, backend=backend, options=PdnnOptions(polish=False))
     rounds = []
     real = elimination._Rounds.pattern_qp
 
@@ -281,7 +283,8 @@ def test_elimination_warm_started_from_the_solution_takes_one_round(backend, mon
         rounds.append(active.size)
         return real(self, active)
     monkeypatch.setattr(elimination._Rounds, 'pattern_qp', counted)
-    again = solve_qp(*qp, polish=False, backend=backend, warm_start=first.zeta)
+    again = solve_qp(*qp, backend=backend, warm_start=first.zeta,
+                     options=PdnnOptions(polish=False))
     assert again.converged and len(rounds) == 1
     assert _dist(again.z, first.z) <= 1e-8
 
@@ -291,10 +294,11 @@ def test_batched_elimination_agrees_with_single_solves(backend):
     # the problems of a batch share its rounds (rows 0 <= 1 pad the ones with fewer working
     # rows, the window is the batch's), so the paths differ: the points agree to tolerance
     qps = [separable_qp(300 + s) for s in range(5)]
-    batch = solve_qp(*(np.stack(a) for a in zip(*qps)), polish=False, backend=backend)
+    batch = solve_qp(*(np.stack(a) for a in zip(*qps)), backend=backend,
+                     options=PdnnOptions(polish=False))
     assert batch.converged.all() and (batch.status == 'solved').all()
     for i, qp in enumerate(qps):
-        single = solve_qp(*qp, polish=False, backend=backend)
+        single = solve_qp(*qp, backend=backend, options=PdnnOptions(polish=False))
         assert single.converged
         assert _dist(batch.z[i], single.z) <= 1e-7
         assert batch.residual[i] <= 1e-9
@@ -303,13 +307,14 @@ def test_batched_elimination_agrees_with_single_solves(backend):
 @pytest.mark.parametrize('backend', BACKENDS)
 def test_trusted_solver_with_elimination_equals_solve_qp(backend):
     qps = [separable_qp(400 + s) for s in range(3)]
-    solve = trusted_solver(polish=False, backend=backend, reuse=True)
+    solve = trusted_solver(backend=backend, reuse=True, options=PdnnOptions(polish=False))
     warm = None
     for qp in qps:
         args = [np.asarray(a, float)[None] for a in qp]
         got = solve(*args, warm)
-        want = solve_qp(*qp, polish=False, backend=backend,
-                        warm_start=None if warm is None else warm[0])
+        want = solve_qp(*qp, backend=backend,
+                        warm_start=None if warm is None else warm[0],
+                        options=PdnnOptions(polish=False))
         np.testing.assert_array_equal(got.z[0], want.z)
         assert got.iterations[0] == want.iterations and got.status[0] == want.status
         warm = got.zeta.copy()
@@ -320,7 +325,7 @@ def test_infeasible_rows_are_reported_through_the_pattern_qp(backend):
     h, c, e, b, lo, hi = separable_qp(5)
     e[1] = -e[0]
     b[1] = -b[0] - 1.0                  # e0 x <= b0 and e0 x >= b0 + 1
-    res = solve_qp(h, c, e, b, lo, hi, polish=False, backend=backend)
+    res = solve_qp(h, c, e, b, lo, hi, backend=backend, options=PdnnOptions(polish=False))
     assert res.status == 'infeasible' and not res.converged
     assert np.all(np.isfinite(res.z)) and np.all(np.isfinite(res.y))
 
@@ -334,7 +339,8 @@ def test_unbounded_problem_falls_back_to_the_full_network(backend):
     cc = np.append(c, -1.0)              # ... decreasing the cost ...
     ee = np.concatenate([e, np.zeros((4, 1))], axis=1)
     lo2, hi2 = np.append(lo, -np.inf), np.append(hi, np.inf)   # ... without bounds
-    res = solve_qp(hh, cc, ee, b, lo2, hi2, polish=False, backend=backend, max_iter=5000)
+    res = solve_qp(hh, cc, ee, b, lo2, hi2, backend=backend,
+                   options=PdnnOptions(polish=False, max_iter=5000))
     assert res.status == 'unbounded' and not res.converged
     assert res.iterations <= 5000
 
@@ -343,7 +349,7 @@ def test_unbounded_problem_falls_back_to_the_full_network(backend):
 def test_the_iteration_cap_counts_every_network_solve(backend):
     qp = separable_qp(8, q_over_r=1e5)
     for cap in (0, 3, 40):
-        res = solve_qp(*qp, polish=False, backend=backend, max_iter=cap)
+        res = solve_qp(*qp, backend=backend, options=PdnnOptions(polish=False, max_iter=cap))
         assert res.iterations <= cap
         if not res.converged:
             assert res.status == 'max_iter'
@@ -352,15 +358,15 @@ def test_the_iteration_cap_counts_every_network_solve(backend):
 def test_eliminate_option_is_validated():
     qp = separable_qp(9)
     with pytest.raises(QPError, match='eliminate'):
-        solve_qp(*qp, eliminate='yes')
+        solve_qp(*qp, options=PdnnOptions(eliminate='yes'))
     with pytest.raises(QPError, match='eliminate'):
-        trusted_solver(eliminate=True)
+        trusted_solver(options=PdnnOptions(eliminate=True))
 
 
 @pytest.mark.skipif(not HAS_NUMBA, reason='numba missing')
 def test_qps_without_separable_variables_go_straight_into_the_kernel():
     # the network's runner (reuse: one result overwritten) for them, new results otherwise
-    solve = trusted_solver(polish=False, backend='numba', reuse=True)
+    solve = trusted_solver(backend='numba', reuse=True, options=PdnnOptions(polish=False))
     rng = np.random.default_rng(3)
     dense = []
     for _ in range(2):
@@ -372,7 +378,8 @@ def test_qps_without_separable_variables_go_straight_into_the_kernel():
     second = solve(*dense[1])
     assert second is first and not np.array_equal(second.z, z_first)
     np.testing.assert_array_equal(
-        second.z[0], solve_qp(*(a[0] for a in dense[1]), polish=False, backend='numba').z)
+        second.z[0], solve_qp(*(a[0] for a in dense[1]), backend='numba',
+                              options=PdnnOptions(polish=False)).z)
     sep = [np.asarray(a, float)[None] for a in separable_qp(12)]
     assert solve(*sep) is not solve(*sep)
 
@@ -386,8 +393,9 @@ def test_trusted_elimination_reads_h_as_passed_and_equals_the_checked_path():
     skew = h + 1e-12 * np.abs(h).max() * np.triu(rng.standard_normal(h.shape), 1)
     warm = rng.uniform(-0.5, 0.5, h.shape[0])
     args = [np.asarray(a, float)[None] for a in (skew, c, e, b, lo, hi)]
-    fast = trusted_solver(polish=False, backend='numba')(*args, warm[None])
-    checked = solve_qp(skew, c, e, b, lo, hi, polish=False, backend='numba', warm_start=warm)
+    fast = trusted_solver(backend='numba', options=PdnnOptions(polish=False))(*args, warm[None])
+    checked = solve_qp(skew, c, e, b, lo, hi, backend='numba', warm_start=warm,
+                       options=PdnnOptions(polish=False))
     np.testing.assert_array_equal(fast.z[0], checked.z)
     np.testing.assert_array_equal(fast.y[0], checked.y)
     assert fast.iterations[0] == checked.iterations and checked.converged

@@ -29,7 +29,7 @@ from .prediction import hold_matrix, predict_subsystem1, predict_subsystem2
 from .qp import QPData, build_qp
 from .record import SubsystemSolution, TickRecord
 from .reference import LineOfSight
-from .solver import backend_in_use, solve_qp_osqp, trusted_solver
+from .solver import PdnnOptions, backend_in_use, solve_qp_osqp, trusted_solver
 
 PLAN_TOL = 1e-6
 
@@ -329,9 +329,9 @@ class RMPC:
             self._backend = backend_in_use()
         opts = (cfg.pdnn_theta, cfg.pdnn_tol, cfg.pdnn_max_iter, cfg.pdnn_polish)
         if self._pdnn is None or self._pdnn[0] != opts:
+            options = PdnnOptions(theta=opts[0], tol=opts[1], max_iter=opts[2], polish=opts[3])
             self._pdnn = (opts, tuple(
-                trusted_solver(theta=opts[0], tol=opts[1], max_iter=opts[2], polish=opts[3],
-                               backend=self._backend, reuse=True) for _ in range(2)))
+                trusted_solver(options, backend=self._backend, reuse=True) for _ in range(2)))
         return self._pdnn[1][sub - 1]
 
     @staticmethod

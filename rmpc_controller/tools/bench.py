@@ -9,8 +9,8 @@
                      options, polishing on, the compiled backend), warm-started with the
                      shifted previous primal-dual solution (``next_warm``);
    ``pdnn_network``  the plain network exactly as the controller calls it with
-                     ``pdnn_polish: false`` (``trusted_solver(polish=False)``, warm-started
-                     the same way);
+                     ``pdnn_polish: false`` (``trusted_solver(PdnnOptions(polish=False))``,
+                     warm-started the same way);
    ``pdnn_numpy``    the same on the numpy reference backend (first ticks of each sequence
                      only);
    ``osqp_1e-5``     OSQP (its own API) set up once, updated and warm-started each tick
@@ -113,6 +113,12 @@ def reference(seq: list) -> list[np.ndarray]:
     return out
 
 
+def pdnn_options(cfg, *, polish=False):
+    """Return the PdnnOptions of the controller config ``cfg`` (``polish`` as given)."""
+    return pdnn.PdnnOptions(theta=cfg.pdnn_theta, tol=cfg.pdnn_tol, max_iter=cfg.pdnn_max_iter,
+                            polish=polish)
+
+
 def run_pdnn(seq, sub, cfg, *, polish=False, backend=None, limit=None):
     """PDNN over a sequence as the controller runs it; (times, iterations, zs).
 
@@ -122,9 +128,7 @@ def run_pdnn(seq, sub, cfg, *, polish=False, backend=None, limit=None):
     """
     times, its, zs = [], [], []
     warm = None
-    solve = pdnn.trusted_solver(theta=cfg.pdnn_theta, tol=cfg.pdnn_tol,
-                                max_iter=cfg.pdnn_max_iter, polish=polish, backend=backend,
-                                reuse=True)
+    solve = pdnn.trusted_solver(pdnn_options(cfg, polish=polish), backend=backend, reuse=True)
     for qp in seq[:limit]:
         args = [np.asarray(a, np.float64)[None] for a in qp[:6]]
         w = None if warm is None else np.asarray(warm, np.float64)[None]
@@ -342,16 +346,17 @@ def bench_batched(seqs, cfg, sizes):
                 continue
             warm = None
             for qp in seq:
-                r = pdnn.solve_qp(*qp[:6], warm_start=warm, theta=cfg.pdnn_theta,
-                                  tol=cfg.pdnn_tol, max_iter=cfg.pdnn_max_iter, polish=True)
+                r = pdnn.solve_qp(*qp[:6], warm_start=warm,
+                                  options=pdnn_options(cfg, polish=True))
                 if warm is not None:        # tick 0 (cold) is left out, as in lockstep
                     pool.append(qp)
                     warms.append(warm)
                 warm = next_warm(r.z, r.y, qp[6], sub)
         ws = np.array(warms)
         arrays = [np.array([q[i] for q in pool]) for i in range(6)]
-        for label, kw in (('pdnn', {'polish': True, 'check': False}),
-                          ('pdnn_network', {}), ('pdnn_numpy', {'backend': 'numpy'})):
+        for label, kw in (('pdnn', {'options': pdnn_options(cfg, polish=True), 'check': False}),
+                          ('pdnn_network', {'options': pdnn_options(cfg)}),
+                          ('pdnn_numpy', {'options': pdnn_options(cfg), 'backend': 'numpy'})):
             res = {}
             for size in sizes:
                 if label == 'pdnn_numpy' and size > 100:
@@ -360,14 +365,12 @@ def bench_batched(seqs, cfg, sizes):
                 args = [np.ascontiguousarray(a[idx]) for a in arrays]
                 wsi = np.ascontiguousarray(ws[idx])
                 t0 = time.perf_counter()
-                r = pdnn.solve_qp(*args, warm_start=wsi, theta=cfg.pdnn_theta,
-                                  tol=cfg.pdnn_tol, max_iter=cfg.pdnn_max_iter, **kw)
+                r = pdnn.solve_qp(*args, warm_start=wsi, **kw)
                 dt = time.perf_counter() - t0
                 # memory in a second, untimed solve: tracing every allocation slows the
                 # compiled kernel's own allocations several times over
                 tracemalloc.start()
-                pdnn.solve_qp(*args, warm_start=wsi, theta=cfg.pdnn_theta, tol=cfg.pdnn_tol,
-                              max_iter=cfg.pdnn_max_iter, **kw)
+                pdnn.solve_qp(*args, warm_start=wsi, **kw)
                 peak = tracemalloc.get_traced_memory()[1]
                 tracemalloc.stop()
                 res[str(size)] = {'us_per_qp': dt / size * 1e6, 'converged': float(
@@ -563,10 +566,10 @@ def run(quick: bool = False) -> dict[str, Any]:
     ones = np.ones((100, 2))
     pdnn.solve_qp(np.eye(2)[None].repeat(100, 0), ones, np.zeros((100, 0, 2)),
                   np.zeros((100, 0)), -ones, ones, warm_start=np.zeros((100, 2)),
-                  polish=True, check=False)                      # the controller's path
+                  options=pdnn.PdnnOptions(polish=True), check=False)   # the controller's path
     pdnn.solve_qp(np.eye(2)[None], ones[:1], np.zeros((1, 0, 2)), np.zeros((1, 0)),
-                  -ones[:1], ones[:1], warm_start=np.zeros((1, 2)), polish=True,
-                  check=False)                                    # its serial driver
+                  -ones[:1], ones[:1], warm_start=np.zeros((1, 2)),
+                  options=pdnn.PdnnOptions(polish=True), check=False)   # its serial driver
     warmup = time.perf_counter() - t0
     seqs = record(duration)
     qps = bench_qps(seqs, cfg, numpy_ticks=3 if quick else 20,

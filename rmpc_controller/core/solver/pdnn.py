@@ -175,7 +175,7 @@ from .result import QPError, ValidatedQP, solver_result, trusted_qp, validate_qp
 from .tuning import ACCELERATIONS, SCALINGS, STATUS_NAMES, STEP_RULES, PdnnOptions
 
 __all__ = ['solve_qp', 'trusted_solver', 'get_solver', 'backend_in_use', 'PdnnOptions',
-           'STEP_RULES', 'ACCELERATIONS', 'SCALINGS', 'BACKENDS']
+           'DEFAULT_OPTIONS', 'STEP_RULES', 'ACCELERATIONS', 'SCALINGS', 'BACKENDS']
 
 #: Backends of :func:`solve_qp` (``'auto'``: compiled when importable, else numpy).
 BACKENDS = ('auto', 'numba', 'numpy')
@@ -219,20 +219,24 @@ class _Problem:
     """Scaled data of the active problems (leading axis = active batch)."""
 
     __slots__ = ('n', 'm', 'gt', 'es', 'eta', 'lo', 'hi', 'lo_u', 'hi_u', 'xs', 'fs', 'raw')
+    #: The batched arrays, in the order :meth:`__init__` takes them.
+    ARRAYS = __slots__[2:-1]
 
-    def __init__(self, n, m, gt, es, eta, lo, hi, lo_u, hi_u, xs, fs, raw):
+    def __init__(self, n, m, arrays, raw):
+        """Take the arrays of :data:`ARRAYS` (in that order) and the unscaled (H, c, E, b).
+
+        gt (A, n, n + m) = [H~, E~^T] (so z @ gt = [H~ z, E~ z]), es (A, m, n) = E~,
+        eta (A, k) = [c~; -b~], lo / hi the scaled and lo_u / hi_u the unscaled bounds of
+        Omega (A, k), xs (zeta_unscaled = xs * zeta_scaled) and fs (F_scaled =
+        fs * F_unscaled); raw is for the certificates.
+        """
         self.n, self.m = n, m
-        self.gt = gt     # (A, n, n + m) = [H~, E~^T]  (so z @ gt = [H~ z, E~ z])
-        self.es = es     # (A, m, n) = E~
-        self.eta = eta   # (A, k) = [c~; -b~]
-        self.lo, self.hi = lo, hi          # scaled Omega bounds (A, k)
-        self.lo_u, self.hi_u = lo_u, hi_u  # unscaled Omega bounds (A, k)
-        self.xs = xs     # zeta_unscaled = xs * zeta_scaled
-        self.fs = fs     # F_scaled = fs * F_unscaled
-        self.raw = raw   # unscaled (H, c, E, b) for the certificates
+        for name, value in zip(self.ARRAYS, arrays, strict=True):
+            setattr(self, name, value)
+        self.raw = raw
 
     def take(self, idx):
-        return _Problem(self.n, self.m, *(getattr(self, s)[idx] for s in self.__slots__[2:-1]),
+        return _Problem(self.n, self.m, tuple(getattr(self, s)[idx] for s in self.ARRAYS),
                         tuple(a[idx] for a in self.raw))
 
     def mz(self, zeta):
@@ -324,7 +328,7 @@ def _scale(data, scaling):
     hi_u = np.concatenate([data.z_max, zero], axis=1)
     xs = np.concatenate([d, r / cs[:, None]], axis=1)
     fs = np.concatenate([cs[:, None] * d, r], axis=1)
-    return _Problem(n, m, gt, np.ascontiguousarray(es), eta, lo, hi, lo_u, hi_u, xs, fs,
+    return _Problem(n, m, (gt, np.ascontiguousarray(es), eta, lo, hi, lo_u, hi_u, xs, fs),
                     (h, c, e, b))
 
 
@@ -420,28 +424,21 @@ def _lanczos_norm_sq(prob, beta):
 # ----------------------------------------------------------------------------------------
 
 
-def _options(theta, step, tol, max_iter, scaling, accel, memory, polish, eliminate):
-    """Return the PdnnOptions of these values (validated; 64 distinct ones are cached)."""
-    key = (type(theta), theta, type(step), step, type(tol), tol, type(max_iter), max_iter,
-           type(scaling), scaling, type(accel), accel, type(memory), memory, type(polish),
-           polish, type(eliminate), eliminate)
-    try:
-        return _OPTIONS[key]
-    except (KeyError, TypeError):   # new, or an unhashable value (rejected below)
-        pass
-    options = PdnnOptions(theta, step, tol, max_iter, scaling, accel, memory, polish,
-                          eliminate)
-    if len(_OPTIONS) < 64:
-        _OPTIONS[key] = options
+#: The options of a solve given none.
+DEFAULT_OPTIONS = PdnnOptions()
+
+
+def _checked_options(options):
+    """Return ``options`` (None: :data:`DEFAULT_OPTIONS`); a QPError if not a PdnnOptions."""
+    if options is None:
+        return DEFAULT_OPTIONS
+    if not isinstance(options, PdnnOptions):
+        raise QPError(f'options must be a PdnnOptions or None, got {options!r}')
     return options
 
 
-_OPTIONS: dict = {}   # option tuples that passed validation -> their PdnnOptions
-
-
-def solve_qp(H, c, E, b, z_min, z_max, *, warm_start=None, theta=0.1, step='switch',  # noqa: N803
-             tol=1e-9, max_iter=20000, scaling='ruiz', accel='anderson', memory=10,
-             polish=True, eliminate='auto', backend=None, check=True):
+def solve_qp(H, c, E, b, z_min, z_max, *, warm_start=None, options=None,  # noqa: N803
+             backend=None, check=True):
     """Solve a convex QP (or a batch of them) with the LVI primal-dual neural network.
 
     Minimises ``1/2 z^T H z + c^T z`` subject to ``E z <= b`` and ``z_min <= z <= z_max``
@@ -464,22 +461,22 @@ def solve_qp(H, c, E, b, z_min, z_max, *, warm_start=None, theta=0.1, step='swit
         Initial z (duals start at 0) or initial zeta = [z, y] (e.g. a previous
         ``QPResult.zeta``, shifted by the caller); it is projected onto Omega.  Default:
         zeta = 0 projected onto Omega.
-    theta, step, tol, max_iter, scaling, accel, memory, polish
-        The fields of :class:`~rmpc_controller.core.solver.tuning.PdnnOptions` (its
-        docstring; validated there): network gain (only ``QPResult.network_time``
-        depends on it), step rule ('switch': the fixed step, then the adaptive rule,
-        then the plain network at a stall), stopping tolerance on the unscaled residual
-        of eq. (50), iteration cap (problems that hit it return their best iterate with
-        ``converged=False``, status 'max_iter'), scaling, Anderson acceleration and its
-        memory, and active-set polishing: every ``tuning.POLISH_EVERY`` iterations (from
-        iteration 0, i.e. at the warm start) the active set predicted by
-        P_Omega(zeta - (M zeta + eta)) is taken, the equality-constrained KKT system on
-        it is solved exactly and the point is returned if it meets the stopping test;
-        else up to ``tuning.POLISH_NEWTON`` further sets are tried (see "Polishing" above).
-    eliminate : {'auto', 'on', 'off'}, default 'auto'
-        Separable variables (in no row of E, H coupling them to none of the others of
-        their kind) minimised exactly around the network, which then runs on the rest
-        (:mod:`~rmpc_controller.core.solver.elimination`; 'auto': without ``polish``).
+    options : PdnnOptions, optional
+        The solver options (:class:`~rmpc_controller.core.solver.tuning.PdnnOptions`,
+        validated when made; None: its defaults): network gain (only
+        ``QPResult.network_time`` depends on it), step rule ('switch': the fixed step, then
+        the adaptive rule, then the plain network at a stall), stopping tolerance on the
+        unscaled residual of eq. (50), iteration cap (problems that hit it return their
+        best iterate with ``converged=False``, status 'max_iter'), scaling, Anderson
+        acceleration and its memory, active-set polishing (every ``tuning.POLISH_EVERY``
+        iterations from iteration 0, i.e. at the warm start, the active set predicted by
+        P_Omega(zeta - (M zeta + eta)) is taken, the equality-constrained KKT system on it
+        is solved exactly and the point is returned if it meets the stopping test; else up
+        to ``tuning.POLISH_NEWTON`` further sets are tried: see "Polishing" above) and the
+        elimination of separable variables (in no row of E, H coupling them to none of the
+        others of their kind), minimised exactly around the network, which then runs on
+        the rest (:mod:`~rmpc_controller.core.solver.elimination`; 'auto': without
+        ``polish``).
     backend : {'auto', 'numba', 'numpy'} or None, default None
         ``'numpy'``: this module (the reference); ``'numba'``: the compiled kernel of
         :mod:`rmpc_controller.core.solver.numba_kernel` (same algorithm, results equal to
@@ -503,11 +500,11 @@ def solve_qp(H, c, E, b, z_min, z_max, *, warm_start=None, theta=0.1, step='swit
     Raises
     ------
     QPError
-        Invalid data or option values (a ``ValueError``).
+        Invalid data, or ``options`` not a PdnnOptions (a ``ValueError``).
     TypeError
         Unknown keyword arguments.
     """
-    options = _options(theta, step, tol, max_iter, scaling, accel, memory, polish, eliminate)
+    options = _checked_options(options)
     return _solve((H, c, E, b, z_min, z_max), warm_start, options, _backend(backend), check)
 
 
@@ -582,17 +579,15 @@ def _run_numpy(data, options):
         return _run(data, options)
 
 
-def trusted_solver(*, theta=0.1, step='switch', tol=1e-9, max_iter=20000, scaling='ruiz',
-                   accel='anderson', memory=10, polish=True, eliminate='auto', backend=None,
-                   reuse=False):
+def trusted_solver(options=None, *, backend=None, reuse=False):
     """Return ``solve(H, c, E, b, z_min, z_max, warm_start=None) -> QPResult`` (options bound).
 
-    The same as ``solve_qp(..., check=False)`` with these options, which are checked once,
-    here (one :class:`~rmpc_controller.core.solver.tuning.PdnnOptions`; the error is a
-    :class:`QPError`), and the backend chosen once: for a caller that solves QPs valid by
-    construction one after the other (the controller).  Batched float64 arrays with a warm
-    start None or (B, n + m) go straight into the compiled kernel; any other data take
-    ``solve_qp(..., check=False)``.  Results are bitwise those of ``solve_qp``.
+    The same as ``solve_qp(..., options=options, check=False)``, with ``options`` (a
+    :class:`~rmpc_controller.core.solver.tuning.PdnnOptions`, None: its defaults; anything
+    else is a :class:`QPError`) bound and the backend chosen once: for a caller that solves
+    QPs valid by construction one after the other (the controller).  Batched float64 arrays
+    with a warm start None or (B, n + m) go straight into the compiled kernel; any other data
+    take ``solve_qp(..., check=False)``.  Results are bitwise those of ``solve_qp``.
 
     With ``reuse=True`` the solver keeps its result and overwrites it at each solve of the
     sizes (B, n, m) of the one before: the same :class:`QPResult` and arrays come back, and
@@ -603,8 +598,7 @@ def trusted_solver(*, theta=0.1, step='switch', tol=1e-9, max_iter=20000, scalin
     separable variables are eliminated (``eliminate``; the others go straight into the
     kernel as without it) give new results as without ``reuse``.
     """
-    options = PdnnOptions(theta, step, tol, max_iter, scaling, accel, memory, polish,
-                          eliminate)
+    options = _checked_options(options)
     if not isinstance(reuse, bool):
         raise QPError(f'reuse must be True or False, got {reuse!r}')
     kernel = _backend(backend_in_use(backend))
