@@ -11,7 +11,7 @@ from rmpc_controller.core.solver.random_qps import random_qp
 def _run(q, reg=0.0):
     n, m = q.n, q.m
     z, y, cert = np.zeros(n), np.zeros(m), np.zeros(m)
-    status = D.dual_active_set(q.H, q.c, q.E, q.b, q.z_min, q.z_max, n, m, reg,
+    status = D.dual_active_set((q.H, q.c, q.E, q.b, q.z_min, q.z_max), n, m, reg,
                                10 * (m + 2 * n) + 100, z, y, cert)
     return status, z, y, cert
 
@@ -70,7 +70,8 @@ def test_the_kernel_compiles_the_same_functions():
     q = random_qp(rng, 9, 25, 1e3, 'solved')
     n, m = q.n, q.m
     out = [np.zeros(n), np.zeros(m), np.zeros(m)]
-    st = numba_kernel.dual_active_set(q.H, q.c, q.E, q.b, q.z_min, q.z_max, n, m, 0.0, 500, *out)
+    st = numba_kernel.dual_active_set((q.H, q.c, q.E, q.b, q.z_min, q.z_max), n, m, 0.0, 500,
+                                      *out)
     ref = _run(q)
     assert st == ref[0] == D.DAS_SOLVED
     np.testing.assert_allclose(out[0], ref[1], rtol=0, atol=1e-12)

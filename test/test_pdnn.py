@@ -867,7 +867,7 @@ def test_backends_agree_phase_by_phase(step, monkeypatch):
             x = getattr(st, s[2:].lower(), None)
             if isinstance(x, np.ndarray):
                 sc[getattr(kernel, s)] = x[0]
-        sc[kernel.S_IT] = st.it
+        sc[kernel.S_ITERATION] = st.iteration
         sc[kernel.S_ALPHA_FIX] = 0.0 if st.alpha_fix is None else st.alpha_fix[0]
         sc[kernel.S_NEW_BETA] = st.beta[0] if getattr(st, 'new_beta', None) is None \
             else st.new_beta[0]
@@ -876,7 +876,7 @@ def test_backends_agree_phase_by_phase(step, monkeypatch):
 
     def compare(phase):
         # cand is scratch, read only after anderson_candidate (numpy's zeta aliases it)
-        skip = () if phase == 'anderson_candidate' else ('V_CAND',)
+        skip = () if phase == 'anderson_candidate' else ('V_CANDIDATE',)
         for v in vec:
             x = getattr(st, v[2:].lower(), None)
             if isinstance(x, np.ndarray) and v not in skip:
@@ -898,7 +898,7 @@ def test_backends_agree_phase_by_phase(step, monkeypatch):
         pdnn._switch_phase(prob, st, opts)
         kernel.switch_phase(sp, vs, sc, ko, kc)
         compare('switch_phase')
-        st.it += 1
+        st.iteration += 1
         sync()
         pdnn._euler_step(prob, st, opts)
         kernel.euler_step(sp, vs, sc, ko, kc)
@@ -926,7 +926,7 @@ def test_backends_agree_phase_by_phase(step, monkeypatch):
         pdnn._beta_commit(st)
         kernel.beta_commit(sc)
         compare('beta_commit')
-        if st.adp[0]:
+        if st.adaptive[0]:
             seen.add('adaptive')
         if st.plain[0]:
             seen.add('plain')
@@ -936,7 +936,7 @@ def test_backends_agree_phase_by_phase(step, monkeypatch):
     assert want <= seen, seen
 
 
-#: QPs of random_suite(10000, seed 0) the dual active-set finisher (issue 13) answers: at a
+#: QPs of random_suite(10000, seed 0) the dual active-set finisher answers: at a
 #: stall of the network, the cap at small n with many rows (714: n = 2, m = 4, cond 48,
 #: Anderson ran the multipliers along a ray; 3147: n = 1, m = 151; 911: n = 2, m = 171), a
 #: degenerate vertex (1391), a semidefinite H (2143, 4192), infeasible rows no network
@@ -951,7 +951,7 @@ def test_backends_agree_phase_by_phase(step, monkeypatch):
 #: active set looks singular to the finisher, so that it certifies it on the unscaled QP
 #: (9256: n = 14, m = 36, cond 6e5; the network alone needs the cap or more).  And a QP
 #: that needs the polish's KKT solve as accurate as the LU (111: n = 38, m = 24, cond 8e5;
-#: a Schur-complement solve, tried in issue 13's fifth round, left it at the cap).  And a
+#: a Schur-complement solve, tried once, left it at the cap).  And a
 #: QP where the refinement's point must be taken although its residual is not smaller
 #: ((1, 2222): n = 6, m = 133, eigenvalues of H 1e-7 to 0.1; the polished point, 1e-4 from
 #: z*, and the finisher's, 5e-10 from it, both at residual ~1.1e-11, the floor of rounding).

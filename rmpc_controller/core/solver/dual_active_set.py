@@ -43,9 +43,12 @@ import numpy as np
 
 #: The functions (the kernel compiles them all, :func:`numba_kernel._compiled`).
 FUNCTIONS = ('ww_a', 'cholesky', 'forward', 'backward', 'constraint', '_most_violated',
-             '_direction', '_drop', 'dual_active_set', 'recession')
+             '_direction', '_drop', '_factor', '_workspace', '_farkas', '_add',
+             'dual_active_set', 'recession')
 #: Status codes of :func:`dual_active_set`.
 DAS_FAILED, DAS_SOLVED, DAS_INFEASIBLE = 0, 1, 2
+#: Code of :func:`_add` when the constraint was added (the solve goes on).
+ADDED = -1
 #: Relative pivot below which H (+ reg I) is not positive definite for the finisher.
 CHOL_PIVOT = 1e-14
 #: A constraint is violated when a^T z - b > VIOLATION * max(1, |b|) * ||a||.
@@ -188,31 +191,110 @@ def _drop(w, act, lam, na, j, n):
     return na - 1
 
 
-def dual_active_set(h, c, es, b, lo, hi, n, m, reg, max_steps, z, y, cert):
-    """Goldfarb-Idnani on min 1/2 z^T (H + reg I) z + c^T z, E z <= b, lo <= z <= hi.
-
-    Writes z (n,) and y (m,) (the PDNN's sign convention: y = -multiplier <= 0); with an
-    infeasible result, cert (m,) holds the rows' part of the Farkas multipliers (>= 0, the
-    bounds' part is implied by the box).  Returns DAS_SOLVED, DAS_INFEASIBLE or DAS_FAILED
-    (H + reg I not positive definite, a singular active set, or max_steps reached).
-    """
-    nk = m + 2 * n
+def _factor(h, n, reg, low):
+    """Lower Cholesky factor of 0.5 (H + H^T) + reg I into low; False if not definite."""
     hr = np.empty((n, n))
     for i in range(n):
         for j in range(n):
             hr[i, j] = 0.5 * (h[i, j] + h[j, i])
         hr[i, i] += reg
+    return cholesky(hr, n, low)
+
+
+def _workspace(n, m):
+    """Return the arrays of one solve (the order :func:`_add` unpacks them in).
+
+    W = L^-1 N (one column per active constraint), the active constraint indices and their
+    multipliers (>= 0), the active flags of the m + 2 n constraints, and scratch vectors.
+    """
+    return (np.zeros((n, n + 1)), np.zeros(n + 1, np.int64), np.zeros(n + 1),
+            np.zeros(m + 2 * n, np.bool_), np.empty(n), np.empty(n), np.empty(n), np.empty(n),
+            np.empty(n + 1), np.empty(n + 1), np.empty((n + 1, n + 1)),
+            np.zeros((n + 1, n + 1)))
+
+
+def _farkas(cert, m, p, act, r, na):
+    """Write the rows' part of the Farkas multipliers of the infeasible constraint p."""
+    for i in range(m):
+        cert[i] = 0.0
+    if p < m:
+        cert[p] = 1.0
+    for i in range(na):
+        if act[i] < m:
+            cert[act[i]] = max(-r[i], 0.0)
+
+
+def _add(qp, dims, p, low, z, ws, na, steps, cert):
+    """Make the violated constraint p active: the inner loop of Goldfarb-Idnani.
+
+    ``dims`` = (n, m, max_steps).  Steps along the direction that satisfies p, dropping
+    the active constraints whose multiplier reaches 0 on the way, until p is met.  Returns
+    (ADDED, DAS_INFEASIBLE or DAS_FAILED, the active count, the steps so far).
+    """
+    h, c, es, b, lo, hi = qp
+    n, m, max_steps = dims
+    w, act, lam, active, a, wp, v, dz, tmp, r, gram, lg = ws
+    bp = constraint(es, b, lo, hi, n, m, p, a)
+    forward(low, n, a, wp)
+    lam_p = 0.0
+    while True:
+        steps += 1
+        if steps > max_steps:
+            return DAS_FAILED, na, steps
+        if not _direction(low, w, na, wp, n, gram, lg, r, v, dz, tmp):
+            return DAS_FAILED, na, steps
+        vv, ww = 0.0, 0.0
+        for q in range(n):
+            vv += v[q] * v[q]
+            ww += wp[q] * wp[q]
+        s = -bp
+        for q in range(n):
+            s += a[q] * z[q]
+        t2 = s / vv if vv > DEPENDENT * DEPENDENT * ww else math.inf
+        t1, jdrop = math.inf, -1
+        for i in range(na):
+            if r[i] > 0.0 and lam[i] / r[i] < t1:
+                t1, jdrop = lam[i] / r[i], i
+        if t1 == math.inf and t2 == math.inf:
+            if s <= ROUNDING * max(1.0, abs(bp)) * math.sqrt(ww_a(a, n)):
+                active[p] = True     # dependent and met to rounding: set aside
+                return ADDED, na, steps
+            _farkas(cert, m, p, act, r, na)
+            return DAS_INFEASIBLE, na, steps
+        t = min(t1, t2)
+        if t2 < math.inf:
+            for q in range(n):
+                z[q] += t * dz[q]
+        for i in range(na):
+            lam[i] -= t * r[i]
+        lam_p += t
+        if t2 <= t1:
+            act[na] = p
+            lam[na] = lam_p
+            for q in range(n):
+                w[q, na] = wp[q]
+            active[p] = True
+            return ADDED, na + 1, steps
+        active[act[jdrop]] = False
+        na = _drop(w, act, lam, na, jdrop, n)
+
+
+def dual_active_set(qp, n, m, reg, max_steps, z, y, cert):
+    """Goldfarb-Idnani on min 1/2 z^T (H + reg I) z + c^T z, E z <= b, lo <= z <= hi.
+
+    ``qp`` = (H, c, E, b, lo, hi).  Writes z (n,) and y (m,) (the PDNN's sign convention:
+    y = -multiplier <= 0); with an infeasible result, cert (m,) holds the rows' part of the
+    Farkas multipliers (>= 0, the bounds' part is implied by the box).  Returns DAS_SOLVED,
+    DAS_INFEASIBLE or DAS_FAILED (H + reg I not positive definite, a singular active set,
+    or max_steps reached).
+    """
+    h, c, es, b, lo, hi = qp
     low = np.zeros((n, n))
-    if not cholesky(hr, n, low):
+    if not _factor(h, n, reg, low):
         return DAS_FAILED
-    w = np.zeros((n, n + 1))          # W = L^-1 N, one column per active constraint
-    act = np.zeros(n + 1, np.int64)   # active constraint indices
-    lam = np.zeros(n + 1)             # their multipliers (>= 0)
-    active = np.zeros(nk, np.bool_)
-    a, wp, v, dz, tmp = np.empty(n), np.empty(n), np.empty(n), np.empty(n), np.empty(n + 1)
-    r = np.empty(n + 1)
-    gram, lg = np.empty((n + 1, n + 1)), np.zeros((n + 1, n + 1))
-    forward(low, n, c, tmp)
+    ws = _workspace(n, m)
+    act, lam, active, a, tmp = ws[1], ws[2], ws[3], ws[4], ws[8]
+    forward(low, n, c, tmp)          # the unconstrained minimum -H^-1 c
     backward(low, n, tmp[:n], z)
     for j in range(n):
         z[j] = -z[j]
@@ -222,56 +304,9 @@ def dual_active_set(h, c, es, b, lo, hi, n, m, reg, max_steps, z, y, cert):
         p = _most_violated(es, b, lo, hi, n, m, z, active, a)
         if p < 0:
             break
-        bp = constraint(es, b, lo, hi, n, m, p, a)
-        forward(low, n, a, wp)
-        lam_p = 0.0
-        while True:
-            steps += 1
-            if steps > max_steps:
-                return DAS_FAILED
-            if not _direction(low, w, na, wp, n, gram, lg, r, v, dz, tmp):
-                return DAS_FAILED
-            vv, ww = 0.0, 0.0
-            for q in range(n):
-                vv += v[q] * v[q]
-                ww += wp[q] * wp[q]
-            s = -bp
-            for q in range(n):
-                s += a[q] * z[q]
-            t2 = s / vv if vv > DEPENDENT * DEPENDENT * ww else math.inf
-            t1, jdrop = math.inf, -1
-            for i in range(na):
-                if r[i] > 0.0 and lam[i] / r[i] < t1:
-                    t1, jdrop = lam[i] / r[i], i
-            if t1 == math.inf and t2 == math.inf:
-                if s <= ROUNDING * max(1.0, abs(bp)) * math.sqrt(ww_a(a, n)):
-                    active[p] = True     # dependent and met to rounding: set aside
-                    break
-                for i in range(m):
-                    cert[i] = 0.0
-                if p < m:
-                    cert[p] = 1.0
-                for i in range(na):
-                    if act[i] < m:
-                        cert[act[i]] = max(-r[i], 0.0)
-                return DAS_INFEASIBLE
-            t = min(t1, t2)
-            if t2 < math.inf:
-                for q in range(n):
-                    z[q] += t * dz[q]
-            for i in range(na):
-                lam[i] -= t * r[i]
-            lam_p += t
-            if t2 <= t1:
-                act[na] = p
-                lam[na] = lam_p
-                for q in range(n):
-                    w[q, na] = wp[q]
-                na += 1
-                active[p] = True
-                break
-            active[act[jdrop]] = False
-            na = _drop(w, act, lam, na, jdrop, n)
+        status, na, steps = _add(qp, (n, m, max_steps), p, low, z, ws, na, steps, cert)
+        if status != ADDED:
+            return status
     for i in range(m):
         y[i] = 0.0
     for i in range(na):
@@ -334,8 +369,8 @@ def recession(c, e, zmin, zmax, n, m, basis, p, max_steps, dz):
         eye[q, q] = 1.0
     w, y, cert = np.zeros(p), np.zeros(nr), np.zeros(nr)
     free_lo, free_hi = np.full(p, -math.inf), np.full(p, math.inf)
-    if dual_active_set(eye, np.zeros(p), a, rb, free_lo, free_hi, p, nr, 0.0, max_steps, w, y,
-                       cert) != DAS_SOLVED:
+    if dual_active_set((eye, np.zeros(p), a, rb, free_lo, free_hi), p, nr, 0.0, max_steps, w,
+                       y, cert) != DAS_SOLVED:
         return False
     for i in range(n):
         s = 0.0

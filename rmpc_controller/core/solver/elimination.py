@@ -33,7 +33,7 @@ stops changing without passing the test, or that is not settled in ``ELIMINATE_R
 rounds is solved by the network on the full problem from where it got to, within what is
 left of ``max_iter``.  Every network solve counts against ``max_iter``.
 
-Why (docs/benchmarks.md, "eighth round"): in the controller's paper mode (z = [du, d], the
+Why (docs/benchmarks.md): in the controller's paper mode (z = [du, d], the
 cost ||f + G du + d||_Q^2 + ||du||_R^2, d boxed), cond(H) is 2.6e5 on subsystem 2 and an
 explicit network's rate is bound by it.  On the pattern QPs, H_r is 2R where every d is
 free and 2(R + G_S' Q_S G_S) where the d's of S sit at their bounds: conditioned like the
@@ -59,19 +59,39 @@ from .tuning import ELIMINATE_ROUNDS, ELIMINATE_WINDOW, STATUS_NAMES
 #: and the helpers they call.
 FUNCTIONS = ('separable_mask', 'start', 'pattern_qp', 'settle')
 HELPERS = ('_h', '_free_d', '_side', '_decide')
+#: The argument bundles of those functions (tuples of arrays, each a name below):
+#:
+#: - ``qp``: the batch's (H (B, n, n), c, E (B, m, n), b, z_min, z_max), as passed;
+#: - ``split``: (xi, ji), the indices of the x variables and of the separable ones (d);
+#: - ``rounds``: the state of the rounds, (x (B, nx), y (B, m), pattern p (B, k), working
+#:   rows w (B, m), slot (B, m), changes (B,), kept (B,), code (B,)), :class:`_Rounds`'s
+#:   arrays of those names;
+#: - ``pattern``: the pattern QPs' arrays (hr, cr, ex, bx, lox, hix, wx) of ``pattern_qp``;
+#: - ``net``: the network's outputs on the pattern QPs (x, y on the slots, status,
+#:   iterations, network time);
+#: - ``limits``: (tol, max_iter, rounds, window_cap), the stopping tolerance, the iteration
+#:   cap, ELIMINATE_ROUNDS and ELIMINATE_WINDOW;
+#: - ``out``: the outputs (z, y, converged, iterations, residual, network_time, status),
+#:   as the network returns them (:attr:`_Rounds.out`).
+BUNDLES = {
+    'qp': ('f3', 'f2', 'f3', 'f2', 'f2', 'f2'),
+    'split': ('i1', 'i1'),
+    'rounds': ('F2', 'F2', 'S2', 'B2', 'I2', 'I1', 'B1', 'S1'),
+    'pattern': ('F3', 'F2', 'F3', 'F2', 'F2', 'F2', 'F2'),
+    'net': ('f2', 'f2', 's1', 'i1', 'f1'),
+    'limits': ('f0', 'i0', 'i0', 'i0'),
+    'out': ('F2', 'F2', 'B1', 'I1', 'F1', 'F1', 'S1'),
+}
 #: Their argument types, for :mod:`.numba_kernel` to compile them with (numba-free codes): a
 #: letter for the type (f float64, i int64, s int8, b bool), upper case for an array the
-#: function writes, then the number of dimensions (0: a scalar).  Arrays are of any layout
-#: and, when only read, read-only, so that no call compiles them again.
+#: function writes, then the number of dimensions (0: a scalar), or the name of a bundle of
+#: :data:`BUNDLES` (a tuple of those).  Arrays are of any layout and, when only read,
+#: read-only, so that no call compiles them again.
 SIGNATURES = {
     'separable_mask': ('i0', 'f3', 'f3', 'B1'),
-    'start': (None, 'f3', 'f2', 'f3', 'f2', 'f2', 'f2', 'f2', 'b0', 'f0', 'i1', 'i1', 'F2',
-              'F2', 'S2', 'B2'),
-    'pattern_qp': ('i0', 'f3', 'f2', 'f3', 'f2', 'f2', 'f2', 'i1', 'i1', 's2', 'b2', 'i1',
-                   'f2', 'f2', 'I2', 'F3', 'F2', 'F3', 'F2', 'F2', 'F2', 'F2'),
-    'settle': ('i0', 'f3', 'f2', 'f3', 'f2', 'f2', 'f2', 'i1', 'i1', 'i1', 'f2', 'f2', 's1',
-               'i1', 'f1', 'f0', 'i0', 'i0', 'i0', 'i2', 'S2', 'B2', 'F2', 'F2', 'F2', 'F1',
-               'I1', 'F1', 'S1', 'B1', 'I1', 'B1', 'S1'),
+    'start': (None, 'qp', 'f2', 'b0', 'f0', 'split', 'rounds'),
+    'pattern_qp': ('i0', 'qp', 'split', 'i1', 'rounds', 'pattern'),
+    'settle': ('i0', 'qp', 'split', 'i1', 'net', 'limits', 'rounds', 'out'),
 }
 """Return type first (None: none), then the arguments."""
 
@@ -133,14 +153,18 @@ def _side(d, lo, hi):
     return 0
 
 
-def start(h, c, e, rhs, lo, hi, warm, has_warm, tol, xi, ji, x, y, p, w):
-    """Write the starting x, y (B, m), pattern p (B, k) and working rows w (B, m).
+def start(qp, warm, has_warm, tol, split, rounds):
+    """Write the starting x, y (B, m), pattern p (B, k) and working rows w (B, m) of ``rounds``.
 
-    With ``has_warm``: x and y of ``warm`` (B, n + m), projected as for the network, and
-    the pattern of the warm d (the bounds it sits at).  Else x = 0 in its box, y = 0 and the
-    pattern of d(x).  A row is worked on when its y is below -tol or when it is violated,
-    or within tol of it, at the start (z = [x, d]; E has no d columns).
+    The bundles are those of :data:`BUNDLES`.  With ``has_warm``: x and y of ``warm``
+    (B, n + m), projected as for the network, and the pattern of the warm d (the bounds it
+    sits at).  Else x = 0 in its box, y = 0 and the pattern of d(x).  A row is worked on
+    when its y is below -tol or when it is violated, or within tol of it, at the start
+    (z = [x, d]; E has no d columns).
     """
+    h, c, e, rhs, lo, hi = qp
+    xi, ji = split
+    x, y, p, w = rounds[0], rounds[1], rounds[2], rounds[3]
     bsz, nx, k, m = x.shape[0], xi.size, ji.size, y.shape[1]
     n = nx + k
     for b in range(bsz):
@@ -164,17 +188,22 @@ def start(h, c, e, rhs, lo, hi, warm, has_warm, tol, xi, ji, x, y, p, w):
                 p[b, q] = _side(_free_d(h, c, xi, b, j, x[b]), lo[b, j], hi[b, j])
 
 
-def pattern_qp(h, c, e, rhs, lo, hi, xi, ji, p, w, active, x, y, slot, hr, cr, ex, bx, lox,
-               hix, wx):
+def pattern_qp(qp, split, active, rounds, pattern):
     """Write the pattern QPs of the problems ``active`` (module docstring) and their starts.
 
-    Row a of the outputs is problem ``active[a]``: H_r (hr, exactly symmetric), c_r (cr),
-    E_x (ex), b (bx), the box of x (lox, hix) and the warm start [x, y] (wx).  Only the rows
-    worked on (w) are written, in their order, the first mw of ``ex`` and ``bx`` (mw: the
-    most any problem has), and a problem with fewer gets rows 0 <= 1 after its own, which
-    leave their neurons at y = 0.  ``slot[b, s]`` is the row of slot s (-1: such a row).
-    Returns mw; wx holds [x, y of the slots] in its first nx + mw columns.
+    The bundles are those of :data:`BUNDLES` (``rounds``: x, y, p and w read, slot written).
+    Row a of the outputs of ``pattern`` is problem ``active[a]``: H_r (hr, exactly
+    symmetric), c_r (cr), E_x (ex), b (bx), the box of x (lox, hix) and the warm start
+    [x, y] (wx).  Only the rows worked on (w) are written, in their order, the first mw of
+    ``ex`` and ``bx`` (mw: the most any problem has), and a problem with fewer gets rows
+    0 <= 1 after its own, which leave their neurons at y = 0.  ``slot[b, s]`` is the row of
+    slot s (-1: such a row).  Returns mw; wx holds [x, y of the slots] in its first nx + mw
+    columns.
     """
+    h, c, e, rhs, lo, hi = qp
+    xi, ji = split
+    x, y, p, w, slot = rounds[0], rounds[1], rounds[2], rounds[3], rounds[4]
+    hr, cr, ex, bx, lox, hix, wx = pattern
     nx, k, m = xi.size, ji.size, e.shape[1]
     mw = 0
     for a in range(active.size):
@@ -220,13 +249,12 @@ def pattern_qp(h, c, e, rhs, lo, hi, xi, ji, p, w, active, x, y, slot, hr, cr, e
     return mw
 
 
-def settle(h, c, e, rhs, lo, hi, xi, ji, active, xa, ya, net_status, net_its, net_time, tol,
-           max_iter, rounds, window_cap, slot, p, w, x, y, z, res, its, ntime, status, conv,
-           changes, kept, code):
+def settle(qp, split, active, net, limits, rounds, out):
     """Take the network's results on the problems ``active`` (rows a) and decide what next.
 
-    ``xa``, ``ya``, ``net_status``, ``net_its``, ``net_time``: the network's outputs on the
-    pattern QPs (ya on the slots of ``pattern_qp``).  Writes, for problem b = active[a]:
+    The bundles are those of :data:`BUNDLES`; ``net``: (xa, ya, status, iterations, network
+    time), the network's outputs on the pattern QPs (ya on the slots of ``pattern_qp``).
+    Writes, for problem b = active[a]:
     x, y (0 on the rows not worked on), the full z = [x, d(x)] (d clipped to its box), the
     full problem's residual of eq. (50) (``res``), its iterations and network time so far,
     the pattern of d(x) (p), the rows z violates added to the working rows (w), and
@@ -234,6 +262,12 @@ def settle(h, c, e, rhs, lo, hi, xi, ji, active, xa, ya, net_status, net_its, ne
     pattern or new rows, or the window ran out with iterations left), 2 the network on the
     full problem.  Returns the iteration budget of the next round (-1: no problem goes on).
     """
+    h, c, e, rhs, lo, hi = qp
+    xi, ji = split
+    xa, ya, net_status, net_its, net_time = net
+    max_iter, window_cap = limits[1], limits[3]
+    x, y, p, w, slot, changes, kept, code = rounds
+    z, its, res, ntime = out[0], out[3], out[4], out[5]
     nx, k, m, n = xi.size, ji.size, e.shape[1], z.shape[1]
     most, all_kept, any_on = 0, True, False
     for a in range(active.size):
@@ -273,8 +307,7 @@ def settle(h, c, e, rhs, lo, hi, xi, ji, active, xa, ya, net_status, net_its, ne
         res[b] = worst
         its[b] += net_its[a]
         ntime[b] += net_time[a]
-        code[a] = _decide(b, worst, tol, net_status[a], moved, max_iter, rounds, its, status,
-                          conv, changes, kept)
+        code[a] = _decide(b, worst, net_status[a], moved, limits, rounds, out)
         if code[a] == 1:
             any_on = True
             most = max(most, its[b])
@@ -285,8 +318,11 @@ def settle(h, c, e, rhs, lo, hi, xi, ji, active, xa, ya, net_status, net_its, ne
     return left if all_kept else min(left, window_cap)
 
 
-def _decide(b, worst, tol, net, moved, max_iter, rounds, its, status, conv, changes, kept):
+def _decide(b, worst, net, moved, limits, rounds, out):
     """Return what next for problem b (``settle``'s ``code``); write its status when done."""
+    tol, max_iter, most_rounds = limits[0], limits[1], limits[2]
+    changes, kept = rounds[5], rounds[6]
+    conv, its, status = out[2], out[3], out[6]
     if worst <= tol:
         status[b], conv[b] = SOLVED, True
         return 0
@@ -298,7 +334,7 @@ def _decide(b, worst, tol, net, moved, max_iter, rounds, its, status, conv, chan
     elif net == MAX_ITER:
         kept[b] = True
     on = (net == SOLVED and moved) or (net == MAX_ITER and its[b] < max_iter)
-    return 1 if on and changes[b] <= rounds else 2
+    return 1 if on and changes[b] <= most_rounds else 2
 
 
 @functools.lru_cache(maxsize=64)
@@ -318,18 +354,22 @@ class _Rounds:
         self.x, self.y = np.empty((bsz, nx)), np.empty((bsz, m))
         self.p = np.empty((bsz, k), np.int8)
         self.w = np.empty((bsz, m), bool)
-        has_warm = data.warm_start is not None
-        warm = data.warm_start if has_warm else np.empty((bsz, n + m))
-        ops.start(data.H, data.c, data.E, data.b, data.z_min, data.z_max, warm, has_warm, tol,
-                  self.xi, self.ji, self.x, self.y, self.p, self.w)
-        # y is the state and the output (each round's network writes it, the next reads it)
-        self.out = (np.zeros((bsz, n)), self.y, np.zeros(bsz, bool),
-                    np.zeros(bsz, np.int64), np.full(bsz, np.inf), np.zeros(bsz),
-                    np.zeros(bsz, np.int8))
         self.changes = np.zeros(bsz, np.int64)   # pattern or row changes so far
         self.kept = np.zeros(bsz, bool)          # a window ran out on a pattern that stayed
         self.code = np.empty(bsz, np.int8)       # what next, per active problem
         self.slot = np.empty((bsz, m), np.int64)  # rows of the pattern QP's slots
+        # the bundles of BUNDLES: the data as passed, the split, the rounds' state
+        self.qp = (data.H, data.c, data.E, data.b, data.z_min, data.z_max)
+        self.split = (self.xi, self.ji)
+        self.rounds = (self.x, self.y, self.p, self.w, self.slot, self.changes, self.kept,
+                       self.code)
+        has_warm = data.warm_start is not None
+        warm = data.warm_start if has_warm else np.empty((bsz, n + m))
+        ops.start(self.qp, warm, has_warm, tol, self.split, self.rounds)
+        # y is the state and the output (each round's network writes it, the next reads it)
+        self.out = (np.zeros((bsz, n)), self.y, np.zeros(bsz, bool),
+                    np.zeros(bsz, np.int64), np.full(bsz, np.inf), np.zeros(bsz),
+                    np.zeros(bsz, np.int8))
         # the pattern QPs' arrays (rows 0 .. active.size - 1 used)
         self.qp_arrays = (np.empty((bsz, nx, nx)), np.empty((bsz, nx)), np.empty((bsz, m, nx)),
                           np.empty((bsz, m)), np.empty((bsz, nx)), np.empty((bsz, nx)),
@@ -337,11 +377,9 @@ class _Rounds:
 
     def pattern_qp(self, active):
         """Return the pattern QPs of the problems ``active``, warm-started at their points."""
-        d, na = self.data, active.size
-        hr, cr, ex, bx, lox, hix, wx = (a[:na] for a in self.qp_arrays)
-        mw = self.ops.pattern_qp(d.H, d.c, d.E, d.b, d.z_min, d.z_max, self.xi, self.ji,
-                                 self.p, self.w, active, self.x, self.y, self.slot, hr, cr,
-                                 ex, bx, lox, hix, wx)
+        pattern = tuple(a[:active.size] for a in self.qp_arrays)
+        mw = self.ops.pattern_qp(self.qp, self.split, active, self.rounds, pattern)
+        hr, cr, ex, bx, lox, hix, wx = pattern
         return ValidatedQP(hr, cr, ex[:, :mw], bx[:, :mw], lox, hix,
                            wx[:, :self.xi.size + mw], True)
 
@@ -350,13 +388,9 @@ class _Rounds:
 
         ``self.code[:active.size]`` tells what next (``settle`` of :data:`FUNCTIONS`).
         """
-        d = self.data
-        z, y, conv, its, res, ntime, status = self.out
-        return self.ops.settle(d.H, d.c, d.E, d.b, d.z_min, d.z_max, self.xi, self.ji, active,
-                               r[0], r[1], r[6], r[3], r[5], options.tol, options.max_iter,
-                               ELIMINATE_ROUNDS, ELIMINATE_WINDOW, self.slot, self.p, self.w,
-                               self.x, y, z, res, its, ntime, status, conv, self.changes,
-                               self.kept, self.code)
+        net = (r[0], r[1], r[6], r[3], r[5])
+        limits = (float(options.tol), int(options.max_iter), ELIMINATE_ROUNDS, ELIMINATE_WINDOW)
+        return self.ops.settle(self.qp, self.split, active, net, limits, self.rounds, self.out)
 
     def full(self, idx, options, network):
         """Run the network on the full problems ``idx`` from their points, iterations left."""

@@ -7,7 +7,12 @@ compiled with numba.  :func:`solve_one` runs the phases of
 :data:`~rmpc_controller.core.solver.tuning.PHASES` (functions of the same names as
 ``pdnn``'s, without the underscore) on a state held in ``sc[S_*]`` (scalars) and
 ``vs[V_*]`` (vectors), named as ``pdnn._State``'s attributes; the options come as
-``PdnnOptions.vector()`` (positions ``O_*``).  Every problem of a batch runs the
+``PdnnOptions.vector()`` (``ko[O_TOL]`` is the option ``tol``) and the constants of
+:mod:`.tuning` as :data:`CONSTANTS` (``kc[K_GAMMA]`` is ``tuning.GAMMA``).  Arguments that
+travel together are tuples, so that no function takes more than a dozen: a QP as
+``(H, c, E, b, z_min, z_max)`` (``raw``, and the batch in the drivers), its scaled data as
+the problem tuple of :func:`scale` (``sp``), the outputs as ``(z, y, info)``.  Every
+problem of a batch runs the
 identical per-problem code, so a batched solve equals the single solves bitwise; a problem
 stops as soon as it meets the stopping test (no compaction is needed).  Batches of
 ``PARALLEL_FROM`` problems or more are spread over the cores (numba ``prange``).
@@ -42,37 +47,37 @@ from . import dual_active_set as finisher_source
 from . import elimination, tuning
 from .dual_active_set import DAS_FAILED, DAS_INFEASIBLE, DAS_SOLVED
 from .tuning import (  # noqa: F401
-    K_AA_REG,
-    K_AA_SAFE,
-    K_AA_STEP,
+    K_AA_REGULARIZATION,
+    K_AA_SAFEGUARD,
+    K_AA_STEP_LIMIT,
     K_BETA_FACTOR,
     K_BETA_HIGH,
     K_BETA_LOW,
     K_BETA_MAX,
     K_BETA_MIN,
-    K_DET_EVERY,
-    K_DET_TOL,
-    K_DET_TOL_H,
+    K_DETECT_EVERY,
+    K_DETECT_TOL,
+    K_DETECT_TOL_H,
     K_DUAL_SCALE,
-    K_FIN_EXACT,
-    K_FIN_REG,
-    K_FIN_STEPS,
-    K_FIN_WINDOW,
+    K_FINISH_EXACT,
+    K_FINISH_REG,
+    K_FINISH_STEPS,
+    K_FINISH_WINDOW,
     K_GAMMA,
     K_LANCZOS_MARGIN,
     K_LANCZOS_STEPS,
-    K_POL_EVERY,
-    K_POL_INDEP,
-    K_POL_NEWTON,
-    K_POL_PIVOT,
-    K_POL_REG,
-    K_RUIZ,
-    K_SMAX,
-    K_SMIN,
-    K_SW_PROGRESS,
-    K_SW_WINDOW,
+    K_POLISH_EVERY,
+    K_POLISH_INDEPENDENT,
+    K_POLISH_NEWTON,
+    K_POLISH_PIVOT,
+    K_POLISH_REG,
+    K_RUIZ_ITERATIONS,
+    K_SCALE_MAX,
+    K_SCALE_MIN,
+    K_SWITCH_PROGRESS,
+    K_SWITCH_WINDOW,
     N_OPTIONS,
-    O_ACCEL,
+    O_ANDERSON,
     O_MAX_ITER,
     O_MEMORY,
     O_POLISH,
@@ -95,7 +100,34 @@ PARALLEL_FROM = 64
 # The tuning constants of :mod:`.tuning` reach the compiled code as an argument
 # (this vector), never as globals: numba freezes globals into its on-disk cache, which is
 # keyed on this file's content only, so a changed constant would otherwise keep running with
-# its old value.  The positions K_* are defined in tuning.
+# its old value.  The positions K_<NAME> (constant <NAME>) and O_<NAME> (option <name>) are
+# defined in tuning and frozen into the compiled code, so the layouts are written out here
+# too: a change of either in tuning fails at import until this file (and with it the cache
+# key) changes with it.
+#: The constants of the vector, in its order (tuning.KERNEL_NAMES as this file was written).
+CONSTANT_LAYOUT = ('GAMMA', 'DUAL_SCALE', 'RUIZ_ITERATIONS', 'SCALE_MIN', 'SCALE_MAX',
+                   'LANCZOS_STEPS', 'LANCZOS_MARGIN', 'BETA_LOW', 'BETA_HIGH', 'BETA_FACTOR',
+                   'BETA_MIN', 'BETA_MAX', 'AA_SAFEGUARD', 'AA_REGULARIZATION',
+                   'POLISH_EVERY', 'POLISH_NEWTON', 'POLISH_PIVOT', 'SWITCH_WINDOW',
+                   'SWITCH_PROGRESS', 'DETECT_EVERY', 'DETECT_TOL', 'DETECT_TOL_H',
+                   'AA_STEP_LIMIT', 'POLISH_INDEPENDENT', 'FINISH_STEPS', 'FINISH_REG',
+                   'FINISH_EXACT', 'POLISH_REG', 'FINISH_WINDOW')
+#: The options of the option vector, in its order (tuning.OPTION_NAMES as written for).
+OPTION_LAYOUT = ('theta', 'step', 'tol', 'max_iter', 'ruiz', 'anderson', 'memory', 'polish')
+
+
+def _check_layout():
+    """Raise RuntimeError unless tuning's vectors are laid out as this file was written for."""
+    ok = tuning.KERNEL_NAMES == CONSTANT_LAYOUT and tuning.OPTION_NAMES == OPTION_LAYOUT
+    ok = ok and all(getattr(tuning, 'K_' + name) == i for i, name in enumerate(CONSTANT_LAYOUT))
+    ok = ok and all(getattr(tuning, 'O_' + name.upper()) == i
+                    for i, name in enumerate(OPTION_LAYOUT)) and N_OPTIONS == len(OPTION_LAYOUT)
+    if not ok:
+        raise RuntimeError('tuning.KERNEL_NAMES / OPTION_NAMES or their positions changed: '
+                           'update CONSTANT_LAYOUT / OPTION_LAYOUT in numba_kernel.py too')
+
+
+_check_layout()
 
 
 def constants() -> np.ndarray:
@@ -130,17 +162,22 @@ recession = _DAS['recession']
 #: functions, and numba keys that cache on this file alone: a change of the finisher must
 #: change this line too, or the kernel would keep the old finisher (test_dual_active_set
 #: checks that it matches).
-DUAL_ACTIVE_SET_SHA256 = 'd380b052d5b40f892843ef7342b1a1fee8a5f498366e0b830e629d8808472c48'
+DUAL_ACTIVE_SET_SHA256 = 'c109b5f067e546002feb044354e70b5bc6e3a2d1b601a370748f2b54f67bab5c'
 
 
 def _eliminate_signature(name):
-    """Return the numba signature of :data:`elimination.SIGNATURES` ``[name]``."""
+    """Return the numba signature of :data:`elimination.SIGNATURES` ``[name]``.
+
+    A bundle of :data:`elimination.BUNDLES` is a tuple of its members' types.
+    """
     t = numba.types
     kinds = {'f': t.float64, 'i': t.int64, 's': t.int8, 'b': t.boolean}
 
     def one(code):
         if code is None:
             return t.void
+        if code in elimination.BUNDLES:
+            return t.Tuple([one(member) for member in elimination.BUNDLES[code]])
         kind, nd = kinds[code[0].lower()], int(code[1])
         return kind if nd == 0 else t.Array(kind, nd, 'A', readonly=code[0].islower())
     ret, *args = elimination.SIGNATURES[name]
@@ -174,7 +211,7 @@ ELIMINATE = _compiled_eliminate()
 
 @njit(**opts)
 def limit(x, kc):
-    smin, smax = kc[K_SMIN], kc[K_SMAX]
+    smin, smax = kc[K_SCALE_MIN], kc[K_SCALE_MAX]
     if x < smin:
         x = 1.0
     return min(max(x, smin), smax)
@@ -262,7 +299,7 @@ def null_basis(h, n, tol):
 @njit(**opts)
 def certificate(h, c, e, b, zmin, zmax, n, m, du, kc, nb, npn):
     """0, or 2 (infeasible) / 3 (unbounded) if ``du`` is a certificate (pdnn._certificates)."""
-    tol = kc[K_DET_TOL]
+    tol = kc[K_DETECT_TOL]
     if m:
         nl = 0.0
         emax = 0.0
@@ -763,13 +800,18 @@ def polish_vertex(hs, es, eta, act, n, m, out, kkt, rhs, nf, piv_tol):
 
 
 @njit(**opts)
-def polish(hs, es, eta, lo, hi, zeta, u, n, m, out, kkt, rhs, act, piv_tol, indep, reg):
+def polish(sp, zeta, u, out, kkt, rhs, act, tols):
     """Exact KKT solution on the active set predicted by P(zeta - u); ok flag.
 
-    act (k,) int8: 0 free / inactive, -1 at the lower bound, +1 at the upper bound
-    (z), 1 active row (y).
+    ``sp``: the problem tuple of :func:`scale`; ``tols`` = (pivot, independence,
+    regularisation): POLISH_PIVOT, POLISH_INDEPENDENT and POLISH_REG.  act (k,) int8: 0 free
+    / inactive, -1 at the lower bound, +1 at the upper bound (z), 1 active row (y).
     """
-    k = n + m
+    hs, es, eta, lo, hi = sp[0], sp[2], sp[3], sp[4], sp[5]
+    piv_tol, indep, reg = tols
+    n = hs.shape[0]
+    k = eta.shape[0]
+    m = k - n
     predict_active(es, eta, lo, hi, zeta, u, n, m, act, indep)
     nf = 0
     na = 0
@@ -850,8 +892,8 @@ def polish_chain(sp, zeta, u, ws, acts, skip_repeat, tol, kc):
     ``last_act`` (tried before) is not tried again.
     """
     hs, gt, es, eta, lo, hi, lo_u, hi_u, xs, fs = sp
-    newton, pivot, indep = int(kc[K_POL_NEWTON]), kc[K_POL_PIVOT], kc[K_POL_INDEP]
-    reg = kc[K_POL_REG]
+    newton = int(kc[K_POLISH_NEWTON])
+    tols = (kc[K_POLISH_PIVOT], kc[K_POLISH_INDEPENDENT], kc[K_POLISH_REG])
     act, act_n, last_act = acts[0], acts[1], acts[2]
     n = hs.shape[0]
     k = eta.shape[0]
@@ -859,7 +901,7 @@ def polish_chain(sp, zeta, u, ws, acts, skip_repeat, tol, kc):
     zp, up, zc = ws[0], ws[1], ws[2]
     kkt = np.empty((min(2 * n, k), min(2 * n, k)))
     prhs = ws[3]
-    if not polish(hs, es, eta, lo, hi, zeta, u, n, m, zp, kkt, prhs, act, pivot, indep, reg):
+    if not polish(sp, zeta, u, zp, kkt, prhs, act, tols):
         return inf
     same = True
     for j in range(k):
@@ -875,8 +917,7 @@ def polish_chain(sp, zeta, u, ws, acts, skip_repeat, tol, kc):
             break
         for j in range(k):
             zc[j] = zp[j]
-        if not polish(hs, es, eta, lo, hi, zc, up, n, m, zp, kkt, prhs, act_n, pivot, indep,
-                      reg):
+        if not polish(sp, zc, up, zp, kkt, prhs, act_n, tols):
             break
         same = True
         for j in range(k):
@@ -939,12 +980,13 @@ def lanczos_alpha(gt, es, n, m, w1, w2, kc):
 # ----------------------------------------------------------------------------------------
 # The state of the one problem: scalars sc[S_*] and vectors vs[V_*] (length k); pdnn._State
 # holds the same quantities, batched, as attributes of the same names (lower case).
-(S_IT, S_RES, S_BEST_RES, S_NTIME, S_BETA, S_NEW_BETA, S_ALPHA_FIX, S_ADP, S_PLAIN,
- S_CHK_RES, S_CNT, S_POS, S_HAS_PREV, S_E_BEST, S_SINCE, S_NPN, S_EE, S_FINISH,
- S_FIN_CHK) = range(19)
+(S_ITERATION, S_RESIDUAL, S_BEST_RESIDUAL, S_NETWORK_TIME, S_BETA, S_NEW_BETA, S_ALPHA_FIX,
+ S_ADAPTIVE, S_PLAIN, S_SWITCH_CHECK, S_HISTORY_COUNT, S_HISTORY_POSITION, S_HAS_PREVIOUS,
+ S_BEST_E_NORM, S_SINCE_BEST, S_NULL_DIMENSION, S_E_NORM_SQ, S_FINISH,
+ S_FINISH_CHECK) = range(19)
 NS = 19
-(V_ZETA, V_U, V_BEST_ZETA, V_Z_REF, V_E, V_V, V_D, V_F, V_G, V_CAND, V_U_C, V_Z_PREV,
- V_F_PREV, V_RVEC, V_W1, V_W2) = range(16)
+(V_ZETA, V_U, V_BEST_ZETA, V_ZETA_AT_CHECK, V_E, V_V, V_D, V_F, V_G, V_CANDIDATE, V_U_CANDIDATE,
+ V_PREVIOUS_ZETA, V_PREVIOUS_F, V_CERTIFICATE, V_LANCZOS_1, V_LANCZOS_2) = range(16)
 NV = 16
 
 
@@ -985,7 +1027,7 @@ def ruiz(h, e, n, m, kc):
     cn = np.empty(n)
     dr = np.ones(m)
     dz = np.ones(n)
-    for it in range(int(kc[K_RUIZ])):
+    for it in range(int(kc[K_RUIZ_ITERATIONS])):
         first = it == 0
         for j in range(n):
             cn[j] = 0.0
@@ -1162,15 +1204,15 @@ def initial_point(sp, warm, has_warm, ko, vs, sc):
     mz(gt, es, n, k - n, zeta, eta, vs[V_U])
     for j in range(k):
         vs[V_BEST_ZETA, j] = zeta[j]
-        vs[V_Z_REF, j] = zeta[j]
+        vs[V_ZETA_AT_CHECK, j] = zeta[j]
     sc[:] = 0.0
-    sc[S_BEST_RES] = inf
+    sc[S_BEST_RESIDUAL] = inf
     sc[S_BETA] = 1.0
-    sc[S_ADP] = 1.0 if int(ko[O_STEP]) == STEP_ADAPTIVE else 0.0
-    sc[S_CHK_RES] = inf
-    sc[S_FIN_CHK] = inf
-    sc[S_E_BEST] = inf
-    sc[S_NPN] = -1.0                 # null space of H: computed at the first check
+    sc[S_ADAPTIVE] = 1.0 if int(ko[O_STEP]) == STEP_ADAPTIVE else 0.0
+    sc[S_SWITCH_CHECK] = inf
+    sc[S_FINISH_CHECK] = inf
+    sc[S_BEST_E_NORM] = inf
+    sc[S_NULL_DIMENSION] = -1.0                 # null space of H: computed at the first check
 
 
 @njit(**opts)
@@ -1181,9 +1223,9 @@ def track_best(sp, vs, sc):
     res = residual(vs[V_ZETA], vs[V_U], xs, fs, lo_u, hi_u, k)
     if res != res:
         res = inf
-    sc[S_RES] = res
-    if res < sc[S_BEST_RES]:
-        sc[S_BEST_RES] = res
+    sc[S_RESIDUAL] = res
+    if res < sc[S_BEST_RESIDUAL]:
+        sc[S_BEST_RESIDUAL] = res
         for j in range(k):
             vs[V_BEST_ZETA, j] = vs[V_ZETA, j]
 
@@ -1194,8 +1236,8 @@ def stopping_test(raw, sp, vs, sc, ko, kc, ws, acts, nbasis, z_out, y_out, info)
     xs = sp[8]
     n = sp[0].shape[0]
     m = xs.shape[0] - n
-    res, tol, it = sc[S_RES], ko[O_TOL], sc[S_IT]
-    ntime = sc[S_NTIME] / ko[O_THETA]
+    res, tol, it = sc[S_RESIDUAL], ko[O_TOL], sc[S_ITERATION]
+    ntime = sc[S_NETWORK_TIME] / ko[O_THETA]
     if res <= tol and ko[O_POLISH] > 0.5:     # polish the network's solution (accuracy)
         rp = polish_chain(sp, vs[V_ZETA], vs[V_U], ws, acts, False, tol, kc)
         if rp <= res:
@@ -1207,7 +1249,7 @@ def stopping_test(raw, sp, vs, sc, ko, kc, ws, acts, nbasis, z_out, y_out, info)
         finish(vs[V_ZETA], xs, n, m, z_out, y_out, info, 1, it, res, ntime)
         return True
     if it >= ko[O_MAX_ITER]:
-        finish(vs[V_BEST_ZETA], xs, n, m, z_out, y_out, info, 0, it, sc[S_BEST_RES], ntime)
+        finish(vs[V_BEST_ZETA], xs, n, m, z_out, y_out, info, 0, it, sc[S_BEST_RESIDUAL], ntime)
         return True
     return False
 
@@ -1215,14 +1257,14 @@ def stopping_test(raw, sp, vs, sc, ko, kc, ws, acts, nbasis, z_out, y_out, info)
 @njit(**opts)
 def polish_phase(raw, sp, vs, sc, ko, kc, ws, acts, nbasis, z_out, y_out, info):
     """Phase 'polish': every POLISH_EVERY iterations the active-set chain; True if solved."""
-    if not (ko[O_POLISH] > 0.5 and int(sc[S_IT]) % int(kc[K_POL_EVERY]) == 0):
+    if not (ko[O_POLISH] > 0.5 and int(sc[S_ITERATION]) % int(kc[K_POLISH_EVERY]) == 0):
         return False
     rp = polish_chain(sp, vs[V_ZETA], vs[V_U], ws, acts, True, ko[O_TOL], kc)
     if rp <= ko[O_TOL]:
         rp = refine(raw, sp, vs, sc, ko, kc, ws, acts, nbasis, ws[0], rp)
         n = sp[0].shape[0]
-        finish(ws[0], sp[8], n, sp[8].shape[0] - n, z_out, y_out, info, 1, sc[S_IT], rp,
-               sc[S_NTIME] / ko[O_THETA])
+        finish(ws[0], sp[8], n, sp[8].shape[0] - n, z_out, y_out, info, 1, sc[S_ITERATION], rp,
+               sc[S_NETWORK_TIME] / ko[O_THETA])
         return True
     return False
 
@@ -1230,11 +1272,11 @@ def polish_phase(raw, sp, vs, sc, ko, kc, ws, acts, nbasis, z_out, y_out, info):
 @njit(**opts)
 def null_space(h, n, sc, kc, nbasis):
     """Dimension of the null space of H (its basis in nbasis), computed once per solve."""
-    if sc[S_NPN] < 0:
-        basis, npn = null_basis(h, n, kc[K_DET_TOL_H])
+    if sc[S_NULL_DIMENSION] < 0:
+        basis, npn = null_basis(h, n, kc[K_DETECT_TOL_H])
         nbasis[:, :] = basis
-        sc[S_NPN] = npn
-    return int(sc[S_NPN])
+        sc[S_NULL_DIMENSION] = npn
+    return int(sc[S_NULL_DIMENSION])
 
 
 @njit(**opts)
@@ -1246,12 +1288,12 @@ def finish_phase(raw, sp, vs, sc, ko, kc, ws, acts, nbasis, z_out, y_out, info):
     check.  The finisher's point counts if it (or its polish) meets the stopping test, its
     certificate if it passes the certificate test (:func:`finisher`).
     """
-    it = int(sc[S_IT])
+    it = int(sc[S_ITERATION])
     if (sc[S_FINISH] < 0.5 and ko[O_POLISH] > 0.5 and int(ko[O_STEP]) == STEP_SWITCH and it
-            and it % int(kc[K_FIN_WINDOW]) == 0):
-        if sc[S_BEST_RES] > kc[K_SW_PROGRESS] * sc[S_FIN_CHK]:
+            and it % int(kc[K_FINISH_WINDOW]) == 0):
+        if sc[S_BEST_RESIDUAL] > kc[K_SWITCH_PROGRESS] * sc[S_FINISH_CHECK]:
             sc[S_FINISH] = 1.0
-        sc[S_FIN_CHK] = sc[S_BEST_RES]
+        sc[S_FINISH_CHECK] = sc[S_BEST_RESIDUAL]
     if not (sc[S_FINISH] > 0.5 and sc[S_FINISH] < 1.5):
         return False
     sc[S_FINISH] = 2.0
@@ -1260,12 +1302,12 @@ def finish_phase(raw, sp, vs, sc, ko, kc, ws, acts, nbasis, z_out, y_out, info):
     code, rp = finisher(raw, sp, vs, sc, ko, kc, ws, acts, nbasis)
     n = sp[0].shape[0]
     m = sp[8].shape[0] - n
-    ntime = sc[S_NTIME] / ko[O_THETA]
+    ntime = sc[S_NETWORK_TIME] / ko[O_THETA]
     if code == 1:
-        finish(vs[V_CAND], sp[8], n, m, z_out, y_out, info, 1, sc[S_IT], rp, ntime)
+        finish(vs[V_CANDIDATE], sp[8], n, m, z_out, y_out, info, 1, sc[S_ITERATION], rp, ntime)
     elif code:
-        finish(vs[V_BEST_ZETA], sp[8], n, m, z_out, y_out, info, code, sc[S_IT],
-               sc[S_BEST_RES], ntime)
+        finish(vs[V_BEST_ZETA], sp[8], n, m, z_out, y_out, info, code, sc[S_ITERATION],
+               sc[S_BEST_RESIDUAL], ntime)
     return code > 0
 
 
@@ -1275,7 +1317,7 @@ def exact(zp, xs, rp, kc):
     zmax_ = 1.0
     for j in range(xs.shape[0]):
         zmax_ = max(zmax_, abs(zp[j] * xs[j]))
-    return rp <= kc[K_FIN_EXACT] * zmax_
+    return rp <= kc[K_FINISH_EXACT] * zmax_
 
 
 @njit(**opts)
@@ -1297,7 +1339,7 @@ def refine(raw, sp, vs, sc, ko, kc, ws, acts, nbasis, zp, rp):
     code, rq = finisher(raw, sp, vs, sc, ko, kc, ws, acts, nbasis)
     better = code == 1
     for j in range(xs.shape[0]):
-        zp[j] = vs[V_CAND, j] if better else keep[j]
+        zp[j] = vs[V_CANDIDATE, j] if better else keep[j]
     return rq if better else rp
 
 
@@ -1307,7 +1349,7 @@ def finisher(raw, sp, vs, sc, ko, kc, ws, acts, nbasis):
 
     On the scaled QP, else on the unscaled one (:func:`finisher_das`), with H + reg I
     (reg = FINISH_REG max|H|) if H is only semidefinite.
-    code 1: the point vs[V_CAND] meets the stopping test (polished if needed); 2 / 3: the
+    code 1: the point vs[V_CANDIDATE] meets the stopping test (polished if needed); 2 / 3: the
     Farkas multipliers / the minimum-norm direction of unbounded descent (``recession``) pass
     the infeasibility / unboundedness certificate test; 0: neither.
     """
@@ -1316,7 +1358,7 @@ def finisher(raw, sp, vs, sc, ko, kc, ws, acts, nbasis):
     n = hs.shape[0]
     k = eta.shape[0]
     m = k - n
-    cand, rvec = vs[V_CAND], vs[V_RVEC]
+    cand, rvec = vs[V_CANDIDATE], vs[V_CERTIFICATE]
     cert = np.zeros(m)
     status, used = finisher_das(raw, sp, kc, cand, cert)
     if status == DAS_FAILED:
@@ -1336,7 +1378,7 @@ def finisher(raw, sp, vs, sc, ko, kc, ws, acts, nbasis):
             rvec[j] = -cert[j - n]
     if status == DAS_SOLVED and not recession(
             c, e, zmin, zmax, n, m, nbasis, npn,
-            int(kc[K_FIN_STEPS]) * (2 * m + 4 * n + 1) + 100, rvec[:n]):
+            int(kc[K_FINISH_STEPS]) * (2 * m + 4 * n + 1) + 100, rvec[:n]):
         return 0, inf
     code = 3 if status == DAS_SOLVED else 2
     if certificate(h, c, e, b, zmin, zmax, n, m, rvec, kc, nbasis, npn) == code:
@@ -1360,20 +1402,19 @@ def finisher_das(raw, sp, kc, cand, cert):
     bs = np.empty(m)
     for i in range(m):
         bs[i] = -eta[n + i]
-    steps = int(kc[K_FIN_STEPS]) * (m + 2 * n) + 100
+    steps = int(kc[K_FINISH_STEPS]) * (m + 2 * n) + 100
     for attempt in range(2):
         hh = hs if attempt == 0 else h
         hmax = 0.0
         for i in range(n):
             for j in range(n):
                 hmax = max(hmax, abs(hh[i, j]))
-        for reg in (0.0, kc[K_FIN_REG] * max(hmax, 1e-300)):
+        for reg in (0.0, kc[K_FINISH_REG] * max(hmax, 1e-300)):
             if attempt == 0:
-                status = dual_active_set(hs, eta[:n], es, bs, lo[:n], hi[:n], n, m, reg,
+                status = dual_active_set((hs, eta[:n], es, bs, lo[:n], hi[:n]), n, m, reg,
                                          steps, cand[:n], cand[n:], cert)
             else:
-                status = dual_active_set(h, c, e, b, zmin, zmax, n, m, reg, steps, cand[:n],
-                                         cand[n:], cert)
+                status = dual_active_set(raw, n, m, reg, steps, cand[:n], cand[n:], cert)
             if status == DAS_FAILED:
                 continue
             for j in range(k):
@@ -1387,11 +1428,11 @@ def finisher_das(raw, sp, kc, cand, cert):
 
 @njit(**opts)
 def finisher_point(sp, vs, ws, acts, ko, kc):
-    """Residual of the finisher's point vs[V_CAND], replaced by its polish if that is better."""
+    """Residual of the finisher's point vs[V_CANDIDATE], replaced by its polish if better."""
     hs, gt, es, eta, lo, hi, lo_u, hi_u, xs, fs = sp
     n = hs.shape[0]
     k = eta.shape[0]
-    cand, u_c = vs[V_CAND], vs[V_U_C]
+    cand, u_c = vs[V_CANDIDATE], vs[V_U_CANDIDATE]
     mz(gt, es, n, k - n, cand, eta, u_c)
     rp = residual(cand, u_c, xs, fs, lo_u, hi_u, k)
     if rp > ko[O_TOL]:
@@ -1407,8 +1448,8 @@ def finisher_point(sp, vs, ws, acts, ko, kc):
 @njit(**opts)
 def detect_phase(raw, sp, vs, sc, ko, kc, nbasis, z_out, y_out, info):
     """Phase 'detect': infeasibility / unboundedness certificates; True if one is found."""
-    it = int(sc[S_IT])
-    if not (it and it % int(kc[K_DET_EVERY]) == 0):
+    it = int(sc[S_ITERATION])
+    if not (it and it % int(kc[K_DETECT_EVERY]) == 0):
         return False
     h, c, e, b, zmin, zmax = raw
     hs, gt, es, eta, lo, hi, lo_u, hi_u, xs, fs = sp
@@ -1416,18 +1457,18 @@ def detect_phase(raw, sp, vs, sc, ko, kc, nbasis, z_out, y_out, info):
     m = b.shape[0]
     k = n + m
     npn = null_space(h, n, sc, kc, nbasis)
-    zeta, rvec = vs[V_ZETA], vs[V_RVEC]
+    zeta, rvec = vs[V_ZETA], vs[V_CERTIFICATE]
     residual_vector(zeta, vs[V_U], xs, fs, lo_u, hi_u, k, rvec)
     code = certificate(h, c, e, b, zmin, zmax, n, m, rvec, kc, nbasis, npn)
     if code == 0:
         for j in range(k):
-            rvec[j] = (zeta[j] - vs[V_Z_REF, j]) * xs[j]
+            rvec[j] = (zeta[j] - vs[V_ZETA_AT_CHECK, j]) * xs[j]
         code = certificate(h, c, e, b, zmin, zmax, n, m, rvec, kc, nbasis, npn)
     for j in range(k):
-        vs[V_Z_REF, j] = zeta[j]
+        vs[V_ZETA_AT_CHECK, j] = zeta[j]
     if code:
-        finish(vs[V_BEST_ZETA], xs, n, m, z_out, y_out, info, code, it, sc[S_BEST_RES],
-               sc[S_NTIME] / ko[O_THETA])
+        finish(vs[V_BEST_ZETA], xs, n, m, z_out, y_out, info, code, it, sc[S_BEST_RESIDUAL],
+               sc[S_NETWORK_TIME] / ko[O_THETA])
         return True
     return False
 
@@ -1435,31 +1476,31 @@ def detect_phase(raw, sp, vs, sc, ko, kc, nbasis, z_out, y_out, info):
 @njit(**opts)
 def reset_history(sc):
     """Clear the Anderson history (its columns are overwritten before they are read)."""
-    sc[S_CNT] = 0.0
-    sc[S_POS] = 0.0
-    sc[S_HAS_PREV] = 0.0
+    sc[S_HISTORY_COUNT] = 0.0
+    sc[S_HISTORY_POSITION] = 0.0
+    sc[S_HAS_PREVIOUS] = 0.0
 
 
 @njit(**opts)
 def switch_phase(sp, vs, sc, ko, kc):
     """Phase 'switch' (step='switch'): fixed -> adaptive -> plain network at a stall."""
-    it = int(sc[S_IT])
-    if not (int(ko[O_STEP]) == STEP_SWITCH and it and it % int(kc[K_SW_WINDOW]) == 0):
+    it = int(sc[S_ITERATION])
+    if not (int(ko[O_STEP]) == STEP_SWITCH and it and it % int(kc[K_SWITCH_WINDOW]) == 0):
         return
-    stall = sc[S_BEST_RES] > kc[K_SW_PROGRESS] * sc[S_CHK_RES]
-    if stall and sc[S_ADP] > 0.5 and sc[S_PLAIN] < 0.5:
+    stall = sc[S_BEST_RESIDUAL] > kc[K_SWITCH_PROGRESS] * sc[S_SWITCH_CHECK]
+    if stall and sc[S_ADAPTIVE] > 0.5 and sc[S_PLAIN] < 0.5:
         sc[S_PLAIN] = 1.0              # third phase: restart at the best iterate
         k = sp[3].shape[0]
         n = sp[0].shape[0]
         for j in range(k):
             vs[V_ZETA, j] = vs[V_BEST_ZETA, j]
         mz(sp[1], sp[2], n, k - n, vs[V_ZETA], sp[3], vs[V_U])
-    elif stall and sc[S_ADP] < 0.5:
-        sc[S_ADP] = 1.0
+    elif stall and sc[S_ADAPTIVE] < 0.5:
+        sc[S_ADAPTIVE] = 1.0
         reset_history(sc)
-        sc[S_E_BEST] = inf
-        sc[S_SINCE] = 0.0
-    sc[S_CHK_RES] = sc[S_BEST_RES]
+        sc[S_BEST_E_NORM] = inf
+        sc[S_SINCE_BEST] = 0.0
+    sc[S_SWITCH_CHECK] = sc[S_BEST_RESIDUAL]
 
 
 @njit(**opts)
@@ -1470,7 +1511,7 @@ def euler_step(sp, vs, sc, ko, kc):
     k = eta.shape[0]
     m = k - n
     if int(ko[O_STEP]) != STEP_ADAPTIVE and sc[S_ALPHA_FIX] == 0.0:
-        sc[S_ALPHA_FIX] = lanczos_alpha(gt, es, n, m, vs[V_W1], vs[V_W2], kc)
+        sc[S_ALPHA_FIX] = lanczos_alpha(gt, es, n, m, vs[V_LANCZOS_1], vs[V_LANCZOS_2], kc)
     beta = sc[S_BETA]
     zeta, u, ev, v, dv, f, g = vs[V_ZETA], vs[V_U], vs[V_E], vs[V_V], vs[V_D], vs[V_F], vs[V_G]
     ee = 0.0
@@ -1483,12 +1524,12 @@ def euler_step(sp, vs, sc, ko, kc):
         dv[j] = ev[j] + beta * v[j]
         dd += dv[j] * dv[j]
     pc = kc[K_GAMMA] * ee / dd if dd > 0.0 else 0.0
-    alpha = pc if sc[S_ADP] > 0.5 else min(sc[S_ALPHA_FIX], pc)
-    sc[S_NTIME] += alpha
+    alpha = pc if sc[S_ADAPTIVE] > 0.5 else min(sc[S_ALPHA_FIX], pc)
+    sc[S_NETWORK_TIME] += alpha
     for j in range(k):
         f[j] = -alpha * dv[j]
         g[j] = zeta[j] + f[j]
-    sc[S_EE] = ee
+    sc[S_E_NORM_SQ] = ee
 
 
 @njit(**opts)
@@ -1496,8 +1537,8 @@ def beta_update(vs, sc, kc):
     """Phase 'beta update' (adaptive rule): the self-adaptive beta of He / Liao."""
     beta = sc[S_BETA]
     new_beta = beta
-    if sc[S_ADP] > 0.5 and sc[S_PLAIN] < 0.5:
-        ee = sc[S_EE]
+    if sc[S_ADAPTIVE] > 0.5 and sc[S_PLAIN] < 0.5:
+        ee = sc[S_E_NORM_SQ]
         vv = 0.0
         for j in range(vs.shape[1]):
             vv += vs[V_V, j] * vs[V_V, j]
@@ -1518,7 +1559,7 @@ def plain_step(sp, vs, sc):
     for j in range(k):
         vs[V_ZETA, j] = vs[V_G, j]
     mz(sp[1], sp[2], n, k - n, vs[V_ZETA], sp[3], vs[V_U])
-    if sc[S_ADP] > 0.5:
+    if sc[S_ADAPTIVE] > 0.5:
         sc[S_BETA] = sc[S_NEW_BETA]
 
 
@@ -1528,20 +1569,20 @@ def anderson_record(vs, sc, aa, window):
     s_hist, f_hist, gram = aa[0], aa[1], aa[2]
     mem = s_hist.shape[0]
     k = vs.shape[1]
-    ne = math.sqrt(sc[S_EE])
-    if ne < sc[S_E_BEST]:
-        sc[S_E_BEST] = ne
-        sc[S_SINCE] = 0.0
+    ne = math.sqrt(sc[S_E_NORM_SQ])
+    if ne < sc[S_BEST_E_NORM]:
+        sc[S_BEST_E_NORM] = ne
+        sc[S_SINCE_BEST] = 0.0
     else:
-        sc[S_SINCE] += 1.0
-    if sc[S_SINCE] >= window:
-        sc[S_SINCE] = 0.0
+        sc[S_SINCE_BEST] += 1.0
+    if sc[S_SINCE_BEST] >= window:
+        sc[S_SINCE_BEST] = 0.0
         reset_history(sc)
-    if sc[S_HAS_PREV] > 0.5:
-        pos = int(sc[S_POS])
+    if sc[S_HAS_PREVIOUS] > 0.5:
+        pos = int(sc[S_HISTORY_POSITION])
         for j in range(k):
-            df = vs[V_F, j] - vs[V_F_PREV, j]
-            s_hist[pos, j] = (vs[V_ZETA, j] - vs[V_Z_PREV, j]) + df
+            df = vs[V_F, j] - vs[V_PREVIOUS_F, j]
+            s_hist[pos, j] = (vs[V_ZETA, j] - vs[V_PREVIOUS_ZETA, j]) + df
             f_hist[pos, j] = df
         for i in range(mem):
             s = 0.0
@@ -1549,12 +1590,12 @@ def anderson_record(vs, sc, aa, window):
                 s += f_hist[i, j] * f_hist[pos, j]
             gram[pos, i] = s
             gram[i, pos] = s
-        sc[S_CNT] = min(sc[S_CNT] + 1.0, mem)
-        sc[S_POS] = (pos + 1) % mem
+        sc[S_HISTORY_COUNT] = min(sc[S_HISTORY_COUNT] + 1.0, mem)
+        sc[S_HISTORY_POSITION] = (pos + 1) % mem
     for j in range(k):
-        vs[V_Z_PREV, j] = vs[V_ZETA, j]
-        vs[V_F_PREV, j] = vs[V_F, j]
-    sc[S_HAS_PREV] = 1.0
+        vs[V_PREVIOUS_ZETA, j] = vs[V_ZETA, j]
+        vs[V_PREVIOUS_F, j] = vs[V_F, j]
+    sc[S_HAS_PREVIOUS] = 1.0
 
 
 @njit(**opts)
@@ -1563,16 +1604,16 @@ def anderson_candidate(sp, vs, sc, aa, kc):
     s_hist, f_hist, gram, gv, rhs_aa = aa
     lo, hi = sp[4], sp[5]
     k = vs.shape[1]
-    cnt = int(sc[S_CNT])
+    cnt = int(sc[S_HISTORY_COUNT])
     attempt = cnt > 0 and sc[S_PLAIN] < 0.5
     if not attempt:
         for j in range(k):
-            vs[V_CAND, j] = vs[V_G, j]
+            vs[V_CANDIDATE, j] = vs[V_G, j]
         return False
     tr = 0.0
     for i in range(cnt):
         tr += gram[i, i]
-    lam = kc[K_AA_REG] * tr + 1e-300
+    lam = kc[K_AA_REGULARIZATION] * tr + 1e-300
     for i in range(cnt):
         for j in range(cnt):
             gv[i, j] = gram[i, j]
@@ -1586,7 +1627,7 @@ def anderson_candidate(sp, vs, sc, aa, kc):
         corr = 0.0
         for i in range(cnt):
             corr += rhs_aa[i] * s_hist[i, j]
-        vs[V_CAND, j] = min(max(vs[V_G, j] - corr, lo[j]), hi[j])
+        vs[V_CANDIDATE, j] = min(max(vs[V_G, j] - corr, lo[j]), hi[j])
     return True
 
 
@@ -1596,7 +1637,7 @@ def anderson_accept(sp, vs, sc, kc, attempt):
     gt, es, eta, lo, hi = sp[1], sp[2], sp[3], sp[4], sp[5]
     k = vs.shape[1]
     n = sp[0].shape[0]
-    cand, u_c, zeta = vs[V_CAND], vs[V_U_C], vs[V_ZETA]
+    cand, u_c, zeta = vs[V_CANDIDATE], vs[V_U_CANDIDATE], vs[V_ZETA]
     beta = sc[S_BETA]
     mz(gt, es, n, k - n, cand, eta, u_c)
     nc = 0.0
@@ -1609,7 +1650,8 @@ def anderson_accept(sp, vs, sc, kc, attempt):
     for j in range(k):
         jump = max(jump, abs(cand[j] - zeta[j]))
         zmax_ = max(zmax_, abs(zeta[j]))
-    accept = attempt and nc <= kc[K_AA_SAFE] * sc[S_E_BEST] and jump <= kc[K_AA_STEP] * zmax_
+    accept = attempt and nc <= kc[K_AA_SAFEGUARD] * sc[S_BEST_E_NORM] and \
+        jump <= kc[K_AA_STEP_LIMIT] * zmax_
     if attempt and not accept:
         for j in range(k):
             zeta[j] = vs[V_G, j]
@@ -1624,10 +1666,10 @@ def anderson_accept(sp, vs, sc, kc, attempt):
 @njit(**opts)
 def beta_commit(sc):
     """Phase 'beta commit': take the new beta; a changed beta clears the Anderson history."""
-    if sc[S_ADP] > 0.5:
+    if sc[S_ADAPTIVE] > 0.5:
         if sc[S_NEW_BETA] != sc[S_BETA]:
             reset_history(sc)
-            sc[S_E_BEST] = inf
+            sc[S_BEST_E_NORM] = inf
         sc[S_BETA] = sc[S_NEW_BETA]
 
 
@@ -1646,12 +1688,15 @@ def polish_workspace(k, polish):
 
 
 @njit(**opts)
-def solve_one(h_in, c, e, b, zmin, zmax, warm, has_warm, ko, kc, z_out, y_out, info):
+def solve_one(qp, warm, has_warm, ko, kc, outputs):
     """Solve one QP with options ``ko`` (PdnnOptions.vector) and constants ``kc``.
 
-    The phases of tuning.PHASES, in the order of pdnn._run; writes the unscaled
-    z, y and info = (converged, iterations, residual, network time, status).
+    ``qp`` = (H, c, E, b, z_min, z_max) as passed (H is symmetrised here), ``outputs`` =
+    (z_out, y_out, info).  The phases of tuning.PHASES, in the order of pdnn._run; writes
+    the unscaled z, y and info = (converged, iterations, residual, network time, status).
     """
+    h_in, c, e, b, zmin, zmax = qp
+    z_out, y_out, info = outputs
     n = c.shape[0]
     m = b.shape[0]
     k = n + m
@@ -1664,7 +1709,7 @@ def solve_one(h_in, c, e, b, zmin, zmax, warm, has_warm, ko, kc, z_out, y_out, i
     vs = np.empty((NV, k))
     sc = np.zeros(NS)
     initial_point(sp, warm, has_warm, ko, vs, sc)
-    accel = ko[O_ACCEL] > 0.5
+    accel = ko[O_ANDERSON] > 0.5
     memory = int(ko[O_MEMORY])
     mem = memory if accel else 1
     aa = (np.zeros((mem, k)), np.zeros((mem, k)), np.zeros((mem, mem)), np.zeros((mem, mem)),
@@ -1681,7 +1726,7 @@ def solve_one(h_in, c, e, b, zmin, zmax, warm, has_warm, ko, kc, z_out, y_out, i
         switch_phase(sp, vs, sc, ko, kc)
         if finish_phase(raw, sp, vs, sc, ko, kc, ws, acts, nbasis, z_out, y_out, info):
             return
-        sc[S_IT] += 1.0
+        sc[S_ITERATION] += 1.0
         euler_step(sp, vs, sc, ko, kc)
         beta_update(vs, sc, kc)
         if not accel:
@@ -1694,14 +1739,21 @@ def solve_one(h_in, c, e, b, zmin, zmax, warm, has_warm, ko, kc, z_out, y_out, i
 
 
 @njit(**opts)
-def _solve_into(p, h, c, e, b, zmin, zmax, warm, has_warm, ko, kc, buf, f, it):
-    """Solve problem p of the batch into its entries of the output block (:func:`_outputs`)."""
+def _solve_into(p, batch, warm, settings, outputs):
+    """Solve problem p of the batch into its entries of the output block (:func:`_outputs`).
+
+    ``batch`` = (H, c, E, b, z_min, z_max) of the batch, ``settings`` = (ko, has_warm, kc)
+    (:func:`_params`), ``outputs`` = (buf, f, it): the block and its views.
+    """
+    h, c, e, b, zmin, zmax = batch
+    ko, has_warm, kc = settings
+    buf, f, it = outputs
     nb, n = c.shape
     m = b.shape[1]
     info = np.empty(5)
     zy = nb * n
-    solve_one(h[p], c[p], e[p], b[p], zmin[p], zmax[p], warm[p], has_warm, ko, kc,
-              f[p * n:(p + 1) * n], f[zy + p * m:zy + (p + 1) * m], info)
+    solve_one((h[p], c[p], e[p], b[p], zmin[p], zmax[p]), warm[p], has_warm, ko, kc,
+              (f[p * n:(p + 1) * n], f[zy + p * m:zy + (p + 1) * m], info))
     r0 = zy + nb * m
     f[r0 + p] = info[2]
     f[r0 + nb + p] = info[3]
@@ -1734,7 +1786,8 @@ def _drive_parallel(h, c, e, b, zmin, zmax, warm, params, buf):
     ko, has_warm, kc = _params(params)
     for p in prange(c.shape[0]):
         # prange counts in uint64: int64 keeps the one _solve_into of the serial driver
-        _solve_into(np.int64(p), h, c, e, b, zmin, zmax, warm, has_warm, ko, kc, buf, f, it)
+        _solve_into(np.int64(p), (h, c, e, b, zmin, zmax), warm, (ko, has_warm, kc),
+                    (buf, f, it))
 
 
 @njit(**opts)
@@ -1742,7 +1795,7 @@ def _drive_serial(h, c, e, b, zmin, zmax, warm, params, buf):
     f, it = _outputs(buf, c.shape[0], c.shape[1], b.shape[1])
     ko, has_warm, kc = _params(params)
     for p in range(c.shape[0]):
-        _solve_into(p, h, c, e, b, zmin, zmax, warm, has_warm, ko, kc, buf, f, it)
+        _solve_into(p, (h, c, e, b, zmin, zmax), warm, (ko, has_warm, kc), (buf, f, it))
 
 
 def parameters(options_vector, has_warm, constants_vector):

@@ -148,18 +148,19 @@ start, the warm start's active set polished on the unscaled QP: a problem it sol
 ``euler_step``, ``beta_update``, and either ``plain_step`` (``accel='none'``) or
 ``anderson_record``, ``anderson_candidate``, ``anderson_accept`` and ``beta_commit``. The options
 of a solve are one frozen :class:`~rmpc_controller.core.solver.tuning.PdnnOptions` passed down to
-both.
+both (:func:`solve_qp` and :func:`trusted_solver` take it as ``options``; None: its defaults).
 ``backend='numpy'`` is this module, the reference: the phases run on the whole active batch
 (``_State``; finished problems are compacted away).
 ``backend='numba'`` is the compiled kernel :mod:`~.numba_kernel`: the same
 phases (same names, without the leading underscore) on one problem at a time, its state in
-vectors whose positions have the same names (``S_BEST_RES``, ``V_ZETA``, ...), threads for
-batches of 64 or more.  test_pdnn feeds both the same state phase by phase.  The default
-``'auto'`` (or ``$RMPC_PDNN_BACKEND``) takes the kernel when numba is importable.  The
-constants live in :mod:`~rmpc_controller.core.solver.tuning`; the kernel gets them as an
-argument (``numba_kernel.CONSTANTS``), so its on-disk cache, which numba keys on the kernel
-file's content, never holds a stale value of one.  This module imports the kernel only
-lazily, by name, and the kernel never imports this module.
+vectors whose positions have the same names (``_State.best_residual`` is
+``sc[S_BEST_RESIDUAL]``, ``_State.zeta`` is ``vs[V_ZETA]``, ...), threads for batches of 64
+or more.  test_pdnn feeds both the same state phase by phase.  The default ``'auto'`` (or
+``$RMPC_PDNN_BACKEND``) takes the kernel when numba is importable.  The constants live in
+:mod:`~rmpc_controller.core.solver.tuning`; the kernel gets them as an argument
+(``numba_kernel.CONSTANTS``), so its on-disk cache, which numba keys on the kernel file's
+content, never holds a stale value of one.  This module imports the kernel only lazily, by
+name, and the kernel never imports this module.
 
 Everything is deterministic; nothing is printed.
 """
@@ -701,10 +702,11 @@ class _State:
     ``new_beta``) are recomputed before they are read.
     """
 
-    BATCHED = ('ids', 'zeta', 'u', 'best_zeta', 'best_res', 'ntime', 'done', 'beta', 'adp',
-               'plain', 'finish', 'chk_res', 'fin_chk', 'z_ref', 'alpha_fix', 'last_act',
-               's_hist', 'f_hist', 'gram', 'cnt', 'pos', 'has_prev', 'z_prev', 'f_prev',
-               'e_best', 'since')
+    BATCHED = ('ids', 'zeta', 'u', 'best_zeta', 'best_residual', 'network_time', 'done', 'beta',
+               'adaptive', 'plain', 'finish', 'switch_check', 'finish_check', 'zeta_at_check',
+               'alpha_fix', 'last_act', 's_hist', 'f_hist', 'gram', 'history_count',
+               'history_position', 'has_previous', 'previous_zeta', 'previous_f', 'best_e_norm',
+               'since_best')
 
     def take(self, keep):
         for name in self.BATCHED:
@@ -758,7 +760,7 @@ def _run(data, opts):
         prob = _compact(prob, st)
         _switch_phase(prob, st, opts)
         _finish_phase(prob, st, opts, out)
-        st.it += 1
+        st.iteration += 1
         _euler_step(prob, st, opts)
         _beta_update(st)
         if not opts.anderson:
@@ -799,17 +801,17 @@ def _initial_point(data, prob, opts):
     nb, k = data.batch_size, data.n + data.m
     zeta = np.zeros((nb, k)) if data.warm_start is None else data.warm_start / prob.xs
     st = _State()
-    st.it = 0
+    st.iteration = 0
     st.ids = np.arange(nb)
     st.zeta = np.minimum(np.maximum(zeta, prob.lo), prob.hi)
     st.u = prob.mz(st.zeta) + prob.eta
-    st.best_zeta, st.z_ref = st.zeta.copy(), st.zeta.copy()
-    st.best_res, st.chk_res = np.full(nb, np.inf), np.full(nb, np.inf)
-    st.fin_chk = np.full(nb, np.inf)                 # the finisher's stall test
-    st.ntime = np.zeros(nb)
+    st.best_zeta, st.zeta_at_check = st.zeta.copy(), st.zeta.copy()
+    st.best_residual, st.switch_check = np.full(nb, np.inf), np.full(nb, np.inf)
+    st.finish_check = np.full(nb, np.inf)                 # the finisher's stall test
+    st.network_time = np.zeros(nb)
     st.done = np.zeros(nb, dtype=bool)
     st.beta = np.ones(nb)
-    st.adp = np.full(nb, opts.step == 'adaptive')    # problems on the adaptive rule
+    st.adaptive = np.full(nb, opts.step == 'adaptive')    # problems on the adaptive rule
     st.plain = np.zeros(nb, dtype=bool)              # problems that left Anderson
     st.finish = np.zeros(nb, dtype=np.int8)          # finisher: 0 not yet, 1 next, 2 run
     st.alpha_fix = None                              # fixed step: at the first Euler step
@@ -819,22 +821,22 @@ def _initial_point(data, prob, opts):
     st.s_hist = np.zeros((nb, mem, k)) if aa else None   # columns dzeta_j + df_j
     st.f_hist = np.zeros((nb, mem, k)) if aa else None   # columns df_j
     st.gram = np.zeros((nb, mem, mem)) if aa else None
-    st.cnt = np.zeros(nb, dtype=np.int64) if aa else None
-    st.pos = np.zeros(nb, dtype=np.int64) if aa else None
-    st.has_prev = np.zeros(nb, dtype=bool) if aa else None
-    st.z_prev = np.zeros((nb, k)) if aa else None
-    st.f_prev = np.zeros((nb, k)) if aa else None
-    st.e_best = np.full(nb, np.inf) if aa else None
-    st.since = np.zeros(nb, dtype=np.int64) if aa else None
+    st.history_count = np.zeros(nb, dtype=np.int64) if aa else None
+    st.history_position = np.zeros(nb, dtype=np.int64) if aa else None
+    st.has_previous = np.zeros(nb, dtype=bool) if aa else None
+    st.previous_zeta = np.zeros((nb, k)) if aa else None
+    st.previous_f = np.zeros((nb, k)) if aa else None
+    st.best_e_norm = np.full(nb, np.inf) if aa else None
+    st.since_best = np.zeros(nb, dtype=np.int64) if aa else None
     return st
 
 
 def _track_best(prob, st):
     """Phase 'track best': the residual of eq. (50) at the iterate, and the best iterate."""
     res = prob.residual(st.zeta, st.u)
-    st.res = np.where(res == res, res, np.inf)          # NaN -> inf (never the best)
-    better = st.res < st.best_res
-    st.best_res = np.where(better, st.res, st.best_res)
+    st.residual = np.where(res == res, res, np.inf)          # NaN -> inf (never the best)
+    better = st.residual < st.best_residual
+    st.best_residual = np.where(better, st.residual, st.best_residual)
     st.best_zeta = np.where(better[:, None], st.zeta, st.best_zeta)
 
 
@@ -843,51 +845,52 @@ def _stopping_test(prob, st, opts, out):
 
     Returns True at the iteration cap.
     """
-    fin = (st.res <= opts.tol) & ~st.done
-    last = st.it >= opts.max_iter
+    fin = (st.residual <= opts.tol) & ~st.done
+    last = st.iteration >= opts.max_iter
     if last:
         fin = ~st.done
     if fin.any():
         idx = np.flatnonzero(fin)
-        ok = st.res[idx] <= opts.tol
+        ok = st.residual[idx] <= opts.tol
         src = np.where(ok[:, None], st.zeta[idx], st.best_zeta[idx])
-        res_f = np.where(ok, st.res[idx], st.best_res[idx])
+        res_f = np.where(ok, st.residual[idx], st.best_residual[idx])
         for j in np.flatnonzero(ok) if opts.polish else ():   # polish the network's solution
             zp, rp = _polish_chain(prob, idx[j], st.zeta[idx[j]], st.u[idx[j]], opts.tol, None)
             if rp <= res_f[j]:
                 src[j], res_f[j] = zp, rp
             src[j], res_f[j] = _refine(prob, st, idx[j], opts, src[j], res_f[j])
-        out.write(st.ids[idx], src * prob.xs[idx], ok, res_f, st.it,
-                  st.ntime[idx] / opts.theta, ok)
+        out.write(st.ids[idx], src * prob.xs[idx], ok, res_f, st.iteration,
+                  st.network_time[idx] / opts.theta, ok)
         st.done |= fin
     return last
 
 
 def _polish_phase(prob, st, opts, out):
     """Phase 'polish': every POLISH_EVERY iterations the active-set chain of each problem."""
-    if not (opts.polish and st.it % tuning.POLISH_EVERY == 0):
+    if not (opts.polish and st.iteration % tuning.POLISH_EVERY == 0):
         return
     for a in np.flatnonzero(~st.done):
         zp, rp = _polish_chain(prob, a, st.zeta[a], st.u[a], opts.tol, st.last_act)
         if rp <= opts.tol:
             zp, rp = _refine(prob, st, a, opts, zp, rp)
-            out.write(st.ids[a], zp * prob.xs[a], True, rp, st.it, st.ntime[a] / opts.theta, 1)
+            out.write(st.ids[a], zp * prob.xs[a], True, rp, st.iteration,
+                      st.network_time[a] / opts.theta, 1)
             st.done[a] = True
 
 
 def _detect_phase(prob, st, opts, out):
     """Phase 'detect': infeasibility / unboundedness certificates every DETECT_EVERY."""
-    if not (st.it and st.it % tuning.DETECT_EVERY == 0):
+    if not (st.iteration and st.iteration % tuning.DETECT_EVERY == 0):
         return
     live = np.flatnonzero(~st.done)
     one = prob.take(live)
     code = _certificates(one, one.residual_vector(st.zeta[live], st.u[live]))
     code = np.where(code > 0, code,
-                    _certificates(one, (st.zeta[live] - st.z_ref[live]) * one.xs))
-    st.z_ref = st.zeta.copy()
+                    _certificates(one, (st.zeta[live] - st.zeta_at_check[live]) * one.xs))
+    st.zeta_at_check = st.zeta.copy()
     for a, cd in zip(live[code > 0], code[code > 0]):
-        out.write(st.ids[a], st.best_zeta[a] * prob.xs[a], False, st.best_res[a], st.it,
-                  st.ntime[a] / opts.theta, cd)
+        out.write(st.ids[a], st.best_zeta[a] * prob.xs[a], False, st.best_residual[a],
+                  st.iteration, st.network_time[a] / opts.theta, cd)
         st.done[a] = True
 
 
@@ -902,29 +905,30 @@ def _compact(prob, st):
 
 
 def _reset_history(st, mask):
-    st.cnt, st.pos = np.where(mask, 0, st.cnt), np.where(mask, 0, st.pos)
-    st.has_prev = st.has_prev & ~mask
+    st.history_count = np.where(mask, 0, st.history_count)
+    st.history_position = np.where(mask, 0, st.history_position)
+    st.has_previous = st.has_previous & ~mask
 
 
 def _switch_phase(prob, st, opts):
     """Phase 'switch' (step='switch'): fixed -> adaptive -> plain network at a stall."""
-    if not (opts.step == 'switch' and st.it and st.it % tuning.SWITCH_WINDOW == 0):
+    if not (opts.step == 'switch' and st.iteration and st.iteration % tuning.SWITCH_WINDOW == 0):
         return
-    stall = st.best_res > tuning.SWITCH_PROGRESS * st.chk_res
-    st.chk_res = st.best_res.copy()
-    restart = stall & st.adp & ~st.plain      # third phase: restart at the best iterate
+    stall = st.best_residual > tuning.SWITCH_PROGRESS * st.switch_check
+    st.switch_check = st.best_residual.copy()
+    restart = stall & st.adaptive & ~st.plain      # third phase: restart at the best iterate
     if restart.any():
         st.plain = st.plain | restart
         st.zeta[restart] = st.best_zeta[restart]
         rr = np.flatnonzero(restart)
         st.u[rr] = prob.take(rr).mz(st.zeta[rr]) + prob.eta[rr]
-    stall = stall & ~st.adp
+    stall = stall & ~st.adaptive
     if stall.any():
-        st.adp = st.adp | stall
+        st.adaptive = st.adaptive | stall
         if opts.anderson:
             _reset_history(st, stall)
-            st.e_best = np.where(stall, np.inf, st.e_best)
-            st.since = np.where(stall, 0, st.since)
+            st.best_e_norm = np.where(stall, np.inf, st.best_e_norm)
+            st.since_best = np.where(stall, 0, st.since_best)
 
 
 def _finish_phase(prob, st, opts, out):
@@ -935,19 +939,21 @@ def _finish_phase(prob, st, opts, out):
     check.  The finisher's point counts if it (or its polish) meets the stopping test, its
     certificate if it passes the certificate test (:func:`_finisher`).
     """
-    if opts.polish and opts.step == 'switch' and st.it and st.it % tuning.FINISH_WINDOW == 0:
+    if (opts.polish and opts.step == 'switch' and st.iteration
+            and st.iteration % tuning.FINISH_WINDOW == 0):
         fresh = st.finish == 0
-        stall = fresh & (st.best_res > tuning.SWITCH_PROGRESS * st.fin_chk)
-        st.fin_chk = np.where(fresh, st.best_res, st.fin_chk)
+        stall = fresh & (st.best_residual > tuning.SWITCH_PROGRESS * st.finish_check)
+        st.finish_check = np.where(fresh, st.best_residual, st.finish_check)
         st.finish = np.where(stall, 1, st.finish)
     run = np.flatnonzero((st.finish == 1) & ~st.done) if opts.polish else ()
     for a in run:
         code, zp, rp = _finisher(prob, st, a, opts)
         if code == 1:
-            out.write(st.ids[a], zp * prob.xs[a], True, rp, st.it, st.ntime[a] / opts.theta, 1)
+            out.write(st.ids[a], zp * prob.xs[a], True, rp, st.iteration,
+                      st.network_time[a] / opts.theta, 1)
         elif code:
-            out.write(st.ids[a], st.best_zeta[a] * prob.xs[a], False, st.best_res[a], st.it,
-                      st.ntime[a] / opts.theta, code)
+            out.write(st.ids[a], st.best_zeta[a] * prob.xs[a], False, st.best_residual[a],
+                      st.iteration, st.network_time[a] / opts.theta, code)
         st.done[a] = code > 0
     st.finish[st.finish == 1] = 2
 
@@ -1029,7 +1035,7 @@ def _finisher_das(prob, a):
                                prob.lo[a][:n], prob.hi[a][:n])),
                       (True, (h, c, e, b, prob.lo_u[a][:n], prob.hi_u[a][:n]))):
         for reg in (0.0, tuning.FINISH_REG * max(np.max(np.abs(data[0])), 1e-300)):
-            status = finisher.dual_active_set(*data, n, m, reg, steps, cand[:n], cand[n:], cert)
+            status = finisher.dual_active_set(data, n, m, reg, steps, cand[:n], cand[n:], cert)
             if status != DAS_FAILED:
                 if raw:
                     return status, reg, cand / prob.xs[a], cert
@@ -1075,28 +1081,28 @@ def _euler_step(prob, st, opts):
     minimum, maximum, where = np.minimum, np.maximum, np.where
     bcol = st.beta[:, None]
     e = minimum(maximum(bcol * st.u, st.zeta - prob.hi), st.zeta - prob.lo)
-    st.ee = _norm_sq(e)
+    st.e_norm_sq = _norm_sq(e)
     st.v = prob.mtz(e)
     d = e + bcol * st.v
     dd = _norm_sq(d)
     pos_d = dd > 0.0
-    pc = where(pos_d, tuning.GAMMA * st.ee / where(pos_d, dd, 1.0), 0.0)
-    alpha = pc if st.alpha_fix is None else where(st.adp, pc, minimum(st.alpha_fix, pc))
-    st.ntime += alpha
+    pc = where(pos_d, tuning.GAMMA * st.e_norm_sq / where(pos_d, dd, 1.0), 0.0)
+    alpha = pc if st.alpha_fix is None else where(st.adaptive, pc, minimum(st.alpha_fix, pc))
+    st.network_time += alpha
     st.f = -alpha[:, None] * d
     st.g = st.zeta + st.f
 
 
 def _beta_update(st):
     """Phase 'beta update' (adaptive rule): the self-adaptive beta of He / Liao."""
-    if not st.adp.any():
+    if not st.adaptive.any():
         st.new_beta = None
         return
     beta, where = st.beta, np.where
-    r = beta * np.sqrt(_norm_sq(st.v) / where(st.ee > 0.0, st.ee, 1.0))
+    r = beta * np.sqrt(_norm_sq(st.v) / where(st.e_norm_sq > 0.0, st.e_norm_sq, 1.0))
     new_beta = where(r < tuning.BETA_LOW, beta * tuning.BETA_FACTOR,
                      where(r > tuning.BETA_HIGH, beta / tuning.BETA_FACTOR, beta))
-    st.new_beta = where(st.adp & ~st.plain,
+    st.new_beta = where(st.adaptive & ~st.plain,
                         np.minimum(np.maximum(new_beta, tuning.BETA_MIN), tuning.BETA_MAX), beta)
 
 
@@ -1111,40 +1117,40 @@ def _plain_step(prob, st):
 def _anderson_record(st, window):
     """Phase 'Anderson record': stall test and the new difference columns of the history."""
     where = np.where
-    ne = np.sqrt(st.ee)
-    improved = ne < st.e_best
-    st.e_best = where(improved, ne, st.e_best)
-    st.since = where(improved, 0, st.since + 1)
-    stall = st.since >= window
+    ne = np.sqrt(st.e_norm_sq)
+    improved = ne < st.best_e_norm
+    st.best_e_norm = where(improved, ne, st.best_e_norm)
+    st.since_best = where(improved, 0, st.since_best + 1)
+    stall = st.since_best >= window
     if stall.any():
-        st.since = where(stall, 0, st.since)
+        st.since_best = where(stall, 0, st.since_best)
         _reset_history(st, stall)
     memory = st.s_hist.shape[1]
-    if st.has_prev.any():
-        ii = np.flatnonzero(st.has_prev)
-        p = st.pos[ii]
-        df = st.f[ii] - st.f_prev[ii]
-        st.s_hist[ii, p] = (st.zeta[ii] - st.z_prev[ii]) + df
+    if st.has_previous.any():
+        ii = np.flatnonzero(st.has_previous)
+        p = st.history_position[ii]
+        df = st.f[ii] - st.previous_f[ii]
+        st.s_hist[ii, p] = (st.zeta[ii] - st.previous_zeta[ii]) + df
         st.f_hist[ii, p] = df
         gnew = np.matmul(st.f_hist[ii], df[:, :, None])[:, :, 0]
         st.gram[ii, p, :] = gnew
         st.gram[ii, :, p] = gnew
-        st.cnt[ii] = np.minimum(st.cnt[ii] + 1, memory)
-        st.pos[ii] = (p + 1) % memory
-    st.z_prev = st.zeta
-    st.f_prev = st.f
-    st.has_prev = np.ones(st.zeta.shape[0], dtype=bool)
+        st.history_count[ii] = np.minimum(st.history_count[ii] + 1, memory)
+        st.history_position[ii] = (p + 1) % memory
+    st.previous_zeta = st.zeta
+    st.previous_f = st.f
+    st.has_previous = np.ones(st.zeta.shape[0], dtype=bool)
 
 
 def _anderson_candidate(prob, st):
     """Phase 'Anderson candidate': the type-II extrapolation of g, projected; attempt mask."""
-    attempt = (st.cnt > 0) & ~st.plain
+    attempt = (st.history_count > 0) & ~st.plain
     if not attempt.any():
-        st.cand = st.g
+        st.candidate = st.g
         return attempt
     where = np.where
     memory = st.s_hist.shape[1]
-    valid = np.arange(memory)[None, :] < st.cnt[:, None]
+    valid = np.arange(memory)[None, :] < st.history_count[:, None]
     gv = where(valid[:, :, None] & valid[:, None, :], st.gram, 0.0)
     lam = tuning.AA_REGULARIZATION * np.trace(gv, axis1=1, axis2=2) + 1e-300
     gv += where(valid, lam[:, None], 1.0)[:, :, None] * np.eye(memory)
@@ -1152,19 +1158,19 @@ def _anderson_candidate(prob, st):
     gam = np.linalg.solve(gv, rhs[:, :, None])
     corr = np.matmul(np.swapaxes(gam, 1, 2), st.s_hist)[:, 0, :]
     cand = np.minimum(np.maximum(st.g - corr, prob.lo), prob.hi)
-    st.cand = where(attempt[:, None], cand, st.g)
+    st.candidate = where(attempt[:, None], cand, st.g)
     return attempt
 
 
 def _anderson_accept(prob, st, attempt):
     """Phase 'Anderson accept': the safeguard; zeta = the candidate or the Euler point g."""
-    cand, zeta = st.cand, st.zeta
+    cand, zeta = st.candidate, st.zeta
     bcol = st.beta[:, None]
     u_c = prob.mz(cand) + prob.eta
     e_c = np.minimum(np.maximum(bcol * u_c, cand - prob.hi), cand - prob.lo)
     nc = np.sqrt(_norm_sq(e_c))                   # NaN if cand is not finite
     jump = np.max(np.abs(cand - zeta), axis=1)
-    accept = attempt & (nc <= tuning.AA_SAFEGUARD * st.e_best) & \
+    accept = attempt & (nc <= tuning.AA_SAFEGUARD * st.best_e_norm) & \
         (jump <= tuning.AA_STEP_LIMIT * np.maximum(1.0, np.max(np.abs(zeta), axis=1)))
     reject = attempt & ~accept
     st.zeta = cand
@@ -1184,7 +1190,7 @@ def _beta_commit(st):
     st.beta = st.new_beta
     if changed.any():
         _reset_history(st, changed)
-        st.e_best = np.where(changed, np.inf, st.e_best)
+        st.best_e_norm = np.where(changed, np.inf, st.best_e_norm)
 
 
 def _polish_chain(prob, a, zeta, u, tol, last_act):

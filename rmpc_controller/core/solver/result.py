@@ -216,6 +216,34 @@ def validate_qp(H, c, E, b, z_min, z_max, warm_start=None):  # noqa: N803
     QPError
         If a shape, finiteness, symmetry or bound rule is violated.
     """
+    h, c, e, b, z_min, z_max = _real_arrays(H, c, E, b, z_min, z_max)
+    n, m = c.shape[-1], b.shape[-1]
+    nb, batched = _batch_size(((h, 'H'), (c, 'c'), (e, 'E'), (b, 'b'), (z_min, 'z_min'),
+                               (z_max, 'z_max')), n, m)
+
+    def full(arr, base):
+        arr = arr if arr.ndim == len(base) + 1 else arr[None]
+        return np.ascontiguousarray(np.broadcast_to(arr, (nb,) + base), dtype=np.float64)
+
+    h = full(h, (n, n))
+    c = full(c, (n,))
+    e = full(e, (m, n))
+    b = full(b, (m,))
+    z_min = full(z_min, (n,))
+    z_max = full(z_max, (n,))
+    _check_values(((h, 'H'), (c, 'c'), (e, 'E'), (b, 'b')), z_min, z_max, batched)
+    h = _symmetrised(h, batched)
+    if warm_start is not None:
+        warm_start = _projected_warm_start(warm_start, nb, z_min, z_max, m)
+    return ValidatedQP(h, c, e, b, z_min, z_max, warm_start, batched)
+
+
+def _real_arrays(H, c, E, b, z_min, z_max):  # noqa: N803
+    """Return the arguments of :func:`validate_qp` as float64 arrays, their shapes checked.
+
+    c 1-D or 2-D with n >= 1, b 1-D or 2-D (None: m = 0), E None only when m = 0, scalar or
+    None bounds filled in (None: unbounded).
+    """
     c = _as_real_array(c, 'c')
     if c.ndim not in (1, 2):
         raise QPError(f'c must have shape (n,) or (B, n), got {_shape_str(c.shape)}')
@@ -242,15 +270,15 @@ def validate_qp(H, c, E, b, z_min, z_max, warm_start=None):  # noqa: N803
         if arr.ndim == 0:
             arr = np.full(n, float(arr))
         bounds.append(arr)
-    z_min, z_max = bounds
+    return h, c, e, b, bounds[0], bounds[1]
 
+
+def _batch_size(named, n, m):
+    """Return (B, batched) of the (array, name) pairs H, c, E, b, z_min, z_max (shapes checked)."""
     sizes = {}
-    for name, arr, base, label in (('H', h, (n, n), 'n = len(c)'),
-                                   ('c', c, (n,), 'n = len(c)'),
-                                   ('E', e, (m, n), 'm = len(b), n = len(c)'),
-                                   ('b', b, (m,), 'm = len(b)'),
-                                   ('z_min', z_min, (n,), 'n = len(c)'),
-                                   ('z_max', z_max, (n,), 'n = len(c)')):
+    for (arr, name), (base, label) in zip(named, (
+            ((n, n), 'n = len(c)'), ((n,), 'n = len(c)'), ((m, n), 'm = len(b), n = len(c)'),
+            ((m,), 'm = len(b)'), ((n,), 'n = len(c)'), ((n,), 'n = len(c)'))):
         bd = _batch_dim(arr, name, base, label)
         if bd is not None:
             sizes[name] = bd
@@ -261,19 +289,12 @@ def validate_qp(H, c, E, b, z_min, z_max, warm_start=None):  # noqa: N803
     nb = next(iter(sizes.values())) if batched else 1
     if nb == 0:
         raise QPError('the batch size B must be >= 1, got 0')
+    return nb, batched
 
-    def full(arr, base):
-        arr = arr if arr.ndim == len(base) + 1 else arr[None]
-        return np.ascontiguousarray(np.broadcast_to(arr, (nb,) + base), dtype=np.float64)
 
-    h = full(h, (n, n))
-    c = full(c, (n,))
-    e = full(e, (m, n))
-    b = full(b, (m,))
-    z_min = full(z_min, (n,))
-    z_max = full(z_max, (n,))
-
-    for name, arr in (('H', h), ('c', c), ('E', e), ('b', b)):
+def _check_values(named, z_min, z_max, batched):
+    """Check that the (array, name) pairs are finite and the bounds are ordered, not NaN."""
+    for arr, name in named:
         if not np.all(np.isfinite(arr)):
             raise QPError(f'{name} contains non-finite values (NaN or inf)')
     for name, arr in (('z_min', z_min), ('z_max', z_max)):
@@ -293,6 +314,9 @@ def validate_qp(H, c, E, b, z_min, z_max, warm_start=None):  # noqa: N803
         raise QPError(f'z_min ({_where(batched, p, i)} = {float(z_min[p, i])!r}) must be <= '
                       f'z_max (= {float(z_max[p, i])!r})')
 
+
+def _symmetrised(h, batched):
+    """Return 0.5 (H + H^T) after checking that H is symmetric with a diagonal >= 0."""
     asym = np.max(np.abs(h - np.swapaxes(h, 1, 2)), axis=(1, 2))
     scale = np.maximum(1.0, np.max(np.abs(h), axis=(1, 2)))
     bad = np.flatnonzero(asym > SYMMETRY_TOL * scale)
@@ -308,23 +332,26 @@ def validate_qp(H, c, E, b, z_min, z_max, warm_start=None):  # noqa: N803
         p, i = bad[0]
         raise QPError(f'H must be positive semidefinite, but its diagonal entry '
                       f'({_where(batched, p, i)}) is {float(diag[p, i])!r} < 0')
+    return h
 
-    if warm_start is not None:
-        ws = _as_real_array(warm_start, 'warm_start')
-        if ws.ndim not in (1, 2) or ws.shape[-1] not in (n, n + m) or (
-                ws.ndim == 2 and ws.shape[0] != nb):
-            raise QPError(f'warm_start must have shape ({n},) or ({n + m},) '
-                          f'(z or zeta = [z, y], n = {n}, m = {m}), or ({nb}, {n}) / '
-                          f'({nb}, {n + m}) for the batch, got {_shape_str(ws.shape)}')
-        if not np.all(np.isfinite(ws)):
-            raise QPError('warm_start contains non-finite values (NaN or inf)')
-        ws = ws if ws.ndim == 2 else ws[None]
-        zeta0 = np.zeros((nb, n + m))
-        zeta0[:, :ws.shape[-1]] = ws
-        zeta0[:, :n] = np.clip(zeta0[:, :n], z_min, z_max)
-        zeta0[:, n:] = np.minimum(zeta0[:, n:], 0.0)
-        warm_start = zeta0
-    return ValidatedQP(h, c, e, b, z_min, z_max, warm_start, batched)
+
+def _projected_warm_start(warm_start, nb, z_min, z_max, m):
+    """Return the warm start as (B, n + m) zeta, checked, projected onto Omega."""
+    n = z_min.shape[1]
+    ws = _as_real_array(warm_start, 'warm_start')
+    if ws.ndim not in (1, 2) or ws.shape[-1] not in (n, n + m) or (
+            ws.ndim == 2 and ws.shape[0] != nb):
+        raise QPError(f'warm_start must have shape ({n},) or ({n + m},) '
+                      f'(z or zeta = [z, y], n = {n}, m = {m}), or ({nb}, {n}) / '
+                      f'({nb}, {n + m}) for the batch, got {_shape_str(ws.shape)}')
+    if not np.all(np.isfinite(ws)):
+        raise QPError('warm_start contains non-finite values (NaN or inf)')
+    ws = ws if ws.ndim == 2 else ws[None]
+    zeta0 = np.zeros((nb, n + m))
+    zeta0[:, :ws.shape[-1]] = ws
+    zeta0[:, :n] = np.clip(zeta0[:, :n], z_min, z_max)
+    zeta0[:, n:] = np.minimum(zeta0[:, n:], 0.0)
+    return zeta0
 
 
 def trusted_qp(H, c, E, b, z_min, z_max, warm_start=None):  # noqa: N803

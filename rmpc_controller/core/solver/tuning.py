@@ -3,14 +3,16 @@
 :mod:`rmpc_controller.core.solver.pdnn` (numpy reference) and
 :mod:`rmpc_controller.core.solver.numba_kernel` (numba) both read their constants here, and
 neither imports the other.  The kernel gets them at run time as one vector
-(:func:`vector`, positions ``K_*``), never as compiled-in globals, since numba keys its
-on-disk cache on the kernel file only.  The sources of every constant's rule are named in
+(:func:`vector`; ``K_<NAME>`` is the position of the constant ``<NAME>``), never as
+compiled-in globals, since numba keys its on-disk cache on the kernel file only (the
+positions are compiled in: the kernel checks at import that the layout is the one it was
+written for).  The sources of every constant's rule are named in
 :mod:`rmpc_controller.core.solver.pdnn`'s docstring.
 
 The solver options of one solve are one frozen :class:`PdnnOptions`, validated when it is
-made and passed down to both backends (the kernel takes :meth:`PdnnOptions.vector`,
-positions ``O_*``).  Only the standard library is imported (and, for the error type,
-:mod:`.result`, lazily).
+made and passed down to both backends (the kernel takes :meth:`PdnnOptions.vector`;
+``O_<NAME>`` is the position of the option ``<name>``, :data:`OPTION_NAMES`).  Only the
+standard library is imported (and, for the error type, :mod:`.result`, lazily).
 """
 
 from dataclasses import dataclass
@@ -118,11 +120,14 @@ KERNEL_NAMES = ('GAMMA', 'DUAL_SCALE', 'RUIZ_ITERATIONS', 'SCALE_MIN', 'SCALE_MA
                 'DETECT_EVERY', 'DETECT_TOL', 'DETECT_TOL_H', 'AA_STEP_LIMIT',
                 'POLISH_INDEPENDENT', 'FINISH_STEPS', 'FINISH_REG', 'FINISH_EXACT', 'POLISH_REG',
                 'FINISH_WINDOW')
-(K_GAMMA, K_DUAL_SCALE, K_RUIZ, K_SMIN, K_SMAX, K_LANCZOS_STEPS, K_LANCZOS_MARGIN,
- K_BETA_LOW, K_BETA_HIGH, K_BETA_FACTOR, K_BETA_MIN, K_BETA_MAX, K_AA_SAFE, K_AA_REG,
- K_POL_EVERY, K_POL_NEWTON, K_POL_PIVOT, K_SW_WINDOW, K_SW_PROGRESS, K_DET_EVERY, K_DET_TOL,
- K_DET_TOL_H, K_AA_STEP, K_POL_INDEP, K_FIN_STEPS, K_FIN_REG, K_FIN_EXACT,
- K_POL_REG, K_FIN_WINDOW) = range(29)
+#: Positions in :func:`vector`: ``K_<NAME>`` is the position of the constant ``<NAME>``
+#: (``kc[K_GAMMA]`` in the kernel is GAMMA).
+(K_GAMMA, K_DUAL_SCALE, K_RUIZ_ITERATIONS, K_SCALE_MIN, K_SCALE_MAX, K_LANCZOS_STEPS,
+ K_LANCZOS_MARGIN, K_BETA_LOW, K_BETA_HIGH, K_BETA_FACTOR, K_BETA_MIN, K_BETA_MAX,
+ K_AA_SAFEGUARD, K_AA_REGULARIZATION, K_POLISH_EVERY, K_POLISH_NEWTON, K_POLISH_PIVOT,
+ K_SWITCH_WINDOW, K_SWITCH_PROGRESS, K_DETECT_EVERY, K_DETECT_TOL, K_DETECT_TOL_H,
+ K_AA_STEP_LIMIT, K_POLISH_INDEPENDENT, K_FINISH_STEPS, K_FINISH_REG, K_FINISH_EXACT,
+ K_POLISH_REG, K_FINISH_WINDOW) = range(29)
 #: Step rules as the kernel's integer codes.
 STEP_FIXED, STEP_ADAPTIVE, STEP_SWITCH = 0, 1, 2
 STEP_CODES = {'fixed': STEP_FIXED, 'adaptive': STEP_ADAPTIVE, 'switch': STEP_SWITCH}
@@ -137,8 +142,13 @@ PHASES = ('warm_polish', 'scale', 'initial_point', 'track_best', 'stopping_test'
           'anderson_accept', 'beta_commit')
 
 
-#: Positions of the options in :meth:`PdnnOptions.vector` (the kernel's option vector).
-(O_THETA, O_STEP, O_TOL, O_MAX_ITER, O_RUIZ, O_ACCEL, O_MEMORY, O_POLISH) = range(8)
+#: The entries of :meth:`PdnnOptions.vector` (the kernel's option vector): the fields and
+#: properties of :class:`PdnnOptions` of these names, as floats (``step`` as its
+#: :data:`STEP_CODES` code, the flags as 0 / 1).
+OPTION_NAMES = ('theta', 'step', 'tol', 'max_iter', 'ruiz', 'anderson', 'memory', 'polish')
+#: Positions in :meth:`PdnnOptions.vector`: ``O_<NAME>`` is the position of ``<name>``
+#: (``ko[O_TOL]`` in the kernel is ``options.tol``).
+(O_THETA, O_STEP, O_TOL, O_MAX_ITER, O_RUIZ, O_ANDERSON, O_MEMORY, O_POLISH) = range(8)
 #: Length of PdnnOptions.vector().
 N_OPTIONS = O_POLISH + 1
 
@@ -232,7 +242,7 @@ class PdnnOptions:
         return self.scaling == 'ruiz'
 
     def vector(self):
-        """Return the options as floats in the kernel order (positions ``O_*``)."""
+        """Return the options of :data:`OPTION_NAMES` as floats (positions ``O_*``)."""
         return [self.theta, float(STEP_CODES[self.step]), self.tol, float(self.max_iter),
                 float(self.ruiz), float(self.anderson), float(self.memory),
                 float(self.polish)]
