@@ -8,7 +8,7 @@ set -euo pipefail
 
 repo="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
 cd "$repo"
-scripts/setup.sh
+scripts/setup.sh   # the kernel's serial driver only: the controller's
 export ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST   # DDS on this machine only
 out=runs/fig6
 if [[ -e "$out/bag" ]]; then

@@ -1136,7 +1136,7 @@ def test_rmpc_compile_readies_both_drivers(tmp_path):
     assert proc.returncode == 0, proc.stderr
     import json
     out = json.loads(proc.stdout)
-    assert set(out['seconds']) == {'serial', 'parallel'}
+    assert set(out['seconds']) == {'serial', 'parallel', 'eliminate'}
     assert all(s >= 0 for s in out['seconds'].values())
     assert os.path.isdir(out['cache_dir'])
     assert any(f.startswith('numba_kernel._drive_serial') and f.endswith('.nbi')
@@ -1144,4 +1144,4 @@ def test_rmpc_compile_readies_both_drivers(tmp_path):
     proc = subprocess.run(cmd + ['--serial-only'], capture_output=True, text=True,
                           timeout=900, cwd=tmp_path)
     assert proc.returncode == 0 and 'serial driver' in proc.stdout
-    assert 'parallel' not in proc.stdout
+    assert 'parallel' not in proc.stdout and 'eliminate' not in proc.stdout

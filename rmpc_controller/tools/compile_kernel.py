@@ -10,8 +10,11 @@ before it starts, and every other tool on its first solve.  Run it after every i
 ``colcon build``; a second run only loads the cache (seconds).  ``scripts/setup.sh`` runs
 it.
 
-``--serial-only`` skips the threaded driver; ``--json`` prints
-``{"numba": version, "cache_dir": path, "seconds": {"serial": s, "parallel": s}}``.
+``--serial-only`` compiles only the serial driver (what ``rmpc_node`` needs; ``scripts/setup.sh``
+and ``scripts/demo.sh``): the threaded driver and the elimination's functions
+(``numba_kernel.ELIMINATE``, for ``eliminate='on'`` or for no polishing) are then compiled on
+their first use.  ``--json`` prints ``{"numba": version, "cache_dir": path, "seconds":
+{"serial": s, "parallel": s, "eliminate": s}}``.
 Exit code 1 when numba cannot be imported (the PDNN then runs on its numpy backend).
 """
 
@@ -27,7 +30,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     """Compile or load the kernel's drivers; print what was done and how long it took."""
     parser = argparse.ArgumentParser(prog='rmpc_compile', description=__doc__.split('\n')[0])
     parser.add_argument('--serial-only', action='store_true',
-                        help='only the serial driver (the one rmpc_node uses)')
+                        help='only the serial driver (the one rmpc_node uses), not the '
+                        'threaded one nor the elimination')
     parser.add_argument('--json', action='store_true', help='print the result as JSON')
     args = parser.parse_args(argv)
     try:

@@ -168,8 +168,24 @@ def _compiled_eliminate():
     return types.SimpleNamespace(**{name: space[name] for name in elimination.FUNCTIONS})
 
 
-#: The elimination's loop functions, compiled (``elimination.solve(..., ops=ELIMINATE)``).
-ELIMINATE = _compiled_eliminate()
+class _Eliminate(types.SimpleNamespace):
+    """:func:`_compiled_eliminate`'s functions, compiled (or loaded from the cache) on first use.
+
+    Not at import: the controller's configuration (polishing on) never eliminates, so
+    ``rmpc_node`` and ``rmpc_compile --serial-only`` need not wait for them.  The first
+    attribute read compiles them all and keeps them as attributes (later reads find them).
+    """
+
+    def __getattr__(self, name):
+        if name.startswith('__') or name not in elimination.FUNCTIONS:
+            raise AttributeError(name)
+        vars(self).update(vars(_compiled_eliminate()))
+        return vars(self)[name]
+
+
+#: The elimination's loop functions, compiled on first use
+#: (``elimination.solve(..., ops=ELIMINATE)``).
+ELIMINATE = _Eliminate()
 
 
 @njit(**opts)
@@ -1819,17 +1835,22 @@ _SERIAL = [None]
 _PARALLEL = [None]
 
 
-def compile_drivers(parallel=True):
+def compile_drivers(parallel=True, eliminate=None):
     """Compile (or load from numba's cache) the serial and the threaded driver now.
 
-    Returns ``{'serial': seconds, 'parallel': seconds}`` (``parallel`` left out with
-    ``parallel=False``).  For an install step (``rmpc_compile``): the first solve then
-    finds them ready.
+    Returns ``{'serial': seconds, 'parallel': seconds, 'eliminate': seconds}``
+    (``parallel`` left out with ``parallel=False``, ``eliminate``, the functions of
+    :data:`ELIMINATE`, with ``eliminate=False``; None: as ``parallel``).  For an install step
+    (``rmpc_compile``): the first solve then finds them ready.
     """
+    if eliminate is None:
+        eliminate = parallel
+    parts = {'serial': lambda: _driver(False), 'parallel': lambda: _driver(True),
+             'eliminate': lambda: ELIMINATE.separable_mask}
     out = {}
-    for name in ('serial', 'parallel') if parallel else ('serial',):
+    for name in ['serial'] + ['parallel'] * bool(parallel) + ['eliminate'] * bool(eliminate):
         t0 = time.perf_counter()
-        _driver(name == 'parallel')
+        parts[name]()
         out[name] = time.perf_counter() - t0
     return out
 
