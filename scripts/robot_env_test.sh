@@ -1,8 +1,13 @@
 #!/usr/bin/env bash
 # The README's robot install ("Running on a robot"), followed step by step in a stand-in for
-# Ubuntu 24.04 with ROS 2 Jazzy from apt, then the whole test suite there.
+# Ubuntu 24.04 with ROS 2 Jazzy from apt, then the test suite there (the whole suite unless
+# PYTEST_ARGS select a part).
 #
 #   scripts/robot_env_test.sh [--keep] [PYTEST_ARGS ...]     e.g. scripts/robot_env_test.sh -x
+#   ROBOT_ENV_DIR=DIR scripts/robot_env_test.sh --build-only  only build the stand-in in DIR
+#   ROBOT_ENV_DIR=DIR scripts/robot_env_test.sh --built [--keep] [PYTEST_ARGS ...]
+#                                             the checks and the suite in DIR, built before
+#                                             (.ci/run builds it while setup.sh installs .venv)
 #
 # The stand-in, built under a new temporary directory (ROBOT_ENV_DIR to choose it):
 #   usr/             a copy of this machine's CPython (3.10-3.12, as setup.sh picks it) without
@@ -19,22 +24,30 @@
 #   rmpc_ws/         the workspace of the README: src/rmpc_controller (this repo's files, as
 #                    `git ls-files` lists them, uncommitted changes included), the venv made
 #                    with --system-site-packages, `pip install -r requirements-robot.txt`,
-#                    `python -m colcon build`.
+#                    `python -m colcon build` (while the PDNN kernel of src/ compiles),
+#                    requirements-robot-test.txt (pytest, ruff).
 # Checks: numpy & co. stay apt's and rclpy the /opt/ros one (none of them in the venv); colcon
 # installed the launch file, the parameter files and every console script, whose #! line is
 # the venv's python (so `ros2 run` finds the venv's packages, even from a shell without the
-# venv activated); then requirements-robot-test.txt (pytest, ruff) and the whole suite.
-# Takes the suite's time (6-9 min on 2 cores) plus 1-3 min to build the stand-in (pip's cache
-# makes a second run faster). The directory is removed at the end unless --keep is given.
+# venv activated); the install's rmpc_compile loads the kernel compiled for src/ (the same
+# files: numba's cache is keyed on their content) and rmpc_sim runs; then the suite.
+# Takes the suite's time (the whole suite: 4-6 min on 2 cores) plus 2-4 min to build the
+# stand-in and compile its kernel (pip's cache makes a second run faster). The directory is
+# removed at the end unless --keep is given (--build-only keeps it for --built).
 # Exits with pytest's code (non-zero also when no test ran), or 1 with a message.
 set -euo pipefail
 
 repo="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
 keep=0
-if [[ "${1:-}" == "--keep" ]]; then
-  keep=1
-  shift
-fi
+mode=all   # all: build, check, test; build: --build-only; test: --built
+while [[ $# -gt 0 ]]; do
+  case "$1" in
+    --keep) keep=1; shift ;;
+    --build-only) mode=build; shift ;;
+    --built) mode=test; shift ;;
+    *) break ;;
+  esac
+done
 pip_opts=(--quiet --disable-pip-version-check --no-input)
 export PIP_ROOT_USER_ACTION=ignore  # the stand-in runs as root in CI; pip need not warn
 say() { echo "robot_env_test: $*" >&2; }
@@ -62,17 +75,31 @@ ver="$("$py" -c 'import sys; print("%d.%d" % sys.version_info[:2])')"
          "$base/include/python$ver/Python.h (a CPython built with prefix $base, e.g. pyenv's);" \
          "this layout is what gets copied"
 
-work="${ROBOT_ENV_DIR:-$(mktemp -d "${TMPDIR:-/tmp}/rmpc_robot_env.XXXXXX")}"
-mkdir -p "$work"
-[[ -z "$(ls -A "$work")" ]] || die "$work is not empty"
+if [[ $mode == test ]]; then
+  work="${ROBOT_ENV_DIR:-}"
+  [[ -n "$work" && -f "$work/.built" ]] \
+    || die "--built needs ROBOT_ENV_DIR set to a stand-in that --build-only built"
+else
+  work="${ROBOT_ENV_DIR:-$(mktemp -d "${TMPDIR:-/tmp}/rmpc_robot_env.XXXXXX")}"
+  mkdir -p "$work"
+  [[ -z "$(ls -A "$work")" ]] || die "$work is not empty"
+fi
 cleanup() {
   if [[ $keep == 1 ]]; then say "kept $work"; else rm -rf "$work"; fi
 }
 trap cleanup EXIT
+sysroot="$work/usr"
+sys_py="$sysroot/bin/python3"
+ros="$work/opt/ros/jazzy"
+ros_site="$ros/lib/python$ver/site-packages"
+ws="$work/rmpc_ws"
+
+if [[ $mode == test ]]; then
+  say "the stand-in for Ubuntu 24.04 + apt's ROS 2 Jazzy built in $work (Python $ver)"
+else
 say "stand-in for Ubuntu 24.04 + apt's ROS 2 Jazzy in $work (Python $ver from $base)"
 
 # --- usr/: the "system" python3 with apt's Python packages --------------------------------
-sysroot="$work/usr"
 mkdir -p "$sysroot"
 libs=()
 for f in "$base"/lib/libpython"$ver"*.so*; do
@@ -83,7 +110,6 @@ tar -C "$base" -cf - --exclude="lib/python$ver/site-packages" --exclude="lib/pyt
   | tar -C "$sysroot" -xf -
 mkdir -p "$sysroot/lib/python$ver/site-packages"
 ln -s "python$ver" "$sysroot/bin/python3"
-sys_py="$sysroot/bin/python3"
 got="$("$sys_py" -c 'import site, sys; print(sys.prefix, *site.getsitepackages())')"
 [[ "$got" == "$sysroot $sysroot/lib/python$ver/site-packages" ]] \
   || die "the copied interpreter does not take $sysroot as its prefix (got: $got)"
@@ -98,12 +124,10 @@ if "$sys_py" -m pip install "${pip_opts[@]}" --dry-run osqp >/dev/null 2>&1; the
 fi
 
 # --- opt/ros/jazzy: the ROS 2 wheels, and its setup.bash ------------------------------------
-ros="$work/opt/ros/jazzy"
 mapfile -t ros_pins < <(grep -E '^ros-jazzy-' "$repo/requirements.txt")
 [[ ${#ros_pins[@]} -gt 0 ]] || die "requirements.txt pins no ros-jazzy-* wheel"
 "$sys_py" -m venv --system-site-packages "$ros"
 quiet_pip "$ros/bin/python" -m pip install "${pip_opts[@]}" "${ros_pins[@]}"
-ros_site="$ros/lib/python$ver/site-packages"
 for name in numpy scipy yaml matplotlib can; do
   [[ ! -e "$ros_site/$name" ]] || die "the ROS wheels replaced apt's $name ($ros_site/$name)"
 done
@@ -121,6 +145,7 @@ export AMENT_PREFIX_PATH="$ros\${AMENT_PREFIX_PATH:+:\$AMENT_PREFIX_PATH}"
 export PYTHONPATH="$ros_site\${PYTHONPATH:+:\$PYTHONPATH}"
 export LD_LIBRARY_PATH="$ld\${LD_LIBRARY_PATH:+:\$LD_LIBRARY_PATH}"
 EOF
+fi
 
 # --- the README's steps --------------------------------------------------------------------
 # A clean environment: nothing of this repo's .venv or of a sourced ROS on the paths.
@@ -128,30 +153,56 @@ unset VIRTUAL_ENV PYTHONPATH PYTHONHOME AMENT_PREFIX_PATH COLCON_PREFIX_PATH CMA
   LD_LIBRARY_PATH _ROS_WHEELS_BOOTSTRAP_COMPLETE
 export PATH="$sysroot/bin:/usr/local/bin:/usr/bin:/bin"
 export ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST
-ws="$work/rmpc_ws"
-mkdir -p "$ws/src/rmpc_controller"
-(cd "$repo" && git ls-files -z --cached --others --exclude-standard \
-  | xargs -0 sh -c 'for f; do [ -e "$f" ] && printf "%s\0" "$f"; done' sh \
-  | tar --null -T - -cf -) | tar -C "$ws/src/rmpc_controller" -xf -
-# ../shared beside the repo (Elmo's EDS for the tests that read it), as CI has it
-if [[ -d "$repo/../shared" ]]; then
-  ln -s "$(cd "$repo/../shared" && pwd)" "$ws/src/shared"
+if [[ $mode != test ]]; then
+  mkdir -p "$ws/src/rmpc_controller"
+  (cd "$repo" && git ls-files -z --cached --others --exclude-standard \
+    | xargs -0 sh -c 'for f; do [ -e "$f" ] && printf "%s\0" "$f"; done' sh \
+    | tar --null -T - -cf -) | tar -C "$ws/src/rmpc_controller" -xf -
+  # ../shared beside the repo (Elmo's EDS for the tests that read it), as CI has it
+  if [[ -d "$repo/../shared" ]]; then
+    ln -s "$(cd "$repo/../shared" && pwd)" "$ws/src/shared"
+  fi
 fi
 
 set +u  # the ROS and colcon setup scripts read unset variables
 # shellcheck disable=SC1091
 source "$ros/setup.bash"                                   # source /opt/ros/jazzy/setup.bash
 cd "$ws"                                                   # cd ~/rmpc_ws
+if [[ $mode != test ]]; then
 python3 -m venv --system-site-packages venv                # (rosdep install: the stand-in has
 touch venv/COLCON_IGNORE                                   #  apt's packages already)
+fi
 # shellcheck disable=SC1091
 source venv/bin/activate
+if [[ $mode != test ]]; then
 quiet_pip pip install "${pip_opts[@]}" -r src/rmpc_controller/requirements-robot.txt
+# The PDNN kernel, compiled once for the stand-in: in the source tree that the suite imports
+# (as scripts/setup.sh does for the development suite), on one core while colcon builds on the
+# other; its numba cache is then copied to the install (below). numba keys that cache on the
+# content of the source files (numba >= 0.66: a SHA-256, not the mtime) and on the numba
+# version and the CPU; the install's files are byte copies of src/'s, in the same Python, the
+# same numba, the same apt numpy, so the install loads it instead of compiling the same code
+# a second time (checked). Not shared with the development .venv: numpy 2 there, apt's 1.26
+# here, and numba's typing follows the numpy version.
+compile_log="$work/rmpc_compile_src.log"
+(cd src/rmpc_controller && exec python -m rmpc_controller.tools.compile_kernel) \
+  > "$compile_log" 2>&1 &
+compile_pid=$!
 python -m colcon build --event-handlers console_direct- console_cohesion- summary+ \
   > "$work/colcon_build.log" 2>&1 || { cat "$work/colcon_build.log" >&2; die "colcon build failed"; }
+# the suite's own requirements (pytest, ruff), README's test step; then the kernel's compile
+quiet_pip pip install "${pip_opts[@]}" -r src/rmpc_controller/requirements-robot-test.txt
+wait "$compile_pid" || { cat "$compile_log" >&2; die "compiling the kernel of src/ failed"; }
+cat "$compile_log" >&2
+fi
 # shellcheck disable=SC1091
 source install/setup.bash
 set -u
+if [[ $mode == build ]]; then
+  touch "$work/.built"
+  keep=1
+  exit 0
+fi
 
 # --- checks ----------------------------------------------------------------------------------
 python - "$sysroot" "$ros" "$ws" <<'EOF' || die "the robot venv does not use apt's packages"
@@ -214,21 +265,36 @@ for name in "${scripts[@]}"; do
 done
 # `ros2 run` executes these files: from a shell with the venv not active they still run with
 # the venv's python and find its packages (osqp, canopen, rosbags).
-# README "Running on a robot": the PDNN kernel compiled once after the build (minutes)
+# README "Running on a robot": the PDNN kernel compiled once after the build (minutes). Here
+# it finds the cache compiled for src/ (above), copied next to the install's copy of the
+# kernel: it must only load it (no cache file written).
+src_cache="$ws/src/rmpc_controller/rmpc_controller/core/solver/__pycache__"
+inst_solver="$(cd "$ws" && python -c '
+import os, rmpc_controller.core.solver as s; print(os.path.dirname(s.__file__))')"
+[[ "$inst_solver" == "$prefix/"* ]] || die "rmpc_controller.core.solver not from $prefix: $inst_solver"
+for f in numba_kernel.py dual_active_set.py elimination.py; do
+  cmp -s "$ws/src/rmpc_controller/rmpc_controller/core/solver/$f" "$inst_solver/$f" \
+    || die "colcon installed a $f that differs from src/'s"
+done
+mkdir -p "$inst_solver/__pycache__"
+cp -p "$src_cache"/*.nbi "$src_cache"/*.nbc "$inst_solver/__pycache__/"
+marker="$work/before_rmpc_compile"
+touch "$marker"
+sleep 1   # a cache file written by the step below is then newer than the marker
 "$prefix/lib/rmpc_controller/rmpc_compile" >&2 || die "rmpc_compile of the install failed"
+written="$(find "$inst_solver/__pycache__" -name '*.nb[ic]' -newer "$marker")"
+[[ -z "$written" ]] || die "rmpc_compile of the install compiled instead of loading the" \
+  "cache copied from src/: $written"
 (deactivate && "$prefix/lib/rmpc_controller/rmpc_sim" --scenario fig6 --duration 2 --json \
   > "$work/rmpc_sim.json") || die "rmpc_sim of the install failed without the venv active"
 say "apt's numpy/scipy/matplotlib/yaml/can and /opt/ros rclpy in use; colcon installed the" \
     "launch file, config/rob1.yaml, rob2.yaml and ${#scripts[@]} executables (venv #!)"
 
-# --- the whole test suite ---------------------------------------------------------------------
-quiet_pip pip install "${pip_opts[@]}" -r src/rmpc_controller/requirements-robot-test.txt
+# --- the test suite (all of it unless PYTEST_ARGS select) --------------------------------------
 # the process tests start the console scripts from PATH (README's test step)
 export PATH="$prefix/lib/rmpc_controller:$PATH"
 cd src/rmpc_controller
-# the tests import this source tree (its own numba cache): compiled before they run, as
-# scripts/setup.sh does for the development suite
-python -m rmpc_controller.tools.compile_kernel >&2 || die "compiling the kernel of src/ failed"
+# the tests import this source tree (its own numba cache, compiled above)
 set +e
 python -m pytest -q -p no:cacheprovider "$@"
 code=$?
