@@ -46,7 +46,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(json.dumps({'numba': numba_kernel.VERSION, 'cache_dir': where,
                           'seconds': seconds}))
     else:
-        done = ', '.join(f'{name} driver {s:.1f} s' for name, s in seconds.items())
+        label = {'serial': 'serial driver', 'parallel': 'parallel driver',
+                 'eliminate': 'elimination functions'}
+        done = ', '.join(f'{label[name]} {s:.1f} s' for name, s in seconds.items())
         print(f'rmpc_compile: PDNN kernel ready ({done}; numba {numba_kernel.VERSION}, '
               f'cache {where})')
     return 0
