@@ -1144,4 +1144,4 @@ def test_rmpc_compile_readies_both_drivers(tmp_path):
     proc = subprocess.run(cmd + ['--serial-only'], capture_output=True, text=True,
                           timeout=900, cwd=tmp_path)
     assert proc.returncode == 0 and 'serial driver' in proc.stdout
-    assert 'parallel' not in proc.stdout and 'eliminate' not in proc.stdout
+    assert 'parallel' not in proc.stdout and 'elimination' not in proc.stdout
