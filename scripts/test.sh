@@ -1,5 +1,6 @@
 #!/usr/bin/env bash
-# Run the test suite: install everything into .venv first, then pytest.
+# Run the test suite: install everything into .venv first (the kernel compiled whole), then
+# pytest.
 #   scripts/test.sh           the whole suite (the README's and CI's test command)
 #   scripts/test.sh --quick   only the tests marked neither slow, processes nor build
 #                             (pytest.ini), on the PDNN's numpy backend (--no-kernel: nothing
@@ -11,7 +12,7 @@ set -euo pipefail
 
 repo="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
 cd "$repo"
-setup_args=()
+setup_args=(--kernel all)   # the threaded driver and the elimination too: the suite uses them
 pytest_args=()
 for arg in "$@"; do
   if [[ "$arg" == --quick ]]; then
