@@ -269,7 +269,9 @@ def _summarise(plan: RunPlan, status: str, reached_at: float | None, final: dict
 
     runlog = load_run(plan.bag)
     tr, od = runlog['truth'], runlog['odom']
-    g = runlog['goal']
+    # the goal as recorded (the one the controller got); the plan's if the bag holds none (a
+    # run that ended before the recorder saw it)
+    g = runlog['goal'] if np.size(runlog['goal']) == 3 else plan.goal_odom
     e_true = pose_error(np.column_stack([tr['x'], tr['y'], tr['theta']]), g)
     e_odom = pose_error(np.column_stack([od['x'], od['y'], od['theta']]), g)
     keep_t, keep_o = tr['t'] >= 0, od['t'] >= 0
