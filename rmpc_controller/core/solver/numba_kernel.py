@@ -10,8 +10,9 @@ compiled with numba.  :func:`solve_one` runs the phases of
 ``PdnnOptions.vector()`` (``ko[O_TOL]`` is the option ``tol``) and the constants of
 :mod:`.tuning` as :data:`CONSTANTS` (``kc[K_GAMMA]`` is ``tuning.GAMMA``).  Arguments that
 travel together are tuples, so that no function takes more than a dozen: a QP as
-``(H, c, E, b, z_min, z_max)`` (``raw``, and the batch in the drivers), its scaled data as
-the problem tuple of :func:`scale` (``sp``), the outputs as ``(z, y, info)``.  Every
+``(H, c, E, b, z_min, z_max)`` (``raw``), its scaled data as the problem tuple of
+:func:`scale` (``sp``), the polish's tolerances as one tuple; the options, the warm-start
+flag and the constants reach :func:`solve_one` as one vector (:func:`parameters`).  Every
 problem of a batch runs the
 identical per-problem code, so a batched solve equals the single solves bitwise; a problem
 stops as soon as it meets the stopping test (no compaction is needed).  Batches of
@@ -800,14 +801,13 @@ def polish_vertex(hs, es, eta, act, n, m, out, kkt, rhs, nf, piv_tol):
 
 
 @njit(**opts)
-def polish(sp, zeta, u, out, kkt, rhs, act, tols):
+def polish(hs, es, eta, lo, hi, zeta, u, out, kkt, rhs, act, tols):
     """Exact KKT solution on the active set predicted by P(zeta - u); ok flag.
 
-    ``sp``: the problem tuple of :func:`scale`; ``tols`` = (pivot, independence,
-    regularisation): POLISH_PIVOT, POLISH_INDEPENDENT and POLISH_REG.  act (k,) int8: 0 free
-    / inactive, -1 at the lower bound, +1 at the upper bound (z), 1 active row (y).
+    ``tols`` = (pivot, independence, regularisation): POLISH_PIVOT, POLISH_INDEPENDENT and
+    POLISH_REG.  act (k,) int8: 0 free / inactive, -1 at the lower bound, +1 at the upper
+    bound (z), 1 active row (y).
     """
-    hs, es, eta, lo, hi = sp[0], sp[2], sp[3], sp[4], sp[5]
     piv_tol, indep, reg = tols
     n = hs.shape[0]
     k = eta.shape[0]
@@ -901,7 +901,7 @@ def polish_chain(sp, zeta, u, ws, acts, skip_repeat, tol, kc):
     zp, up, zc = ws[0], ws[1], ws[2]
     kkt = np.empty((min(2 * n, k), min(2 * n, k)))
     prhs = ws[3]
-    if not polish(sp, zeta, u, zp, kkt, prhs, act, tols):
+    if not polish(hs, es, eta, lo, hi, zeta, u, zp, kkt, prhs, act, tols):
         return inf
     same = True
     for j in range(k):
@@ -917,7 +917,7 @@ def polish_chain(sp, zeta, u, ws, acts, skip_repeat, tol, kc):
             break
         for j in range(k):
             zc[j] = zp[j]
-        if not polish(sp, zc, up, zp, kkt, prhs, act_n, tols):
+        if not polish(hs, es, eta, lo, hi, zc, up, zp, kkt, prhs, act_n, tols):
             break
         same = True
         for j in range(k):
@@ -1688,15 +1688,13 @@ def polish_workspace(k, polish):
 
 
 @njit(**opts)
-def solve_one(qp, warm, has_warm, ko, kc, outputs):
-    """Solve one QP with options ``ko`` (PdnnOptions.vector) and constants ``kc``.
+def solve_one(h_in, c, e, b, zmin, zmax, warm, params, z_out, y_out, info):
+    """Solve one QP with the drivers' parameter vector ``params`` (:func:`parameters`).
 
-    ``qp`` = (H, c, E, b, z_min, z_max) as passed (H is symmetrised here), ``outputs`` =
-    (z_out, y_out, info).  The phases of tuning.PHASES, in the order of pdnn._run; writes
-    the unscaled z, y and info = (converged, iterations, residual, network time, status).
+    The phases of tuning.PHASES, in the order of pdnn._run; writes the unscaled z, y and
+    info = (converged, iterations, residual, network time, status).
     """
-    h_in, c, e, b, zmin, zmax = qp
-    z_out, y_out, info = outputs
+    ko, has_warm, kc = _params(params)
     n = c.shape[0]
     m = b.shape[0]
     k = n + m
@@ -1739,21 +1737,17 @@ def solve_one(qp, warm, has_warm, ko, kc, outputs):
 
 
 @njit(**opts)
-def _solve_into(p, batch, warm, settings, outputs):
+def _solve_into(p, h, c, e, b, zmin, zmax, warm, params, buf, f, it):
     """Solve problem p of the batch into its entries of the output block (:func:`_outputs`).
 
-    ``batch`` = (H, c, E, b, z_min, z_max) of the batch, ``settings`` = (ko, has_warm, kc)
-    (:func:`_params`), ``outputs`` = (buf, f, it): the block and its views.
+    ``buf`` is the block, ``f`` and ``it`` its views.
     """
-    h, c, e, b, zmin, zmax = batch
-    ko, has_warm, kc = settings
-    buf, f, it = outputs
     nb, n = c.shape
     m = b.shape[1]
     info = np.empty(5)
     zy = nb * n
-    solve_one((h[p], c[p], e[p], b[p], zmin[p], zmax[p]), warm[p], has_warm, ko, kc,
-              (f[p * n:(p + 1) * n], f[zy + p * m:zy + (p + 1) * m], info))
+    solve_one(h[p], c[p], e[p], b[p], zmin[p], zmax[p], warm[p], params,
+              f[p * n:(p + 1) * n], f[zy + p * m:zy + (p + 1) * m], info)
     r0 = zy + nb * m
     f[r0 + p] = info[2]
     f[r0 + nb + p] = info[3]
@@ -1783,19 +1777,16 @@ def _params(params):
 @njit(parallel=True, **opts)
 def _drive_parallel(h, c, e, b, zmin, zmax, warm, params, buf):
     f, it = _outputs(buf, c.shape[0], c.shape[1], b.shape[1])
-    ko, has_warm, kc = _params(params)
     for p in prange(c.shape[0]):
         # prange counts in uint64: int64 keeps the one _solve_into of the serial driver
-        _solve_into(np.int64(p), (h, c, e, b, zmin, zmax), warm, (ko, has_warm, kc),
-                    (buf, f, it))
+        _solve_into(np.int64(p), h, c, e, b, zmin, zmax, warm, params, buf, f, it)
 
 
 @njit(**opts)
 def _drive_serial(h, c, e, b, zmin, zmax, warm, params, buf):
     f, it = _outputs(buf, c.shape[0], c.shape[1], b.shape[1])
-    ko, has_warm, kc = _params(params)
     for p in range(c.shape[0]):
-        _solve_into(p, (h, c, e, b, zmin, zmax), warm, (ko, has_warm, kc), (buf, f, it))
+        _solve_into(p, h, c, e, b, zmin, zmax, warm, params, buf, f, it)
 
 
 def parameters(options_vector, has_warm, constants_vector):
