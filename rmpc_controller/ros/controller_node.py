@@ -26,6 +26,7 @@ from geometry_msgs.msg import PoseStamped, Twist, TwistStamped
 from nav_msgs.msg import Odometry, Path
 import numpy as np
 from rcl_interfaces.msg import SetParametersResult
+from rclpy.clock import JumpThreshold
 from rclpy.duration import Duration
 from rclpy.lifecycle import LifecycleNode, LifecycleState, TransitionCallbackReturn
 from rclpy.qos import QoSProfile
@@ -139,7 +140,12 @@ class RmpcNode(LifecycleNode):
         self.timer = self.create_timer(self.cfg.period, self._on_timer)
         # odometry watchdog between ticks: a stale odometry stops the robot within
         # odom_timeout + ODOM_WATCHDOG, not + one MPC period
-        self.create_timer(ODOM_WATCHDOG, self._watch_odometry)
+        self.watchdog = self.create_timer(ODOM_WATCHDOG, self._watch_odometry)
+        # a /clock going backwards is taken when it happens (the timers would not fire until
+        # the clock is back where it was)
+        self._jump_handler = self.get_clock().create_jump_callback(
+            JumpThreshold(min_forward=None, min_backward=Duration(nanoseconds=-1),
+                          on_clock_change=False), post_callback=self._on_clock_jump)
         if self.p.autostart:
             self.trigger_configure()
             self.trigger_activate()
@@ -344,19 +350,26 @@ class RmpcNode(LifecycleNode):
         """Return the clock's time; a time before the last one read is a clock reset."""
         now = self.get_clock().now()
         if self._last_now is not None and now < self._last_now:
-            self._clock_reset(now)
+            self._clock_reset((self._last_now - now).nanoseconds * 1e-9)
         self._last_now = now
         return now
 
-    def _clock_reset(self, now) -> None:
+    def _on_clock_jump(self, jump) -> None:
+        """Take a backward jump of the clock (/clock with use_sim_time) as it happens."""
+        if jump.delta.nanoseconds < 0:
+            self._clock_reset(-jump.delta.nanoseconds * 1e-9)
+            self._last_now = self.get_clock().now()
+
+    def _clock_reset(self, back: float) -> None:
         """Stop, drop the goal and start the controller afresh: the clock went backwards."""
-        back = (self._last_now - now).nanoseconds * 1e-9
         self.counters['clock_jumps'] += 1
         self.get_logger().error(f'the clock went back by {back:.3f} s (a bag replayed in a '
                                 'loop, a simulator reset): robot stopped, goal dropped, timers '
                                 'and warm start reset; send a new goal')
         self.odom_gate.reset()
         self.odom_pose = self.odom_time = None
+        for timer in (self.timer, self.watchdog):   # due again from the new time on, not the old
+            timer.reset()
         if self.rmpc is not None:
             self.rmpc = RMPC(self.cfg)
         self._drop_goal(NodeState.CLOCK_RESET)

@@ -97,10 +97,7 @@ class Lockstep:
             ticks, cmds = self.ctrl._ticks, self.sim.commands
             had_goal = self.ctrl.goal is not None   # a tick with a goal publishes a command
             self.t += period
-            msg = Clock()
-            msg.clock.sec = int(self.t)
-            msg.clock.nanosec = int(round((self.t - int(self.t)) * 1e9))
-            self.clock_pub.publish(msg)
+            self._publish_clock()
             self._wait(lambda: self.ctrl._ticks > ticks, limit=60.0)
             if had_goal or self.ctrl.goal is not None:
                 self._wait(lambda: self.sim.commands > cmds, limit=5.0)
@@ -110,6 +107,18 @@ class Lockstep:
             if until is not None and until():
                 return True
         return False
+
+    def _publish_clock(self) -> None:
+        msg = Clock()
+        msg.clock.sec = int(self.t)
+        msg.clock.nanosec = int(round((self.t - int(self.t)) * 1e9))
+        self.clock_pub.publish(msg)
+
+    def rewind(self, seconds):
+        """Send /clock back by ``seconds`` (a bag replayed in a loop, a simulator reset)."""
+        self.t -= seconds
+        self._publish_clock()
+        self.spin(10)
 
     def send_goal(self, x, y, theta, frame='odom'):
         msg = PoseStamped()
