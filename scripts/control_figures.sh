@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# The figures of issue 14's "Done when" that rmpc_sim makes, with the shipped parameters
+# The figures of the README's control law that rmpc_sim makes, with the shipped parameters
 # (config/rob1.yaml, rob2.yaml as they are; no --set, no --excitation), the RMPC beside the
 # polar-coordinate law (--baseline polar) where the issue compares them, and the long-run
 # holding bound of rmpc_disturbance_bound. Not a test: the whole run takes tens of minutes
