@@ -130,6 +130,7 @@ class RmpcNode(LifecycleNode):
                                        'odometry_jumps', 'clock_jumps'), 0)
         self._last_cmd = (0.0, 0.0)   # the last command published while driving
         self._stall = self._stall_checker()
+        self._goal = self._goal_checker()
         self.odom_gate = self._odometry_gate()
         self._last_now = None   # the clock's last reading (a later one before it: a reset)
         self.tick_times: deque[float] = deque(maxlen=1000)
@@ -227,6 +228,7 @@ class RmpcNode(LifecycleNode):
             return SetParametersResult(successful=False, reason=str(e))
         self.cfg, self.p = cfg, node
         self._stall = self._stall_checker()
+        self._goal = self._goal_checker()
         self.odom_gate = self._odometry_gate()
         if self.rmpc is not None:
             self.rmpc = RMPC(cfg)
@@ -405,7 +407,7 @@ class RmpcNode(LifecycleNode):
             self._stop_stale()
             return
         err = pose_error(self.odom_pose, self.goal)
-        checker = self._goal_checker()
+        checker = self._goal
         stopped = checker.stopped(*self.odom_twist)
         if checker.reached(err, *self.odom_twist):
             dist, yaw = checker.distances(err)
