@@ -119,6 +119,8 @@ def warn_unused_params_files(node, declared: Iterable[str],
 
 #: parameters every node has that no schema of ours declares (rclpy's own)
 ROS_OWN = frozenset({'use_sim_time', 'start_type_description_service'})
+#: parameters that were renamed: old name -> new name (named in the message of an old file)
+RENAMED = {'u1_max': 'omega_max'}
 
 
 def _known(name: str, declared: set[str]) -> bool:
@@ -165,7 +167,10 @@ def unknown_params(argv: Sequence[str] | None, fully_qualified_name: str,
                 if _known(name, declared if own else anywhere):
                     continue
                 near = difflib.get_close_matches(name, sorted(declared), n=1, cutoff=0.6)
-                hint = f"; did you mean '{near[0]}'?" if near else ''
+                if RENAMED.get(name) in declared:
+                    hint = f"; it was renamed '{RENAMED[name]}'"
+                else:
+                    hint = f"; did you mean '{near[0]}'?" if near else ''
                 out.append(f"parameter file {path}, section '{key}': '{name}' is not a "
                            f'parameter of {fully_qualified_name}{hint}')
     return out
@@ -177,6 +182,6 @@ def hardware_id(fully_qualified_name: str, device: str) -> str:
     return f'{namespace}/{device}' if namespace else device
 
 
-__all__ = ['ROS_OWN', 'frame_prefix', 'hardware_id', 'names_in_file', 'params_files',
+__all__ = ['RENAMED', 'ROS_OWN', 'frame_prefix', 'hardware_id', 'names_in_file', 'params_files',
            'section_matches', 'unknown_params', 'unused_params_files',
            'warn_unused_params_files']

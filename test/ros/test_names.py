@@ -87,6 +87,14 @@ def test_a_misspelt_key_is_named_with_the_nearest_valid_name(tmp_path):
            "did you mean 'q_xi2'?" in msg and 'p.yaml' in msg
 
 
+def test_a_renamed_parameter_names_its_new_name(tmp_path):
+    from rmpc_controller.core.config import controller_schema
+    argv = _file(tmp_path, {'/**/rmpc_node': {'ros__parameters': {'u1_max': 0.5}}})
+    (msg,) = unknown_params(argv, '/rmpc_node', controller_schema())
+    assert msg.endswith("'u1_max' is not a parameter of /rmpc_node; it was renamed "
+                        "'omega_max'"), msg
+
+
 def test_wildcard_sections_refuse_only_what_no_node_has(tmp_path):
     from rmpc_controller.core.config import controller_schema
     from rmpc_controller.ros.params import all_parameter_names
