@@ -109,9 +109,8 @@ def declare_parameters(node, schema: Mapping[str, Param], *,
 def all_parameter_names() -> set[str]:
     """Return the parameter names of every node of the package (for wildcard sections)."""
     from rmpc_controller.drive.config import BRIDGE_SCHEMA
-    from rmpc_controller.ros.recorder_node import RecorderConfig
-    from rmpc_controller.ros.unicycle_sim_node import UnicycleSimConfig
-    from rmpc_controller.sim.config import DriveSimConfig
+    from rmpc_controller.io.record_config import RecorderConfig
+    from rmpc_controller.sim.config import DriveSimConfig, UnicycleSimConfig
     return {*controller_schema(), *NODE_PARAMS, *BRIDGE_SCHEMA, *DriveSimConfig.schema(),
             *RecorderConfig.schema(), *UnicycleSimConfig.schema()}
 

@@ -10,10 +10,9 @@ the CAN bridge with the simulated Elmo drives.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
 import math
 import sys
-from typing import Any, ClassVar
+from typing import Any
 
 from geometry_msgs.msg import Twist, TwistStamped
 from nav_msgs.msg import Odometry
@@ -22,44 +21,15 @@ from rclpy.node import Node
 from rclpy.qos_overriding_options import QoSOverridingOptions
 
 from rmpc_controller.core.kinematics import integrate_unicycle, saturate_curvature
-from rmpc_controller.core.robot import VelocityLimits
 from rmpc_controller.core.schema import (
     ConfigError,
-    enable_odom_tf_param,
-    param,
-    tf_frame_prefix_enable_param,
-    tf_frame_prefix_param,
 )
 from rmpc_controller.ros import conversions as conv
 from rmpc_controller.ros.entry import run_node
 from rmpc_controller.ros.names import frame_prefix
 from rmpc_controller.ros.odom_tf import create_tf_publisher, odom_tf_message
 from rmpc_controller.ros.params import declare_parameters
-
-
-@dataclass(frozen=True)
-class UnicycleSimConfig(VelocityLimits):
-    """Parameters of ``rmpc_unicycle_sim`` (v_max, omega_max, cmd_vel_timeout may change).
-
-    The velocity box is the robot description's
-    (:class:`~rmpc_controller.core.robot.VelocityLimits`).
-    """
-
-    rate: float = param(50.0, 'integration and odometry rate [Hz]; 0 = stepped by its owner',
-                        lo=0.0, hi=1000.0)
-    start: tuple[float, ...] = param((0.0, 0.0, 0.0), 'start pose x [m], y [m], theta [rad]',
-                                     length=3)
-    cmd_vel_timeout: float = param(0.5, 'a command older than this counts as zero [s]',
-                                   lo=0.01, hi=60.0)
-    use_stamped_cmd_vel: bool = param(False, 'subscribe geometry_msgs/TwistStamped on cmd_vel')
-    odom_frame_id: str = param('odom', 'frame of the odometry', nonempty=True)
-    base_frame_id: str = param('base_link', 'child frame of the odometry', nonempty=True)
-    enable_odom_tf: bool = enable_odom_tf_param()
-    tf_frame_prefix_enable: bool = tf_frame_prefix_enable_param()
-    tf_frame_prefix: str = tf_frame_prefix_param()
-
-    KIND: ClassVar[str] = 'unicycle simulator'
-
+from rmpc_controller.sim.config import UnicycleSimConfig
 
 #: read only at start-up
 READ_ONLY = frozenset({'rate', 'start', 'use_stamped_cmd_vel', 'odom_frame_id', 'base_frame_id',

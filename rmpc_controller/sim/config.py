@@ -1,8 +1,10 @@
-"""Configuration of the simulated drives and plant (``rmpc_drive_sim``, ``rmpc_demo``).
+"""Configuration of the simulators: the drives and plant (``rmpc_drive_sim``), the unicycle.
 
 :class:`DriveSimConfig` composes the robot description's wheel geometry
 (:mod:`~rmpc_controller.core.robot`) with the bus, the road under the plant and the
-simulated faults; the ROS node declares its parameters from it.
+simulated faults; :class:`UnicycleSimConfig` (``rmpc_unicycle_sim``) the velocity box with the
+integration rate, the start pose and the frames. The ROS nodes declare their parameters from
+them.
 """
 
 from __future__ import annotations
@@ -10,15 +12,16 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import ClassVar
 
-from rmpc_controller.core.robot import WheelGeometry
+from rmpc_controller.core.robot import VelocityLimits, WheelGeometry
 from rmpc_controller.core.schema import (
+    enable_odom_tf_param,
     param,
     tf_frame_prefix_enable_param,
     tf_frame_prefix_param,
 )
 from rmpc_controller.sim.road import Road, RoadSpec
 
-__all__ = ['DriveSimConfig']
+__all__ = ['DriveSimConfig', 'UnicycleSimConfig']
 
 
 @dataclass(frozen=True)
@@ -81,3 +84,27 @@ class DriveSimConfig(WheelGeometry):
                     wheel_radius=self.wheel_radius)
 
     KIND: ClassVar[str] = 'drive simulator'
+
+
+@dataclass(frozen=True)
+class UnicycleSimConfig(VelocityLimits):
+    """Parameters of ``rmpc_unicycle_sim`` (v_max, omega_max, cmd_vel_timeout may change).
+
+    The velocity box is the robot description's
+    (:class:`~rmpc_controller.core.robot.VelocityLimits`).
+    """
+
+    rate: float = param(50.0, 'integration and odometry rate [Hz]; 0 = stepped by its owner',
+                        lo=0.0, hi=1000.0)
+    start: tuple[float, ...] = param((0.0, 0.0, 0.0), 'start pose x [m], y [m], theta [rad]',
+                                     length=3)
+    cmd_vel_timeout: float = param(0.5, 'a command older than this counts as zero [s]',
+                                   lo=0.01, hi=60.0)
+    use_stamped_cmd_vel: bool = param(False, 'subscribe geometry_msgs/TwistStamped on cmd_vel')
+    odom_frame_id: str = param('odom', 'frame of the odometry', nonempty=True)
+    base_frame_id: str = param('base_link', 'child frame of the odometry', nonempty=True)
+    enable_odom_tf: bool = enable_odom_tf_param()
+    tf_frame_prefix_enable: bool = tf_frame_prefix_enable_param()
+    tf_frame_prefix: str = tf_frame_prefix_param()
+
+    KIND: ClassVar[str] = 'unicycle simulator'

@@ -50,9 +50,9 @@ def tables() -> str:
     out += [f'Read-only except {dynamic}.', '']
     out += _table('rmpc_drive_sim (`rmpc_controller/sim/config.py`, all read-only)',
                   DriveSimConfig.schema())
-    out += _table('rmpc_record (`rmpc_controller/ros/recorder_node.py`, all read-only)',
+    out += _table('rmpc_record (`rmpc_controller/io/record_config.py`, all read-only)',
                   RecorderConfig.schema())
-    out += _table('rmpc_unicycle_sim (`rmpc_controller/ros/unicycle_sim_node.py`)',
+    out += _table('rmpc_unicycle_sim (`rmpc_controller/sim/config.py`)',
                   UnicycleSimConfig.schema(), UNICYCLE_READ_ONLY)
     return '\n'.join(out[:-1]) + '\n'
 
