@@ -49,6 +49,10 @@ from rmpc_controller.ros.params import NODE_PARAMS, READ_ONLY, build, declare_al
 #: ``~/debug`` labels (``layout.dim[0].label``), from ``core.record.DEBUG_COLUMNS``
 DEBUG_FIELDS = DEBUG_LABELS
 DIAG_EVERY = 10   # ticks between /diagnostics messages (1 Hz at T = 0.1 s)
+#: ticks in the window of the tick-period statistics of /diagnostics (5 min at T = 0.1 s;
+#: a multiple of DIAG_EVERY, so that the message at ``tick_count`` k * TICK_WINDOW holds
+#: exactly the k-th window: ``rmpc_faults --soak`` reads its windows so)
+TICK_WINDOW = 3000
 ODOM_WATCHDOG = 0.02  # [s] period of the odometry watchdog between ticks
 
 
@@ -134,7 +138,7 @@ class RmpcNode(LifecycleNode):
         self.odom_gate = self._odometry_gate()
         self._last_now = None   # the clock's last reading (a later one before it: a reset)
         self.tick_times: deque[float] = deque(maxlen=1000)
-        self.tick_periods: deque[float] = deque(maxlen=1000)   # wall time between ticks [s]
+        self.tick_periods: deque[float] = deque(maxlen=TICK_WINDOW)   # between ticks [s]
         self._last_tick_wall: float | None = None
         self.last_record: TickRecord | None = None
         self._ticks = 0
@@ -519,7 +523,7 @@ class RmpcNode(LifecycleNode):
                   'tick_time_ms_p99': f'{p99 * 1e3:.3f}', 'solver': self.cfg.solver,
                   **{f'tick_period_ms_{k}': f'{v * 1e3:.3f}' for k, v in
                      zip(('p50', 'p99', 'max'), self.tick_period_stats())},
-                  'robust': self.cfg.robust}
+                  'robust': self.cfg.robust, 'tick_count': str(self._ticks)}
         if self.goal is not None:
             values['goal'] = ' '.join(f'{g:.3f}' for g in self.goal)
         if self.odom_pose is not None and self.goal is not None:

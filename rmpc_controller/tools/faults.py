@@ -670,6 +670,21 @@ def table(doc: dict[str, Any]) -> str:
     return '\n'.join(lines) + '\n'
 
 
+def _soak(p: argparse.ArgumentParser, a: argparse.Namespace) -> int:
+    if not (math.isfinite(a.soak) and 0.5 <= a.soak <= 24 * 60):
+        p.error(f'--soak (={a.soak}) must be in [0.5, 1440] minutes')
+    if not (math.isfinite(a.goal_period) and 5.0 <= a.goal_period <= 600.0):
+        p.error(f'--goal-period (={a.goal_period}) must be in [5, 600] s')
+    from rmpc_controller.tools.soak import run_soak
+    from rmpc_controller.tools.stack.launch import interrupt_on_sigterm
+    interrupt_on_sigterm()
+    out = Path(a.out or f'runs/soak_{time.strftime("%Y%m%d_%H%M%S")}')
+    doc = run_soak(a.soak, out, a.seed, a.goal_period)
+    (out / 'soak.json').write_text(json.dumps(doc, indent=2, default=str) + '\n')
+    print(json.dumps(doc, indent=2, default=str))
+    return 0 if doc['passed'] else 1
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of ``rmpc_faults``."""
     names = [f.name for f in rows()]
@@ -686,10 +701,24 @@ def main(argv: Sequence[str] | None = None) -> int:
                    help='run the CPU-load row K times (the README quotes K = 5)')
     p.add_argument('--table', metavar='JSON', help="print the README's table of a saved "
                                                    'result (faults.json) and exit')
+    p.add_argument('--soak', type=float, metavar='MINUTES',
+                   help='instead of the rows: the stack for MINUTES, a new random goal every '
+                        '--goal-period s, recorder on (memory, tick and SYNC windows, faults, '
+                        'goals, the bag against what was received; see tools/soak.py)')
+    p.add_argument('--goal-period', type=float, default=20.0, metavar='S',
+                   help='with --soak: seconds between goals (default 20)')
+    p.add_argument('--soak-table', metavar='JSON', help="print the README's tables of a saved "
+                                                        'soak result (soak.json) and exit')
     a = p.parse_args(argv)
     if a.table:
         print(table(json.loads(Path(a.table).read_text())), end='')
         return 0
+    if a.soak_table:
+        from rmpc_controller.tools.soak import table as soak_table
+        print(soak_table(json.loads(Path(a.soak_table).read_text())), end='')
+        return 0
+    if a.soak is not None:
+        return _soak(p, a)
     if not (math.isfinite(a.at) and 0.5 <= a.at <= 30.0):
         p.error(f'--at (={a.at}) must be in [0.5, 30] s')
     if not 1 <= a.load_runs <= 100:
