@@ -336,8 +336,12 @@ def bench_ticks(duration, modes):
     return out
 
 
-def bench_batched(seqs, cfg, sizes):
-    """Batched PDNN on the robust subsystem-2 QPs: µs per QP per batch size and QP type."""
+def bench_batched(seqs, cfg, sizes, numpy_max: int = 100):
+    """Batched PDNN on the robust subsystem-2 QPs: µs per QP per batch size and QP type.
+
+    The numpy backend runs batches up to ``numpy_max`` QPs only (its memory, traced, takes
+    20 s at 100 paper-mode QPs).
+    """
     out = {}
     for mode in ('tightened', 'paper'):
         pool, warms = [], []
@@ -359,7 +363,7 @@ def bench_batched(seqs, cfg, sizes):
                           ('pdnn_numpy', {'options': pdnn_options(cfg), 'backend': 'numpy'})):
             res = {}
             for size in sizes:
-                if label == 'pdnn_numpy' and size > 100:
+                if label == 'pdnn_numpy' and size > numpy_max:
                     continue
                 idx = np.arange(size) % len(pool)
                 args = [np.ascontiguousarray(a[idx]) for a in arrays]
@@ -575,7 +579,7 @@ def run(quick: bool = False) -> dict[str, Any]:
     qps = bench_qps(seqs, cfg, numpy_ticks=3 if quick else 20,
                     slsqp_every=5 if quick else 10, rounds=1 if quick else ROUNDS)
     ticks = bench_ticks(duration, MODES)
-    batched = bench_batched(seqs, cfg, sizes)
+    batched = bench_batched(seqs, cfg, sizes, numpy_max=10 if quick else 100)
     rand = bench_random(10 if quick else 300, 0, numpy_count=3 if quick else 100,
                         batch=2 if quick else 20,
                         shapes=RANDOM_BATCH_SHAPES[:1] if quick else RANDOM_BATCH_SHAPES)
