@@ -64,6 +64,8 @@ CAN_ERR_BUSOFF = 0x00000040
 #: kinds of unexpected frames the master counts (:class:`_BusMonitor`)
 UNEXPECTED = ('sync', 'nmt', 'rpdo', 'sdo_request', 'emcy_other_node', 'unknown_cob_id')
 #: the unexpected kinds that mean another master drives the bus: a fault (the robot stops)
+#: heartbeat states (CiA 301) of a drive whose PDOs do not run: ``reset_faults`` starts it
+NMT_NOT_RUNNING = {0x04: 'STOPPED', 0x7F: 'PRE-OPERATIONAL'}
 FOREIGN_MASTER = {'sync': 'a second SYNC producer on the bus (COB-ID 0x080 not from this '
                           'master)',
                   'nmt': 'an NMT command from another master',
@@ -406,6 +408,10 @@ class DiffDriveBase:
                 drive.set_target(Target.DISABLED)
                 if drive.state in (State.FAULT, State.FAULT_REACTION_ACTIVE):
                     drive.request_fault_reset()
+                if drive.heartbeat_state in NMT_NOT_RUNNING:   # another master's NMT stop
+                    LOG.warning('%s drive (node %d) is NMT %s: NMT start', drive.name,
+                                drive.node_id, NMT_NOT_RUNNING[drive.heartbeat_state])
+                    drive.start()
             return True, 'reset requested; cleared: ' + ('; '.join(cleared) or 'nothing')
 
     def latch_fault(self, reason: str) -> None:

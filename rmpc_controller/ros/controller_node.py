@@ -246,9 +246,7 @@ class RmpcNode(LifecycleNode):
             twist = conv.twist_to_vw(msg.twist.twist)
             if not all(map(math.isfinite, twist)):
                 raise ValueError(f'odometry twist (v, omega) = {twist} is not finite')
-            if msg.header.frame_id and msg.header.frame_id != self.odom_frame_id:
-                raise ValueError(f"odometry frame '{msg.header.frame_id}' is not "
-                                 f"the odometry frame '{self.odom_frame_id}'")
+            conv.check_odometry_fields(msg, self.odom_frame_id, self.base_frame_id)
         except ValueError as e:
             self.counters['rejected_odom'] += 1
             self.get_logger().warn(f'odometry rejected: {e}', throttle_duration_sec=1.0)

@@ -158,6 +158,27 @@ def pose_from_msg(pose) -> np.ndarray:
     return np.array([float(pose.position.x), float(pose.position.y), quaternion_to_yaw(q)])
 
 
+def check_odometry_fields(msg: Odometry, odom_frame: str, base_frame: str) -> None:
+    """Raise ValueError when an odometry message's frames or covariances are out of range.
+
+    ``header.frame_id`` must be empty or ``odom_frame``, ``child_frame_id`` empty or
+    ``base_frame``; each covariance (6 x 6, row-major) finite, with a diagonal >= 0.
+    """
+    if msg.header.frame_id and msg.header.frame_id != odom_frame:
+        raise ValueError(f"odometry frame '{msg.header.frame_id[:80]}' is not the odometry "
+                         f"frame '{odom_frame}'")
+    if msg.child_frame_id and msg.child_frame_id != base_frame:
+        raise ValueError(f"odometry child frame '{msg.child_frame_id[:80]}' is not the base "
+                         f"frame '{base_frame}' (base_frame_id)")
+    for name, cov in (('pose', msg.pose.covariance), ('twist', msg.twist.covariance)):
+        c = np.asarray(cov, float)
+        if not np.all(np.isfinite(c)):
+            raise ValueError(f'odometry {name} covariance is not finite')
+        if np.any(np.diag(c.reshape(6, 6)) < 0.0):
+            raise ValueError(f'odometry {name} covariance has a negative variance '
+                             f'{np.diag(c.reshape(6, 6)).round(6).tolist()}')
+
+
 def key_values(values: dict) -> list[KeyValue]:
     """diagnostic_msgs/KeyValue list from a dict (values as strings)."""
     return [_kv(k, v) for k, v in values.items()]

@@ -34,6 +34,7 @@ import signal
 import subprocess
 import sys
 import tempfile
+import threading
 import time
 from typing import Any, Callable, Sequence
 
@@ -399,6 +400,211 @@ def _beat_stop(stop: bool) -> Callable[[Run], None]:
     return f
 
 
+# -- odometry that jumps, comes stamped wrong, or has fields out of range ----------------------
+TELEPORT = 1.0   # [m] the odometry's jump in the teleport row (along odom's x)
+
+
+def _teleport(run: Run) -> None:
+    """From now on the relayed odometry is TELEPORT further along x (a localisation reset)."""
+    def shift(msg):
+        msg.pose.pose.position.x += TELEPORT
+        return (msg,)
+    run.t_fault = time.time()
+    run.stack.relay_mutate = shift
+    # the operator's goal, the same place, in the shifted odometry frame
+    run.extra['goal_odom'] = run.plan.goal_odom + [TELEPORT, 0.0, 0.0]
+
+
+def _bad_stamps(kind: str) -> Callable[[Run], None]:
+    """Relay each odometry message and after it a copy stamped in the past or the future."""
+    def f(run: Run) -> None:
+        from nav_msgs.msg import Odometry
+        from rclpy.time import Duration, Time
+        timeout = float(run.plan.ctrl_params.get('odom_timeout', 0.5))
+        shift = Duration(seconds=-0.3 if kind == 'old' else timeout + 1.0)
+
+        def twin(msg):
+            bad = Odometry()
+            bad.header.frame_id, bad.child_frame_id = msg.header.frame_id, msg.child_frame_id
+            bad.header.stamp = (Time.from_msg(msg.header.stamp) + shift).to_msg()
+            bad.pose, bad.twist = msg.pose, msg.twist
+            return (msg, bad)
+        run.stack.relay_mutate = twin
+    return f
+
+
+def _relay_as_is(run: Run) -> None:
+    run.stack.relay_mutate = None
+
+
+def _bad_odometry_flood(rate: float) -> Callable[[Run], None]:
+    """Publish odometry with a field out of range on ``odom`` at ``rate`` for FLOOD_SECONDS.
+
+    In turn: a wrong frame, a wrong child frame, a 100 kB frame name, a NaN covariance, a
+    negative variance; each 3 m from the robot (taken, it would be a jump).
+    """
+    def f(run: Run) -> None:
+        from nav_msgs.msg import Odometry
+        stack = run.stack
+        pub = stack.publisher(Odometry, 'odom')
+        frame = stack.ctrl.odom_frame_id
+        base = frame[:-len('odom')] + 'base_link' if frame.endswith('odom') else 'base_link'
+        kinds = ('frame', 'child_frame', 'oversized', 'nan_covariance', 'negative_variance')
+
+        def msg(i: int):
+            m = Odometry()
+            m.header.frame_id, m.child_frame_id = frame, base
+            m.header.stamp = stack.node.get_clock().now().to_msg()
+            m.pose.pose.position.x = -3.0
+            m.pose.pose.orientation.w = 1.0
+            kind = kinds[i % len(kinds)]
+            if kind == 'frame':
+                m.header.frame_id = 'map'
+            elif kind == 'child_frame':
+                m.child_frame_id = 'another_robot/base_link'
+            elif kind == 'oversized':
+                m.header.frame_id = 'x' * 100_000
+            elif kind == 'nan_covariance':
+                m.pose.covariance[0] = math.nan
+            else:
+                m.twist.covariance[35] = -1.0
+            return m
+        _publish_at(run, pub, msg, rate, 'odom_bad_fields')
+    return f
+
+
+def _publish_at(run: Run, pub, msg: Callable[[int], Any], rate: float, what: str) -> None:
+    n, t0 = 0, time.monotonic()
+    next_t = t0
+    while time.monotonic() - t0 < FLOOD_SECONDS:
+        pub.publish(msg(n))
+        n += 1
+        next_t += 1.0 / rate
+        delay = next_t - time.monotonic()
+        if delay > 0:
+            time.sleep(delay)
+    run.extra['flood'] = {'what': what, 'rate_hz_asked': rate, 'messages': n,
+                          'rate_hz_reached': round(n / (time.monotonic() - t0), 1)}
+
+
+def _no_jump_and_rejected(run: Run) -> str:
+    """Check the bad-field flood: counted as rejected, none taken (no jump), periods kept."""
+    why = [w for w in (_counter('rejected_odom')(run), _flood_check(run)) if w]
+    jumps = int(run.stack.watch.ctrl.get('odometry_jumps', '0'))
+    if jumps:
+        why.append(f'{jumps} odometry jumps: a bad message was taken')
+    return '; '.join(why)
+
+
+# -- frames of other devices and of another master on the CAN bus ------------------------------
+GARBAGE_FRAMES = 10_000
+GARBAGE_RATE = 5000.0   # [frames/s] about 60 % of a 1 Mbit/s bus of 8-byte frames
+#: the bridge's counters of each kind of the garbage row, in /diagnostics
+GARBAGE_KINDS = ('tpdo_bad_length', 'unknown_cob_id', 'emcy_other_node')
+
+
+def _drive_ids(run: Run) -> tuple[int, int]:
+    return (int(run.plan.bridge_params['left_node_id']),
+            int(run.plan.bridge_params['right_node_id']))
+
+
+def _garbage_frames(seed: int, ids: tuple[int, int], n: int):
+    """Return a seeded mix of frames a master must count and survive: (kind, COB-ID, data)."""
+    import random
+    rng = random.Random(seed)
+    taken = {0x000, 0x080} | {base + i for i in ids for base in (
+        0x080, 0x180, 0x200, 0x280, 0x300, 0x380, 0x400, 0x480, 0x500, 0x580, 0x600, 0x700)}
+    unknown = [c for c in range(0x001, 0x800) if c not in taken and not 0x081 <= c <= 0x0FF]
+    emcy = [c for c in range(0x081, 0x100) if c - 0x080 not in ids]
+    out = []
+    for _ in range(n):
+        kind = rng.choice(GARBAGE_KINDS)
+        if kind == 'tpdo_bad_length':   # a drive's TPDO1/2 COB-ID, any length but its 6
+            cob = rng.choice((0x180, 0x280)) + rng.choice(ids)
+            dlc = rng.choice((0, 1, 2, 3, 4, 5, 7, 8))
+        else:
+            cob = rng.choice(unknown if kind == 'unknown_cob_id' else emcy)
+            dlc = rng.randrange(9)
+        out.append((kind, cob, bytes(rng.randrange(256) for _ in range(dlc))))
+    return out
+
+
+def _garbage_counts(run: Run) -> dict[str, int]:
+    w = run.stack.watch
+    bad_length = sum(int(d.get('tpdo_bad_length', '0')) for d in w.drives.values())
+    return {'tpdo_bad_length': bad_length,
+            'unknown_cob_id': int(w.bridge.get('unexpected_unknown_cob_id', '0')),
+            'emcy_other_node': int(w.bridge.get('unexpected_emcy_other_node', '0'))}
+
+
+def _send_frames(run: Run, frames, rate: float) -> None:
+    import can
+    bus = run.stack.server.bus()
+    try:
+        t0 = time.monotonic()
+        for i, (_, cob, data) in enumerate(frames):
+            bus.send(can.Message(arbitration_id=cob, data=data, is_extended_id=False))
+            delay = t0 + (i + 1) / rate - time.monotonic()
+            if delay > 0:
+                time.sleep(delay)
+        run.extra['frames_sent'] = len(frames)
+        run.extra['frames_per_s_reached'] = round(len(frames) / (time.monotonic() - t0), 1)
+    finally:
+        bus.shutdown()
+
+
+def _can_garbage(run: Run) -> None:
+    frames = _garbage_frames(run.plan.seed, _drive_ids(run), GARBAGE_FRAMES)
+    run.extra['_garbage_before'] = _garbage_counts(run)
+    run.extra['garbage_sent'] = {k: sum(f[0] == k for f in frames) for k in GARBAGE_KINDS}
+    run.t_fault = time.time()
+    _send_frames(run, frames, GARBAGE_RATE)
+
+
+def _garbage_check(run: Run) -> str:
+    """Every garbage frame counted by its kind; the wheel commands inside the envelope."""
+    before, sent = run.extra['_garbage_before'], run.extra['garbage_sent']
+    got = {k: v - before[k] for k, v in _garbage_counts(run).items()}
+    run.extra['garbage_counted'] = got
+    why = [f'{k}: {got[k]} counted of {n} sent' for k, n in sent.items() if got[k] != n]
+    return '; '.join(why + [w for w in (_envelope_check(run),) if w])
+
+
+def _envelope_check(run: Run) -> str:
+    """'' when every wheel command on the bus was inside the saturated envelope."""
+    from rmpc_controller.core.robot import WheelGeometry
+    from rmpc_controller.drive.config import BridgeConfig
+    cfg = BridgeConfig.from_dict(run.plan.bridge_params)
+    geo = WheelGeometry.of(run.plan.robot)
+    limit = (cfg.v_max + cfg.omega_max * geo.wheel_separation / 2) * geo.counts_per_metre
+    worst = max((abs(v) for series in run.sniff.rpdo.values() for _, v in series), default=0)
+    run.extra['wheel_command_max_counts_per_s'] = [worst, round(limit)]
+    return '' if worst <= limit + 1 else (f'a wheel command of {worst} counts/s, outside the '
+                                          f'envelope {limit:.0f}')
+
+
+def _foreign(what: str) -> Callable[[Run], None]:
+    """Another master on the bus: a SYNC producer at 100 Hz for the hold, or an NMT stop."""
+    def f(run: Run) -> None:
+        if what == 'sync':
+            frames = [('sync', 0x080, b'')] * 100
+            run.t_fault = time.time()
+            threading.Thread(target=_send_frames, args=(run, frames, 100.0),
+                             daemon=True).start()
+        else:
+            run.t_fault = time.time()
+            _send_frames(run, [('nmt', 0x000, b'\x02\x00')], 1000.0)   # stop, all nodes
+    return f
+
+
+def _fault_named(words: str) -> Callable[[Run], str]:
+    """'' when the bridge latched a fault whose text holds ``words``."""
+    def f(run: Run) -> str:
+        return '' if words in run.extra.get('_reaction', '') else \
+            f"no fault naming '{words}' was reported"
+    return f
+
+
 def _e_stop_setup(timeout: float) -> Callable[[Run], None]:
     def f(run: Run) -> None:
         run.plan.bridge_params['e_stop_timeout'] = timeout
@@ -422,6 +628,19 @@ def rows() -> list[Fault]:
         # old frame (odometry_jump), the goal is sent again in the new one
         Fault('bridge_sigkill', _kill('bridge'), _restart('bridge'), limit=consumer,
               killed=('bridge',), check=_jump_and_true_goal),
+        # a localisation reset: odometry 1 m off from one message to the next; the goal is
+        # sent again in the shifted frame, and the robot ends at the true one
+        Fault('odometry_teleport_1m', _teleport, None, recover='goal',
+              limit=lambda r: STEP_LIMIT + 2 * DDS_HOP, check=_jump_and_true_goal,
+              setup=lambda r: r.stack.relay_odometry()),
+        # each odometry message followed by a copy stamped before it, or after now +
+        # odom_timeout: the copies are rejected and counted, the robot drives on
+        Fault('odometry_stamped_in_the_past', _bad_stamps('old'), _relay_as_is, hold=2.0,
+              stops=False, recover='none', check=_counter('rejected_odom_old'),
+              setup=lambda r: r.stack.relay_odometry()),
+        Fault('odometry_stamped_in_the_future', _bad_stamps('future'), _relay_as_is, hold=2.0,
+              stops=False, recover='none', check=_counter('rejected_odom_future'),
+              setup=lambda r: r.stack.relay_odometry()),
         Fault('controller_sigkill', _kill('ctrl'), _restart('ctrl'), limit=cmd_to,
               recover='goal', killed=('ctrl',)),
         Fault('recorder_sigkill', _kill('record'), _restart('record'), stops=False,
@@ -429,6 +648,15 @@ def rows() -> list[Fault]:
         Fault('can_frames_dropped_10pct_5s', _drop(0.1), _drop(0.0), hold=5.0, stops=False,
               recover='none'),
         Fault('can_error_frames_bus_off', _error_frames, None, hold=0.5),
+        # 10,000 frames of other devices (wrong-length TPDOs, unknown COB-IDs, EMCY of other
+        # nodes) at 5,000 frames/s: each counted by kind, nothing stops
+        Fault('can_garbage_10k_frames', _can_garbage, None, hold=0.0, stops=False,
+              recover='none', check=_garbage_check),
+        # another master: its SYNC or NMT stop latches a fault naming it; reset, enable, goal
+        Fault('can_second_sync_producer', _foreign('sync'), None,
+              check=_fault_named('second SYNC producer')),
+        Fault('can_foreign_nmt_stop', _foreign('nmt'), None,
+              check=_fault_named('NMT command from another master')),
         Fault('stale_odometry', _relay(True), _relay(False), hold=2.0, limit=odom_to,
               recover='none', setup=lambda r: r.stack.relay_odometry()),
         Fault('odometry_nan', _publish_bad('odom_nan'), None, stops=False, recover='none',
@@ -460,6 +688,8 @@ def rows() -> list[Fault]:
         # floods: the last valid goal wins; the bridge keeps its SYNC, the controller its tick
         Fault('goal_pose_flood_1khz_10s', _flood('goal', 1000.0), None, hold=0.0,
               stops=False, recover='none', check=_flood_check),
+        Fault('odometry_bad_fields_flood_1khz_10s', _bad_odometry_flood(1000.0), None,
+              hold=0.0, stops=False, recover='none', check=_no_jump_and_rejected),
         Fault('cmd_vel_flood_10khz_10s', _flood('cmd', 10000.0), None, hold=0.0,
               stops=False, recover='none', check=_flood_check),
         Fault('cpu_load_2_burners_per_core', lambda r: None, None, stops=False,
@@ -512,6 +742,7 @@ def _drive_row(f: Fault, run: Run, at: float, duration: float) -> dict[str, Any]
     if f.clear is not None:
         f.clear(run)
     reaction = '; '.join(stack.bridge.faults) or stack.ctrl.state
+    run.extra['_reaction'] = reaction
     _recover(run, f.recover)
     if f.recover == 'none':   # not expected to need one; an operator would recover anyway
         time.sleep(0.5)

@@ -572,3 +572,28 @@ def test_frames_of_other_devices_are_counted_and_another_master_is_a_fault(rig):
         base.cycle()
         assert base.targets == (0, 0)
     assert any('0x000 [0201]' in f for f in base.faults), base.faults
+
+
+@pytest.mark.slow
+def test_a_foreign_nmt_stop_is_a_fault_and_reset_faults_starts_the_drives_again(rig):
+    """Another master stops every node: reported; ``reset_faults`` + ``enable`` recover."""
+    base = rig.make()
+    rig.enable()
+    base.set_command(0.2, 0.0)
+    base.run_until(lambda: False, 0.2, realtime=True)
+    rig.sniffer.send(can.Message(arbitration_id=0x000, data=b'\x02\x00', is_extended_id=False))
+    assert base.run_until(lambda: any('NMT command from another master' in f
+                                      for f in base.faults), 1.0, realtime=True), base.faults
+    assert base.run_until(lambda: all(d.heartbeat_state == 0x04 for d in base.drives), 2.0,
+                          realtime=True)   # the drives obeyed: NMT STOPPED, no PDOs
+    base.cycle()
+    assert base.targets == (0, 0)
+    assert base.reset_faults()[0]
+    assert base.run_until(lambda: all(d.heartbeat_state == 0x05 for d in base.drives), 2.0,
+                          realtime=True)   # NMT started again
+    assert base.run_until(lambda: not base.faults, 1.0, realtime=True), base.faults
+    assert base.enable()[0]
+    assert base.run_until(lambda: base.enabled, 3.0, realtime=True)
+    base.set_command(0.2, 0.0)
+    assert base.run_until(lambda: all(t != 0 for t in base.targets), 2.0, realtime=True)
+    assert not base.faults

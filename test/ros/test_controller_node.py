@@ -144,6 +144,37 @@ def test_nan_inputs_are_rejected_and_counted(harness_factory):
     assert np.all(np.isfinite(h.ctrl.odom_pose))
 
 
+@pytest.mark.parametrize('field', ['frame', 'child_frame', 'oversized_frame', 'nan_covariance',
+                                   'negative_variance'])
+def test_odometry_with_frames_or_covariances_out_of_range_is_rejected(harness_factory, field):
+    """Out of range fields: rejected and counted; the last valid pose is kept, no jump."""
+    h = harness_factory(start=(1.0, 1.0, 0.0))
+    h.run(0.3)
+    before, pose = h.ctrl.counters['rejected_odom'], h.ctrl.odom_pose.copy()
+    odom = Odometry()
+    odom.header.frame_id, odom.child_frame_id = 'odom', 'base_link'
+    odom.pose.pose.position.x = -3.0                # far away: a jump if it were taken
+    odom.pose.pose.orientation.w = 1.0
+    if field == 'frame':
+        odom.header.frame_id = 'map'
+    elif field == 'child_frame':
+        odom.child_frame_id = 'rob2/base_link'
+    elif field == 'oversized_frame':
+        odom.header.frame_id = 'x' * 100_000
+    elif field == 'nan_covariance':
+        odom.pose.covariance[7] = math.nan
+    else:
+        odom.twist.covariance[35] = -0.01
+    for _ in range(5):
+        odom.header.stamp = h.ctrl.get_clock().now().to_msg()
+        h.odom_pub.publish(odom)
+        h.spin(2)
+    h.spin(5)
+    assert h.ctrl.counters['rejected_odom'] - before >= 5
+    assert h.ctrl.counters['odometry_jumps'] == 0
+    assert np.linalg.norm(h.ctrl.odom_pose[:2] - pose[:2]) < 0.1
+
+
 def test_invalid_parameters_are_refused_with_their_range(harness_factory):
     ctx = rclpy.Context()
     rclpy.init(context=ctx)

@@ -214,6 +214,9 @@ class ProcStack:
         self.startup_fault_resets = 0
         self._relay = False
         self.relay_paused = False
+        #: with the relay on: odometry message -> the messages to relay instead (a fault row's
+        #: teleport or wrong stamps); None relays each as it is
+        self.relay_mutate = None
         self.last_relay = float('nan')   # time.time() of the last relayed odometry
         self.exit_codes: dict[str, int] = {}
         self.watch = _Watch()
@@ -413,7 +416,9 @@ class ProcStack:
 
             def on_bridge_odom(msg) -> None:
                 if not self.relay_paused:
-                    relay_pub.publish(msg)
+                    mutate = self.relay_mutate
+                    for m in (mutate(msg) if mutate is not None else (msg,)):
+                        relay_pub.publish(m)
                     self.last_relay = time.time()
             node.create_subscription(Odometry, 'odom_bridge', on_bridge_odom, 50)
         node.create_subscription(Twist, 'cmd_vel', on_cmd, 50)
