@@ -868,6 +868,10 @@ def run_fault(f: Fault, out: Path, at: float = 3.0, duration: float = 60.0,
                                              if k != 'killed_bag' and not k.startswith('_')}}
 
 
+def _bag_cell(readable: bool | None) -> str:
+    return 'no bag' if readable is None else 'readable' if readable else 'NOT readable'
+
+
 def _ms(v: Any) -> str:
     return '–' if v is None or not math.isfinite(v) else f'{v:.1f}'
 
@@ -892,7 +896,7 @@ def table(doc: dict[str, Any]) -> str:
         lines.append(f"| {r['name']} | {react} | {diag} | {f(r['time_to_zero_command_s'])} | "
                      f"{f(r['limit_s'])} | {f(r['time_to_standstill_s'])} | "
                      f"{'yes' if r['goal_reached'] else 'no'} | "
-                     f"{'readable' if r['bag_readable'] else 'NOT readable'} | "
+                     f"{_bag_cell(r['bag_readable'])} | "
                      f"{sync.get('p50', '–')} / {sync.get('p99', '–')} / "
                      f"{sync.get('max', '–')} | {r.get('late_cycles', '–')} | "
                      f"{_ms(r.get('tick_period_ms', {}).get('p99'))} | "
@@ -918,7 +922,8 @@ def _soak(p: argparse.ArgumentParser, a: argparse.Namespace) -> int:
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of ``rmpc_faults``."""
-    names = [f.name for f in rows()]
+    from rmpc_controller.tools.clock_rows import CLOCK_ROWS, run_clock_row
+    names = [f.name for f in rows()] + [name for name, _, _ in CLOCK_ROWS]
     p = argparse.ArgumentParser(prog='rmpc_faults', description=__doc__.splitlines()[0])
     p.add_argument('--only', nargs='+', metavar='NAME', choices=names,
                    help='run only these rows: ' + ', '.join(names))
@@ -974,6 +979,16 @@ def main(argv: Sequence[str] | None = None) -> int:
                   f"{'-' if r['limit_s'] is None else format(r['limit_s'], '.3f')}), "
                   f"goal {r['goal_reached']}, bag {r['bag_readable']}; {r['reaction']}"
                   + (f"; notes: {r['notes']}" if r['notes'] else ''), file=sys.stderr)
+    for name, _, _ in CLOCK_ROWS:   # on simulated time, in one process (tools/clock_rows.py)
+        if not a.only or name in a.only:
+            r = run_clock_row(name, a.duration)
+            results.append(r)
+            if not a.json:
+                print(f"{name:32s} {'PASS' if r['passed'] else 'FAIL'}  zero command "
+                      f"{r['time_to_zero_command_s']} s, goal {r['goal_reached']}; "
+                      f"{r['reaction']}" + (f"; notes: {r['notes']}" if r['notes'] else ''),
+                      file=sys.stderr)
+    out.mkdir(parents=True, exist_ok=True)
     doc = {'faults': results, 'passed': sum(r['passed'] for r in results),
            'total': len(results)}
     (out / 'faults.json').write_text(json.dumps(doc, indent=2, default=str) + '\n')

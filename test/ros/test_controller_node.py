@@ -381,3 +381,13 @@ def test_the_clock_going_back_stops_resets_and_takes_a_new_goal(harness_factory)
     h.run(2.0)   # the new goal is driven to on the new clock
     assert h.ctrl.state == 'active' and any(abs(c.linear.x) > 0.05 for c in h.cmds[n:])
     assert h.ctrl.counters['clock_jumps'] == 1
+
+
+@pytest.mark.slow
+def test_the_fault_matrix_clock_row_stops_and_reaches_a_new_goal():
+    """``rmpc_faults``' bag-loop row, as the command runs it (rob1.yaml, lockstep /clock)."""
+    from rmpc_controller.tools.clock_rows import run_clock_row
+    r = run_clock_row('clock_backwards_bag_loop', duration=30.0)
+    assert r['passed'], r
+    assert r['counters']['clock_jumps'] == 1 and r['reaction'].startswith('clock reset')
+    assert r['true_final'][0] < 0.05 and r['time_to_zero_command_s'] <= r['limit_s']

@@ -113,8 +113,31 @@ def test_the_fault_matrix_has_the_issue_rows():
                  'odometry_nan', 'odometry_inf', 'cmd_vel_nan', 'cmd_vel_inf',
                  'goal_wrong_frame', 'goal_outside_state_bounds', 'infeasible_qp',
                  'pdnn_iteration_cap', 'invalid_parameter_at_run_time',
-                 'cpu_load_2_burners_per_core', 'e_stop_mid_drive', 'e_stop_topic_silent'):
+                 'cpu_load_2_burners_per_core', 'e_stop_mid_drive', 'e_stop_topic_silent',
+                 'odometry_teleport_1m', 'odometry_stamped_in_the_past',
+                 'odometry_stamped_in_the_future', 'odometry_bad_fields_flood_1khz_10s',
+                 'goal_pose_flood_1khz_10s', 'cmd_vel_flood_10khz_10s',
+                 'can_garbage_10k_frames', 'can_second_sync_producer', 'can_foreign_nmt_stop'):
         assert need in names
+
+
+def test_the_garbage_frames_are_of_the_kinds_the_bridge_counts():
+    """The CAN garbage row's mix: seeded, 10,000 frames, each of the kind it is counted as."""
+    from rmpc_controller.drive.base import _BusMonitor
+    from rmpc_controller.tools.faults import GARBAGE_FRAMES, _garbage_frames
+    ids = (1, 2)
+    frames = _garbage_frames(5, ids, GARBAGE_FRAMES)
+    assert frames == _garbage_frames(5, ids, GARBAGE_FRAMES) != _garbage_frames(6, ids, 100)
+    monitor = _BusMonitor(ids)
+    kinds = {k: 0 for k in ('tpdo_bad_length', 'unknown_cob_id', 'emcy_other_node')}
+    for kind, cob, data in frames:
+        kinds[kind] += 1
+        if kind == 'tpdo_bad_length':
+            assert cob in (0x181, 0x182, 0x281, 0x282) and len(data) != 6
+            assert monitor.kind(cob) is None   # a drive's own COB-ID: the length tells
+        else:
+            assert monitor.kind(cob) == kind and len(data) <= 8
+    assert len(frames) == GARBAGE_FRAMES and min(kinds.values()) > 3000
 
 
 @pytest.mark.slow
