@@ -9,7 +9,9 @@ last one it accepted:
 - ``'future'``: stamped more than ``timeout`` after the receiver's clock: rejected;
 - ``'jump'``: the pose moved farther, or turned more, than the robot can in the time between
   the stamps (``slack`` times ``v_max`` and ``omega_max``, plus ``margin_m`` and
-  ``margin_rad`` for the odometry's own noise), or it is back at the origin exactly from
+  ``margin_rad`` for the odometry's own noise; stamps closer than ``min_dt`` count as
+  ``min_dt`` apart: a source that stamps at publish time and was held up a moment carries in
+  one message more motion than its stamps say), or it is back at the origin exactly from
   farther than ``margin_m`` (a reset: a respawned bridge after a gap in which the bound alone
   would allow it): accepted as the new reference, and the receiver is to stop and drop its
   goal;
@@ -40,6 +42,7 @@ class OdometryGate:
     slack: float = 1.5
     margin_m: float = 0.05
     margin_rad: float = 0.05
+    min_dt: float = 0.1
     last_stamp: float | None = field(default=None, init=False)
     last_pose: np.ndarray | None = field(default=None, init=False)
     #: (distance [m], turn [rad], time [s]) of the last jump
@@ -58,7 +61,7 @@ class OdometryGate:
             return 'future'
         verdict = 'ok'
         if self.last_pose is not None:
-            dt = t - self.last_stamp
+            dt = max(t - self.last_stamp, self.min_dt)
             dist = math.hypot(pose[0] - self.last_pose[0], pose[1] - self.last_pose[1])
             turn = abs(float(wrap_angle(pose[2] - self.last_pose[2])))
             reset = not np.any(pose) and np.any(np.abs(self.last_pose[:2]) > self.margin_m)

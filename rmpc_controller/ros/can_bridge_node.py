@@ -27,6 +27,7 @@ from __future__ import annotations
 import dataclasses
 import math
 import sys
+import time
 from typing import Any, Callable
 
 import can
@@ -35,6 +36,7 @@ from geometry_msgs.msg import Twist, TwistStamped
 from nav_msgs.msg import Odometry
 import numpy as np
 from rcl_interfaces.msg import SetParametersResult
+from rclpy.duration import Duration
 from rclpy.lifecycle import LifecycleNode, LifecycleState, TransitionCallbackReturn
 from rclpy.qos_overriding_options import QoSOverridingOptions
 from sensor_msgs.msg import JointState
@@ -353,9 +355,12 @@ class CanBridgeNode(LifecycleNode):
             return
         if not self.base.cycle() or not self.active:
             return   # nothing new from the CAN loop, or not active: nothing to publish
-        stamp = self.get_clock().now().to_msg()
         cfg = self.config
         odo = self.base.odometry
+        # stamped when the encoders were read (the CAN loop's cycle), not when published: a
+        # publish held up by the executor must not carry older motion under a newer stamp
+        age = min(max(time.monotonic() - odo.time, 0.0), 1.0) if odo.time else 0.0
+        stamp = (self.get_clock().now() - Duration(nanoseconds=int(age * 1e9))).to_msg()
         self.odom_pub.publish(conversions.odometry_msg(
             stamp, self.odom_frame_id, self.base_frame_id, odo.pose, odo.v, odo.omega,
             cfg.pose_covariance_diagonal, cfg.twist_covariance_diagonal))

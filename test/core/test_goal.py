@@ -75,3 +75,14 @@ def test_odometry_gate_orders_stamps_and_bounds_the_motion():
     assert gate.check(35.0, np.zeros(3), now=35.0) == 'ok'   # from within the margin: noise
     gate.reset()
     assert gate.check(1.0, np.array([5.0, 5.0, 0.0]), now=1.0) == 'ok'         # clock reset
+
+
+def test_odometry_gate_takes_stamps_closer_than_min_dt_as_min_dt_apart():
+    """A source stamping at publish time, held up once: 0.068 m in 9 ms is not a jump."""
+    from rmpc_controller.core.odometry_gate import OdometryGate
+    gate = OdometryGate(v_max=0.5, omega_max=0.5, timeout=0.5)
+    assert gate.min_dt == 0.1
+    assert gate.check(10.0, np.array([0.0, 0.0, 0.0]), now=10.0) == 'ok'
+    assert gate.check(10.009, np.array([0.068, 0.0, 0.04]), now=10.009) == 'ok'
+    assert gate.check(10.018, np.array([0.25, 0.0, 0.04]), now=10.018) == 'jump'  # > 0.125 m
+    assert gate.last_jump == pytest.approx((0.182, 0.0, 0.1))
