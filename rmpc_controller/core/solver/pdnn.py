@@ -32,9 +32,10 @@ for faithfulness and ``QPResult.network_time`` reports sum_k h_k = sum_k alpha_k
 As in the continuous network, an Euler iterate may lie slightly outside Omega; the
 returned point violates the box and y <= 0 by at most its residual (<= ``tol`` when
 converged), because the residual of a coordinate outside its interval is at least its
-distance to the interval.  Two step rules are available:
+distance to the interval.  The step rules (``step='switch'``, the default, starts with the
+fixed rule and switches, see below):
 
-``step='fixed'`` (default)
+``step='fixed'``
     Constant step alpha = gamma / L with gamma = 1.9 and
     L = ||I + beta M^T||_2^2 estimated per problem with 20 Lanczos steps (beta = 1 on
     the scaled problem).  Since ||d||^2 <= L ||e||^2, every alpha < 2 / L decreases
@@ -62,8 +63,8 @@ step rule only (the literal digital PDNN).
 
 Scaling
 -------
-``scaling='ruiz'`` (default) equilibrates the KKT matrix [[H, E^T], [E, 0]] with 10
-Ruiz iterations (variables z = D z~, rows E~ = R E D, as OSQP does), scales the cost by
+``scaling='ruiz'`` (default) equilibrates the KKT matrix [[H, E^T], [E, 0]] with
+``tuning.RUIZ_ITERATIONS`` (4) Ruiz iterations (variables z = D z~, rows E~ = R E D, as OSQP does), scales the cost by
 cs = 1 / max(mean column norm of D H D, ||D c||_inf) (limited to [1e-4, 1e4]) and
 multiplies the row scaling by 0.3 (a fixed primal-dual balance that was the best
 value on the controller-sized test QPs).  Duals are unscaled as y = R y~ / cs.
