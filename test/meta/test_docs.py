@@ -36,9 +36,6 @@ WORK_ROUND = re.compile(
     r'|(?:round|session)\s+\d+'
     r'|(?:first|second|third|fourth|fifth|later|earlier|previous|last|next|this)\s+sessions?'
     r'|work\s+items?)\b', re.I)
-#: docs/benchmarks.md is rewritten apart from the other pages; its dated sections still name
-#: the work sessions they came from, so it is left out of the work-round check (not of ISSUE)
-WORK_ROUND_EXEMPT = {'benchmarks.md'}
 
 
 def console_scripts() -> dict[str, tuple[str, str]]:
@@ -228,9 +225,7 @@ def test_relative_links_and_anchors_resolve(path):
 @pytest.mark.parametrize('path', MARKDOWN, ids=lambda p: str(p.relative_to(REPO)))
 def test_no_issue_numbers_or_work_rounds(path):
     text = path.read_text()
-    found = ISSUE.findall(text)
-    if path.name not in WORK_ROUND_EXEMPT:
-        found += WORK_ROUND.findall(text)
+    found = ISSUE.findall(text) + WORK_ROUND.findall(text)
     assert not found, f'{path.name} names issues or rounds of work: {found}'
 
 

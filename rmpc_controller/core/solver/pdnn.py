@@ -64,10 +64,10 @@ step rule only (the literal digital PDNN).
 Scaling
 -------
 ``scaling='ruiz'`` (default) equilibrates the KKT matrix [[H, E^T], [E, 0]] with
-``tuning.RUIZ_ITERATIONS`` (4) Ruiz iterations (variables z = D z~, rows E~ = R E D, as
-OSQP does), scales the cost by cs = 1 / max(mean column norm of D H D, ||D c||_inf)
-(limited to [1e-4, 1e4]) and multiplies the row scaling by 0.3 (a fixed primal-dual balance that was the best
-value on the controller-sized test QPs).  Duals are unscaled as y = R y~ / cs.
+``tuning.RUIZ_ITERATIONS`` (4) Ruiz iterations (variables z = D z~, rows E~ = R E D, as OSQP
+does), scales the cost by cs = 1 / max(mean column norm of D H D, ||D c||_inf) (limited to
+[1e-4, 1e4]) and multiplies the row scaling by 0.3 (a fixed primal-dual balance that was the
+best value on the controller-sized test QPs). Duals are unscaled as y = R y~ / cs.
 ``scaling='none'`` integrates the unscaled network.
 
 Stopping test
