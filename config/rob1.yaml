@@ -33,7 +33,7 @@
     sync_period: 0.01
     tpdo_timeout: 0.004
     max_missed_tpdo: 10
-    # heartbeats at 20 Hz: the 0.35 s timeouts need 6 lost in a row (README, fault matrix)
+    # heartbeats at 20 Hz: the 0.35 s timeouts need 6 lost in a row (docs/faults.md)
     master_heartbeat_period: 0.05
     drive_heartbeat_period: 0.05
     drive_heartbeat_timeout: 0.35
@@ -56,18 +56,18 @@
     twist_covariance_diagonal: [0.001, 0.001, 1000000.0, 1000000.0, 1000000.0, 0.01]
     diagnostics_period: 1.0
     # SCHED_FIFO priority of the CAN loop (SYNC, heartbeats, receive), as ros2_control's
-    # thread_priority; needs an rtprio limit (README: real-time priority), else it warns
+    # thread_priority; needs an rtprio limit (docs/faults.md: real-time priority), else it warns
     thread_priority: 50
 
 # The controller. Control parameters are the same on both robots (Sec. VI of the paper);
-# defaults and ranges: rmpc_controller/core/config.py and the README's parameter table.
+# defaults and ranges: rmpc_controller/core/config.py and docs/parameters.md.
 /**/rmpc_node:
   ros__parameters:
     period: 0.1
     # SCHED_FIFO priority of the MPC tick; 0: the normal scheduler (at FIFO, rmpc_node's exit
     # on SIGTERM hung once in Fast DDS's shutdown on the test machine)
     thread_priority: 0
-    # error-driven excitation: line-of-sight heading reference (README, Differences 9)
+    # error-driven excitation: line-of-sight heading reference (docs/design.md, Differences 9)
     excitation: error
     los_rate_fraction: 0.5
     reverse_hysteresis: 0.3

@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# Figures for the README's "Differences from the paper": each fix of the clock excitation
+# Figures for docs/design.md's "Differences from the paper": each fix of the clock excitation
 # removed on its own, on the four experiments (rmpc_sim with the robot files' parameters, OSQP
 # backend for speed; the PDNN gives the same closed loop).
 # Prints one line per (variant, scenario): settle time [s] and final position error [m].

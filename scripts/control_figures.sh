@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
-# The figures of the README's control law that rmpc_sim makes, with the shipped parameters
+# The figures of docs/results.md's control law that rmpc_sim makes, with the shipped parameters
 # (config/rob1.yaml, rob2.yaml as they are; no --set, no --excitation), the RMPC beside the
-# polar-coordinate law (--baseline polar) where the issue compares them, and the long-run
+# polar-coordinate law (--baseline polar) where docs/results.md compares them, and the long-run
 # holding bound of rmpc_disturbance_bound. Not a test: the whole run takes tens of minutes
 # (the 1000-start batches and the 12 x 100 noisy runs of the RMPC dominate).
 #
@@ -13,7 +13,7 @@
 #   --list        print the jobs and their commands, run nothing
 #   --demos       afterwards also run the full-stack figures (scripts/demo_figures.sh: rmpc_demo
 #                 on fig6..fig9 x seeds 1..5, real time, about 10 more minutes) into DIR/demos
-# At the end it prints one table of every JSON in DIR, with the issue's criterion per row.
+# At the end it prints one table of every JSON in DIR, with its pass criterion per row.
 set -euo pipefail
 repo="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
 sim="$repo/.venv/bin/rmpc_sim"
@@ -96,7 +96,7 @@ def f(x, fmt='{:.1f}'):
 
 
 def check(name, r):
-    """The issue's criterion for this row ('' if it states none)."""
+    """The pass criterion of this row ('' if it states none)."""
     bad = []
     if name.startswith('random1000') and name.endswith('_rmpc'):
         polar = res.get(name.replace('_rmpc', '_polar'))

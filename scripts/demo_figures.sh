@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# The full-stack figures of the README ("Full stack with the error-driven excitation"):
+# The full-stack figures of docs/results.md ("Full stack with the error-driven excitation"):
 # rmpc_demo on fig6..fig9 x seeds 1..5 with the robot files as shipped, one run after the
 # other (real time, about 10 minutes on 2 cores; run it with nothing else busy: the stack's
 # CAN cycle and heartbeats run on the wall clock). Not a test.

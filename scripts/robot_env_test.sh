@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# The README's robot install ("Running on a robot"), followed step by step in a stand-in for
+# The robot install of docs/robot.md, followed step by step in a stand-in for
 # Ubuntu 24.04 with ROS 2 Jazzy from apt, then the test suite there (the whole suite unless
 # PYTEST_ARGS select a part).
 #
@@ -21,7 +21,7 @@
 #                    with that toolchain and installs it into opt/ros/jazzy's own lib/ and share/,
 #                    as apt does) and a setup.bash that puts them on PYTHONPATH and
 #                    LD_LIBRARY_PATH, as /opt/ros/jazzy/setup.bash does.
-#   rmpc_ws/         the workspace of the README: src/rmpc_controller (this repo's files, as
+#   rmpc_ws/         the workspace of docs/robot.md: src/rmpc_controller (this repo's files, as
 #                    `git ls-files` lists them, uncommitted changes included), the venv made
 #                    with --system-site-packages, `pip install -r requirements-robot.txt`,
 #                    `python -m colcon build` (while the PDNN kernel of src/ compiles),
@@ -147,7 +147,7 @@ export LD_LIBRARY_PATH="$ld\${LD_LIBRARY_PATH:+:\$LD_LIBRARY_PATH}"
 EOF
 fi
 
-# --- the README's steps --------------------------------------------------------------------
+# --- docs/robot.md's steps --------------------------------------------------------------------
 # A clean environment: nothing of this repo's .venv or of a sourced ROS on the paths.
 unset VIRTUAL_ENV PYTHONPATH PYTHONHOME AMENT_PREFIX_PATH COLCON_PREFIX_PATH CMAKE_PREFIX_PATH \
   LD_LIBRARY_PATH _ROS_WHEELS_BOOTSTRAP_COMPLETE
@@ -190,7 +190,7 @@ compile_log="$work/rmpc_compile_src.log"
 compile_pid=$!
 python -m colcon build --event-handlers console_direct- console_cohesion- summary+ \
   > "$work/colcon_build.log" 2>&1 || { cat "$work/colcon_build.log" >&2; die "colcon build failed"; }
-# the suite's own requirements (pytest, ruff), README's test step; then the kernel's compile
+# the suite's own requirements (pytest, ruff), docs/robot.md's test step; then the kernel's compile
 quiet_pip pip install "${pip_opts[@]}" -r src/rmpc_controller/requirements-robot-test.txt
 wait "$compile_pid" || { cat "$compile_log" >&2; die "compiling the kernel of src/ failed"; }
 cat "$compile_log" >&2
@@ -265,7 +265,7 @@ for name in "${scripts[@]}"; do
 done
 # `ros2 run` executes these files: from a shell with the venv not active they still run with
 # the venv's python and find its packages (osqp, canopen, rosbags).
-# README "Running on a robot": the PDNN kernel compiled once after the build (minutes). Here
+# docs/robot.md: the PDNN kernel compiled once after the build (minutes). Here
 # it finds the cache compiled for src/ (above), copied next to the install's copy of the
 # kernel: it must only load it (no cache file written).
 src_cache="$ws/src/rmpc_controller/rmpc_controller/core/solver/__pycache__"
@@ -291,7 +291,7 @@ say "apt's numpy/scipy/matplotlib/yaml/can and /opt/ros rclpy in use; colcon ins
     "launch file, config/rob1.yaml, rob2.yaml and ${#scripts[@]} executables (venv #!)"
 
 # --- the test suite (all of it unless PYTEST_ARGS select) --------------------------------------
-# the process tests start the console scripts from PATH (README's test step)
+# the process tests start the console scripts from PATH (docs/robot.md's test step)
 export PATH="$prefix/lib/rmpc_controller:$PATH"
 cd src/rmpc_controller
 # the tests import this source tree (its own numba cache, compiled above)

@@ -1,7 +1,7 @@
 """The error-driven excitation: references of the two subsystems chosen from the pose error.
 
 The paper excites u1 with the clock, u1 = u1* + lambda exp(-alpha t): open loop, right only
-for the goals its sweep was tuned for, and gone once it has decayed (README, "Differences
+for the goals its sweep was tuned for, and gone once it has decayed (docs/design.md, "Differences
 from the paper").  Here the excitation comes from the error, re-chosen every tick, so that it
 vanishes only as the error does and comes back when the robot is pushed:
 
@@ -26,7 +26,7 @@ vanishes only as the error does and comes back when the robot is pushed:
   along it, subsystem 2 is given xi2_ref = +-backoff_distance instead of 0: the robot backs
   away along its axis while it turns, because xi1' = u1 xi2 -- a turn moves the goal
   sideways only in proportion to the distance along the axis.  This is what the
-  average-reward optimal policy under the simulator's disturbance does (README, "Measured
+  average-reward optimal policy under the simulator's disturbance does (docs/results.md, "Measured
   figures").
 
 Everything is batched over B robots and keeps a small state (direction, aligning) per robot.

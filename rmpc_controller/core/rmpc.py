@@ -1,6 +1,6 @@
 """The two-subsystem receding-horizon controller (batched over robots in lockstep).
 
-One tick (Sec. IV, steps 2-6, with the fixes of the README's "Differences from the paper"):
+One tick (Sec. IV, steps 2-6, with the fixes of docs/design.md's "Differences from the paper"):
 
 1. pose error in the goal frame -> chained state (x1, xi1, xi2);
 2. the excitation and references: ``excitation='error'`` (default) chooses them from the

@@ -5,7 +5,7 @@ A configuration is a frozen dataclass deriving from :class:`Config` whose fields
 checks every field against its :class:`Param` and raises :class:`ConfigError` naming the
 parameter, its value and the allowed values; ``from_dict`` rejects unknown keys. The ROS
 nodes declare their parameters from the same schema (``rmpc_controller.ros.params``) and the
-README's parameter tables are generated from it (``rmpc_controller.tools.param_table``).
+The parameter tables of docs/parameters.md are generated from it (``rmpc_controller.tools.param_table``).
 """
 
 from __future__ import annotations
@@ -83,7 +83,7 @@ class Param:
         return str if isinstance(self.default[0], str) else float
 
     def describe(self) -> str:
-        """Describe the allowed values (for error messages, descriptors and the README)."""
+        """Describe the allowed values (for error messages, descriptors and docs/parameters.md)."""
         if self.choices is not None:
             return 'one of ' + ', '.join(repr(c) for c in self.choices)
         kind = self.kind

@@ -86,7 +86,7 @@ ERROR_MESSAGES = {
 
 
 class RmpcNode(LifecycleNode):
-    """The controller node (see the module docstring and the README's topic table).
+    """The controller node (see the module docstring and docs/robot.md's topic table).
 
     A managed node: ``configure`` builds the controller and warms its solver up,
     ``activate`` starts control, ``deactivate`` sends a zero Twist, drops the goal and holds,

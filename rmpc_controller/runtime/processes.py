@@ -136,7 +136,7 @@ def fifo_python_threads(priority: int, what: str) -> str:
     """
     note = fifo_calling_thread(priority, what)
     if note.startswith('could not'):
-        return note + '; running with the normal scheduler (README: real-time priority)'
+        return note + '; running with the normal scheduler (docs/faults.md, Real-time priority)'
     for th in threading.enumerate():
         if priority > 0 and th.native_id is not None and th is not threading.current_thread():
             try:

@@ -39,7 +39,7 @@ separable (trapezoid-rule) box filter and bilinear interpolation between grid po
 
 Nothing else of the robot enters: any heading, any history, any knowledge of the clock.
 The grid (``--grid``) and the control grid limit the accuracy: each value is an estimate of
-the grid model's optimum, and finer grids give slightly larger values (see the README).
+the grid model's optimum, and finer grids give slightly larger values (docs/results.md).
 """
 
 from __future__ import annotations

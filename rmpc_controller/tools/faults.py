@@ -877,7 +877,7 @@ def _ms(v: Any) -> str:
 
 
 def table(doc: dict[str, Any]) -> str:
-    """Return the README's table of a ``--json`` result (``rmpc_faults --table FILE``)."""
+    """Return docs/faults.md's table of a ``--json`` result (``rmpc_faults --table FILE``)."""
     def f(v: Any) -> str:
         return '–' if v is None else f'{v:.3f}'
     lines = ['| fault | reaction | diagnostics | zero command [s] | limit [s] | standstill [s] '
@@ -934,8 +934,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     p.add_argument('--seed', type=int, default=0,
                    help="seed of the road and of the lossy bus's loss pattern (default 0)")
     p.add_argument('--load-runs', type=int, default=1, metavar='K',
-                   help='run the CPU-load row K times (the README quotes K = 5)')
-    p.add_argument('--table', metavar='JSON', help="print the README's table of a saved "
+                   help='run the CPU-load row K times (docs/faults.md quotes K = 5)')
+    p.add_argument('--table', metavar='JSON', help="print docs/faults.md's table of a saved "
                                                    'result (faults.json) and exit')
     p.add_argument('--soak', type=float, metavar='MINUTES',
                    help='instead of the rows: the stack for MINUTES, a new random goal every '
@@ -943,7 +943,7 @@ def main(argv: Sequence[str] | None = None) -> int:
                         'goals, the bag against what was received; see tools/soak.py)')
     p.add_argument('--goal-period', type=float, default=20.0, metavar='S',
                    help='with --soak: seconds between goals (default 20)')
-    p.add_argument('--soak-table', metavar='JSON', help="print the README's tables of a saved "
+    p.add_argument('--soak-table', metavar='JSON', help="print docs/faults.md's soak tables of a saved "
                                                         'soak result (soak.json) and exit')
     a = p.parse_args(argv)
     if a.table:

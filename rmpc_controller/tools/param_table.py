@@ -1,6 +1,6 @@
-"""Markdown tables of every parameter, generated from the schemas (README section).
+"""Markdown tables of every parameter, generated from the schemas (docs/parameters.md).
 
-``python -m rmpc_controller.tools.param_table`` prints them; a test checks that the README
+``python -m rmpc_controller.tools.param_table`` prints them; a test checks that docs/parameters.md
 holds exactly this text between its ``<!-- params -->`` markers.
 """
 
@@ -39,7 +39,7 @@ def _table(title: str, schema: Mapping[str, Param],
 
 
 def tables() -> str:
-    """Return the README's parameter tables."""
+    """Return the parameter tables of docs/parameters.md."""
     dynamic = ', '.join(f'`{n}`' for n in BRIDGE_SCHEMA if n in DYNAMIC_PARAMETERS)
     out = _table('rmpc_node: control law (`rmpc_controller/core/config.py`; the velocity box '
                  '`core/robot.py`)',

@@ -362,7 +362,7 @@ def _bag_report(bag: Path, tallies: dict[str, _Tally], notes: list[str]) -> dict
 
 
 def table(doc: dict[str, Any]) -> str:
-    """Return the README's tables of a soak result (``rmpc_faults --soak-table FILE``)."""
+    """Return docs/faults.md's tables of a soak result (``rmpc_faults --soak-table FILE``)."""
     g = doc['goals']
     lines = [f"{doc['minutes']:g} min, robot {doc['robot']}, seed {doc['seed']}, a goal every "
              f"{doc['goal_period_s']:g} s: {g['reached']} of {g['sent']} goals reached "
