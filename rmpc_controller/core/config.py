@@ -3,8 +3,8 @@
 Every field is a :func:`~rmpc_controller.core.schema.param` (default, meaning, allowed
 values); construction rejects a value outside them with a :class:`ConfigError` that names the
 field, the value and the allowed range.  ``from_dict`` rejects unknown keys.  The ROS
-parameters of ``rmpc_node`` are declared from :func:`controller_schema` and the table of docs/parameters.md
-is generated from it, so a new parameter is one line here.
+parameters of ``rmpc_node`` are declared from :func:`controller_schema` and the table of
+docs/parameters.md is generated from it, so a new parameter is one line here.
 """
 
 from __future__ import annotations
@@ -152,5 +152,5 @@ def paper_config(**overrides: Any) -> ControllerConfig:
 
 
 def controller_schema() -> dict[str, Param]:
-    """Name -> :class:`Param` of every controller parameter (ROS declarations, docs/parameters.md)."""
+    """Name -> :class:`Param` of every controller parameter (ROS, docs/parameters.md)."""
     return schema_of(ControllerConfig)

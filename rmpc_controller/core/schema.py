@@ -4,8 +4,9 @@ A configuration is a frozen dataclass deriving from :class:`Config` whose fields
 :func:`param` (default, meaning, allowed values: one line per parameter). Construction
 checks every field against its :class:`Param` and raises :class:`ConfigError` naming the
 parameter, its value and the allowed values; ``from_dict`` rejects unknown keys. The ROS
-nodes declare their parameters from the same schema (``rmpc_controller.ros.params``) and the
-The parameter tables of docs/parameters.md are generated from it (``rmpc_controller.tools.param_table``).
+nodes declare their parameters from the same schema (``rmpc_controller.ros.params``), and
+the parameter tables of docs/parameters.md are generated from it
+(``rmpc_controller.tools.param_table``).
 """
 
 from __future__ import annotations

@@ -943,8 +943,9 @@ def main(argv: Sequence[str] | None = None) -> int:
                         'goals, the bag against what was received; see tools/soak.py)')
     p.add_argument('--goal-period', type=float, default=20.0, metavar='S',
                    help='with --soak: seconds between goals (default 20)')
-    p.add_argument('--soak-table', metavar='JSON', help="print docs/faults.md's soak tables of a saved "
-                                                        'soak result (soak.json) and exit')
+    p.add_argument('--soak-table', metavar='JSON',
+                   help="print docs/faults.md's soak tables of a saved soak result (soak.json) "
+                        'and exit')
     a = p.parse_args(argv)
     if a.table:
         print(table(json.loads(Path(a.table).read_text())), end='')
