@@ -682,7 +682,10 @@ def rows() -> list[Fault]:
               stops=False, recover='none', check=_rejected_param),
         # the e-stop: a quick stop of both drives, held until e_stop is false and ~/enable
         Fault('e_stop_mid_drive', _e_stop(True), _e_stop(False), check=_e_stop_held),
+        # silent for longer than e_stop_timeout (with the hold equal to it, the release raced
+        # the engagement)
         Fault('e_stop_topic_silent', _beat_stop(True), _beat_stop(False),
+              hold=E_STOP_TIMEOUT + 0.5,
               limit=lambda r: E_STOP_TIMEOUT + 0.02 + _cfg(r, 'sync_period') + DDS_HOP,
               setup=_e_stop_setup(E_STOP_TIMEOUT), check=_e_stop_held),
         # floods: the last valid goal wins; the bridge keeps its SYNC, the controller its tick
