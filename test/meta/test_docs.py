@@ -20,8 +20,6 @@ README = REPO / 'README.md'
 DOCS = sorted((REPO / 'docs').glob('*.md'))
 MARKDOWN = [README, REPO / 'CHANGELOG.md', *DOCS]
 README_MAX_LINES = 350
-#: images generated and committed apart from the text (the README's rmpc_demo plot)
-PENDING_IMAGES = {'docs/fig6.png'}
 #: commands of the system, ROS 2 and the shell, shown but not checked (but ``ros2 run`` /
 #: ``ros2 launch`` of this package and the files ``python`` runs)
 SYSTEM = {'ros2', 'colcon', 'source', 'git', 'pip', 'sudo', 'cd', 'mkdir', 'touch', 'rosdep',
@@ -214,8 +212,7 @@ def test_relative_links_and_anchors_resolve(path):
         dest = (path.parent / file).resolve() if file else path
         rel = dest.relative_to(REPO).as_posix() if dest.is_relative_to(REPO) else str(dest)
         if not dest.exists():
-            if rel not in PENDING_IMAGES:
-                wrong.append(f'{target}: no file {rel}')
+            wrong.append(f'{target}: no file {rel}')
             continue
         if anchor and anchor not in anchors(dest):
             wrong.append(f'{target}: no heading #{anchor} in {rel}')
