@@ -11,6 +11,7 @@ import argparse
 from dataclasses import dataclass
 import json
 import math
+from pathlib import Path
 import sys
 import time
 from typing import Any, Sequence
@@ -320,6 +321,9 @@ def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
     p.add_argument('--config', help='path of scenarios.yaml')
     p.add_argument('--plot', metavar='FILE.png')
     p.add_argument('--json', action='store_true', help='print one JSON object')
+    p.add_argument('--per-run', metavar='FILE.json',
+                   help='with --random-starts: write every start, its settle time and its '
+                        'minimum time (time_optimal_s) to FILE.json')
     a = p.parse_args(argv)
     if not math.isfinite(a.duration) or a.duration <= 0 or a.duration > 3600:
         p.error(f'--duration (={a.duration}) must be in (0, 3600] s')
@@ -327,6 +331,8 @@ def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
         p.error(f'--random-starts (={a.random_starts}) must be in [1, 100000]')
     if a.runs is not None and not 1 <= a.runs <= 100000:
         p.error(f'--runs (={a.runs}) must be in [1, 100000]')
+    if a.per_run and a.random_starts is None:
+        p.error('--per-run needs --random-starts')
     if a.runs is not None and a.random_starts is not None:
         p.error('--runs and --random-starts exclude each other')
     if a.xy_max is not None:
@@ -469,6 +475,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         'duration_s': a.duration})
     if a.random_starts is not None:
         out['xy_max'] = run.xy_max
+        out.update(time_optimal(run, res['settle'], a.per_run))
     if a.plot and not many:
         how = (f'λ={exc["lambda"]}, α={exc["alpha"]}' if exc else
                f'excitation {cfg.excitation}')
@@ -476,6 +483,36 @@ def main(argv: Sequence[str] | None = None) -> int:
                           f'{a.solver}, robust {a.robust}')
     print_result(out, a.json)
     return 0
+
+
+def _stats(values: list[float]) -> dict[str, float] | None:
+    if not values:
+        return None
+    return {'median': float(np.median(values)), 'p90': float(np.percentile(values, 90)),
+            'max': float(np.max(values))}
+
+
+def time_optimal(run: Setup, settle: list[float | None], per_run: str | None) -> dict[str, Any]:
+    """Return the minimum times of the starts (``tools/time_optimal.py``) and the ratios.
+
+    ``time_optimal_s`` and ``settle_over_time_optimal`` (over the settled starts): median, p90
+    and max; None without OMPL (the bench extra), with a note. ``per_run``: a file for every
+    start's settle time, minimum time and ratio.
+    """
+    from rmpc_controller.tools.time_optimal import TimeOptimal
+    try:
+        yardstick = TimeOptimal(run.robot.v_max, run.robot.omega_max)
+    except ImportError as e:
+        print(f'rmpc_sim: note: {e}; time_optimal_s left out', file=sys.stderr)
+        return {'time_optimal_s': None, 'settle_over_time_optimal': None}
+    best = [yardstick.set_time(s) for s in run.starts]
+    ratios = [t / b for t, b in zip(settle, best) if t is not None and b > 0]
+    if per_run:
+        rows = [{'start': [float(x) for x in s], 'settle_time_s': t, 'time_optimal_s': b,
+                 'settle_over_time_optimal': None if t is None or b <= 0 else t / b}
+                for s, t, b in zip(run.starts, settle, best)]
+        Path(per_run).write_text(json.dumps(rows, indent=1) + '\n')
+    return {'time_optimal_s': _stats(best), 'settle_over_time_optimal': _stats(ratios)}
 
 
 def print_result(out: dict[str, Any], as_json: bool) -> None:

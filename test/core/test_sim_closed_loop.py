@@ -113,6 +113,26 @@ def test_cli_random_starts(capsys):
     out = json.loads(capsys.readouterr().out)
     assert out['runs'] == 4 and out['settled_fraction'] == 1.0
     assert out['constraint_violations'] == 0
+    assert out['time_optimal_s']['max'] < out['settle_time_s_max']
+    assert out['settle_over_time_optimal']['median'] >= 1.0
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize('baseline', [[], ['--baseline', 'polar']])
+def test_cli_random_starts_are_measured_against_the_minimum_time(tmp_path, capsys, baseline):
+    per_run = tmp_path / 'per_run.json'
+    assert sim_cli.main(['--random-starts', '3', '--seed', '5', '--duration', '40', '--json',
+                         '--per-run', str(per_run), *baseline]) == 0
+    out = json.loads(capsys.readouterr().out)
+    rows = json.loads(per_run.read_text())
+    assert len(rows) == 3 and out['controller'] == ('polar' if baseline else 'rmpc')
+    for r in rows:   # no controller beats the minimum time
+        assert r['settle_time_s'] is not None and r['settle_time_s'] >= r['time_optimal_s']
+        assert r['settle_over_time_optimal'] == pytest.approx(
+            r['settle_time_s'] / r['time_optimal_s'])
+    ratios = sorted(r['settle_over_time_optimal'] for r in rows)
+    assert out['settle_over_time_optimal']['median'] == pytest.approx(ratios[1])
+    assert out['time_optimal_s']['max'] == pytest.approx(max(r['time_optimal_s'] for r in rows))
 
 
 @pytest.mark.slow
