@@ -377,8 +377,9 @@ def table(doc: dict[str, Any]) -> str:
               'p50 / p99 / max [ms] |', '|---|---|---|']
     for w in doc['windows']:
         t, s = w['tick_period_ms'] or {}, w['sync_period_ms'] or {}
-        lines.append(f"| {w['end_s']} | {t.get('p50')} / {t.get('p99')} / {t.get('max')} | "
-                     f"{s.get('p50')} / {s.get('p99')} / {s.get('max')} |")
+        tick = ' / '.join(str(t.get(k)) for k in ('p50', 'p99', 'max')) if t else '–'
+        end = f"{w['end_s']} (the rest)" if not t else w['end_s']
+        lines.append(f"| {end} | {tick} | {s.get('p50')} / {s.get('p99')} / {s.get('max')} |")
     lines += ['', '| topic | received by a subscriber | in the bag | lost |', '|---|---|---|---|']
     for topic, b in doc['bag'].items():
         lines.append(f"| {topic} | {b['received']} | {b['in_bag']} | {b['lost']} |")
