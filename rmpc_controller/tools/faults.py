@@ -266,17 +266,7 @@ def _flood(what: str, rate: float) -> Callable[[Run], None]:
                 twist = Twist()
                 twist.linear.x, twist.angular.z = rng.uniform(0, 0.2), rng.uniform(-0.2, 0.2)
                 return twist
-        n, t0 = 0, time.monotonic()
-        next_t = t0
-        while time.monotonic() - t0 < FLOOD_SECONDS:
-            pub.publish(msg())
-            n += 1
-            next_t += 1.0 / rate
-            delay = next_t - time.monotonic()
-            if delay > 0:
-                time.sleep(delay)
-        run.extra['flood'] = {'what': what, 'rate_hz_asked': rate, 'messages': n,
-                              'rate_hz_reached': round(n / (time.monotonic() - t0), 1)}
+        _publish_at(run, pub, lambda _: msg(), rate, what)
         if what == 'goal':   # the last valid goal wins: the true one
             stack.send_goal(run.extra.get('goal_odom', run.plan.goal_odom))
     return f
