@@ -171,12 +171,12 @@ def check_odometry_fields(msg: Odometry, odom_frame: str, base_frame: str) -> No
         raise ValueError(f"odometry child frame '{msg.child_frame_id[:80]}' is not the base "
                          f"frame '{base_frame}' (base_frame_id)")
     for name, cov in (('pose', msg.pose.covariance), ('twist', msg.twist.covariance)):
-        c = np.asarray(cov, float)
+        c = np.asarray(cov, float).reshape(6, 6)
         if not np.all(np.isfinite(c)):
             raise ValueError(f'odometry {name} covariance is not finite')
-        if np.any(np.diag(c.reshape(6, 6)) < 0.0):
+        if np.any(np.diag(c) < 0.0):
             raise ValueError(f'odometry {name} covariance has a negative variance '
-                             f'{np.diag(c.reshape(6, 6)).round(6).tolist()}')
+                             f'{np.diag(c).round(6).tolist()}')
 
 
 def key_values(values: dict) -> list[KeyValue]:

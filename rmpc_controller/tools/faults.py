@@ -437,8 +437,7 @@ def _bad_odometry_flood(rate: float) -> Callable[[Run], None]:
         from nav_msgs.msg import Odometry
         stack = run.stack
         pub = stack.publisher(Odometry, 'odom')
-        frame = stack.ctrl.odom_frame_id
-        base = frame[:-len('odom')] + 'base_link' if frame.endswith('odom') else 'base_link'
+        frame, base = stack.ctrl.odom_frame_id, stack.ctrl.base_frame_id
         kinds = ('frame', 'child_frame', 'oversized', 'nan_covariance', 'negative_variance')
 
         def msg(i: int):

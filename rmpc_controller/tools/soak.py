@@ -28,6 +28,7 @@ window's tick and SYNC p99 within 20 % of the first's, no message missing from t
 from __future__ import annotations
 
 import hashlib
+from itertools import zip_longest
 import math
 from pathlib import Path
 import threading
@@ -239,6 +240,7 @@ def _drive(stack, rng, centre, minutes: float, goal_period: float, t0: float) ->
         goals.append({'at_s': round(t_goal - t0, 1), 'goal': [round(float(g), 3) for g in goal],
                       'reached': took is not None,
                       'time_s': None if took is None else round(took, 1)})
+        # a goal reached after its check (or never) does not count for the next one
         base = stack.ctrl.counters.get('goals_reached', 0) - len(goals)
     return goals
 
@@ -276,6 +278,7 @@ def run_soak(minutes: float, out: Path, seed: int = 0, goal_period: float = 20.0
     plan = make_plan('fig6', robot, None, (0.0, 0.0, 0.0), out, seed, None, None)
     stack = ProcStack(plan)
     sniff = mon = None
+    tallies: dict[str, _Tally] = {}
     goals: list[dict[str, Any]] = []
     notes: list[str] = []
     try:
@@ -295,7 +298,6 @@ def run_soak(minutes: float, out: Path, seed: int = 0, goal_period: float = 20.0
                        goal_period, t0)
     except Exception as e:  # noqa: BLE001 - reported, the stack still stopped
         notes.append(f'{type(e).__name__}: {e}')
-        tallies = locals().get('tallies', {})
     finally:
         if mon is not None:
             mon.stop()
@@ -308,9 +310,9 @@ def run_soak(minutes: float, out: Path, seed: int = 0, goal_period: float = 20.0
     memory = _memory(mon, 1.0) if mon else {}
     windows = [{'end_s': s.get('end_s'),
                 'tick_period_ms': {k: t.get(k) for k in ('p50', 'p99', 'max')} if t else None,
-                'sync_period_ms': {k: s.get(k) for k in ('p50', 'p99', 'max')}}
-               for t, s in _zip_longest(mon.tick_windows if mon else [],
-                                        mon.sync_windows if mon else [])]
+                'sync_period_ms': {k: (s or {}).get(k) for k in ('p50', 'p99', 'max')}}
+               for t, s in zip_longest(mon.tick_windows if mon else [],
+                                       mon.sync_windows if mon else [])]
     faults = (mon.faults if mon else []) + [{'what': f'{k} exited {v}'}
                                             for k, v in crashed.items()]
     tick_drift = _drift(mon.tick_windows if mon else [])
@@ -335,11 +337,6 @@ def run_soak(minutes: float, out: Path, seed: int = 0, goal_period: float = 20.0
             'nodes': memory, 'windows': windows, 'tick_p99_drift': tick_drift,
             'sync_p99_drift': sync_drift, 'faults': faults, 'bag': bag, 'notes': notes,
             'checks': checks, 'passed': all(checks.values()) and not notes}
-
-
-def _zip_longest(a: list, b: list) -> list[tuple[Any, Any]]:
-    n = max(len(a), len(b))
-    return [(a[i] if i < len(a) else None, b[i] if i < len(b) else {}) for i in range(n)]
 
 
 def _bag_report(bag: Path, tallies: dict[str, _Tally], notes: list[str]) -> dict[str, Any]:

@@ -75,9 +75,10 @@ class _Watch:
 
 
 class _CtrlView:
-    def __init__(self, w: _Watch, odom_frame_id: str) -> None:
+    def __init__(self, w: _Watch, odom_frame_id: str, base_frame_id: str) -> None:
         self.w = w
         self.odom_frame_id = odom_frame_id   # with the frame prefix, as the controller's
+        self.base_frame_id = base_frame_id
 
     @property
     def counters(self) -> dict[str, int]:
@@ -226,7 +227,8 @@ class ProcStack:
         ctrl = plan.ctrl_params
         prefix = frame_prefix(ctrl.get('tf_frame_prefix_enable', True),
                               ctrl.get('tf_frame_prefix', ''), plan.namespace)
-        self.ctrl = _CtrlView(self.watch, prefix + ctrl.get('odom_frame_id', 'odom'))
+        self.ctrl = _CtrlView(self.watch, prefix + ctrl.get('odom_frame_id', 'odom'),
+                              prefix + ctrl.get('base_frame_id', 'base_link'))
         self.bridge = _BridgeView(self.watch)
         self.sim = _SimView(self.watch)
         self.road = _RoadView(self.watch)
