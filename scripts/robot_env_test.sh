@@ -4,10 +4,18 @@
 # PYTEST_ARGS select a part).
 #
 #   scripts/robot_env_test.sh [--keep] [PYTEST_ARGS ...]     e.g. scripts/robot_env_test.sh -x
-#   ROBOT_ENV_DIR=DIR scripts/robot_env_test.sh --build-only  only build the stand-in in DIR
-#   ROBOT_ENV_DIR=DIR scripts/robot_env_test.sh --built [--keep] [PYTEST_ARGS ...]
+#   ROBOT_ENV_DIR=DIR scripts/robot_env_test.sh --build-only [--kernel-later]
+#                                             only build the stand-in in DIR; --kernel-later:
+#                                             without compiling its PDNN kernel (see --kernel-from)
+#   ROBOT_ENV_DIR=DIR scripts/robot_env_test.sh --built [--kernel-from PYTHON] [--keep]
+#                                             [PYTEST_ARGS ...]
 #                                             the checks and the suite in DIR, built before
-#                                             (.ci/run builds it while setup.sh installs .venv)
+#                                             (.ci/run builds it while setup.sh installs .venv);
+#                                             --kernel-from: first copy into the stand-in the
+#                                             numba cache of the PDNN kernel that PYTHON's
+#                                             rmpc_controller compiled (.ci/run: .venv/bin/python,
+#                                             whose numpy, scipy and numba are the stand-in's:
+#                                             checked, and the kernel's files the same bytes)
 #
 # The stand-in, built under a new temporary directory (ROBOT_ENV_DIR to choose it):
 #   usr/             a copy of this machine's CPython (3.10-3.12, as setup.sh picks it) without
@@ -39,15 +47,21 @@ set -euo pipefail
 
 repo="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
 keep=0
+kernel_later=0
+kernel_from=""
 mode=all   # all: build, check, test; build: --build-only; test: --built
 while [[ $# -gt 0 ]]; do
   case "$1" in
     --keep) keep=1; shift ;;
     --build-only) mode=build; shift ;;
     --built) mode=test; shift ;;
+    --kernel-later) kernel_later=1; shift ;;
+    --kernel-from) kernel_from="${2:-}"; shift 2 || shift ;;
     *) break ;;
   esac
 done
+[[ $kernel_later == 0 || $mode == build ]] || { echo "robot_env_test: --kernel-later goes with --build-only" >&2; exit 1; }
+[[ -z "$kernel_from" || $mode == test ]] || { echo "robot_env_test: --kernel-from goes with --built" >&2; exit 1; }
 pip_opts=(--quiet --disable-pip-version-check --no-input)
 export PIP_ROOT_USER_ACTION=ignore  # the stand-in runs as root in CI; pip need not warn
 say() { echo "robot_env_test: $*" >&2; }
@@ -185,15 +199,22 @@ quiet_pip pip install "${pip_opts[@]}" -r src/rmpc_controller/requirements-robot
 # a second time (checked). Not shared with the development .venv: numpy 2 there, apt's 1.26
 # here, and numba's typing follows the numpy version.
 compile_log="$work/rmpc_compile_src.log"
-(cd src/rmpc_controller && exec python -m rmpc_controller.tools.compile_kernel) \
-  > "$compile_log" 2>&1 &
-compile_pid=$!
+compile_pid=""
+if [[ $kernel_later == 0 ]]; then
+  (cd src/rmpc_controller && exec python -m rmpc_controller.tools.compile_kernel) \
+    > "$compile_log" 2>&1 &
+  compile_pid=$!
+else
+  touch "$work/.kernel_later"   # --built must bring the kernel (--kernel-from)
+fi
 python -m colcon build --event-handlers console_direct- console_cohesion- summary+ \
   > "$work/colcon_build.log" 2>&1 || { cat "$work/colcon_build.log" >&2; die "colcon build failed"; }
 # the suite's own requirements (pytest, ruff), docs/robot.md's test step; then the kernel's compile
 quiet_pip pip install "${pip_opts[@]}" -r src/rmpc_controller/requirements-robot-test.txt
-wait "$compile_pid" || { cat "$compile_log" >&2; die "compiling the kernel of src/ failed"; }
-cat "$compile_log" >&2
+if [[ -n "$compile_pid" ]]; then
+  wait "$compile_pid" || { cat "$compile_log" >&2; die "compiling the kernel of src/ failed"; }
+  cat "$compile_log" >&2
+fi
 fi
 # shellcheck disable=SC1091
 source install/setup.bash
@@ -203,6 +224,41 @@ if [[ $mode == build ]]; then
   keep=1
   exit 0
 fi
+
+# --- the kernel compiled elsewhere (--kernel-from) ------------------------------------------
+src_solver="$ws/src/rmpc_controller/rmpc_controller/core/solver"
+src_cache="$src_solver/__pycache__"
+if [[ -n "$kernel_from" ]]; then
+  # The same machine code only where it was typed against the same numpy (and scipy, numba,
+  # llvmlite) in the same CPython on the same CPU, from files of the same bytes (numba keys its
+  # cache on the numba version, the CPU and the files' SHA-256, not on numpy's version).
+  theirs="$(env -u PYTHONPATH -u LD_LIBRARY_PATH "$kernel_from" -c '
+import sys, numpy, scipy, numba, llvmlite
+from rmpc_controller.core.solver import numba_kernel as k
+print(sys.version.split()[0], numpy.__version__, scipy.__version__, numba.__version__,
+      llvmlite.__version__, k.cache_dir(), k.__file__)')" \
+    || die "--kernel-from $kernel_from: cannot import its rmpc_controller's kernel"
+  ours="$(python -c '
+import sys, numpy, scipy, numba, llvmlite
+print(sys.version.split()[0], numpy.__version__, scipy.__version__, numba.__version__,
+      llvmlite.__version__)')"
+  read -r -a t <<< "$theirs"
+  [[ "${t[*]:0:5}" == "$ours" ]] || die "--kernel-from $kernel_from has Python, numpy, scipy," \
+    "numba, llvmlite ${t[*]:0:5}; the stand-in ${ours}: its kernel cannot serve here"
+  their_solver="$(dirname "${t[6]}")"
+  for f in "$their_solver"/*.py; do
+    cmp -s "$f" "$src_solver/$(basename "$f")" \
+      || die "--kernel-from: $(basename "$f") of $their_solver differs from src/'s"
+  done
+  mkdir -p "$src_cache"
+  cp -p "${t[5]}"/*.nbi "${t[5]}"/*.nbc "$src_cache/" \
+    || die "--kernel-from: no numba cache in ${t[5]} (run rmpc_compile there first)"
+  rm -f "$work/.kernel_later"
+  say "the PDNN kernel of $kernel_from (Python ${t[0]}, numpy ${t[1]}, numba ${t[3]}):" \
+      "$(ls "$src_cache"/*.nbi | wc -l) cached functions copied into src/"
+fi
+[[ ! -f "$work/.kernel_later" ]] \
+  || die "the stand-in was built with --kernel-later: --built needs --kernel-from PYTHON"
 
 # --- checks ----------------------------------------------------------------------------------
 python - "$sysroot" "$ros" "$ws" <<'EOF' || die "the robot venv does not use apt's packages"
@@ -268,7 +324,6 @@ done
 # docs/robot.md: the PDNN kernel compiled once after the build (minutes). Here
 # it finds the cache compiled for src/ (above), copied next to the install's copy of the
 # kernel: it must only load it (no cache file written).
-src_cache="$ws/src/rmpc_controller/rmpc_controller/core/solver/__pycache__"
 inst_solver="$(cd "$ws" && python -c '
 import os, rmpc_controller.core.solver as s; print(os.path.dirname(s.__file__))')"
 [[ "$inst_solver" == "$prefix/"* ]] || die "rmpc_controller.core.solver not from $prefix: $inst_solver"

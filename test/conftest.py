@@ -10,10 +10,22 @@ import sys
 import pytest
 
 # Before rclpy is imported anywhere: keep DDS discovery on this machine, and give this test
-# run a DDS domain of its own, so that nodes of another process on the machine (a demo, a
-# second test run) never exchange messages with the nodes under test.
+# process DDS domains of its own, so that nodes of another process on the machine (a demo, a
+# second test run, the other pytest-xdist workers of this run) never exchange messages with
+# the nodes under test: ROS_DOMAIN_ID for the nodes a test runs in this process, and the
+# range RMPC_DOMAIN_IDS that the process stacks and node processes draw theirs from
+# (rmpc_controller.tools.stack.launch.random_domain_id). Under pytest -n each worker (gw0,
+# gw1, ...) gets its own slice of the domains 1-200.
 os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
-os.environ.setdefault('ROS_DOMAIN_ID', str(1 + os.getpid() % 100))
+_WORKER = os.environ.get('PYTEST_XDIST_WORKER', '')
+if _WORKER.startswith('gw'):
+    _SIZE = 200 // max(1, int(os.environ.get('PYTEST_XDIST_WORKER_COUNT', '1')))
+    _LO = 1 + int(_WORKER[2:]) * _SIZE
+    os.environ['RMPC_DOMAIN_IDS'] = f'{_LO}-{_LO + _SIZE - 1}'
+    os.environ['ROS_DOMAIN_ID'] = str(_LO + os.getpid() % _SIZE)
+else:
+    os.environ.setdefault('RMPC_DOMAIN_IDS', '1-200')
+    os.environ.setdefault('ROS_DOMAIN_ID', str(1 + os.getpid() % 200))
 
 
 @pytest.fixture(autouse=True)

@@ -647,18 +647,19 @@ def bench_node(runs: int = 3, seconds: float = 12.0) -> dict[str, Any]:
 
     fig6's geometry (goal 3 m, 2 m away, ``config/rob1.yaml``), the node in /clock lockstep
     with the unicycle simulator in one process (:class:`~rmpc_controller.ros.lockstep.
-    Lockstep`), DDS on loopback in a random domain in 1..100 (as ``rmpc_demo``); also
+    Lockstep`), DDS on loopback in a random domain (``random_domain_id``, as ``rmpc_demo``); also
     ``RMPC.step``'s own ``tick_time`` inside the node.  The two variants alternate in order
     from run to run.
     """
     os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
     from rmpc_controller.ros.lockstep import Lockstep
+    from rmpc_controller.tools.stack.launch import random_domain_id
     out: dict[str, list] = {'with_subscribers': [], 'no_subscribers': []}
     params = scen.config_dir() / 'rob1.yaml'
     for i in range(runs):
         for label in (list(out) if i % 2 == 0 else list(out)[::-1]):
             h = Lockstep(params_file=params,
-                         domain_id=int(np.random.default_rng().integers(1, 101)))
+                         domain_id=random_domain_id())
             try:
                 out[label].append(_node_run(h, label == 'no_subscribers', seconds))
             finally:

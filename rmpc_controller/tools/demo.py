@@ -34,6 +34,7 @@ from rmpc_controller.core.config import ConfigError
 from rmpc_controller.core.metrics import HOLD_BOX, SETTLE_BOX, settle_time
 from rmpc_controller.tools import scenarios as scen
 from rmpc_controller.tools.stack.interface import Stack
+from rmpc_controller.tools.stack.launch import random_domain_id
 from rmpc_controller.tools.stack.plan import RunPlan, make_plan
 from rmpc_controller.tools.stack.threads import ThreadStack, wait_for
 
@@ -112,7 +113,8 @@ def run(scenario: str = 'fig6', robot: str | None = None,
     progress : bool
         Print time, distance to the goal and tick time once a second (stderr).
     domain_id : int, optional
-        DDS domain of the run (default: a random one in 1..100, so that other ROS
+        DDS domain of the run (default: a random one in 1..100 or
+        ``RMPC_DOMAIN_IDS``'s range, so that other ROS
         processes on the machine cannot cross-talk on ``odom``, ``cmd_vel``, ``goal_pose``).
     excitation : {None, 'clock', 'paper'}
         None: the robot file's controller parameters as shipped; 'clock': its clock
@@ -198,7 +200,7 @@ def run_robots(n: int, scenario: str = 'fig6', start: Sequence[float] | None = N
     out = Path(out) if out else \
         Path('runs') / f'{scenario}_robots_{time.strftime("%Y%m%d_%H%M%S")}'
     if domain_id is None:
-        domain_id = int(np.random.default_rng().integers(1, 101))
+        domain_id = random_domain_id()
     data = scen.load(config)
     if scenario not in data['scenarios']:
         raise ConfigError(f'--scenario (={scenario!r}) must be one of '
@@ -347,7 +349,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     p.add_argument('--seed', type=int, default=0, help='seed of the road roughness')
     p.add_argument('--config', help='path of scenarios.yaml')
     p.add_argument('--quiet', action='store_true', help='no progress lines')
-    p.add_argument('--domain-id', type=int, help='DDS domain (default: random in 1..100)')
+    p.add_argument('--domain-id', type=int,
+                   help='DDS domain (default: random in 1..100, or in the range LO-HI of the '
+                        'environment variable RMPC_DOMAIN_IDS)')
     p.add_argument('--processes', action='store_true',
                    help='every node its own OS process (console scripts, python-can-remote '
                         'bus on 127.0.0.1), as on the robot')

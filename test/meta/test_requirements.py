@@ -16,7 +16,7 @@ REPO = Path(__file__).resolve().parents[2]
 UBUNTU_2404 = {'numpy': '1.26.4', 'scipy': '1.11.4', 'matplotlib': '3.6.3', 'pyyaml': '6.0.1'}
 #: requirements.txt's pins that are not run-time packages of the robot
 NOT_RUNTIME = {'pip', 'setuptools', 'wheel', 'colcon-common-extensions', 'catkin-pkg',
-               'pytest', 'ruff'}
+               'pytest', 'pytest-xdist', 'execnet', 'ruff'}
 
 
 def read(name):
@@ -70,7 +70,7 @@ def test_development_pin_lies_inside_the_robot_range(name):
 
 def test_robot_test_file_pins_the_development_test_tools():
     dev, tools = read('requirements.txt'), read('requirements-robot-test.txt')
-    assert set(tools) == {'pytest', 'ruff'}
+    assert set(tools) == {'pytest', 'pytest-xdist', 'execnet', 'ruff'}
     for name, req in tools.items():
         assert pin(req) == pin(dev[name]), name
     assert '-r requirements-robot.txt' in (REPO / 'requirements-robot-test.txt').read_text()

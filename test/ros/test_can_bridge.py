@@ -26,9 +26,13 @@ from rmpc_controller.ros.can_bridge_node import CanBridgeNode
 from rmpc_controller.ros.conversions import quaternion_to_yaw
 from rmpc_controller.sim.plant import SimulatedBase
 
+# Heartbeat timeouts of 1 s: the bridge, the simulated drives and the test share one process,
+# and on a loaded machine (pytest -n: the other workers) one stall beyond 0.3 s latched a
+# heartbeat fault mid-test; the supervision has its own tests (test_drive,
+# test_processes_stack, rmpc_faults).
 FAST = dict(can_interface='virtual', sync_period=0.01, tpdo_timeout=0.008,
-            master_heartbeat_period=0.05, consumer_heartbeat_time=0.3,
-            drive_heartbeat_period=0.05, drive_heartbeat_timeout=0.5, boot_timeout=1.0,
+            master_heartbeat_period=0.05, consumer_heartbeat_time=1.0,
+            drive_heartbeat_period=0.05, drive_heartbeat_timeout=1.0, boot_timeout=1.0,
             cmd_vel_timeout=0.3, diagnostics_period=0.2, max_missed_tpdo=50)
 
 

@@ -6,7 +6,6 @@ import os
 from typing import ClassVar
 
 os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
-os.environ.setdefault('ROS_DOMAIN_ID', str(1 + os.getpid() % 100))
 
 import pytest  # noqa: E402
 import rclpy  # noqa: E402

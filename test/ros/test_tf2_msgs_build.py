@@ -11,7 +11,6 @@ from pathlib import Path
 import time
 
 os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
-os.environ.setdefault('ROS_DOMAIN_ID', str(1 + os.getpid() % 100))
 
 from geometry_msgs.msg import TransformStamped  # noqa: E402
 import pytest  # noqa: E402

@@ -21,7 +21,7 @@ import pytest  # noqa: E402
 import rclpy  # noqa: E402
 from rclpy.executors import SingleThreadedExecutor  # noqa: E402
 
-from rmpc_controller.tools.stack.launch import NodeProcess  # noqa: E402
+from rmpc_controller.tools.stack.launch import NodeProcess, random_domain_id  # noqa: E402
 
 REPO = Path(__file__).resolve().parents[2]
 ROB1 = REPO / 'config' / 'rob1.yaml'
@@ -79,7 +79,7 @@ class Watcher:
 
 @pytest.fixture
 def domain_id():
-    return 101 + os.getpid() % 100
+    return random_domain_id()
 
 
 @pytest.mark.slow

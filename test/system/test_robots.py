@@ -9,7 +9,6 @@ services); a file whose sections do not match the node makes it warn with the fi
 the node's names.
 """
 
-import os
 from pathlib import Path
 import time
 
@@ -23,7 +22,7 @@ import yaml
 from rmpc_controller.io.bagio import open_any
 from rmpc_controller.tools import demo
 from rmpc_controller.tools import scenarios as scen
-from rmpc_controller.tools.stack.launch import NodeProcess
+from rmpc_controller.tools.stack.launch import NodeProcess, random_domain_id
 
 REPO = Path(__file__).resolve().parents[2]
 
@@ -94,7 +93,7 @@ def _same(a, b) -> bool:
 @pytest.mark.parametrize('robot', ['rob1', 'rob2'])
 def test_nodes_under_a_namespace_get_the_robot_files_parameters(tmp_path, robot):
     """As ``ros2 run rmpc_controller <node> --ros-args -r __ns:=/robN --params-file ...``."""
-    domain = 151 + os.getpid() % 80
+    domain = random_domain_id()
     path = REPO / 'config' / f'{robot}.yaml'
     sections = scen.robot_params(robot)
     # autostart false: the nodes declare their parameters without opening a bus or
@@ -127,7 +126,7 @@ def test_nodes_under_a_namespace_get_the_robot_files_parameters(tmp_path, robot)
 
 @pytest.mark.processes
 def test_a_parameter_file_that_gives_the_node_nothing_is_named_in_a_warning(tmp_path):
-    domain = 151 + os.getpid() % 80
+    domain = random_domain_id()
     bare = tmp_path / 'bare.yaml'   # keyed by the bare node name: no match under /rob1
     bare.write_text(yaml.safe_dump({'rmpc_can_bridge': {'ros__parameters': {'v_max': 0.3}}}))
     proc = NodeProcess('rmpc_can_bridge', [bare], tmp_path / 'bridge.log', domain,

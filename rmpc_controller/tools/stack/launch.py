@@ -42,6 +42,33 @@ def free_port() -> int:
         return int(s.getsockname()[1])
 
 
+#: Environment variable naming the ROS domain IDs that :func:`random_domain_id` picks from,
+#: ``LO-HI`` (both included; default 1-100): two runs on one machine that must never meet
+#: (two test workers, a test run beside a demo) get ranges that do not overlap.
+DOMAIN_IDS_ENV = 'RMPC_DOMAIN_IDS'
+
+
+def domain_id_range() -> tuple[int, int]:
+    """(lo, hi) of :data:`DOMAIN_IDS_ENV`, or (1, 100); ValueError when it is malformed."""
+    text = os.environ.get(DOMAIN_IDS_ENV, '').strip()
+    if not text:
+        return 1, 100
+    try:
+        lo, hi = (int(part) for part in text.split('-'))
+    except ValueError:
+        raise ValueError(f'{DOMAIN_IDS_ENV} (={text!r}) must be LO-HI, two integers') from None
+    if not 0 <= lo <= hi <= 232:
+        raise ValueError(f'{DOMAIN_IDS_ENV} (={text!r}) must satisfy 0 <= LO <= HI <= 232 '
+                         "(Fast DDS's domain IDs)")
+    return lo, hi
+
+
+def random_domain_id() -> int:
+    """Return a ROS domain ID drawn at random from :func:`domain_id_range`."""
+    lo, hi = domain_id_range()
+    return int.from_bytes(os.urandom(4), 'little') % (hi - lo + 1) + lo
+
+
 def executable(name: str) -> list[str]:
     """Command line of a console script: beside this interpreter, on PATH, or colcon's."""
     here = Path(sys.executable).parent / name
@@ -225,5 +252,5 @@ def _ros_value(v: Any) -> str:
     return str(v)
 
 
-__all__ = ['CanServer', 'NodeProcess', 'executable', 'free_port', 'interrupt_on_sigterm',
-           'ros_env', 'write_params']
+__all__ = ['DOMAIN_IDS_ENV', 'CanServer', 'NodeProcess', 'domain_id_range', 'executable',
+           'free_port', 'interrupt_on_sigterm', 'random_domain_id', 'ros_env', 'write_params']

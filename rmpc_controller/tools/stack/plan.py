@@ -22,6 +22,7 @@ from rmpc_controller.core.config import ConfigError
 from rmpc_controller.core.robot import RobotConfig, WheelGeometry
 from rmpc_controller.drive.config import BridgeConfig
 from rmpc_controller.tools import scenarios as scen
+from rmpc_controller.tools.stack.launch import random_domain_id
 
 __all__ = ['RunPlan', 'make_plan']
 
@@ -103,7 +104,7 @@ def make_plan(scenario: str, robot: str | None, start: Sequence[float] | None,
     sim = dict(geometry.to_dict(), left_node_id=ids.left_node_id,
                right_node_id=ids.right_node_id)
     if domain_id is None:
-        domain_id = int(np.random.default_rng().integers(1, 101))
+        domain_id = random_domain_id()
     return RunPlan(scenario=scenario, sc=sc, robot=rob, mass=mass, start_w=start_w,
                  goal_w=goal_w, goal_odom=pose_error(goal_w, start_w), road=road,
                  peak_acc=peak_acc, out=out, bag=bag, channel=channel, domain_id=domain_id,
