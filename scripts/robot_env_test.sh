@@ -196,8 +196,10 @@ quiet_pip pip install "${pip_opts[@]}" -r src/rmpc_controller/requirements-robot
 # content of the source files (numba >= 0.66: a SHA-256, not the mtime) and on the numba
 # version and the CPU; the install's files are byte copies of src/'s, in the same Python, the
 # same numba, the same apt numpy, so the install loads it instead of compiling the same code
-# a second time (checked). Not shared with the development .venv: numpy 2 there, apt's 1.26
-# here, and numba's typing follows the numpy version.
+# a second time (checked). --kernel-later skips this compile: --built --kernel-from then
+# brings the cache of a kernel compiled elsewhere (.ci/run: the development .venv's, which pins
+# apt's numpy and scipy; numba's typing follows the numpy version, so only the same versions
+# may share it).
 compile_log="$work/rmpc_compile_src.log"
 compile_pid=""
 if [[ $kernel_later == 0 ]]; then
