@@ -36,10 +36,23 @@ separable (trapezoid-rule) box filter and bilinear interpolation between grid po
   beyond the grid is taken as the nearest edge point (0.8 m out, far from where an optimal
   policy ever goes; without it the long run would have an absorbing failure state).
   :func:`long_run_policy` returns the optimal stationary policy.
+* **long run, the pose** (:func:`long_run_pose_fraction`, ``--long-run --pose``): the same
+  for the periods that end within ``radius`` *and* with |heading error| <= ``heading_radius``
+  (``hold_pose_fraction``: 0.1 m and 0.1 rad).  The state is then (xi2, xi1, x1): a period
+  moves (xi2, xi1) as above and x1 by delta, then the noise adds d0 to x1 (|d0| <=
+  ``d_heading``, by default d_max, as ``rmpc_sim --noise D``) and d1, d2 to xi1, xi2.  x1
+  gets a grid of its own (``--angle-grid``, ``--angle-extent``; nearest edge beyond it, as
+  in (xi2, xi1)), and the turns tried are all delta = k angle_grid up to omega_max T, so x1
+  moves by whole cells and only (xi2, xi1) is interpolated (a sparse bilinear gather of rows
+  of x1 values, then a shift of the x1 index).  The model is symmetric under (xi2, xi1) ->
+  -(xi2, xi1) (driving in reverse) and (xi1, x1) -> -(xi1, x1) (the mirror image): only
+  xi2, xi1 >= 0 gets the Bellman update.  The relative value is 0 at the goal pose;
+  the bracket and the stop are as above.  :func:`long_run_pose_policy` returns the policy.
 
-Nothing else of the robot enters: any heading, any history, any knowledge of the clock.
-The grid (``--grid``) and the control grid limit the accuracy: each value is an estimate of
-the grid model's optimum, and finer grids give slightly larger values (docs/results.md).
+Nothing else of the robot enters: any history, any knowledge of the clock, and for the
+position bounds any heading.  The grids (``--grid``, ``--pose-grid``, ``--angle-grid``) and
+the control grid limit the accuracy: each value is an estimate of the grid model's optimum,
+and finer grids give slightly different values (docs/results.md).
 """
 
 from __future__ import annotations
@@ -53,14 +66,19 @@ from typing import Sequence
 
 import numpy as np
 
+from rmpc_controller.core.chained import wrap_finite
+from rmpc_controller.core.metrics import HOLD_BOX
 from rmpc_controller.core.robot import VelocityLimits
 from rmpc_controller.tools.sim_cli import print_result
 
-__all__ = ['LongRunPolicy', 'best_end_probability', 'long_run_fraction', 'long_run_policy',
-           'main']
+__all__ = ['LongRunPolicy', 'LongRunPosePolicy', 'best_end_probability', 'long_run_fraction',
+           'long_run_policy', 'long_run_pose_fraction', 'long_run_pose_policy', 'main']
 
 #: the robot's velocity box (defaults of the command line and of the functions)
 _BOX = VelocityLimits()
+#: default grids of the pose problem (--pose): (xi2, xi1) cell and half width [m], x1 cell and
+#: half width [rad]
+POSE_GRID, POSE_EXTENT, ANGLE_GRID, ANGLE_EXTENT = 0.01, 0.4, 0.01, 0.6
 
 FINAL_MEANING = ('best probability over all feedback policies (even ones that know when the '
                  'run ends) of being within radius_m of the goal after the last of `ticks` '
@@ -371,6 +389,309 @@ def long_run_policy(*, radius: float = 0.1, d_max: float = 0.05, v_max: float = 
                            n_turn=n_turn, tol=tol, max_iter=max_iter)[1]
 
 
+# ------------------------------------------------------------- long run, the pose (3-D)
+
+POSE_MEANING = ('best long-run fraction of periods that end within radius_m of the goal and '
+                'within heading_radius_rad of its heading (hold_pose_fraction), over all '
+                'feedback policies (average-reward dynamic programming on (xi2, xi1, x1), the '
+                'same from every start): long_run_pose_fraction, with the optimal gain of the '
+                'grid model bracketed by long_run_pose_fraction_lower and '
+                'long_run_pose_fraction_upper')
+
+
+@dataclass(frozen=True)
+class LongRunPosePolicy:
+    """The optimal stationary policy of the pose problem (:func:`long_run_pose_policy`).
+
+    Attributes
+    ----------
+    axis : ndarray, shape (n,)
+        Position node coordinates [m], the same on the xi2 axis (first index) and xi1
+        (second).
+    angle_axis : ndarray, shape (m,)
+        Heading error nodes x1 [rad] (third index).
+    v, omega : ndarray, shape (n, n, m)
+        Optimal command at each node [m/s, rad/s], indexed ``[xi2, xi1, x1]``.
+    relative_value : ndarray, shape (n, n, m)
+        The converged relative value h (0 at the goal pose).
+    period : float
+        Control period T [s].
+    gain : float
+        The long-run fraction of :func:`long_run_pose_fraction`.
+    """
+
+    axis: np.ndarray
+    angle_axis: np.ndarray
+    v: np.ndarray
+    omega: np.ndarray
+    relative_value: np.ndarray
+    period: float
+    gain: float
+
+    def command(self, x1, xi1, xi2) -> tuple[np.ndarray, np.ndarray]:
+        """Command (v, omega) [m/s, rad/s] at chained states (x1, xi1, xi2): nearest node.
+
+        x1 [rad] is wrapped to (-pi, pi]; beyond the grid the edge nodes' commands apply.
+        Arrays broadcast.
+        """
+        x1, xi1, xi2 = np.broadcast_arrays(np.asarray(x1, float), np.asarray(xi1, float),
+                                           np.asarray(xi2, float))
+        x1 = wrap_finite(x1)
+        n, m = len(self.axis), len(self.angle_axis)
+        grid = self.axis[1] - self.axis[0]
+        cell = self.angle_axis[1] - self.angle_axis[0]
+        i2 = np.clip(np.rint((xi2 - self.axis[0]) / grid), 0, n - 1).astype(int)
+        i1 = np.clip(np.rint((xi1 - self.axis[0]) / grid), 0, n - 1).astype(int)
+        i0 = np.clip(np.rint((x1 - self.angle_axis[0]) / cell), 0, m - 1).astype(int)
+        return self.v[i2, i1, i0], self.omega[i2, i1, i0]
+
+
+def _cells(name: str, value: float, cell: float, cell_name: str,
+           why: str = 'or it would be rounded') -> int:
+    """``value`` / ``cell`` if it is a whole number (within rounding), else ValueError."""
+    cells = value / cell
+    if abs(cells - round(cells)) > 1e-9 * max(1.0, cells):
+        raise ValueError(f'{name} (={value:.10g}) must be a whole number of {cell_name} cells '
+                         f'({cell_name} = {cell:.10g}), {why}')
+    return int(round(cells))
+
+
+def _check_pose(labels: dict[str, str], *, radius: float, heading_radius: float,
+                d_max: float, d_heading: float, v_max: float, omega_max: float,
+                period: float, grid: float, extent: float, angle_grid: float,
+                angle_extent: float, n_step: int, tol: float, max_iter: int) -> int:
+    """Check the pose problem's settings; return the turn cells K = omega_max T / angle_grid.
+
+    ``labels`` renames parameters in the messages (the command line's options).
+    """
+    def name(key: str) -> str:
+        return labels.get(key, key)
+
+    for key, val in (('radius', radius), ('heading_radius', heading_radius), ('grid', grid),
+                     ('extent', extent), ('angle_grid', angle_grid),
+                     ('angle_extent', angle_extent), ('period', period), ('tol', tol)):
+        if not (math.isfinite(val) and val > 0):
+            raise ValueError(f'{name(key)} (={val!r}) must be a finite number > 0')
+    for key, val in (('d_max', d_max), ('d_heading', d_heading), ('v_max', v_max),
+                     ('omega_max', omega_max)):
+        if not (math.isfinite(val) and val >= 0):
+            raise ValueError(f'{name(key)} (={val!r}) must be a finite number >= 0')
+    if grid > radius:
+        raise ValueError(f'{name("grid")} (={grid}) must be in (0, {name("radius")}] '
+                         f'({name("radius")} = {radius})')
+    if angle_grid > heading_radius:
+        raise ValueError(f'{name("angle_grid")} (={angle_grid}) must be in '
+                         f'(0, {name("heading_radius")}] ({name("heading_radius")} = '
+                         f'{heading_radius})')
+    if extent < 2 * radius:
+        raise ValueError(f'{name("extent")} (={extent}) must be at least 2 {name("radius")} '
+                         f'(={2 * radius})')
+    if angle_extent < 2 * heading_radius:
+        raise ValueError(f'{name("angle_extent")} (={angle_extent}) must be at least '
+                         f'2 {name("heading_radius")} (={2 * heading_radius})')
+    _cells(name('d_max'), d_max, grid, name('grid'))
+    _cells(name('d_heading'), d_heading, angle_grid, name('angle_grid'))
+    turn = _cells(f'{name("omega_max")} * {name("period")}', omega_max * period, angle_grid,
+                  name('angle_grid'), 'as the turns tried are the whole cells up to it')
+    for key, val in (('n_step', n_step), ('max_iter', max_iter)):
+        if int(val) != val or int(val) < 1:
+            raise ValueError(f'{name(key)} (={val!r}) must be an integer >= 1')
+    return turn
+
+
+def _bilinear_matrix(n: int, n2: np.ndarray, n1: np.ndarray, lo: float,
+                     grid: float):
+    """Sparse (points, n * n) matrix of the bilinear gather at (n2, n1) [m] (nearest edge).
+
+    The weights stay float64, so that mirrored points get mirrored weights to rounding.
+    """
+    import scipy.sparse as sp
+
+    x2 = np.clip((np.ravel(n2) - lo) / grid, 0.0, n - 1.0)
+    x1 = np.clip((np.ravel(n1) - lo) / grid, 0.0, n - 1.0)
+    i2 = np.minimum(np.floor(x2), n - 2)
+    i1 = np.minimum(np.floor(x1), n - 2)
+    f2, f1 = x2 - i2, x1 - i1
+    base = (i2 * n + i1).astype(np.int32)
+    cols = np.stack([base, base + 1, base + n, base + (n + 1)], axis=-1)
+    vals = np.stack([(1 - f2) * (1 - f1), (1 - f2) * f1, f2 * (1 - f1), f2 * f1], axis=-1)
+    indptr = np.arange(0, cols.size + 1, 4)
+    return sp.csr_matrix((vals.ravel(), cols.ravel(), indptr), shape=(base.size, n * n))
+
+
+def _solve_long_run_pose(*, radius: float, heading_radius: float, d_max: float,
+                         d_heading: float | None, v_max: float, omega_max: float,
+                         period: float, grid: float, extent: float, angle_grid: float,
+                         angle_extent: float, n_step: int, tol: float, max_iter: int,
+                         symmetric: bool = True, labels: dict[str, str] | None = None):
+    from scipy.ndimage import convolve1d
+    import scipy.sparse as sp
+
+    d_heading = d_max if d_heading is None else d_heading
+    turn = _check_pose(labels or {}, radius=radius, heading_radius=heading_radius,
+                       d_max=d_max, d_heading=d_heading, v_max=v_max, omega_max=omega_max,
+                       period=period, grid=grid, extent=extent, angle_grid=angle_grid,
+                       angle_extent=angle_extent, n_step=n_step, tol=tol, max_iter=max_iter)
+    t0 = time.perf_counter()
+    axis, angles = _axis(extent, grid), _axis(angle_extent, angle_grid)
+    n, m = len(axis), len(angles)
+    mid, amid = n // 2, m // 2
+    e2, e1, th = np.meshgrid(axis, axis, angles, indexing='ij')
+    reward = ((np.hypot(e2, e1) <= radius * (1.0 + 1e-9)) &
+              (np.abs(th) <= heading_radius * (1.0 + 1e-9))).astype(float)
+    kernels = (_noise_kernel(d_max, grid), _noise_kernel(d_max, grid),
+               _noise_kernel(d_heading, angle_grid))
+    steps = np.unique(np.linspace(-v_max * period, v_max * period, int(n_step)))
+    turns = range(-turn, turn + 1)
+    # The model is symmetric under (xi2, xi1) -> -(xi2, xi1) (with s -> -s) and under
+    # (xi1, x1) -> -(xi1, x1) (with delta -> -delta), and so is the control grid: only the
+    # quadrant xi2, xi1 >= 0 (all x1) needs the Bellman update.
+    sub = slice(mid, None) if symmetric else slice(None)
+    q2, q1 = e2[sub, sub, 0], e1[sub, sub, 0]
+    points = q2.size
+    # per turn k (delta = k angle_grid): the (xi2, xi1) gathers of all steps s stacked, and
+    # the exact shift of the x1 index by k (clipped: nearest edge)
+    per_turn = []
+    for k in turns:
+        delta = k * angle_grid
+        mat = sp.vstack([_bilinear_matrix(n, *_move(q2, q1, s, delta), axis[0], grid)
+                         for s in steps], format='csr')
+        per_turn.append((mat, np.clip(np.arange(m) + k, 0, m - 1)))
+    r_sub = reward[sub, sub]
+
+    def unfold(part: np.ndarray) -> np.ndarray:
+        if not symmetric:
+            return part
+        # xi1 < 0 from (xi2, -xi1, -x1), then xi2 < 0 from (-xi2, -xi1, x1)
+        part = np.concatenate([part[:, :0:-1, ::-1], part], axis=1)
+        return np.concatenate([part[:0:-1, ::-1], part], axis=0)
+
+    def expect(h: np.ndarray) -> np.ndarray:
+        for ax, kernel in enumerate(kernels):
+            if kernel.size > 1:
+                h = convolve1d(h, kernel, axis=ax, mode='nearest')
+        return h
+
+    goal = (0, 0, amid) if symmetric else (mid, mid, amid)
+    h = reward.copy()
+    lower, upper = 0.0, 1.0
+    converged = False
+    it = 0
+    for it in range(1, int(max_iter) + 1):
+        flat = expect(h).reshape(n * n, m)
+        best = None
+        for mat, shift in per_turn:
+            q = (mat @ flat).reshape(len(steps), points, m).max(axis=0)[:, shift]
+            best = q if best is None else np.maximum(best, q, out=best)
+        new = r_sub + best.reshape(r_sub.shape)
+        diff = new - h[sub, sub]
+        lower, upper = max(lower, float(diff.min())), min(upper, float(diff.max()))
+        h = unfold(new - new[goal])
+        if float(diff.max()) - float(diff.min()) < tol:
+            converged = True
+            break
+    # the greedy policy on the converged h, on the whole grid (smallest |s| + |delta| of
+    # the controls within 1e-9 of the best)
+    flat = expect(h).reshape(n * n, m)
+    controls = sorted(((s, k) for k in turns for s in steps),
+                      key=lambda c: abs(c[0]) / max(v_max * period, 1e-300) +
+                      abs(c[1]) / max(turn, 1))
+    best = np.full((n * n, m), -np.inf)
+    arg = np.zeros((n * n, m), int)
+    f2, f1 = e2[:, :, 0], e1[:, :, 0]
+    for i, (s, k) in enumerate(controls):
+        mat = _bilinear_matrix(n, *_move(f2, f1, s, k * angle_grid), axis[0], grid)
+        q = (mat @ flat)[:, np.clip(np.arange(m) + k, 0, m - 1)]
+        better = q > best + 1e-9
+        best[better] = q[better]
+        arg[better] = i
+    ctrl = np.array([(s / period, k * angle_grid / period) for s, k in controls])
+    gain = 0.5 * (lower + upper)
+    policy = LongRunPosePolicy(axis=axis, angle_axis=angles,
+                               v=ctrl[arg, 0].reshape(n, n, m),
+                               omega=ctrl[arg, 1].reshape(n, n, m), relative_value=h,
+                               period=period, gain=gain)
+    out = {'long_run_pose_fraction': gain, 'long_run_pose_fraction_lower': lower,
+           'long_run_pose_fraction_upper': upper, 'long_run_pose_iterations': it,
+           'long_run_pose_converged': converged, 'long_run_pose_tol': tol,
+           'long_run_pose_time_s': time.perf_counter() - t0, 'radius_m': radius,
+           'heading_radius_rad': heading_radius, 'd_max': d_max, 'd_heading': d_heading,
+           'v_max': v_max, 'omega_max': omega_max, 'period_s': period,
+           'pose_grid_m': grid, 'pose_extent_m': float(axis[-1]),
+           'angle_grid_rad': angle_grid, 'angle_extent_rad': float(angles[-1]),
+           'pose_controls': len(controls), 'pose_states': int(reward.size)}
+    return out, policy
+
+
+def long_run_pose_fraction(*, radius: float = HOLD_BOX[0], heading_radius: float = HOLD_BOX[1],
+                           d_max: float = 0.05, d_heading: float | None = None,
+                           v_max: float = _BOX.v_max, omega_max: float = _BOX.omega_max,
+                           period: float = 0.1, grid: float = POSE_GRID,
+                           extent: float = POSE_EXTENT, angle_grid: float = ANGLE_GRID,
+                           angle_extent: float = ANGLE_EXTENT, n_step: int = 11,
+                           tol: float = 1e-4, max_iter: int = 2000,
+                           symmetric: bool = True) -> dict[str, float]:
+    """Best long-run fraction of periods ending within ``radius`` and ``heading_radius``.
+
+    The state is (xi2, xi1, x1) (module docstring); the noise is uniform, |d| <= ``d_max``
+    on xi1 and xi2 and |d| <= ``d_heading`` on x1 (default ``d_max``, as ``rmpc_sim
+    --noise D``).
+
+    Parameters
+    ----------
+    radius, heading_radius : float
+        Goal box [m, rad]: distance and |heading error|.
+    d_max, d_heading : float
+        Noise bounds per period on (xi1, xi2) [m] (a whole number of ``grid`` cells) and on
+        x1 [rad] (a whole number of ``angle_grid`` cells).
+    v_max, omega_max, period : float
+        Velocity bounds [m/s, rad/s] and control period T [s]; omega_max T must be a whole
+        number of ``angle_grid`` cells: the turns tried are all k angle_grid up to it.
+    grid, extent : float
+        Cell size and half width of the (xi2, xi1) grid [m].
+    angle_grid, angle_extent : float
+        Cell size and half width of the x1 grid [rad].
+    n_step : int
+        Number of values of s = v T tried per period.
+    tol, max_iter
+        As :func:`long_run_fraction`.
+    symmetric : bool
+        Update only the quadrant xi2, xi1 >= 0 and unfold the rest by the model's two
+        symmetries (exact; False updates every node, the check).
+
+    Returns
+    -------
+    dict
+        ``long_run_pose_fraction`` (midpoint of the bracket), ``long_run_pose_fraction_lower``
+        / ``_upper``, ``long_run_pose_iterations``, ``long_run_pose_converged``,
+        ``long_run_pose_time_s`` and the settings.
+    """
+    return _solve_long_run_pose(radius=radius, heading_radius=heading_radius, d_max=d_max,
+                                d_heading=d_heading, v_max=v_max, omega_max=omega_max,
+                                period=period, grid=grid, extent=extent, angle_grid=angle_grid,
+                                angle_extent=angle_extent, n_step=n_step, tol=tol,
+                                max_iter=max_iter, symmetric=symmetric)[0]
+
+
+def long_run_pose_policy(*, radius: float = HOLD_BOX[0], heading_radius: float = HOLD_BOX[1],
+                         d_max: float = 0.05, d_heading: float | None = None,
+                         v_max: float = _BOX.v_max, omega_max: float = _BOX.omega_max,
+                         period: float = 0.1, grid: float = POSE_GRID,
+                         extent: float = POSE_EXTENT, angle_grid: float = ANGLE_GRID,
+                         angle_extent: float = ANGLE_EXTENT, n_step: int = 11,
+                         tol: float = 1e-4, max_iter: int = 2000,
+                         symmetric: bool = True) -> LongRunPosePolicy:
+    """Solve as :func:`long_run_pose_fraction` and return the optimal stationary policy.
+
+    Replay it with :meth:`LongRunPosePolicy.command` on the chained state.
+    """
+    return _solve_long_run_pose(radius=radius, heading_radius=heading_radius, d_max=d_max,
+                                d_heading=d_heading, v_max=v_max, omega_max=omega_max,
+                                period=period, grid=grid, extent=extent, angle_grid=angle_grid,
+                                angle_extent=angle_extent, n_step=n_step, tol=tol,
+                                max_iter=max_iter, symmetric=symmetric)[1]
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of ``rmpc_disturbance_bound``."""
     p = argparse.ArgumentParser(prog='rmpc_disturbance_bound',
@@ -389,11 +710,47 @@ def main(argv: Sequence[str] | None = None) -> int:
                    help='also the best long-run fraction of periods within --radius')
     p.add_argument('--tol', type=float, default=1e-4,
                    help='--long-run: width of the bracket at which to stop (default 1e-4)')
+    p.add_argument('--pose', action='store_true',
+                   help='with --long-run: also the best long-run fraction of periods within '
+                        '--radius and --heading-radius (hold_pose_fraction)')
+    pose_opts = {'--heading-radius': f'goal heading box [rad] (default {HOLD_BOX[1]})',
+                 '--d-heading': 'noise bound per period on x1 [rad] (default: --d-max)',
+                 '--pose-grid': f'cell of the (xi2, xi1) grid [m] (default {POSE_GRID})',
+                 '--pose-extent': f'half width of the (xi2, xi1) grid [m] (default '
+                                  f'{POSE_EXTENT})',
+                 '--angle-grid': f'cell of the x1 grid [rad] (default {ANGLE_GRID})',
+                 '--angle-extent': f'half width of the x1 grid [rad] (default '
+                                   f'{ANGLE_EXTENT})'}
+    for option, text in pose_opts.items():
+        p.add_argument(option, type=float, default=None, help=f'--pose: {text}')
     p.add_argument('--json', action='store_true')
     a = p.parse_args(argv)
     common = dict(radius=a.radius, d_max=a.d_max, v_max=a.v_max, omega_max=a.omega_max,
                   period=a.period, grid=a.grid, extent=a.extent)
+
+    def given(option: str):
+        return getattr(a, option[2:].replace('-', '_'))
+
+    pose = dict(radius=a.radius, d_max=a.d_max, v_max=a.v_max, omega_max=a.omega_max,
+                period=a.period, tol=a.tol, n_step=11, max_iter=2000,
+                heading_radius=given('--heading-radius'), d_heading=given('--d-heading'),
+                grid=given('--pose-grid'), extent=given('--pose-extent'),
+                angle_grid=given('--angle-grid'), angle_extent=given('--angle-extent'))
+    for key, default in (('heading_radius', HOLD_BOX[1]), ('grid', POSE_GRID),
+                         ('extent', POSE_EXTENT), ('angle_grid', ANGLE_GRID),
+                         ('angle_extent', ANGLE_EXTENT)):
+        pose[key] = default if pose[key] is None else pose[key]
+    labels = {'grid': 'pose_grid', 'extent': 'pose_extent'}
     try:
+        if a.pose and not a.long_run:
+            raise ValueError('--pose needs --long-run')
+        if not a.pose:
+            unused = [o for o in pose_opts if given(o) is not None]
+            if unused:
+                raise ValueError(f'{unused[0]} needs --pose')
+        else:   # before the position problems, which take a minute
+            _check_pose(labels, **dict(pose, d_heading=(a.d_max if pose['d_heading'] is None
+                                                        else pose['d_heading'])))
         t0 = time.perf_counter()
         out = best_end_probability(ticks=a.ticks, **common)
         if a.long_run:
@@ -401,6 +758,9 @@ def main(argv: Sequence[str] | None = None) -> int:
             out['final_instant_meaning'] = FINAL_MEANING
             out.update(long_run_fraction(tol=a.tol, **common))
             out['long_run_meaning'] = LONG_RUN_MEANING
+        if a.pose:
+            out.update(_solve_long_run_pose(labels=labels, **pose)[0])
+            out['long_run_pose_meaning'] = POSE_MEANING
     except ValueError as e:
         print(f'rmpc_disturbance_bound: error: {e}', file=sys.stderr)
         return 2

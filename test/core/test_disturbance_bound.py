@@ -189,3 +189,169 @@ def test_cli_long_run(capsys):
     assert 'after the last' in out['final_instant_meaning']
     assert main(['--long-run', '--tol', '0', '--grid', '0.025']) == 2
     assert 'tol (=0.0) must be a finite number > 0' in capsys.readouterr().err
+
+
+# ------------------------------------------------------ long run, the pose (x1 too, 3-D)
+
+#: 25 x 25 x 33 nodes, 55 controls: a fraction of a second per solve
+POSE_SMALL = dict(grid=0.025, extent=0.3, angle_grid=0.025, angle_extent=0.4)
+
+
+def _pose_solve(**kw):
+    from rmpc_controller.tools.disturbance_bound import _solve_long_run_pose
+
+    args = dict(radius=0.1, heading_radius=0.1, d_max=0.05, d_heading=None, v_max=0.5,
+                omega_max=0.5, period=0.1, n_step=11, tol=1e-4, max_iter=2000, **POSE_SMALL)
+    args.update(kw)
+    return _solve_long_run_pose(**args)
+
+
+def test_pose_gain_is_bracketed_below_the_position_gain_and_grows_as_noise_shrinks():
+    from rmpc_controller.tools.disturbance_bound import long_run_fraction
+
+    gains = []
+    for d in (0.075, 0.05, 0.025):
+        out = _pose_solve(d_max=d)[0]
+        lo, g, hi = (out['long_run_pose_fraction_lower'], out['long_run_pose_fraction'],
+                     out['long_run_pose_fraction_upper'])
+        assert out['long_run_pose_converged'] and lo <= g <= hi and hi - lo < 1e-4
+        assert out['d_heading'] == d
+        # the same (xi2, xi1) grid and controls (turns k 0.025): a pose policy is one of
+        # the position problem's (history-dependent) policies, with a smaller reward
+        pos = long_run_fraction(d_max=d, grid=0.025, extent=0.3, n_turn=5)
+        assert hi <= pos['long_run_fraction_lower']
+        gains.append(g)
+    assert 0.0 < gains[0] < gains[1] < gains[2] < 1.0, gains
+
+
+def test_pose_symmetric_and_full_solves_agree():
+    out_s, pol_s = _pose_solve(symmetric=True)
+    out_f, pol_f = _pose_solve(symmetric=False)
+    for key in ('long_run_pose_fraction', 'long_run_pose_fraction_lower',
+                'long_run_pose_fraction_upper'):
+        assert out_s[key] == pytest.approx(out_f[key], abs=1e-9)
+    assert out_s['long_run_pose_iterations'] == out_f['long_run_pose_iterations']
+    np.testing.assert_allclose(pol_s.relative_value, pol_f.relative_value, atol=1e-9)
+    assert np.array_equal(pol_s.v, pol_f.v) and np.array_equal(pol_s.omega, pol_f.omega)
+
+
+def test_a_pose_that_cannot_move_gets_the_random_walks_stationary_fraction():
+    from rmpc_controller.tools.disturbance_bound import long_run_pose_fraction
+
+    grid, d, d0 = 0.025, 0.05, 0.025       # and a heading noise of its own
+    axis = grid * np.arange(-8, 9)          # extent 0.2, on both the position and x1 axes
+
+    def stationary(p):
+        w, vecs = np.linalg.eig(p.T)
+        pi = np.real(vecs[:, np.argmin(np.abs(w - 1.0))])
+        return pi / pi.sum()
+
+    # the zero policy: three independent 1-D clamped walks
+    pi_xi = stationary(_clamped_noise_matrix(len(axis), d, grid))
+    pi_x1 = stationary(_clamped_noise_matrix(len(axis), d0, grid))
+    e2, e1 = np.meshgrid(axis, axis, indexing='ij')
+    inside = ((np.hypot(e2, e1) <= 0.1 + 1e-12)[:, :, None] &
+              (np.abs(axis) <= 0.1 + 1e-12)[None, None, :])
+    zero = float(np.einsum('i,j,k,ijk->', pi_xi, pi_xi, pi_x1, inside))
+    still = long_run_pose_fraction(d_max=d, d_heading=d0, v_max=0.0, omega_max=0.0, n_step=1,
+                                   grid=grid, extent=0.2, angle_grid=grid, angle_extent=0.2)
+    assert still['long_run_pose_converged'] and still['pose_controls'] == 1
+    assert still['long_run_pose_fraction_lower'] - 1e-6 <= zero <= \
+        still['long_run_pose_fraction_upper'] + 1e-6
+
+
+@pytest.mark.slow
+def test_the_optimal_pose_policy_achieves_the_gain_on_the_chain_and_in_simulation():
+    import scipy.sparse as sp
+
+    from rmpc_controller.core.chained import from_chained, pose_error, to_chained, wrap_angle
+    from rmpc_controller.core.kinematics import integrate_unicycle
+    from rmpc_controller.tools.disturbance_bound import long_run_pose_policy
+
+    grid, d = 0.025, 0.05
+    pol = long_run_pose_policy(d_max=d, grid=grid, extent=0.4, angle_grid=grid,
+                               angle_extent=0.6)
+    axis, angles = pol.axis, pol.angle_axis
+    n, m = len(axis), len(angles)
+    assert np.all(np.abs(pol.v) <= 0.5) and np.all(np.abs(pol.omega) <= 0.5 + 1e-12)
+    # the grid chain of the node policy, built independently: rmpc_sim's plant from each
+    # node (x1, xi1, xi2) with its command, bilinear weights in (xi2, xi1) and the nearest
+    # x1 node (the turn is a whole number of cells), then the clamped noise on each axis
+    e2, e1, th = (a.ravel() for a in np.meshgrid(axis, axis, angles, indexing='ij'))
+    pose = from_chained(np.stack([th, e1, e2], axis=-1))
+    nxt = to_chained(pose_error(integrate_unicycle(pose, pol.v.ravel(), pol.omega.ravel(),
+                                                   0.1), np.zeros(3)))
+    j = np.clip(np.rint((nxt[:, 0] - angles[0]) / grid), 0, m - 1).astype(int)
+    assert np.abs(nxt[:, 0] - (th + 0.1 * pol.omega.ravel())).max() < 1e-9
+    x2 = np.clip((nxt[:, 2] - axis[0]) / grid, 0, n - 1)
+    x1 = np.clip((nxt[:, 1] - axis[0]) / grid, 0, n - 1)
+    i2 = np.minimum(np.floor(x2).astype(int), n - 2)
+    i1 = np.minimum(np.floor(x1).astype(int), n - 2)
+    f2, f1 = x2 - i2, x1 - i1
+    rows = np.repeat(np.arange(n * n * m), 4)
+    cols = np.stack([(i2 * n + i1) * m + j, (i2 * n + i1 + 1) * m + j,
+                     ((i2 + 1) * n + i1) * m + j, ((i2 + 1) * n + i1 + 1) * m + j],
+                    axis=-1).ravel()
+    vals = np.stack([(1 - f2) * (1 - f1), (1 - f2) * f1, f2 * (1 - f1), f2 * f1],
+                    axis=-1).ravel()
+    move = sp.csr_matrix((vals, (rows, cols)), shape=(n * n * m,) * 2)
+    p_xi, p_x1 = _clamped_noise_matrix(n, d, grid), _clamped_noise_matrix(m, d, grid)
+
+    def step(pi):
+        q = (p_xi.T @ (move.T @ pi).reshape(n, n * m)).reshape(n, n, m)
+        return (np.matmul(p_xi.T, q) @ p_x1).ravel()
+    pi = _stationary(step, n * n * m)
+    inside = ((np.hypot(e2, e1) <= 0.1 + 1e-12) & (np.abs(th) <= 0.1 + 1e-12))
+    assert float(pi[inside].sum()) == pytest.approx(pol.gain, abs=2e-3)
+    # replayed in rmpc_sim's own plant and noise (continuous state, nearest node's command)
+    rng = np.random.default_rng(7)
+    k, ticks = 500, 250
+    pose = np.zeros((k, 3))
+    within = []
+    for t in range(ticks):
+        chi = to_chained(pose_error(pose, np.zeros(3)))
+        v, w = pol.command(chi[:, 0], chi[:, 1], chi[:, 2])
+        pose = integrate_unicycle(pose, v, w, 0.1)
+        pose = from_chained(to_chained(pose_error(pose, np.zeros(3))) +
+                            rng.uniform(-d, d, (k, 3)))
+        pose[:, 2] = wrap_angle(pose[:, 2])
+        chi = to_chained(pose_error(pose, np.zeros(3)))
+        if t >= 50:
+            within.append((np.hypot(chi[:, 1], chi[:, 2]) <= 0.1) & (np.abs(chi[:, 0]) <= 0.1))
+    # sampling error about 0.01; this coarse grid's model is pessimistic by about 0.03
+    # (the interpolation adds diffusion: 0.475 here, 0.507 on a 1 cm grid)
+    assert np.mean(within) == pytest.approx(pol.gain, abs=0.04)
+
+
+def test_cli_long_run_pose(capsys):
+    coarse = ['--grid', '0.025', '--extent', '0.4', '--ticks', '5', '--pose-grid', '0.025',
+              '--pose-extent', '0.3', '--angle-grid', '0.025', '--angle-extent', '0.4']
+    assert main(['--long-run', '--pose', *coarse, '--json']) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert 0.0 < out['long_run_pose_fraction_lower'] <= out['long_run_pose_fraction'] <= \
+        out['long_run_pose_fraction_upper'] < out['long_run_fraction']
+    assert out['long_run_pose_converged'] and out['long_run_pose_iterations'] > 1
+    assert out['long_run_pose_time_s'] > 0 and 'heading' in out['long_run_pose_meaning']
+    assert (out['heading_radius_rad'], out['d_heading'], out['angle_grid_rad'],
+            out['angle_extent_rad'], out['pose_grid_m'], out['pose_extent_m']) == \
+        pytest.approx((0.1, 0.05, 0.025, 0.4, 0.025, 0.3))
+    assert main(['--pose', '--json']) == 2
+    assert '--pose needs --long-run' in capsys.readouterr().err
+    assert main(['--angle-grid', '0.01']) == 2
+    assert '--angle-grid needs --pose' in capsys.readouterr().err
+    for args, message in (
+            ('--pose-grid 0', 'pose_grid (=0.0) must be a finite number > 0'),
+            ('--pose-grid 0.03', 'd_max (=0.05) must be a whole number of pose_grid cells'),
+            ('--pose-grid 0.25', 'pose_grid (=0.25) must be in (0, radius]'),
+            ('--pose-extent 0.1', 'pose_extent (=0.1) must be at least 2 radius'),
+            ('--angle-grid nan', 'angle_grid (=nan) must be a finite number > 0'),
+            ('--angle-grid 0.03 --d-heading 0.03',
+             'omega_max * period (=0.05) must be a whole number of angle_grid cells'),
+            ('--angle-grid 0.2', 'angle_grid (=0.2) must be in (0, heading_radius]'),
+            ('--angle-extent 0.1', 'angle_extent (=0.1) must be at least 2 heading_radius'),
+            ('--heading-radius -1', 'heading_radius (=-1.0) must be a finite number > 0'),
+            ('--d-heading -0.01', 'd_heading (=-0.01) must be a finite number >= 0'),
+            ('--d-heading 0.015', 'd_heading (=0.015) must be a whole number of angle_grid'),
+            ('--tol 0', 'tol (=0.0) must be a finite number > 0')):
+        assert main(['--long-run', '--pose', *args.split()]) == 2, args
+        assert message in capsys.readouterr().err, args
