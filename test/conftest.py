@@ -1,6 +1,6 @@
 """Shared test setup: DDS on loopback only, no leaked python-can buses, and --no-kernel.
 
-The markers (slow, processes, build, kernel) are registered in pytest.ini; scripts/test.sh
+The markers (slow, processes, build, kernel, alone) are registered in pytest.ini; scripts/test.sh
 --quick runs the tests marked none of them.
 """
 
@@ -45,6 +45,38 @@ def _no_leaked_can_bus():
             del virtual.channels[ch]
     if leaked:
         pytest.fail(f'test leaked python-can virtual bus(es): {leaked}')
+
+
+@pytest.fixture(autouse=True)
+def _alone_when_marked(request, tmp_path_factory):
+    """Under pytest -n, run a test marked ``alone`` while no other worker runs a test.
+
+    Those run a whole stack in real time (two robots in one process, every node its own
+    process, a node process holding the GIL): with the other workers' tests on the same cores
+    the controller's tick took 70 ms instead of 1 and the robot circled the goal. A
+    readers-writer lock in the run's shared temporary directory: every test holds it shared,
+    a test marked ``alone`` exclusively; the gate lets no new test start while an ``alone`` one
+    waits.  Without pytest -n there is nothing to wait for.
+    """
+    if not os.environ.get('PYTEST_XDIST_WORKER'):
+        yield
+        return
+    import fcntl
+    root = tmp_path_factory.getbasetemp().parent   # shared by the workers of this run
+    alone = request.node.get_closest_marker('alone') is not None
+    with open(root / 'rmpc-alone.gate', 'a') as gate, open(root / 'rmpc-alone.lock', 'a') as lock:
+        fcntl.flock(gate, fcntl.LOCK_EX)
+        try:
+            fcntl.flock(lock, fcntl.LOCK_EX if alone else fcntl.LOCK_SH)
+        finally:
+            if not alone:
+                fcntl.flock(gate, fcntl.LOCK_UN)
+        try:
+            yield
+        finally:
+            fcntl.flock(lock, fcntl.LOCK_UN)
+            if alone:
+                fcntl.flock(gate, fcntl.LOCK_UN)
 
 
 @pytest.fixture

@@ -23,6 +23,7 @@ EXPECTED_TOPICS = {'/goal_pose', '/odom', '/cmd_vel', '/rmpc_node/debug',
 
 
 @pytest.mark.slow
+@pytest.mark.alone
 def test_short_full_stack_run_reaches_the_goal_and_leaves_bag_png_summary(tmp_path,
                                                                           relaxed_heartbeats):
     out = tmp_path / 'run'

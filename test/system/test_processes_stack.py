@@ -142,6 +142,7 @@ def test_the_garbage_frames_are_of_the_kinds_the_bridge_counts():
 
 @pytest.mark.slow
 @pytest.mark.processes
+@pytest.mark.alone
 def test_fig6_with_every_node_its_own_process_reaches_the_goal(tmp_path):
     from rmpc_controller.tools.demo import run
     s = run('fig6', out=tmp_path / 'run', duration=60.0, progress=False, processes=True)
@@ -237,6 +238,7 @@ def _hold_the_gil(sniff, loop):
 
 @pytest.mark.slow
 @pytest.mark.processes
+@pytest.mark.alone
 def test_the_can_loop_keeps_sync_and_heartbeat_while_the_node_process_holds_the_gil(tmp_path):
     """The bridge's CAN loop is a process of its own (drive/can_process.py).
 
@@ -283,6 +285,7 @@ def test_the_can_loop_keeps_sync_and_heartbeat_while_the_node_process_holds_the_
 
 @pytest.mark.slow
 @pytest.mark.processes
+@pytest.mark.alone
 def test_the_simulated_drives_go_on_while_the_simulator_node_holds_the_gil(tmp_path):
     """rmpc_drive_sim's drives and plant are a process of their own (sim/sim_process.py).
 

@@ -28,6 +28,7 @@ REPO = Path(__file__).resolve().parents[2]
 
 
 @pytest.mark.slow
+@pytest.mark.alone
 def test_two_robots_reach_their_own_goals_and_never_touch_each_others_topics(
         tmp_path, relaxed_heartbeats):
     result = demo.run_robots(2, 'fig7', start=(1.0, 0.5, 0.3), goal=(0.2, -0.1, 0.1),
