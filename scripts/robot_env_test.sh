@@ -253,8 +253,8 @@ print(sys.version.split()[0], numpy.__version__, scipy.__version__, numba.__vers
       || die "--kernel-from: $(basename "$f") of $their_solver differs from src/'s"
   done
   mkdir -p "$src_cache"
-  cp -p "${t[5]}"/*.nbi "${t[5]}"/*.nbc "$src_cache/" \
-    || die "--kernel-from: no numba cache in ${t[5]} (run rmpc_compile there first)"
+  cp -p "${t[5]}"/*.nbi "${t[5]}"/*.nbc "${t[5]}/rmpc-kernel-environment.json" "$src_cache/" \
+    || die "--kernel-from: no numba cache in ${t[5]}, or not stamped (run rmpc_compile there)"
   rm -f "$work/.kernel_later"
   say "the PDNN kernel of $kernel_from (Python ${t[0]}, numpy ${t[1]}, numba ${t[3]}):" \
       "$(ls "$src_cache"/*.nbi | wc -l) cached functions copied into src/"
@@ -334,7 +334,8 @@ for f in numba_kernel.py dual_active_set.py elimination.py; do
     || die "colcon installed a $f that differs from src/'s"
 done
 mkdir -p "$inst_solver/__pycache__"
-cp -p "$src_cache"/*.nbi "$src_cache"/*.nbc "$inst_solver/__pycache__/"
+cp -p "$src_cache"/*.nbi "$src_cache"/*.nbc "$src_cache/rmpc-kernel-environment.json" \
+  "$inst_solver/__pycache__/"
 marker="$work/before_rmpc_compile"
 touch "$marker"
 sleep 1   # a cache file written by the step below is then newer than the marker

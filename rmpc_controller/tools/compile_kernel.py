@@ -10,6 +10,11 @@ before it starts, and every other tool on its first solve.  Run it after every i
 ``colcon build``; a second run only loads the cache (seconds).  ``scripts/setup.sh`` runs
 it.
 
+numba keys that cache on its own version, the CPU and the source files, not on the numpy (nor
+scipy, llvmlite, Python) the code was typed against; so this step writes those versions into
+:data:`STAMP` beside the cache, and a cache found without it or with other versions (numpy
+upgraded by apt, a changed pin) is removed and compiled anew.
+
 ``--serial-only`` compiles only the serial driver (what ``rmpc_node`` needs; ``scripts/setup.sh``
 and ``scripts/demo.sh``): the threaded driver and the elimination's functions
 (``numba_kernel.ELIMINATE``, for ``eliminate='on'`` or for no polishing) are then compiled on
@@ -22,8 +27,43 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
+from pathlib import Path
 import sys
 from typing import Sequence
+
+#: file beside numba's cache of the kernel: the versions it was compiled with
+STAMP = 'rmpc-kernel-environment.json'
+
+
+def environment() -> dict[str, str]:
+    """Versions the kernel's machine code depends on beyond what numba's cache key holds."""
+    import llvmlite
+    import numba
+    import numpy
+    import scipy
+    return {'python': sys.version.split()[0], 'numpy': numpy.__version__,
+            'scipy': scipy.__version__, 'numba': numba.__version__,
+            'llvmlite': llvmlite.__version__}
+
+
+def stale_cache(where: str | None) -> tuple[list[Path], dict | None]:
+    """Return the cache files in ``where`` if they were not compiled in :func:`environment`.
+
+    ([], stamp) when the cache is current or empty; (files, stamp) otherwise, the stamp None
+    when it is missing or unreadable.
+    """
+    if not where:
+        return [], None
+    folder = Path(where)
+    files = sorted([*folder.glob('*.nbi'), *folder.glob('*.nbc')])
+    try:
+        stamp = json.loads((folder / STAMP).read_text())
+    except (OSError, ValueError):
+        stamp = None
+    if not files or stamp == environment():
+        return [], stamp
+    return files, stamp
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -40,8 +80,26 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(f'rmpc_compile: numba is not importable ({exc}); the PDNN runs on its numpy '
               'backend, nothing to compile', file=sys.stderr)
         return 1
-    seconds = numba_kernel.compile_drivers(parallel=not args.serial_only)
     where = numba_kernel.cache_dir()
+    stale, stamp = stale_cache(where)
+    if stale:
+        # import loaded some of it already (the functions with explicit signatures): remove
+        # it and start again in a fresh interpreter, which compiles everything
+        print(f'rmpc_compile: the cached kernel in {where} was compiled with '
+              f'{stamp or "unrecorded versions"}, this is {environment()}: removing its '
+              f'{len(stale)} files and compiling anew', file=sys.stderr)
+        for f in stale:
+            f.unlink(missing_ok=True)
+        sys.stdout.flush()
+        sys.stderr.flush()
+        os.execv(sys.executable, [sys.executable, '-m', 'rmpc_controller.tools.compile_kernel',
+                                  *(sys.argv[1:] if argv is None else argv)])
+    seconds = numba_kernel.compile_drivers(parallel=not args.serial_only)
+    if where:
+        try:
+            (Path(where) / STAMP).write_text(json.dumps(environment()) + '\n')
+        except OSError as exc:   # a read-only cache (numba then caches nothing either)
+            print(f'rmpc_compile: cannot write {Path(where) / STAMP}: {exc}', file=sys.stderr)
     if args.json:
         print(json.dumps({'numba': numba_kernel.VERSION, 'cache_dir': where,
                           'seconds': seconds}))

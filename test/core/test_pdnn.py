@@ -1169,7 +1169,36 @@ def test_rmpc_compile_readies_both_drivers(tmp_path):
     assert os.path.isdir(out['cache_dir'])
     assert any(f.startswith('numba_kernel._drive_serial') and f.endswith('.nbi')
                for f in os.listdir(out['cache_dir']))
+    from rmpc_controller.tools import compile_kernel
+    stamp = json.loads(open(os.path.join(out['cache_dir'], compile_kernel.STAMP)).read())
+    assert stamp == compile_kernel.environment()
+    assert compile_kernel.stale_cache(out['cache_dir'])[0] == []
     proc = subprocess.run(cmd + ['--serial-only'], capture_output=True, text=True,
                           timeout=900, cwd=tmp_path)
     assert proc.returncode == 0 and 'serial driver' in proc.stdout
     assert 'parallel' not in proc.stdout and 'elimination' not in proc.stdout
+
+
+def test_a_kernel_cache_of_other_versions_or_without_its_stamp_is_stale(tmp_path, monkeypatch):
+    """rmpc_compile removes a cache that numba would load although numpy & co. changed."""
+    import json
+
+    from rmpc_controller.tools import compile_kernel
+    here = {'python': '3.11.7', 'numpy': '1.26.4', 'scipy': '1.11.4', 'numba': '0.68.1',
+            'llvmlite': '0.50.0'}
+    monkeypatch.setattr(compile_kernel, 'environment', lambda: dict(here))
+    assert compile_kernel.stale_cache(None) == ([], None)
+    assert compile_kernel.stale_cache(str(tmp_path)) == ([], None)      # nothing cached
+    files = [tmp_path / 'numba_kernel._drive_serial-1.py311.nbi',
+             tmp_path / 'numba_kernel._drive_serial-1.py311.1.nbc']
+    for f in files:
+        f.write_bytes(b'x')
+    assert compile_kernel.stale_cache(str(tmp_path)) == (sorted(files), None)   # no stamp
+    stamp = tmp_path / compile_kernel.STAMP
+    stamp.write_text('not json')
+    assert compile_kernel.stale_cache(str(tmp_path))[0] == sorted(files)
+    stamp.write_text(json.dumps({**here, 'numpy': '2.4.6'}))
+    stale, old = compile_kernel.stale_cache(str(tmp_path))
+    assert stale == sorted(files) and old['numpy'] == '2.4.6'
+    stamp.write_text(json.dumps(here))
+    assert compile_kernel.stale_cache(str(tmp_path)) == ([], here)
