@@ -129,7 +129,7 @@ def test_a_robot_that_cannot_move_gets_the_random_walks_stationary_fraction():
 def test_the_optimal_policy_achieves_the_gain_on_the_chain_and_in_simulation():
     import scipy.sparse as sp
 
-    from rmpc_controller.core.chained import from_chained, pose_error, to_chained
+    from rmpc_controller.core.chained import pose_error, to_chained
     from rmpc_controller.core.kinematics import integrate_unicycle
     from rmpc_controller.tools.disturbance_bound import long_run_policy
 
@@ -163,19 +163,31 @@ def test_the_optimal_policy_achieves_the_gain_on_the_chain_and_in_simulation():
     inside = (np.hypot(e2, e1) <= 0.1 + 1e-12).ravel()
     assert float(pi[inside].sum()) == pytest.approx(pol.gain, abs=2e-3)
     # replayed in rmpc_sim's own plant and noise (continuous state, nearest node's command)
+    within = _replay(lambda chi: pol.command(chi[:, 1], chi[:, 2]), d,
+                     lambda chi: np.hypot(chi[:, 1], chi[:, 2]) <= 0.1)
+    assert within == pytest.approx(pol.gain, abs=0.03)
+
+
+def _replay(command, d, inside, k=500, ticks=250, skip=50):
+    """Fraction of ticks after ``skip`` with ``inside(chi)``, k robots from the goal.
+
+    rmpc_sim's plant and noise: the exact unicycle for one period of ``command(chi)``, then
+    |d| <= ``d`` on (x1, xi1, xi2), the heading wrapped.
+    """
+    from rmpc_controller.core.chained import from_chained, pose_error, to_chained, wrap_angle
+    from rmpc_controller.core.kinematics import integrate_unicycle
     rng = np.random.default_rng(7)
-    k, ticks = 500, 250
     pose = np.zeros((k, 3))
     within = []
     for t in range(ticks):
-        chi = to_chained(pose_error(pose, np.zeros(3)))
-        v, w = pol.command(chi[:, 1], chi[:, 2])
+        v, w = command(to_chained(pose_error(pose, np.zeros(3))))
         pose = integrate_unicycle(pose, v, w, 0.1)
-        chi = to_chained(pose_error(pose, np.zeros(3))) + rng.uniform(-d, d, (k, 3))
-        pose = from_chained(chi)
-        if t >= 50:
-            within.append(np.hypot(chi[:, 1], chi[:, 2]) <= 0.1)
-    assert np.mean(within) == pytest.approx(pol.gain, abs=0.03)
+        pose = from_chained(to_chained(pose_error(pose, np.zeros(3))) +
+                            rng.uniform(-d, d, (k, 3)))
+        pose[:, 2] = wrap_angle(pose[:, 2])
+        if t >= skip:
+            within.append(inside(to_chained(pose_error(pose, np.zeros(3)))))
+    return float(np.mean(within))
 
 
 def test_cli_long_run(capsys):
@@ -264,7 +276,7 @@ def test_a_pose_that_cannot_move_gets_the_random_walks_stationary_fraction():
 def test_the_optimal_pose_policy_achieves_the_gain_on_the_chain_and_in_simulation():
     import scipy.sparse as sp
 
-    from rmpc_controller.core.chained import from_chained, pose_error, to_chained, wrap_angle
+    from rmpc_controller.core.chained import from_chained, pose_error, to_chained
     from rmpc_controller.core.kinematics import integrate_unicycle
     from rmpc_controller.tools.disturbance_bound import long_run_pose_policy
 
@@ -304,23 +316,12 @@ def test_the_optimal_pose_policy_achieves_the_gain_on_the_chain_and_in_simulatio
     inside = ((np.hypot(e2, e1) <= 0.1 + 1e-12) & (np.abs(th) <= 0.1 + 1e-12))
     assert float(pi[inside].sum()) == pytest.approx(pol.gain, abs=2e-3)
     # replayed in rmpc_sim's own plant and noise (continuous state, nearest node's command)
-    rng = np.random.default_rng(7)
-    k, ticks = 500, 250
-    pose = np.zeros((k, 3))
-    within = []
-    for t in range(ticks):
-        chi = to_chained(pose_error(pose, np.zeros(3)))
-        v, w = pol.command(chi[:, 0], chi[:, 1], chi[:, 2])
-        pose = integrate_unicycle(pose, v, w, 0.1)
-        pose = from_chained(to_chained(pose_error(pose, np.zeros(3))) +
-                            rng.uniform(-d, d, (k, 3)))
-        pose[:, 2] = wrap_angle(pose[:, 2])
-        chi = to_chained(pose_error(pose, np.zeros(3)))
-        if t >= 50:
-            within.append((np.hypot(chi[:, 1], chi[:, 2]) <= 0.1) & (np.abs(chi[:, 0]) <= 0.1))
+    within = _replay(lambda chi: pol.command(chi[:, 0], chi[:, 1], chi[:, 2]), d,
+                     lambda chi: (np.hypot(chi[:, 1], chi[:, 2]) <= 0.1) &
+                     (np.abs(chi[:, 0]) <= 0.1))
     # sampling error about 0.01; this coarse grid's model is pessimistic by about 0.03
     # (the interpolation adds diffusion: 0.475 here, 0.507 on a 1 cm grid)
-    assert np.mean(within) == pytest.approx(pol.gain, abs=0.04)
+    assert within == pytest.approx(pol.gain, abs=0.04)
 
 
 def test_cli_long_run_pose(capsys):
