@@ -6,14 +6,17 @@ stack, from its bag), the benchmark and the tests:
 - the **settle time** is the first time after which the pose error stays inside a box
   (:data:`SETTLE_BOX`: the controller's goal tolerances), None if the run ends outside it;
 - the **hold fractions** are the fractions of the last half of the ticks spent within
-  :data:`HOLD_BOX` (position only, and position and heading).
+  :data:`HOLD_BOX` (position only, and position and heading);
+- the **position arrival** is the first time the position is within the settle box's radius,
+  with the |heading error| then: what is left of the settle time after it is the final turn.
 """
 
 from __future__ import annotations
 
 import numpy as np
 
-__all__ = ['HOLD_BOX', 'SETTLE_BOX', 'hold_fractions', 'settle_time', 'settle_times']
+__all__ = ['HOLD_BOX', 'SETTLE_BOX', 'hold_fractions', 'position_arrivals', 'settle_time',
+           'settle_times']
 
 #: (position [m], heading [rad]) box of the settle time: rmpc_node's default goal tolerances
 SETTLE_BOX = (0.05, 0.05)
@@ -36,6 +39,21 @@ def settle_times(t: np.ndarray, dist: np.ndarray, yaw: np.ndarray,
             continue
         outside = np.flatnonzero(~inside[:, i])
         out.append(float(t[0] if outside.size == 0 else t[outside[-1] + 1]))
+    return out
+
+
+def position_arrivals(t: np.ndarray, dist: np.ndarray, yaw: np.ndarray,
+                      radius: float = SETTLE_BOX[0]) -> list[tuple[float, float] | None]:
+    """First time each run is within ``radius`` of the goal, and its |heading error| then.
+
+    ``t`` (N,), ``dist`` and ``yaw`` (N, K) as in :func:`settle_times`; None for a run that
+    never gets there.
+    """
+    near = dist <= radius
+    out: list[tuple[float, float] | None] = []
+    for i in range(near.shape[1]):
+        hits = np.flatnonzero(near[:, i])
+        out.append(None if hits.size == 0 else (float(t[hits[0]]), float(yaw[hits[0], i])))
     return out
 
 

@@ -22,7 +22,7 @@ from rmpc_controller.core.baseline import polar_law
 from rmpc_controller.core.chained import from_chained, pose_error, to_chained, wrap_angle
 from rmpc_controller.core.config import ConfigError, ControllerConfig, paper_config
 from rmpc_controller.core.kinematics import integrate_unicycle, saturate_curvature
-from rmpc_controller.core.metrics import hold_fractions, settle_times
+from rmpc_controller.core.metrics import hold_fractions, position_arrivals, settle_times
 from rmpc_controller.core.rmpc import PLAN_TOL, RMPC
 from rmpc_controller.core.robot import RobotConfig, VelocityLimits
 from rmpc_controller.tools import scenarios as scen
@@ -148,6 +148,7 @@ def simulate(config: ControllerConfig, starts: np.ndarray, *, duration: float = 
     omega_applied = np.array([a[1] for a in applied]).reshape(-1, k)
     return {'poses': poses, 'records': records, 'v_applied': v_applied,
             'omega_applied': omega_applied, 'settle': settle, 'dist': dist[-1],
+            'arrival': position_arrivals(times, dist, yaw),
             'yaw': yaw[-1], 'stats': stats,
             'qp_solves': 2 * ticks * k if ctrl is not None else 0,
             'tick_time': tt, 'times': times, 'hold': hold_fractions(dist, yaw),
@@ -204,7 +205,23 @@ def summary_many(res: dict[str, Any]) -> dict[str, Any]:
         'fallbacks': int(st['fallbacks'].sum()),
         'batched_tick_time_ms_median': float(np.median(res['tick_time']) * 1e3),
         **res['hold'],
+        **arrival_stats(res['settle'], res['arrival']),
     }
+
+
+def arrival_stats(settle: list[float | None],
+                  arrival: list[tuple[float, float] | None]) -> dict[str, Any]:
+    """Where the settle time goes (median, p90, max over the runs that got there).
+
+    ``position_time_s``: the first time within the settle box's radius
+    (:func:`~rmpc_controller.core.metrics.position_arrivals`); ``heading_error_at_position_rad``:
+    the |heading error| then; ``after_position_s``: the settle time after it (the final turn).
+    """
+    got = [a for a in arrival if a is not None]
+    after = [s - a[0] for s, a in zip(settle, arrival) if s is not None and a is not None]
+    return {'position_time_s': _stats([a[0] for a in got]),
+            'heading_error_at_position_rad': _stats([a[1] for a in got]),
+            'after_position_s': _stats(after)}
 
 
 def plot(res: dict[str, Any], path: str, title: str) -> None:
@@ -475,7 +492,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         'duration_s': a.duration})
     if a.random_starts is not None:
         out['xy_max'] = run.xy_max
-        out.update(time_optimal(run, res['settle'], a.per_run))
+        out.update(time_optimal(run, res['settle'], a.per_run, res['arrival']))
     if a.plot and not many:
         how = (f'λ={exc["lambda"]}, α={exc["alpha"]}' if exc else
                f'excitation {cfg.excitation}')
@@ -492,12 +509,14 @@ def _stats(values: list[float]) -> dict[str, float] | None:
             'max': float(np.max(values))}
 
 
-def time_optimal(run: Setup, settle: list[float | None], per_run: str | None) -> dict[str, Any]:
+def time_optimal(run: Setup, settle: list[float | None], per_run: str | None,
+                 arrival: list[tuple[float, float] | None] | None = None) -> dict[str, Any]:
     """Return the minimum times of the starts (``tools/time_optimal.py``) and the ratios.
 
     ``time_optimal_s`` and ``settle_over_time_optimal`` (over the settled starts): median, p90
     and max; None without OMPL (the bench extra), with a note. ``per_run``: a file for every
-    start's settle time, minimum time and ratio.
+    start's settle time, minimum time and ratio, and (given ``arrival``) its position arrival
+    (``position_time_s``, ``heading_error_at_position_rad``).
     """
     from rmpc_controller.tools.time_optimal import TimeOptimal
     try:
@@ -508,9 +527,12 @@ def time_optimal(run: Setup, settle: list[float | None], per_run: str | None) ->
     best = [yardstick.set_time(s) for s in run.starts]
     ratios = [t / b for t, b in zip(settle, best) if t is not None and b > 0]
     if per_run:
+        arrival = arrival if arrival is not None else [None] * len(best)
         rows = [{'start': [float(x) for x in s], 'settle_time_s': t, 'time_optimal_s': b,
-                 'settle_over_time_optimal': None if t is None or b <= 0 else t / b}
-                for s, t, b in zip(run.starts, settle, best)]
+                 'settle_over_time_optimal': None if t is None or b <= 0 else t / b,
+                 'position_time_s': None if a is None else a[0],
+                 'heading_error_at_position_rad': None if a is None else a[1]}
+                for s, t, b, a in zip(run.starts, settle, best, arrival)]
         Path(per_run).write_text(json.dumps(rows, indent=1) + '\n')
     return {'time_optimal_s': _stats(best), 'settle_over_time_optimal': _stats(ratios)}
 

@@ -132,6 +132,13 @@ def test_cli_random_starts_are_measured_against_the_minimum_time(tmp_path, capsy
             r['settle_time_s'] / r['time_optimal_s'])
     ratios = sorted(r['settle_over_time_optimal'] for r in rows)
     assert out['settle_over_time_optimal']['median'] == pytest.approx(ratios[1])
+    # the position arrives first; what is left of the settle time is the final turn
+    for r in rows:
+        assert r['position_time_s'] <= r['settle_time_s']
+        assert 0.0 <= r['heading_error_at_position_rad'] <= np.pi
+    after = sorted(r['settle_time_s'] - r['position_time_s'] for r in rows)
+    assert out['after_position_s']['median'] == pytest.approx(after[1])
+    assert out['position_time_s']['max'] == pytest.approx(max(r['position_time_s'] for r in rows))
     assert out['time_optimal_s']['max'] == pytest.approx(max(r['time_optimal_s'] for r in rows))
 
 
@@ -275,6 +282,18 @@ def test_hold_fractions_from_the_poses():
     settled = [s for s in res['settle'] if s is not None]
     want = np.percentile(settled, 90) if settled else None
     assert out['settle_time_s_p90'] == pytest.approx(want)
+
+
+def test_the_position_arrival_is_the_first_sample_within_the_radius():
+    t = np.array([0.0, 0.1, 0.2, 0.3])
+    dist = np.array([[0.3, 0.3, 0.3], [0.05, 0.2, 0.3], [0.2, 0.04, 0.3], [0.01, 0.01, 0.3]])
+    yaw = np.array([[1.0, 1.0, 1.0], [0.7, 0.6, 1.0], [0.2, 0.4, 1.0], [0.0, 0.0, 1.0]])
+    assert metrics.position_arrivals(t, dist, yaw) == [(0.1, 0.7), (0.2, 0.4), None]
+    got = sim_cli.arrival_stats([0.3, 0.3, None], metrics.position_arrivals(t, dist, yaw))
+    assert got['position_time_s'] == {'median': pytest.approx(0.15), 'p90': pytest.approx(0.19),
+                                      'max': pytest.approx(0.2)}
+    assert got['after_position_s']['max'] == pytest.approx(0.2)
+    assert got['heading_error_at_position_rad']['max'] == pytest.approx(0.7)
 
 
 def test_hold_fractions_pool_the_last_half_of_the_ticks():
