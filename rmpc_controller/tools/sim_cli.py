@@ -339,8 +339,9 @@ def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
     p.add_argument('--plot', metavar='FILE.png')
     p.add_argument('--json', action='store_true', help='print one JSON object')
     p.add_argument('--per-run', metavar='FILE.json',
-                   help='with --random-starts: write every start, its settle time and its '
-                        'minimum time (time_optimal_s) to FILE.json')
+                   help='with --random-starts: write every start, its settle time, its '
+                        'minimum time (time_optimal_s) and its position arrival '
+                        '(position_time_s, heading_error_at_position_rad) to FILE.json')
     a = p.parse_args(argv)
     if not math.isfinite(a.duration) or a.duration <= 0 or a.duration > 3600:
         p.error(f'--duration (={a.duration}) must be in (0, 3600] s')
@@ -510,13 +511,14 @@ def _stats(values: list[float]) -> dict[str, float] | None:
 
 
 def time_optimal(run: Setup, settle: list[float | None], per_run: str | None,
-                 arrival: list[tuple[float, float] | None] | None = None) -> dict[str, Any]:
+                 arrival: list[tuple[float, float] | None]) -> dict[str, Any]:
     """Return the minimum times of the starts (``tools/time_optimal.py``) and the ratios.
 
     ``time_optimal_s`` and ``settle_over_time_optimal`` (over the settled starts): median, p90
     and max; None without OMPL (the bench extra), with a note. ``per_run``: a file for every
-    start's settle time, minimum time and ratio, and (given ``arrival``) its position arrival
-    (``position_time_s``, ``heading_error_at_position_rad``).
+    start's settle time, minimum time and ratio, and its position arrival (``arrival``, of
+    :func:`~rmpc_controller.core.metrics.position_arrivals`: ``position_time_s``,
+    ``heading_error_at_position_rad``).
     """
     from rmpc_controller.tools.time_optimal import TimeOptimal
     try:
@@ -527,7 +529,6 @@ def time_optimal(run: Setup, settle: list[float | None], per_run: str | None,
     best = [yardstick.set_time(s) for s in run.starts]
     ratios = [t / b for t, b in zip(settle, best) if t is not None and b > 0]
     if per_run:
-        arrival = arrival if arrival is not None else [None] * len(best)
         rows = [{'start': [float(x) for x in s], 'settle_time_s': t, 'time_optimal_s': b,
                  'settle_over_time_optimal': None if t is None or b <= 0 else t / b,
                  'position_time_s': None if a is None else a[0],
