@@ -39,6 +39,14 @@ class ControllerConfig(VelocityLimits):
                          'excitation_* / heading_mode / scaling / rearm_* parameters below',
                          choices=('error', 'clock'))
     # error-driven excitation (excitation='error')
+    reference: str = _f('line_of_sight', "error: 'shortest_path': both subsystems track the "
+                        'minimum-time path to the goal (Reeds-Shepp, radius v_max / omega_max, '
+                        "at v_max), re-planned every tick; 'line_of_sight': the heading "
+                        'tracks the line of sight to the goal (the los_*, reverse_* and '
+                        'backoff_* parameters)', choices=('shortest_path', 'line_of_sight'))
+    path_hysteresis: float = _f(0.05, 'shortest_path: a path of another word is taken once it '
+                                'is shorter than the current word by this [m]', lo=0.0,
+                                hi=10.0)
     los_rate_fraction: float = _f(0.5, 'error: |v| <= this x omega_max x rho^2 / |xi1|, so the '
                                   'line of sight turns at most this fraction of the fastest '
                                   'turn (not while the robot faces the goal within '
@@ -51,6 +59,8 @@ class ControllerConfig(VelocityLimits):
                              'reference [m]', lo=0.0, hi=10.0, lo_open=True)
     align_exit_radius: float = _f(0.04, 'error: ... until the robot is farther than this [m] '
                                   '(>= align_radius)', lo=0.0, hi=10.0, lo_open=True)
+    align_lateral: float = _f(0.03, 'shortest_path: ... and only with the goal within this of '
+                              'the goal axis (|y|) [m]', lo=0.0, hi=10.0)
     backoff_distance: float = _f(0.45, 'error: a robot with the goal off its axis and nearer '
                                  'than this along it backs away to it while turning [m]; '
                                  '0 = off', lo=0.0, hi=10.0)

@@ -39,6 +39,7 @@ import math
 
 import numpy as np
 
+from . import reeds_shepp
 from .chained import wrap_finite
 from .config import ControllerConfig
 
@@ -119,3 +120,91 @@ class LineOfSight:
         # direction +1: the goal is ahead, xi2 < 0; backing away makes xi2 more negative
         return ErrorReference(theta_r=theta_r, rate=rate, v_limit=v_limit, xi2_ref=xi2_ref,
                               aligning=self.aligning.copy(), direction=self.direction.copy())
+
+
+@dataclass(frozen=True)
+class PathReference:
+    """One tick's references along the shortest path to the goal (shape (B, ...)).
+
+    Attributes
+    ----------
+    theta : heading along the path at steps 0..N [rad] (goal frame, not wrapped; step 0 is
+        the robot's own heading, or 0 when aligning).
+    rate : average turn rate of the path over each step 0..N-1 [rad/s], the excitation.
+    xy : position along the path at steps 1..N (B, N, 2) [m] (goal frame).
+    length : the path's length [m] (0 when aligning).
+    word : index of the path's word (:mod:`.reeds_shepp`; -1 when aligning).
+    aligning : the goal itself is the reference (the robot is at the goal).
+    """
+
+    theta: np.ndarray
+    rate: np.ndarray
+    xy: np.ndarray
+    length: np.ndarray
+    word: np.ndarray
+    aligning: np.ndarray
+
+
+class ShortestPath:
+    """Reference of both subsystems: the time-optimal path to the goal, re-planned each tick.
+
+    The path is the Reeds-Shepp path of turning radius v_max / omega_max (:mod:`.reeds_shepp`),
+    driven at v_max: full-speed arcs, straight lines and cusps, the minimum-time manoeuvre of
+    the velocity box. Subsystem 1 tracks its heading (its turn rate is the excitation of u1),
+    subsystem 2 its position. A path of another word is taken only once it is shorter than
+    the current word's path by ``path_hysteresis``, so that two near-equal paths do not
+    alternate from tick to tick. Within ``align_radius`` of the goal (until the robot leaves
+    ``align_exit_radius``) the goal itself is the reference: the robot turns on the spot, the
+    fastest way to the goal's tolerance set from there.
+    """
+
+    def __init__(self, config: ControllerConfig, batch: int) -> None:
+        self.config = config
+        self.batch = int(batch)
+        self.radius = config.v_max / config.omega_max
+        self.steps = max(config.n1, config.n2)
+        self.reset()
+
+    def reset(self) -> None:
+        """Forget the word and the aligning phase (a new goal)."""
+        self.word = np.full(self.batch, -1)
+        self.aligning = np.zeros(self.batch, bool)
+
+    def update(self, pose_error: np.ndarray) -> PathReference:
+        """Plan the path from ``pose_error`` (B, 3; the pose in the goal frame) to the goal."""
+        cfg, b, rad = self.config, self.batch, self.radius
+        x, y, th = pose_error[:, 0], pose_error[:, 1], pose_error[:, 2]
+        rho2 = x * x + y * y
+        # a turn on the spot, then the move along the goal's axis, leave |y| as it is
+        self.aligning = np.where(self.aligning, rho2 < cfg.align_exit_radius ** 2,
+                                 (rho2 < cfg.align_radius ** 2) &
+                                 (np.abs(y) <= cfg.align_lateral))
+        c, s = np.cos(th), np.sin(th)
+        # the goal in the robot's frame, in units of the radius
+        gx, gy = (-c * x - s * y) / rad, (s * x - c * y) / rad
+        letters, parts, length = reeds_shepp.candidates(gx, gy, -th)
+        idx = np.arange(b)
+        best = np.argmin(length, axis=0)
+        keep = (self.word >= 0) & (length[np.maximum(self.word, 0), idx] <=
+                                   length[best, idx] + cfg.path_hysteresis / rad)
+        word = np.where(keep, self.word, best)
+        self.word = np.where(self.aligning, -1, word)
+        arc = cfg.omega_max * cfg.period * np.arange(1, self.steps + 1)   # [radius]
+        local = reeds_shepp.sample(letters[word], parts[word, :, idx], arc)   # (B, N, 3)
+        px = x[:, None] + rad * (c[:, None] * local[..., 0] - s[:, None] * local[..., 1])
+        py = y[:, None] + rad * (s[:, None] * local[..., 0] + c[:, None] * local[..., 1])
+        theta = np.concatenate([th[:, None], th[:, None] + local[..., 2]], axis=1)
+        al = self.aligning[:, None]
+        # aligning: a turn on the spot at omega_max to the goal heading
+        wth = wrap_finite(th)
+        spin = np.sign(wth)[:, None] * np.maximum(
+            np.abs(wth)[:, None] - cfg.omega_max * cfg.period * np.arange(self.steps + 1), 0.0)
+        theta = np.where(al, spin, theta)
+        # ... holding the position while it turns, then along its axis to the goal
+        held = np.where((spin[:, 1:] != 0.0)[..., None], np.stack([x, y], axis=-1)[:, None],
+                        0.0)
+        xy = np.where(al[..., None], held, np.stack([px, py], axis=-1))
+        rate = np.diff(theta, axis=1) / cfg.period
+        return PathReference(theta=theta, rate=rate, xy=xy,
+                             length=np.where(self.aligning, 0.0, rad * length[word, idx]),
+                             word=self.word.copy(), aligning=self.aligning.copy())

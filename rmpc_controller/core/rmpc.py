@@ -29,7 +29,7 @@ from .config import ControllerConfig
 from .prediction import hold_matrix, predict_subsystem1, predict_subsystem2
 from .qp import QPData, build_qp
 from .record import SubsystemSolution, TickRecord
-from .reference import LineOfSight
+from .reference import LineOfSight, ShortestPath
 from .solver import PdnnOptions, backend_in_use, solve_qp_osqp, trusted_solver
 
 PLAN_TOL = 1e-6
@@ -45,6 +45,8 @@ class _TickReference(NamedTuple):
     u_off1: np.ndarray        # (B, nu1) u1's known term in QP 1
     v_bound: Any              # bound of |v| in QP 2's velocity rows (scalar or (B, 1))
     x_ref: np.ndarray | None  # (B, 2 n2) reference of xi in QP 2 (None: the origin)
+    path_xy: np.ndarray | None = None   # (B, n2, 2) position reference, goal frame [m]
+    heading: np.ndarray | None = None   # (B,) heading theta of the tick [rad]
 
 
 class RMPC:
@@ -66,6 +68,7 @@ class RMPC:
         self._pdnn: tuple | None = None     # (options, solvers), made at the first PDNN solve
         self._backend: str | None = None    # PDNN backend, chosen at the first PDNN solve
         self.los = LineOfSight(config, self.batch)   # error-driven references
+        self.path = ShortestPath(config, self.batch)
         self.reset()
 
     # ------------------------------------------------------------------ state
@@ -87,6 +90,7 @@ class RMPC:
         self.v = np.zeros(b)          # v of the previous tick
         self.omega = np.zeros(b)      # u1 = omega of the previous tick
         self.los.reset()
+        self.path.reset()
         self._warm1: np.ndarray | None = None
         self._warm2: np.ndarray | None = None
         self._plan1: np.ndarray | None = None
@@ -180,6 +184,15 @@ class RMPC:
         """Return the tick's references and excitation, error-driven or by the clock."""
         cfg, bsz = self.config, self.batch
         n1, nu1, n2, tp = cfg.n1, cfg.nu1, cfg.n2, cfg.period
+        if cfg.excitation == 'error' and cfg.reference == 'shortest_path':
+            self._track_prediction(xi)
+            path = self.path.update(err)
+            exc = path.rate                                     # (B, max(n1, n2))
+            self.u1_star = self.omega - exc[:, 0]
+            x1 = wrap_finite(theta - path.theta[:, 0])
+            ref_pred = (theta - x1)[:, None] + (path.theta[:, 1:n1 + 1] - path.theta[:, :1])
+            return _TickReference(np.full(bsz, t), x1, exc, ref_pred, exc[:, :nu1], cfg.v_max,
+                                  None, path.xy[:, :n2], theta)
         if cfg.excitation == 'error':
             self._track_prediction(xi)
             tau = np.full(bsz, t)
@@ -234,12 +247,21 @@ class RMPC:
             w[:, 0::2] = cfg.q_xi1 / rho ** 2
         else:
             w[:, 0::2] = cfg.q_xi1
+        x_ref = ref.x_ref
+        if ref.path_xy is not None:
+            # the path's positions in the chained coordinates of the heading QP 1 plans
+            th = ref.heading[:, None] + np.cumsum(tp * u1_seq, axis=1)       # (B, n2)
+            px, py = ref.path_xy[..., 0], ref.path_xy[..., 1]
+            c, s = np.cos(th), np.sin(th)
+            x_ref = np.empty((bsz, 2 * n2))
+            x_ref[:, 0::2] = px * s - py * c
+            x_ref[:, 1::2] = px * c + py * s
         rows = rhs = None
         if cfg.velocity_constraint:
             rows, rhs = velocity_rows(p2, xi[:, 0], self.u2, u1_seq, nu2, ref.v_bound)
         xlim = np.full((bsz, 2 * n2), cfg.xi_max)
         qp2 = build_qp(p2, w, cfg.r_u2, self.u2, np.zeros((bsz, nu2)), cfg.u2_max,
-                       cfg.du2_max, -xlim, xlim, cfg.robust, cfg.d2_max, rows, rhs, ref.x_ref)
+                       cfg.du2_max, -xlim, xlim, cfg.robust, cfg.d2_max, rows, rhs, x_ref)
         return p2, self._solve(qp2, self._warm2, self._plan2, 2)
 
     def _clock_heading(self, theta: np.ndarray, tau: np.ndarray,
