@@ -67,17 +67,19 @@
     # SCHED_FIFO priority of the MPC tick; 0: the normal scheduler (at FIFO, rmpc_node's exit
     # on SIGTERM hung once in Fast DDS's shutdown on the test machine)
     thread_priority: 0
-    # error-driven excitation: line-of-sight heading reference (docs/design.md, Differences 9)
+    # error-driven excitation: both subsystems track the minimum-time (Reeds-Shepp) path to
+    # the goal, re-planned every tick; near the goal a turn on the spot, then along the axis
+    # (docs/design.md, Differences 9)
     excitation: error
-    reference: line_of_sight
+    reference: shortest_path
+    path_hysteresis: 0.05
+    align_radius: 0.1
+    align_exit_radius: 0.2
+    align_lateral: 0.045
+    # reference: line_of_sight (the heading tracks the line of sight; with align_radius 0.02,
+    # align_exit_radius 0.04, q_x1 0.1) and its parameters
     los_rate_fraction: 0.5
     reverse_hysteresis: 0.3
-    align_radius: 0.02
-    align_exit_radius: 0.04
-    # reference: shortest_path (the Reeds-Shepp path, re-planned every tick; not yet the
-    # default: docs/results.md, "The shortest-path reference") uses these and align_lateral
-    path_hysteresis: 0.05
-    align_lateral: 0.045
     backoff_distance: 0.45
     backoff_lateral: 0.12
     backoff_angle: 0.4
@@ -97,7 +99,7 @@
     nu1: 5
     n2: 15
     nu2: 8
-    q_x1: 0.1
+    q_x1: 1.0
     r_u1: 0.1
     q_xi1: 0.1
     q_xi2: 1.0                    # the paper's Q = R = 0.1: --set q_xi2=0.1 --set r_u2=0.1

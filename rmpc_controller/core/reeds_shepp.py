@@ -1,4 +1,4 @@
-"""Shortest paths of the Reeds-Shepp car, batched over robots (numpy only).
+"""Shortest paths of the Reeds-Shepp car, for a batch of robots, in one compiled call.
 
 A car that drives at unit speed forward or backward and turns on circles of radius 1 reaches
 a pose fastest along one of a finite set of *words* (Reeds & Shepp 1990): at most five
@@ -11,175 +11,249 @@ The words come from eight closed-form families of the paper (its formulas 8.1-8.
 images under the *time flip* (x, y, phi) -> (-x, y, -phi), which reverses the direction of
 every segment, the *reflection* (x, y, phi) -> (x, -y, -phi), which swaps L and R, and, for
 the families that are not their own reverse, the *backward* word, the family read from the
-goal to the start. :func:`candidates` evaluates all 44 candidates at once for a batch of
-poses; :func:`sample` walks a chosen path. Lengths are in units of the radius and signed: a
-negative segment is driven backward. ``tests/core/test_reeds_shepp.py`` checks the lengths
-against OMPL's ``ReedsSheppStateSpace`` and that every path ends at its goal.
+goal to the start: 44 candidates. Lengths are in units of the radius and signed: a negative
+segment is driven backward. ``test/core/test_reeds_shepp.py`` checks the lengths against
+OMPL's ``ReedsSheppStateSpace`` and that every path ends at its goal.
+
+The code is scalar (``math``) and runs compiled by numba when it is installed (``cache=True``,
+beside the PDNN's kernel in what ``rmpc_compile`` prepares), else as plain Python: one call
+per tick either way, so the controller's thread never gives up the interpreter in the middle
+of a plan (a planner of a few hundred small numpy operations did, 30-fold slowing the tick of
+the stack in one process).
 """
 
 from __future__ import annotations
 
-import functools
 import math
 
 import numpy as np
 
-__all__ = ['N_CANDIDATES', 'candidates', 'sample', 'shortest']
+try:
+    from numba import njit as _njit
 
+    def _compiled(f):
+        return _njit(cache=True, nogil=True, error_model='numpy')(f)
+except ImportError:          # the planner then runs as plain Python
+    def _compiled(f):
+        return f
+
+__all__ = ['N_CANDIDATES', 'cache_dir', 'candidates', 'compile_planner', 'plan', 'sample']
+
+_PI = math.pi
 _HALF_PI = 0.5 * math.pi
-_ZERO = 10.0 * np.finfo(float).eps
-#: curvature of a segment letter: L +1, S 0, R -1
-L, S, R = 1, 0, -1
+_ZERO = 10.0 * 2.220446049250313e-16
+_NONE = (False, 0.0, 0.0, 0.0)
 
 
-def _wrap(a: np.ndarray) -> np.ndarray:
-    """Angle(s) to (-pi, pi]."""
-    w = np.pi - np.mod(np.pi - a, 2.0 * np.pi)
-    return np.where(w <= -np.pi, w + 2.0 * np.pi, w)
+@_compiled
+def _wrap(a):
+    """Angle to (-pi, pi]."""
+    w = _PI - (_PI - a) % (2.0 * _PI)
+    return w + 2.0 * _PI if w <= -_PI else w
 
 
+@_compiled
 def _tau_omega(u, v, xi, eta, phi):
     """First and last arc of the four-arc families (the paper's tau and omega)."""
     delta = _wrap(u - v)
-    a = np.sin(u) - np.sin(delta)
-    b = np.cos(u) - np.cos(delta) - 1.0
-    t1 = np.arctan2(eta * a - xi * b, xi * a + eta * b)
-    t2 = 2.0 * (np.cos(delta) - np.cos(v) - np.cos(u)) + 3.0
-    tau = _wrap(np.where(t2 < 0.0, t1 + np.pi, t1))
+    a = math.sin(u) - math.sin(delta)
+    b = math.cos(u) - math.cos(delta) - 1.0
+    t1 = math.atan2(eta * a - xi * b, xi * a + eta * b)
+    t2 = 2.0 * (math.cos(delta) - math.cos(v) - math.cos(u)) + 3.0
+    tau = _wrap(t1 + _PI) if t2 < 0.0 else _wrap(t1)
     return tau, _wrap(tau - u + v - phi)
 
 
-# Each family: (x, y, phi) arrays -> (valid, t, u, v); the parts of the word are the pattern
-# of _FAMILIES below. Invalid entries may hold anything (NaN included).
-
-def _lsl(x, y, phi):                     # 8.1: L+ S+ L+
-    u = np.hypot(x - np.sin(phi), y - 1.0 + np.cos(phi))
-    t = np.arctan2(y - 1.0 + np.cos(phi), x - np.sin(phi))
-    v = _wrap(phi - t)
-    return (t >= -_ZERO) & (v >= -_ZERO), t, u, v
-
-
-def _lsr(x, y, phi):                     # 8.2: L+ S+ R+
-    xi, eta = x + np.sin(phi), y - 1.0 - np.cos(phi)
-    u1 = xi * xi + eta * eta
-    ok = u1 >= 4.0
-    u = np.sqrt(np.where(ok, u1 - 4.0, 0.0))
-    t = _wrap(np.arctan2(eta, xi) + np.arctan2(2.0, u))
+@_compiled
+def _family(f, x, y, phi):
+    """Family ``f`` (0..7, as _LETTERS) at goal (x, y, phi): (exists, t, u, v)."""
+    if f == 0:                                   # 8.1: L+ S+ L+
+        xi, eta = x - math.sin(phi), y - 1.0 + math.cos(phi)
+        u, t = math.hypot(xi, eta), math.atan2(eta, xi)
+        v = _wrap(phi - t)
+        return t >= -_ZERO and v >= -_ZERO, t, u, v
+    if f == 1:                                   # 8.2: L+ S+ R+
+        xi, eta = x + math.sin(phi), y - 1.0 - math.cos(phi)
+        u1 = xi * xi + eta * eta
+        if u1 < 4.0:
+            return _NONE
+        u = math.sqrt(u1 - 4.0)
+        t = _wrap(math.atan2(eta, xi) + math.atan2(2.0, u))
+        v = _wrap(t - phi)
+        return t >= -_ZERO and v >= -_ZERO, t, u, v
+    if f == 2:                                   # 8.3: L+ R- L (a typo in the paper)
+        xi, eta = x - math.sin(phi), y - 1.0 + math.cos(phi)
+        rho = math.hypot(xi, eta)
+        if rho > 4.0:
+            return _NONE
+        u = -2.0 * math.asin(0.25 * rho)
+        t = _wrap(math.atan2(eta, xi) + 0.5 * u + _PI)
+        v = _wrap(phi - t + u)
+        return t >= -_ZERO and u <= _ZERO, t, u, v
+    if f == 3 or f == 4:
+        xi, eta = x + math.sin(phi), y - 1.0 - math.cos(phi)
+        if f == 3:                               # 8.7: L+ R+ L- R- (parts t, u, -u, v)
+            rho = 0.25 * (2.0 + math.hypot(xi, eta))
+            if rho > 1.0:
+                return _NONE
+            u = math.acos(rho)
+            t, v = _tau_omega(u, -u, xi, eta, phi)
+            return t >= -_ZERO and v <= _ZERO, t, u, v
+        rho = (20.0 - xi * xi - eta * eta) / 16.0    # 8.8: L+ R- L- R+ (parts t, u, u, v)
+        if rho < 0.0 or rho > 1.0:
+            return _NONE
+        u = -math.acos(rho)
+        if u < -_HALF_PI:
+            return _NONE
+        t, v = _tau_omega(u, u, xi, eta, phi)
+        return t >= -_ZERO and v >= -_ZERO, t, u, v
+    if f == 5:                                   # 8.9: L+ R-(pi/2) S- L- (t, -pi/2, u, v)
+        xi, eta = x - math.sin(phi), y - 1.0 + math.cos(phi)
+        rho = math.hypot(xi, eta)
+        if rho < 2.0:
+            return _NONE
+        r = math.sqrt(rho * rho - 4.0)
+        u = 2.0 - r
+        t = _wrap(math.atan2(eta, xi) + math.atan2(r, -2.0))
+        v = _wrap(phi - _HALF_PI - t)
+        return t >= -_ZERO and u <= _ZERO and v <= _ZERO, t, u, v
+    xi, eta = x + math.sin(phi), y - 1.0 - math.cos(phi)
+    rho = math.hypot(xi, eta)
+    if rho < 2.0:
+        return _NONE
+    if f == 6:                                   # 8.10: L+ R-(pi/2) S- R- (t, -pi/2, u, v)
+        t = math.atan2(xi, -eta)
+        u = 2.0 - rho
+        v = _wrap(t + _HALF_PI - phi)
+        return t >= -_ZERO and u <= _ZERO and v <= _ZERO, t, u, v
+    u = 4.0 - math.sqrt(rho * rho - 4.0)         # 8.11: L+ R-(pi/2) S- L-(pi/2) R+
+    if u > _ZERO:
+        return _NONE
+    t = _wrap(math.atan2((4.0 - u) * xi - 2.0 * eta, -2.0 * xi + (u - 4.0) * eta))
     v = _wrap(t - phi)
-    return ok & (t >= -_ZERO) & (v >= -_ZERO), t, u, v
+    return t >= -_ZERO and v >= -_ZERO, t, u, v
 
 
-def _lrl(x, y, phi):                     # 8.3: L+ R- L (the paper has a typo here)
-    xi, eta = x - np.sin(phi), y - 1.0 + np.cos(phi)
-    rho = np.hypot(xi, eta)
-    ok = rho <= 4.0
-    u = -2.0 * np.arcsin(np.minimum(0.25 * rho, 1.0))
-    t = _wrap(np.arctan2(eta, xi) + 0.5 * u + np.pi)
-    v = _wrap(phi - t + u)
-    return ok & (t >= -_ZERO) & (u <= _ZERO), t, u, v
+#: per family: its letters (+1 L, 0 S, -1 R), its parts (0 t, 1 u, 2 v, 3 -u, 4 -pi/2), its
+#: number of segments, whether it has a backward word
+_LETTERS = ((1, 0, 1, 0, 0), (1, 0, -1, 0, 0), (1, -1, 1, 0, 0), (1, -1, 1, -1, 0),
+            (1, -1, 1, -1, 0), (1, -1, 0, 1, 0), (1, -1, 0, -1, 0), (1, -1, 0, 1, -1))
+_PARTS = ((0, 1, 2, 0, 0), (0, 1, 2, 0, 0), (0, 1, 2, 0, 0), (0, 1, 3, 2, 0),
+          (0, 1, 1, 2, 0), (0, 4, 1, 2, 0), (0, 4, 1, 2, 0), (0, 4, 1, 4, 2))
+_SIZES = (3, 3, 3, 4, 4, 4, 4, 5)
+_BACKWARD = (False, False, True, False, False, True, True, False)
+#: the four images: signs of (x, y, phi) in the input, time flip, reflection
+_IMAGES = ((1.0, 1.0, 1.0, False, False), (-1.0, 1.0, -1.0, True, False),
+           (1.0, -1.0, -1.0, False, True), (-1.0, -1.0, 1.0, True, True))
 
 
-def _lrlr_a(x, y, phi):                  # 8.7: L+ R+ L- R- (parts t, u, -u, v)
-    xi, eta = x + np.sin(phi), y - 1.0 - np.cos(phi)
-    rho = 0.25 * (2.0 + np.hypot(xi, eta))
-    ok = rho <= 1.0
-    u = np.arccos(np.minimum(rho, 1.0))
-    t, v = _tau_omega(u, -u, xi, eta, phi)
-    return ok & (t >= -_ZERO) & (v <= _ZERO), t, u, v
-
-
-def _lrlr_b(x, y, phi):                  # 8.8: L+ R- L- R+ (parts t, u, u, v)
-    xi, eta = x + np.sin(phi), y - 1.0 - np.cos(phi)
-    rho = (20.0 - xi * xi - eta * eta) / 16.0
-    ok = (rho >= 0.0) & (rho <= 1.0)
-    u = -np.arccos(np.clip(rho, 0.0, 1.0))
-    ok &= u >= -_HALF_PI
-    t, v = _tau_omega(u, u, xi, eta, phi)
-    return ok & (t >= -_ZERO) & (v >= -_ZERO), t, u, v
-
-
-def _lrsl(x, y, phi):                    # 8.9: L+ R-(pi/2) S- L- (parts t, -pi/2, u, v)
-    xi, eta = x - np.sin(phi), y - 1.0 + np.cos(phi)
-    rho = np.hypot(xi, eta)
-    ok = rho >= 2.0
-    r = np.sqrt(np.where(ok, rho * rho - 4.0, 0.0))
-    u = 2.0 - r
-    t = _wrap(np.arctan2(eta, xi) + np.arctan2(r, -2.0))
-    v = _wrap(phi - _HALF_PI - t)
-    return ok & (t >= -_ZERO) & (u <= _ZERO) & (v <= _ZERO), t, u, v
-
-
-def _lrsr(x, y, phi):                    # 8.10: L+ R-(pi/2) S- R- (parts t, -pi/2, u, v)
-    xi, eta = x + np.sin(phi), y - 1.0 - np.cos(phi)
-    rho = np.hypot(-eta, xi)
-    ok = rho >= 2.0
-    t = np.arctan2(xi, -eta)
-    u = 2.0 - rho
-    v = _wrap(t + _HALF_PI - phi)
-    return ok & (t >= -_ZERO) & (u <= _ZERO) & (v <= _ZERO), t, u, v
-
-
-def _lrslr(x, y, phi):                   # 8.11: L+ R-(pi/2) S- L-(pi/2) R+ (typo in the paper)
-    xi, eta = x + np.sin(phi), y - 1.0 - np.cos(phi)
-    rho = np.hypot(xi, eta)
-    ok = rho >= 2.0
-    u = 4.0 - np.sqrt(np.where(ok, rho * rho - 4.0, 0.0))
-    ok &= u <= _ZERO
-    t = _wrap(np.arctan2((4.0 - u) * xi - 2.0 * eta, -2.0 * xi + (u - 4.0) * eta))
-    v = _wrap(t - phi)
-    return ok & (t >= -_ZERO) & (v >= -_ZERO), t, u, v
-
-
-_H = 'h'   # a quarter turn in the pattern: -pi/2 (+pi/2 once time-flipped)
-#: (family, its letters, its parts in terms of t, u, v, it has a backward word)
-_FAMILIES = (
-    (_lsl, (L, S, L), ('t', 'u', 'v'), False),
-    (_lsr, (L, S, R), ('t', 'u', 'v'), False),
-    (_lrl, (L, R, L), ('t', 'u', 'v'), True),
-    (_lrlr_a, (L, R, L, R), ('t', 'u', '-u', 'v'), False),
-    (_lrlr_b, (L, R, L, R), ('t', 'u', 'u', 'v'), False),
-    (_lrsl, (L, R, S, L), ('t', _H, 'u', 'v'), True),
-    (_lrsr, (L, R, S, R), ('t', _H, 'u', 'v'), True),
-    (_lrslr, (L, R, S, L, R), ('t', _H, 'u', _H, 'v'), False),
-)
-#: the four images: (sign of x, of y, of phi in the input; time flip; reflection)
-_IMAGES = ((1, 1, 1, False, False), (-1, 1, -1, True, False),
-           (1, -1, -1, False, True), (-1, -1, 1, True, True))
-
-
-_SOURCES = ('t', 'u', 'v', '-u', _H, '0')
-
-
-@functools.lru_cache(maxsize=1)
-def _table() -> tuple[np.ndarray, tuple]:
-    """Letters (K, 5) of the candidates and, per family, how its images make them.
-
-    Per family: (function, input signs (n, 3), backward (n,), the candidates' rows of the
-    letters (n,), their parts as indices into _SOURCES (n, 5), their signs (n, 1, 1)).
-    """
-    letters, recipes = [], []
-    for fam, lets, parts, backward in _FAMILIES:
-        signs, backs, rows, src, flips = [], [], [], [], []
-        for back in (False, True) if backward else (False,):
-            for sx, sy, sp, flip, refl in _IMAGES:
-                word = [-c if refl else c for c in lets]
-                order = list(parts)
+def _make_table():
+    """(family, backward, image) and the letters (K, 5) of each candidate."""
+    recipe, letters = [], []
+    for f in range(8):
+        for back in (False, True) if _BACKWARD[f] else (False,):
+            for i, (_, _, _, _, refl) in enumerate(_IMAGES):
+                word = [-c if refl else c for c in _LETTERS[f][:_SIZES[f]]]
                 if back:
-                    word, order = word[::-1], order[::-1]
-                signs.append((sx, sy, sp))
-                backs.append(back)
-                rows.append(len(letters))
-                src.append([_SOURCES.index(p) for p in order] + [5] * (5 - len(order)))
-                flips.append(-1.0 if flip else 1.0)
-                letters.append(word + [S] * (5 - len(word)))
-        recipes.append((fam, np.array(signs, float)[:, :, None], np.array(backs),
-                        np.array(rows), np.array(src), np.array(flips)[:, None, None]))
-    table = np.array(letters, dtype=np.int8)
-    table.setflags(write=False)
-    return table, tuple(recipes)
+                    word = word[::-1]
+                recipe.append((f, int(back), i))
+                letters.append(word + [0] * (5 - len(word)))
+    return np.array(recipe, np.int64), np.array(letters, np.int64)
 
 
-N_CANDIDATES = len(_table()[0])
+_RECIPE, _WORDS = _make_table()
+_PART_INDEX = np.array(_PARTS, np.int64)
+_SIZE = np.array(_SIZES, np.int64)
+_IMAGE_SIGNS = np.array([m[:3] for m in _IMAGES])
+_IMAGE_FLIP = np.array([m[3] for m in _IMAGES])
+for _a in (_RECIPE, _WORDS, _PART_INDEX, _SIZE, _IMAGE_SIGNS, _IMAGE_FLIP):
+    _a.setflags(write=False)
+#: number of candidate words
+N_CANDIDATES = len(_WORDS)
+
+
+@_compiled
+def _candidate(k, x, y, phi, recipe, part_index, size, image_signs, image_flip, out):
+    """Write candidate k's signed parts into out (5,); return its length (inf: none)."""
+    f, back, img = recipe[k, 0], recipe[k, 1], recipe[k, 2]
+    if back:
+        c, s = math.cos(phi), math.sin(phi)
+        x, y = x * c + y * s, x * s - y * c      # the goal seen back from the start
+    ok, t, u, v = _family(f, image_signs[img, 0] * x, image_signs[img, 1] * y,
+                          image_signs[img, 2] * phi)
+    for i in range(5):
+        out[i] = 0.0
+    if not ok:
+        return np.inf
+    sign = -1.0 if image_flip[img] else 1.0
+    n = size[f]
+    total = 0.0
+    for i in range(n):
+        p = part_index[f, i]
+        val = t if p == 0 else u if p == 1 else v if p == 2 else -u if p == 3 else -_HALF_PI
+        j = n - 1 - i if back else i
+        out[j] = sign * val
+        total += abs(val)
+    return total if math.isfinite(total) else np.inf
+
+
+@_compiled
+def _all_candidates(x, y, phi, recipe, part_index, size, image_signs, image_flip, parts,
+                    length):
+    for b in range(x.shape[0]):
+        for k in range(recipe.shape[0]):
+            length[k, b] = _candidate(k, x[b], y[b], phi[b], recipe, part_index, size,
+                                      image_signs, image_flip, parts[k, :, b])
+
+
+@_compiled
+def _walk(letters, parts, s, out):
+    """Pose (x, y, phi) after arc length s along one path into out (3,)."""
+    px = py = ph = 0.0
+    left = s
+    for i in range(5):
+        seg = parts[i]
+        a = min(left, abs(seg))
+        left -= a
+        if seg < 0.0:
+            a = -a
+        k = letters[i]
+        if k == 0:
+            px += a * math.cos(ph)
+            py += a * math.sin(ph)
+        else:
+            ph2 = ph + k * a
+            px += (math.sin(ph2) - math.sin(ph)) / k
+            py += (math.cos(ph) - math.cos(ph2)) / k
+            ph = ph2
+    out[0], out[1], out[2] = px, py, ph
+
+
+@_compiled
+def _plan(x, y, phi, word, hysteresis, arc, recipe, words, part_index, size, image_signs,
+          image_flip, length_out, poses):
+    """Shortest words (kept with hysteresis, in place), their lengths and sampled poses."""
+    k_n = recipe.shape[0]
+    parts = np.empty((k_n, 5))
+    lens = np.empty(k_n)
+    for b in range(x.shape[0]):
+        best = 0
+        for k in range(k_n):
+            lens[k] = _candidate(k, x[b], y[b], phi[b], recipe, part_index, size,
+                                 image_signs, image_flip, parts[k])
+            if lens[k] < lens[best]:
+                best = k
+        w = word[b]
+        if w < 0 or not lens[w] <= lens[best] + hysteresis:
+            w = best
+        word[b] = w
+        length_out[b] = lens[w]
+        for j in range(arc.shape[0]):
+            _walk(words[w], parts[w], arc[j], poses[b, j])
+
+
+def _goal_arrays(x, y, phi):
+    return tuple(np.ascontiguousarray(np.asarray(a, float).reshape(-1)) for a in (x, y, phi))
 
 
 def candidates(x, y, phi) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -192,75 +266,72 @@ def candidates(x, y, phi) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
 
     Returns
     -------
-    letters : ndarray, shape (K, 5), int8
+    letters : ndarray, shape (K, 5), int
         Curvature of each candidate's segments (+1 L, 0 S, -1 R; unused segments S of 0).
     parts : ndarray, shape (K, 5, B)
         Signed segment lengths (negative: backward) [radius].
     length : ndarray, shape (K, B)
         Total length sum |parts|; inf where the candidate does not exist.
     """
-    x, y, phi = (np.asarray(a, float).reshape(-1) for a in (x, y, phi))
-    letters, recipes = _table()
-    c, s = np.cos(phi), np.sin(phi)
-    fwd = np.stack([x, y, phi])
-    bwd = np.stack([x * c + y * s, x * s - y * c, phi])    # the goal seen back from the start
-    zero = np.zeros_like(x)
-    quarter = np.full_like(x, -_HALF_PI)
-    parts = np.empty((len(letters), 5, x.shape[0]))
-    length = np.empty((len(letters), x.shape[0]))
-    with np.errstate(invalid='ignore', divide='ignore'):
-        for fam, signs, backs, rows, src, flips in recipes:
-            ins = signs * np.where(backs[:, None, None], bwd, fwd)      # (n, 3, B)
-            ok, t, u, v = fam(ins[:, 0], ins[:, 1], ins[:, 2])
-            n = t.shape[0]
-            vals = np.stack([t, u, v, -u, np.broadcast_to(quarter, t.shape),
-                             np.broadcast_to(zero, t.shape)])            # (6, n, B)
-            seg = flips * vals[src, np.arange(n)[:, None]]               # (n, 5, B)
-            ok &= np.isfinite(seg).all(axis=1)
-            parts[rows] = np.where(ok[:, None], seg, 0.0)
-            length[rows] = np.where(ok, np.abs(seg).sum(axis=1), np.inf)
-    return letters, parts, length
+    x, y, phi = _goal_arrays(x, y, phi)
+    parts = np.zeros((N_CANDIDATES, 5, x.shape[0]))
+    length = np.empty((N_CANDIDATES, x.shape[0]))
+    _all_candidates(x, y, phi, _RECIPE, _PART_INDEX, _SIZE, _IMAGE_SIGNS, _IMAGE_FLIP,
+                    parts, length)
+    return _WORDS, parts, length
 
 
-def shortest(x, y, phi) -> tuple[np.ndarray, np.ndarray]:
-    """Index (B,) and length (B,) of the shortest candidate of :func:`candidates`."""
-    _, _, length = candidates(x, y, phi)
-    k = np.argmin(length, axis=0)
-    return k, length[k, np.arange(length.shape[1])]
-
-
-def sample(letters: np.ndarray, parts: np.ndarray, s: np.ndarray) -> np.ndarray:
-    """Poses along paths at arc lengths ``s``, starting from (0, 0, 0).
+def plan(x, y, phi, word: np.ndarray, hysteresis: float,
+         arc: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Plan each robot's path and sample it: the controller's one call per tick.
 
     Parameters
     ----------
-    letters : ndarray, shape (B, 5)
-        Curvature of each robot's segments (+1, 0, -1).
-    parts : ndarray, shape (B, 5)
-        Signed segment lengths [radius].
-    s : ndarray, shape (J,) or (B, J)
-        Arc lengths travelled (>= 0); beyond the path's end the pose is its end.
+    x, y, phi : ndarray, shape (B,)
+        Goal pose in each robot's frame [radius, radius, rad].
+    word : ndarray, shape (B,), int64
+        The word of the last tick (-1: none); updated in place to the word taken, the
+        shortest unless the last one is no longer than it plus ``hysteresis``.
+    hysteresis : float
+        [radius].
+    arc : ndarray, shape (J,)
+        Arc lengths at which to sample the path [radius].
 
     Returns
     -------
-    ndarray, shape (B, J, 3)
-        (x, y, phi) in the start's frame [radius, radius, rad] (phi not wrapped).
+    length : ndarray, shape (B,)
+        Length of the path taken [radius].
+    poses : ndarray, shape (B, J, 3)
+        (x, y, phi) along it in the robot's frame (phi not wrapped; the end beyond it).
     """
-    bsz = parts.shape[0]
-    left = np.broadcast_to(np.asarray(s, float), (bsz, np.shape(s)[-1])).copy()
-    px = np.zeros_like(left)
-    py = np.zeros_like(left)
-    ph = np.zeros_like(left)
-    for i in range(parts.shape[1]):
-        seg = parts[:, i:i + 1]
-        a = np.minimum(left, np.abs(seg))
-        left -= a
-        a = np.where(seg < 0.0, -a, a)                    # signed distance on this segment
-        k = letters[:, i:i + 1].astype(float)
-        turn = k != 0.0
-        ks = np.where(turn, k, 1.0)
-        ph2 = ph + k * a
-        px += np.where(turn, (np.sin(ph2) - np.sin(ph)) / ks, a * np.cos(ph))
-        py += np.where(turn, (np.cos(ph) - np.cos(ph2)) / ks, a * np.sin(ph))
-        ph = ph2
-    return np.stack([px, py, ph], axis=-1)
+    x, y, phi = _goal_arrays(x, y, phi)
+    arc = np.ascontiguousarray(arc, float)
+    length = np.empty(x.shape[0])
+    poses = np.empty((x.shape[0], arc.shape[0], 3))
+    _plan(x, y, phi, word, float(hysteresis), arc, _RECIPE, _WORDS, _PART_INDEX, _SIZE,
+          _IMAGE_SIGNS, _IMAGE_FLIP, length, poses)
+    return length, poses
+
+
+def sample(letters: np.ndarray, parts: np.ndarray, s: np.ndarray) -> np.ndarray:
+    """Poses along paths (B, 5 letters and signed parts) at arc lengths s (J,): (B, J, 3)."""
+    letters = np.ascontiguousarray(letters, np.int64).reshape(-1, 5)
+    parts = np.ascontiguousarray(parts, float).reshape(-1, 5)
+    s = np.asarray(s, float).reshape(-1)
+    out = np.empty((parts.shape[0], s.shape[0], 3))
+    for b in range(parts.shape[0]):
+        for j in range(s.shape[0]):
+            _walk(letters[b], parts[b], s[j], out[b, j])
+    return out
+
+
+def cache_dir() -> str | None:
+    """Directory numba caches the planner's machine code in (None: no numba, no cache)."""
+    return getattr(getattr(_plan, '_cache', None), '_cache_path', None)
+
+
+def compile_planner() -> None:
+    """Compile (or load from the cache) the planner: one plan of one robot."""
+    plan([1.0], [0.5], [0.3], np.full(1, -1, np.int64), 0.0, np.array([0.1, 0.2]))
+    candidates([1.0], [0.5], [0.3])
+    sample(_WORDS[:1], np.zeros((1, 5)), [0.1])

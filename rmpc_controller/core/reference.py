@@ -167,12 +167,12 @@ class ShortestPath:
 
     def reset(self) -> None:
         """Forget the word and the aligning phase (a new goal)."""
-        self.word = np.full(self.batch, -1)
+        self.word = np.full(self.batch, -1, np.int64)
         self.aligning = np.zeros(self.batch, bool)
 
     def update(self, pose_error: np.ndarray) -> PathReference:
         """Plan the path from ``pose_error`` (B, 3; the pose in the goal frame) to the goal."""
-        cfg, b, rad = self.config, self.batch, self.radius
+        cfg, rad = self.config, self.radius
         x, y, th = pose_error[:, 0], pose_error[:, 1], pose_error[:, 2]
         rho2 = x * x + y * y
         # a turn on the spot, then the move along the goal's axis, leave |y| as it is
@@ -182,15 +182,10 @@ class ShortestPath:
         c, s = np.cos(th), np.sin(th)
         # the goal in the robot's frame, in units of the radius
         gx, gy = (-c * x - s * y) / rad, (s * x - c * y) / rad
-        letters, parts, length = reeds_shepp.candidates(gx, gy, -th)
-        idx = np.arange(b)
-        best = np.argmin(length, axis=0)
-        keep = (self.word >= 0) & (length[np.maximum(self.word, 0), idx] <=
-                                   length[best, idx] + cfg.path_hysteresis / rad)
-        word = np.where(keep, self.word, best)
-        self.word = np.where(self.aligning, -1, word)
         arc = cfg.omega_max * cfg.period * np.arange(1, self.steps + 1)   # [radius]
-        local = reeds_shepp.sample(letters[word], parts[word, :, idx], arc)   # (B, N, 3)
+        length, local = reeds_shepp.plan(gx, gy, -th, self.word, cfg.path_hysteresis / rad,
+                                         arc)                             # (B,), (B, N, 3)
+        self.word[self.aligning] = -1
         px = x[:, None] + rad * (c[:, None] * local[..., 0] - s[:, None] * local[..., 1])
         py = y[:, None] + rad * (s[:, None] * local[..., 0] + c[:, None] * local[..., 1])
         theta = np.concatenate([th[:, None], th[:, None] + local[..., 2]], axis=1)
@@ -206,5 +201,6 @@ class ShortestPath:
         xy = np.where(al[..., None], held, np.stack([px, py], axis=-1))
         rate = np.diff(theta, axis=1) / cfg.period
         return PathReference(theta=theta, rate=rate, xy=xy,
-                             length=np.where(self.aligning, 0.0, rad * length[word, idx]),
-                             word=self.word.copy(), aligning=self.aligning.copy())
+                             length=np.where(self.aligning, 0.0, rad * length),
+                             word=self.word.copy(),
+                             aligning=self.aligning.copy())

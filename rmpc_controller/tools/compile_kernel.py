@@ -1,5 +1,8 @@
 """rmpc_compile: compile the PDNN's numba kernel once, at install, so that no run waits for it.
 
+It also compiles the shortest-path planner (:mod:`rmpc_controller.core.reeds_shepp`, about
+10 s), cached beside its own module and stamped the same way.
+
 The compiled backend of the PDNN (:mod:`rmpc_controller.core.solver.numba_kernel`) is machine code
 that numba builds on first use and caches on disk, next to the installed package (or in
 numba's user cache directory when that is not writable; ``NUMBA_CACHE_DIR`` overrides
@@ -30,6 +33,7 @@ import json
 import os
 from pathlib import Path
 import sys
+import time
 from typing import Sequence
 
 #: file beside numba's cache of the kernel: the versions it was compiled with
@@ -80,12 +84,18 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(f'rmpc_compile: numba is not importable ({exc}); the PDNN runs on its numpy '
               'backend, nothing to compile', file=sys.stderr)
         return 1
+    from rmpc_controller.core import reeds_shepp
     where = numba_kernel.cache_dir()
+    planner_where = reeds_shepp.cache_dir()
+    stale_where = where
     stale, stamp = stale_cache(where)
+    if not stale:
+        stale_where = planner_where
+        stale, stamp = stale_cache(planner_where)
     if stale:
         # import loaded some of it already (the functions with explicit signatures): remove
         # it and start again in a fresh interpreter, which compiles everything
-        print(f'rmpc_compile: the cached kernel in {where} was compiled with '
+        print(f'rmpc_compile: the cached kernel in {stale_where} was compiled with '
               f'{stamp or "unrecorded versions"}, this is {environment()}: removing its '
               f'{len(stale)} files and compiling anew', file=sys.stderr)
         for f in stale:
@@ -95,17 +105,20 @@ def main(argv: Sequence[str] | None = None) -> int:
         os.execv(sys.executable, [sys.executable, '-m', 'rmpc_controller.tools.compile_kernel',
                                   *(sys.argv[1:] if argv is None else argv)])
     seconds = numba_kernel.compile_drivers(parallel=not args.serial_only)
-    if where:
+    t0 = time.perf_counter()
+    reeds_shepp.compile_planner()
+    seconds['planner'] = time.perf_counter() - t0
+    for folder in {where, planner_where} - {None}:
         try:
-            (Path(where) / STAMP).write_text(json.dumps(environment()) + '\n')
+            (Path(folder) / STAMP).write_text(json.dumps(environment()) + '\n')
         except OSError as exc:   # a read-only cache (numba then caches nothing either)
-            print(f'rmpc_compile: cannot write {Path(where) / STAMP}: {exc}', file=sys.stderr)
+            print(f'rmpc_compile: cannot write {Path(folder) / STAMP}: {exc}', file=sys.stderr)
     if args.json:
         print(json.dumps({'numba': numba_kernel.VERSION, 'cache_dir': where,
                           'seconds': seconds}))
     else:
         label = {'serial': 'serial driver', 'parallel': 'parallel driver',
-                 'eliminate': 'elimination functions'}
+                 'eliminate': 'elimination functions', 'planner': 'path planner'}
         done = ', '.join(f'{label[name]} {s:.1f} s' for name, s in seconds.items())
         print(f'rmpc_compile: PDNN kernel ready ({done}; numba {numba_kernel.VERSION}, '
               f'cache {where})')

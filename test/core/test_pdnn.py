@@ -1164,7 +1164,7 @@ def test_rmpc_compile_readies_both_drivers(tmp_path):
     assert proc.returncode == 0, proc.stderr
     import json
     out = json.loads(proc.stdout)
-    assert set(out['seconds']) == {'serial', 'parallel', 'eliminate'}
+    assert set(out['seconds']) == {'serial', 'parallel', 'eliminate', 'planner'}
     assert all(s >= 0 for s in out['seconds'].values())
     assert os.path.isdir(out['cache_dir'])
     assert any(f.startswith('numba_kernel._drive_serial') and f.endswith('.nbi')
@@ -1173,6 +1173,10 @@ def test_rmpc_compile_readies_both_drivers(tmp_path):
     stamp = json.loads(open(os.path.join(out['cache_dir'], compile_kernel.STAMP)).read())
     assert stamp == compile_kernel.environment()
     assert compile_kernel.stale_cache(out['cache_dir'])[0] == []
+    from rmpc_controller.core import reeds_shepp  # the shortest-path planner, stamped too
+    planner = reeds_shepp.cache_dir()
+    assert any(f.startswith('reeds_shepp._plan') for f in os.listdir(planner))
+    assert compile_kernel.stale_cache(planner) == ([], compile_kernel.environment())
     proc = subprocess.run(cmd + ['--serial-only'], capture_output=True, text=True,
                           timeout=900, cwd=tmp_path)
     assert proc.returncode == 0 and 'serial driver' in proc.stdout

@@ -40,8 +40,12 @@ def test_the_shortest_lengths_are_ompls():
         b.setY(y)
         b.setYaw(phi)
         ref.append(space.distance(a, b))
-    _, length = rs.shortest(g[:, 0], g[:, 1], g[:, 2])
+    length = rs.candidates(g[:, 0], g[:, 1], g[:, 2])[2].min(axis=0)
     np.testing.assert_allclose(length, ref, rtol=0, atol=1e-9)
+    planned, end = rs.plan(g[:, 0], g[:, 1], g[:, 2], np.full(len(g), -1, np.int64), 0.0,
+                           np.array([1e9]))
+    np.testing.assert_allclose(planned, ref, rtol=0, atol=1e-9)
+    np.testing.assert_allclose(end[:, 0, :2], g[:, :2], atol=1e-9)
 
 
 def test_every_candidate_that_exists_ends_at_its_goal():
@@ -54,6 +58,8 @@ def test_every_candidate_that_exists_ends_at_its_goal():
         found += ok.sum()
         end = rs.sample(np.broadcast_to(letters[k], (ok.sum(), 5)), parts[k][:, ok].T,
                         np.array([1e9]))[:, 0]
+        if k == 0:
+            assert rs.sample(letters[:1], parts[k][:, :1].T, [0.0])[0, 0].tolist() == [0] * 3
         np.testing.assert_allclose(end[:, :2], g[ok, :2], atol=1e-9)
         np.testing.assert_allclose(wrap_angle(end[:, 2] - g[ok, 2]), 0.0, atol=1e-9)
         np.testing.assert_allclose(np.abs(parts[k][:, ok]).sum(axis=0), length[k, ok])
@@ -64,11 +70,11 @@ def test_every_candidate_that_exists_ends_at_its_goal():
                                           ((1.0, 1.0, math.pi / 2), math.pi / 2),
                                           ((-1.0, 1.0, -math.pi / 2), math.pi / 2)])
 def test_closed_forms(goal, length):
-    k, got = rs.shortest(*([v] for v in goal))
+    got, mid = rs.plan(*([v] for v in goal), np.full(1, -1, np.int64), 0.0,
+                       np.array([length / 2]))
     assert got[0] == pytest.approx(length, abs=1e-12)
-    letters, parts, _ = rs.candidates(*([v] for v in goal))
     # halfway along, the pose is on the straight line or the quarter circle
-    mid = rs.sample(letters[k], parts[k[0]].T, np.array([length / 2]))[0, 0]
+    mid = mid[0, 0]
     if goal[2] == 0.0:
         np.testing.assert_allclose(mid, [goal[0] / 2, 0.0, 0.0], atol=1e-12)
     else:
@@ -155,16 +161,12 @@ def test_the_word_changes_only_for_a_path_shorter_by_the_hysteresis():
     np.testing.assert_array_equal(length[free.update(after).word, idx], length[best, idx])
 
 
-#: the shortest-path reference as measured in docs/results.md (on top of rob1.yaml)
-SHORTEST_PATH = dict(reference='shortest_path', q_x1=1.0, align_radius=0.1,
-                     align_exit_radius=0.2, align_lateral=0.045)
-
-
-def test_the_shortest_path_reference_reaches_starts_near_the_goal_close_to_the_minimum_time():
+def test_the_shipped_controller_reaches_starts_near_the_goal_close_to_the_minimum_time():
     pytest.importorskip('ompl', reason='ompl is pinned in requirements-bench.txt')
     from rmpc_controller.tools import scenarios, sim_cli
     from rmpc_controller.tools.time_optimal import TimeOptimal
-    cfg = ControllerConfig.from_dict({**scenarios.controller_params('rob1'), **SHORTEST_PATH})
+    cfg = ControllerConfig.from_dict(scenarios.controller_params('rob1'))
+    assert cfg.reference == 'shortest_path'
     rng = np.random.default_rng(11)
     starts = np.column_stack([rng.uniform(-1, 1, (24, 2)), rng.uniform(-math.pi, math.pi, 24)])
     starts[0] = (0.21, -0.23, 1.05)      # the worst start of the line-of-sight reference
