@@ -76,6 +76,7 @@
     align_radius: 0.1
     align_exit_radius: 0.2
     align_lateral: 0.045
+    align_exit_lateral: 0.05
     # reference: line_of_sight (the heading tracks the line of sight; with align_radius 0.02,
     # align_exit_radius 0.04, q_x1 0.1) and its parameters
     los_rate_fraction: 0.5

@@ -59,8 +59,10 @@ class ControllerConfig(VelocityLimits):
                              'reference [m]', lo=0.0, hi=10.0, lo_open=True)
     align_exit_radius: float = _f(0.04, 'error: ... until the robot is farther than this [m] '
                                   '(>= align_radius)', lo=0.0, hi=10.0, lo_open=True)
-    align_lateral: float = _f(0.03, 'shortest_path: ... and only with the goal within this of '
+    align_lateral: float = _f(0.04, 'shortest_path: ... and only with the goal within this of '
                               'the goal axis (|y|) [m]', lo=0.0, hi=10.0)
+    align_exit_lateral: float = _f(0.05, 'shortest_path: ... and leaves it farther than this '
+                                   'from the axis [m] (>= align_lateral)', lo=0.0, hi=10.0)
     backoff_distance: float = _f(0.45, 'error: a robot with the goal off its axis and nearer '
                                  'than this along it backs away to it while turning [m]; '
                                  '0 = off', lo=0.0, hi=10.0)
@@ -149,6 +151,9 @@ class ControllerConfig(VelocityLimits):
         if self.align_exit_radius < self.align_radius:
             raise ConfigError(f'align_exit_radius (={self.align_exit_radius}) must be in '
                               f'[align_radius = {self.align_radius}, 10]')
+        if self.align_exit_lateral < self.align_lateral:
+            raise ConfigError(f'align_exit_lateral (={self.align_exit_lateral}) must be in '
+                              f'[align_lateral = {self.align_lateral}, 10]')
         if self.nu2 > self.n2:
             raise ConfigError(f'nu2 (={self.nu2}) must be in [1, n2 = {self.n2}]')
 

@@ -145,6 +145,10 @@ class PathReference:
     aligning: np.ndarray
 
 
+#: ticks in a row an aligning robot may rest off the goal's axis before it plans anew
+STUCK_TICKS = 5
+
+
 class ShortestPath:
     """Reference of both subsystems: the time-optimal path to the goal, re-planned each tick.
 
@@ -168,6 +172,7 @@ class ShortestPath:
     def reset(self) -> None:
         """Forget the word and the aligning phase (a new goal)."""
         self.word = np.full(self.batch, -1, np.int64)
+        self.stuck = np.zeros(self.batch, int)
         self.aligning = np.zeros(self.batch, bool)
 
     def update(self, pose_error: np.ndarray) -> PathReference:
@@ -175,8 +180,15 @@ class ShortestPath:
         cfg, rad = self.config, self.radius
         x, y, th = pose_error[:, 0], pose_error[:, 1], pose_error[:, 2]
         rho2 = x * x + y * y
-        # a turn on the spot, then the move along the goal's axis, leave |y| as it is
-        self.aligning = np.where(self.aligning, rho2 < cfg.align_exit_radius ** 2,
+        # a turn on the spot, then the move along the goal's axis, leave |y| as it is: a robot
+        # that has done both (for STUCK_TICKS ticks in a row) but is still farther than
+        # align_exit_lateral from the axis plans the path again
+        near = 0.2 * cfg.align_exit_lateral
+        stuck = (np.abs(y) > cfg.align_exit_lateral) & (np.abs(x) <= near) \
+            & (np.abs(wrap_finite(th)) <= near / self.radius)
+        self.stuck = np.where(self.aligning & stuck, self.stuck + 1, 0)
+        self.aligning = np.where(self.aligning, (rho2 < cfg.align_exit_radius ** 2) &
+                                 (self.stuck < STUCK_TICKS),
                                  (rho2 < cfg.align_radius ** 2) &
                                  (np.abs(y) <= cfg.align_lateral))
         c, s = np.cos(th), np.sin(th)
@@ -190,13 +202,18 @@ class ShortestPath:
         py = y[:, None] + rad * (s[:, None] * local[..., 0] + c[:, None] * local[..., 1])
         theta = np.concatenate([th[:, None], th[:, None] + local[..., 2]], axis=1)
         al = self.aligning[:, None]
-        # aligning: a turn on the spot at omega_max to the goal heading
+        # aligning: a turn on the spot at omega_max to the goal heading, each step at most
+        # half of what is left, so that a late robot does not turn past it at full speed
+        # (the steps at full speed while more than two are left, then halvings)
         wth = wrap_finite(th)
-        spin = np.sign(wth)[:, None] * np.maximum(
-            np.abs(wth)[:, None] - cfg.omega_max * cfg.period * np.arange(self.steps + 1), 0.0)
+        turn, j = cfg.omega_max * cfg.period, np.arange(self.steps + 1)
+        full = np.maximum(np.ceil(np.abs(wth) / turn - 2.0), 0.0)[:, None]
+        left = (np.abs(wth)[:, None] - turn * np.minimum(j, full)) * \
+            0.5 ** np.maximum(j - full, 0.0)
+        spin = np.sign(wth)[:, None] * np.where(left < 1e-3, 0.0, left)
         theta = np.where(al, spin, theta)
         # ... holding the position while it turns, then along its axis to the goal
-        held = np.where((spin[:, 1:] != 0.0)[..., None], np.stack([x, y], axis=-1)[:, None],
+        held = np.where((left[:, 1:] > turn)[..., None], np.stack([x, y], axis=-1)[:, None],
                         0.0)
         xy = np.where(al[..., None], held, np.stack([px, py], axis=-1))
         rate = np.diff(theta, axis=1) / cfg.period

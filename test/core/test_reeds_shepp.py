@@ -92,7 +92,7 @@ def test_one_robot_and_a_batch_give_the_same_paths():
 
 def _config(**kw):
     base = dict(reference='shortest_path', align_radius=0.1, align_exit_radius=0.2,
-                align_lateral=0.045)
+                align_lateral=0.045, align_exit_lateral=0.05)
     base.update(kw)
     return ControllerConfig.from_dict(base)
 
@@ -124,18 +124,36 @@ def test_near_the_goal_the_reference_turns_on_the_spot_holding_the_position():
     ref = ShortestPath(cfg, 2)
     out = ref.update(np.array([[0.03, 0.01, 0.5], [0.5, 0.02, 0.0]]))
     assert out.aligning.tolist() == [True, False]
-    turn = cfg.omega_max * cfg.period            # 0.05 rad a step: done after 10 of 15
-    np.testing.assert_allclose(out.theta[0, :4], [0.5, 0.5 - turn, 0.5 - 2 * turn,
-                                                  0.5 - 3 * turn])
-    assert out.theta[0, -1] == 0.0 and np.all(out.rate[0] <= 0.0)
-    spinning = out.theta[0, 1:] != 0.0
-    np.testing.assert_allclose(out.xy[0, spinning], [[0.03, 0.01]] * spinning.sum())
-    np.testing.assert_allclose(out.xy[0, ~spinning], 0.0)
+    turn = cfg.omega_max * cfg.period            # 0.05 rad a step, while more than 2 are left
+    want = [0.5 - turn * j for j in range(9)] + [0.1 / 2 ** j for j in range(1, 7)]
+    np.testing.assert_allclose(out.theta[0], want + [0.0])
+    np.testing.assert_allclose(out.rate[0], np.diff(want + [0.0]) / cfg.period)
+    moving = np.arange(1, len(want) + 1) >= 9     # held while more than one step is left
+    np.testing.assert_allclose(out.xy[0, ~moving], [[0.03, 0.01]] * (~moving).sum())
+    np.testing.assert_allclose(out.xy[0, moving], 0.0)
     # it stays aligning until it is farther than align_exit_radius
     assert ref.update(np.array([[0.15, 0.0, 0.0], [0.5, 0.02, 0.0]])).aligning[0]
     assert not ref.update(np.array([[0.25, 0.0, 0.0], [0.5, 0.02, 0.0]])).aligning[0]
     # off the goal's axis by more than align_lateral it does not start aligning
     assert not ShortestPath(cfg, 1).update(np.array([[0.0, 0.06, 0.0]])).aligning[0]
+
+
+def test_a_robot_resting_off_the_axis_plans_the_path_again():
+    from rmpc_controller.core.reference import STUCK_TICKS
+    cfg = _config()
+    ref = ShortestPath(cfg, 1)
+    assert ref.update(np.array([[0.05, 0.04, 0.2]])).aligning[0]
+    # pushed to 6 cm off the axis while it turned and moved: it may still settle ...
+    for _ in range(STUCK_TICKS - 1):
+        assert ref.update(np.array([[0.005, 0.06, 0.0]])).aligning[0]
+    # ... but resting there it plans the path to the goal again
+    out = ref.update(np.array([[0.005, 0.06, 0.0]]))
+    assert not out.aligning[0] and out.length[0] > 0.06 and out.word[0] >= 0
+    # a robot that only passes there (noise) stays aligning
+    ref = ShortestPath(cfg, 1)
+    ref.update(np.array([[0.05, 0.04, 0.2]]))
+    for k in range(3 * STUCK_TICKS):
+        assert ref.update(np.array([[0.005, 0.06 if k % 2 else 0.03, 0.0]])).aligning[0]
 
 
 def test_the_word_changes_only_for_a_path_shorter_by_the_hysteresis():

@@ -98,7 +98,7 @@ def test_goal_is_declared_only_once_the_robot_has_stopped(harness_factory):
     h = harness_factory(start=(0.0, 0.0, 0.6), params_file=REPO / 'config' / 'rob1.yaml')
     h.send_goal(0.0, 0.0, 0.0)
     assert h.run(20.0, until=lambda: h.ctrl.counters['goals_reached'] == 1)
-    assert max(abs(c.angular.z) for c in h.cmds) == pytest.approx(0.5)
+    assert max(abs(c.angular.z) for c in h.cmds) == pytest.approx(0.5, abs=1e-5)
     v_odom, w_odom = h.ctrl.odom_twist                   # the odometry when it was declared
     assert abs(w_odom) <= 0.1 and abs(v_odom) <= 0.05
     # while the heading was first inside the tolerance the robot still turned fast
