@@ -54,6 +54,7 @@ for f in "${figs[@]}"; do
 done
 for d in "${noises[@]}"; do
   add "bound_noise${d}" "$bound" --long-run --d-max "$d" --json
+  add "posebound_noise${d}" "$bound" --long-run --pose --d-max "$d" --json
   for f in "${figs[@]}"; do
     for c in rmpc polar; do
       extra=()
@@ -108,11 +109,17 @@ def check(name, r):
             bad.append('median > polar')
         if r['constraint_violations'] or r['pdnn_not_converged']:
             bad.append('violations / not converged')
+        q = r.get('settle_over_time_optimal') or {}
+        if not q or q['median'] > 1.15 or q['p90'] > 1.35 or q['max'] > 2.0:
+            bad.append('settle / T* above 1.15 / 1.35 / 2.0')
     elif name.startswith('random200_xy8'):
         if r['settled_fraction'] < 1:
             bad.append('not all settle')
         if (r['settle_time_s_max'] or 1e9) > 40:
             bad.append('max > 40 s')
+        q = r.get('settle_over_time_optimal') or {}
+        if not q or q['median'] > 1.1 or q['max'] > 1.5:
+            bad.append('settle / T* above 1.1 / 1.5')
     elif name.endswith('_rmpc') and '_noise' not in name:
         if r['settle_time_s'] is None or r['settle_time_s'] > 13:
             bad.append('settle > 13 s')
@@ -122,6 +129,9 @@ def check(name, r):
         b = res.get('bound_noise' + name.split('_noise')[1].split('_')[0])
         if b and r['hold_fraction'] < 0.9 * b['long_run_fraction']:
             bad.append('hold < 0.9 bound')
+        pb = res.get('posebound_noise' + name.split('_noise')[1].split('_')[0])
+        if pb and r['hold_pose_fraction'] < 0.7 * pb['long_run_pose_fraction']:
+            bad.append('pose hold < 0.7 pose bound')
         if r['state_constraint_violations']:
             bad.append('state violations')
     else:
@@ -133,6 +143,11 @@ head = ('job', 'runs', 'settled', 'settle med/p90/max [s]', 'viol (state)', 'not
         'hold / pose', 'bound', 'hold/bound', 'wall [s]', 'criterion')
 rows = []
 for name, r in res.items():
+    if name.startswith('posebound_'):
+        rows.append((name, '-', '-', '-', '-', '-', '-',
+                     f(r.get('long_run_pose_fraction'), '{:.3f}'), '-', wall.get(name, '-'),
+                     'pose bound'))
+        continue
     if name.startswith('bound_'):
         rows.append((name, '-', '-', '-', '-', '-', '-', f(r.get('long_run_fraction'), '{:.3f}'),
                      '-', wall.get(name, '-'), f'final instant {f(r.get("p_best"), "{:.3f}")}'))

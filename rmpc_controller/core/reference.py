@@ -29,7 +29,12 @@ vanishes only as the error does and comes back when the robot is pushed:
   average-reward optimal policy under the simulator's disturbance does (docs/results.md, "Measured
   figures").
 
-Everything is batched over B robots and keeps a small state (direction, aligning) per robot.
+That is :class:`LineOfSight` (``reference='line_of_sight'``). :class:`ShortestPath`
+(``reference='shortest_path'``, the robot files') instead gives both subsystems the
+minimum-time path to the goal, planned every tick (:mod:`.reeds_shepp`).
+
+Everything is batched over B robots and keeps a small state (direction or word, aligning) per
+robot.
 """
 
 from __future__ import annotations

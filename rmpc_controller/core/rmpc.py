@@ -4,9 +4,12 @@ One tick (Sec. IV, steps 2-6, with the fixes of docs/design.md's "Differences fr
 
 1. pose error in the goal frame -> chained state (x1, xi1, xi2);
 2. the excitation and references: ``excitation='error'`` (default) chooses them from the
-   error every tick (:mod:`.reference`: line-of-sight heading reference, its rate e as the
-   excitation, a speed bound and a back-off reference of xi2); ``'clock'`` is the paper's
-   lambda exp(-alpha t), t counted from the goal's arrival;
+   error every tick (:mod:`.reference`): with ``reference='shortest_path'`` (the robot
+   files') the minimum-time path to the goal, its heading the reference of subsystem 1, its
+   turn rate the excitation, its positions the reference of subsystem 2; with
+   ``'line_of_sight'`` the line-of-sight heading, its rate e as the excitation, a speed bound
+   and a back-off reference of xi2; ``'clock'`` is the paper's lambda exp(-alpha t), t counted
+   from the goal's arrival;
 3. subsystem 1: the QP of the heading (relative to the reference) in increment form, solved
    by the PDNN; u1 = u1* + excitation;
 4. subsystem 2: given the planned u1 sequence, the exact LTV prediction of (xi1, xi2), the
