@@ -162,9 +162,11 @@ class ShortestPath:
     the velocity box. Subsystem 1 tracks its heading (its turn rate is the excitation of u1),
     subsystem 2 its position. A path of another word is taken only once it is shorter than
     the current word's path by ``path_hysteresis``, so that two near-equal paths do not
-    alternate from tick to tick. Within ``align_radius`` of the goal (until the robot leaves
-    ``align_exit_radius``) the goal itself is the reference: the robot turns on the spot, the
-    fastest way to the goal's tolerance set from there.
+    alternate from tick to tick. Within ``align_radius`` of the goal and ``align_lateral`` of
+    its axis (until the robot leaves ``align_exit_radius``, or rests STUCK_TICKS ticks farther
+    than ``align_exit_lateral`` from the axis) the goal itself is the reference: the robot
+    turns on the spot, the fastest way to the goal's tolerance set from there, holding its
+    position, then moves along its axis to the goal.
     """
 
     def __init__(self, config: ControllerConfig, batch: int) -> None:
@@ -185,12 +187,13 @@ class ShortestPath:
         cfg, rad = self.config, self.radius
         x, y, th = pose_error[:, 0], pose_error[:, 1], pose_error[:, 2]
         rho2 = x * x + y * y
+        wth = wrap_finite(th)
         # a turn on the spot, then the move along the goal's axis, leave |y| as it is: a robot
         # that has done both (for STUCK_TICKS ticks in a row) but is still farther than
         # align_exit_lateral from the axis plans the path again
         near = 0.2 * cfg.align_exit_lateral
         stuck = (np.abs(y) > cfg.align_exit_lateral) & (np.abs(x) <= near) \
-            & (np.abs(wrap_finite(th)) <= near / self.radius)
+            & (np.abs(wth) <= near / self.radius)
         self.stuck = np.where(self.aligning & stuck, self.stuck + 1, 0)
         self.aligning = np.where(self.aligning, (rho2 < cfg.align_exit_radius ** 2) &
                                  (self.stuck < STUCK_TICKS),
@@ -210,7 +213,6 @@ class ShortestPath:
         # aligning: a turn on the spot at omega_max to the goal heading, each step at most
         # half of what is left, so that a late robot does not turn past it at full speed
         # (the steps at full speed while more than two are left, then halvings)
-        wth = wrap_finite(th)
         turn, j = cfg.omega_max * cfg.period, np.arange(self.steps + 1)
         full = np.maximum(np.ceil(np.abs(wth) / turn - 2.0), 0.0)[:, None]
         left = (np.abs(wth)[:, None] - turn * np.minimum(j, full)) * \
