@@ -31,13 +31,18 @@ import numpy as np
 try:
     from numba import njit as _njit
 
-    def _compiled(f):
+    def compiled(f):
+        """``f`` compiled by numba (cached on disk), or ``f`` itself without numba."""
         return _njit(cache=True, nogil=True, error_model='numpy')(f)
 except ImportError:          # the planner then runs as plain Python
-    def _compiled(f):
+    def compiled(f):
+        """``f`` compiled by numba (cached on disk), or ``f`` itself without numba."""
         return f
 
-__all__ = ['N_CANDIDATES', 'cache_dir', 'candidates', 'compile_planner', 'plan', 'sample']
+_compiled = compiled
+
+__all__ = ['N_CANDIDATES', 'cache_dir', 'candidates', 'compile_planner', 'compiled', 'plan',
+           'plan_one', 'sample']
 
 _PI = math.pi
 _HALF_PI = 0.5 * math.pi
@@ -230,26 +235,33 @@ def _walk(letters, parts, s, out):
 
 
 @_compiled
-def _plan(x, y, phi, word, hysteresis, arc, recipe, words, part_index, size, image_signs,
-          image_flip, length_out, poses):
-    """Shortest words (kept with hysteresis, in place), their lengths and sampled poses."""
-    k_n = recipe.shape[0]
-    parts = np.empty((k_n, 5))
-    lens = np.empty(k_n)
+def plan_one(x, y, phi, word, hysteresis, arc, parts, lens, poses):
+    """One robot's :func:`plan`: (word taken, its length); its poses into ``poses`` (J, 3).
+
+    ``parts`` (K, 5) and ``lens`` (K,) are scratch space. Compiled (with numba), so that
+    compiled callers (``core.reference``) can plan without a call back into Python.
+    """
+    best = 0
+    for k in range(_RECIPE.shape[0]):
+        lens[k] = _candidate(k, x, y, phi, _RECIPE, _PART_INDEX, _SIZE, _IMAGE_SIGNS,
+                             _IMAGE_FLIP, parts[k])
+        if lens[k] < lens[best]:
+            best = k
+    if word < 0 or not lens[word] <= lens[best] + hysteresis:
+        word = best
+    for j in range(arc.shape[0]):
+        _walk(_WORDS[word], parts[word], arc[j], poses[j])
+    return word, lens[word]
+
+
+@_compiled
+def _plan(x, y, phi, word, hysteresis, arc, length_out, poses):
+    """:func:`plan_one` for each robot (words kept with hysteresis, in place)."""
+    parts = np.empty((_RECIPE.shape[0], 5))
+    lens = np.empty(_RECIPE.shape[0])
     for b in range(x.shape[0]):
-        best = 0
-        for k in range(k_n):
-            lens[k] = _candidate(k, x[b], y[b], phi[b], recipe, part_index, size,
-                                 image_signs, image_flip, parts[k])
-            if lens[k] < lens[best]:
-                best = k
-        w = word[b]
-        if w < 0 or not lens[w] <= lens[best] + hysteresis:
-            w = best
-        word[b] = w
-        length_out[b] = lens[w]
-        for j in range(arc.shape[0]):
-            _walk(words[w], parts[w], arc[j], poses[b, j])
+        word[b], length_out[b] = plan_one(x[b], y[b], phi[b], word[b], hysteresis, arc,
+                                          parts, lens, poses[b])
 
 
 def _goal_arrays(x, y, phi):
@@ -308,8 +320,7 @@ def plan(x, y, phi, word: np.ndarray, hysteresis: float,
     arc = np.ascontiguousarray(arc, float)
     length = np.empty(x.shape[0])
     poses = np.empty((x.shape[0], arc.shape[0], 3))
-    _plan(x, y, phi, word, float(hysteresis), arc, _RECIPE, _WORDS, _PART_INDEX, _SIZE,
-          _IMAGE_SIGNS, _IMAGE_FLIP, length, poses)
+    _plan(x, y, phi, word, float(hysteresis), arc, length, poses)
     return length, poses
 
 

@@ -184,47 +184,79 @@ class ShortestPath:
 
     def update(self, pose_error: np.ndarray) -> PathReference:
         """Plan the path from ``pose_error`` (B, 3; the pose in the goal frame) to the goal."""
-        cfg, rad = self.config, self.radius
-        x, y, th = pose_error[:, 0], pose_error[:, 1], pose_error[:, 2]
-        rho2 = x * x + y * y
-        wth = wrap_finite(th)
-        # a turn on the spot, then the move along the goal's axis, leave |y| as it is: a robot
-        # that has done both (for STUCK_TICKS ticks in a row) but is still farther than
-        # align_exit_lateral from the axis plans the path again
-        near = 0.2 * cfg.align_exit_lateral
-        stuck = (np.abs(y) > cfg.align_exit_lateral) & (np.abs(x) <= near) \
-            & (np.abs(wth) <= near / self.radius)
-        self.stuck = np.where(self.aligning & stuck, self.stuck + 1, 0)
-        self.aligning = np.where(self.aligning, (rho2 < cfg.align_exit_radius ** 2) &
-                                 (self.stuck < STUCK_TICKS),
-                                 (rho2 < cfg.align_radius ** 2) &
-                                 (np.abs(y) <= cfg.align_lateral))
-        c, s = np.cos(th), np.sin(th)
-        # the goal in the robot's frame, in units of the radius
-        gx, gy = (-c * x - s * y) / rad, (s * x - c * y) / rad
-        arc = cfg.omega_max * cfg.period * np.arange(1, self.steps + 1)   # [radius]
-        length, local = reeds_shepp.plan(gx, gy, -th, self.word, cfg.path_hysteresis / rad,
-                                         arc)                             # (B,), (B, N, 3)
-        self.word[self.aligning] = -1
-        px = x[:, None] + rad * (c[:, None] * local[..., 0] - s[:, None] * local[..., 1])
-        py = y[:, None] + rad * (s[:, None] * local[..., 0] + c[:, None] * local[..., 1])
-        theta = np.concatenate([th[:, None], th[:, None] + local[..., 2]], axis=1)
-        al = self.aligning[:, None]
-        # aligning: a turn on the spot at omega_max to the goal heading, each step at most
-        # half of what is left, so that a late robot does not turn past it at full speed
-        # (the steps at full speed while more than two are left, then halvings)
-        turn, j = cfg.omega_max * cfg.period, np.arange(self.steps + 1)
-        full = np.maximum(np.ceil(np.abs(wth) / turn - 2.0), 0.0)[:, None]
-        left = (np.abs(wth)[:, None] - turn * np.minimum(j, full)) * \
-            0.5 ** np.maximum(j - full, 0.0)
-        spin = np.sign(wth)[:, None] * np.where(left < 1e-3, 0.0, left)
-        theta = np.where(al, spin, theta)
-        # ... holding the position while it turns, then along its axis to the goal
-        held = np.where((left[:, 1:] > turn)[..., None], np.stack([x, y], axis=-1)[:, None],
-                        0.0)
-        xy = np.where(al[..., None], held, np.stack([px, py], axis=-1))
-        rate = np.diff(theta, axis=1) / cfg.period
-        return PathReference(theta=theta, rate=rate, xy=xy,
-                             length=np.where(self.aligning, 0.0, rad * length),
-                             word=self.word.copy(),
+        cfg, b, n = self.config, self.batch, self.steps
+        theta = np.empty((b, n + 1))
+        xy = np.empty((b, n, 2))
+        length = np.empty(b)
+        _track(np.ascontiguousarray(pose_error, float), self.word, self.stuck, self.aligning,
+               self.radius, cfg.omega_max * cfg.period, cfg.path_hysteresis / self.radius,
+               cfg.align_radius, cfg.align_exit_radius, cfg.align_lateral,
+               cfg.align_exit_lateral, theta, xy, length)
+        return PathReference(theta=theta, rate=np.diff(theta, axis=1) / cfg.period, xy=xy,
+                             length=length, word=self.word.copy(),
                              aligning=self.aligning.copy())
+
+
+@reeds_shepp.compiled
+def _track(err, word, stuck, aligning, rad, turn, hysteresis, r_in, r_out, lat_in, lat_out,
+           theta, xy, length):
+    """:meth:`ShortestPath.update` for each robot, in one compiled call (state in place).
+
+    ``turn`` is omega_max T [rad], ``hysteresis`` in units of the radius ``rad``; the outputs
+    ``theta`` (B, N+1), ``xy`` (B, N, 2) and ``length`` (B,) as :class:`PathReference`'s.
+    """
+    n = xy.shape[1]
+    arc = turn * np.arange(1.0, n + 1.0)              # [radius]: v_max T = omega_max T rad
+    parts = np.empty((reeds_shepp.N_CANDIDATES, 5))
+    lens = np.empty(reeds_shepp.N_CANDIDATES)
+    local = np.empty((n, 3))
+    near = 0.2 * lat_out
+    for i in range(err.shape[0]):
+        x, y, th = err[i, 0], err[i, 1], err[i, 2]
+        rho2 = x * x + y * y
+        w = math.pi - (math.pi - th) % (2.0 * math.pi)  # wrapped to (-pi, pi]
+        if w <= -math.pi:
+            w += 2.0 * math.pi
+        # a turn on the spot, then the move along the goal's axis, leave |y| as it is: a
+        # robot that has done both (for STUCK_TICKS ticks in a row) but is still farther than
+        # align_exit_lateral from the axis plans the path again
+        if aligning[i] and abs(y) > lat_out and abs(x) <= near and abs(w) <= near / rad:
+            stuck[i] += 1
+        else:
+            stuck[i] = 0
+        if aligning[i]:
+            aligning[i] = rho2 < r_out * r_out and stuck[i] < STUCK_TICKS
+        else:
+            aligning[i] = rho2 < r_in * r_in and abs(y) <= lat_in
+        c, s = math.cos(th), math.sin(th)
+        # the goal in the robot's frame, in units of the radius
+        word[i], length[i] = reeds_shepp.plan_one((-c * x - s * y) / rad, (s * x - c * y) / rad,
+                                                  -th, word[i], hysteresis, arc, parts, lens,
+                                                  local)
+        length[i] *= rad
+        if not aligning[i]:
+            theta[i, 0] = th
+            for j in range(n):
+                theta[i, j + 1] = th + local[j, 2]
+                xy[i, j, 0] = x + rad * (c * local[j, 0] - s * local[j, 1])
+                xy[i, j, 1] = y + rad * (s * local[j, 0] + c * local[j, 1])
+            continue
+        word[i], length[i] = -1, 0.0
+        # a turn on the spot at omega_max to the goal heading, each step at most half of what
+        # is left (full steps while more than two are left, then halvings), so that a late
+        # robot does not turn past it at full speed; the position held while more than one
+        # step is left, then along the axis to the goal
+        sign = 1.0 if w > 0.0 else -1.0 if w < 0.0 else 0.0
+        full = max(math.ceil(abs(w) / turn - 2.0), 0.0)
+        for j in range(n + 1):
+            left = (abs(w) - turn * min(j, full)) * 0.5 ** max(j - full, 0.0)
+            theta[i, j] = 0.0 if left < 1e-3 else sign * left
+            if j > 0:
+                xy[i, j - 1, 0] = x if left > turn else 0.0
+                xy[i, j - 1, 1] = y if left > turn else 0.0
+
+
+def compile_tracker() -> None:
+    """Compile (or load from the cache) :class:`ShortestPath`'s kernel: one tick of one robot."""
+    ShortestPath(ControllerConfig(reference='shortest_path'), 1).update(np.array([[1.0, 0.5,
+                                                                                  0.2]]))

@@ -1,7 +1,8 @@
 """rmpc_compile: compile the PDNN's numba kernel once, at install, so that no run waits for it.
 
-It also compiles the shortest-path planner (:mod:`rmpc_controller.core.reeds_shepp`, about
-10 s), cached beside its own module and stamped the same way.
+It also compiles the shortest-path planner (:mod:`rmpc_controller.core.reeds_shepp` and the
+reference's kernel in :mod:`rmpc_controller.core.reference`, about 10 s), cached beside their
+modules and stamped the same way.
 
 The compiled backend of the PDNN (:mod:`rmpc_controller.core.solver.numba_kernel`) is machine code
 that numba builds on first use and caches on disk, next to the installed package (or in
@@ -84,7 +85,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(f'rmpc_compile: numba is not importable ({exc}); the PDNN runs on its numpy '
               'backend, nothing to compile', file=sys.stderr)
         return 1
-    from rmpc_controller.core import reeds_shepp
+    from rmpc_controller.core import reeds_shepp, reference
     where = numba_kernel.cache_dir()
     planner_where = reeds_shepp.cache_dir()
     stale_where = where
@@ -107,6 +108,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     seconds = numba_kernel.compile_drivers(parallel=not args.serial_only)
     t0 = time.perf_counter()
     reeds_shepp.compile_planner()
+    reference.compile_tracker()
     seconds['planner'] = time.perf_counter() - t0
     for folder in {where, planner_where} - {None}:
         try:

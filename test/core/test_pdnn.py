@@ -1176,6 +1176,7 @@ def test_rmpc_compile_readies_both_drivers(tmp_path):
     from rmpc_controller.core import reeds_shepp  # the shortest-path planner, stamped too
     planner = reeds_shepp.cache_dir()
     assert any(f.startswith('reeds_shepp._plan') for f in os.listdir(planner))
+    assert any(f.startswith('reference._track') for f in os.listdir(planner))
     assert compile_kernel.stale_cache(planner) == ([], compile_kernel.environment())
     proc = subprocess.run(cmd + ['--serial-only'], capture_output=True, text=True,
                           timeout=900, cwd=tmp_path)
