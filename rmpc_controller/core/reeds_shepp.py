@@ -42,7 +42,7 @@ except ImportError:          # the planner then runs as plain Python
 _compiled = compiled
 
 __all__ = ['N_CANDIDATES', 'cache_dir', 'candidates', 'compile_planner', 'compiled', 'plan',
-           'plan_one', 'sample']
+           'plan_one', 'sample', 'wrap']
 
 _PI = math.pi
 _HALF_PI = 0.5 * math.pi
@@ -51,8 +51,8 @@ _NONE = (False, 0.0, 0.0, 0.0)
 
 
 @_compiled
-def _wrap(a):
-    """Angle to (-pi, pi]."""
+def wrap(a):
+    """Angle to (-pi, pi] (a float; compiled, for compiled callers)."""
     w = _PI - (_PI - a) % (2.0 * _PI)
     return w + 2.0 * _PI if w <= -_PI else w
 
@@ -60,13 +60,13 @@ def _wrap(a):
 @_compiled
 def _tau_omega(u, v, xi, eta, phi):
     """First and last arc of the four-arc families (the paper's tau and omega)."""
-    delta = _wrap(u - v)
+    delta = wrap(u - v)
     a = math.sin(u) - math.sin(delta)
     b = math.cos(u) - math.cos(delta) - 1.0
     t1 = math.atan2(eta * a - xi * b, xi * a + eta * b)
     t2 = 2.0 * (math.cos(delta) - math.cos(v) - math.cos(u)) + 3.0
-    tau = _wrap(t1 + _PI) if t2 < 0.0 else _wrap(t1)
-    return tau, _wrap(tau - u + v - phi)
+    tau = wrap(t1 + _PI) if t2 < 0.0 else wrap(t1)
+    return tau, wrap(tau - u + v - phi)
 
 
 @_compiled
@@ -75,7 +75,7 @@ def _family(f, x, y, phi):
     if f == 0:                                   # 8.1: L+ S+ L+
         xi, eta = x - math.sin(phi), y - 1.0 + math.cos(phi)
         u, t = math.hypot(xi, eta), math.atan2(eta, xi)
-        v = _wrap(phi - t)
+        v = wrap(phi - t)
         return t >= -_ZERO and v >= -_ZERO, t, u, v
     if f == 1:                                   # 8.2: L+ S+ R+
         xi, eta = x + math.sin(phi), y - 1.0 - math.cos(phi)
@@ -83,8 +83,8 @@ def _family(f, x, y, phi):
         if u1 < 4.0:
             return _NONE
         u = math.sqrt(u1 - 4.0)
-        t = _wrap(math.atan2(eta, xi) + math.atan2(2.0, u))
-        v = _wrap(t - phi)
+        t = wrap(math.atan2(eta, xi) + math.atan2(2.0, u))
+        v = wrap(t - phi)
         return t >= -_ZERO and v >= -_ZERO, t, u, v
     if f == 2:                                   # 8.3: L+ R- L (a typo in the paper)
         xi, eta = x - math.sin(phi), y - 1.0 + math.cos(phi)
@@ -92,8 +92,8 @@ def _family(f, x, y, phi):
         if rho > 4.0:
             return _NONE
         u = -2.0 * math.asin(0.25 * rho)
-        t = _wrap(math.atan2(eta, xi) + 0.5 * u + _PI)
-        v = _wrap(phi - t + u)
+        t = wrap(math.atan2(eta, xi) + 0.5 * u + _PI)
+        v = wrap(phi - t + u)
         return t >= -_ZERO and u <= _ZERO, t, u, v
     if f == 3 or f == 4:
         xi, eta = x + math.sin(phi), y - 1.0 - math.cos(phi)
@@ -119,8 +119,8 @@ def _family(f, x, y, phi):
             return _NONE
         r = math.sqrt(rho * rho - 4.0)
         u = 2.0 - r
-        t = _wrap(math.atan2(eta, xi) + math.atan2(r, -2.0))
-        v = _wrap(phi - _HALF_PI - t)
+        t = wrap(math.atan2(eta, xi) + math.atan2(r, -2.0))
+        v = wrap(phi - _HALF_PI - t)
         return t >= -_ZERO and u <= _ZERO and v <= _ZERO, t, u, v
     xi, eta = x + math.sin(phi), y - 1.0 - math.cos(phi)
     rho = math.hypot(xi, eta)
@@ -129,13 +129,13 @@ def _family(f, x, y, phi):
     if f == 6:                                   # 8.10: L+ R-(pi/2) S- R- (t, -pi/2, u, v)
         t = math.atan2(xi, -eta)
         u = 2.0 - rho
-        v = _wrap(t + _HALF_PI - phi)
+        v = wrap(t + _HALF_PI - phi)
         return t >= -_ZERO and u <= _ZERO and v <= _ZERO, t, u, v
     u = 4.0 - math.sqrt(rho * rho - 4.0)         # 8.11: L+ R-(pi/2) S- L-(pi/2) R+
     if u > _ZERO:
         return _NONE
-    t = _wrap(math.atan2((4.0 - u) * xi - 2.0 * eta, -2.0 * xi + (u - 4.0) * eta))
-    v = _wrap(t - phi)
+    t = wrap(math.atan2((4.0 - u) * xi - 2.0 * eta, -2.0 * xi + (u - 4.0) * eta))
+    v = wrap(t - phi)
     return t >= -_ZERO and v >= -_ZERO, t, u, v
 
 
@@ -178,23 +178,23 @@ N_CANDIDATES = len(_WORDS)
 
 
 @_compiled
-def _candidate(k, x, y, phi, recipe, part_index, size, image_signs, image_flip, out):
+def _candidate(k, x, y, phi, out):
     """Write candidate k's signed parts into out (5,); return its length (inf: none)."""
-    f, back, img = recipe[k, 0], recipe[k, 1], recipe[k, 2]
+    f, back, img = _RECIPE[k, 0], _RECIPE[k, 1], _RECIPE[k, 2]
     if back:
         c, s = math.cos(phi), math.sin(phi)
         x, y = x * c + y * s, x * s - y * c      # the goal seen back from the start
-    ok, t, u, v = _family(f, image_signs[img, 0] * x, image_signs[img, 1] * y,
-                          image_signs[img, 2] * phi)
+    ok, t, u, v = _family(f, _IMAGE_SIGNS[img, 0] * x, _IMAGE_SIGNS[img, 1] * y,
+                          _IMAGE_SIGNS[img, 2] * phi)
     for i in range(5):
         out[i] = 0.0
     if not ok:
         return np.inf
-    sign = -1.0 if image_flip[img] else 1.0
-    n = size[f]
+    sign = -1.0 if _IMAGE_FLIP[img] else 1.0
+    n = _SIZE[f]
     total = 0.0
     for i in range(n):
-        p = part_index[f, i]
+        p = _PART_INDEX[f, i]
         val = t if p == 0 else u if p == 1 else v if p == 2 else -u if p == 3 else -_HALF_PI
         j = n - 1 - i if back else i
         out[j] = sign * val
@@ -203,12 +203,10 @@ def _candidate(k, x, y, phi, recipe, part_index, size, image_signs, image_flip, 
 
 
 @_compiled
-def _all_candidates(x, y, phi, recipe, part_index, size, image_signs, image_flip, parts,
-                    length):
+def _all_candidates(x, y, phi, parts, length):
     for b in range(x.shape[0]):
-        for k in range(recipe.shape[0]):
-            length[k, b] = _candidate(k, x[b], y[b], phi[b], recipe, part_index, size,
-                                      image_signs, image_flip, parts[k, :, b])
+        for k in range(_RECIPE.shape[0]):
+            length[k, b] = _candidate(k, x[b], y[b], phi[b], parts[k, :, b])
 
 
 @_compiled
@@ -243,8 +241,7 @@ def plan_one(x, y, phi, word, hysteresis, arc, parts, lens, poses):
     """
     best = 0
     for k in range(_RECIPE.shape[0]):
-        lens[k] = _candidate(k, x, y, phi, _RECIPE, _PART_INDEX, _SIZE, _IMAGE_SIGNS,
-                             _IMAGE_FLIP, parts[k])
+        lens[k] = _candidate(k, x, y, phi, parts[k])
         if lens[k] < lens[best]:
             best = k
     if word < 0 or not lens[word] <= lens[best] + hysteresis:
@@ -288,14 +285,15 @@ def candidates(x, y, phi) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     x, y, phi = _goal_arrays(x, y, phi)
     parts = np.zeros((N_CANDIDATES, 5, x.shape[0]))
     length = np.empty((N_CANDIDATES, x.shape[0]))
-    _all_candidates(x, y, phi, _RECIPE, _PART_INDEX, _SIZE, _IMAGE_SIGNS, _IMAGE_FLIP,
-                    parts, length)
+    _all_candidates(x, y, phi, parts, length)
     return _WORDS, parts, length
 
 
 def plan(x, y, phi, word: np.ndarray, hysteresis: float,
          arc: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Plan each robot's path and sample it: the controller's one call per tick.
+    """Plan each robot's path and sample it: :func:`plan_one` for a batch.
+
+    The controller calls :func:`plan_one` from its own compiled tick (``core.reference``).
 
     Parameters
     ----------

@@ -214,9 +214,7 @@ def _track(err, word, stuck, aligning, rad, turn, hysteresis, r_in, r_out, lat_i
     for i in range(err.shape[0]):
         x, y, th = err[i, 0], err[i, 1], err[i, 2]
         rho2 = x * x + y * y
-        w = math.pi - (math.pi - th) % (2.0 * math.pi)  # wrapped to (-pi, pi]
-        if w <= -math.pi:
-            w += 2.0 * math.pi
+        w = reeds_shepp.wrap(th)
         # a turn on the spot, then the move along the goal's axis, leave |y| as it is: a
         # robot that has done both (for STUCK_TICKS ticks in a row) but is still farther than
         # align_exit_lateral from the axis plans the path again
