@@ -74,9 +74,12 @@
     reference: shortest_path
     path_hysteresis: 0.05
     align_radius: 0.1
-    align_exit_radius: 0.2
+    align_exit_radius: 0.5
     align_lateral: 0.045
     align_exit_lateral: 0.05
+    align_max_lateral: 0.2
+    hold_q_lateral: 15.0
+    hold_q_xi1: 3.0
     # reference: line_of_sight (the heading tracks the line of sight; with align_radius 0.02,
     # align_exit_radius 0.04, q_x1 0.1) and its parameters
     los_rate_fraction: 0.5

@@ -61,8 +61,18 @@ class ControllerConfig(VelocityLimits):
                                   '(>= align_radius)', lo=0.0, hi=10.0, lo_open=True)
     align_lateral: float = _f(0.04, 'shortest_path: ... and only with the goal within this of '
                               'the goal axis (|y|) [m]', lo=0.0, hi=10.0)
-    align_exit_lateral: float = _f(0.05, 'shortest_path: ... and leaves it farther than this '
-                                   'from the axis [m] (>= align_lateral)', lo=0.0, hi=10.0)
+    align_exit_lateral: float = _f(0.05, 'shortest_path: ... and leaves it resting farther '
+                                   'than this from the axis [m] (>= align_lateral)', lo=0.0,
+                                   hi=10.0)
+    align_max_lateral: float = _f(10.0, 'shortest_path: ... or at once farther than this [m] '
+                                  '(>= align_exit_lateral); within align_exit_radius the '
+                                  'robot then comes back by the line of sight',
+                                  lo=0.0, hi=10.0)
+    hold_q_lateral: float = _f(0.0, 'shortest_path: weight of xi1 in QP 1 while aligning (the '
+                               'turn moves xi1 by omega xi2 T: the heading holds the goal on '
+                               'the axis); 0 = off', lo=0.0, hi=1e6)
+    hold_q_xi1: float = _f(0.0, 'shortest_path: while aligning the weight of xi1 in QP 2 is '
+                           'q_xi1 + this x (xi1 / align_radius)^2', lo=0.0, hi=1e6)
     backoff_distance: float = _f(0.45, 'error: a robot with the goal off its axis and nearer '
                                  'than this along it backs away to it while turning [m]; '
                                  '0 = off', lo=0.0, hi=10.0)
@@ -154,6 +164,9 @@ class ControllerConfig(VelocityLimits):
         if self.align_exit_lateral < self.align_lateral:
             raise ConfigError(f'align_exit_lateral (={self.align_exit_lateral}) must be in '
                               f'[align_lateral = {self.align_lateral}, 10]')
+        if self.align_max_lateral < self.align_exit_lateral:
+            raise ConfigError(f'align_max_lateral (={self.align_max_lateral}) must be in '
+                              f'[align_exit_lateral = {self.align_exit_lateral}, 10]')
         if self.nu2 > self.n2:
             raise ConfigError(f'nu2 (={self.nu2}) must be in [1, n2 = {self.n2}]')
 

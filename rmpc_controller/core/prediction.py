@@ -16,6 +16,8 @@ import functools
 
 import numpy as np
 
+from .reeds_shepp import compiled
+
 
 @functools.lru_cache(maxsize=64)
 def hold_matrix(n: int, nu: int) -> np.ndarray:
@@ -93,7 +95,7 @@ def predict_subsystem1(x0: np.ndarray, u_prev: np.ndarray, n: int, nu: int,
 
 
 def predict_subsystem2(xi0: np.ndarray, u2_prev: np.ndarray, u1_seq: np.ndarray, nu: int,
-                       period: float) -> Prediction:
+                       period: float, midpoint: np.ndarray | None = None) -> Prediction:
     """Predict (xi1, xi2) over N = u1_seq.shape[1] steps, exactly, given the u1 sequence.
 
     Parameters
@@ -108,6 +110,11 @@ def predict_subsystem2(xi0: np.ndarray, u2_prev: np.ndarray, u1_seq: np.ndarray,
         Control horizon.
     period : float
         Sampling period T [s].
+    midpoint : ndarray of bool, shape (B,), optional
+        Robots whose xi1 moves by the midpoint rule, xi1(j+1) = xi1(j) + T u1(j) (xi2(j) +
+        T u2(j) / 2): closer to the unicycle (a turn by delta while moving by s moves xi1 by
+        about delta (xi2 + s / 2)) when u1 and u2 are both large, as when a robot holds the
+        goal; still linear in u2 given u1.  The others: the Euler rule above.
     """
     xi0 = np.asarray(xi0, float)
     u1_seq = np.asarray(u1_seq, float)
@@ -120,7 +127,11 @@ def predict_subsystem2(xi0: np.ndarray, u2_prev: np.ndarray, u1_seq: np.ndarray,
     tri = _lower(n)                                                  # [j, i]: i <= j
     diff = cs[:, :, None] - cs[:, None, :]                           # cs_j - cs_i
     gam = np.empty((b, 2 * n, n))
-    gam[:, 0::2] = period * tri[None] * diff
+    if midpoint is not None and np.any(midpoint):
+        half = 0.5 * period * u1_seq * np.asarray(midpoint, float)[:, None]    # (B, N): [i]
+        gam[:, 0::2] = period * tri[None] * (diff + half[:, None, :])
+    else:
+        gam[:, 0::2] = period * tri[None] * diff
     gam[:, 1::2] = period * tri[None]
     f = np.empty((b, 2 * n))
     f[:, 0::2] = xi0[:, 0:1] + cs * xi0[:, 1:2]
@@ -132,3 +143,65 @@ def predict_subsystem2(xi0: np.ndarray, u2_prev: np.ndarray, u1_seq: np.ndarray,
     wb[:, 0::2] = (tri[None] * (1.0 + np.abs(diff))).sum(axis=2)
     wb[:, 1::2] = np.arange(1, n + 1)[None, :]
     return Prediction(f=f, G=gam @ s, S=s, w_bound=wb)
+
+
+def add_lateral_cost(h: np.ndarray, c: np.ndarray, xi0: np.ndarray, xi2_seq: np.ndarray,
+                     u1_known: np.ndarray, weight: np.ndarray, nu: int, period: float) -> None:
+    """Add ``weight`` ||xi1(k+1..k+N)||^2, as a function of QP 1's increments, to H and c.
+
+    Given xi2 over the horizon, xi1 is linear in u1: xi1(j+1) = xi1(j) + T u1(j) (xi2(j) +
+    xi2(j+1)) / 2, the midpoint of the step (a turn by delta while moving by s moves xi1 by
+    about delta (xi2 + s / 2)), with u1(j) = u1_known(j) + S[j] @ du (increment form, held
+    after ``nu``).  In place; robots of weight 0 are left as they are.
+
+    Parameters
+    ----------
+    h, c : ndarray, shapes (B, n, n) and (B, n)
+        QP 1's Hessian and linear term; du are the first ``nu`` variables.
+    xi0 : ndarray, shape (B, 2)
+        Current (xi1, xi2) [m].
+    xi2_seq : ndarray, shape (B, N + 1)
+        xi2 at steps 0..N [m] (step 0 the current one).
+    u1_known : ndarray, shape (B, N)
+        u1 with du = 0 (the previous u1* and the excitation) [rad/s].
+    weight : ndarray, shape (B,)
+        Weight of xi1 per robot.
+    """
+    _lateral_cost(h, c, np.ascontiguousarray(xi0, float), np.ascontiguousarray(xi2_seq, float),
+                  np.ascontiguousarray(u1_known, float), np.ascontiguousarray(weight, float),
+                  int(nu), float(period))
+
+
+@compiled
+def _lateral_cost(h, c, xi0, xi2_seq, u1_known, weight, nu, period):
+    n = u1_known.shape[1]
+    g = np.empty((n, nu))
+    f = np.empty(n)
+    for b in range(h.shape[0]):
+        wb = weight[b]
+        if wb <= 0.0:
+            continue
+        acc = xi0[b, 0]
+        for j in range(n):
+            lever = period * 0.5 * (xi2_seq[b, j] + xi2_seq[b, j + 1])
+            acc += lever * u1_known[b, j]
+            f[j] = acc
+            for k in range(nu):     # u1(j) holds du_0..du_min(j, nu-1)
+                prev = g[j - 1, k] if j > 0 else 0.0
+                g[j, k] = prev + (lever if k <= j else 0.0)
+        for k in range(nu):
+            ck = 0.0
+            for j in range(n):
+                ck += f[j] * g[j, k]
+            c[b, k] += 2.0 * wb * ck
+            for m in range(nu):
+                hk = 0.0
+                for j in range(n):
+                    hk += g[j, k] * g[j, m]
+                h[b, k, m] += 2.0 * wb * hk
+
+
+def compile_lateral() -> None:
+    """Compile (or load from the cache) :func:`add_lateral_cost`'s kernel."""
+    add_lateral_cost(np.zeros((1, 2, 2)), np.zeros((1, 2)), np.zeros((1, 2)), np.zeros((1, 3)),
+                     np.zeros((1, 2)), np.ones(1), 2, 0.1)

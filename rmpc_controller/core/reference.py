@@ -72,11 +72,16 @@ class ErrorReference:
 
 
 class LineOfSight:
-    """State and rule of the error-driven references for a batch of robots."""
+    """State and rule of the error-driven references for a batch of robots.
 
-    def __init__(self, config: ControllerConfig, batch: int) -> None:
+    ``aligns=False`` never takes the goal heading as the reference (the line of sight only:
+    :class:`ShortestPath`'s way back to its aligning region).
+    """
+
+    def __init__(self, config: ControllerConfig, batch: int, aligns: bool = True) -> None:
         self.config = config
         self.batch = int(batch)
+        self.aligns = bool(aligns)
         self.reset()
 
     def reset(self) -> None:
@@ -106,7 +111,7 @@ class LineOfSight:
             (front * self.direction > -math.sin(cfg.reverse_hysteresis))
         self.direction = np.where(keep, self.direction, np.where(front >= 0.0, 1.0, -1.0))
         self.aligning = np.where(self.aligning, rho2 < cfg.align_exit_radius ** 2,
-                                 rho2 < cfg.align_radius ** 2)
+                                 rho2 < cfg.align_radius ** 2) & self.aligns
         los = np.where(self.direction > 0.0, psi, psi + math.pi)
         theta_r = np.where(self.aligning, 0.0, los)
         xi1, xi2 = xi[:, 0], xi[:, 1]
@@ -140,6 +145,10 @@ class PathReference:
     length : the path's length [m] (0 when aligning).
     word : index of the path's word (:mod:`.reeds_shepp`; -1 when aligning).
     aligning : the goal itself is the reference (the robot is at the goal).
+    holding : aligning, and has turned to the goal heading since it came within
+        align_exit_radius: the robot holds the goal it has reached.
+    returning : the robot has held the goal, left its aligning region but not
+        align_exit_radius: the line of sight replaces the path (:attr:`ShortestPath.back`).
     """
 
     theta: np.ndarray
@@ -148,6 +157,8 @@ class PathReference:
     length: np.ndarray
     word: np.ndarray
     aligning: np.ndarray
+    holding: np.ndarray
+    returning: np.ndarray
 
 
 #: ticks in a row an aligning robot may rest off the goal's axis before it plans anew
@@ -163,10 +174,15 @@ class ShortestPath:
     subsystem 2 its position. A path of another word is taken only once it is shorter than
     the current word's path by ``path_hysteresis``, so that two near-equal paths do not
     alternate from tick to tick. Within ``align_radius`` of the goal and ``align_lateral`` of
-    its axis (until the robot leaves ``align_exit_radius``, or rests STUCK_TICKS ticks farther
-    than ``align_exit_lateral`` from the axis) the goal itself is the reference: the robot
-    turns on the spot, the fastest way to the goal's tolerance set from there, holding its
-    position, then moves along its axis to the goal.
+    its axis (until the robot leaves ``align_exit_radius``, is farther than
+    ``align_max_lateral`` from the axis, or rests STUCK_TICKS ticks farther than
+    ``align_exit_lateral`` from it) the goal itself is the reference: the robot turns on the
+    spot, the fastest way to the goal's tolerance set from there, holding its position, then
+    moves along its axis to the goal.  A robot that has left its aligning region within
+    ``align_exit_radius`` (pushed sideways while it holds the goal) comes back by the line of
+    sight (:attr:`back`, a :class:`LineOfSight` that does not align): its turn towards the
+    goal and the drive to it stay near the goal, where the path would swing out on arcs of
+    the full radius.
     """
 
     def __init__(self, config: ControllerConfig, batch: int) -> None:
@@ -174,6 +190,7 @@ class ShortestPath:
         self.batch = int(batch)
         self.radius = config.v_max / config.omega_max
         self.steps = max(config.n1, config.n2)
+        self.back = LineOfSight(config, self.batch, aligns=False)
         self.reset()
 
     def reset(self) -> None:
@@ -181,6 +198,8 @@ class ShortestPath:
         self.word = np.full(self.batch, -1, np.int64)
         self.stuck = np.zeros(self.batch, int)
         self.aligning = np.zeros(self.batch, bool)
+        self.arrived = np.zeros(self.batch, bool)   # turned to the goal heading, not left since
+        self.back.reset()
 
     def update(self, pose_error: np.ndarray) -> PathReference:
         """Plan the path from ``pose_error`` (B, 3; the pose in the goal frame) to the goal."""
@@ -188,22 +207,26 @@ class ShortestPath:
         theta = np.empty((b, n + 1))
         xy = np.empty((b, n, 2))
         length = np.empty(b)
+        returning = np.empty(b, np.bool_)
         _track(np.ascontiguousarray(pose_error, float), self.word, self.stuck, self.aligning,
-               self.radius, cfg.omega_max * cfg.period, cfg.path_hysteresis / self.radius,
-               cfg.align_radius, cfg.align_exit_radius, cfg.align_lateral,
-               cfg.align_exit_lateral, theta, xy, length)
+               self.arrived, self.radius, cfg.omega_max * cfg.period,
+               cfg.path_hysteresis / self.radius, cfg.align_radius, cfg.align_exit_radius,
+               cfg.align_lateral, cfg.align_exit_lateral, cfg.align_max_lateral, theta, xy,
+               length, returning)
         return PathReference(theta=theta, rate=np.diff(theta, axis=1) / cfg.period, xy=xy,
                              length=length, word=self.word.copy(),
-                             aligning=self.aligning.copy())
+                             aligning=self.aligning.copy(),
+                             holding=self.arrived & self.aligning, returning=returning)
 
 
 @reeds_shepp.compiled
-def _track(err, word, stuck, aligning, rad, turn, hysteresis, r_in, r_out, lat_in, lat_out,
-           theta, xy, length):
+def _track(err, word, stuck, aligning, arrived, rad, turn, hysteresis, r_in, r_out, lat_in,
+           lat_out, lat_max, theta, xy, length, returning):
     """:meth:`ShortestPath.update` for each robot, in one compiled call (state in place).
 
     ``turn`` is omega_max T [rad], ``hysteresis`` in units of the radius ``rad``; the outputs
-    ``theta`` (B, N+1), ``xy`` (B, N, 2) and ``length`` (B,) as :class:`PathReference`'s.
+    ``theta`` (B, N+1), ``xy`` (B, N, 2), ``length`` and ``returning`` (B,) as
+    :class:`PathReference`'s.
     """
     n = xy.shape[1]
     arc = turn * np.arange(1.0, n + 1.0)              # [radius]: v_max T = omega_max T rad
@@ -223,9 +246,17 @@ def _track(err, word, stuck, aligning, rad, turn, hysteresis, r_in, r_out, lat_i
         else:
             stuck[i] = 0
         if aligning[i]:
-            aligning[i] = rho2 < r_out * r_out and stuck[i] < STUCK_TICKS
+            aligning[i] = rho2 < r_out * r_out and stuck[i] < STUCK_TICKS and abs(y) <= lat_max
         else:
             aligning[i] = rho2 < r_in * r_in and abs(y) <= lat_in
+        # arrived: has turned to the goal heading while aligning and not left align_exit_radius
+        # since; a robot that rests off the axis plans the path (the shortest way to the
+        # goal's tolerance from there), only one pushed out of the region comes back by the
+        # line of sight
+        held = arrived[i]
+        arrived[i] = ((held or (aligning[i] and abs(w) <= turn)) and rho2 < r_out * r_out
+                      and stuck[i] < STUCK_TICKS)
+        returning[i] = arrived[i] and not aligning[i]
         c, s = math.cos(th), math.sin(th)
         # the goal in the robot's frame, in units of the radius
         word[i], length[i] = reeds_shepp.plan_one((-c * x - s * y) / rad, (s * x - c * y) / rad,
@@ -250,8 +281,9 @@ def _track(err, word, stuck, aligning, rad, turn, hysteresis, r_in, r_out, lat_i
             left = (abs(w) - turn * min(j, full)) * 0.5 ** max(j - full, 0.0)
             theta[i, j] = 0.0 if left < 1e-3 else sign * left
             if j > 0:
-                xy[i, j - 1, 0] = x if left > turn else 0.0
-                xy[i, j - 1, 1] = y if left > turn else 0.0
+                hold = left > turn and not held
+                xy[i, j - 1, 0] = x if hold else 0.0
+                xy[i, j - 1, 1] = y if hold else 0.0
 
 
 def compile_tracker() -> None:

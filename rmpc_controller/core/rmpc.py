@@ -29,7 +29,7 @@ import numpy as np
 
 from .chained import to_chained, wrap_finite
 from .config import ControllerConfig
-from .prediction import hold_matrix, predict_subsystem1, predict_subsystem2
+from .prediction import add_lateral_cost, hold_matrix, predict_subsystem1, predict_subsystem2
 from .qp import QPData, build_qp
 from .record import SubsystemSolution, TickRecord
 from .reference import LineOfSight, ShortestPath
@@ -50,6 +50,8 @@ class _TickReference(NamedTuple):
     x_ref: np.ndarray | None  # (B, 2 n2) reference of xi in QP 2 (None: the origin)
     path_xy: np.ndarray | None = None   # (B, n2, 2) position reference, goal frame [m]
     heading: np.ndarray | None = None   # (B,) heading theta of the tick [rad]
+    holding: np.ndarray | None = None   # (B,) shortest_path: holds the goal it has reached
+    returning: np.ndarray | None = None   # (B,) shortest_path: back by the line of sight
 
 
 class RMPC:
@@ -88,6 +90,7 @@ class RMPC:
         self.reached = np.zeros(b, bool)
         self.prediction_error = np.zeros(b)   # running mean of |xi - predicted xi| [m]
         self._xi_pred: np.ndarray | None = None
+        self._xi_plan: np.ndarray | None = None   # (B, n2, 2) xi planned at the last tick
         self.u1_star = np.zeros(b)
         self.u2 = np.zeros(b)
         self.v = np.zeros(b)          # v of the previous tick
@@ -149,6 +152,7 @@ class RMPC:
         chi = to_chained(err)
         theta, xi = chi[:, 0], chi[:, 1:]
         ref = self._references(err, theta, xi, t)
+        self._xi_now = xi
         p1, s1, u1_star_seq, u1_seq = self._subsystem1(ref)
         nu1, nu2, n2 = cfg.nu1, cfg.nu2, cfg.n2
         du1 = s1.z[:, :nu1]
@@ -165,6 +169,7 @@ class RMPC:
         self.v = v
         self.omega = u1
         self._xi_pred = pred_xi[:, 0].copy()
+        self._xi_plan = pred_xi
         self._warm1, self._plan1 = s1.next_warm, s1.next_warm[:, :s1.z.shape[1]]
         self._warm2, self._plan2 = s2.next_warm, s2.next_warm[:, :s2.z.shape[1]]
         self.tick += 1
@@ -194,8 +199,9 @@ class RMPC:
             self.u1_star = self.omega - exc[:, 0]
             x1 = wrap_finite(theta - path.theta[:, 0])
             ref_pred = (theta - x1)[:, None] + (path.theta[:, 1:n1 + 1] - path.theta[:, :1])
-            return _TickReference(np.full(bsz, t), x1, exc, ref_pred, exc[:, :nu1], cfg.v_max,
-                                  None, path.xy[:, :n2], theta)
+            ref = _TickReference(np.full(bsz, t), x1, exc, ref_pred, exc[:, :nu1], cfg.v_max,
+                                 None, path.xy[:, :n2], theta, path.holding, path.returning)
+            return self._way_back(ref, err, theta, xi) if path.returning.any() else ref
         if cfg.excitation == 'error':
             self._track_prediction(xi)
             tau = np.full(bsz, t)
@@ -218,6 +224,52 @@ class RMPC:
         x1, ref_pred, u_off1 = self._clock_heading(theta, tau, exc)
         return _TickReference(tau, x1, exc, ref_pred, u_off1, cfg.v_max, None)
 
+    def _way_back(self, ref: _TickReference, err: np.ndarray, theta: np.ndarray,
+                  xi: np.ndarray) -> _TickReference:
+        """Give the robots on their way back to the goal the line of sight's references.
+
+        Those are the robots :class:`~.reference.ShortestPath` marks ``returning``: pushed out
+        of the aligning region but still within align_exit_radius.  The others keep their
+        path's.
+        """
+        cfg, bsz = self.config, self.batch
+        n1, nu1, n2, tp = cfg.n1, cfg.nu1, cfg.n2, cfg.period
+        back = self.path.back
+        los = back.update(err, xi, self.v)
+        sel = ref.returning
+        back.direction = np.where(sel, back.direction, 0.0)    # a new choice next time
+        x1 = np.where(sel, wrap_finite(theta - los.theta_r), ref.x1)
+        exc = np.where(sel[:, None], los.rate[:, None], ref.exc)
+        self.u1_star = self.omega - exc[:, 0]
+        steps = (tp * np.arange(1, n1 + 1))[None, :]
+        ref_pred = np.where(sel[:, None], (theta - x1)[:, None] + steps * los.rate[:, None],
+                            ref.ref_pred)
+        x_ref = np.zeros((bsz, 2 * n2))
+        x_ref[:, 1::2] = los.xi2_ref[:, None]
+        v_bound = np.where(sel, los.v_limit, cfg.v_max)[:, None]
+        return ref._replace(x1=x1, exc=exc, ref_pred=ref_pred, u_off1=exc[:, :nu1],
+                            v_bound=v_bound, x_ref=x_ref)
+
+    def _lateral_cost(self, qp: QPData, ref: _TickReference, xi: np.ndarray) -> None:
+        """Add hold_q_lateral ||xi1 predicted||^2 of the holding robots to QP 1's cost.
+
+        xi2 over the horizon: now, then as QP 2 planned it at the last tick
+        (:func:`~.prediction.add_lateral_cost`).
+        """
+        cfg, bsz = self.config, self.batch
+        n1 = cfg.n1
+        x2 = np.empty((bsz, n1 + 1))
+        x2[:, 0] = xi[:, 1]
+        plan = self._xi_plan
+        if plan is None:
+            x2[:, 1:] = xi[:, 1:2]
+        else:       # plan[:, j] is xi at this tick + j: j = 1.. are still to come
+            m = min(n1, plan.shape[1] - 1)
+            x2[:, 1:m + 1] = plan[:, 1:m + 1, 1]
+            x2[:, m + 1:] = x2[:, m:m + 1]
+        add_lateral_cost(qp.H, qp.c, xi, x2, self.u1_star[:, None] + ref.exc[:, :n1],
+                         np.where(ref.holding, cfg.hold_q_lateral, 0.0), cfg.nu1, cfg.period)
+
     def _subsystem1(self, ref: _TickReference):
         """Solve QP 1 (the heading): (prediction, solution, u1* sequence, u1 sequence)."""
         cfg, bsz = self.config, self.batch
@@ -226,6 +278,8 @@ class RMPC:
         qp1 = build_qp(p1, np.full((bsz, n1), cfg.q_x1), cfg.r_u1, self.u1_star, ref.u_off1,
                        cfg.omega_max, cfg.du1_max, -cfg.x1_max - ref.ref_pred,
                        cfg.x1_max - ref.ref_pred, cfg.robust, cfg.d1_max)
+        if ref.holding is not None and cfg.hold_q_lateral > 0.0 and ref.holding.any():
+            self._lateral_cost(qp1, ref, self._xi_now)
         s1 = self._solve(qp1, self._warm1, self._plan1, 1)
         du1 = s1.z[:, :nu1]
         u1_star_seq = self.u1_star[:, None] + du1 @ hold_matrix(n2, nu1).T   # (B, n2)
@@ -241,7 +295,7 @@ class RMPC:
             # and |du2| bounds the change of v itself (u1 xi1 alone can jump by more than
             # du2_max when |xi1| is large, which made the velocity rows infeasible)
             self.u2 = np.clip(self.v, -cfg.v_max, cfg.v_max) - u1 * xi[:, 0]
-        p2 = predict_subsystem2(xi, self.u2, u1_seq, nu2, tp)
+        p2 = predict_subsystem2(xi, self.u2, u1_seq, nu2, tp, midpoint=ref.holding)
         w = np.empty((bsz, 2 * n2))
         w[:, 1::2] = cfg.q_xi2
         if cfg.scaling == 'exp' and cfg.excitation == 'clock':
@@ -250,6 +304,11 @@ class RMPC:
             w[:, 0::2] = cfg.q_xi1 / rho ** 2
         else:
             w[:, 0::2] = cfg.q_xi1
+        if ref.holding is not None and cfg.hold_q_xi1 > 0.0:
+            # the weight of xi1 grows with it: a robot far off the axis backs away (the turn
+            # moves xi1 in proportion to xi2), one near it stays on the goal
+            hold = cfg.q_xi1 + cfg.hold_q_xi1 * (xi[:, 0] / cfg.align_radius) ** 2
+            w[:, 0::2] = np.where(ref.holding, hold, cfg.q_xi1)[:, None]
         x_ref = ref.x_ref
         if ref.path_xy is not None:
             # the path's positions in the chained coordinates of the heading QP 1 plans
@@ -259,6 +318,8 @@ class RMPC:
             x_ref = np.empty((bsz, 2 * n2))
             x_ref[:, 0::2] = px * s - py * c
             x_ref[:, 1::2] = px * c + py * s
+            if ref.returning is not None and ref.returning.any():
+                x_ref = np.where(ref.returning[:, None], ref.x_ref, x_ref)
         rows = rhs = None
         if cfg.velocity_constraint:
             rows, rhs = velocity_rows(p2, xi[:, 0], self.u2, u1_seq, nu2, ref.v_bound)
