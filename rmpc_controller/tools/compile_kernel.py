@@ -1,7 +1,8 @@
 """rmpc_compile: compile the PDNN's numba kernel once, at install, so that no run waits for it.
 
 It also compiles the shortest-path planner (:mod:`rmpc_controller.core.reeds_shepp` and the
-reference's kernel in :mod:`rmpc_controller.core.reference`, about 10 s), cached beside their
+reference's kernel in :mod:`rmpc_controller.core.reference`, and the hold's lateral cost in
+:mod:`rmpc_controller.core.prediction`, about 10 s), cached beside their
 modules and stamped the same way.
 
 The compiled backend of the PDNN (:mod:`rmpc_controller.core.solver.numba_kernel`) is machine code
@@ -85,7 +86,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(f'rmpc_compile: numba is not importable ({exc}); the PDNN runs on its numpy '
               'backend, nothing to compile', file=sys.stderr)
         return 1
-    from rmpc_controller.core import reeds_shepp, reference
+    from rmpc_controller.core import prediction, reeds_shepp, reference
     where = numba_kernel.cache_dir()
     planner_where = reeds_shepp.cache_dir()
     stale_where = where
@@ -109,6 +110,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     t0 = time.perf_counter()
     reeds_shepp.compile_planner()
     reference.compile_tracker()
+    prediction.compile_lateral()
     seconds['planner'] = time.perf_counter() - t0
     for folder in {where, planner_where} - {None}:
         try:

@@ -101,9 +101,12 @@ class OsqpSolver:
         a_mat = sp.csc_matrix((ax, a_rows, a_indptr), shape=(m + n, n))
         lo, hi = osqp_bounds(data.b[0], data.z_min[0], data.z_max[0])
         self._solver = osqp.OSQP()
+        # rho adapted every 25 iterations: OSQP's default (0) times the adaptation by the
+        # set-up time, so the iterates depended on the machine's speed, and on some
+        # ill-conditioned QPs of the hold rho was never adapted (max_iter at 2e6)
         self._solver.setup(p_mat, data.c[0].copy(), a_mat, lo, hi, eps_abs=float(eps_abs),
                            eps_rel=float(eps_rel), max_iter=int(max_iter), polishing=False,
-                           verbose=False)
+                           adaptive_rho_interval=25, verbose=False)
 
     @property
     def n(self):
