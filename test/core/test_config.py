@@ -55,6 +55,9 @@ def test_unknown_choices_are_rejected(name, spec):
     ({'r_u2': 0.0}, r'r_u2 \(=0.0\) must be a finite number in \(0'),
     ({'velocity_constraint': 'yes'}, r'velocity_constraint .* must be true or false'),
     ({'horizon': 3}, r"unknown controller parameter\(s\) \['horizon'\]"),
+    ({'align_exit_lateral': 0.1, 'align_max_lateral': 0.08},
+     r'align_max_lateral \(=0.08\) must be in \[align_exit_lateral = 0.1, 10\]'),
+    ({'hold_q_lateral': -1.0}, r'hold_q_lateral \(=-1.0\) must be a finite number in \[0'),
 ])
 def test_inconsistent_or_unknown_values(data, match):
     with pytest.raises(ConfigError, match=match):

@@ -7,7 +7,8 @@ import pytest
 
 from rmpc_controller.core.chained import from_chained, to_chained
 from rmpc_controller.core.kinematics import integrate_unicycle
-from rmpc_controller.core.prediction import hold_matrix, predict_subsystem1, predict_subsystem2
+from rmpc_controller.core.prediction import (add_lateral_cost, hold_matrix, predict_subsystem1,
+                                             predict_subsystem2)
 from rmpc_controller.core.qp import build_qp
 from rmpc_controller.core.solver.osqp_reference import solve_qp_osqp
 
@@ -52,6 +53,68 @@ def test_subsystem2_prediction_is_exact(n, nu):
         du = rng.normal(size=nu)
         np.testing.assert_allclose(p.f[b] + p.G[b] @ du, simulate2(xi0[b], up[b], u1[b], du, n),
                                    rtol=0, atol=1e-12)
+
+
+def test_the_midpoint_prediction_is_exact_for_its_rule_and_closer_to_the_unicycle():
+    """Robots marked ``midpoint``: xi1(j+1) = xi1(j) + T u1(j) (xi2(j) + T u2(j) / 2)."""
+    rng = np.random.default_rng(7)
+    n, nu = 12, 6
+    xi0, up, u1 = rng.normal(size=(3, 2)), rng.normal(size=3), rng.normal(size=(3, n))
+    mid = np.array([True, False, True])
+    p = predict_subsystem2(xi0, up, u1, nu, T, midpoint=mid)
+    euler = predict_subsystem2(xi0, up, u1, nu, T)
+    for b in range(3):
+        du = rng.normal(size=nu)
+        u2 = up[b] + hold_matrix(n, nu) @ du
+        xi, want = np.array(xi0[b], float), []
+        for j in range(n):
+            lever = xi[1] + (0.5 * T * u2[j] if mid[b] else 0.0)
+            xi = np.array([xi[0] + T * u1[b, j] * lever, xi[1] + T * u2[j]])
+            want.extend(xi)
+        np.testing.assert_allclose(p.f[b] + p.G[b] @ du, want, rtol=0, atol=1e-12)
+        if not mid[b]:
+            np.testing.assert_array_equal(p.G[b], euler.G[b])
+    # a robot holding the goal: full turn and full speed over one step from xi2 = 0.05
+    pose = from_chained(np.array([0.02, 0.03, 0.05]))
+    v, w = -0.5, 0.5
+    exact = to_chained(integrate_unicycle(pose, v, w, T))[1]
+    chi = to_chained(pose)
+    u2 = v - w * chi[1]
+    one = predict_subsystem2(chi[None, 1:], np.array([u2]), np.array([[w]]), 1, T,
+                             midpoint=np.array([True]))
+    plain = predict_subsystem2(chi[None, 1:], np.array([u2]), np.array([[w]]), 1, T)
+    assert abs(one.f[0, 0] - exact) < 0.2 * abs(plain.f[0, 0] - exact)
+
+
+def test_the_lateral_cost_is_the_weighted_square_of_xi1_predicted():
+    """add_lateral_cost adds weight ||xi1(k+1..k+N)||^2 as a quadratic in QP 1's du."""
+    rng = np.random.default_rng(5)
+    b, n, nu = 3, 15, 5
+    xi0, x2, known = rng.normal(size=(b, 2)), rng.normal(size=(b, n + 1)), rng.normal(size=(b, n))
+    weight = np.array([2.0, 0.0, 5.0])
+    h0 = rng.normal(size=(b, nu + 2, nu + 2))
+    c0 = rng.normal(size=(b, nu + 2))
+    h, c = h0.copy(), c0.copy()
+    add_lateral_cost(h, c, xi0, x2, known, weight, nu, T)
+    for i in range(b):
+        du = rng.normal(size=nu)
+        u1 = known[i] + hold_matrix(n, nu) @ du
+        xi1, path = xi0[i, 0], []
+        for j in range(n):
+            xi1 += T * u1[j] * 0.5 * (x2[i, j] + x2[i, j + 1])
+            path.append(xi1)
+        free = known[i].copy()
+        xi1, base = xi0[i, 0], []
+        for j in range(n):
+            xi1 += T * free[j] * 0.5 * (x2[i, j] + x2[i, j + 1])
+            base.append(xi1)
+        z = np.r_[du, 0.0, 0.0]
+        added = 0.5 * z @ (h[i] - h0[i]) @ z + (c[i] - c0[i]) @ z
+        # the cost up to its constant (the value at du = 0)
+        assert added == pytest.approx(weight[i] * (np.sum(np.square(path)) -
+                                                    np.sum(np.square(base))), abs=1e-9)
+    np.testing.assert_array_equal(h[1], h0[1])
+    np.testing.assert_array_equal(h[:, nu:], h0[:, nu:])
 
 
 def test_chained_euler_model_matches_unicycle_to_second_order():

@@ -149,11 +149,56 @@ def test_a_robot_resting_off_the_axis_plans_the_path_again():
     # ... but resting there it plans the path to the goal again
     out = ref.update(np.array([[0.005, 0.06, 0.0]]))
     assert not out.aligning[0] and out.length[0] > 0.06 and out.word[0] >= 0
+    assert not out.returning[0]        # the path, not the line of sight
     # a robot that only passes there (noise) stays aligning
     ref = ShortestPath(cfg, 1)
     ref.update(np.array([[0.05, 0.04, 0.2]]))
     for k in range(3 * STUCK_TICKS):
         assert ref.update(np.array([[0.005, 0.06 if k % 2 else 0.03, 0.0]])).aligning[0]
+
+
+def test_a_robot_pushed_off_the_goal_it_holds_comes_back_by_the_line_of_sight():
+    cfg = _config(align_exit_radius=0.5, align_max_lateral=0.2)
+    ref = ShortestPath(cfg, 1)
+
+    def at(x, y, th):
+        return ref.update(np.array([[x, y, th]]))
+    out = at(0.03, 0.01, 0.5)
+    assert out.aligning[0] and not out.holding[0]      # still turning to the goal heading
+    out = at(0.0, 0.01, 0.02)
+    assert out.aligning[0] and out.holding[0] and not out.returning[0]
+    out = at(0.0, 0.15, 0.0)                            # off the axis, within the limit
+    assert out.aligning[0] and out.holding[0]
+    out = at(0.0, 0.25, 0.0)                            # beyond align_max_lateral: at once
+    assert not out.aligning[0] and out.returning[0] and not out.holding[0]
+    assert at(0.1, 0.15, 0.5).returning[0]              # on its way back
+    out = at(0.02, 0.01, 0.0)
+    assert out.aligning[0] and out.holding[0] and not out.returning[0]
+    # pushed beyond align_exit_radius it plans the path, and only holds after turning again
+    out = at(0.6, 0.0, 0.0)
+    assert not out.aligning[0] and not out.returning[0] and out.word[0] >= 0
+    out = at(0.3, 0.1, 0.0)
+    assert not out.returning[0] and out.word[0] >= 0
+    out = at(0.05, 0.01, 0.3)
+    assert out.aligning[0] and not out.holding[0]
+    # the first turn on the spot holds the position, a holding robot's does not
+    assert np.allclose(out.xy[0, 0], [0.05, 0.01])
+    at(0.0, 0.0, 0.0)
+    assert np.allclose(at(0.05, 0.01, 0.3).xy[0], 0.0)
+
+
+def test_holding_the_goal_under_noise_is_better_with_the_hold_terms():
+    """The shipped hold_q_lateral / hold_q_xi1 against the same files without them."""
+    from rmpc_controller.tools import scenarios, sim_cli
+    cfg = ControllerConfig.from_dict(scenarios.controller_params('rob1'))
+    assert cfg.hold_q_lateral > 0 and cfg.hold_q_xi1 > 0
+    off = ControllerConfig.from_dict({**cfg.to_dict(), 'hold_q_lateral': 0.0,
+                                      'hold_q_xi1': 0.0})
+    starts = np.zeros((20, 3))
+    got = [sim_cli.simulate(c, starts, duration=30.0, disturbance='uniform', noise=0.03,
+                            seed=4, keep_history=False)['hold'] for c in (cfg, off)]
+    assert got[0]['hold_fraction'] > got[1]['hold_fraction'] + 0.04, got
+    assert got[0]['hold_pose_fraction'] > got[1]['hold_pose_fraction'] + 0.04, got
 
 
 def test_the_word_changes_only_for_a_path_shorter_by_the_hysteresis():
