@@ -7,8 +7,12 @@ import pytest
 
 from rmpc_controller.core.chained import from_chained, to_chained
 from rmpc_controller.core.kinematics import integrate_unicycle
-from rmpc_controller.core.prediction import (add_lateral_cost, hold_matrix, predict_subsystem1,
-                                             predict_subsystem2)
+from rmpc_controller.core.prediction import (
+    add_lateral_cost,
+    hold_matrix,
+    predict_subsystem1,
+    predict_subsystem2,
+)
 from rmpc_controller.core.qp import build_qp
 from rmpc_controller.core.solver.osqp_reference import solve_qp_osqp
 
