@@ -50,7 +50,8 @@ class _TickReference(NamedTuple):
     x_ref: np.ndarray | None  # (B, 2 n2) reference of xi in QP 2 (None: the origin)
     path_xy: np.ndarray | None = None   # (B, n2, 2) position reference, goal frame [m]
     heading: np.ndarray | None = None   # (B,) heading theta of the tick [rad]
-    holding: np.ndarray | None = None   # (B,) shortest_path: holds the goal it has reached
+    off_axis: np.ndarray | None = None  # (B,) shortest_path: holds the goal, |xi1| beyond
+    #                                     align_exit_lateral: the hold terms act
     returning: np.ndarray | None = None   # (B,) shortest_path: back by the line of sight
 
 
@@ -200,7 +201,9 @@ class RMPC:
             x1 = wrap_finite(theta - path.theta[:, 0])
             ref_pred = (theta - x1)[:, None] + (path.theta[:, 1:n1 + 1] - path.theta[:, :1])
             ref = _TickReference(np.full(bsz, t), x1, exc, ref_pred, exc[:, :nu1], cfg.v_max,
-                                 None, path.xy[:, :n2], theta, path.holding, path.returning)
+                                 None, path.xy[:, :n2], theta,
+                                 path.holding & (np.abs(xi[:, 0]) > cfg.align_exit_lateral),
+                                 path.returning)
             return self._way_back(ref, err, theta, xi) if path.returning.any() else ref
         if cfg.excitation == 'error':
             self._track_prediction(xi)
@@ -251,7 +254,7 @@ class RMPC:
                             v_bound=v_bound, x_ref=x_ref)
 
     def _lateral_cost(self, qp: QPData, ref: _TickReference, xi: np.ndarray) -> None:
-        """Add hold_q_lateral ||xi1 predicted||^2 of the holding robots to QP 1's cost.
+        """Add hold_q_lateral ||xi1 predicted||^2 of the robots off the axis to QP 1's cost.
 
         xi2 over the horizon: now, then as QP 2 planned it at the last tick
         (:func:`~.prediction.add_lateral_cost`).
@@ -268,7 +271,7 @@ class RMPC:
             x2[:, 1:m + 1] = plan[:, 1:m + 1, 1]
             x2[:, m + 1:] = x2[:, m:m + 1]
         add_lateral_cost(qp.H, qp.c, xi, x2, self.u1_star[:, None] + ref.exc[:, :n1],
-                         np.where(ref.holding, cfg.hold_q_lateral, 0.0), cfg.nu1, cfg.period)
+                         np.where(ref.off_axis, cfg.hold_q_lateral, 0.0), cfg.nu1, cfg.period)
 
     def _subsystem1(self, ref: _TickReference):
         """Solve QP 1 (the heading): (prediction, solution, u1* sequence, u1 sequence)."""
@@ -278,7 +281,7 @@ class RMPC:
         qp1 = build_qp(p1, np.full((bsz, n1), cfg.q_x1), cfg.r_u1, self.u1_star, ref.u_off1,
                        cfg.omega_max, cfg.du1_max, -cfg.x1_max - ref.ref_pred,
                        cfg.x1_max - ref.ref_pred, cfg.robust, cfg.d1_max)
-        if ref.holding is not None and cfg.hold_q_lateral > 0.0 and ref.holding.any():
+        if ref.off_axis is not None and cfg.hold_q_lateral > 0.0 and ref.off_axis.any():
             self._lateral_cost(qp1, ref, self._xi_now)
         s1 = self._solve(qp1, self._warm1, self._plan1, 1)
         du1 = s1.z[:, :nu1]
@@ -295,7 +298,7 @@ class RMPC:
             # and |du2| bounds the change of v itself (u1 xi1 alone can jump by more than
             # du2_max when |xi1| is large, which made the velocity rows infeasible)
             self.u2 = np.clip(self.v, -cfg.v_max, cfg.v_max) - u1 * xi[:, 0]
-        p2 = predict_subsystem2(xi, self.u2, u1_seq, nu2, tp, midpoint=ref.holding)
+        p2 = predict_subsystem2(xi, self.u2, u1_seq, nu2, tp, midpoint=ref.off_axis)
         w = np.empty((bsz, 2 * n2))
         w[:, 1::2] = cfg.q_xi2
         if cfg.scaling == 'exp' and cfg.excitation == 'clock':
@@ -304,11 +307,11 @@ class RMPC:
             w[:, 0::2] = cfg.q_xi1 / rho ** 2
         else:
             w[:, 0::2] = cfg.q_xi1
-        if ref.holding is not None and cfg.hold_q_xi1 > 0.0:
+        if ref.off_axis is not None and cfg.hold_q_xi1 > 0.0:
             # the weight of xi1 grows with it: a robot far off the axis backs away (the turn
             # moves xi1 in proportion to xi2), one near it stays on the goal
             hold = cfg.q_xi1 + cfg.hold_q_xi1 * (xi[:, 0] / cfg.align_radius) ** 2
-            w[:, 0::2] = np.where(ref.holding, hold, cfg.q_xi1)[:, None]
+            w[:, 0::2] = np.where(ref.off_axis, hold, cfg.q_xi1)[:, None]
         x_ref = ref.x_ref
         if ref.path_xy is not None:
             # the path's positions in the chained coordinates of the heading QP 1 plans
