@@ -77,11 +77,13 @@
     align_exit_radius: 0.5
     align_lateral: 0.045
     align_exit_lateral: 0.05
+    # holding the goal: the lateral error in both QPs, a push beyond align_max_lateral
+    # answered by the line of sight (docs/design.md, "Holding the goal")
     align_max_lateral: 0.2
     hold_q_lateral: 15.0
     hold_q_xi1: 3.0
     # reference: line_of_sight (the heading tracks the line of sight; with align_radius 0.02,
-    # align_exit_radius 0.04, q_x1 0.1) and its parameters
+    # align_exit_radius 0.04, q_x1 0.1) and its parameters, also those of the way back
     los_rate_fraction: 0.5
     reverse_hysteresis: 0.3
     backoff_distance: 0.45
