@@ -47,11 +47,26 @@ def test_the_papers_scheme_as_written_does_not_converge():
     assert res['dist'][0] > 0.5
 
 
+def _active_set(h, c, e, b, lo, hi):
+    """One QP solved by daqp (an exact dual active-set method; the bench extra, installed by
+    scripts/setup.sh).
+    """
+    import daqp
+    up = np.concatenate([hi, b])
+    low = np.concatenate([lo, np.full(b.shape, -1e30)])
+    x, _, flag, _ = daqp.solve(np.ascontiguousarray(h), np.ascontiguousarray(c),
+                               np.ascontiguousarray(e), up, low,
+                               np.zeros(up.shape[0], dtype=np.int32))
+    assert flag >= 1, flag
+    return np.array(x)
+
+
 @pytest.mark.slow
 def test_pdnn_agrees_with_osqp_on_closed_loop_qps_of_all_modes():
     """PDNN vs OSQP on >= 1000 QPs recorded from closed loops in the three modes.
 
-    Batched PDNN (cold start) against OSQP at high accuracy: inf-norm distance <= 1e-5.
+    Batched PDNN (cold start) against OSQP at high accuracy (daqp's active set where OSQP
+    stalls): inf-norm distance <= 1e-5.
     """
     total = 0
     worst = 0.0
@@ -68,8 +83,14 @@ def test_pdnn_agrees_with_osqp_on_closed_loop_qps_of_all_modes():
             pd = solve_qp(h, c, e, b, lo, hi)
             assert np.all(pd.converged)
             ref = solve_qp_osqp(h, c, e, b, lo, hi, eps_abs=1e-10, eps_rel=1e-10)
-            assert np.all(ref.converged)
-            worst = max(worst, float(np.abs(pd.z - ref.z).max()))
+            z_ref = np.array(ref.z, float)
+            # OSQP's ADMM stalls at 1e-10 on a few ill-conditioned QPs of the hold (QP 2 in
+            # paper mode, cond(H) ~ 3e5): those get daqp's active-set solution instead
+            stalled = np.flatnonzero(~np.asarray(ref.converged))
+            assert stalled.size <= 3, (mode, sub, stalled)
+            for i in stalled:
+                z_ref[i] = _active_set(h[i], c[i], e[i], b[i], lo[i], hi[i])
+            worst = max(worst, float(np.abs(pd.z - z_ref).max()))
             total += h.shape[0]
     assert total >= 1000
     assert worst <= 1e-5
