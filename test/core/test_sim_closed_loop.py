@@ -48,9 +48,7 @@ def test_the_papers_scheme_as_written_does_not_converge():
 
 
 def _active_set(h, c, e, b, lo, hi):
-    """One QP solved by daqp (an exact dual active-set method; the bench extra, installed by
-    scripts/setup.sh).
-    """
+    """Solve one QP with daqp, an exact dual active-set method (the bench extra)."""
     import daqp
     up = np.concatenate([hi, b])
     low = np.concatenate([lo, np.full(b.shape, -1e30)])
