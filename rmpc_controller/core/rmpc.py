@@ -153,8 +153,7 @@ class RMPC:
         chi = to_chained(err)
         theta, xi = chi[:, 0], chi[:, 1:]
         ref = self._references(err, theta, xi, t)
-        self._xi_now = xi
-        p1, s1, u1_star_seq, u1_seq = self._subsystem1(ref)
+        p1, s1, u1_star_seq, u1_seq = self._subsystem1(ref, xi)
         nu1, nu2, n2 = cfg.nu1, cfg.nu2, cfg.n2
         du1 = s1.z[:, :nu1]
         u1 = u1_seq[:, 0]
@@ -192,7 +191,7 @@ class RMPC:
                     t: float) -> _TickReference:
         """Return the tick's references and excitation, error-driven or by the clock."""
         cfg, bsz = self.config, self.batch
-        n1, nu1, n2, tp = cfg.n1, cfg.nu1, cfg.n2, cfg.period
+        n1, nu1, n2 = cfg.n1, cfg.nu1, cfg.n2
         if cfg.excitation == 'error' and cfg.reference == 'shortest_path':
             self._track_prediction(xi)
             path = self.path.update(err)
@@ -208,24 +207,28 @@ class RMPC:
         if cfg.excitation == 'error':
             self._track_prediction(xi)
             tau = np.full(bsz, t)
-            ref = self.los.update(err, xi, self.v)
-            # the increment bound is on the applied u1 = omega: u1* is re-based on it, so a
-            # change of the excitation from one tick to the next needs no increment
-            self.u1_star = self.omega - ref.rate
-            x1 = wrap_finite(theta - ref.theta_r)
-            exc = np.repeat(ref.rate[:, None], max(n1, n2), axis=1)
-            # predicted heading, unwrapped from the current one (the bound is on theta)
-            ref_pred = (theta - x1)[:, None] + \
-                (tp * np.arange(1, n1 + 1))[None, :] * ref.rate[:, None]
-            x_ref = np.zeros((bsz, 2 * n2))
-            x_ref[:, 1::2] = ref.xi2_ref[:, None]
-            return _TickReference(tau, x1, exc, ref_pred, exc[:, :nu1], ref.v_limit[:, None],
-                                  x_ref)
+            return self._line_of_sight(self.los.update(err, xi, self.v), theta, tau)
         self._maybe_rearm(err, xi, t)
         tau = t - self.t_start                      # time since the excitation started
         exc = self.excitation(tau, max(n1, n2))
         x1, ref_pred, u_off1 = self._clock_heading(theta, tau, exc)
         return _TickReference(tau, x1, exc, ref_pred, u_off1, cfg.v_max, None)
+
+    def _line_of_sight(self, los, theta: np.ndarray, tau: np.ndarray) -> _TickReference:
+        """Build the tick's references from a :class:`~.reference.LineOfSight` update."""
+        cfg, bsz = self.config, self.batch
+        n1, nu1, n2, tp = cfg.n1, cfg.nu1, cfg.n2, cfg.period
+        # the increment bound is on the applied u1 = omega: u1* is re-based on it, so a
+        # change of the excitation from one tick to the next needs no increment
+        self.u1_star = self.omega - los.rate
+        x1 = wrap_finite(theta - los.theta_r)
+        exc = np.repeat(los.rate[:, None], max(n1, n2), axis=1)
+        # predicted heading, unwrapped from the current one (the bound is on theta)
+        ref_pred = (theta - x1)[:, None] + \
+            (tp * np.arange(1, n1 + 1))[None, :] * los.rate[:, None]
+        x_ref = np.zeros((bsz, 2 * n2))
+        x_ref[:, 1::2] = los.xi2_ref[:, None]
+        return _TickReference(tau, x1, exc, ref_pred, exc[:, :nu1], los.v_limit[:, None], x_ref)
 
     def _way_back(self, ref: _TickReference, err: np.ndarray, theta: np.ndarray,
                   xi: np.ndarray) -> _TickReference:
@@ -235,23 +238,19 @@ class RMPC:
         of the aligning region but still within align_exit_radius.  The others keep their
         path's.
         """
-        cfg, bsz = self.config, self.batch
-        n1, nu1, n2, tp = cfg.n1, cfg.nu1, cfg.n2, cfg.period
         back = self.path.back
-        los = back.update(err, xi, self.v)
         sel = ref.returning
+        path_u1_star = self.u1_star
+        los = self._line_of_sight(back.update(err, xi, self.v), theta, ref.tau)
         back.direction = np.where(sel, back.direction, 0.0)    # a new choice next time
-        x1 = np.where(sel, wrap_finite(theta - los.theta_r), ref.x1)
-        exc = np.where(sel[:, None], los.rate[:, None], ref.exc)
-        self.u1_star = self.omega - exc[:, 0]
-        steps = (tp * np.arange(1, n1 + 1))[None, :]
-        ref_pred = np.where(sel[:, None], (theta - x1)[:, None] + steps * los.rate[:, None],
-                            ref.ref_pred)
-        x_ref = np.zeros((bsz, 2 * n2))
-        x_ref[:, 1::2] = los.xi2_ref[:, None]
-        v_bound = np.where(sel, los.v_limit, cfg.v_max)[:, None]
-        return ref._replace(x1=x1, exc=exc, ref_pred=ref_pred, u_off1=exc[:, :nu1],
-                            v_bound=v_bound, x_ref=x_ref)
+        self.u1_star = np.where(sel, self.u1_star, path_u1_star)
+        col = sel[:, None]
+        return ref._replace(x1=np.where(sel, los.x1, ref.x1),
+                            exc=np.where(col, los.exc, ref.exc),
+                            ref_pred=np.where(col, los.ref_pred, ref.ref_pred),
+                            u_off1=np.where(col, los.u_off1, ref.u_off1),
+                            v_bound=np.where(col, los.v_bound, self.config.v_max),
+                            x_ref=los.x_ref)
 
     def _lateral_cost(self, qp: QPData, ref: _TickReference, xi: np.ndarray) -> None:
         """Add hold_q_lateral ||xi1 predicted||^2 of the robots off the axis to QP 1's cost.
@@ -273,7 +272,7 @@ class RMPC:
         add_lateral_cost(qp.H, qp.c, xi, x2, self.u1_star[:, None] + ref.exc[:, :n1],
                          np.where(ref.off_axis, cfg.hold_q_lateral, 0.0), cfg.nu1, cfg.period)
 
-    def _subsystem1(self, ref: _TickReference):
+    def _subsystem1(self, ref: _TickReference, xi: np.ndarray):
         """Solve QP 1 (the heading): (prediction, solution, u1* sequence, u1 sequence)."""
         cfg, bsz = self.config, self.batch
         n1, nu1, n2, tp = cfg.n1, cfg.nu1, cfg.n2, cfg.period
@@ -282,7 +281,7 @@ class RMPC:
                        cfg.omega_max, cfg.du1_max, -cfg.x1_max - ref.ref_pred,
                        cfg.x1_max - ref.ref_pred, cfg.robust, cfg.d1_max)
         if ref.off_axis is not None and cfg.hold_q_lateral > 0.0 and ref.off_axis.any():
-            self._lateral_cost(qp1, ref, self._xi_now)
+            self._lateral_cost(qp1, ref, xi)
         s1 = self._solve(qp1, self._warm1, self._plan1, 1)
         du1 = s1.z[:, :nu1]
         u1_star_seq = self.u1_star[:, None] + du1 @ hold_matrix(n2, nu1).T   # (B, n2)
