@@ -68,11 +68,12 @@ class ControllerConfig(VelocityLimits):
                                   '(>= align_exit_lateral); within align_exit_radius the '
                                   'robot then comes back by the line of sight',
                                   lo=0.0, hi=10.0)
-    hold_q_lateral: float = _f(0.0, 'shortest_path: weight of xi1 in QP 1 while the robot '
-                               'holds the goal (turned to its heading, not left '
-                               'align_exit_radius since) more than align_exit_lateral off its '
-                               'axis: a turn moves xi1 by about omega xi2 T; 0 = off',
-                               lo=0.0, hi=1e6)
+    hold_lateral: float = _f(0.05, 'shortest_path: the hold terms below act on a robot that '
+                             'holds the goal (turned to its heading, not left '
+                             'align_exit_radius since) with |xi1| beyond this [m]',
+                             lo=0.0, hi=10.0)
+    hold_q_lateral: float = _f(0.0, 'shortest_path: ... weight of xi1 in QP 1 (a turn moves '
+                               'xi1 by about omega xi2 T); 0 = off', lo=0.0, hi=1e6)
     hold_q_xi1: float = _f(0.0, "shortest_path: ... and QP 2's weight of xi1 is then q_xi1 + "
                            'this x (xi1 / align_radius)^2; 0 = off', lo=0.0, hi=1e6)
     backoff_distance: float = _f(0.45, 'error: a robot with the goal off its axis and nearer '

@@ -51,7 +51,7 @@ class _TickReference(NamedTuple):
     path_xy: np.ndarray | None = None   # (B, n2, 2) position reference, goal frame [m]
     heading: np.ndarray | None = None   # (B,) heading theta of the tick [rad]
     off_axis: np.ndarray | None = None  # (B,) shortest_path: holds the goal, |xi1| beyond
-    #                                     align_exit_lateral: the hold terms act
+    #                                     hold_lateral: the hold terms act
     returning: np.ndarray | None = None   # (B,) shortest_path: back by the line of sight
 
 
@@ -201,7 +201,7 @@ class RMPC:
             ref_pred = (theta - x1)[:, None] + (path.theta[:, 1:n1 + 1] - path.theta[:, :1])
             ref = _TickReference(np.full(bsz, t), x1, exc, ref_pred, exc[:, :nu1], cfg.v_max,
                                  None, path.xy[:, :n2], theta,
-                                 path.holding & (np.abs(xi[:, 0]) > cfg.align_exit_lateral),
+                                 path.holding & (np.abs(xi[:, 0]) > cfg.hold_lateral),
                                  path.returning)
             return self._way_back(ref, err, theta, xi) if path.returning.any() else ref
         if cfg.excitation == 'error':
