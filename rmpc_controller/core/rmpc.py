@@ -207,7 +207,11 @@ class RMPC:
         if cfg.excitation == 'error':
             self._track_prediction(xi)
             tau = np.full(bsz, t)
-            return self._line_of_sight(self.los.update(err, xi, self.v), theta, tau)
+            ref = self._line_of_sight(self.los.update(err, xi, self.v), theta, tau)
+            # the increment bound is on the applied u1 = omega: u1* is re-based on it, so a
+            # change of the excitation from one tick to the next needs no increment
+            self.u1_star = self.omega - ref.exc[:, 0]
+            return ref
         self._maybe_rearm(err, xi, t)
         tau = t - self.t_start                      # time since the excitation started
         exc = self.excitation(tau, max(n1, n2))
@@ -218,9 +222,6 @@ class RMPC:
         """Build the tick's references from a :class:`~.reference.LineOfSight` update."""
         cfg, bsz = self.config, self.batch
         n1, nu1, n2, tp = cfg.n1, cfg.nu1, cfg.n2, cfg.period
-        # the increment bound is on the applied u1 = omega: u1* is re-based on it, so a
-        # change of the excitation from one tick to the next needs no increment
-        self.u1_star = self.omega - los.rate
         x1 = wrap_finite(theta - los.theta_r)
         exc = np.repeat(los.rate[:, None], max(n1, n2), axis=1)
         # predicted heading, unwrapped from the current one (the bound is on theta)
@@ -240,13 +241,12 @@ class RMPC:
         """
         back = self.path.back
         sel = ref.returning
-        path_u1_star = self.u1_star
         los = self._line_of_sight(back.update(err, xi, self.v), theta, ref.tau)
         back.direction = np.where(sel, back.direction, 0.0)    # a new choice next time
-        self.u1_star = np.where(sel, self.u1_star, path_u1_star)
         col = sel[:, None]
-        return ref._replace(x1=np.where(sel, los.x1, ref.x1),
-                            exc=np.where(col, los.exc, ref.exc),
+        exc = np.where(col, los.exc, ref.exc)
+        self.u1_star = self.omega - exc[:, 0]
+        return ref._replace(x1=np.where(sel, los.x1, ref.x1), exc=exc,
                             ref_pred=np.where(col, los.ref_pred, ref.ref_pred),
                             u_off1=np.where(col, los.u_off1, ref.u_off1),
                             v_bound=np.where(col, los.v_bound, self.config.v_max),
