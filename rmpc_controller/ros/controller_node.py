@@ -38,6 +38,7 @@ from rmpc_controller.core.chained import pose_error, to_chained, wrap_angle
 from rmpc_controller.core.config import ConfigError
 from rmpc_controller.core.goal import GoalChecker, StallChecker, odometry_stale
 from rmpc_controller.core.kinematics import saturate_curvature
+from rmpc_controller.core.latency import CommandHistory
 from rmpc_controller.core.odometry_gate import OdometryGate
 from rmpc_controller.core.record import DEBUG_LABELS, TickRecord
 from rmpc_controller.core.rmpc import RMPC
@@ -54,6 +55,7 @@ DIAG_EVERY = 10   # ticks between /diagnostics messages (1 Hz at T = 0.1 s)
 #: exactly the k-th window: ``rmpc_faults --soak`` reads its windows so)
 TICK_WINDOW = 3000
 ODOM_WATCHDOG = 0.02  # [s] period of the odometry watchdog between ticks
+COMPUTE_WINDOW = 20   # ticks over which the tick's own time (odometry read to publish) is taken
 
 
 class NodeState(str, Enum):
@@ -126,7 +128,11 @@ class RmpcNode(LifecycleNode):
         self.odom_pose: np.ndarray | None = None
         self.odom_twist: tuple[float, float] = (0.0, 0.0)   # (v, omega) of the odometry
         self.odom_time = None
+        self.odom_stamp: float | None = None   # the odometry's header stamp [s]
         self.state = NodeState.IDLE
+        self.commands = self._command_history()
+        self.compute_times: deque[float] = deque(maxlen=COMPUTE_WINDOW)   # clock time [s]
+        self.latencies: deque[float] = deque(maxlen=TICK_WINDOW)   # predicted over [s]
         self.counters = dict.fromkeys(('rejected_odom', 'rejected_goal', 'callback_errors',
                                        'fallbacks', 'not_converged', 'ticks', 'goals_reached',
                                        'stale_ticks', 'odom_received', 'stalls',
@@ -234,6 +240,7 @@ class RmpcNode(LifecycleNode):
         self._stall = self._stall_checker()
         self._goal = self._goal_checker()
         self.odom_gate = self._odometry_gate()
+        self.commands.keep = self._command_history().keep
         if self.rmpc is not None:
             self.rmpc = RMPC(cfg)
         self.goal_fresh = True   # restart the goal's excitation with the new parameters
@@ -265,6 +272,7 @@ class RmpcNode(LifecycleNode):
         self.odom_pose = pose
         self.odom_twist = twist
         self.odom_time = now
+        self.odom_stamp = stamp
         self.counters['odom_received'] += 1
         if verdict == 'jump':
             self._odometry_jumped()
@@ -371,12 +379,35 @@ class RmpcNode(LifecycleNode):
                                 'loop, a simulator reset): robot stopped, goal dropped, timers '
                                 'and warm start reset; send a new goal')
         self.odom_gate.reset()
-        self.odom_pose = self.odom_time = None
+        self.odom_pose = self.odom_time = self.odom_stamp = None
+        self.commands.clear()
+        self.compute_times.clear()
         for timer in (self.timer, self.watchdog):   # due again from the new time on, not the old
             timer.reset()
         if self.rmpc is not None:
             self.rmpc = RMPC(self.cfg)
         self._drop_goal(NodeState.CLOCK_RESET)
+
+    def _command_history(self) -> CommandHistory:
+        # odometry older than odom_timeout stops the robot: no prediction reaches farther back
+        return CommandHistory(self.p.odom_timeout + self.p.input_delay + 2 * self.cfg.period)
+
+    def _pose_when_acting(self, now) -> np.ndarray:
+        """The odometry pose predicted for when the command of this tick reaches the wheels.
+
+        From the odometry's stamp to ``now`` + the tick's own time (the median over the last
+        ticks, odometry read to publish, on the node's clock) + ``input_delay``, under the
+        commands published (:class:`~rmpc_controller.core.latency.CommandHistory`). The
+        measured pose with ``latency_compensation`` false.
+        """
+        if not self.p.latency_compensation:
+            return self.odom_pose
+        t_now = now.nanoseconds * 1e-9
+        compute = float(np.median(self.compute_times)) if self.compute_times else 0.0
+        t_from = min(self.odom_stamp, t_now)   # a stamp ahead of this clock: no prediction
+        t_to = t_now + compute + self.p.input_delay
+        self.latencies.append(t_to - t_from)
+        return self.commands.predict(self.odom_pose, t_from, t_to, self.p.input_delay)
 
     def _stall_checker(self) -> StallChecker:
         p = self.p
@@ -417,6 +448,9 @@ class RmpcNode(LifecycleNode):
             self.get_logger().info(f'goal reached: {dist:.3f} m, {yaw:.3f} rad')
             self._drop_goal(NodeState.GOAL_REACHED)
             return
+        # the MPC starts from the pose its command will meet; the goal check above took the
+        # measured one
+        err = pose_error(self._pose_when_acting(now), self.goal)
         if self.goal_fresh:
             self.rmpc.reset(err[None, :])
             self.goal_time = now
@@ -437,6 +471,7 @@ class RmpcNode(LifecycleNode):
             return
         self._publish_cmd(float(v), float(w))
         self._last_cmd = (float(v), float(w))
+        self.compute_times.append(max(0.0, (self._now() - now).nanoseconds * 1e-9))
         # built only for a subscriber (RViz, a recorder): the path alone costs ~0.3 ms
         if not self.p.debug_topics:
             return
@@ -484,6 +519,7 @@ class RmpcNode(LifecycleNode):
             self.cmd_pub.publish(msg)
         else:
             self.cmd_pub.publish(twist)
+        self.commands.sent(self.get_clock().now().nanoseconds * 1e-9, v, w)
 
     # ----------------------------------------------------------------- diagnostics
     def tick_time_percentiles(self) -> tuple[float, float]:
@@ -522,6 +558,8 @@ class RmpcNode(LifecycleNode):
                   **{f'tick_period_ms_{k}': f'{v * 1e3:.3f}' for k, v in
                      zip(('p50', 'p99', 'max'), self.tick_period_stats())},
                   'robust': self.cfg.robust, 'tick_count': str(self._ticks)}
+        if self.latencies:
+            values['latency_ms_p50'] = f'{float(np.median(self.latencies)) * 1e3:.3f}'
         if self.goal is not None:
             values['goal'] = ' '.join(f'{g:.3f}' for g in self.goal)
         if self.odom_pose is not None and self.goal is not None:

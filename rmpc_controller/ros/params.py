@@ -152,6 +152,12 @@ class NodeParams(Config):
                                  '(|v| or |omega| above the stopped velocities) but the '
                                  'odometry stopped for this long aborts the goal and stops '
                                  'the robot [s]; 0: never', lo=0.0, hi=600.0)
+    latency_compensation: bool = param(True, 'start the MPC from the pose predicted for the '
+                                       'moment its command reaches the wheels: from the '
+                                       "odometry's stamp over the tick's own time and "
+                                       'input_delay, under the commands already sent')
+    input_delay: float = param(0.0, 'time from publishing cmd_vel to the wheels following it '
+                               "(the bus cycle, the drive's response) [s]", lo=0.0, hi=1.0)
     thread_priority: int = param(0, 'SCHED_FIFO priority of the node (its MPC tick); 0: the '
                                  'normal scheduler', lo=0, hi=99)
     use_stamped_cmd_vel: bool = param(False, 'publish geometry_msgs/TwistStamped on cmd_vel')
