@@ -67,6 +67,11 @@
     # SCHED_FIFO priority of the MPC tick; 0: the normal scheduler (at FIFO, rmpc_node's exit
     # on SIGTERM hung once in Fast DDS's shutdown on the test machine)
     thread_priority: 0
+    # the MPC starts from the pose predicted for when its command reaches the wheels: the
+    # odometry's age and the tick's own time are measured; input_delay is the rest, from
+    # cmd_vel to the wheels following (the bridge's next SYNC, the drive's response)
+    latency_compensation: true
+    input_delay: 0.03
     # error-driven excitation: both subsystems track the minimum-time (Reeds-Shepp) path to
     # the goal, re-planned every tick; near the goal a turn on the spot, then along the axis
     # (docs/design.md, Differences 9)

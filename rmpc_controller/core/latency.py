@@ -62,7 +62,7 @@ class CommandHistory:
             self._sent.popleft()
 
     def twist_at(self, tau: float) -> tuple[float, float]:
-        """The command the wheels follow at ``tau`` with no delay: the last one sent by then."""
+        """Return the command the wheels follow at ``tau`` with no delay: the last one sent."""
         vw = (0.0, 0.0)
         for t, v, w in self._sent:
             if t > tau:

@@ -393,7 +393,7 @@ class RmpcNode(LifecycleNode):
         return CommandHistory(self.p.odom_timeout + self.p.input_delay + 2 * self.cfg.period)
 
     def _pose_when_acting(self, now) -> np.ndarray:
-        """The odometry pose predicted for when the command of this tick reaches the wheels.
+        """Return the odometry pose predicted for when this tick's command reaches the wheels.
 
         From the odometry's stamp to ``now`` + the tick's own time (the median over the last
         ticks, odometry read to publish, on the node's clock) + ``input_delay``, under the

@@ -6,6 +6,7 @@ Used by the tests of the node (``test/ros/test_controller_node.py``) and by ``rm
 
 import time
 
+from builtin_interfaces.msg import Time as TimeMsg
 from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import PoseStamped, Twist, TwistStamped
 from nav_msgs.msg import Odometry
@@ -32,19 +33,19 @@ class Lockstep:
     """
 
     def __init__(self, start=(0.0, 0.0, 0.0), controller_overrides=(), stamped=False,
-                 params_file=None, domain_id=None):
+                 params_file=None, domain_id=None, plant_overrides=()):
         self.ctx = rclpy.Context()
         args = ['--ros-args', '--params-file', str(params_file)] if params_file else None
         rclpy.init(context=self.ctx, args=args, domain_id=domain_id)
         self.ex = SingleThreadedExecutor(context=self.ctx)
         self._nodes = []
         try:
-            self._build(start, controller_overrides, stamped)
+            self._build(start, controller_overrides, stamped, plant_overrides)
         except BaseException:
             self.close()     # nothing left running if a node cannot be made
             raise
 
-    def _build(self, start, controller_overrides, stamped):
+    def _build(self, start, controller_overrides, stamped, plant_overrides=()):
         over = [SIM_TIME, *controller_overrides]
         if stamped:
             over.append(Parameter('use_stamped_cmd_vel', value=True))
@@ -52,7 +53,7 @@ class Lockstep:
         self._nodes.append(self.ctrl)
         self.sim = UnicycleSim(context=self.ctx, parameter_overrides=[
             SIM_TIME, Parameter('start', value=list(start)), Parameter('rate', value=0.0),
-            Parameter('use_stamped_cmd_vel', value=stamped)])
+            Parameter('use_stamped_cmd_vel', value=stamped), *plant_overrides])
         self._nodes.append(self.sim)
         self.probe = rclpy.create_node('probe', context=self.ctx)
         self._nodes.append(self.probe)
@@ -92,7 +93,11 @@ class Lockstep:
         for _ in range(int(round(seconds / period))):
             if self.odom_enabled:
                 got = self.ctrl.counters['odom_received']
-                self.sim.odom_pub.publish(self.sim.odometry())
+                # the plant's pose is the one at the coming tick: stamped with its time, so
+                # that the node's input-delay compensation has no delay to predict over
+                msg = self.sim.odometry()
+                msg.header.stamp = self._time(self.t + period)
+                self.sim.odom_pub.publish(msg)
                 self._wait(lambda: self.ctrl.counters['odom_received'] > got)
             ticks, cmds = self.ctrl._ticks, self.sim.commands
             had_goal = self.ctrl.goal is not None   # a tick with a goal publishes a command
@@ -103,15 +108,21 @@ class Lockstep:
                 self._wait(lambda: self.sim.commands > cmds, limit=5.0)
             self.spin(2)
             if self.odom_enabled:
-                self.sim.step(period, publish=False)
+                self.sim.step(period, publish=False, start=self.t)
             if until is not None and until():
                 return True
         return False
 
+    @staticmethod
+    def _time(t: float) -> TimeMsg:
+        msg = TimeMsg()
+        msg.sec = int(t)
+        msg.nanosec = int(round((t - int(t)) * 1e9))
+        return msg
+
     def _publish_clock(self) -> None:
         msg = Clock()
-        msg.clock.sec = int(self.t)
-        msg.clock.nanosec = int(round((self.t - int(self.t)) * 1e9))
+        msg.clock = self._time(self.t)
         self.clock_pub.publish(msg)
 
     def rewind(self, seconds):

@@ -1,11 +1,11 @@
 """rmpc_unicycle_sim: a simple simulated robot (exact unicycle) for trying rmpc_node.
 
 Subscribes ``cmd_vel`` (Twist, or TwistStamped with ``use_stamped_cmd_vel``), integrates the
-exact unicycle with the latest command (saturated curvature-preserving at v_max, omega_max)
-on a timer and publishes ``odom`` (nav_msgs/Odometry, ``odom`` -> ``base_link`` with the frame
-prefix) and the same transform on ``/tf`` (``enable_odom_tf``).  A command
-older than ``cmd_vel_timeout`` counts as zero.  No CAN, no drives: for the full stack use
-the CAN bridge with the simulated Elmo drives.
+exact unicycle with the latest command (saturated curvature-preserving at v_max, omega_max,
+followed ``input_delay`` after it arrives) on a timer and publishes ``odom``
+(nav_msgs/Odometry, ``odom`` -> ``base_link`` with the frame prefix) and the same transform on
+``/tf`` (``enable_odom_tf``).  A command older than ``cmd_vel_timeout`` counts as zero.  No
+CAN, no drives: for the full stack use the CAN bridge with the simulated Elmo drives.
 """
 
 from __future__ import annotations
@@ -21,6 +21,7 @@ from rclpy.node import Node
 from rclpy.qos_overriding_options import QoSOverridingOptions
 
 from rmpc_controller.core.kinematics import integrate_unicycle, saturate_curvature
+from rmpc_controller.core.latency import CommandHistory
 from rmpc_controller.core.schema import (
     ConfigError,
 )
@@ -32,8 +33,9 @@ from rmpc_controller.ros.params import declare_parameters
 from rmpc_controller.sim.config import UnicycleSimConfig
 
 #: read only at start-up
-READ_ONLY = frozenset({'rate', 'start', 'use_stamped_cmd_vel', 'odom_frame_id', 'base_frame_id',
-                       'enable_odom_tf', 'tf_frame_prefix_enable', 'tf_frame_prefix'})
+READ_ONLY = frozenset({'rate', 'start', 'input_delay', 'use_stamped_cmd_vel', 'odom_frame_id',
+                       'base_frame_id', 'enable_odom_tf', 'tf_frame_prefix_enable',
+                       'tf_frame_prefix'})
 
 
 class UnicycleSim(Node):
@@ -56,6 +58,9 @@ class UnicycleSim(Node):
         self.cmd = (0.0, 0.0)
         self.cmd_time = None
         self.twist = (0.0, 0.0)   # (v, omega) of the last step
+        self.input_delay = cfg.input_delay
+        # the commands as they arrived (saturated), followed input_delay later
+        self.history = CommandHistory(cfg.cmd_vel_timeout + cfg.input_delay + 1.0)
         self.create_subscription(TwistStamped if cfg.use_stamped_cmd_vel else Twist, 'cmd_vel',
                                  self._on_cmd, 10,
                                  qos_overriding_options=QoSOverridingOptions.with_default_policies())
@@ -69,18 +74,33 @@ class UnicycleSim(Node):
         if math.isfinite(v) and math.isfinite(w):
             self.cmd = (v, w)
             self.cmd_time = self.get_clock().now()
+            self.history.sent(self.cmd_time.nanoseconds * 1e-9, *self._saturate(v, w))
 
-    def step(self, dt: float, publish: bool = True) -> None:
-        """Integrate over ``dt`` [s] with the latest command, then publish odometry."""
+    def _saturate(self, v: float, w: float) -> tuple[float, float]:
+        v, w = saturate_curvature(v, w, float(self.get_parameter('v_max').value),
+                                  float(self.get_parameter('omega_max').value))
+        return float(v), float(w)
+
+    def step(self, dt: float, publish: bool = True, start: float | None = None) -> None:
+        """Integrate over ``dt`` [s] with the latest command, then publish odometry.
+
+        With ``input_delay`` the wheels follow each command that long after it arrived, over
+        the interval from ``start`` (default: ``dt`` before now) [s].
+        """
         now = self.get_clock().now()
         v, w = self.cmd
         timeout = float(self.get_parameter('cmd_vel_timeout').value)
         if self.cmd_time is None or (now - self.cmd_time).nanoseconds * 1e-9 > timeout:
             v, w = 0.0, 0.0
-        v, w = saturate_curvature(v, w, float(self.get_parameter('v_max').value),
-                                  float(self.get_parameter('omega_max').value))
-        self.pose = np.asarray(integrate_unicycle(self.pose, v, w, dt), float)
-        self.twist = (float(v), float(w))
+            self.history.clear()
+        if self.input_delay > 0.0 and len(self.history):
+            t0 = now.nanoseconds * 1e-9 - dt if start is None else start
+            self.pose = self.history.predict(self.pose, t0, t0 + dt, self.input_delay)
+            self.twist = self.history.twist_at(t0 + dt - self.input_delay)
+        else:
+            v, w = self._saturate(v, w)
+            self.pose = np.asarray(integrate_unicycle(self.pose, v, w, dt), float)
+            self.twist = (v, w)
         self.steps += 1
         if publish:
             msg = self.odometry()

@@ -100,6 +100,8 @@ class UnicycleSimConfig(VelocityLimits):
                                      length=3)
     cmd_vel_timeout: float = param(0.5, 'a command older than this counts as zero [s]',
                                    lo=0.01, hi=60.0)
+    input_delay: float = param(0.0, 'the wheels follow a command this long after it arrives '
+                               '[s]', lo=0.0, hi=1.0)
     use_stamped_cmd_vel: bool = param(False, 'subscribe geometry_msgs/TwistStamped on cmd_vel')
     odom_frame_id: str = param('odom', 'frame of the odometry', nonempty=True)
     base_frame_id: str = param('base_link', 'child frame of the odometry', nonempty=True)

@@ -390,3 +390,26 @@ def test_the_fault_matrix_clock_row_stops_and_reaches_a_new_goal():
     assert r['passed'], r
     assert r['counters']['clock_jumps'] == 1 and r['reaction'].startswith('clock reset')
     assert r['true_final'][0] < 0.05 and r['time_to_zero_command_s'] <= r['limit_s']
+
+
+@pytest.mark.slow
+def test_latency_compensation_settles_a_plant_whose_wheels_follow_late(harness_factory):
+    """The wheels follow each command 0.2 s after it arrives (two periods).
+
+    Uncompensated the rob1 controller rings about the goal; with input_delay 0.2 it predicts
+    the pose its command meets and settles.
+    """
+    late = [Parameter('input_delay', value=0.2)]
+    out = {}
+    for compensate in (False, True):
+        h = harness_factory(start=(0.8, 0.6, 0.2), params_file=REPO / 'config' / 'rob1.yaml',
+                            plant_overrides=late, controller_overrides=[
+                                *late, Parameter('latency_compensation', value=compensate)])
+        h.send_goal(0.0, 0.0, 0.0)
+        out[compensate] = h.run(20.0, until=lambda: h.ctrl.counters['goals_reached'] == 1)
+        if compensate:
+            # the prediction reached over the delay (simulated time: the tick takes none)
+            keys = {kv.key: kv.value for d in h.diags for s in d.status for kv in s.values}
+            assert float(keys['latency_ms_p50']) == pytest.approx(200.0, abs=1e-3)
+        h.close()
+    assert out == {False: False, True: True}
