@@ -272,7 +272,7 @@ def test_wheels_that_do_not_follow_abort_the_goal_and_stop(harness_factory):
     h = harness_factory(start=(2.0, 0.0, 0.0), params_file=REPO / 'config' / 'rob1.yaml')
     real_step = h.sim.step
 
-    def blocked(dt, publish=True):
+    def blocked(dt, publish=True, start=None):
         h.sim.twist = (0.0, 0.0)
     h.sim.step = blocked
     h.send_goal(0.0, 0.0, 0.0)
