@@ -85,7 +85,7 @@
     # holding the goal: the lateral error in both QPs, a push beyond align_max_lateral
     # answered by the line of sight (docs/design.md, "Holding the goal")
     align_max_lateral: 0.2
-    hold_lateral: 0.08
+    hold_lateral: 0.05
     hold_q_lateral: 15.0
     hold_q_xi1: 3.0
     # reference: line_of_sight (the heading tracks the line of sight; with align_radius 0.02,
