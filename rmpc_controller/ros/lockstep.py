@@ -29,7 +29,9 @@ class Lockstep:
 
     Simulated time advances tick by tick (:meth:`run`), so a closed loop of the real node
     over real DDS is deterministic and as fast as the machine allows.  The probe node
-    records ``cmd_vel``, ``/diagnostics``, ``~/predicted_path`` and ``~/debug``.
+    records ``cmd_vel``, ``/diagnostics``, ``~/predicted_path`` and ``~/debug``.  The
+    simulator's wheels follow each command the controller's ``input_delay`` late (the robot
+    its file describes); ``plant_overrides`` sets the simulator's parameters.
     """
 
     def __init__(self, start=(0.0, 0.0, 0.0), controller_overrides=(), stamped=False,
@@ -51,9 +53,11 @@ class Lockstep:
             over.append(Parameter('use_stamped_cmd_vel', value=True))
         self.ctrl = RmpcNode(context=self.ctx, parameter_overrides=over)
         self._nodes.append(self.ctrl)
+        # the robot the controller's file describes: its wheels follow input_delay late
+        delay = Parameter('input_delay', value=float(self.ctrl.p.input_delay))
         self.sim = UnicycleSim(context=self.ctx, parameter_overrides=[
             SIM_TIME, Parameter('start', value=list(start)), Parameter('rate', value=0.0),
-            Parameter('use_stamped_cmd_vel', value=stamped), *plant_overrides])
+            Parameter('use_stamped_cmd_vel', value=stamped), delay, *plant_overrides])
         self._nodes.append(self.sim)
         self.probe = rclpy.create_node('probe', context=self.ctx)
         self._nodes.append(self.probe)
@@ -84,7 +88,7 @@ class Lockstep:
             self.ex.spin_once(timeout_sec=0.005)
 
     def run(self, seconds, until=None):
-        """Advance simulated time tick by tick, in lockstep and without delays.
+        """Advance simulated time tick by tick, in lockstep; the odometry is not delayed.
 
         Per period: the plant's odometry reaches the controller, /clock moves to the tick, the
         controller's tick runs, its command reaches the plant, the plant integrates the period.
