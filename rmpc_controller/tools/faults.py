@@ -606,8 +606,11 @@ def rows() -> list[Fault]:
     hb = lambda r: _cfg(r, 'drive_heartbeat_timeout') + _cfg(r, 'sync_period')  # noqa: E731
     consumer = lambda r: _cfg(r, 'consumer_heartbeat_time') + _cfg(r, 'sync_period')  # noqa
     cmd_to = lambda r: _cfg(r, 'cmd_vel_timeout') + _cfg(r, 'sync_period')  # noqa: E731
+    # the watchdog shares the node's executor with the tick: a tick under way when the
+    # odometry goes stale holds the stop back by its time (the run's p99 tick)
     odom_to = lambda r: float(r.plan.ctrl_params.get('odom_timeout', 0.5)) + \
-        ODOM_WATCHDOG + _cfg(r, 'sync_period') + 2 * DDS_HOP  # noqa: E731
+        ODOM_WATCHDOG + _cfg(r, 'sync_period') + 2 * DDS_HOP + \
+        r.extra.get('_tick_p99', 0.0)  # noqa: E731
     return [
         Fault('drive_fault_emcy_left', _sim_fault('left', 'emcy'), _sim_fault('left', '')),
         Fault('drive_fault_emcy_right', _sim_fault('right', 'emcy'), _sim_fault('right', '')),
@@ -841,6 +844,8 @@ def run_fault(f: Fault, out: Path, at: float = 3.0, duration: float = 60.0,
     crashed = {SCRIPTS[k]: c for k, c in stack.exit_codes.items()
                if c != 0 and k not in f.killed}
     crashed.update({k: 'traceback' for k in tracebacks(stack)})
+    if math.isfinite(tick[1]):
+        run.extra['_tick_p99'] = tick[1]
     limit = f.limit(run) if f.limit else STEP_LIMIT
     tz = meas['time_to_zero_command_s']
     bag_ok = _bags_readable(run)
