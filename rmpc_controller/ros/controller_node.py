@@ -137,7 +137,8 @@ class RmpcNode(LifecycleNode):
                                        'fallbacks', 'not_converged', 'ticks', 'goals_reached',
                                        'stale_ticks', 'odom_received', 'stalls',
                                        'rejected_odom_old', 'rejected_odom_future',
-                                       'odometry_jumps', 'clock_jumps'), 0)
+                                       'odometry_jumps', 'clock_jumps',
+                                       'untrusted_odom_stamps'), 0)
         self._last_cmd = (0.0, 0.0)   # the last command published while driving
         self._stall = self._stall_checker()
         self._goal = self._goal_checker()
@@ -398,14 +399,25 @@ class RmpcNode(LifecycleNode):
         From the odometry's stamp to ``now`` + the tick's own time (the median over the last
         ticks, odometry read to publish, on the node's clock) + ``input_delay``, under the
         commands published (:class:`~rmpc_controller.core.latency.CommandHistory`). The
-        measured pose with ``latency_compensation`` false.
+        measured pose with ``latency_compensation`` false. A stamp ahead of the clock counts
+        as now; one more than ``odom_timeout`` behind it (the clocks of two computers not
+        synchronised: the odometry itself arrived in time) is not trusted either, counted as
+        ``untrusted_odom_stamps``; the tick's own time counts at most one period.
         """
         if not self.p.latency_compensation:
             return self.odom_pose
         t_now = now.nanoseconds * 1e-9
         compute = float(np.median(self.compute_times)) if self.compute_times else 0.0
-        t_from = min(self.odom_stamp, t_now)   # a stamp ahead of this clock: no prediction
-        t_to = t_now + compute + self.p.input_delay
+        t_from = min(self.odom_stamp, t_now)
+        if t_now - t_from > self.p.odom_timeout:
+            self.counters['untrusted_odom_stamps'] += 1
+            self.get_logger().warn(
+                f'odometry stamped {t_now - t_from:.3f} s before now, more than odom_timeout '
+                f'(={self.p.odom_timeout:g} s) although it arrived in time: are the clocks '
+                'synchronised? The latency compensation takes it as measured now',
+                throttle_duration_sec=5.0)
+            t_from = t_now
+        t_to = t_now + min(compute, self.cfg.period) + self.p.input_delay
         self.latencies.append(t_to - t_from)
         return self.commands.predict(self.odom_pose, t_from, t_to, self.p.input_delay)
 

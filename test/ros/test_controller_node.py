@@ -330,6 +330,24 @@ def test_odometry_out_of_order_or_from_the_future_is_rejected_and_counted(harnes
 
 
 @pytest.mark.slow
+def test_an_odometry_stamp_far_behind_the_clock_is_not_predicted_over(harness_factory):
+    # the odometry arrives in time but is stamped 2 s back (another computer's clock): the
+    # latency compensation does not integrate 2 s of commands over it
+    h = harness_factory(start=(1.0, 0.5, 0.0),
+                        controller_overrides=[Parameter('input_delay', value=0.03)])
+    h.odom_enabled = False
+    h.t += 3.0
+    h._publish_clock()
+    h.spin(5)
+    _odom_at(h, h.sim.pose, h.t - 2.0)
+    h.send_goal(0.0, 0.0, 0.0)
+    h.run(0.1)
+    assert h.ctrl.counters['untrusted_odom_stamps'] == 1
+    assert h.ctrl.latencies[-1] == pytest.approx(0.03)   # input_delay alone
+    assert h.ctrl.state == 'active' and h.ctrl.counters['stale_ticks'] == 0
+
+
+@pytest.mark.slow
 def test_an_odometry_jump_stops_the_robot_and_drops_the_goal(harness_factory):
     h = harness_factory(start=(2.0, 1.0, 0.0))
     h.send_goal(0.0, 0.0, 0.0)
