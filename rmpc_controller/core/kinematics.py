@@ -14,6 +14,7 @@ from rmpc_controller.core.chained import as_finite_array, wrap_angle
 
 __all__ = [
     'body_twist',
+    'integrate_arcs',
     'integrate_diff_drive',
     'integrate_unicycle',
     'limit_wheel_acceleration',
@@ -257,6 +258,44 @@ def integrate_unicycle(pose, v, omega, dt):
     if np.any(dt < 0.0):
         raise ValueError(f'dt must be >= 0, got {dt.tolist()!r}')
     return _arc(pose, v * dt, omega * dt)
+
+
+def integrate_arcs(pose, arcs):
+    """Integrate the unicycle exactly over a few constant twists in turn, in plain floats.
+
+    The scalar counterpart of :func:`integrate_unicycle` applied arc after arc, for the short
+    lists of the control path (numpy costs about 0.1 ms a call there): the same arc factors,
+    with the same series below ``_SERIES_THRESHOLD``.
+
+    Parameters
+    ----------
+    pose : array_like, shape (3,)
+        Start pose [m, m, rad].
+    arcs : iterable of (v, omega, dt)
+        Twists [m/s, rad/s] held for ``dt`` [s] >= 0 each, in turn.
+
+    Returns
+    -------
+    numpy.ndarray, shape (3,)
+        The pose at the end, heading wrapped to (-pi, pi].
+    """
+    x, y, th = (float(p) for p in np.asarray(pose, float).reshape(3))
+    for v, w, dt in arcs:
+        if not (math.isfinite(v) and math.isfinite(w) and math.isfinite(dt) and dt >= 0.0):
+            raise ValueError(f'arc (v, omega, dt) = {(v, w, dt)} must be finite with dt >= 0')
+        phi, ds = w * dt, v * dt
+        if abs(phi) < _SERIES_THRESHOLD:
+            p2 = phi * phi
+            s_fac = 1.0 - p2 / 6.0 + p2 * p2 / 120.0
+            c_fac = phi * (0.5 - p2 / 24.0 + p2 * p2 / 720.0)
+        else:
+            s_fac = math.sin(phi) / phi
+            c_fac = 2.0 * math.sin(0.5 * phi) ** 2 / phi
+        c, s = math.cos(th), math.sin(th)
+        x += ds * (c * s_fac - s * c_fac)
+        y += ds * (s * s_fac + c * c_fac)
+        th += phi
+    return np.array([x, y, float(wrap_angle(th))])
 
 
 def integrate_diff_drive(pose, d_left, d_right, wheel_separation):

@@ -9,7 +9,7 @@ Autoware's MPC controllers (their ``input_delay``); without it a loop whose late
 large part of the period rings about the goal.
 
 The prediction integrates the unicycle exactly (:func:`~rmpc_controller.core.kinematics.
-integrate_unicycle`) under the commands of :class:`CommandHistory`: at time ``tau`` the
+integrate_arcs`) under the commands of :class:`CommandHistory`: at time ``tau`` the
 wheels turn at the last command sent at or before ``tau - delay`` (zero before any).
 """
 
@@ -20,7 +20,7 @@ import math
 
 import numpy as np
 
-from rmpc_controller.core.kinematics import integrate_unicycle
+from rmpc_controller.core.kinematics import integrate_arcs
 
 __all__ = ['CommandHistory']
 
@@ -94,18 +94,16 @@ class CommandHistory:
         pose = np.asarray(pose, float).reshape(3)
         if not t_to > t_from:
             return pose.copy()
-        # the times the wheels change command, and the command from each of them on
-        changes = [(t + delay, v, w) for t, v, w in self._sent]
-        tau, (v, w) = t_from, (0.0, 0.0)
-        for t_act, v_next, w_next in changes:
-            if t_act > tau:
-                break
-            v, w = v_next, w_next
-        for t_act, v_next, w_next in changes:
+        segments = []   # (v, omega, duration) in turn over [t_from, t_to]
+        tau, vw = t_from, (0.0, 0.0)
+        for t, v, w in self._sent:
+            t_act = t + delay   # the wheels take the command up
             if t_act <= tau:
+                vw = (v, w)
                 continue
             if t_act >= t_to:
                 break
-            pose = integrate_unicycle(pose, v, w, t_act - tau)
-            tau, v, w = t_act, v_next, w_next
-        return np.asarray(integrate_unicycle(pose, v, w, t_to - tau), float)
+            segments.append((*vw, t_act - tau))
+            tau, vw = t_act, (v, w)
+        segments.append((*vw, t_to - tau))
+        return integrate_arcs(pose, segments)

@@ -645,7 +645,8 @@ def table(res: dict[str, Any]) -> str:
 def bench_node(runs: int = 3, seconds: float = 12.0) -> dict[str, Any]:
     """rmpc_node's timer callback [ms], p50 / p99 per run, with and without debug subscribers.
 
-    fig6's geometry (goal 3 m, 2 m away, ``config/rob1.yaml``), the node in /clock lockstep
+    fig6's geometry (goal 3 m, 2 m away, ``config/rob1.yaml``), each run ``seconds`` long or
+    until the goal is reached, the node in /clock lockstep
     with the unicycle simulator in one process (:class:`~rmpc_controller.ros.lockstep.
     Lockstep`), DDS on loopback in a random domain (``random_domain_id``, as ``rmpc_demo``); also
     ``RMPC.step``'s own ``tick_time`` inside the node.  The two variants alternate in order
@@ -680,8 +681,10 @@ def _node_run(h, drop: bool, seconds: float) -> dict[str, Any]:
         return rec
     h.ctrl.rmpc.step = timed
     h.ctrl.tick_times.clear()
-    h.run(seconds)
+    reached = h.run(seconds, until=lambda: h.ctrl.goal is None)
     node = np.array(h.ctrl.tick_times) * 1e3
+    if reached:   # the callback that declared the goal reached ran no MPC step
+        node = node[:-1]
     core = np.array(steps) * 1e3
     errors = h.ctrl.counters['callback_errors'] + h.ctrl.counters['stale_ticks']
     if node.size == 0 or node.size != core.size or errors:

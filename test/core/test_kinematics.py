@@ -8,6 +8,7 @@ import pytest
 from rmpc_controller.core import kinematics
 from rmpc_controller.core.kinematics import (
     body_twist,
+    integrate_arcs,
     integrate_diff_drive,
     integrate_unicycle,
     limit_wheel_acceleration,
@@ -277,3 +278,25 @@ def test_diff_drive_odometry_many_small_steps_equals_one_arc():
 def test_validation(call, match):
     with pytest.raises(ValueError, match=match):
         call()
+
+
+def test_integrate_arcs_is_integrate_unicycle_arc_after_arc():
+    rng = np.random.default_rng(5)
+    for _ in range(200):
+        pose = rng.uniform([-2, -2, -np.pi], [2, 2, np.pi])
+        n = int(rng.integers(1, 6))
+        # turn rates from none, through the series' range (|phi| < 1e-3), to full turns
+        arcs = [(float(rng.uniform(-0.5, 0.5)),
+                 float(rng.choice([0.0, 1e-4, -3e-3, rng.uniform(-8, 8)])),
+                 float(rng.uniform(0.0, 0.4))) for _ in range(n)]
+        want = pose
+        for v, w, dt in arcs:
+            want = integrate_unicycle(want, v, w, dt)
+        got = integrate_arcs(pose, arcs)
+        np.testing.assert_allclose(got[:2], want[:2], atol=1e-12)
+        assert abs(np.angle(np.exp(1j * (got[2] - want[2])))) < 1e-12
+        assert -np.pi < got[2] <= np.pi
+    np.testing.assert_array_equal(integrate_arcs([1.0, 2.0, 0.5], []), [1.0, 2.0, 0.5])
+    for bad in [(np.nan, 0.0, 0.1), (0.1, np.inf, 0.1), (0.1, 0.0, -0.1)]:
+        with pytest.raises(ValueError, match='arc'):
+            integrate_arcs([0.0, 0.0, 0.0], [bad])
