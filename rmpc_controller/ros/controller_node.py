@@ -241,7 +241,7 @@ class RmpcNode(LifecycleNode):
         self._stall = self._stall_checker()
         self._goal = self._goal_checker()
         self.odom_gate = self._odometry_gate()
-        self.commands.keep = self._command_history().keep
+        self.commands.keep = self._command_keep()
         if self.rmpc is not None:
             self.rmpc = RMPC(cfg)
         self.goal_fresh = True   # restart the goal's excitation with the new parameters
@@ -390,8 +390,11 @@ class RmpcNode(LifecycleNode):
         self._drop_goal(NodeState.CLOCK_RESET)
 
     def _command_history(self) -> CommandHistory:
+        return CommandHistory(self._command_keep())
+
+    def _command_keep(self) -> float:
         # odometry older than odom_timeout stops the robot: no prediction reaches farther back
-        return CommandHistory(self.p.odom_timeout + self.p.input_delay + 2 * self.cfg.period)
+        return self.p.odom_timeout + self.p.input_delay + 2 * self.cfg.period
 
     def _pose_when_acting(self, now) -> np.ndarray:
         """Return the odometry pose predicted for when this tick's command reaches the wheels.
@@ -523,15 +526,16 @@ class RmpcNode(LifecycleNode):
     def _publish_cmd(self, v: float, w: float) -> None:
         twist = Twist()
         twist.linear.x, twist.angular.z = v, w
+        now = self.get_clock().now()
         if self.p.use_stamped_cmd_vel:
             msg = TwistStamped()
-            msg.header.stamp = self.get_clock().now().to_msg()
+            msg.header.stamp = now.to_msg()
             msg.header.frame_id = self.base_frame_id
             msg.twist = twist
             self.cmd_pub.publish(msg)
         else:
             self.cmd_pub.publish(twist)
-        self.commands.sent(self.get_clock().now().nanoseconds * 1e-9, v, w)
+        self.commands.sent(now.nanoseconds * 1e-9, v, w)
 
     # ----------------------------------------------------------------- diagnostics
     def tick_time_percentiles(self) -> tuple[float, float]:

@@ -6,7 +6,6 @@ Used by the tests of the node (``test/ros/test_controller_node.py``) and by ``rm
 
 import time
 
-from builtin_interfaces.msg import Time as TimeMsg
 from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import PoseStamped, Twist, TwistStamped
 from nav_msgs.msg import Odometry
@@ -14,6 +13,7 @@ from nav_msgs.msg import Path as PathMsg
 import rclpy
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.parameter import Parameter
+from rclpy.time import Time
 from rosgraph_msgs.msg import Clock
 from std_msgs.msg import Float64MultiArray
 
@@ -100,7 +100,7 @@ class Lockstep:
                 # the plant's pose is the one at the coming tick: stamped with its time, so
                 # that the node's input-delay compensation has no delay to predict over
                 msg = self.sim.odometry()
-                msg.header.stamp = self._time(self.t + period)
+                msg.header.stamp = self._time(self.t + period).to_msg()
                 self.sim.odom_pub.publish(msg)
                 self._wait(lambda: self.ctrl.counters['odom_received'] > got)
             ticks, cmds = self.ctrl._ticks, self.sim.commands
@@ -118,15 +118,12 @@ class Lockstep:
         return False
 
     @staticmethod
-    def _time(t: float) -> TimeMsg:
-        msg = TimeMsg()
-        msg.sec = int(t)
-        msg.nanosec = int(round((t - int(t)) * 1e9))
-        return msg
+    def _time(t: float) -> Time:
+        return Time(nanoseconds=round(t * 1e9))
 
     def _publish_clock(self) -> None:
         msg = Clock()
-        msg.clock = self._time(self.t)
+        msg.clock = self._time(self.t).to_msg()
         self.clock_pub.publish(msg)
 
     def rewind(self, seconds):
