@@ -67,12 +67,13 @@ from typing import Sequence
 import numpy as np
 
 from rmpc_controller.core.chained import wrap_finite
-from rmpc_controller.core.metrics import HOLD_BOX
+from rmpc_controller.core.metrics import HOLD_BOX, hold_fractions
 from rmpc_controller.core.robot import VelocityLimits
 from rmpc_controller.tools.sim_cli import print_result
 
 __all__ = ['LongRunPolicy', 'LongRunPosePolicy', 'best_end_probability', 'long_run_fraction',
-           'long_run_policy', 'long_run_pose_fraction', 'long_run_pose_policy', 'main']
+           'long_run_policy', 'long_run_pose_fraction', 'long_run_pose_policy', 'main',
+           'replay_pose_policy']
 
 #: the robot's velocity box (defaults of the command line and of the functions)
 _BOX = VelocityLimits()
@@ -444,6 +445,11 @@ class LongRunPosePolicy:
         i1 = np.clip(np.rint((xi1 - self.axis[0]) / grid), 0, n - 1).astype(int)
         i0 = np.clip(np.rint((x1 - self.angle_axis[0]) / cell), 0, m - 1).astype(int)
         return self.v[i2, i1, i0], self.omega[i2, i1, i0]
+REPLAY_MEANING = ("the optimal stationary policy of the reward 1[pose held] + "
+                  "replay_position_weight 1[position held] under --d-max, replayed from the "
+                  "goal in rmpc_sim's plant under each noise: hold_fraction and "
+                  "hold_pose_fraction of the last 30 s of 60 s, pooled over the runs; "
+                  "replay_policy_gain is the policy's long-run average reward in the grid model")
 
 
 def _cells(name: str, value: float, cell: float, cell_name: str,
@@ -523,11 +529,15 @@ def _solve_long_run_pose(*, radius: float, heading_radius: float, d_max: float,
                          d_heading: float | None, v_max: float, omega_max: float,
                          period: float, grid: float, extent: float, angle_grid: float,
                          angle_extent: float, n_step: int, tol: float, max_iter: int,
-                         symmetric: bool = True, labels: dict[str, str] | None = None):
+                         symmetric: bool = True, labels: dict[str, str] | None = None,
+                         position_weight: float = 0.0):
     from scipy.ndimage import convolve1d
     import scipy.sparse as sp
 
     d_heading = d_max if d_heading is None else d_heading
+    if not (math.isfinite(position_weight) and position_weight >= 0):
+        name = (labels or {}).get('position_weight', 'position_weight')
+        raise ValueError(f'{name} (={position_weight!r}) must be a finite number >= 0')
     turn = _check_pose(labels or {}, radius=radius, heading_radius=heading_radius,
                        d_max=d_max, d_heading=d_heading, v_max=v_max, omega_max=omega_max,
                        period=period, grid=grid, extent=extent, angle_grid=angle_grid,
@@ -537,8 +547,10 @@ def _solve_long_run_pose(*, radius: float, heading_radius: float, d_max: float,
     n, m = len(axis), len(angles)
     mid, amid = n // 2, m // 2
     e2, e1, th = np.meshgrid(axis, axis, angles, indexing='ij')
-    reward = ((np.hypot(e2, e1) <= radius * (1.0 + 1e-9)) &
-              (np.abs(th) <= heading_radius * (1.0 + 1e-9))).astype(float)
+    near = np.hypot(e2, e1) <= radius * (1.0 + 1e-9)
+    reward = (near & (np.abs(th) <= heading_radius * (1.0 + 1e-9))).astype(float)
+    if position_weight > 0:     # the mixed reward of a policy (long_run_pose_policy)
+        reward += position_weight * near
     kernels = (_noise_kernel(d_max, grid), _noise_kernel(d_max, grid),
                _noise_kernel(d_heading, angle_grid))
     steps = np.unique(np.linspace(-v_max * period, v_max * period, int(n_step)))
@@ -619,7 +631,8 @@ def _solve_long_run_pose(*, radius: float, heading_radius: float, d_max: float,
            'v_max': v_max, 'omega_max': omega_max, 'period_s': period,
            'pose_grid_m': grid, 'pose_extent_m': float(axis[-1]),
            'angle_grid_rad': angle_grid, 'angle_extent_rad': float(angles[-1]),
-           'pose_controls': len(controls), 'pose_states': int(reward.size)}
+           'pose_controls': len(controls), 'pose_states': int(reward.size),
+           'position_weight': position_weight}
     return out, policy
 
 
@@ -680,16 +693,59 @@ def long_run_pose_policy(*, radius: float = HOLD_BOX[0], heading_radius: float =
                          extent: float = POSE_EXTENT, angle_grid: float = ANGLE_GRID,
                          angle_extent: float = ANGLE_EXTENT, n_step: int = 11,
                          tol: float = 1e-4, max_iter: int = 2000,
-                         symmetric: bool = True) -> LongRunPosePolicy:
+                         symmetric: bool = True,
+                         position_weight: float = 0.0) -> LongRunPosePolicy:
     """Solve as :func:`long_run_pose_fraction` and return the optimal stationary policy.
 
-    Replay it with :meth:`LongRunPosePolicy.command` on the chained state.
+    Replay it with :meth:`LongRunPosePolicy.command` on the chained state, or with
+    :func:`replay_pose_policy`.  ``position_weight`` w >= 0 gives the policy of the mixed
+    reward 1[pose held] + w 1[position held] (0: the pose alone; its ``gain`` is then the
+    long-run average of that reward, no longer a fraction).
     """
     return _solve_long_run_pose(radius=radius, heading_radius=heading_radius, d_max=d_max,
                                 d_heading=d_heading, v_max=v_max, omega_max=omega_max,
                                 period=period, grid=grid, extent=extent, angle_grid=angle_grid,
                                 angle_extent=angle_extent, n_step=n_step, tol=tol,
-                                max_iter=max_iter, symmetric=symmetric)[1]
+                                max_iter=max_iter, symmetric=symmetric,
+                                position_weight=position_weight)[1]
+
+
+def replay_pose_policy(policy: LongRunPosePolicy, noise: float, *, runs: int = 100,
+                       duration: float = 60.0, seed: int = 1,
+                       box: tuple[float, float] = HOLD_BOX) -> dict[str, float | None]:
+    """Replay ``policy`` in rmpc_sim's plant and noise; its hold fractions.
+
+    ``runs`` robots start at the goal; each period the nearest node's command (saturated to
+    the policy's own box) moves the exact unicycle, then |d| <= ``noise`` is added to each
+    chained coordinate (x1, xi1, xi2), as ``rmpc_sim --noise D`` does.  Returns
+    :func:`~rmpc_controller.core.metrics.hold_fractions` of the run (the last half of the
+    periods, within ``box``).
+    """
+    from rmpc_controller.core.chained import from_chained, pose_error, to_chained, wrap_angle
+    from rmpc_controller.core.kinematics import integrate_unicycle
+
+    if not (math.isfinite(noise) and 0.0 <= noise <= 10.0):
+        raise ValueError(f'noise (={noise!r}) must be in [0, 10]')
+    if int(runs) != runs or runs < 1:
+        raise ValueError(f'runs (={runs!r}) must be an integer >= 1')
+    ticks = int(round(duration / policy.period))
+    if ticks < 2:
+        raise ValueError(f'duration (={duration!r}) must be at least 2 periods '
+                         f'({2 * policy.period} s)')
+    rng = np.random.default_rng(seed)
+    goal = np.zeros(3)
+    pose = np.zeros((int(runs), 3))
+    dist, yaw = [np.zeros(int(runs))], [np.zeros(int(runs))]
+    for _ in range(ticks):
+        chi = to_chained(pose_error(pose, goal))
+        v, w = policy.command(chi[:, 0], chi[:, 1], chi[:, 2])
+        pose = integrate_unicycle(pose, v, w, policy.period)
+        chi = to_chained(pose_error(pose, goal)) + rng.uniform(-noise, noise, pose.shape)
+        pose = from_chained(chi)
+        pose[:, 2] = wrap_angle(pose[:, 2])
+        dist.append(np.hypot(pose[:, 0], pose[:, 1]))
+        yaw.append(np.abs(pose[:, 2]))
+    return hold_fractions(np.array(dist), np.array(yaw), box)
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -723,6 +779,17 @@ def main(argv: Sequence[str] | None = None) -> int:
                                    f'{ANGLE_EXTENT})'}
     for option, text in pose_opts.items():
         p.add_argument(option, type=float, default=None, help=f'--pose: {text}')
+    p.add_argument('--replay', type=float, nargs='+', metavar='D',
+                   help="--pose: replay the optimal policy (for --d-max) in rmpc_sim's plant "
+                        'under noise D (each given), from the goal: its hold_fraction and '
+                        'hold_pose_fraction, as rmpc_sim --runs R --noise D reports them')
+    p.add_argument('--position-weight', type=float, default=None, metavar='W',
+                   help='--replay: the policy of the reward 1[pose held] + W 1[position '
+                        "held] (default 0: the pose bound's own policy)")
+    p.add_argument('--replay-runs', type=int, default=None, metavar='R',
+                   help='--replay: runs per noise (default 100)')
+    p.add_argument('--replay-seed', type=int, default=None, metavar='S',
+                   help='--replay: seed of the noise (default 1)')
     p.add_argument('--json', action='store_true')
     a = p.parse_args(argv)
     common = dict(radius=a.radius, d_max=a.d_max, v_max=a.v_max, omega_max=a.omega_max,
@@ -744,13 +811,30 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         if a.pose and not a.long_run:
             raise ValueError('--pose needs --long-run')
+        replay_opts = ('--position-weight', '--replay-runs', '--replay-seed')
+        if a.replay is None:
+            unused = [o for o in replay_opts if given(o) is not None]
+            if unused:
+                raise ValueError(f'{unused[0]} needs --replay')
         if not a.pose:
-            unused = [o for o in pose_opts if given(o) is not None]
+            unused = [o for o in (*pose_opts, '--replay') if given(o) is not None]
             if unused:
                 raise ValueError(f'{unused[0]} needs --pose')
-        else:   # before the position problems, which take a minute
+        else:   # before the position problems, which take a minute (also the replay's)
             _check_pose(labels, **dict(pose, d_heading=(a.d_max if pose['d_heading'] is None
                                                         else pose['d_heading'])))
+        if a.pose and a.replay is not None:
+            weight = 0.0 if a.position_weight is None else a.position_weight
+            runs = 100 if a.replay_runs is None else a.replay_runs
+            seed = 1 if a.replay_seed is None else a.replay_seed
+            for d in a.replay:
+                if not (math.isfinite(d) and 0.0 <= d <= 10.0):
+                    raise ValueError(f'--replay (={d!r}) must be in [0, 10]')
+            if runs < 1:
+                raise ValueError(f'--replay-runs (={runs}) must be an integer >= 1')
+            if not (math.isfinite(weight) and weight >= 0):
+                raise ValueError(f'--position-weight (={weight!r}) must be a finite number '
+                                 '>= 0')
         t0 = time.perf_counter()
         out = best_end_probability(ticks=a.ticks, **common)
         if a.long_run:
@@ -759,8 +843,19 @@ def main(argv: Sequence[str] | None = None) -> int:
             out.update(long_run_fraction(tol=a.tol, **common))
             out['long_run_meaning'] = LONG_RUN_MEANING
         if a.pose:
-            out.update(_solve_long_run_pose(labels=labels, **pose)[0])
+            res, policy = _solve_long_run_pose(labels=labels, **pose)
+            out.update(res)
             out['long_run_pose_meaning'] = POSE_MEANING
+        if a.pose and a.replay is not None:
+            if weight > 0:
+                policy = _solve_long_run_pose(labels=labels, position_weight=weight,
+                                              **pose)[1]
+            out['replay_position_weight'] = weight
+            out['replay_policy_gain'] = policy.gain
+            out['replay'] = [dict(noise=d, runs=runs, seed=seed,
+                                  **replay_pose_policy(policy, d, runs=runs, seed=seed))
+                             for d in a.replay]
+            out['replay_meaning'] = REPLAY_MEANING
     except ValueError as e:
         print(f'rmpc_disturbance_bound: error: {e}', file=sys.stderr)
         return 2

@@ -356,3 +356,74 @@ def test_cli_long_run_pose(capsys):
             ('--tol 0', 'tol (=0.0) must be a finite number > 0')):
         assert main(['--long-run', '--pose', *args.split()]) == 2, args
         assert message in capsys.readouterr().err, args
+
+
+def test_a_position_weight_buys_position_hold_with_pose_hold():
+    from rmpc_controller.tools.disturbance_bound import replay_pose_policy
+
+    res0, pose_only = _pose_solve()
+    assert res0['position_weight'] == 0.0
+    res, mixed = _pose_solve(position_weight=10.0)
+    assert res['long_run_pose_converged'] and res['position_weight'] == 10.0
+    # the mixed reward's gain: at least the pose policy's (pose + 10 position, replayed
+    # below), at most the pose bound plus 10 times a fraction
+    assert res0['long_run_pose_fraction'] < res['long_run_pose_fraction'] <= \
+        res0['long_run_pose_fraction'] + 10.0 + 1e-9
+    held0 = replay_pose_policy(pose_only, 0.05, runs=200, duration=30.0, seed=3)
+    held = replay_pose_policy(mixed, 0.05, runs=200, duration=30.0, seed=3)
+    # the mixed policy holds the position more, the pose less, than the pose's own policy
+    assert held['hold_fraction'] > held0['hold_fraction'] + 0.03
+    assert held['hold_pose_fraction'] < held0['hold_pose_fraction']
+    # the replay against the grid model's gains (coarse grid: within its 0.04)
+    assert held0['hold_pose_fraction'] == pytest.approx(res0['long_run_pose_fraction'],
+                                                        abs=0.05)
+    with pytest.raises(ValueError, match=r'position_weight \(=-1.0\) must be a finite'):
+        _pose_solve(position_weight=-1.0)
+
+
+def test_replay_is_rmpc_sims_plant_and_noise():
+    from rmpc_controller.tools.disturbance_bound import replay_pose_policy
+
+    pol = _pose_solve()[1]
+    # the replay, against this file's own (independent) replay with the same noise draws:
+    # the first tick of one robot from the goal
+    one = replay_pose_policy(pol, 0.0, runs=3, duration=0.2, seed=1)
+    assert one == {'hold_fraction': 1.0, 'hold_pose_fraction': 1.0}   # no noise: stays
+    held = replay_pose_policy(pol, 0.05, runs=300, duration=30.0, seed=5)
+    own = _replay(lambda chi: pol.command(chi[:, 0], chi[:, 1], chi[:, 2]), 0.05,
+                  lambda chi: (np.hypot(chi[:, 1], chi[:, 2]) <= 0.1) &
+                  (np.abs(chi[:, 0]) <= 0.1), k=300, ticks=300, skip=150)
+    assert held['hold_pose_fraction'] == pytest.approx(own, abs=0.03)
+    for kw, message in ((dict(noise=-0.1), r'noise \(=-0.1\) must be in \[0, 10\]'),
+                        (dict(noise=float('nan')), r'noise \(=nan\)'),
+                        (dict(noise=0.05, runs=0), r'runs \(=0\) must be an integer >= 1'),
+                        (dict(noise=0.05, duration=0.1), r'duration \(=0.1\) must be at '
+                                                         r'least 2 periods')):
+        with pytest.raises(ValueError, match=message):
+            replay_pose_policy(pol, **kw)
+
+
+def test_cli_replay(capsys):
+    coarse = ['--grid', '0.025', '--extent', '0.4', '--ticks', '5', '--pose-grid', '0.025',
+              '--pose-extent', '0.3', '--angle-grid', '0.025', '--angle-extent', '0.4']
+    assert main(['--long-run', '--pose', *coarse, '--replay', '0.05', '0.025',
+                 '--position-weight', '2', '--replay-runs', '20', '--json']) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert out['replay_position_weight'] == 2.0 and 'replayed' in out['replay_meaning']
+    assert [(r['noise'], r['runs'], r['seed']) for r in out['replay']] == \
+        [(0.05, 20, 1), (0.025, 20, 1)]
+    for r in out['replay']:
+        assert 0.0 < r['hold_pose_fraction'] <= r['hold_fraction'] <= 1.0
+    # less noise, more held
+    assert out['replay'][1]['hold_fraction'] > out['replay'][0]['hold_fraction']
+    for args, message in (
+            ('--replay 0.05', '--replay needs --pose'),
+            ('--long-run --pose --position-weight 1', '--position-weight needs --replay'),
+            ('--long-run --pose --replay-seed 3', '--replay-seed needs --replay'),
+            ('--long-run --pose --replay nan', '--replay (=nan) must be in [0, 10]'),
+            ('--long-run --pose --replay 0.05 --replay-runs 0',
+             '--replay-runs (=0) must be an integer >= 1'),
+            ('--long-run --pose --replay 0.05 --position-weight -2',
+             '--position-weight (=-2.0) must be a finite number >= 0')):
+        assert main(args.split()) == 2, args
+        assert message in capsys.readouterr().err, args
