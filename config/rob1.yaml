@@ -88,6 +88,16 @@
     hold_lateral: 0.05
     hold_q_lateral: 15.0
     hold_q_xi1: 3.0
+    # under a disturbance (the running mean of the one-tick prediction miss above
+    # hold_policy_engage since the goal was held), within hold_policy_radius, the plan of the
+    # optimal hold policy for noise hold_policy_noise is the reference instead (docs/design.md,
+    # "Holding the goal under a disturbance"); solved once per velocity box, then cached
+    hold_policy: true
+    hold_policy_noise: 0.04
+    hold_policy_position_weight: 2.0
+    hold_policy_radius: 0.35
+    hold_policy_engage: 0.01
+    hold_policy_q: 30.0
     # reference: line_of_sight (the heading tracks the line of sight; with align_radius 0.02,
     # align_exit_radius 0.04, q_x1 0.1) and its parameters, also those of the way back
     los_rate_fraction: 0.5

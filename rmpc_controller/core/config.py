@@ -76,6 +76,26 @@ class ControllerConfig(VelocityLimits):
                                'xi1 by about omega xi2 T); 0 = off', lo=0.0, hi=1e6)
     hold_q_xi1: float = _f(0.0, "shortest_path: ... and QP 2's weight of xi1 is then q_xi1 + "
                            'this x (xi1 / align_radius)^2; 0 = off', lo=0.0, hi=1e6)
+    hold_policy: bool = _f(False, 'shortest_path: a robot that has held the goal and '
+                           'measures a disturbance above hold_policy_engage tracks the plan '
+                           'of the optimal hold policy (core/hold_policy.py) within '
+                           'hold_policy_radius of it, instead of the hold terms; solved once '
+                           'per robot box (10-20 s) and cached')
+    hold_policy_noise: float = _f(0.04, 'hold_policy: the disturbance bound per period on '
+                                  '(x1, xi1, xi2) the policy is optimal for [m, rad]; a whole '
+                                  'number of 0.01', lo=0.01, hi=0.1)
+    hold_policy_position_weight: float = _f(2.0, 'hold_policy: w of its reward 1[pose held] '
+                                            '+ w 1[position held] (0.1 m, 0.1 rad)',
+                                            lo=0.0, hi=100.0)
+    hold_policy_radius: float = _f(0.35, 'hold_policy: the policy holds a robot within this '
+                                   'distance of the goal [m] (its grid reaches 0.4 m)',
+                                   lo=0.0, hi=0.4, lo_open=True)
+    hold_policy_engage: float = _f(0.01, 'hold_policy: ... once the running mean (weight '
+                                   '0.1 a tick, from the goal held) of the one-tick prediction '
+                                   'miss of xi exceeds this [m], until it falls below half of '
+                                   'it; 0 = at once', lo=0.0, hi=1.0)
+    hold_policy_q: float = _f(30.0, "hold_policy: weight of QP 1's heading and QP 2's xi "
+                              "about the policy's plan", **_POS)
     backoff_distance: float = _f(0.45, 'error: a robot with the goal off its axis and nearer '
                                  'than this along it backs away to it while turning [m]; '
                                  '0 = off', lo=0.0, hi=10.0)
@@ -170,6 +190,13 @@ class ControllerConfig(VelocityLimits):
         if self.align_max_lateral < self.align_exit_lateral:
             raise ConfigError(f'align_max_lateral (={self.align_max_lateral}) must be in '
                               f'[align_exit_lateral = {self.align_exit_lateral}, 10]')
+        if self.hold_policy:
+            for name, value in (('hold_policy_noise', self.hold_policy_noise),
+                                ('omega_max * period', self.omega_max * self.period)):
+                cells = value / 0.01
+                if abs(cells - round(cells)) > 1e-9 * max(1.0, cells):
+                    raise ConfigError(f'{name} (={value:.10g}) must be a whole number of '
+                                      '0.01 with hold_policy (the grid of its solve)')
         if self.nu2 > self.n2:
             raise ConfigError(f'nu2 (={self.nu2}) must be in [1, n2 = {self.n2}]')
 

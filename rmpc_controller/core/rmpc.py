@@ -29,6 +29,7 @@ import numpy as np
 
 from .chained import to_chained, wrap_finite
 from .config import ControllerConfig
+from .hold_policy import hold_policy
 from .prediction import add_lateral_cost, hold_matrix, predict_subsystem1, predict_subsystem2
 from .qp import QPData, build_qp
 from .record import SubsystemSolution, TickRecord
@@ -75,6 +76,12 @@ class RMPC:
         self._backend: str | None = None    # PDNN backend, chosen at the first PDNN solve
         self.los = LineOfSight(config, self.batch)   # error-driven references
         self.path = ShortestPath(config, self.batch)
+        #: the optimal hold policy (``hold_policy``; None without it)
+        self.hold = (hold_policy(v_max=config.v_max, omega_max=config.omega_max,
+                                 period=config.period, noise=config.hold_policy_noise,
+                                 position_weight=config.hold_policy_position_weight)
+                     if config.hold_policy and config.excitation == 'error'
+                     and config.reference == 'shortest_path' else None)
         self.reset()
 
     # ------------------------------------------------------------------ state
@@ -90,6 +97,10 @@ class RMPC:
         self.rearms = np.zeros(b, int)
         self.reached = np.zeros(b, bool)
         self.prediction_error = np.zeros(b)   # running mean of |xi - predicted xi| [m]
+        self.held = np.zeros(b, bool)         # has held this goal (hold_policy)
+        self.hold_miss = np.zeros(b)          # ... the running mean of the miss since [m]
+        self.hold_engaged = np.zeros(b, bool)  # ... and it is above hold_policy_engage
+        self.by_policy = np.zeros(b, bool)    # the hold policy's plan is this tick's reference
         self._xi_pred: np.ndarray | None = None
         self._xi_plan: np.ndarray | None = None   # (B, n2, 2) xi planned at the last tick
         self.u1_star = np.zeros(b)
@@ -195,15 +206,17 @@ class RMPC:
         if cfg.excitation == 'error' and cfg.reference == 'shortest_path':
             self._track_prediction(xi)
             path = self.path.update(err)
+            if self.hold is not None:
+                self._hold_reference(err, path)
             exc = path.rate                                     # (B, max(n1, n2))
             self.u1_star = self.omega - exc[:, 0]
             x1 = wrap_finite(theta - path.theta[:, 0])
             ref_pred = (theta - x1)[:, None] + (path.theta[:, 1:n1 + 1] - path.theta[:, :1])
             ref = _TickReference(np.full(bsz, t), x1, exc, ref_pred, exc[:, :nu1], cfg.v_max,
                                  None, path.xy[:, :n2], theta,
-                                 path.holding & (np.abs(xi[:, 0]) > cfg.hold_lateral),
-                                 path.returning)
-            return self._way_back(ref, err, theta, xi) if path.returning.any() else ref
+                                 path.holding & (np.abs(xi[:, 0]) > cfg.hold_lateral) &
+                                 ~self.by_policy, path.returning & ~self.by_policy)
+            return self._way_back(ref, err, theta, xi) if ref.returning.any() else ref
         if cfg.excitation == 'error':
             self._track_prediction(xi)
             tau = np.full(bsz, t)
@@ -217,6 +230,31 @@ class RMPC:
         exc = self.excitation(tau, max(n1, n2))
         x1, ref_pred, u_off1 = self._clock_heading(theta, tau, exc)
         return _TickReference(tau, x1, exc, ref_pred, u_off1, cfg.v_max, None)
+
+    def _hold_reference(self, err: np.ndarray, path) -> None:
+        """Make the hold policy's plan the path of the robots it holds (``by_policy``).
+
+        A robot that has held the goal (``held``, until the next goal) and whose running
+        mean of the prediction miss since (``hold_miss``) exceeds hold_policy_engage (until
+        it falls below half of that) is held by the policy within hold_policy_radius: its
+        path becomes the policy's noise-free rollout from its pose.
+        """
+        cfg = self.config
+        self.held |= path.holding
+        lim = cfg.hold_policy_engage
+        if lim > 0.0:
+            above = np.where(self.hold_engaged, self.hold_miss >= 0.5 * lim,
+                             self.hold_miss > lim)
+        else:
+            above = np.ones(self.batch, bool)
+        self.hold_engaged = self.held & above
+        sel = self.hold_engaged & (np.hypot(err[:, 0], err[:, 1]) < cfg.hold_policy_radius)
+        self.by_policy = sel
+        if sel.any():
+            theta, xy = self.hold.rollout(err[sel], path.theta.shape[1] - 1)
+            path.theta[sel] = theta
+            path.rate[sel] = np.diff(theta, axis=1) / cfg.period
+            path.xy[sel] = xy
 
     def _line_of_sight(self, los, theta: np.ndarray, tau: np.ndarray) -> _TickReference:
         """Build the tick's references from a :class:`~.reference.LineOfSight` update."""
@@ -277,7 +315,9 @@ class RMPC:
         cfg, bsz = self.config, self.batch
         n1, nu1, n2, tp = cfg.n1, cfg.nu1, cfg.n2, cfg.period
         p1 = predict_subsystem1(np.atleast_1d(ref.x1), self.u1_star, n1, nu1, tp)
-        qp1 = build_qp(p1, np.full((bsz, n1), cfg.q_x1), cfg.r_u1, self.u1_star, ref.u_off1,
+        q1 = np.full((bsz, n1), cfg.q_x1)
+        q1[self.by_policy] = cfg.hold_policy_q
+        qp1 = build_qp(p1, q1, cfg.r_u1, self.u1_star, ref.u_off1,
                        cfg.omega_max, cfg.du1_max, -cfg.x1_max - ref.ref_pred,
                        cfg.x1_max - ref.ref_pred, cfg.robust, cfg.d1_max)
         if ref.off_axis is not None and cfg.hold_q_lateral > 0.0 and ref.off_axis.any():
@@ -311,6 +351,7 @@ class RMPC:
             # moves xi1 in proportion to xi2), one near it stays on the goal
             hold = cfg.q_xi1 + cfg.hold_q_xi1 * (xi[:, 0] / cfg.align_radius) ** 2
             w[:, 0::2] = np.where(ref.off_axis, hold, cfg.q_xi1)[:, None]
+        w[self.by_policy] = cfg.hold_policy_q
         x_ref = ref.x_ref
         if ref.path_xy is not None:
             # the path's positions in the chained coordinates of the heading QP 1 plans
@@ -349,10 +390,15 @@ class RMPC:
         return theta, np.zeros((bsz, n1)), np.zeros((bsz, nu1))
 
     def _track_prediction(self, xi: np.ndarray) -> None:
-        """Update the running mean (weight 0.1 per tick) of |xi - xi predicted before|."""
+        """Update the running mean (weight 0.1 per tick) of |xi - xi predicted before|.
+
+        Also ``hold_miss``, the same mean since the robot has held the goal (0 before).
+        """
         if self._xi_pred is not None:
             miss = np.hypot(*(xi - self._xi_pred).T)
             self.prediction_error += 0.1 * (miss - self.prediction_error)
+            self.hold_miss = np.where(self.held, self.hold_miss + 0.1 * (miss - self.hold_miss),
+                                      0.0)
 
     def _maybe_rearm(self, err: np.ndarray, xi: np.ndarray, t: float) -> None:
         """Restart the excitation of robots that have lost it while away from the goal.

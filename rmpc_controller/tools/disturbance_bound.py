@@ -66,7 +66,18 @@ from typing import Sequence
 
 import numpy as np
 
-from rmpc_controller.core.chained import wrap_finite
+from rmpc_controller.core.hold_policy import (
+    ANGLE_EXTENT,
+    ANGLE_GRID,
+    POSE_EXTENT,
+    POSE_GRID,
+    LongRunPosePolicy,
+    _axis,
+    _check_pose,
+    _move,
+    _noise_kernel,
+    _solve_long_run_pose,
+)
 from rmpc_controller.core.metrics import HOLD_BOX, hold_fractions
 from rmpc_controller.core.robot import VelocityLimits
 from rmpc_controller.tools.sim_cli import print_result
@@ -79,7 +90,6 @@ __all__ = ['LongRunPolicy', 'LongRunPosePolicy', 'best_end_probability', 'long_r
 _BOX = VelocityLimits()
 #: default grids of the pose problem (--pose): (xi2, xi1) cell and half width [m], x1 cell and
 #: half width [rad]
-POSE_GRID, POSE_EXTENT, ANGLE_GRID, ANGLE_EXTENT = 0.01, 0.4, 0.01, 0.6
 
 FINAL_MEANING = ('best probability over all feedback policies (even ones that know when the '
                  'run ends) of being within radius_m of the goal after the last of `ticks` '
@@ -109,27 +119,9 @@ def _check(radius: float, d_max: float, v_max: float, omega_max: float, period: 
         raise ValueError('ticks, n_step and n_turn must be integers >= 1')
 
 
-def _axis(extent: float, grid: float) -> np.ndarray:
-    """Grid nodes [m] of both axes: symmetric about the goal, which is a node."""
-    m = int(round(extent / grid))
-    return grid * np.arange(-m, m + 1)
-
-
 def _reward(e2: np.ndarray, e1: np.ndarray, radius: float) -> np.ndarray:
     """1 at the nodes within ``radius`` of the goal, those on the circle included."""
     return (np.hypot(e2, e1) <= radius * (1.0 + 1e-9)).astype(float)
-
-
-def _noise_kernel(d_max: float, grid: float) -> np.ndarray:
-    """Uniform density on [-d_max, d_max] on the grid, by the trapezoid rule.
-
-    The end points weigh 1/2, so the discrete noise has the continuous variance up to
-    O(grid^2).
-    """
-    half = int(round(d_max / grid))
-    kernel = np.ones(2 * half + 1)
-    kernel[[0, -1]] = 0.5
-    return kernel / kernel.sum()
 
 
 def _controls(v_max: float, omega_max: float, period: float, n_step: int,
@@ -140,17 +132,6 @@ def _controls(v_max: float, omega_max: float, period: float, n_step: int,
            for s in np.linspace(-v_max * period, v_max * period, int(n_step))]
     return sorted(out, key=lambda c: abs(c[0]) / max(v_max * period, 1e-300) +
                   abs(c[1]) / max(omega_max * period, 1e-300))
-
-
-def _move(e2, e1, s: float, delta: float):
-    """Return (xi2, xi1) after one period of (s, delta) = (v T, omega T) from (e2, e1)."""
-    chord = np.sinc(delta / (2 * math.pi))   # sin(delta/2) / (delta/2)
-    a = delta / 2
-    # the robot, at (xi2, -xi1) in its own frame, moves by the chord, then turns by delta
-    c2 = e2 + s * chord * math.cos(a)
-    c1 = e1 - s * chord * math.sin(a)
-    return (math.cos(delta) * c2 - math.sin(delta) * c1,
-            math.sin(delta) * c2 + math.cos(delta) * c1)
 
 
 def best_end_probability(*, radius: float = 0.1, d_max: float = 0.05, v_max: float = _BOX.v_max,
@@ -400,240 +381,11 @@ POSE_MEANING = ('best long-run fraction of periods that end within radius_m of t
                 'long_run_pose_fraction_upper')
 
 
-@dataclass(frozen=True)
-class LongRunPosePolicy:
-    """The optimal stationary policy of the pose problem (:func:`long_run_pose_policy`).
-
-    Attributes
-    ----------
-    axis : ndarray, shape (n,)
-        Position node coordinates [m], the same on the xi2 axis (first index) and xi1
-        (second).
-    angle_axis : ndarray, shape (m,)
-        Heading error nodes x1 [rad] (third index).
-    v, omega : ndarray, shape (n, n, m)
-        Optimal command at each node [m/s, rad/s], indexed ``[xi2, xi1, x1]``.
-    relative_value : ndarray, shape (n, n, m)
-        The converged relative value h (0 at the goal pose).
-    period : float
-        Control period T [s].
-    gain : float
-        The long-run fraction of :func:`long_run_pose_fraction`.
-    """
-
-    axis: np.ndarray
-    angle_axis: np.ndarray
-    v: np.ndarray
-    omega: np.ndarray
-    relative_value: np.ndarray
-    period: float
-    gain: float
-
-    def command(self, x1, xi1, xi2) -> tuple[np.ndarray, np.ndarray]:
-        """Command (v, omega) [m/s, rad/s] at chained states (x1, xi1, xi2): nearest node.
-
-        x1 [rad] is wrapped to (-pi, pi]; beyond the grid the edge nodes' commands apply.
-        Arrays broadcast.
-        """
-        x1, xi1, xi2 = np.broadcast_arrays(np.asarray(x1, float), np.asarray(xi1, float),
-                                           np.asarray(xi2, float))
-        x1 = wrap_finite(x1)
-        n, m = len(self.axis), len(self.angle_axis)
-        grid = self.axis[1] - self.axis[0]
-        cell = self.angle_axis[1] - self.angle_axis[0]
-        i2 = np.clip(np.rint((xi2 - self.axis[0]) / grid), 0, n - 1).astype(int)
-        i1 = np.clip(np.rint((xi1 - self.axis[0]) / grid), 0, n - 1).astype(int)
-        i0 = np.clip(np.rint((x1 - self.angle_axis[0]) / cell), 0, m - 1).astype(int)
-        return self.v[i2, i1, i0], self.omega[i2, i1, i0]
 REPLAY_MEANING = ("the optimal stationary policy of the reward 1[pose held] + "
                   "replay_position_weight 1[position held] under --d-max, replayed from the "
                   "goal in rmpc_sim's plant under each noise: hold_fraction and "
                   "hold_pose_fraction of the last 30 s of 60 s, pooled over the runs; "
                   "replay_policy_gain is the policy's long-run average reward in the grid model")
-
-
-def _cells(name: str, value: float, cell: float, cell_name: str,
-           why: str = 'or it would be rounded') -> int:
-    """``value`` / ``cell`` if it is a whole number (within rounding), else ValueError."""
-    cells = value / cell
-    if abs(cells - round(cells)) > 1e-9 * max(1.0, cells):
-        raise ValueError(f'{name} (={value:.10g}) must be a whole number of {cell_name} cells '
-                         f'({cell_name} = {cell:.10g}), {why}')
-    return int(round(cells))
-
-
-def _check_pose(labels: dict[str, str], *, radius: float, heading_radius: float,
-                d_max: float, d_heading: float, v_max: float, omega_max: float,
-                period: float, grid: float, extent: float, angle_grid: float,
-                angle_extent: float, n_step: int, tol: float, max_iter: int) -> int:
-    """Check the pose problem's settings; return the turn cells K = omega_max T / angle_grid.
-
-    ``labels`` renames parameters in the messages (the command line's options).
-    """
-    def name(key: str) -> str:
-        return labels.get(key, key)
-
-    for key, val in (('radius', radius), ('heading_radius', heading_radius), ('grid', grid),
-                     ('extent', extent), ('angle_grid', angle_grid),
-                     ('angle_extent', angle_extent), ('period', period), ('tol', tol)):
-        if not (math.isfinite(val) and val > 0):
-            raise ValueError(f'{name(key)} (={val!r}) must be a finite number > 0')
-    for key, val in (('d_max', d_max), ('d_heading', d_heading), ('v_max', v_max),
-                     ('omega_max', omega_max)):
-        if not (math.isfinite(val) and val >= 0):
-            raise ValueError(f'{name(key)} (={val!r}) must be a finite number >= 0')
-    if grid > radius:
-        raise ValueError(f'{name("grid")} (={grid}) must be in (0, {name("radius")}] '
-                         f'({name("radius")} = {radius})')
-    if angle_grid > heading_radius:
-        raise ValueError(f'{name("angle_grid")} (={angle_grid}) must be in '
-                         f'(0, {name("heading_radius")}] ({name("heading_radius")} = '
-                         f'{heading_radius})')
-    if extent < 2 * radius:
-        raise ValueError(f'{name("extent")} (={extent}) must be at least 2 {name("radius")} '
-                         f'(={2 * radius})')
-    if angle_extent < 2 * heading_radius:
-        raise ValueError(f'{name("angle_extent")} (={angle_extent}) must be at least '
-                         f'2 {name("heading_radius")} (={2 * heading_radius})')
-    _cells(name('d_max'), d_max, grid, name('grid'))
-    _cells(name('d_heading'), d_heading, angle_grid, name('angle_grid'))
-    turn = _cells(f'{name("omega_max")} * {name("period")}', omega_max * period, angle_grid,
-                  name('angle_grid'), 'as the turns tried are the whole cells up to it')
-    for key, val in (('n_step', n_step), ('max_iter', max_iter)):
-        if int(val) != val or int(val) < 1:
-            raise ValueError(f'{name(key)} (={val!r}) must be an integer >= 1')
-    return turn
-
-
-def _bilinear_matrix(n: int, n2: np.ndarray, n1: np.ndarray, lo: float,
-                     grid: float):
-    """Sparse (points, n * n) matrix of the bilinear gather at (n2, n1) [m] (nearest edge).
-
-    The weights stay float64, so that mirrored points get mirrored weights to rounding.
-    """
-    import scipy.sparse as sp
-
-    x2 = np.clip((np.ravel(n2) - lo) / grid, 0.0, n - 1.0)
-    x1 = np.clip((np.ravel(n1) - lo) / grid, 0.0, n - 1.0)
-    i2 = np.minimum(np.floor(x2), n - 2)
-    i1 = np.minimum(np.floor(x1), n - 2)
-    f2, f1 = x2 - i2, x1 - i1
-    base = (i2 * n + i1).astype(np.int32)
-    cols = np.stack([base, base + 1, base + n, base + (n + 1)], axis=-1)
-    vals = np.stack([(1 - f2) * (1 - f1), (1 - f2) * f1, f2 * (1 - f1), f2 * f1], axis=-1)
-    indptr = np.arange(0, cols.size + 1, 4)
-    return sp.csr_matrix((vals.ravel(), cols.ravel(), indptr), shape=(base.size, n * n))
-
-
-def _solve_long_run_pose(*, radius: float, heading_radius: float, d_max: float,
-                         d_heading: float | None, v_max: float, omega_max: float,
-                         period: float, grid: float, extent: float, angle_grid: float,
-                         angle_extent: float, n_step: int, tol: float, max_iter: int,
-                         symmetric: bool = True, labels: dict[str, str] | None = None,
-                         position_weight: float = 0.0):
-    from scipy.ndimage import convolve1d
-    import scipy.sparse as sp
-
-    d_heading = d_max if d_heading is None else d_heading
-    if not (math.isfinite(position_weight) and position_weight >= 0):
-        name = (labels or {}).get('position_weight', 'position_weight')
-        raise ValueError(f'{name} (={position_weight!r}) must be a finite number >= 0')
-    turn = _check_pose(labels or {}, radius=radius, heading_radius=heading_radius,
-                       d_max=d_max, d_heading=d_heading, v_max=v_max, omega_max=omega_max,
-                       period=period, grid=grid, extent=extent, angle_grid=angle_grid,
-                       angle_extent=angle_extent, n_step=n_step, tol=tol, max_iter=max_iter)
-    t0 = time.perf_counter()
-    axis, angles = _axis(extent, grid), _axis(angle_extent, angle_grid)
-    n, m = len(axis), len(angles)
-    mid, amid = n // 2, m // 2
-    e2, e1, th = np.meshgrid(axis, axis, angles, indexing='ij')
-    near = np.hypot(e2, e1) <= radius * (1.0 + 1e-9)
-    reward = (near & (np.abs(th) <= heading_radius * (1.0 + 1e-9))).astype(float)
-    if position_weight > 0:     # the mixed reward of a policy (long_run_pose_policy)
-        reward += position_weight * near
-    kernels = (_noise_kernel(d_max, grid), _noise_kernel(d_max, grid),
-               _noise_kernel(d_heading, angle_grid))
-    steps = np.unique(np.linspace(-v_max * period, v_max * period, int(n_step)))
-    turns = range(-turn, turn + 1)
-    # The model is symmetric under (xi2, xi1) -> -(xi2, xi1) (with s -> -s) and under
-    # (xi1, x1) -> -(xi1, x1) (with delta -> -delta), and so is the control grid: only the
-    # quadrant xi2, xi1 >= 0 (all x1) needs the Bellman update.
-    sub = slice(mid, None) if symmetric else slice(None)
-    q2, q1 = e2[sub, sub, 0], e1[sub, sub, 0]
-    points = q2.size
-    # per turn k (delta = k angle_grid): the (xi2, xi1) gathers of all steps s stacked, and
-    # the exact shift of the x1 index by k (clipped: nearest edge)
-    per_turn = []
-    for k in turns:
-        delta = k * angle_grid
-        mat = sp.vstack([_bilinear_matrix(n, *_move(q2, q1, s, delta), axis[0], grid)
-                         for s in steps], format='csr')
-        per_turn.append((mat, np.clip(np.arange(m) + k, 0, m - 1)))
-    r_sub = reward[sub, sub]
-
-    def unfold(part: np.ndarray) -> np.ndarray:
-        if not symmetric:
-            return part
-        # xi1 < 0 from (xi2, -xi1, -x1), then xi2 < 0 from (-xi2, -xi1, x1)
-        part = np.concatenate([part[:, :0:-1, ::-1], part], axis=1)
-        return np.concatenate([part[:0:-1, ::-1], part], axis=0)
-
-    def expect(h: np.ndarray) -> np.ndarray:
-        for ax, kernel in enumerate(kernels):
-            if kernel.size > 1:
-                h = convolve1d(h, kernel, axis=ax, mode='nearest')
-        return h
-
-    goal = (0, 0, amid) if symmetric else (mid, mid, amid)
-    h = reward.copy()
-    lower, upper = 0.0, 1.0
-    converged = False
-    it = 0
-    for it in range(1, int(max_iter) + 1):
-        flat = expect(h).reshape(n * n, m)
-        best = None
-        for mat, shift in per_turn:
-            q = (mat @ flat).reshape(len(steps), points, m).max(axis=0)[:, shift]
-            best = q if best is None else np.maximum(best, q, out=best)
-        new = r_sub + best.reshape(r_sub.shape)
-        diff = new - h[sub, sub]
-        lower, upper = max(lower, float(diff.min())), min(upper, float(diff.max()))
-        h = unfold(new - new[goal])
-        if float(diff.max()) - float(diff.min()) < tol:
-            converged = True
-            break
-    # the greedy policy on the converged h, on the whole grid (smallest |s| + |delta| of
-    # the controls within 1e-9 of the best)
-    flat = expect(h).reshape(n * n, m)
-    controls = sorted(((s, k) for k in turns for s in steps),
-                      key=lambda c: abs(c[0]) / max(v_max * period, 1e-300) +
-                      abs(c[1]) / max(turn, 1))
-    best = np.full((n * n, m), -np.inf)
-    arg = np.zeros((n * n, m), int)
-    f2, f1 = e2[:, :, 0], e1[:, :, 0]
-    for i, (s, k) in enumerate(controls):
-        mat = _bilinear_matrix(n, *_move(f2, f1, s, k * angle_grid), axis[0], grid)
-        q = (mat @ flat)[:, np.clip(np.arange(m) + k, 0, m - 1)]
-        better = q > best + 1e-9
-        best[better] = q[better]
-        arg[better] = i
-    ctrl = np.array([(s / period, k * angle_grid / period) for s, k in controls])
-    gain = 0.5 * (lower + upper)
-    policy = LongRunPosePolicy(axis=axis, angle_axis=angles,
-                               v=ctrl[arg, 0].reshape(n, n, m),
-                               omega=ctrl[arg, 1].reshape(n, n, m), relative_value=h,
-                               period=period, gain=gain)
-    out = {'long_run_pose_fraction': gain, 'long_run_pose_fraction_lower': lower,
-           'long_run_pose_fraction_upper': upper, 'long_run_pose_iterations': it,
-           'long_run_pose_converged': converged, 'long_run_pose_tol': tol,
-           'long_run_pose_time_s': time.perf_counter() - t0, 'radius_m': radius,
-           'heading_radius_rad': heading_radius, 'd_max': d_max, 'd_heading': d_heading,
-           'v_max': v_max, 'omega_max': omega_max, 'period_s': period,
-           'pose_grid_m': grid, 'pose_extent_m': float(axis[-1]),
-           'angle_grid_rad': angle_grid, 'angle_extent_rad': float(angles[-1]),
-           'pose_controls': len(controls), 'pose_states': int(reward.size),
-           'position_weight': position_weight}
-    return out, policy
 
 
 def long_run_pose_fraction(*, radius: float = HOLD_BOX[0], heading_radius: float = HOLD_BOX[1],
