@@ -342,7 +342,10 @@ _MEMO: dict[str, LongRunPosePolicy] = {}
 
 
 def hold_policy(*, v_max: float, omega_max: float, period: float, noise: float,
-                position_weight: float, log=None) -> LongRunPosePolicy:
+                position_weight: float, log=None, solve: bool = True,
+                grid: float = POSE_GRID, extent: float = POSE_EXTENT,
+                angle_grid: float = ANGLE_GRID,
+                angle_extent: float = ANGLE_EXTENT) -> LongRunPosePolicy | None:
     """Return the optimal hold policy of a robot, solved once and cached.
 
     Parameters
@@ -358,6 +361,11 @@ def hold_policy(*, v_max: float, omega_max: float, period: float, noise: float,
         w >= 0 of the reward 1[pose held] + w 1[position held].
     log : callable, optional
         Called with one line before a solve (which takes 10-20 s) and after it.
+    solve : bool
+        False: None unless the policy is in memory or in the cache (nothing is solved).
+    grid, extent, angle_grid, angle_extent : float
+        The grid of the solve (:func:`~rmpc_controller.tools.disturbance_bound.main`'s
+        ``--pose-grid`` etc.; coarser ones for tests).
 
     Raises
     ------
@@ -365,13 +373,15 @@ def hold_policy(*, v_max: float, omega_max: float, period: float, noise: float,
         If a setting is out of range (with its name), as the grid model needs.
     """
     key = repr((CACHE_VERSION, float(v_max), float(omega_max), float(period), float(noise),
-                float(position_weight), HOLD_BOX, POSE_GRID, POSE_EXTENT, ANGLE_GRID,
-                ANGLE_EXTENT))
+                float(position_weight), HOLD_BOX, float(grid), float(extent), float(angle_grid),
+                float(angle_extent)))
     digest = hashlib.sha1(key.encode()).hexdigest()[:16]
     if digest in _MEMO:
         return _MEMO[digest]
     path = cache_dir() / f'hold_policy-{digest}.npz'
     policy = _load(path, key)
+    if policy is None and not solve:
+        return None
     if policy is None:
         if log is not None:
             log(f'solving the hold policy (noise {noise}, position weight {position_weight}; '
@@ -379,8 +389,8 @@ def hold_policy(*, v_max: float, omega_max: float, period: float, noise: float,
         t0 = time.perf_counter()
         policy = _solve_long_run_pose(
             radius=HOLD_BOX[0], heading_radius=HOLD_BOX[1], d_max=noise, d_heading=None,
-            v_max=v_max, omega_max=omega_max, period=period, grid=POSE_GRID,
-            extent=POSE_EXTENT, angle_grid=ANGLE_GRID, angle_extent=ANGLE_EXTENT, n_step=11,
+            v_max=v_max, omega_max=omega_max, period=period, grid=grid, extent=extent,
+            angle_grid=angle_grid, angle_extent=angle_extent, n_step=11,
             tol=1e-4, max_iter=2000, position_weight=position_weight,
             labels={'d_max': 'noise', 'd_heading': 'noise'})[1]
         _save(path, key, policy)

@@ -165,6 +165,7 @@ class RmpcNode(LifecycleNode):
     # ----------------------------------------------------------------- lifecycle
     def on_configure(self, state: LifecycleState) -> TransitionCallbackReturn:
         """Build the controller and warm its solver up."""
+        self._solve_hold_policy()
         self.rmpc = RMPC(self.cfg)
         self._warm_up()
         self.state = NodeState.IDLE
@@ -202,6 +203,19 @@ class RmpcNode(LifecycleNode):
         """The lifecycle state's label ('unconfigured', 'inactive', 'active', 'finalized')."""
         return self._state_machine.current_state[1]
 
+    def _hold_policy(self, cfg, solve: bool):
+        """Return the hold policy of ``cfg``, solved if ``solve``, else None if not cached."""
+        from rmpc_controller.core.hold_policy import hold_policy
+        return hold_policy(v_max=cfg.v_max, omega_max=cfg.omega_max, period=cfg.period,
+                           noise=cfg.hold_policy_noise,
+                           position_weight=cfg.hold_policy_position_weight,
+                           log=self.get_logger().info, solve=solve)
+
+    def _solve_hold_policy(self) -> None:
+        """Load the hold policy from the cache, or solve it (10-20 s, once per machine)."""
+        if self.cfg.hold_policy:
+            self._hold_policy(self.cfg, solve=True)
+
     def _warm_up(self) -> None:
         """Run one throw-away tick so that the first real one is not slow.
 
@@ -237,6 +251,13 @@ class RmpcNode(LifecycleNode):
             cfg, node = build(values)
         except ConfigError as e:
             return SetParametersResult(successful=False, reason=str(e))
+        if cfg.hold_policy and self._hold_policy(cfg, solve=False) is None:
+            # a solve takes 10-20 s: not in a parameter callback, where the ticks would stop
+            return SetParametersResult(
+                successful=False,
+                reason='the hold policy of these parameters is not solved yet (10-20 s): '
+                       'set them at start (or run rmpc_compile with them), or hold_policy '
+                       'false')
         self.cfg, self.p = cfg, node
         self._stall = self._stall_checker()
         self._goal = self._goal_checker()
