@@ -36,22 +36,23 @@ from .chained import wrap_finite
 from .metrics import HOLD_BOX
 
 __all__ = ['ANGLE_EXTENT', 'ANGLE_GRID', 'POSE_EXTENT', 'POSE_GRID', 'LongRunPosePolicy',
-           'cache_dir', 'hold_policy']
+           'cache_dir', 'check_pose', 'grid_axis', 'hold_policy', 'move', 'noise_kernel',
+           'solve_pose']
 
 #: default grids of the pose problem: (xi2, xi1) cell and half width [m], x1 cell and half
 #: width [rad]
 POSE_GRID, POSE_EXTENT, ANGLE_GRID, ANGLE_EXTENT = 0.01, 0.4, 0.01, 0.6
 #: the cache file format; a change of the solver that changes its policies bumps it
-CACHE_VERSION = 1
+CACHE_VERSION = 2
 
 
-def _axis(extent: float, grid: float) -> np.ndarray:
+def grid_axis(extent: float, grid: float) -> np.ndarray:
     """Grid nodes [m] of both axes: symmetric about the goal, which is a node."""
     m = int(round(extent / grid))
     return grid * np.arange(-m, m + 1)
 
 
-def _noise_kernel(d_max: float, grid: float) -> np.ndarray:
+def noise_kernel(d_max: float, grid: float) -> np.ndarray:
     """Uniform density on [-d_max, d_max] on the grid, by the trapezoid rule.
 
     The end points weigh 1/2, so the discrete noise has the continuous variance up to
@@ -63,7 +64,7 @@ def _noise_kernel(d_max: float, grid: float) -> np.ndarray:
     return kernel / kernel.sum()
 
 
-def _move(e2, e1, s: float, delta: float):
+def move(e2, e1, s: float, delta: float):
     """Return (xi2, xi1) after one period of (s, delta) = (v T, omega T) from (e2, e1)."""
     chord = np.sinc(delta / (2 * math.pi))   # sin(delta/2) / (delta/2)
     a = delta / 2
@@ -154,7 +155,7 @@ def _cells(name: str, value: float, cell: float, cell_name: str,
     return int(round(cells))
 
 
-def _check_pose(labels: dict[str, str], *, radius: float, heading_radius: float,
+def check_pose(labels: dict[str, str], *, radius: float, heading_radius: float,
                 d_max: float, d_heading: float, v_max: float, omega_max: float,
                 period: float, grid: float, extent: float, angle_grid: float,
                 angle_extent: float, n_step: int, tol: float, max_iter: int) -> int:
@@ -217,34 +218,32 @@ def _bilinear_matrix(n: int, n2: np.ndarray, n1: np.ndarray, lo: float,
     return sp.csr_matrix((vals.ravel(), cols.ravel(), indptr), shape=(base.size, n * n))
 
 
-def _solve_long_run_pose(*, radius: float, heading_radius: float, d_max: float,
+def solve_pose(*, radius: float, heading_radius: float, d_max: float,
                          d_heading: float | None, v_max: float, omega_max: float,
                          period: float, grid: float, extent: float, angle_grid: float,
                          angle_extent: float, n_step: int, tol: float, max_iter: int,
                          symmetric: bool = True, labels: dict[str, str] | None = None,
                          position_weight: float = 0.0):
     from scipy.ndimage import convolve1d
-    import scipy.sparse as sp
 
     d_heading = d_max if d_heading is None else d_heading
     if not (math.isfinite(position_weight) and position_weight >= 0):
         name = (labels or {}).get('position_weight', 'position_weight')
         raise ValueError(f'{name} (={position_weight!r}) must be a finite number >= 0')
-    turn = _check_pose(labels or {}, radius=radius, heading_radius=heading_radius,
+    turn = check_pose(labels or {}, radius=radius, heading_radius=heading_radius,
                        d_max=d_max, d_heading=d_heading, v_max=v_max, omega_max=omega_max,
                        period=period, grid=grid, extent=extent, angle_grid=angle_grid,
                        angle_extent=angle_extent, n_step=n_step, tol=tol, max_iter=max_iter)
     t0 = time.perf_counter()
-    axis, angles = _axis(extent, grid), _axis(angle_extent, angle_grid)
+    axis, angles = grid_axis(extent, grid), grid_axis(angle_extent, angle_grid)
     n, m = len(axis), len(angles)
     mid, amid = n // 2, m // 2
     e2, e1, th = np.meshgrid(axis, axis, angles, indexing='ij')
     near = np.hypot(e2, e1) <= radius * (1.0 + 1e-9)
-    reward = (near & (np.abs(th) <= heading_radius * (1.0 + 1e-9))).astype(float)
-    if position_weight > 0:     # the mixed reward of a policy (long_run_pose_policy)
-        reward += position_weight * near
-    kernels = (_noise_kernel(d_max, grid), _noise_kernel(d_max, grid),
-               _noise_kernel(d_heading, angle_grid))
+    # 1[pose held] + w 1[position held] (w = 0: the pose bound)
+    reward = (near & (np.abs(th) <= heading_radius * (1.0 + 1e-9))) + position_weight * near
+    kernels = (noise_kernel(d_max, grid), noise_kernel(d_max, grid),
+               noise_kernel(d_heading, angle_grid))
     steps = np.unique(np.linspace(-v_max * period, v_max * period, int(n_step)))
     turns = range(-turn, turn + 1)
     # The model is symmetric under (xi2, xi1) -> -(xi2, xi1) (with s -> -s) and under
@@ -253,14 +252,7 @@ def _solve_long_run_pose(*, radius: float, heading_radius: float, d_max: float,
     sub = slice(mid, None) if symmetric else slice(None)
     q2, q1 = e2[sub, sub, 0], e1[sub, sub, 0]
     points = q2.size
-    # per turn k (delta = k angle_grid): the (xi2, xi1) gathers of all steps s stacked, and
-    # the exact shift of the x1 index by k (clipped: nearest edge)
-    per_turn = []
-    for k in turns:
-        delta = k * angle_grid
-        mat = sp.vstack([_bilinear_matrix(n, *_move(q2, q1, s, delta), axis[0], grid)
-                         for s in steps], format='csr')
-        per_turn.append((mat, np.clip(np.arange(m) + k, 0, m - 1)))
+    per_turn = _transitions(q2, q1, axis, m, steps, turns, angle_grid)
     r_sub = reward[sub, sub]
 
     def unfold(part: np.ndarray) -> np.ndarray:
@@ -278,7 +270,7 @@ def _solve_long_run_pose(*, radius: float, heading_radius: float, d_max: float,
 
     goal = (0, 0, amid) if symmetric else (mid, mid, amid)
     h = reward.copy()
-    lower, upper = 0.0, 1.0
+    lower, upper = 0.0, 1.0 + position_weight     # the reward's range
     converged = False
     it = 0
     for it in range(1, int(max_iter) + 1):
@@ -294,27 +286,11 @@ def _solve_long_run_pose(*, radius: float, heading_radius: float, d_max: float,
         if float(diff.max()) - float(diff.min()) < tol:
             converged = True
             break
-    # the greedy policy on the converged h, on the whole grid (smallest |s| + |delta| of
-    # the controls within 1e-9 of the best)
-    flat = expect(h).reshape(n * n, m)
-    controls = sorted(((s, k) for k in turns for s in steps),
-                      key=lambda c: abs(c[0]) / max(v_max * period, 1e-300) +
-                      abs(c[1]) / max(turn, 1))
-    best = np.full((n * n, m), -np.inf)
-    arg = np.zeros((n * n, m), int)
-    f2, f1 = e2[:, :, 0], e1[:, :, 0]
-    for i, (s, k) in enumerate(controls):
-        mat = _bilinear_matrix(n, *_move(f2, f1, s, k * angle_grid), axis[0], grid)
-        q = (mat @ flat)[:, np.clip(np.arange(m) + k, 0, m - 1)]
-        better = q > best + 1e-9
-        best[better] = q[better]
-        arg[better] = i
-    ctrl = np.array([(s / period, k * angle_grid / period) for s, k in controls])
+    v, omega, n_controls = _greedy(expect(h).reshape(n * n, m), axis, m, steps, turns, turn,
+                                   v_max, period, angle_grid)
     gain = 0.5 * (lower + upper)
-    policy = LongRunPosePolicy(axis=axis, angle_axis=angles,
-                               v=ctrl[arg, 0].reshape(n, n, m),
-                               omega=ctrl[arg, 1].reshape(n, n, m), relative_value=h,
-                               period=period, gain=gain)
+    policy = LongRunPosePolicy(axis=axis, angle_axis=angles, v=v, omega=omega,
+                               relative_value=h, period=period, gain=gain)
     out = {'long_run_pose_fraction': gain, 'long_run_pose_fraction_lower': lower,
            'long_run_pose_fraction_upper': upper, 'long_run_pose_iterations': it,
            'long_run_pose_converged': converged, 'long_run_pose_tol': tol,
@@ -323,9 +299,47 @@ def _solve_long_run_pose(*, radius: float, heading_radius: float, d_max: float,
            'v_max': v_max, 'omega_max': omega_max, 'period_s': period,
            'pose_grid_m': grid, 'pose_extent_m': float(axis[-1]),
            'angle_grid_rad': angle_grid, 'angle_extent_rad': float(angles[-1]),
-           'pose_controls': len(controls), 'pose_states': int(reward.size),
+           'pose_controls': n_controls, 'pose_states': int(reward.size),
            'position_weight': position_weight}
     return out, policy
+
+
+def _transitions(q2: np.ndarray, q1: np.ndarray, axis: np.ndarray, m: int, steps: np.ndarray,
+                 turns: range, angle_grid: float) -> list:
+    """Per turn k (delta = k angle_grid): the (xi2, xi1) gathers of all steps s stacked.
+
+    With each, the exact shift of the x1 index by k (clipped: nearest edge).
+    """
+    import scipy.sparse as sp
+
+    n, grid = len(axis), axis[1] - axis[0]
+    return [(sp.vstack([_bilinear_matrix(n, *move(q2, q1, s, k * angle_grid), axis[0], grid)
+                        for s in steps], format='csr'), np.clip(np.arange(m) + k, 0, m - 1))
+            for k in turns]
+
+
+def _greedy(flat: np.ndarray, axis: np.ndarray, m: int, steps: np.ndarray, turns: range,
+            turn: int, v_max: float, period: float, angle_grid: float):
+    """Return the greedy policy on E h (``flat``, (n n, m)) on the whole grid: v, omega, #controls.
+
+    Of the controls within 1e-9 of the best, the one of smallest |s| + |delta|.
+    """
+    n = len(axis)
+    grid = axis[1] - axis[0]
+    controls = sorted(((s, k) for k in turns for s in steps),
+                      key=lambda c: abs(c[0]) / max(v_max * period, 1e-300) +
+                      abs(c[1]) / max(turn, 1))
+    best = np.full((n * n, m), -np.inf)
+    arg = np.zeros((n * n, m), int)
+    f2, f1 = np.meshgrid(axis, axis, indexing='ij')
+    for i, (s, k) in enumerate(controls):
+        mat = _bilinear_matrix(n, *move(f2, f1, s, k * angle_grid), axis[0], grid)
+        q = (mat @ flat)[:, np.clip(np.arange(m) + k, 0, m - 1)]
+        better = q > best + 1e-9
+        best[better] = q[better]
+        arg[better] = i
+    ctrl = np.array([(s / period, k * angle_grid / period) for s, k in controls])
+    return (ctrl[arg, 0].reshape(n, n, m), ctrl[arg, 1].reshape(n, n, m), len(controls))
 
 
 
@@ -387,7 +401,7 @@ def hold_policy(*, v_max: float, omega_max: float, period: float, noise: float,
             log(f'solving the hold policy (noise {noise}, position weight {position_weight}; '
                 f'once, cached in {path})')
         t0 = time.perf_counter()
-        policy = _solve_long_run_pose(
+        policy = solve_pose(
             radius=HOLD_BOX[0], heading_radius=HOLD_BOX[1], d_max=noise, d_heading=None,
             v_max=v_max, omega_max=omega_max, period=period, grid=grid, extent=extent,
             angle_grid=angle_grid, angle_extent=angle_extent, n_step=11,

@@ -3,7 +3,9 @@
 It also compiles the shortest-path planner (:mod:`rmpc_controller.core.reeds_shepp` and the
 reference's kernel in :mod:`rmpc_controller.core.reference`, and the hold's lateral cost in
 :mod:`rmpc_controller.core.prediction`, about 10 s), cached beside their
-modules and stamped the same way.
+modules and stamped the same way; and it solves the hold policy of the default
+configuration, the robot files' (:mod:`rmpc_controller.core.hold_policy`, 10-20 s the first
+time, then cached in its own directory).
 
 The compiled backend of the PDNN (:mod:`rmpc_controller.core.solver.numba_kernel`) is machine code
 that numba builds on first use and caches on disk, next to the installed package (or in
@@ -72,6 +74,15 @@ def stale_cache(where: str | None) -> tuple[list[Path], dict | None]:
     return files, stamp
 
 
+def _hold_policy() -> None:
+    """Solve (or load) the hold policy of the default configuration, the robot files'."""
+    from rmpc_controller.core.config import ControllerConfig
+    from rmpc_controller.core.hold_policy import hold_policy
+    cfg = ControllerConfig()
+    hold_policy(v_max=cfg.v_max, omega_max=cfg.omega_max, period=cfg.period,
+                noise=cfg.hold_policy_noise, position_weight=cfg.hold_policy_position_weight)
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """Compile or load the kernel's drivers; print what was done and how long it took."""
     parser = argparse.ArgumentParser(prog='rmpc_compile', description=__doc__.split('\n')[0])
@@ -112,6 +123,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     reference.compile_tracker()
     prediction.compile_lateral()
     seconds['planner'] = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    _hold_policy()
+    seconds['hold_policy'] = time.perf_counter() - t0
     for folder in {where, planner_where} - {None}:
         try:
             (Path(folder) / STAMP).write_text(json.dumps(environment()) + '\n')
@@ -122,7 +136,8 @@ def main(argv: Sequence[str] | None = None) -> int:
                           'seconds': seconds}))
     else:
         label = {'serial': 'serial driver', 'parallel': 'parallel driver',
-                 'eliminate': 'elimination functions', 'planner': 'path planner'}
+                 'eliminate': 'elimination functions', 'planner': 'path planner',
+                 'hold_policy': 'hold policy'}
         done = ', '.join(f'{label[name]} {s:.1f} s' for name, s in seconds.items())
         print(f'rmpc_compile: PDNN kernel ready ({done}; numba {numba_kernel.VERSION}, '
               f'cache {where})')

@@ -72,11 +72,11 @@ from rmpc_controller.core.hold_policy import (
     POSE_EXTENT,
     POSE_GRID,
     LongRunPosePolicy,
-    _axis,
-    _check_pose,
-    _move,
-    _noise_kernel,
-    _solve_long_run_pose,
+    check_pose,
+    grid_axis,
+    move,
+    noise_kernel,
+    solve_pose,
 )
 from rmpc_controller.core.metrics import HOLD_BOX, hold_fractions
 from rmpc_controller.core.robot import VelocityLimits
@@ -170,14 +170,14 @@ def best_end_probability(*, radius: float = 0.1, d_max: float = 0.05, v_max: flo
     _check(radius, d_max, v_max, omega_max, period, grid, extent, n_step, n_turn)
     if int(ticks) < 1:
         raise ValueError('ticks, n_step and n_turn must be integers >= 1')
-    g = _axis(extent, grid)
+    g = grid_axis(extent, grid)
     e2, e1 = np.meshgrid(g, g, indexing='ij')
     value = _reward(e2, e1, radius)
     half = int(round(d_max / grid))
-    kernel = _noise_kernel(d_max, grid)
+    kernel = noise_kernel(d_max, grid)
     maps = []
     for s, delta in _controls(v_max, omega_max, period, n_step, n_turn):
-        n2, n1 = _move(e2, e1, s, delta)
+        n2, n1 = move(e2, e1, s, delta)
         maps.append(np.array([(n2 - g[0]) / grid, (n1 - g[0]) / grid]))
     for _ in range(int(ticks)):
         noisy = value
@@ -267,19 +267,19 @@ def _solve_long_run(*, radius: float, d_max: float, v_max: float, omega_max: flo
     if int(max_iter) < 1:
         raise ValueError(f'max_iter (={max_iter!r}) must be an integer >= 1')
     t0 = time.perf_counter()
-    axis = _axis(extent, grid)
+    axis = grid_axis(extent, grid)
     n = len(axis)
     mid = n // 2
     e2, e1 = np.meshgrid(axis, axis, indexing='ij')
     reward = _reward(e2, e1, radius)
-    kernel = _noise_kernel(d_max, grid)
+    kernel = noise_kernel(d_max, grid)
     controls = _controls(v_max, omega_max, period, n_step, n_turn)
     # The model is symmetric under e -> -e (with s -> -s) and (xi2, xi1) -> (xi2, -xi1)
     # (with delta -> -delta), and so is the control grid: the value is even in both
     # coordinates, and only the quadrant xi2, xi1 >= 0 needs the Bellman update.
     sub = slice(mid, None) if symmetric else slice(None)
     q2, q1 = e2[sub, sub], e1[sub, sub]
-    gathers = [_gather_setup(n, *_move(q2, q1, s, d), axis[0], grid)
+    gathers = [_gather_setup(n, *move(q2, q1, s, d), axis[0], grid)
                for s, d in controls]
     r_sub = reward[sub, sub]
 
@@ -316,7 +316,7 @@ def _solve_long_run(*, radius: float, d_max: float, v_max: float, omega_max: flo
     best = np.full(reward.shape, -np.inf)
     arg = np.zeros(reward.shape, int)
     for k, (s, d) in enumerate(controls):
-        q = _bilinear(flat, n, *_gather_setup(n, *_move(e2, e1, s, d), axis[0], grid))
+        q = _bilinear(flat, n, *_gather_setup(n, *move(e2, e1, s, d), axis[0], grid))
         better = q > best + 1e-12
         best[better] = q[better]
         arg[better] = k
@@ -431,7 +431,7 @@ def long_run_pose_fraction(*, radius: float = HOLD_BOX[0], heading_radius: float
         / ``_upper``, ``long_run_pose_iterations``, ``long_run_pose_converged``,
         ``long_run_pose_time_s`` and the settings.
     """
-    return _solve_long_run_pose(radius=radius, heading_radius=heading_radius, d_max=d_max,
+    return solve_pose(radius=radius, heading_radius=heading_radius, d_max=d_max,
                                 d_heading=d_heading, v_max=v_max, omega_max=omega_max,
                                 period=period, grid=grid, extent=extent, angle_grid=angle_grid,
                                 angle_extent=angle_extent, n_step=n_step, tol=tol,
@@ -454,7 +454,7 @@ def long_run_pose_policy(*, radius: float = HOLD_BOX[0], heading_radius: float =
     reward 1[pose held] + w 1[position held] (0: the pose alone; its ``gain`` is then the
     long-run average of that reward, no longer a fraction).
     """
-    return _solve_long_run_pose(radius=radius, heading_radius=heading_radius, d_max=d_max,
+    return solve_pose(radius=radius, heading_radius=heading_radius, d_max=d_max,
                                 d_heading=d_heading, v_max=v_max, omega_max=omega_max,
                                 period=period, grid=grid, extent=extent, angle_grid=angle_grid,
                                 angle_extent=angle_extent, n_step=n_step, tol=tol,
@@ -573,7 +573,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             if unused:
                 raise ValueError(f'{unused[0]} needs --pose')
         else:   # before the position problems, which take a minute (also the replay's)
-            _check_pose(labels, **dict(pose, d_heading=(a.d_max if pose['d_heading'] is None
+            check_pose(labels, **dict(pose, d_heading=(a.d_max if pose['d_heading'] is None
                                                         else pose['d_heading'])))
         if a.pose and a.replay is not None:
             weight = 0.0 if a.position_weight is None else a.position_weight
@@ -595,12 +595,12 @@ def main(argv: Sequence[str] | None = None) -> int:
             out.update(long_run_fraction(tol=a.tol, **common))
             out['long_run_meaning'] = LONG_RUN_MEANING
         if a.pose:
-            res, policy = _solve_long_run_pose(labels=labels, **pose)
+            res, policy = solve_pose(labels=labels, **pose)
             out.update(res)
             out['long_run_pose_meaning'] = POSE_MEANING
         if a.pose and a.replay is not None:
             if weight > 0:
-                policy = _solve_long_run_pose(labels=labels, position_weight=weight,
+                policy = solve_pose(labels=labels, position_weight=weight,
                                               **pose)[1]
             out['replay_position_weight'] = weight
             out['replay_policy_gain'] = policy.gain

@@ -71,8 +71,8 @@ def _stationary(step, n_states: int, iterations: int = 5000) -> np.ndarray:
 
 def test_transition_is_rmpc_sims_plant_and_noise():
     from rmpc_controller.core.chained import from_chained, pose_error, to_chained
+    from rmpc_controller.core.hold_policy import move as _move
     from rmpc_controller.core.kinematics import integrate_unicycle
-    from rmpc_controller.tools.disturbance_bound import _move
 
     rng = np.random.default_rng(1)
     pose = rng.uniform([-1, -1, -np.pi], [1, 1, np.pi], (200, 3))
@@ -210,12 +210,12 @@ POSE_SMALL = dict(grid=0.025, extent=0.3, angle_grid=0.025, angle_extent=0.4)
 
 
 def _pose_solve(**kw):
-    from rmpc_controller.tools.disturbance_bound import _solve_long_run_pose
+    from rmpc_controller.core.hold_policy import solve_pose
 
     args = dict(radius=0.1, heading_radius=0.1, d_max=0.05, d_heading=None, v_max=0.5,
                 omega_max=0.5, period=0.1, n_step=11, tol=1e-4, max_iter=2000, **POSE_SMALL)
     args.update(kw)
-    return _solve_long_run_pose(**args)
+    return solve_pose(**args)
 
 
 def test_pose_gain_is_bracketed_below_the_position_gain_and_grows_as_noise_shrinks():

@@ -37,7 +37,7 @@ def test_a_policy_is_solved_once_then_loaded_from_the_cache(cache, monkeypatch):
     # the same policy from memory, then (memory cleared) from the file, without a solve
     assert hp.hold_policy(noise=0.05, position_weight=2.0, **BOX, **COARSE) is pol
     monkeypatch.setattr(hp, '_MEMO', {})
-    monkeypatch.setattr(hp, '_solve_long_run_pose',
+    monkeypatch.setattr(hp, 'solve_pose',
                         lambda **kw: pytest.fail('solved again instead of loaded'))
     again = hp.hold_policy(noise=0.05, position_weight=2.0, solve=False, **BOX, **COARSE)
     for name in ('axis', 'angle_axis', 'v', 'omega'):
@@ -183,3 +183,15 @@ def test_under_a_disturbance_the_policy_holds_better_and_lets_go_when_it_ends():
     assert np.all(np.hypot(last[:, 0], last[:, 1]) < 0.05)
     assert np.all(np.abs(last[:, 2]) < 0.05)
     assert np.all(np.abs(cmds[-10:]).max(axis=(0, 2)) < 0.05)
+
+
+def test_the_robot_files_hold_by_the_policy_rmpc_compile_solves():
+    # rmpc_compile solves the default configuration's policy: the robot files' must be it
+    default = ControllerConfig()
+    for robot in ('rob1', 'rob2'):
+        cfg = ControllerConfig.from_dict(scen.controller_params(robot))
+        assert cfg.hold_policy, robot
+        assert (cfg.v_max, cfg.omega_max, cfg.period, cfg.hold_policy_noise,
+                cfg.hold_policy_position_weight) == \
+            (default.v_max, default.omega_max, default.period, default.hold_policy_noise,
+             default.hold_policy_position_weight), robot

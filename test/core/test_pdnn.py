@@ -1164,7 +1164,7 @@ def test_rmpc_compile_readies_both_drivers(tmp_path):
     assert proc.returncode == 0, proc.stderr
     import json
     out = json.loads(proc.stdout)
-    assert set(out['seconds']) == {'serial', 'parallel', 'eliminate', 'planner'}
+    assert set(out['seconds']) == {'serial', 'parallel', 'eliminate', 'planner', 'hold_policy'}
     assert all(s >= 0 for s in out['seconds'].values())
     assert os.path.isdir(out['cache_dir'])
     assert any(f.startswith('numba_kernel._drive_serial') and f.endswith('.nbi')

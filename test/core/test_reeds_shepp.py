@@ -188,9 +188,13 @@ def test_a_robot_pushed_off_the_goal_it_holds_comes_back_by_the_line_of_sight():
 
 
 def test_holding_the_goal_under_noise_is_better_with_the_hold_terms():
-    """The shipped hold_q_lateral / hold_q_xi1 against the same files without them."""
+    """The shipped hold_q_lateral / hold_q_xi1 against the same files without them.
+
+    Without the hold policy, which holds a disturbed robot instead (test_hold_policy.py).
+    """
     from rmpc_controller.tools import scenarios, sim_cli
-    cfg = ControllerConfig.from_dict(scenarios.controller_params('rob1'))
+    cfg = ControllerConfig.from_dict({**scenarios.controller_params('rob1'),
+                                      'hold_policy': False})
     assert cfg.hold_q_lateral > 0 and cfg.hold_q_xi1 > 0
     off = ControllerConfig.from_dict({**cfg.to_dict(), 'hold_q_lateral': 0.0,
                                       'hold_q_xi1': 0.0})
