@@ -597,6 +597,10 @@ class RmpcNode(LifecycleNode):
                   'robust': self.cfg.robust, 'tick_count': str(self._ticks)}
         if self.latencies:
             values['latency_ms_p50'] = f'{float(np.median(self.latencies)) * 1e3:.3f}'
+        if self.rmpc is not None and self.rmpc.hold is not None:
+            # the hold policy: holding the goal by its plan, and the miss that engages it
+            values['hold_policy_active'] = str(bool(self.rmpc.by_policy[0])).lower()
+            values['hold_miss_m'] = f'{float(self.rmpc.hold_miss[0]):.4f}'
         if self.goal is not None:
             values['goal'] = ' '.join(f'{g:.3f}' for g in self.goal)
         if self.odom_pose is not None and self.goal is not None:

@@ -429,5 +429,9 @@ def test_latency_compensation_settles_a_plant_whose_wheels_follow_late(harness_f
             # the prediction reached over the delay (simulated time: the tick takes none)
             keys = {kv.key: kv.value for d in h.diags for s in d.status for kv in s.values}
             assert float(keys['latency_ms_p50']) == pytest.approx(200.0, abs=1e-3)
+            # the robot file's hold policy is there, and a goal held without noise does not
+            # engage it
+            assert keys['hold_policy_active'] == 'false'
+            assert 0.0 <= float(keys['hold_miss_m']) < 0.005
         h.close()
     assert out == {False: False, True: True}
