@@ -11,9 +11,9 @@ pose bound; :func:`hold_policy` solves and caches it).  The reward is 1[pose hel
 What the optimal policy does (docs/results.md, "Holding the goal"): it turns at omega_max
 nearly always, the way that shrinks the lateral error (xi1' = u1 xi2), stands off the goal
 along its axis by a few centimetres so that the turn has a lever, and backs off at full speed
-when the lateral error grows beyond about 0.13 m.  Quadratic costs in two QPs do not plan that;
-:class:`HoldPolicy` gives the RMPC the policy's rollout as the reference to track
-(:class:`~.rmpc.RMPC`, ``hold_policy``).
+when the lateral error grows beyond about 0.13 m.  Quadratic costs in two QPs do not plan that:
+the RMPC tracks the policy's rollout (:meth:`LongRunPosePolicy.rollout`) as the reference of
+both QPs (:class:`~.rmpc.RMPC`, ``hold_policy``).
 
 :func:`hold_policy` solves once per (velocity box, period, noise, weight) and keeps the result
 in memory and in a cache directory (``RMPC_CACHE_DIR``, else ``$XDG_CACHE_HOME`` or
@@ -29,6 +29,7 @@ import os
 from pathlib import Path
 import tempfile
 import time
+import zipfile
 
 import numpy as np
 
@@ -342,7 +343,6 @@ def _greedy(flat: np.ndarray, axis: np.ndarray, m: int, steps: np.ndarray, turns
     return (ctrl[arg, 0].reshape(n, n, m), ctrl[arg, 1].reshape(n, n, m), len(controls))
 
 
-
 def cache_dir() -> Path:
     """Return the directory of cached policies: ``RMPC_CACHE_DIR``, else the user's cache."""
     env = os.environ.get('RMPC_CACHE_DIR')
@@ -424,7 +424,7 @@ def _load(path: Path, key: str) -> LongRunPosePolicy | None:
                                      v=z['v'], omega=z['omega'],
                                      relative_value=np.empty(0), period=float(z['period']),
                                      gain=float(z['gain']))
-    except (OSError, KeyError, ValueError):
+    except (OSError, KeyError, ValueError, EOFError, zipfile.BadZipFile):
         return None
 
 
@@ -432,6 +432,7 @@ def _save(path: Path, key: str, policy: LongRunPosePolicy) -> None:
     """Write the policy atomically (a temporary file renamed); a failure only warns."""
     import warnings
 
+    tmp = None
     try:
         path.parent.mkdir(parents=True, exist_ok=True)
         fd, tmp = tempfile.mkstemp(dir=path.parent, suffix='.npz.tmp')
@@ -441,5 +442,9 @@ def _save(path: Path, key: str, policy: LongRunPosePolicy) -> None:
                                 v=policy.v, omega=policy.omega,
                                 period=policy.period, gain=policy.gain)
         os.replace(tmp, path)
+        tmp = None
     except OSError as e:
         warnings.warn(f'the hold policy could not be cached in {path}: {e}', stacklevel=3)
+    finally:
+        if tmp is not None:
+            Path(tmp).unlink(missing_ok=True)

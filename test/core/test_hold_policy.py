@@ -50,9 +50,12 @@ def test_a_policy_is_solved_once_then_loaded_from_the_cache(cache, monkeypatch):
 def test_a_damaged_or_foreign_cache_file_is_solved_anew(cache, monkeypatch):
     pol = hp.hold_policy(noise=0.05, position_weight=0.0, **BOX, **COARSE)
     (path,) = cache.glob('hold_policy-*.npz')
-    path.write_bytes(b'not a policy')
-    monkeypatch.setattr(hp, '_MEMO', {})
-    assert hp.hold_policy(noise=0.05, position_weight=0.0, solve=False, **BOX, **COARSE) is None
+    good = path.read_bytes()
+    for bad in (b'not a policy', good[:len(good) // 2]):    # garbage, a file cut short
+        path.write_bytes(bad)
+        monkeypatch.setattr(hp, '_MEMO', {})
+        assert hp.hold_policy(noise=0.05, position_weight=0.0, solve=False, **BOX,
+                              **COARSE) is None
     again = hp.hold_policy(noise=0.05, position_weight=0.0, **BOX, **COARSE)
     np.testing.assert_array_equal(again.v, pol.v)
     # a file of another key under this name (a hash collision) is not taken
