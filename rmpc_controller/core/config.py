@@ -92,8 +92,9 @@ class ControllerConfig(VelocityLimits):
                                    lo=0.0, hi=0.4, lo_open=True)
     hold_policy_engage: float = _f(0.01, 'hold_policy: ... once the running mean (weight '
                                    '0.1 a tick, from the goal held) of the one-tick prediction '
-                                   'miss of xi exceeds this [m], until it falls below half of '
-                                   'it; 0 = at once', lo=0.0, hi=1.0)
+                                   'miss of xi, each up to twice this, exceeds this [m] (a '
+                                   'single push does not), until it falls below half of it; '
+                                   '0 = at once', lo=0.0, hi=1.0)
     hold_policy_q: float = _f(30.0, "hold_policy: weight of QP 1's heading and QP 2's xi "
                               "about the policy's plan", **_POS)
     backoff_distance: float = _f(0.45, 'error: a robot with the goal off its axis and nearer '

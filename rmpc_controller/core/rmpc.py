@@ -392,12 +392,16 @@ class RMPC:
     def _track_prediction(self, xi: np.ndarray) -> None:
         """Update the running mean (weight 0.1 per tick) of |xi - xi predicted before|.
 
-        Also ``hold_miss``, the same mean since the robot has held the goal (0 before).
+        Also ``hold_miss``, the same mean since the robot has held the goal (0 before), of
+        each miss up to twice hold_policy_engage: a disturbance that lasts engages the hold
+        policy, a single push (one large miss) does not.
         """
         if self._xi_pred is not None:
             miss = np.hypot(*(xi - self._xi_pred).T)
             self.prediction_error += 0.1 * (miss - self.prediction_error)
-            self.hold_miss = np.where(self.held, self.hold_miss + 0.1 * (miss - self.hold_miss),
+            cap = 2.0 * self.config.hold_policy_engage
+            part = np.minimum(miss, cap) if cap > 0.0 else miss
+            self.hold_miss = np.where(self.held, self.hold_miss + 0.1 * (part - self.hold_miss),
                                       0.0)
 
     def _maybe_rearm(self, err: np.ndarray, xi: np.ndarray, t: float) -> None:

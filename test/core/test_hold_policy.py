@@ -198,3 +198,26 @@ def test_the_robot_files_hold_by_the_policy_rmpc_compile_solves():
                 cfg.hold_policy_position_weight) == \
             (default.v_max, default.omega_max, default.period, default.hold_policy_noise,
              default.hold_policy_position_weight), robot
+
+
+@pytest.mark.slow
+def test_a_single_push_at_the_goal_does_not_engage_the_policy():
+    # one large miss counts as twice hold_policy_engage at most: pushed sideways once, the
+    # robot comes back by the hold terms and the aligning region, as without the policy
+    cfg = ControllerConfig.from_dict(scen.controller_params('rob1'))
+    for push in (0.15, 0.6):
+        out = []
+        for c in (cfg, dataclasses.replace(cfg, hold_policy=False)):
+            ctrl = RMPC(c, batch=1)
+            pose = np.array([[0.3, 0.1, 0.2]])
+            held = []
+            for k in range(300):
+                rec = ctrl.step(pose_error(pose, np.zeros(3)))
+                held.append(bool(ctrl.by_policy[0]))
+                pose = np.atleast_2d(integrate_unicycle(pose, rec.v, rec.omega, c.period))
+                if k == 150:
+                    pose[0, 1] += push
+            assert not any(held), push
+            assert np.hypot(*pose[0, :2]) < 0.05 and abs(pose[0, 2]) < 0.05, push
+            out.append(pose.copy())
+        np.testing.assert_array_equal(out[0], out[1])
