@@ -57,9 +57,13 @@ def test_reaches_the_fig6_goal_with_the_rob1_parameter_file(harness_factory):
     assert h.debug and h.debug[-1].layout.dim[0].label == ','.join(DEBUG_FIELDS)
     p50, p99 = h.ctrl.tick_time_percentiles()
     assert 0 < p50 <= p99
-    keys = {kv.key for d in h.diags for s in d.status for kv in s.values}
+    values = {kv.key: kv.value for d in h.diags for s in d.status for kv in s.values}
+    keys = set(values)
     assert {'tick_time_ms_p50', 'tick_time_ms_p99', 'rejected_odom', 'last_iterations2',
             'tick_period_ms_p99', 'tick_period_ms_max'} <= keys
+    # the robot file's hold policy: a goal reached without a disturbance does not engage it
+    assert values['hold_policy_active'] == 'false'
+    assert 0.0 <= float(values['hold_miss_m']) < 0.005
     per = h.ctrl.tick_period_stats()
     assert 0 < per[0] <= per[1] <= per[2]   # wall time between ticks (lockstep: not 0.1 s)
     # the parameter file was applied
@@ -415,23 +419,21 @@ def test_latency_compensation_settles_a_plant_whose_wheels_follow_late(harness_f
     """The wheels follow each command 0.2 s after it arrives (two periods).
 
     Uncompensated the rob1 controller rings about the goal; with input_delay 0.2 it predicts
-    the pose its command meets and settles.
+    the pose its command meets and settles. Without the hold policy, which a robot ringing
+    about its goal engages (its commands miss by the delay) and which then holds it too.
     """
     late = [Parameter('input_delay', value=0.2)]
     out = {}
     for compensate in (False, True):
         h = harness_factory(start=(0.8, 0.6, 0.2), params_file=REPO / 'config' / 'rob1.yaml',
                             plant_overrides=late, controller_overrides=[
-                                *late, Parameter('latency_compensation', value=compensate)])
+                                *late, Parameter('latency_compensation', value=compensate),
+                                Parameter('hold_policy', value=False)])
         h.send_goal(0.0, 0.0, 0.0)
         out[compensate] = h.run(20.0, until=lambda: h.ctrl.counters['goals_reached'] == 1)
         if compensate:
             # the prediction reached over the delay (simulated time: the tick takes none)
             keys = {kv.key: kv.value for d in h.diags for s in d.status for kv in s.values}
             assert float(keys['latency_ms_p50']) == pytest.approx(200.0, abs=1e-3)
-            # the robot file's hold policy is there, and a goal held without noise does not
-            # engage it
-            assert keys['hold_policy_active'] == 'false'
-            assert 0.0 <= float(keys['hold_miss_m']) < 0.005
         h.close()
     assert out == {False: False, True: True}

@@ -14,6 +14,9 @@ upper bounds, so the multipliers of ``E z <= b`` in the PDNN convention of
 so that importing :mod:`rmpc_controller.core` needs numpy only.
 """
 
+import contextlib
+import io
+
 import numpy as np
 
 from .result import QPError, QPResult, kkt_residual, validate_qp
@@ -185,12 +188,15 @@ class OsqpSolver:
         solved = res.info.status_val == osqp.SolverStatus.OSQP_SOLVED
         if self._polish and solved:
             # OSQP prints a note when polishing finds no active constraint: only polish
-            # when its active-set test would find one.
+            # when its active-set test would find one, and keep a note of the re-solve
+            # (whose point can differ: its test runs on the scaled problem) off stdout,
+            # where the tools print their JSON
             lo, hi = osqp_bounds(data.b[0], data.z_min[0], data.z_max[0])
             if _any_active(data.E[0], res.x, res.y, lo, hi):
                 self._solver.update_settings(polishing=True)
                 try:
-                    res = self._solver.solve(raise_error=False)
+                    with contextlib.redirect_stdout(io.StringIO()):
+                        res = self._solver.solve(raise_error=False)
                 finally:
                     self._solver.update_settings(polishing=False)
                 iters += int(res.info.iter)
