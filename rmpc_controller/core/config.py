@@ -13,6 +13,7 @@ from dataclasses import dataclass
 import math
 from typing import Any, ClassVar
 
+from rmpc_controller.core.hold_policy import ANGLE_GRID, POSE_GRID
 from rmpc_controller.core.robot import VelocityLimits
 from rmpc_controller.core.schema import ConfigError, Param, param, schema_of
 
@@ -191,13 +192,15 @@ class ControllerConfig(VelocityLimits):
         if self.align_max_lateral < self.align_exit_lateral:
             raise ConfigError(f'align_max_lateral (={self.align_max_lateral}) must be in '
                               f'[align_exit_lateral = {self.align_exit_lateral}, 10]')
-        if self.hold_policy:
-            for name, value in (('hold_policy_noise', self.hold_policy_noise),
-                                ('omega_max * period', self.omega_max * self.period)):
-                cells = value / 0.01
+        if self.hold_policy:    # the cells of the policy's grid (core/hold_policy.py)
+            for name, value, cell in (('hold_policy_noise', self.hold_policy_noise, POSE_GRID),
+                                      ('hold_policy_noise', self.hold_policy_noise, ANGLE_GRID),
+                                      ('omega_max * period', self.omega_max * self.period,
+                                       ANGLE_GRID)):
+                cells = value / cell
                 if abs(cells - round(cells)) > 1e-9 * max(1.0, cells):
                     raise ConfigError(f'{name} (={value:.10g}) must be a whole number of '
-                                      '0.01 with hold_policy (the grid of its solve)')
+                                      f'{cell:g} with hold_policy (the grid of its solve)')
         if self.nu2 > self.n2:
             raise ConfigError(f'nu2 (={self.nu2}) must be in [1, n2 = {self.n2}]')
 

@@ -33,12 +33,13 @@ import zipfile
 
 import numpy as np
 
-from .chained import wrap_finite
+from .chained import to_chained, wrap_finite
+from .kinematics import integrate_unicycle
 from .metrics import HOLD_BOX
 
 __all__ = ['ANGLE_EXTENT', 'ANGLE_GRID', 'POSE_EXTENT', 'POSE_GRID', 'LongRunPosePolicy',
-           'cache_dir', 'check_pose', 'grid_axis', 'hold_policy', 'move', 'noise_kernel',
-           'solve_pose']
+           'cache_dir', 'check_pose', 'grid_axis', 'hold_policy', 'hold_policy_for', 'move',
+           'noise_kernel', 'solve_pose']
 
 #: default grids of the pose problem: (xi2, xi1) cell and half width [m], x1 cell and half
 #: width [rad]
@@ -131,9 +132,6 @@ class LongRunPosePolicy:
         robot's own, and the position after each step (B, steps, 2) [m], the exact unicycle
         under the nearest node's command.
         """
-        from .chained import to_chained
-        from .kinematics import integrate_unicycle
-
         pose = np.array(pose, float).reshape(-1, 3)
         theta = np.empty((pose.shape[0], steps + 1))
         xy = np.empty((pose.shape[0], steps, 2))
@@ -412,6 +410,18 @@ def hold_policy(*, v_max: float, omega_max: float, period: float, noise: float,
             log(f'hold policy solved in {time.perf_counter() - t0:.1f} s')
     _MEMO[digest] = policy
     return policy
+
+
+def hold_policy_for(config, *, log=None, solve: bool = True) -> LongRunPosePolicy | None:
+    """Return :func:`hold_policy` of a :class:`~.config.ControllerConfig`'s settings.
+
+    Its velocity box, period, ``hold_policy_noise`` and ``hold_policy_position_weight``;
+    ``log`` and ``solve`` as there.
+    """
+    return hold_policy(v_max=config.v_max, omega_max=config.omega_max, period=config.period,
+                       noise=config.hold_policy_noise,
+                       position_weight=config.hold_policy_position_weight, log=log,
+                       solve=solve)
 
 
 def _load(path: Path, key: str) -> LongRunPosePolicy | None:

@@ -29,7 +29,7 @@ import numpy as np
 
 from .chained import to_chained, wrap_finite
 from .config import ControllerConfig
-from .hold_policy import hold_policy
+from .hold_policy import hold_policy_for
 from .prediction import add_lateral_cost, hold_matrix, predict_subsystem1, predict_subsystem2
 from .qp import QPData, build_qp
 from .record import SubsystemSolution, TickRecord
@@ -77,10 +77,7 @@ class RMPC:
         self.los = LineOfSight(config, self.batch)   # error-driven references
         self.path = ShortestPath(config, self.batch)
         #: the optimal hold policy (``hold_policy``; None without it)
-        self.hold = (hold_policy(v_max=config.v_max, omega_max=config.omega_max,
-                                 period=config.period, noise=config.hold_policy_noise,
-                                 position_weight=config.hold_policy_position_weight)
-                     if config.hold_policy and config.excitation == 'error'
+        self.hold = (hold_policy_for(config) if config.hold_policy and config.excitation == 'error'
                      and config.reference == 'shortest_path' else None)
         self.reset()
 

@@ -205,11 +205,8 @@ class RmpcNode(LifecycleNode):
 
     def _hold_policy(self, cfg, solve: bool):
         """Return the hold policy of ``cfg``, solved if ``solve``, else None if not cached."""
-        from rmpc_controller.core.hold_policy import hold_policy
-        return hold_policy(v_max=cfg.v_max, omega_max=cfg.omega_max, period=cfg.period,
-                           noise=cfg.hold_policy_noise,
-                           position_weight=cfg.hold_policy_position_weight,
-                           log=self.get_logger().info, solve=solve)
+        from rmpc_controller.core.hold_policy import hold_policy_for
+        return hold_policy_for(cfg, log=self.get_logger().info, solve=solve)
 
     def _solve_hold_policy(self) -> None:
         """Load the hold policy from the cache, or solve it (10-20 s, once per machine)."""

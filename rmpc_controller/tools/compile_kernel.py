@@ -77,10 +77,8 @@ def stale_cache(where: str | None) -> tuple[list[Path], dict | None]:
 def _hold_policy() -> None:
     """Solve (or load) the hold policy of the default configuration, the robot files'."""
     from rmpc_controller.core.config import ControllerConfig
-    from rmpc_controller.core.hold_policy import hold_policy
-    cfg = ControllerConfig()
-    hold_policy(v_max=cfg.v_max, omega_max=cfg.omega_max, period=cfg.period,
-                noise=cfg.hold_policy_noise, position_weight=cfg.hold_policy_position_weight)
+    from rmpc_controller.core.hold_policy import hold_policy_for
+    hold_policy_for(ControllerConfig())
 
 
 def main(argv: Sequence[str] | None = None) -> int:
